@@ -1,0 +1,22 @@
+cmake_minimum_required(VERSION 3.8)
+project(agv_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/ReferenceState.msg"
+  "msg/WheelReferences.msg"
+  "msg/DiaStatus.msg"
+  "msg/ActuatorCommand.msg"
+  "msg/PlantState.msg"
+  "msg/ServoStatus.msg"
+  "msg/FrictionEstimate.msg"
+  "srv/StartManoeuvre.srv"
+  "srv/ResetPlant.srv"
+  DEPENDENCIES std_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
