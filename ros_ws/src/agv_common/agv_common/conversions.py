@@ -1,0 +1,113 @@
+"""Message <-> numpy conversion at the edge of the nodes (cores never see messages).
+
+Each ``*_to_arrays`` function validates what it reads (length, finiteness, joint names) and raises
+:class:`MessageError` with a reason a node can log and count.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from builtin_interfaces.msg import Time
+
+from .wheels import JOINT_NAMES, STEER_JOINTS, WHEEL_JOINTS
+
+
+class MessageError(ValueError):
+    """An incoming message is malformed (wrong length, non-finite, unknown names)."""
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def ns_to_s(ns: int) -> float:
+    return ns * 1e-9
+
+
+def s_to_ns(t: float) -> int:
+    return int(round(t * 1e9))
+
+
+def finite_array(name: str, values, length: int | None = None) -> np.ndarray:
+    """``values`` as a float array, checked for length and finiteness."""
+    arr = np.asarray(values, dtype=float)
+    if length is not None and arr.shape != (length,):
+        raise MessageError(f"'{name}' has {arr.size} elements, expected {length}")
+    if not np.all(np.isfinite(arr)):
+        raise MessageError(f"'{name}' is not finite: {arr.tolist()}")
+    return arr
+
+
+def joint_state_to_arrays(msg) -> dict:
+    """Split an 8-joint JointState into wheel angle/speed and steer angle/rate arrays (wheel order).
+
+    Joint order in the message may differ; names must be exactly the eight known ones.
+    """
+    names = list(msg.name)
+    if sorted(names) != sorted(JOINT_NAMES):
+        unknown = sorted(set(names) - set(JOINT_NAMES))
+        missing = sorted(set(JOINT_NAMES) - set(names))
+        raise MessageError(f"joint names do not match the AGV's: unknown {unknown}, missing {missing}")
+    pos = finite_array("joint_states.position", msg.position, len(names))
+    vel = finite_array("joint_states.velocity", msg.velocity, len(names))
+    index = {n: i for i, n in enumerate(names)}
+    w = [index[n] for n in WHEEL_JOINTS]
+    s = [index[n] for n in STEER_JOINTS]
+    return {"wheel_angle": pos[w], "omega": vel[w], "delta": pos[s], "delta_rate": vel[s]}
+
+
+def fill_joint_state(msg, wheel_angle, omega, delta, delta_rate):
+    """Fill a sensor_msgs/JointState (names in JOINT_NAMES order)."""
+    msg.name = list(JOINT_NAMES)
+    msg.position = [float(v) for v in np.concatenate([wheel_angle, delta])]
+    msg.velocity = [float(v) for v in np.concatenate([omega, delta_rate])]
+    msg.effort = []
+    return msg
+
+
+def yaw_to_quaternion(psi: float):
+    """(x, y, z, w) of a rotation by ``psi`` about z."""
+    return 0.0, 0.0, float(np.sin(psi / 2.0)), float(np.cos(psi / 2.0))
+
+
+def quaternion_to_yaw(q) -> float:
+    """Yaw of a geometry_msgs/Quaternion (planar: roll and pitch ignored)."""
+    return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
+
+
+def odometry_to_arrays(msg) -> dict:
+    """Planar pose (x, y, psi) [world] and body twist (vx, vy, r) of a nav_msgs/Odometry."""
+    p = msg.pose.pose
+    q = p.orientation
+    pose = finite_array("odometry.pose", [p.position.x, p.position.y, quaternion_to_yaw(q)])
+    finite_array("odometry.orientation", [q.x, q.y, q.z, q.w])
+    t = msg.twist.twist
+    twist = finite_array("odometry.twist", [t.linear.x, t.linear.y, t.angular.z])
+    return {"pose": pose, "twist": twist}
+
+
+def fill_odometry(msg, pose, twist, pose_cov=None, twist_cov=None):
+    """Fill a nav_msgs/Odometry with planar pose [x, y, psi] and body twist [vx, vy, r].
+
+    ``pose_cov``/``twist_cov`` are 3x3 covariances of (x, y, psi) and (vx, vy, r), written into
+    the (x, y, yaw) entries of the 6x6 ROS covariances.
+    """
+    p = msg.pose.pose
+    p.position.x, p.position.y, p.position.z = float(pose[0]), float(pose[1]), 0.0
+    qx, qy, qz, qw = yaw_to_quaternion(pose[2])
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = qx, qy, qz, qw
+    t = msg.twist.twist
+    t.linear.x, t.linear.y, t.linear.z = float(twist[0]), float(twist[1]), 0.0
+    t.angular.x, t.angular.y, t.angular.z = 0.0, 0.0, float(twist[2])
+    for cov, target in ((pose_cov, msg.pose), (twist_cov, msg.twist)):
+        if cov is None:
+            continue
+        full = np.zeros((6, 6))
+        idx = [0, 1, 5]
+        full[np.ix_(idx, idx)] = cov
+        target.covariance = [float(v) for v in full.ravel()]
+    return msg

@@ -1,0 +1,68 @@
+"""Helpers for tests over real DDS: random message filling and field-by-field comparison."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+
+_SCALARS = {
+    "double": lambda r: float(r.normal() * 100.0),
+    "float": lambda r: float(np.float32(r.normal() * 10.0)),
+    "boolean": lambda r: bool(r.integers(0, 2)),
+    "uint8": lambda r: int(r.integers(0, 256)),
+    "uint16": lambda r: int(r.integers(0, 65536)),
+    "uint32": lambda r: int(r.integers(0, 2**32)),
+    "int32": lambda r: int(r.integers(-2**31, 2**31)),
+    "int64": lambda r: int(r.integers(-2**62, 2**62)),
+    "string": lambda r: "agv_" + "".join(r.choice(list("abcxyz_01"), 6)),
+}
+
+
+def message_class(type_name: str):
+    """'agv_msgs/msg/DiaStatus' or 'std_msgs/Header' -> the Python class."""
+    parts = type_name.split("/")
+    pkg, name = parts[0], parts[-1]
+    return getattr(importlib.import_module(f"{pkg}.msg"), name)
+
+
+def fill_random(msg, rng: np.random.Generator):
+    """Fill every field of ``msg`` (recursively) with random values; returns msg."""
+    for field, ftype in msg.get_fields_and_field_types().items():
+        base, count = ftype, None
+        if base.endswith("]"):
+            base, _, rest = base.partition("[")
+            count = int(rest[:-1]) if rest[:-1] else int(rng.integers(0, 5))
+        elif base.startswith("sequence<"):
+            base, count = base[len("sequence<"):-1], int(rng.integers(0, 5))
+        if base in _SCALARS:
+            value = [_SCALARS[base](rng) for _ in range(count)] if count is not None else _SCALARS[base](rng)
+            if base == "builtin_interfaces/Time":
+                pass
+            setattr(msg, field, value)
+        elif base == "builtin_interfaces/Time":
+            getattr(msg, field).sec = int(rng.integers(0, 2**31))
+            getattr(msg, field).nanosec = int(rng.integers(0, 10**9))
+        else:
+            cls = message_class(base)
+            if count is None:
+                fill_random(getattr(msg, field), rng)
+            else:
+                setattr(msg, field, [fill_random(cls(), rng) for _ in range(count)])
+    return msg
+
+
+def message_fields(msg) -> dict:
+    """Nested plain-Python view of a message, for equality checks."""
+    out = {}
+    for field in msg.get_fields_and_field_types():
+        value = getattr(msg, field)
+        if hasattr(value, "get_fields_and_field_types"):
+            out[field] = message_fields(value)
+        elif isinstance(value, (list, tuple)) and value and hasattr(value[0], "get_fields_and_field_types"):
+            out[field] = [message_fields(v) for v in value]
+        elif isinstance(value, np.ndarray):
+            out[field] = value.tolist()
+        else:
+            out[field] = list(value) if isinstance(value, (list, tuple)) else value
+    return out

@@ -1,0 +1,23 @@
+"""Topic and service names of the ATS/AGV node graph (docs/interfaces.md is the contract)."""
+
+CLOCK = "/clock"
+REFERENCE = "/agv/reference"
+REFERENCE_INPUT = "/agv/reference_input"
+WHEEL_REFERENCES = "/agv/wheel_references"
+DIA_STATUS = "/agv/dia/status"
+ACTUATOR_COMMAND = "/agv/actuator_command"
+SERVO_STATUS = "/agv/servos/status"
+JOINT_STATES = "/agv/joint_states"
+IMU = "/agv/imu"
+MAGNET_GRID = "/agv/magnet_grid"
+STATE_ESTIMATE = "/agv/state_estimate"
+FRICTION_ESTIMATE = "/agv/friction_estimate"
+GROUND_TRUTH = "/agv/sim/ground_truth"
+PLANT_STATE = "/agv/sim/plant_state"
+DIAGNOSTICS = "/diagnostics"
+
+START_MANOEUVRE = "/agv/trajectory/start"
+RESET_PLANT = "/agv/sim/reset"
+
+WORLD_FRAME = "world"
+BODY_FRAME = "base_link"

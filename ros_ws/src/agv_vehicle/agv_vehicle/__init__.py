@@ -1,0 +1,17 @@
+"""agv_vehicle: the shared physics of the ATS/AGV (parameters, tyre, kinematics, two-track body).
+
+Pure Python + numpy/scipy; imports no ROS. The DIA, the servos, the simulator and the estimator all
+build their models from here, so there is one tyre model and one parameter file.
+"""
+
+from .body import AllocationForces, LoadTransferFilter, VehicleModel, require_finite
+from .kinematics import WHEEL_NAMES
+from .params import (DEFAULT_PARAMS_FILE, ParameterError, VehicleParams, load_vehicle_params,
+                     params_from_dict, params_to_dict)
+from .tyre import TyreForces, TyreModel, TyreModelError
+
+__all__ = [
+    "AllocationForces", "DEFAULT_PARAMS_FILE", "LoadTransferFilter", "ParameterError", "TyreForces",
+    "TyreModel", "TyreModelError", "VehicleModel", "VehicleParams", "WHEEL_NAMES",
+    "load_vehicle_params", "params_from_dict", "params_to_dict", "require_finite",
+]

@@ -1,0 +1,163 @@
+"""Two-track body model: tyre forces in the body frame, total force and yaw moment, the allocation
+Jacobian d(Fx, Fy, Mz)/d(kappa, delta) used by the DIA, the planar equations of motion and the
+vertical-load (load transfer) model (shared DESIGN.md sections 3 and 5).
+
+:class:`VehicleModel` is the one object DIA, simulator, servos and estimator build from the parameter
+file; everything is vectorised over the wheel axis (last axis, order [1L, 1R, 2L, 2R]).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from . import kinematics
+from .params import VehicleParams
+from .tyre import TyreModel, TyreModelError
+
+
+def require_finite(name: str, value) -> None:
+    """Raise ValueError naming ``name`` when ``value`` holds NaN or inf."""
+    if not np.all(np.isfinite(value)):
+        raise TyreModelError(f"'{name}' is not finite: {value}")
+
+
+@dataclass(frozen=True)
+class AllocationForces:
+    """Generalised body forces of a candidate allocation z = (kappa, delta) and their Jacobian."""
+
+    force: np.ndarray          # (3,) [sum Fx_B [N], sum Fy_B [N], Mz [N m]]
+    jacobian: np.ndarray       # (3, 8) d force / d [kappa_1L..2R, delta_1L..2R]
+    alpha: np.ndarray          # (4,) lateral slips alpha(delta) [-]
+    dalpha_ddelta: np.ndarray  # (4,) d alpha / d delta [1/rad]
+    fx: np.ndarray             # (4,) wheel-plane forces [N]
+    fy: np.ndarray             # (4,)
+    vwx: np.ndarray            # (4,) wheel-plane longitudinal velocity [m/s]
+
+
+class VehicleModel:
+    """Physics of the ATS/AGV built from one :class:`VehicleParams`."""
+
+    def __init__(self, params: VehicleParams):
+        self.params = params
+        self.tyre = TyreModel(params.tyre)
+        self.x_w, self.y_w = kinematics.wheel_positions(params)
+        c = params.chassis
+        self.mass = c.mass
+        self.yaw_inertia = c.yaw_inertia
+        self.gravity = c.gravity
+        self.v_floor = params.kinematics.slip_speed_floor
+        self.wheel_radius = params.wheel.effective_radius
+        wheelbase = c.cog_to_front_axle + c.cog_to_rear_axle
+        # Static loads: axle loads by the lever rule, split evenly left/right.
+        front = c.mass * c.gravity * c.cog_to_rear_axle / wheelbase / 2.0
+        rear = c.mass * c.gravity * c.cog_to_front_axle / wheelbase / 2.0
+        self.fz_static = np.array([front, front, rear, rear])
+        # Load transfer per unit acceleration [N / (m/s^2)]: front loses under +ax, left loses under
+        # +ay (the outer side of a left turn is the right side).
+        self._dfz_dax = -c.mass * c.cog_height / (2.0 * wheelbase) * np.array([1.0, 1.0, -1.0, -1.0])
+        track = c.half_track_front + c.half_track_rear
+        self._dfz_day = -c.mass * c.cog_height / (2.0 * track) * np.array([1.0, -1.0, 1.0, -1.0])
+
+    # --- vertical loads --------------------------------------------------------------------------
+    def quasi_static_loads(self, ax, ay, accel_limit: float | None = None):
+        """Vertical loads [N] for steady CoG accelerations (ax, ay) in body axes [m/s^2].
+
+        ``accel_limit`` clips each acceleration to +-limit first (the DIA clips to mu g so requests
+        beyond adhesion do not unload wheels to nothing); loads are floored at 0 (a lifted wheel).
+        Broadcasts over leading dimensions of ax, ay.
+        """
+        ax = np.asarray(ax, float)[..., None]
+        ay = np.asarray(ay, float)[..., None]
+        if accel_limit is not None:
+            ax = np.clip(ax, -accel_limit, accel_limit)
+            ay = np.clip(ay, -accel_limit, accel_limit)
+        return np.maximum(self.fz_static + self._dfz_dax * ax + self._dfz_day * ay, 0.0)
+
+    # --- forces ----------------------------------------------------------------------------------
+    @staticmethod
+    def body_forces(fx, fy, delta):
+        """Wheel-plane forces rotated by +delta into the body frame (Fx_B, Fy_B) [N]."""
+        c, s = np.cos(delta), np.sin(delta)
+        return c * fx - s * fy, s * fx + c * fy
+
+    def generalized_forces(self, fxb, fyb):
+        """(sum Fx_B [N], sum Fy_B [N], Mz [N m]) about the CoG; broadcasts over leading axes."""
+        return (np.sum(fxb, axis=-1), np.sum(fyb, axis=-1),
+                np.sum(self.x_w * fyb - self.y_w * fxb, axis=-1))
+
+    def allocation_forces(self, kappa, delta, vcx, vcy, fz, mu_scale=1.0,
+                          check: bool = True) -> AllocationForces:
+        """Generalised force of the allocation (kappa, delta) for reference corner velocities
+        (vcx, vcy) [m/s] and loads fz [N], with its analytic Jacobian with respect to (kappa, delta).
+
+        The lateral slip follows from the steer angle: alpha = -v_wy / max(|v_wx|, v_min).
+        """
+        if check:
+            for name, v in (("kappa", kappa), ("delta", delta), ("corner velocity x", vcx),
+                            ("corner velocity y", vcy), ("fz", fz)):
+                require_finite(name, v)
+        alpha, dalpha, vwx, _ = kinematics.lateral_slip_from_steer(delta, vcx, vcy, self.v_floor)
+        t = self.tyre.forces(kappa, alpha, fz, mu_scale, derivatives=True, check=False)
+        c, s = np.cos(delta), np.sin(delta)
+        fxb = c * t.fx - s * t.fy
+        fyb = s * t.fx + c * t.fy
+        dfxb_dk = c * t.dfx_dkappa - s * t.dfy_dkappa
+        dfyb_dk = s * t.dfx_dkappa + c * t.dfy_dkappa
+        dfxb_dd = -fyb + (c * t.dfx_dalpha - s * t.dfy_dalpha) * dalpha
+        dfyb_dd = fxb + (s * t.dfx_dalpha + c * t.dfy_dalpha) * dalpha
+        jac = np.empty((3, 8))
+        jac[0, :4], jac[0, 4:] = dfxb_dk, dfxb_dd
+        jac[1, :4], jac[1, 4:] = dfyb_dk, dfyb_dd
+        jac[2, :4] = self.x_w * dfyb_dk - self.y_w * dfxb_dk
+        jac[2, 4:] = self.x_w * dfyb_dd - self.y_w * dfxb_dd
+        force = np.array([fxb.sum(), fyb.sum(), (self.x_w * fyb - self.y_w * fxb).sum()])
+        return AllocationForces(force, jac, alpha, dalpha, t.fx, t.fy, vwx)
+
+    # --- equations of motion ---------------------------------------------------------------------
+    def body_accelerations(self, vx, vy, r, fx_total, fy_total, mz):
+        """Two-track planar dynamics: (vx_dot, vy_dot, r_dot) from m(vx_dot - r vy) = sum Fx_B,
+        m(vy_dot + r vx) = sum Fy_B, Iz r_dot = Mz."""
+        return (fx_total / self.mass + r * vy, fy_total / self.mass - r * vx, mz / self.yaw_inertia)
+
+    @staticmethod
+    def world_velocity(psi, vx, vy):
+        """Body velocity rotated into the world frame (x_dot, y_dot) by R(psi)."""
+        c, s = np.cos(psi), np.sin(psi)
+        return c * vx - s * vy, s * vx + c * vy
+
+
+class LoadTransferFilter:
+    """Second-order low-pass filters on ax (pitch) and ay (roll) feeding the vertical loads.
+
+    x_f'' + 2 zeta w x_f' + w^2 x_f = w^2 u per axis, discretised exactly (zero-order hold on u) for
+    the step ``dt``; the state is [ax_f, ax_f', ay_f, ay_f'].
+    """
+
+    def __init__(self, model: VehicleModel, dt: float):
+        lt = model.params.load_transfer
+        self.model = model
+        self.dt = dt
+        blocks = []
+        for f, z in ((lt.pitch_frequency, lt.pitch_damping), (lt.roll_frequency, lt.roll_damping)):
+            w = 2.0 * np.pi * f
+            a = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * z * w, w * w], [0.0, 0.0, 0.0]])
+            e = expm(a * dt)
+            blocks.append((e[:2, :2], e[:2, 2]))
+        (self._ax_a, self._ax_b), (self._ay_a, self._ay_b) = blocks
+        self.state = np.zeros(4)
+
+    def reset(self, ax: float = 0.0, ay: float = 0.0) -> None:
+        self.state = np.array([ax, 0.0, ay, 0.0])
+
+    def step(self, ax: float, ay: float) -> np.ndarray:
+        """Advance by dt with inputs (ax, ay) [m/s^2]; returns the filtered loads [N]."""
+        s = self.state
+        s[:2] = self._ax_a @ s[:2] + self._ax_b * ax
+        s[2:] = self._ay_a @ s[2:] + self._ay_b * ay
+        return self.loads()
+
+    def loads(self) -> np.ndarray:
+        return self.model.quasi_static_loads(self.state[0], self.state[2])

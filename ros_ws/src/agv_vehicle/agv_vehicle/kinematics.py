@@ -1,0 +1,110 @@
+"""Wheel kinematics of the four-wheel-steered vehicle: corner velocities, ideal steer angles,
+wheel-plane velocities and steady-state slips (shared DESIGN.md section 3).
+
+Standstill convention (documented choice): slip denominators are ``max(|v_wx|, v_min)`` with
+``v_min = kinematics.slip_speed_floor`` (0.5 m/s by default), so slips are finite everywhere and equal
+the textbook definition above v_min; the DIA's wheel-speed reference uses the same floor, so the
+forward (slip from speed) and inverse (speed from slip) maps are exact inverses. Ideal steer angles
+are chosen on the branch ``atan2(v_cy, v_cx) + k*pi`` nearest the previous steer angle (odd k: the wheel
+rolls backwards), and are held when the corner velocity vanishes.
+All functions broadcast over leading dimensions; the last axis is the wheel, order [1L, 1R, 2L, 2R].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .params import VehicleParams
+
+WHEEL_NAMES = ("1L", "1R", "2L", "2R")
+
+
+def wheel_positions(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
+    """Wheel contact-point positions (x_ij, y_ij) in the body frame [m], wheel order."""
+    c = params.chassis
+    x = np.array([c.cog_to_front_axle, c.cog_to_front_axle, -c.cog_to_rear_axle, -c.cog_to_rear_axle])
+    y = np.array([c.half_track_front, -c.half_track_front, c.half_track_rear, -c.half_track_rear])
+    return x, y
+
+
+def corner_velocities(vx, vy, r, x_w, y_w):
+    """Velocity of each wheel contact point in the body frame: (vx - r y_ij, vy + r x_ij) [m/s]."""
+    vx = np.asarray(vx, float)[..., None]
+    vy = np.asarray(vy, float)[..., None]
+    r = np.asarray(r, float)[..., None]
+    return vx - r * y_w, vy + r * x_w
+
+
+def corner_accelerations(ax, ay, r, r_dot, x_w, y_w):
+    """Acceleration of each contact point in the body frame [m/s^2], for the rigid body with CoG
+    acceleration (ax, ay) in body axes, yaw rate r and yaw acceleration r_dot."""
+    ax = np.asarray(ax, float)[..., None]
+    ay = np.asarray(ay, float)[..., None]
+    r = np.asarray(r, float)[..., None]
+    rd = np.asarray(r_dot, float)[..., None]
+    return ax - rd * y_w - r * r * x_w, ay + rd * x_w - r * r * y_w
+
+
+def nearest_branch(angle, previous):
+    """``angle + k*pi`` nearest ``previous``, and whether k is odd (the wheel then rolls backwards)."""
+    k = np.round((previous - angle) / np.pi)
+    return angle + k * np.pi, (k.astype(np.int64) % 2) == 1
+
+
+def ideal_steer_angles(vcx, vcy, previous, acx=None, acy=None, low_speed: float = 0.5,
+                       lookahead: float = 0.1, hold_speed: float = 1.0e-3):
+    """Zero-lateral-slip steer angles [rad] and a per-wheel 'rolls backwards' flag.
+
+    Above ``low_speed`` the direction of the corner velocity is used; below it the look-ahead
+    velocity v_c + lookahead * a_c (when accelerations are given), so that a vehicle starting from
+    rest steers towards where it will move; when that too is below ``hold_speed`` the previous angle
+    is held.
+    """
+    vcx = np.asarray(vcx, float)
+    vcy = np.asarray(vcy, float)
+    previous = np.asarray(previous, float)
+    speed = np.hypot(vcx, vcy)
+    dx, dy = vcx, vcy
+    if acx is not None:
+        slow = speed < low_speed
+        dx = np.where(slow, vcx + lookahead * np.asarray(acx, float), vcx)
+        dy = np.where(slow, vcy + lookahead * np.asarray(acy, float), vcy)
+    moving = np.hypot(dx, dy) > hold_speed
+    raw = np.arctan2(dy, dx)
+    angle, backwards = nearest_branch(raw, previous)
+    return np.where(moving, angle, previous), np.where(moving, backwards, False)
+
+
+def wheel_plane_velocities(vcx, vcy, delta):
+    """Contact-point velocity resolved in the wheel plane (v_wx along the heading, v_wy to its left)."""
+    c, s = np.cos(delta), np.sin(delta)
+    return c * vcx + s * vcy, -s * vcx + c * vcy
+
+
+def slip_denominator(vwx, v_floor: float):
+    """max(|v_wx|, v_floor) [m/s]: the standstill-safe slip denominator."""
+    return np.maximum(np.abs(vwx), v_floor)
+
+
+def steady_state_slips(omega, vwx, vwy, wheel_radius: float, v_floor: float):
+    """Steady-state slips kappa = (omega Re - v_wx)/d and alpha = -v_wy/d, d = max(|v_wx|, v_floor)."""
+    d = slip_denominator(vwx, v_floor)
+    return (np.asarray(omega, float) * wheel_radius - vwx) / d, -np.asarray(vwy, float) / d
+
+
+def lateral_slip_from_steer(delta, vcx, vcy, v_floor: float):
+    """Lateral slip alpha(delta) = -v_wy/max(|v_wx|, v_floor) for steer angles ``delta`` and its
+    derivative d(alpha)/d(delta) (equals tan(delta - delta_ideal) above the floor)."""
+    vwx, vwy = wheel_plane_velocities(vcx, vcy, delta)
+    d = slip_denominator(vwx, v_floor)
+    above = np.abs(vwx) > v_floor
+    alpha = -vwy / d
+    # dv_wx/d(delta) = v_wy, dv_wy/d(delta) = -v_wx.
+    dd = np.where(above, np.sign(vwx) * vwy, 0.0)
+    dalpha = vwx / d + vwy * dd / (d * d)
+    return alpha, dalpha, vwx, vwy
+
+
+def wrap_to_pi(angle):
+    """Angle wrapped to [-pi, pi)."""
+    return (np.asarray(angle, float) + np.pi) % (2.0 * np.pi) - np.pi
