@@ -24,6 +24,17 @@ def require_finite(name: str, value) -> None:
         raise TyreModelError(f"'{name}' is not finite: {value}")
 
 
+def require_all_finite(named: dict) -> None:
+    """Check several arrays at once (one sum: NaN and inf propagate through it); on failure name the
+    first offending quantity."""
+    total = 0.0
+    for value in named.values():
+        total += np.sum(value)
+    if not np.isfinite(total):
+        for name, value in named.items():
+            require_finite(name, value)
+
+
 @dataclass(frozen=True)
 class AllocationForces:
     """Generalised body forces of a candidate allocation z = (kappa, delta) and their Jacobian."""
@@ -96,9 +107,8 @@ class VehicleModel:
         The lateral slip follows from the steer angle: alpha = -v_wy / max(|v_wx|, v_min).
         """
         if check:
-            for name, v in (("kappa", kappa), ("delta", delta), ("corner velocity x", vcx),
-                            ("corner velocity y", vcy), ("fz", fz)):
-                require_finite(name, v)
+            require_all_finite({"kappa": kappa, "delta": delta, "corner velocity x": vcx,
+                                "corner velocity y": vcy, "fz": fz, "mu_scale": mu_scale})
         alpha, dalpha, vwx, _ = kinematics.lateral_slip_from_steer(delta, vcx, vcy, self.v_floor)
         t = self.tyre.forces(kappa, alpha, fz, mu_scale, derivatives=True, check=False)
         c, s = np.cos(delta), np.sin(delta)
