@@ -1,0 +1,167 @@
+"""trajectory_node: publishes /agv/reference on every control tick (thin rclpy shell).
+
+With use_sim_time (lockstep) it publishes the sample for t_k on each /clock message t_k; otherwise
+on a wall-clock timer at sample_rate. Sources: the manoeuvre library, a CSV file, or a relayed
+stream on /agv/reference_input (validated sample by sample). The service /agv/trajectory/start
+starts a new manoeuvre at the next tick.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+
+from agv_common import qos, topics
+from agv_common.conversions import ns_to_stamp, stamp_to_ns
+from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_msgs.msg import ReferenceState
+from agv_msgs.srv import StartManoeuvre
+
+from .manoeuvres import MANOEUVRES, UnknownManoeuvreError, generate
+from .player import ReferencePlayer
+from .user_input import StreamValidator, TrajectoryInputError, load_csv
+
+PARAMS = (
+    ParamSpec("source", "library", "where the reference comes from", choices=("library", "csv", "stream")),
+    ParamSpec("manoeuvre", "j_turn", "library manoeuvre name"),
+    ParamSpec("csv_path", "", "CSV file with columns t,x,y,psi (source = csv)"),
+    ParamSpec("initial_pose", [0.0, 0.0, 0.0], "world pose the manoeuvre starts from", "m, m, rad"),
+    ParamSpec("sample_rate", 400.0, "control rate", "Hz", 1.0, 5000.0),
+    ParamSpec("accel_limit", 15.0, "acceleration limit for CSV and streamed input", "m/s^2", 0.1, 100.0),
+    ParamSpec("strict", False, "refuse CSV accelerations beyond accel_limit instead of warning"),
+    ParamSpec("speed", 0.0, "manoeuvre speed override (0 = manoeuvre default)", "m/s", 0.0, 14.0),
+    ParamSpec("radius", 0.0, "manoeuvre radius override (0 = manoeuvre default)", "m", 0.0, 1000.0),
+    ParamSpec("non_smooth_yaw", True, "lane change with the report's non-smooth yaw profile"),
+)
+
+
+def build_trajectory(p: dict, manoeuvre: str | None = None, csv_path: str | None = None,
+                     warnings: list | None = None):
+    """The Trajectory selected by parameters ``p`` (raises UnknownManoeuvreError/TrajectoryInputError)."""
+    dt = 1.0 / p["sample_rate"]
+    source = "csv" if csv_path else p["source"]
+    if source == "csv":
+        traj = load_csv(csv_path or p["csv_path"], dt, p["accel_limit"], p["strict"], warnings)
+        return traj.shifted(p["initial_pose"]) if any(p["initial_pose"]) else traj
+    name = manoeuvre or p["manoeuvre"]
+    options = {}
+    if name not in MANOEUVRES:
+        raise UnknownManoeuvreError(
+            f"unknown manoeuvre '{name}'; known manoeuvres: {', '.join(sorted(MANOEUVRES))}")
+    build = MANOEUVRES[name].build.__code__.co_varnames
+    if p["speed"] > 0.0 and "speed" in build:
+        options["speed"] = p["speed"]
+    if p["radius"] > 0.0 and "radius" in build:
+        options["radius"] = p["radius"]
+    if "non_smooth_yaw" in build and name == "lane_change":
+        options["non_smooth_yaw"] = p["non_smooth_yaw"]
+    return generate(name, dt, **options).shifted(p["initial_pose"])
+
+
+class TrajectoryNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("trajectory_node", **kwargs)
+        self.p = declare_params(self, PARAMS)
+        self.diag = Diagnostics(self, "agv_trajectory")
+        self.pub = self.create_publisher(ReferenceState, topics.REFERENCE, qos.CONTROL)
+        self.player = None
+        self.stream = None
+        self.last_msg: ReferenceState | None = None
+        self.published = 0
+        if self.p["source"] == "stream":
+            self.stream = StreamValidator(self.p["accel_limit"])
+            self.create_subscription(ReferenceState, topics.REFERENCE_INPUT, self.on_stream, qos.CONTROL)
+        else:
+            warnings: list = []
+            self.player = ReferencePlayer(build_trajectory(self.p, warnings=warnings))
+            for w in warnings:
+                self.get_logger().warn(w)
+            self.get_logger().info(
+                f"manoeuvre '{self.player.trajectory.name}': {len(self.player.trajectory)} samples, "
+                f"{self.player.trajectory.duration:.2f} s")
+        self.create_service(StartManoeuvre, topics.START_MANOEUVRE, self.on_start)
+        if self.get_parameter("use_sim_time").value:
+            self.create_subscription(Clock, topics.CLOCK, self.on_clock, qos.CLOCK)
+        else:
+            self.create_timer(1.0 / self.p["sample_rate"], self.on_timer)
+
+    # --- ticks -----------------------------------------------------------------------------------
+    def on_clock(self, msg: Clock) -> None:
+        self.tick(stamp_to_ns(msg.clock))
+
+    def on_timer(self) -> None:
+        self.tick(self.get_clock().now().nanoseconds)
+
+    def tick(self, t_ns: int) -> None:
+        if self.player is not None:
+            s = self.player.sample(t_ns * 1e-9)
+            msg = ReferenceState()
+            msg.header.stamp = ns_to_stamp(t_ns)
+            msg.header.frame_id = topics.WORLD_FRAME
+            msg.manoeuvre = self.player.trajectory.name
+            msg.pose, msg.velocity, msg.acceleration = s.pose, s.velocity, s.acceleration
+            msg.last_sample = s.last_sample
+            self.publish(msg)
+            self.diag.ok("finished, holding the final pose" if s.finished else "playing",
+                         manoeuvre=msg.manoeuvre, published=self.published)
+        self.diag.publish()
+
+    def publish(self, msg: ReferenceState) -> None:
+        self.pub.publish(msg)
+        self.last_msg = msg
+        self.published += 1
+
+    # --- stream relay ----------------------------------------------------------------------------
+    def on_stream(self, msg: ReferenceState) -> None:
+        t = stamp_to_ns(msg.header.stamp)
+        try:
+            s = self.stream.check(self.stream.accepted + self.stream.rejected, t * 1e-9, msg.pose,
+                                  msg.velocity, msg.acceleration)
+        except TrajectoryInputError as exc:
+            self.get_logger().warn(f"streamed reference rejected: {exc}", throttle_duration_sec=1.0)
+            self.diag.warn(f"streamed reference rejected: {exc}", rejected=self.stream.rejected)
+            if self.last_msg is not None:   # hold the last valid reference, restamped, never a jump
+                hold = ReferenceState()
+                hold.header.stamp = msg.header.stamp
+                hold.header.frame_id = topics.WORLD_FRAME
+                hold.manoeuvre = "stream"
+                hold.pose = self.last_msg.pose
+                self.publish(hold)
+            self.diag.publish(force=True)
+            return
+        out = ReferenceState()
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = topics.WORLD_FRAME
+        out.manoeuvre = "stream"
+        out.pose, out.velocity, out.acceleration = s.pose, s.velocity, s.acceleration
+        out.last_sample = msg.last_sample
+        self.publish(out)
+        self.diag.ok("relaying", accepted=self.stream.accepted, rejected=self.stream.rejected)
+        self.diag.publish()
+
+    # --- service ---------------------------------------------------------------------------------
+    def on_start(self, request, response):
+        try:
+            traj = build_trajectory(self.p, request.manoeuvre if request.manoeuvre != "csv" else None,
+                                    request.csv_path or None)
+        except (UnknownManoeuvreError, TrajectoryInputError) as exc:
+            response.success, response.message = False, str(exc)
+            self.get_logger().error(str(exc))
+            self.diag.set(DiagnosticStatus.WARN, f"start refused: {exc}")
+            return response
+        self.player = ReferencePlayer(traj)
+        response.success = True
+        response.message = f"started '{traj.name}' ({traj.duration:.2f} s) at the next tick"
+        self.get_logger().info(response.message)
+        return response
+
+
+def main(args=None):
+    return run_node(TrajectoryNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

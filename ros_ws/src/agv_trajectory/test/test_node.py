@@ -1,0 +1,113 @@
+"""trajectory_node over real DDS: one reference per /clock tick, last sample marked, then a hold;
+stream relay rejects bad samples and holds the last valid reference; config matches the spec."""
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+
+from agv_common import qos, topics
+from agv_common.conversions import ns_to_stamp
+from agv_common.node import spec_names
+from agv_msgs.msg import ReferenceState
+from agv_trajectory.manoeuvres import generate
+from agv_trajectory.node import PARAMS, TrajectoryNode
+
+CONFIG = Path(__file__).resolve().parent.parent / "config" / "trajectory_node.yaml"
+
+
+def test_config_keys_match_declared_parameters():
+    data = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
+    assert set(data) == spec_names(PARAMS)
+    for spec in PARAMS:
+        assert type(data[spec.name]) is type(spec.default), spec.name
+
+
+@pytest.fixture
+def ros():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    yield ctx
+    rclpy.try_shutdown(context=ctx)
+
+
+def spin_until(ex, cond, timeout=10.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not cond():
+        ex.spin_once(timeout_sec=0.01)
+    return cond()
+
+
+def test_publishes_one_reference_per_clock_tick_then_holds(ros):
+    node = TrajectoryNode(context=ros, parameter_overrides=[
+        Parameter("use_sim_time", value=True), Parameter("manoeuvre", value="spin")])
+    probe = rclpy.create_node("probe", context=ros)
+    got = []
+    probe.create_subscription(ReferenceState, topics.REFERENCE, got.append, qos.CONTROL)
+    clock = probe.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
+    ex = SingleThreadedExecutor(context=ros)
+    ex.add_node(node)
+    ex.add_node(probe)
+    assert spin_until(ex, lambda: clock.get_subscription_count() > 0
+                      and node.pub.get_subscription_count() > 0)
+    ref = generate("spin")
+    n = len(ref) + 5
+    for k in range(n):
+        clock.publish(Clock(clock=ns_to_stamp(k * 2_500_000)))
+        spin_until(ex, lambda: len(got) > k, timeout=2.0)
+    assert len(got) == n
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got]
+    assert stamps == [k * 2_500_000 for k in range(n)]
+    np.testing.assert_allclose(np.array([m.pose for m in got[:len(ref)]]), ref.pose, atol=1e-12)
+    assert [m.last_sample for m in got].count(True) == 1 and got[len(ref) - 1].last_sample
+    for m in got[len(ref):]:
+        np.testing.assert_allclose(m.pose, ref.pose[-1])
+        np.testing.assert_allclose(m.velocity, 0.0)
+    node.destroy_node()
+    probe.destroy_node()
+
+
+def test_stream_relay_rejects_nan_and_holds(ros):
+    node = TrajectoryNode(context=ros, parameter_overrides=[Parameter("source", value="stream")])
+    probe = rclpy.create_node("probe", context=ros)
+    got = []
+    probe.create_subscription(ReferenceState, topics.REFERENCE, got.append, qos.CONTROL)
+    pub = probe.create_publisher(ReferenceState, topics.REFERENCE_INPUT, qos.CONTROL)
+    ex = SingleThreadedExecutor(context=ros)
+    ex.add_node(node)
+    ex.add_node(probe)
+    assert spin_until(ex, lambda: pub.get_subscription_count() > 0
+                      and node.pub.get_subscription_count() > 0)
+
+    def send(k, x):
+        m = ReferenceState()
+        m.header.stamp = ns_to_stamp(k * 2_500_000)
+        m.pose = [x, 0.0, 0.0]
+        m.velocity = [1.0, 0.0, 0.0]
+        pub.publish(m)
+        spin_until(ex, lambda: len(got) > k, timeout=2.0)
+
+    send(0, 0.0)
+    send(1, 0.0025)
+    send(2, float("nan"))
+    send(3, 5.0)   # a 5 m jump
+    assert len(got) == 4
+    assert got[1].pose[0] == pytest.approx(0.0025)
+    for held in got[2:]:   # held at the last valid pose, restamped, never NaN or a jump
+        assert np.all(np.isfinite(held.pose)) and held.pose[0] == pytest.approx(0.0025)
+        np.testing.assert_allclose(held.velocity, 0.0)
+    assert node.stream.rejected == 2
+    node.destroy_node()
+    probe.destroy_node()
+
+
+def test_unknown_manoeuvre_fails_start(ros):
+    from agv_trajectory.manoeuvres import UnknownManoeuvreError
+    with pytest.raises(UnknownManoeuvreError, match="known manoeuvres"):
+        TrajectoryNode(context=ros, parameter_overrides=[Parameter("manoeuvre", value="nope")])
