@@ -31,16 +31,8 @@ def main(n: int = 10_000) -> None:
         model.allocation_forces(*s)
         times[i] = time.perf_counter_ns() - t0
     us = times / 1000.0
-    print(f"allocation_forces (forces + 3x8 Jacobian), {n} calls: "
+    print(f"allocation_forces (forces + 3x8 Jacobian, compiled kernel), {n} calls: "
           f"median {np.median(us):.1f} us, p99 {np.percentile(us, 99):.1f} us, max {us.max():.1f} us")
-    times_nocheck = np.empty(n)
-    for i in range(n):
-        s = states[i % len(states)]
-        t0 = time.perf_counter_ns()
-        model.allocation_forces(*s, check=False)
-        times_nocheck[i] = time.perf_counter_ns() - t0
-    us = times_nocheck / 1000.0
-    print(f"  without input finiteness checks: median {np.median(us):.1f} us, p99 {np.percentile(us, 99):.1f} us")
 
 
 if __name__ == "__main__":

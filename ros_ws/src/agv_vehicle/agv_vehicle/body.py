@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import expm
 
-from . import kinematics
+from . import _kernels, kinematics
 from .params import VehicleParams
 from .tyre import TyreModel, TyreModelError
 
@@ -61,6 +61,7 @@ class VehicleModel:
         self.gravity = c.gravity
         self.v_floor = params.kinematics.slip_speed_floor
         self.wheel_radius = params.wheel.effective_radius
+        self._ones4 = np.ones(4)
         wheelbase = c.cog_to_front_axle + c.cog_to_rear_axle
         # Static loads: axle loads by the lever rule, split evenly left/right.
         front = c.mass * c.gravity * c.cog_to_rear_axle / wheelbase / 2.0
@@ -99,32 +100,26 @@ class VehicleModel:
         return (np.sum(fxb, axis=-1), np.sum(fyb, axis=-1),
                 np.sum(self.x_w * fyb - self.y_w * fxb, axis=-1))
 
-    def allocation_forces(self, kappa, delta, vcx, vcy, fz, mu_scale=1.0,
-                          check: bool = True) -> AllocationForces:
+    def allocation_forces(self, kappa, delta, vcx, vcy, fz, mu_scale=1.0) -> AllocationForces:
         """Generalised force of the allocation (kappa, delta) for reference corner velocities
         (vcx, vcy) [m/s] and loads fz [N], with its analytic Jacobian with respect to (kappa, delta).
 
-        The lateral slip follows from the steer angle: alpha = -v_wy / max(|v_wx|, v_min).
+        The lateral slip follows from the steer angle: alpha = -v_wy / max(|v_wx|, v_min). Four
+        wheels, arrays of shape (4,). A non-finite input raises ValueError naming it (checked inside the
+        compiled kernel, named here).
         """
-        if check:
+        mu = np.broadcast_to(np.asarray(mu_scale, float), (4,))
+        force, jac = np.empty(3), np.empty((3, 8))
+        alpha, dalpha, fx, fy, vwx = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+        finite = _kernels.allocation(np.asarray(kappa, float), np.asarray(delta, float),
+                                     np.asarray(vcx, float), np.asarray(vcy, float),
+                                     np.asarray(fz, float), np.ascontiguousarray(mu), self._ones4,
+                                     self.x_w, self.y_w, self.v_floor, self.tyre.coeffs,
+                                     force, jac, alpha, dalpha, fx, fy, vwx)
+        if not finite:  # name the offending quantity (the kernel checked them all at once)
             require_all_finite({"kappa": kappa, "delta": delta, "corner velocity x": vcx,
-                                "corner velocity y": vcy, "fz": fz, "mu_scale": mu_scale})
-        alpha, dalpha, vwx, _ = kinematics.lateral_slip_from_steer(delta, vcx, vcy, self.v_floor)
-        t = self.tyre.forces(kappa, alpha, fz, mu_scale, derivatives=True, check=False)
-        c, s = np.cos(delta), np.sin(delta)
-        fxb = c * t.fx - s * t.fy
-        fyb = s * t.fx + c * t.fy
-        dfxb_dk = c * t.dfx_dkappa - s * t.dfy_dkappa
-        dfyb_dk = s * t.dfx_dkappa + c * t.dfy_dkappa
-        dfxb_dd = -fyb + (c * t.dfx_dalpha - s * t.dfy_dalpha) * dalpha
-        dfyb_dd = fxb + (s * t.dfx_dalpha + c * t.dfy_dalpha) * dalpha
-        jac = np.empty((3, 8))
-        jac[0, :4], jac[0, 4:] = dfxb_dk, dfxb_dd
-        jac[1, :4], jac[1, 4:] = dfyb_dk, dfyb_dd
-        jac[2, :4] = self.x_w * dfyb_dk - self.y_w * dfxb_dk
-        jac[2, 4:] = self.x_w * dfyb_dd - self.y_w * dfxb_dd
-        force = np.array([fxb.sum(), fyb.sum(), (self.x_w * fyb - self.y_w * fxb).sum()])
-        return AllocationForces(force, jac, alpha, dalpha, t.fx, t.fy, vwx)
+                                "corner velocity y": vcy, "fz": fz, "mu_scale": mu})
+        return AllocationForces(force, jac, alpha, dalpha, fx, fy, vwx)
 
     # --- equations of motion ---------------------------------------------------------------------
     def body_accelerations(self, vx, vy, r, fx_total, fy_total, mz):

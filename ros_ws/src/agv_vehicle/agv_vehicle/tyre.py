@@ -20,17 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import _kernels
 from .params import TyreParams
 
 
 class TyreModelError(ValueError):
     """A non-finite tyre input."""
-
-
-def _cos_atan(u):
-    """cos(atan(u)) = 1 / sqrt(1 + u^2) and its derivative -u / (1 + u^2)^1.5."""
-    inv = 1.0 / np.sqrt(1.0 + u * u)
-    return inv, -u * inv * inv * inv
 
 
 @dataclass(frozen=True)
@@ -48,79 +43,52 @@ class TyreForces:
 
 
 class TyreModel:
-    """Combined-slip Magic Formula tyre; coefficients derived once from :class:`TyreParams`."""
+    """Combined-slip Magic Formula tyre; coefficients derived once from :class:`TyreParams`.
+
+    The formulas are implemented once, in the compiled kernel ``_kernels._tyre``; this class
+    validates and broadcasts inputs of any shape around it.
+    """
 
     def __init__(self, params: TyreParams):
         self.params = params
         lon, lat, comb = params.longitudinal, params.lateral, params.combined
-        self.bx, self.cx, self.dx = lon.stiffness_factor, lon.shape, lon.mu_peak
-        self.by, self.cy, self.dy = lat.stiffness_factor, lat.shape, lat.mu_peak
-        self.rx1, self.rx2, self.ry1, self.ry2 = comb.rx1, comb.rx2, comb.ry1, comb.ry2
-        self.fz0 = params.nominal_load
-        self.ez = params.load_sensitivity
-
-    # --- pure slip -------------------------------------------------------------------------------
-    @staticmethod
-    def _shape(x, b, c):
-        """sin(C atan(B x)) and its derivative with respect to x."""
-        phi = np.arctan(b * x)
-        return np.sin(c * phi), np.cos(c * phi) * c * b / (1.0 + (b * x) ** 2)
+        c = np.empty(_kernels.N_COEFFS)
+        c[_kernels.BX], c[_kernels.CX], c[_kernels.DX] = lon.stiffness_factor, lon.shape, lon.mu_peak
+        c[_kernels.BY], c[_kernels.CY], c[_kernels.DY] = lat.stiffness_factor, lat.shape, lat.mu_peak
+        c[_kernels.RX1], c[_kernels.RX2] = comb.rx1, comb.rx2
+        c[_kernels.RY1], c[_kernels.RY2] = comb.ry1, comb.ry2
+        c[_kernels.FZ0], c[_kernels.EZ] = params.nominal_load, params.load_sensitivity
+        self.coeffs = c
+        _kernels.warm_up(c)
 
     def pure_longitudinal(self, kappa, fz, mu_scale=1.0):
-        """Pure-slip longitudinal force Fx0 [N]."""
-        s, _ = self._shape(np.asarray(kappa, float), self.bx, self.cx)
-        return self._load_factor(fz, mu_scale)[0] * self.dx * s
+        """Pure-slip longitudinal force Fx0 = Fx(kappa, alpha = 0) [N]."""
+        kappa = np.asarray(kappa, float)
+        return self.forces(kappa, np.zeros_like(kappa), fz, mu_scale).fx
 
     def pure_lateral(self, alpha, fz, mu_scale=1.0):
-        """Pure-slip lateral force Fy0 [N]."""
-        s, _ = self._shape(np.asarray(alpha, float), self.by, self.cy)
-        return self._load_factor(fz, mu_scale)[0] * self.dy * s
+        """Pure-slip lateral force Fy0 = Fy(kappa = 0, alpha) [N]."""
+        alpha = np.asarray(alpha, float)
+        return self.forces(np.zeros_like(alpha), alpha, fz, mu_scale).fy
 
-    def _load_factor(self, fz, mu_scale):
-        """Fz * mu_scale * (1 + ez (Fz - Fz0)/Fz0) and its derivative with respect to Fz."""
-        fz = np.asarray(fz, float)
-        k = 1.0 + self.ez * (fz - self.fz0) / self.fz0
-        return mu_scale * fz * k, mu_scale * (k + fz * self.ez / self.fz0)
-
-    # --- combined slip ---------------------------------------------------------------------------
     def forces(self, kappa, alpha, fz, mu_scale=1.0, derivatives: bool = False,
                check: bool = True) -> TyreForces:
         """Combined-slip wheel-plane forces for longitudinal slip ``kappa`` [-], lateral slip
         ``alpha`` [-] (tan of the slip angle) and vertical load ``fz`` [N] (negative loads give zero
-        force: a lifted wheel). With ``derivatives`` the six partials d(Fx, Fy)/d(kappa, alpha, Fz)."""
-        kappa = np.asarray(kappa, float)
-        alpha = np.asarray(alpha, float)
-        fz = np.maximum(np.asarray(fz, float), 0.0)
+        force: a lifted wheel), scaled by the friction scale ``mu_scale``. With ``derivatives`` the
+        six partials d(Fx, Fy)/d(kappa, alpha, Fz). Inputs broadcast against each other."""
+        kappa, alpha, fz, mu = np.broadcast_arrays(np.asarray(kappa, float), np.asarray(alpha, float),
+                                                   np.asarray(fz, float), np.asarray(mu_scale, float))
         if check:
-            for name, v in (("kappa", kappa), ("alpha", alpha), ("fz", fz), ("mu_scale", mu_scale)):
+            for name, v in (("kappa", kappa), ("alpha", alpha), ("fz", fz), ("mu_scale", mu)):
                 if not np.all(np.isfinite(v)):
                     raise TyreModelError(f"tyre input '{name}' is not finite: {v}")
-        lf, dlf = self._load_factor(fz, mu_scale)
-        sx, dsx = self._shape(kappa, self.bx, self.cx)
-        sy, dsy = self._shape(alpha, self.by, self.cy)
-        fx0 = lf * self.dx * sx
-        fy0 = lf * self.dy * sy
-        # Weighting functions.
-        cx2, dcx2 = _cos_atan(self.rx2 * kappa)
-        bxa = self.rx1 * cx2
-        gx, dgx_du = _cos_atan(bxa * alpha)
-        cy2, dcy2 = _cos_atan(self.ry2 * alpha)
-        byk = self.ry1 * cy2
-        gy, dgy_du = _cos_atan(byk * kappa)
-        fx = gx * fx0
-        fy = gy * fy0
+        shape = kappa.shape
+        out = np.empty((8, kappa.size))
+        _kernels.tyre_forces(np.ascontiguousarray(kappa).ravel(), np.ascontiguousarray(alpha).ravel(),
+                             np.ascontiguousarray(fz).ravel(), np.ascontiguousarray(mu).ravel(),
+                             self.coeffs, out)
+        out = out.reshape((8,) + shape)
         if not derivatives:
-            return TyreForces(fx, fy)
-        dgx_dalpha = dgx_du * bxa
-        dgx_dkappa = dgx_du * alpha * self.rx1 * dcx2 * self.rx2
-        dgy_dkappa = dgy_du * byk
-        dgy_dalpha = dgy_du * kappa * self.ry1 * dcy2 * self.ry2
-        return TyreForces(
-            fx=fx, fy=fy,
-            dfx_dkappa=dgx_dkappa * fx0 + gx * lf * self.dx * dsx,
-            dfx_dalpha=dgx_dalpha * fx0,
-            dfx_dfz=np.where(fz > 0.0, gx * dlf * self.dx * sx, 0.0),
-            dfy_dkappa=dgy_dkappa * fy0,
-            dfy_dalpha=dgy_dalpha * fy0 + gy * lf * self.dy * dsy,
-            dfy_dfz=np.where(fz > 0.0, gy * dlf * self.dy * sy, 0.0),
-        )
+            return TyreForces(out[0], out[1])
+        return TyreForces(out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7])

@@ -1,0 +1,141 @@
+"""Compiled (numba) kernels of the DIA's hot path: residual + weighted Jacobian, the Gauss-Newton
+step (8x8 Cholesky) and the step box. The tyre forces come from agv_vehicle's allocation kernel (the
+one tyre model). Layout of r and J: see objective.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from agv_vehicle._kernels import allocation
+
+
+@numba.njit(cache=True)
+def evaluate(z, vcx, vcy, fz, mu, x_w, y_w, v_floor, coeffs, command, c_pt, s_pt, inv_m, inv_iz,
+             z_prev, alpha_prev, delta_ideal, align, direction, sqrt_w, rate_on_alpha, want_jac,
+             r, jac, model_error, alpha, dalpha, vwx, force, jf, fx, fy, fade):
+    """Fill the weighted residual r (25,), its Jacobian jac (25, 8) (when want_jac), the model error
+    (3,) and the per-wheel alpha, d alpha/d delta, v_wx; returns h = r.r (NaN on non-finite input)."""
+    kappa = z[:4]
+    delta = z[4:]
+    # Lateral slip fades in from standstill: at rest misalignment produces no force in this
+    # steady-state model (the real tyre builds it over its relaxation length) and the effort term
+    # pulls delta towards the look-ahead ideal angle instead.
+    for i in range(4):
+        fade[i] = 1.0 - align[i]
+    if not allocation(kappa, delta, vcx, vcy, fz, mu, fade, x_w, y_w, v_floor, coeffs, force, jf,
+                      alpha, dalpha, fx, fy, vwx):
+        return math.nan
+    ax = (c_pt * force[0] + s_pt * force[1]) * inv_m
+    ay = (-s_pt * force[0] + c_pt * force[1]) * inv_m
+    ar = force[2] * inv_iz
+    model_error[0] = ax - command[0]
+    model_error[1] = ay - command[1]
+    model_error[2] = ar - command[2]
+    # Weight-transfer criteria on slips signed by the rolling direction (+1 forward, -1 backward),
+    # so that wheels rolling backwards (crab, spin) are asked for the same utilisation, not sign.
+    for i in range(3):
+        r[i] = model_error[i]
+        r[3 + i] = direction[1 + i] * kappa[1 + i] - direction[0] * kappa[0]
+        r[6 + i] = direction[1 + i] * alpha[1 + i] - direction[0] * alpha[0]
+    for i in range(4):
+        r[9 + i] = kappa[i]
+        r[13 + i] = alpha[i] + align[i] * (delta[i] - delta_ideal[i])
+        r[17 + i] = kappa[i] - z_prev[i]
+        r[21 + i] = (alpha[i] - alpha_prev[i]) if rate_on_alpha else (delta[i] - z_prev[4 + i])
+    h = 0.0
+    for i in range(25):
+        r[i] *= sqrt_w[i]
+        h += r[i] * r[i]
+    if want_jac:
+        jac[:, :] = 0.0
+        for j in range(8):
+            jac[0, j] = (c_pt * jf[0, j] + s_pt * jf[1, j]) * inv_m
+            jac[1, j] = (-s_pt * jf[0, j] + c_pt * jf[1, j]) * inv_m
+            jac[2, j] = jf[2, j] * inv_iz
+        for i in range(3):
+            jac[3 + i, 0] = -direction[0]
+            jac[3 + i, 1 + i] = direction[1 + i]
+            jac[6 + i, 4] = -direction[0] * dalpha[0]
+            jac[6 + i, 5 + i] = direction[1 + i] * dalpha[1 + i]
+        for i in range(4):
+            jac[9 + i, i] = 1.0
+            jac[13 + i, 4 + i] = dalpha[i] + align[i]
+            jac[17 + i, i] = 1.0
+            jac[21 + i, 4 + i] = dalpha[i] if rate_on_alpha else 1.0
+        for i in range(25):
+            for j in range(8):
+                jac[i, j] *= sqrt_w[i]
+    return h
+
+
+@numba.njit(cache=True)
+def gauss_newton(jac, r, grad, hess, chol, step):
+    """grad = 2 J^T r, hess = 2 J^T J and the step -hess^-1 grad by Cholesky; returns False when
+    hess is not (numerically) positive definite (step undefined then)."""
+    n = jac.shape[1]
+    for i in range(n):
+        g = 0.0
+        for k in range(jac.shape[0]):
+            g += jac[k, i] * r[k]
+        grad[i] = 2.0 * g
+        for j in range(i, n):
+            s = 0.0
+            for k in range(jac.shape[0]):
+                s += jac[k, i] * jac[k, j]
+            hess[i, j] = 2.0 * s
+            hess[j, i] = 2.0 * s
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, hess[i, i])
+    for j in range(n):
+        d = hess[j, j]
+        for k in range(j):
+            d -= chol[j, k] * chol[j, k]
+        if not (d > 1e-12 * scale) or not math.isfinite(d):
+            return False
+        chol[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            s = hess[i, j]
+            for k in range(j):
+                s -= chol[i, k] * chol[j, k]
+            chol[i, j] = s / chol[j, j]
+    for i in range(n):            # forward: L y = -grad
+        s = -grad[i]
+        for k in range(i):
+            s -= chol[i, k] * step[k]
+        step[i] = s / chol[i, i]
+    for i in range(n - 1, -1, -1):  # backward: L^T x = y
+        s = step[i]
+        for k in range(i + 1, n):
+            s -= chol[k, i] * step[k]
+        step[i] = s / chol[i, i]
+    return True
+
+
+@numba.njit(cache=True)
+def step_box(z, z_prev, alpha, dalpha, kappa_max, alpha_max, rate_step, trust_kappa, trust_delta,
+             lo, hi):
+    """Box lo <= s <= hi of the step from z: |kappa| <= kappa_max, linearised |alpha| <= alpha_max,
+    |delta - delta_prev| <= rate_step, a trust region; the rate limit wins over an unreachable alpha
+    bound, and s = 0 is always inside."""
+    for i in range(4):
+        lo[i] = max(-kappa_max - z[i], -trust_kappa)
+        hi[i] = min(kappa_max - z[i], trust_kappa)
+        d = z[4 + i]
+        r_lo = max(z_prev[4 + i] - rate_step - d, -trust_delta)
+        r_hi = min(z_prev[4 + i] + rate_step - d, trust_delta)
+        lo_d, hi_d = r_lo, r_hi
+        if dalpha[i] > 1e-6:
+            lo_d = max(r_lo, (-alpha_max - alpha[i]) / dalpha[i])
+            hi_d = min(r_hi, (alpha_max - alpha[i]) / dalpha[i])
+            if lo_d > hi_d:
+                lo_d, hi_d = r_lo, r_hi
+        lo[4 + i] = lo_d
+        hi[4 + i] = hi_d
+    for i in range(8):
+        lo[i] = min(lo[i], 0.0)
+        hi[i] = max(hi[i], 0.0)

@@ -1,0 +1,142 @@
+"""The Dynamic Inverse Algorithm per sample: reference kinematics -> objective -> solver -> wheel
+references (report section 5.3, separation principle).
+
+From the reference (pose, velocity, acceleration) it forms the reference corner velocities, the
+ideal steer angles (branch nearest the previous steer angle; look-ahead below the low-speed
+threshold) and the load estimate; the solver returns z = (kappa, delta); the outputs are
+delta_ref = z_delta and omega_ref = (v_wx + kappa * max(|v_wx|, v_min)) / Re with v_wx the reference
+corner velocity along the wheel heading. Without slip compensation delta_ref = delta_ideal and
+kappa_ref = 0; with lateral compensation off only delta_ref = delta_ideal.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from agv_vehicle import VehicleModel, kinematics
+
+from .objective import DELTA, KAPPA, DiaObjective, ObjectiveWeights, SampleContext
+from .solver import DiaSolver, SolveResult, SolverSettings
+
+
+@dataclass(frozen=True)
+class AllocationSettings:
+    slip_compensation: bool = True
+    lateral_compensation: bool = True
+    load_estimate: str = "reference"   # "reference" (from the commanded accelerations) | "static"
+    low_speed: float = 0.5             # below it delta_ideal looks ahead [m/s]
+    lookahead: float = 0.1             # [s]
+    mu_scale: float = 1.0              # controller's friction scale (1 = nominal tyre)
+
+    def __post_init__(self) -> None:
+        if self.load_estimate not in ("reference", "static"):
+            raise ValueError(f"load_estimate must be 'reference' or 'static', got {self.load_estimate!r}")
+        if not (math.isfinite(self.mu_scale) and 0.05 <= self.mu_scale <= 3.0):
+            raise ValueError(f"mu_scale = {self.mu_scale} must be within [0.05, 3]")
+
+
+@dataclass(frozen=True)
+class WheelReferenceOutput:
+    omega: np.ndarray
+    delta: np.ndarray
+    kappa: np.ndarray
+    alpha: np.ndarray
+    delta_ideal: np.ndarray
+    omega_dot: np.ndarray
+    fz: np.ndarray
+    slip_compensation: bool
+    result: SolveResult
+    model_error: np.ndarray
+    solve_time_us: float
+
+
+class DynamicInverse:
+    """Stateful per-sample allocator (warm start, previous steer branch, omega_ref history)."""
+
+    def __init__(self, model: VehicleModel, weights: ObjectiveWeights, solver: SolverSettings,
+                 settings: AllocationSettings, sample_time: float):
+        self.model = model
+        self.settings = settings
+        self.ts = sample_time
+        self.objective = DiaObjective(model, weights, sample_time)
+        self.solver = DiaSolver(self.objective, solver)
+        self.accel_limit = model.params.tyre.longitudinal.mu_peak * model.gravity
+        self.travel_limit = model.params.steer.travel_limit
+        self.reset()
+
+    def reset(self) -> None:
+        self.z_prev: np.ndarray | None = None
+        self.delta_ideal_prev: np.ndarray | None = None
+        self.backwards = np.zeros(4, bool)
+        self.alpha_prev = np.zeros(4)
+        self.omega_prev: np.ndarray | None = None
+
+    def allocate(self, ref_pose, ref_velocity, ref_acceleration, command, theta: float
+                 ) -> WheelReferenceOutput:
+        """Wheel references for world-frame reference (pose, velocity, acceleration), the
+        operational-space command U (3,) and the path angle theta [rad]."""
+        t0 = time.perf_counter()
+        m = self.model
+        st = self.settings
+        psi = ref_pose[2]
+        c, s = math.cos(psi), math.sin(psi)
+        xd, yd, r = ref_velocity
+        vx, vy = c * xd + s * yd, -s * xd + c * yd
+        vcx, vcy = kinematics.corner_velocities(vx, vy, r, m.x_w, m.y_w)
+        # Body-frame derivative of the reference body velocity (for the look-ahead).
+        ax_w, ay_w, r_dot = ref_acceleration
+        ax_b, ay_b = c * ax_w + s * ay_w + r * vy, -s * ax_w + c * ay_w - r * vx
+        dcx, dcy = ax_b - r_dot * m.y_w, ay_b + r_dot * m.x_w
+        # Branch continuity on the ideal angle itself (not on the solution, which may wander near
+        # standstill); the travel limit forces the other branch (the wheel then rolls backwards).
+        previous = self.delta_ideal_prev if self.delta_ideal_prev is not None else np.zeros(4)
+        delta_ideal, backwards = kinematics.ideal_steer_angles(
+            vcx, vcy, previous, dcx, dcy, low_speed=st.low_speed, lookahead=st.lookahead)
+        over = np.abs(delta_ideal) > self.travel_limit
+        delta_ideal = np.where(over, delta_ideal - np.sign(delta_ideal) * np.pi, delta_ideal)
+        self.backwards = np.where(over, ~backwards, backwards) if np.any(over) else \
+            np.where(np.hypot(vcx, vcy) > 1e-6, backwards, self.backwards)
+        direction = np.where(self.backwards, -1.0, 1.0)
+        # Loads from the commanded accelerations in body axes, clipped to mu g.
+        if st.load_estimate == "reference":
+            cb, sb = math.cos(theta - psi), math.sin(theta - psi)
+            a_bx, a_by = cb * command[0] - sb * command[1], sb * command[0] + cb * command[1]
+            fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit)
+        else:
+            fz = m.fz_static.copy()
+        first = self.z_prev is None
+        if first:
+            z0 = np.concatenate([np.zeros(4), delta_ideal])
+            z_prev = z0.copy()
+        else:
+            z0 = self.z_prev.copy()
+            z_prev = self.z_prev
+        speed = np.hypot(vcx, vcy)
+        align = np.clip(1.0 - speed / st.low_speed, 0.0, 1.0)
+        ctx = SampleContext(vcx, vcy, fz, np.asarray(command, float), theta - psi, z_prev,
+                            self.alpha_prev, delta_ideal, align, direction, st.mu_scale)
+        result = self.solver.solve(z0, ctx)
+        ev = result.evaluation
+        z = result.z
+        kappa_ref, delta_ref, alpha_ref = z[KAPPA].copy(), z[DELTA].copy(), ev.alpha.copy()
+        if not st.slip_compensation:
+            kappa_ref[:] = 0.0
+            delta_ref = delta_ideal.copy()
+            alpha_ref[:] = 0.0
+        elif not st.lateral_compensation:
+            delta_ref = delta_ideal.copy()
+            alpha_ref[:] = 0.0
+        vwx, _ = kinematics.wheel_plane_velocities(vcx, vcy, delta_ref)
+        omega = (vwx + kappa_ref * kinematics.slip_denominator(vwx, m.v_floor)) / m.wheel_radius
+        omega_dot = np.zeros(4) if self.omega_prev is None else (omega - self.omega_prev) / self.ts
+        self.z_prev = z.copy()
+        self.delta_ideal_prev = delta_ideal
+        self.alpha_prev = ev.alpha.copy()
+        self.omega_prev = omega
+        elapsed = (time.perf_counter() - t0) * 1e6
+        return WheelReferenceOutput(omega, delta_ref, kappa_ref, alpha_ref, delta_ideal, omega_dot, fz,
+                                    st.slip_compensation, result, ev.model_error.copy(), elapsed)

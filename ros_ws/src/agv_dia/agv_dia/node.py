@@ -1,0 +1,204 @@
+"""dia_node: tracking controller + Dynamic Inverse Algorithm (thin rclpy shell).
+
+Event-driven on matched (/agv/reference, /agv/state_estimate) pairs (identical stamps); in open
+loop on /agv/reference alone. Publishes /agv/wheel_references and /agv/dia/status with the stamp of
+the pair. A failed solve or an invalid input publishes the previous valid references decayed towards
+a safe hold (wheel speed references decay, steer held, slips zero) and a diagnostic, never NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+
+from agv_common import qos, topics
+from agv_common.conversions import MessageError, finite_array, odometry_to_arrays, stamp_to_ns
+from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.sync import StampSynchronizer
+from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
+from agv_vehicle import VehicleModel, load_vehicle_params
+
+from .allocation import AllocationSettings, DynamicInverse
+from .objective import ObjectiveWeights
+from .solver import SolverSettings
+from .tracking import PathFrame, TrackingController, TrackingSettings
+
+PARAMS = (
+    ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
+    ParamSpec("q1", 1.0, "weight of the p1 model error", "", 1e-6, 1e6),
+    ParamSpec("q2", 1.0, "weight of the p2 model error", "", 1e-6, 1e6),
+    ParamSpec("q3", 2.0, "weight of the yaw model error", "", 1e-6, 1e6),
+    ParamSpec("q4", 1000.0, "weight of the longitudinal weight-transfer criteria", "", 0.0, 1e8),
+    ParamSpec("q5", 100.0, "weight of the lateral weight-transfer criteria", "", 0.0, 1e8),
+    ParamSpec("q6", 0.1, "weight of the longitudinal slip effort", "", 0.0, 1e6),
+    ParamSpec("q7", 0.1, "weight of the lateral slip effort", "", 0.0, 1e6),
+    ParamSpec("q8", 0.01, "weight of the longitudinal slip rate", "", 0.0, 1e6),
+    ParamSpec("q9", 0.005, "weight of the steer (or lateral slip) rate", "", 0.0, 1e6),
+    ParamSpec("rate_on_alpha", True, "penalise the rate of alpha instead of delta"),
+    ParamSpec("max_iterations", 3, "iterations per sample", "", 1, 50),
+    ParamSpec("tolerance", 1e-3, "scaled step tolerance", "", 1e-9, 1.0),
+    ParamSpec("kappa_max", 0.08, "bound on |kappa|", "", 0.01, 1.0),
+    ParamSpec("alpha_max", 0.16, "bound on |alpha|", "", 0.01, 1.0),
+    ParamSpec("fallback", True, "OSQP fallback and line search (false: pure Newton)"),
+    ParamSpec("slip_compensation", True, "output slip-compensated references"),
+    ParamSpec("lateral_compensation", True, "compensate lateral slip (delta_ref = z_delta)"),
+    ParamSpec("load_estimate", "reference", "vertical load estimate", choices=("reference", "static")),
+    ParamSpec("mu_scale", 1.0, "controller's friction scale", "", 0.05, 3.0),
+    ParamSpec("use_friction_estimate", False, "scale mu by /agv/friction_estimate"),
+    ParamSpec("closed_loop", True, "tracking feedback on the state estimate (false: DIA feedforward)"),
+    ParamSpec("bandwidth_translation", 2.0, "tracking bandwidth p1, p2", "Hz", 0.01, 50.0),
+    ParamSpec("bandwidth_yaw", 1.0, "tracking bandwidth yaw", "Hz", 0.01, 50.0),
+    ParamSpec("damping", 1.0, "tracking damping ratio", "", 0.05, 5.0),
+    ParamSpec("velocity_feedback", True, "tracking velocity (derivative) term"),
+    ParamSpec("integral_bandwidth", 0.0, "tracking integral term (0 = off)", "Hz", 0.0, 10.0),
+    ParamSpec("saturation", 1.2, "command limit as a multiple of the achievable acceleration", "", 0.1, 5.0),
+    ParamSpec("hold_decay", 0.98, "per-sample decay of the wheel-speed references in safe hold", "", 0.0, 1.0),
+    ParamSpec("sync_max_age", 0.1, "drop unmatched inputs older than this", "s", 0.001, 10.0),
+)
+
+
+class DiaNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("dia_node", **kwargs)
+        p = declare_params(self, PARAMS)
+        self.p = p
+        params = load_vehicle_params(p["vehicle_params_file"] or None)
+        self.model = VehicleModel(params)
+        ts = params.control.sample_time
+        self.ts = ts
+        weights = ObjectiveWeights(*(p[f"q{i}"] for i in range(1, 10)), rate_on_alpha=p["rate_on_alpha"])
+        solver = SolverSettings(max_iterations=p["max_iterations"], tolerance=p["tolerance"],
+                                kappa_max=p["kappa_max"], alpha_max=p["alpha_max"],
+                                steer_rate=params.steer.rate_limit, fallback=p["fallback"])
+        self.settings = AllocationSettings(p["slip_compensation"], p["lateral_compensation"],
+                                           p["load_estimate"], mu_scale=p["mu_scale"])
+        self.dia = DynamicInverse(self.model, weights, solver, self.settings, ts)
+        g, mu = self.model.gravity, params.tyre.longitudinal.mu_peak
+        arm = math.hypot(params.chassis.cog_to_front_axle, params.chassis.half_track_front)
+        yaw_limit = mu * g * self.model.mass * arm / self.model.yaw_inertia
+        self.tracking = TrackingController(
+            TrackingSettings(p["bandwidth_translation"], p["bandwidth_yaw"], p["damping"],
+                             p["velocity_feedback"], p["integral_bandwidth"],
+                             saturation=p["saturation"], closed_loop=p["closed_loop"]),
+            (mu * g, mu * g, yaw_limit), ts)
+        self.frame = PathFrame()
+        self.diag = Diagnostics(self, "agv_dia")
+        self.pub_ref = self.create_publisher(WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL)
+        self.pub_status = self.create_publisher(DiaStatus, topics.DIA_STATUS, qos.CONTROL)
+        inputs = ("reference", "estimate") if p["closed_loop"] else ("reference",)
+        self.sync = StampSynchronizer(inputs, self.on_pair, max_age_ns=int(p["sync_max_age"] * 1e9))
+        self.create_subscription(ReferenceState, topics.REFERENCE,
+                                 lambda m: self.sync.add("reference", stamp_to_ns(m.header.stamp), m),
+                                 qos.CONTROL)
+        if p["closed_loop"]:
+            self.create_subscription(Odometry, topics.STATE_ESTIMATE,
+                                     lambda m: self.sync.add("estimate", stamp_to_ns(m.header.stamp), m),
+                                     qos.CONTROL)
+        if p["use_friction_estimate"]:
+            self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction,
+                                     qos.CONTROL)
+        self.last_valid: WheelReferences | None = None
+        self.samples = 0
+        self.failures = 0
+        self.fallbacks = 0
+        self.get_logger().info(
+            f"DIA ready: {'closed' if p['closed_loop'] else 'open'} loop, slip compensation "
+            f"{'on' if p['slip_compensation'] else 'off'}, Kp = {self.tracking.kp.round(2).tolist()}, "
+            f"Kd = {self.tracking.kd.round(2).tolist()}")
+
+    def on_friction(self, msg: FrictionEstimate) -> None:
+        if math.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0:
+            mu = min(max(self.p["mu_scale"] * msg.mu_scale, 0.05), 3.0)
+            self.dia.settings = dataclasses.replace(self.settings, mu_scale=mu)
+
+    def on_pair(self, stamp_ns: int, msgs: dict) -> None:
+        ref = msgs["reference"]
+        status = DiaStatus()
+        status.header = ref.header
+        try:
+            pose = finite_array("reference.pose", ref.pose, 3)
+            vel = finite_array("reference.velocity", ref.velocity, 3)
+            acc = finite_array("reference.acceleration", ref.acceleration, 3)
+            if "estimate" in msgs:
+                est = odometry_to_arrays(msgs["estimate"])
+                psi = est["pose"][2]
+                c, s = math.cos(psi), math.sin(psi)
+                tw = est["twist"]
+                est_world_vel = np.array([c * tw[0] - s * tw[1], s * tw[0] + c * tw[1], tw[2]])
+                est_pose = est["pose"]
+            else:
+                est_pose, est_world_vel = pose, vel
+            theta = self.frame.update(pose[2], vel, acc)
+            track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel)
+            out = self.dia.allocate(pose, vel, acc, track.command, theta)
+            wheel = WheelReferences()
+            wheel.header = ref.header
+            for name in ("omega", "delta", "kappa", "alpha", "delta_ideal", "omega_dot", "fz"):
+                value = getattr(out, name)
+                if not np.all(np.isfinite(value)):
+                    raise FloatingPointError(f"DIA output '{name}' is not finite")
+                setattr(wheel, name, value)
+            wheel.slip_compensation = out.slip_compensation
+        except (MessageError, ValueError, FloatingPointError) as exc:
+            self.failures += 1
+            self.get_logger().error(f"DIA sample at {stamp_ns * 1e-9:.4f} s failed: {exc}; "
+                                    f"publishing the safe hold", throttle_duration_sec=1.0)
+            self.diag.error(f"safe hold: {exc}", failures=self.failures)
+            self.publish_hold(ref.header, status)
+            return
+        res = out.result
+        self.samples += 1
+        self.fallbacks += int(res.fallback_used)
+        status.accel_reference = track.accel_reference
+        status.accel_command = track.command
+        status.tracking_error = track.error
+        status.model_error = out.model_error
+        status.objective = float(res.h)
+        status.iterations = int(res.iterations)
+        status.converged = bool(res.converged)
+        status.fallback_used = bool(res.fallback_used)
+        status.saturated = track.saturated
+        status.safe_hold = False
+        status.solve_time_us = float(out.solve_time_us)
+        self.pub_ref.publish(wheel)
+        self.pub_status.publish(status)
+        self.last_valid = wheel
+        if res.status != "ok":
+            self.diag.warn(f"solver: {res.status}", samples=self.samples)
+        else:
+            self.diag.ok("allocating", samples=self.samples, fallbacks=self.fallbacks,
+                         failures=self.failures, dropped=self.sync.total_dropped())
+        self.diag.publish()
+
+    def publish_hold(self, header, status: DiaStatus) -> None:
+        """Previous valid references with wheel speeds decayed and slips zeroed (or all zero)."""
+        hold = WheelReferences()
+        hold.header = header
+        if self.last_valid is not None:
+            decay = self.p["hold_decay"]
+            hold.omega = np.asarray(self.last_valid.omega) * decay
+            hold.delta = self.last_valid.delta
+            hold.delta_ideal = self.last_valid.delta_ideal
+            hold.fz = self.last_valid.fz
+            hold.omega_dot = (np.asarray(hold.omega) - np.asarray(self.last_valid.omega)) / self.ts
+        else:
+            hold.fz = self.model.fz_static
+        hold.slip_compensation = False
+        self.last_valid = hold
+        status.safe_hold = True
+        self.pub_ref.publish(hold)
+        self.pub_status.publish(status)
+        self.diag.publish(force=True)
+
+
+def main(args=None):
+    return run_node(DiaNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

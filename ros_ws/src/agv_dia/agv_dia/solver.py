@@ -1,0 +1,197 @@
+"""Per-sample minimisation of the DIA objective: Gauss-Newton steps with an OSQP fallback.
+
+Each iteration takes the Gauss-Newton step s = -H^-1 grad h (H = 2 J^T J). It is accepted when H is
+positive definite, s is a descent direction inside the box bounds and the Armijo condition holds on
+the true h. Otherwise the fallback solves the convexified, box-constrained QP
+
+    min_s 1/2 s^T (H + lambda I) s + grad^T s   s.t.  l <= s <= u
+
+with OSQP (set up once with a fixed sparsity pattern, then only updated and warm-started) and runs
+a backtracking Armijo line search on the true h along it. The box holds |kappa| <= kappa_max, the
+linearised |alpha| <= alpha_max, the steer rate |delta - delta_prev| <= rate * Ts and a trust region.
+Hence h never increases across an accepted step and z stays within its bounds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from . import _kernels
+from .objective import N_Z, DiaObjective, Evaluation, SampleContext
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    max_iterations: int = 3
+    tolerance: float = 1e-3          # on max |s_i| / scale_i
+    kappa_scale: float = 0.06
+    delta_scale: float = 0.12
+    kappa_max: float = 0.08          # a little past the longitudinal peak slip (0.06)
+    alpha_max: float = 0.16          # a little past the lateral peak slip (tan 7 deg = 0.123)
+    steer_rate: float = 10.0         # [rad/s]
+    trust_kappa: float = 0.05        # per-iteration trust region
+    trust_delta: float = 0.3         # [rad]
+    armijo: float = 1e-4
+    backtrack: float = 0.5
+    max_backtracks: int = 12
+    levenberg: float = 1e-8          # relative diagonal regularisation of the fallback QP
+    fallback: bool = True            # False: pure Newton (full steps, no bounds) for comparisons
+
+    def __post_init__(self) -> None:
+        if self.max_iterations < 1:
+            raise ValueError("max_iterations must be >= 1")
+        for name in ("tolerance", "kappa_scale", "delta_scale", "kappa_max", "alpha_max",
+                     "steer_rate", "trust_kappa", "trust_delta"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"solver setting {name} = {v} must be finite and > 0")
+        if not 0.0 < self.armijo < 0.5 or not 0.0 < self.backtrack < 1.0:
+            raise ValueError("armijo must be in (0, 0.5) and backtrack in (0, 1)")
+
+
+@dataclass
+class SolveResult:
+    """Outcome of one sample's minimisation (never raises for numerical trouble)."""
+
+    z: np.ndarray
+    h: float
+    h_initial: float
+    iterations: int
+    converged: bool
+    fallback_used: bool
+    newton_steps: int = 0
+    fallback_steps: int = 0
+    status: str = "ok"
+    evaluation: Evaluation | None = None
+    h_history: list = field(default_factory=list)
+
+    @property
+    def model_error(self) -> np.ndarray:
+        return self.evaluation.model_error
+
+
+class BoxQP:
+    """The fallback QP on OSQP with a fixed dense upper-triangular P and A = I."""
+
+    def __init__(self, n: int = N_Z):
+        self.n = n
+        rows, cols = [], []
+        for j in range(n):
+            for i in range(j + 1):
+                rows.append(i)
+                cols.append(j)
+        self.rows, self.cols = np.array(rows), np.array(cols)
+        indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
+        p = sp.csc_matrix((np.eye(n)[self.rows, self.cols] + 1e-3, self.rows, indptr), shape=(n, n))
+        a = sp.csc_matrix(np.eye(n))
+        self.solver = osqp.OSQP()
+        self.solver.setup(p, np.zeros(n), a, -np.ones(n), np.ones(n), verbose=False, polishing=False,
+                          warm_starting=True, check_termination=1, eps_abs=1e-7, eps_rel=1e-7,
+                          max_iter=400, adaptive_rho=True)
+        self.solves = 0
+
+    def solve(self, hess: np.ndarray, grad: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+        self.solver.update(Px=hess[self.rows, self.cols], q=grad, l=lo, u=hi)
+        res = self.solver.solve(raise_error=False)
+        self.solves += 1
+        x = res.x
+        if x is None or not np.all(np.isfinite(x)):
+            return None
+        return np.clip(x, lo, hi)
+
+
+class DiaSolver:
+    """Minimises the DIA objective once per sample from a warm start."""
+
+    def __init__(self, objective: DiaObjective, settings: SolverSettings):
+        self.objective = objective
+        self.settings = settings
+        self.qp = BoxQP()
+        self.scale = np.concatenate([np.full(4, settings.kappa_scale), np.full(4, settings.delta_scale)])
+        self._grad, self._step = np.empty(N_Z), np.empty(N_Z)
+        self._hess, self._chol = np.empty((N_Z, N_Z)), np.zeros((N_Z, N_Z))
+
+    def step_bounds(self, ev: Evaluation, ctx: SampleContext):
+        """Box l <= s <= u for the step from ev.z (kappa, linearised alpha, steer rate, trust)."""
+        st = self.settings
+        lo, hi = np.empty(N_Z), np.empty(N_Z)
+        _kernels.step_box(ev.z, ctx.z_prev, ev.alpha, ev.dalpha, st.kappa_max, st.alpha_max,
+                          st.steer_rate * self.objective.ts, st.trust_kappa, st.trust_delta, lo, hi)
+        return lo, hi
+
+    def solve(self, z0: np.ndarray, ctx: SampleContext) -> SolveResult:
+        st = self.settings
+        obj = self.objective
+        ev = obj.evaluate(z0, ctx)
+        result = SolveResult(z0, ev.h, ev.h, 0, False, False, evaluation=ev, h_history=[ev.h])
+        for it in range(st.max_iterations):
+            result.iterations = it + 1
+            grad, hess, chol, step = self._grad, self._hess, self._chol, self._step
+            pd = _kernels.gauss_newton(ev.jac, ev.r, grad, hess, chol, step)
+            if not st.fallback:
+                if not pd:
+                    try:
+                        step = np.linalg.solve(hess, -grad)
+                    except np.linalg.LinAlgError:
+                        result.status = "singular Hessian"
+                        break
+                new = obj.evaluate(ev.z + step, ctx)   # pure Newton: the full step, whatever h does
+                result.newton_steps += 1
+            else:
+                if float(np.abs(grad).max()) <= 1e-12 * (1.0 + ev.h):   # stationary already
+                    result.converged = True
+                    break
+                lo, hi = self.step_bounds(ev, ctx)
+                new = None
+                if pd:
+                    slope = float(grad @ step)
+                    if -slope <= 1e-12 * (1.0 + ev.h):   # Newton step below round-off: optimum
+                        result.converged = True
+                        break
+                    if slope < 0.0 and np.all(step >= lo - 1e-12) and np.all(step <= hi + 1e-12):
+                        trial = obj.evaluate(ev.z + step, ctx)
+                        if trial.h <= ev.h + st.armijo * slope:
+                            new = trial
+                            result.newton_steps += 1
+                if new is None:
+                    reg = st.levenberg * max(float(np.trace(hess)) / N_Z, 1e-12)
+                    step = self.qp.solve(hess + reg * np.eye(N_Z), grad, lo, hi)
+                    result.fallback_used = True
+                    result.fallback_steps += 1
+                    if step is None:
+                        result.status = "fallback QP failed"
+                        break
+                    slope = float(grad @ step)
+                    if -slope <= 1e-12 * (1.0 + ev.h):   # at the optimum within round-off
+                        result.converged = True
+                        break
+                    new = self._line_search(ev, step, slope, ctx)
+                    if new is None:
+                        result.status = "line search failed"
+                        break
+                    step = new.z - ev.z
+            ev = new
+            result.h_history.append(ev.h)
+            if not np.all(np.isfinite(ev.z)) or not math.isfinite(ev.h):
+                result.status = "non-finite iterate"
+                break
+            if np.max(np.abs(step) / self.scale) < st.tolerance:
+                result.converged = True
+                break
+        result.z, result.h, result.evaluation = ev.z, ev.h, ev
+        return result
+
+    def _line_search(self, ev: Evaluation, step, slope, ctx):
+        st = self.settings
+        t = 1.0
+        for _ in range(st.max_backtracks):
+            trial = self.objective.evaluate(ev.z + t * step, ctx, jacobian=True)
+            if trial.h <= ev.h + st.armijo * t * slope:
+                return trial
+            t *= st.backtrack
+        return None

@@ -1,0 +1,111 @@
+"""Tracking controller in operational space (report section 6.2, DESIGN.md section 7).
+
+e = R(theta)^T [x_ref - x, y_ref - y], e3 = psi_ref - psi (wrapped), from the state estimate;
+U = a_ref + Kp e + Kd e_dot + Ki integral(e), each axis saturated at +-limit (120 % of the achievable
+acceleration by default). Gains follow from a closed-loop bandwidth per axis: the error dynamics
+e_ddot + Kd e_dot + Kp e = 0 get natural frequency 2 pi f and damping zeta. Open loop: U = a_ref.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class TrackingSettings:
+    bandwidth_translation: float = 2.0   # [Hz] p1, p2
+    bandwidth_yaw: float = 1.0           # [Hz]
+    damping: float = 1.0                 # [-]
+    velocity_feedback: bool = True       # Kd term (without it the loop is a bare double integrator)
+    integral_bandwidth: float = 0.0      # [Hz]; 0 disables the integral term
+    integral_limit: float = 0.5          # |integral of e| clamp [m s, m s, rad s]
+    saturation: float = 1.2              # limit = saturation * achievable acceleration
+    closed_loop: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("bandwidth_translation", "bandwidth_yaw", "damping", "saturation"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"tracking setting {name} = {v} must be finite and > 0")
+        if not (math.isfinite(self.integral_bandwidth) and self.integral_bandwidth >= 0.0):
+            raise ValueError("integral_bandwidth must be >= 0")
+
+
+@dataclass(frozen=True)
+class TrackingOutput:
+    command: np.ndarray        # U after saturation [m/s^2, m/s^2, rad/s^2]
+    accel_reference: np.ndarray  # a_ref in operational space
+    error: np.ndarray          # [e_p1, e_p2, e_psi] [m, m, rad]
+    saturated: bool
+
+
+class PathFrame:
+    """The path angle theta of the reference velocity; at low speed from the reference acceleration
+    (look-ahead), held when both vanish; initialised to the reference yaw."""
+
+    def __init__(self, low_speed: float = 0.05, lookahead: float = 0.1):
+        self.low_speed = low_speed
+        self.lookahead = lookahead
+        self.theta: float | None = None
+
+    def reset(self) -> None:
+        self.theta = None
+
+    def update(self, ref_psi: float, ref_velocity, ref_acceleration) -> float:
+        vx, vy = ref_velocity[0], ref_velocity[1]
+        if self.theta is None:
+            self.theta = ref_psi
+        if math.hypot(vx, vy) < self.low_speed:
+            vx += self.lookahead * ref_acceleration[0]
+            vy += self.lookahead * ref_acceleration[1]
+        if math.hypot(vx, vy) > 1e-6:
+            raw = math.atan2(vy, vx)
+            self.theta = raw + 2.0 * math.pi * round((self.theta - raw) / (2.0 * math.pi))
+        return self.theta
+
+
+def rotate_to_path(theta: float, vec_xy) -> np.ndarray:
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([c * vec_xy[0] + s * vec_xy[1], -s * vec_xy[0] + c * vec_xy[1]])
+
+
+class TrackingController:
+    def __init__(self, settings: TrackingSettings, accel_limits, sample_time: float):
+        self.settings = settings
+        self.limits = settings.saturation * np.asarray(accel_limits, float)
+        self.ts = sample_time
+        wn = 2.0 * math.pi * np.array([settings.bandwidth_translation, settings.bandwidth_translation,
+                                       settings.bandwidth_yaw])
+        self.kp = wn * wn
+        self.kd = 2.0 * settings.damping * wn if settings.velocity_feedback else np.zeros(3)
+        self.ki = (2.0 * math.pi * settings.integral_bandwidth) * self.kp
+        self.integral = np.zeros(3)
+
+    def reset(self) -> None:
+        self.integral[:] = 0.0
+
+    def command(self, theta: float, ref_pose, ref_velocity, ref_acceleration, est_pose,
+                est_world_velocity) -> TrackingOutput:
+        """U for the sample. ``est_world_velocity`` = (x_dot, y_dot, r) of the estimate in world."""
+        a_ref = np.empty(3)
+        a_ref[:2] = rotate_to_path(theta, ref_acceleration[:2])
+        a_ref[2] = ref_acceleration[2]
+        err = np.empty(3)
+        err[:2] = rotate_to_path(theta, (ref_pose[0] - est_pose[0], ref_pose[1] - est_pose[1]))
+        err[2] = math.remainder(ref_pose[2] - est_pose[2], 2.0 * math.pi)
+        if not self.settings.closed_loop:
+            u = a_ref.copy()
+        else:
+            derr = np.empty(3)
+            derr[:2] = rotate_to_path(theta, (ref_velocity[0] - est_world_velocity[0],
+                                              ref_velocity[1] - est_world_velocity[1]))
+            derr[2] = ref_velocity[2] - est_world_velocity[2]
+            if self.settings.integral_bandwidth > 0.0:
+                lim = self.settings.integral_limit
+                self.integral = np.clip(self.integral + err * self.ts, -lim, lim)
+            u = a_ref + self.kp * err + self.kd * derr + self.ki * self.integral
+        clipped = np.clip(u, -self.limits, self.limits)
+        return TrackingOutput(clipped, a_ref, err, bool(np.any(clipped != u)))

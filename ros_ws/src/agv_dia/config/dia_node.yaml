@@ -1,0 +1,32 @@
+/**:
+  ros__parameters:
+    vehicle_params_file: ""             # vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)
+    q1: 1.0                             # weight of the p1 model error
+    q2: 1.0                             # weight of the p2 model error
+    q3: 2.0                             # weight of the yaw model error
+    q4: 1000.0                          # weight of the longitudinal weight-transfer criteria
+    q5: 100.0                           # weight of the lateral weight-transfer criteria
+    q6: 0.1                             # weight of the longitudinal slip effort
+    q7: 0.1                             # weight of the lateral slip effort
+    q8: 0.01                            # weight of the longitudinal slip rate
+    q9: 0.005                           # weight of the steer (or lateral slip) rate
+    rate_on_alpha: true                 # penalise the rate of alpha instead of delta
+    max_iterations: 3                   # iterations per sample
+    tolerance: 0.001                    # scaled step tolerance
+    kappa_max: 0.08                     # bound on |kappa|
+    alpha_max: 0.16                     # bound on |alpha|
+    fallback: true                      # OSQP fallback and line search (false: pure Newton)
+    slip_compensation: true             # output slip-compensated references
+    lateral_compensation: true          # compensate lateral slip (delta_ref = z_delta)
+    load_estimate: "reference"          # vertical load estimate
+    mu_scale: 1.0                       # controller's friction scale
+    use_friction_estimate: false        # scale mu by /agv/friction_estimate
+    closed_loop: true                   # tracking feedback on the state estimate (false: DIA feedforward)
+    bandwidth_translation: 2.0          # tracking bandwidth p1, p2 [Hz]
+    bandwidth_yaw: 1.0                  # tracking bandwidth yaw [Hz]
+    damping: 1.0                        # tracking damping ratio
+    velocity_feedback: true             # tracking velocity (derivative) term
+    integral_bandwidth: 0.0             # tracking integral term (0 = off) [Hz]
+    saturation: 1.2                     # command limit as a multiple of the achievable acceleration
+    hold_decay: 0.98                    # per-sample decay of the wheel-speed references in safe hold
+    sync_max_age: 0.1                   # drop unmatched inputs older than this [s]

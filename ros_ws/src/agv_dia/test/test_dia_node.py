@@ -1,0 +1,107 @@
+"""dia_node over real DDS: matched reference/estimate pairs give wheel references and status with
+the same stamp; NaN input gives the safe hold and a diagnostic; config matches the declared spec."""
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+
+from agv_common import qos, topics
+from agv_common.conversions import fill_odometry, ns_to_stamp
+from agv_common.node import spec_names
+from agv_dia.node import PARAMS, DiaNode
+from agv_msgs.msg import DiaStatus, ReferenceState, WheelReferences
+
+CONFIG = Path(__file__).resolve().parent.parent / "config" / "dia_node.yaml"
+
+
+def test_config_keys_match_declared_parameters():
+    data = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
+    assert set(data) == spec_names(PARAMS)
+    for spec in PARAMS:
+        assert type(data[spec.name]) is type(spec.default), spec.name
+
+
+@pytest.fixture
+def graph():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = DiaNode(context=ctx)
+    probe = rclpy.create_node("probe", context=ctx)
+    got = {"wheel": [], "status": [], "diag": []}
+    probe.create_subscription(WheelReferences, topics.WHEEL_REFERENCES, got["wheel"].append, qos.CONTROL)
+    probe.create_subscription(DiaStatus, topics.DIA_STATUS, got["status"].append, qos.CONTROL)
+    probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, got["diag"].append, qos.DIAGNOSTICS)
+    pubs = (probe.create_publisher(ReferenceState, topics.REFERENCE, qos.CONTROL),
+            probe.create_publisher(Odometry, topics.STATE_ESTIMATE, qos.CONTROL))
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(probe)
+    end = time.monotonic() + 10
+    while time.monotonic() < end and not (all(p.get_subscription_count() for p in pubs)
+                                          and node.pub_ref.get_subscription_count()):
+        ex.spin_once(timeout_sec=0.01)
+    yield node, pubs, got, ex
+    node.destroy_node()
+    probe.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def send(ex, pubs, got, k, x, speed=5.0, accel=(1.0, 0.5, 0.0)):
+    stamp = ns_to_stamp(k * 2_500_000)
+    ref = ReferenceState()
+    ref.header.stamp = stamp
+    ref.pose, ref.velocity, ref.acceleration = [x, 0.0, 0.0], [speed, 0.0, 0.0], list(accel)
+    est = Odometry()
+    est.header.stamp = stamp
+    fill_odometry(est, [x - 0.01, 0.0, 0.0], [speed, 0.0, 0.0])
+    n = len(got["wheel"])
+    pubs[1].publish(est)
+    pubs[0].publish(ref)
+    end = time.monotonic() + 3
+    while time.monotonic() < end and len(got["wheel"]) <= n:
+        ex.spin_once(timeout_sec=0.01)
+
+
+def test_pairs_produce_references_and_status_with_the_same_stamp(graph):
+    node, pubs, got, ex = graph
+    for k in range(20):
+        send(ex, pubs, got, k, 5.0 * k * 0.0025)
+    while len(got["status"]) < 20:
+        ex.spin_once(timeout_sec=0.01)
+    assert len(got["wheel"]) == 20
+    for w, s in zip(got["wheel"], got["status"]):
+        assert w.header.stamp == s.header.stamp
+    w, s = got["wheel"][-1], got["status"][-1]
+    assert np.all(np.isfinite(w.omega)) and w.slip_compensation
+    v_wx = 5.0 * np.cos(np.asarray(w.delta))   # reference velocity along each wheel heading
+    np.testing.assert_allclose(w.omega, v_wx * (1 + np.asarray(w.kappa)) / 0.26, rtol=1e-9)
+    assert s.tracking_error[0] == pytest.approx(0.01, abs=1e-9)
+    assert s.accel_command[0] > 1.0 and s.iterations >= 1 and s.solve_time_us > 0
+    assert np.abs(s.model_error).max() < 0.05 and not s.safe_hold
+
+
+def test_nan_reference_gives_safe_hold_and_diagnostic(graph):
+    node, pubs, got, ex = graph
+    for k in range(5):
+        send(ex, pubs, got, k, 5.0 * k * 0.0025)
+    last = got["wheel"][-1]
+    send(ex, pubs, got, 5, float("nan"))
+    end = time.monotonic() + 3
+    while time.monotonic() < end and not any(
+            st.level == DiagnosticStatus.ERROR for d in got["diag"] for st in d.status):
+        ex.spin_once(timeout_sec=0.01)
+    hold = got["wheel"][-1]
+    assert np.all(np.isfinite(hold.omega)) and np.all(np.isfinite(hold.delta))
+    np.testing.assert_allclose(hold.omega, np.asarray(last.omega) * 0.98)
+    np.testing.assert_allclose(hold.kappa, 0.0)
+    assert got["status"][-1].safe_hold
+    assert any(st.level == DiagnosticStatus.ERROR and "safe hold" in st.message
+               for d in got["diag"] for st in d.status)

@@ -1,0 +1,127 @@
+"""Compiled (numba) kernels of the tyre and allocation model: the one implementation of the
+combined-slip Magic Formula used by TyreModel (simulator, estimator, tests) and by the DIA's
+allocation Jacobian. Scalar per-wheel code, compiled; called once per array, so there is no Python
+loop over wheels anywhere. Formulas: see tyre.py.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+# Indices into the coefficient vector built by TyreModel.
+BX, CX, DX, BY, CY, DY, RX1, RX2, RY1, RY2, FZ0, EZ = range(12)
+N_COEFFS = 12
+
+
+@numba.njit(cache=True, inline="always")
+def _tyre(kappa, alpha, fz, mu, c):
+    """Combined-slip forces and the six partials of one wheel (fz already floored at 0)."""
+    load = 1.0 + c[EZ] * (fz - c[FZ0]) / c[FZ0]
+    lf = mu * fz * load                                  # mu_scale * Fz * (1 + ez dFz/Fz0)
+    dlf = mu * (load + fz * c[EZ] / c[FZ0]) if fz > 0.0 else 0.0
+    # Pure slip shapes sin(C atan(B x)) and their slopes.
+    ux = c[BX] * kappa
+    phx = math.atan(ux)
+    sx = math.sin(c[CX] * phx)
+    dsx = math.cos(c[CX] * phx) * c[CX] * c[BX] / (1.0 + ux * ux)
+    uy = c[BY] * alpha
+    phy = math.atan(uy)
+    sy = math.sin(c[CY] * phy)
+    dsy = math.cos(c[CY] * phy) * c[CY] * c[BY] / (1.0 + uy * uy)
+    fx0 = lf * c[DX] * sx
+    fy0 = lf * c[DY] * sy
+    # Weighting functions G = cos(atan(u)) = 1/sqrt(1+u^2), dG/du = -u/(1+u^2)^1.5.
+    w2 = c[RX2] * kappa
+    cx2 = 1.0 / math.sqrt(1.0 + w2 * w2)
+    dcx2 = -w2 * cx2 * cx2 * cx2
+    bxa = c[RX1] * cx2
+    gu = bxa * alpha
+    gx = 1.0 / math.sqrt(1.0 + gu * gu)
+    dgx = -gu * gx * gx * gx
+    v2 = c[RY2] * alpha
+    cy2 = 1.0 / math.sqrt(1.0 + v2 * v2)
+    dcy2 = -v2 * cy2 * cy2 * cy2
+    byk = c[RY1] * cy2
+    hu = byk * kappa
+    gy = 1.0 / math.sqrt(1.0 + hu * hu)
+    dgy = -hu * gy * gy * gy
+    fx = gx * fx0
+    fy = gy * fy0
+    dfx_dk = dgx * alpha * c[RX1] * dcx2 * c[RX2] * fx0 + gx * lf * c[DX] * dsx
+    dfx_da = dgx * bxa * fx0
+    dfx_dfz = gx * dlf * c[DX] * sx
+    dfy_dk = dgy * byk * fy0
+    dfy_da = dgy * kappa * c[RY1] * dcy2 * c[RY2] * fy0 + gy * lf * c[DY] * dsy
+    dfy_dfz = gy * dlf * c[DY] * sy
+    return fx, fy, dfx_dk, dfx_da, dfx_dfz, dfy_dk, dfy_da, dfy_dfz
+
+
+@numba.njit(cache=True)
+def tyre_forces(kappa, alpha, fz, mu, coeffs, out):
+    """Flat arrays of length n in; ``out`` (8, n) gets fx, fy, dfx/dk, dfx/da, dfx/dfz, dfy/dk,
+    dfy/da, dfy/dfz."""
+    for i in range(kappa.size):
+        f = _tyre(kappa[i], alpha[i], max(fz[i], 0.0), mu[i], coeffs)
+        for j in range(8):
+            out[j, i] = f[j]
+
+
+@numba.njit(cache=True)
+def allocation(kappa, delta, vcx, vcy, fz, mu, alpha_scale, x_w, y_w, v_floor, coeffs,
+               force, jac, alpha_out, dalpha_out, fx_out, fy_out, vwx_out):
+    """Generalised force (sum Fx_B, sum Fy_B, Mz) of the allocation (kappa, delta) of the four
+    wheels and its Jacobian (3, 8) with respect to (kappa, delta);
+    alpha = alpha_scale * (-v_wy / max(|v_wx|, v_min)) (alpha_scale = 1 is the tyre's steady-state
+    slip; the DIA fades it in from standstill). Returns False (outputs undefined) when an input is not finite."""
+    for i in range(4):
+        if not (math.isfinite(kappa[i]) and math.isfinite(delta[i]) and math.isfinite(vcx[i])
+                and math.isfinite(vcy[i]) and math.isfinite(fz[i]) and math.isfinite(mu[i])):
+            return False
+    force[0] = 0.0
+    force[1] = 0.0
+    force[2] = 0.0
+    for i in range(4):
+        cd = math.cos(delta[i])
+        sd = math.sin(delta[i])
+        vwx = cd * vcx[i] + sd * vcy[i]
+        vwy = -sd * vcx[i] + cd * vcy[i]
+        d = max(abs(vwx), v_floor)
+        alpha = -alpha_scale[i] * vwy / d
+        dd = (1.0 if vwx > 0.0 else -1.0) * vwy if abs(vwx) > v_floor else 0.0
+        dalpha = alpha_scale[i] * (vwx / d + vwy * dd / (d * d))
+        fx, fy, dfx_dk, dfx_da, _, dfy_dk, dfy_da, _ = _tyre(kappa[i], alpha, max(fz[i], 0.0), mu[i],
+                                                            coeffs)
+        fxb = cd * fx - sd * fy
+        fyb = sd * fx + cd * fy
+        dfxb_dk = cd * dfx_dk - sd * dfy_dk
+        dfyb_dk = sd * dfx_dk + cd * dfy_dk
+        dfxb_dd = -fyb + (cd * dfx_da - sd * dfy_da) * dalpha
+        dfyb_dd = fxb + (sd * dfx_da + cd * dfy_da) * dalpha
+        force[0] += fxb
+        force[1] += fyb
+        force[2] += x_w[i] * fyb - y_w[i] * fxb
+        jac[0, i] = dfxb_dk
+        jac[1, i] = dfyb_dk
+        jac[2, i] = x_w[i] * dfyb_dk - y_w[i] * dfxb_dk
+        jac[0, 4 + i] = dfxb_dd
+        jac[1, 4 + i] = dfyb_dd
+        jac[2, 4 + i] = x_w[i] * dfyb_dd - y_w[i] * dfxb_dd
+        alpha_out[i] = alpha
+        dalpha_out[i] = dalpha
+        fx_out[i] = fx
+        fy_out[i] = fy
+        vwx_out[i] = vwx
+    return True
+
+
+def warm_up(coeffs: np.ndarray) -> None:
+    """Compile (or load from cache) both kernels once, outside any timed path."""
+    z = np.zeros(4)
+    out = np.empty((8, 4))
+    tyre_forces(z, z, np.full(4, 1000.0), np.ones(4), coeffs, out)
+    allocation(z, z, np.ones(4), z, np.full(4, 1000.0), np.ones(4), np.ones(4), z, z, 0.5, coeffs,
+               np.empty(3),
+               np.empty((3, 8)), np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4))

@@ -1,0 +1,15 @@
+"""Write config/<node>.yaml from a node's PARAMS spec (one-off helper)."""
+import importlib, sys
+mod, out = sys.argv[1], sys.argv[2]
+PARAMS = importlib.import_module(mod).PARAMS
+lines = ["/**:", "  ros__parameters:"]
+for s in PARAMS:
+    v = s.default
+    if isinstance(v, bool): txt = "true" if v else "false"
+    elif isinstance(v, str): txt = f'"{v}"'
+    elif isinstance(v, float): txt = repr(v)
+    elif isinstance(v, list): txt = "[" + ", ".join(repr(float(x)) for x in v) + "]"
+    else: txt = str(v)
+    unit = f" [{s.unit}]" if s.unit else ""
+    lines.append(f"    {s.name}: {txt}".ljust(40) + f"# {s.description}{unit}")
+open(out, "w").write("\n".join(lines) + "\n")
