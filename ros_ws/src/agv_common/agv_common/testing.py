@@ -66,3 +66,15 @@ def message_fields(msg) -> dict:
         else:
             out[field] = list(value) if isinstance(value, (list, tuple)) else value
     return out
+
+
+def node_executable(package: str, executable: str) -> str:
+    """Path of an installed node executable (install/<pkg>/lib/<pkg>/<exe>), found through
+    AMENT_PREFIX_PATH as ``ros2 run`` would."""
+    import os
+    from pathlib import Path
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        path = Path(prefix) / "lib" / package / executable
+        if path.exists():
+            return str(path)
+    raise FileNotFoundError(f"{package}/{executable} is not installed (run scripts/agv setup)")

@@ -69,9 +69,9 @@ class VehicleModel:
         self.fz_static = np.array([front, front, rear, rear])
         # Load transfer per unit acceleration [N / (m/s^2)]: front loses under +ax, left loses under
         # +ay (the outer side of a left turn is the right side).
-        self._dfz_dax = -c.mass * c.cog_height / (2.0 * wheelbase) * np.array([1.0, 1.0, -1.0, -1.0])
+        self.dfz_dax = -c.mass * c.cog_height / (2.0 * wheelbase) * np.array([1.0, 1.0, -1.0, -1.0])
         track = c.half_track_front + c.half_track_rear
-        self._dfz_day = -c.mass * c.cog_height / (2.0 * track) * np.array([1.0, -1.0, 1.0, -1.0])
+        self.dfz_day = -c.mass * c.cog_height / (2.0 * track) * np.array([1.0, -1.0, 1.0, -1.0])
 
     # --- vertical loads --------------------------------------------------------------------------
     def quasi_static_loads(self, ax, ay, accel_limit: float | None = None):
@@ -86,7 +86,7 @@ class VehicleModel:
         if accel_limit is not None:
             ax = np.clip(ax, -accel_limit, accel_limit)
             ay = np.clip(ay, -accel_limit, accel_limit)
-        return np.maximum(self.fz_static + self._dfz_dax * ax + self._dfz_day * ay, 0.0)
+        return np.maximum(self.fz_static + self.dfz_dax * ax + self.dfz_day * ay, 0.0)
 
     # --- forces ----------------------------------------------------------------------------------
     @staticmethod
@@ -151,7 +151,7 @@ class LoadTransferFilter:
             a = np.array([[0.0, 1.0, 0.0], [-w * w, -2.0 * z * w, w * w], [0.0, 0.0, 0.0]])
             e = expm(a * dt)
             blocks.append((e[:2, :2], e[:2, 2]))
-        (self._ax_a, self._ax_b), (self._ay_a, self._ay_b) = blocks
+        (self.ax_a, self.ax_b), (self.ay_a, self.ay_b) = blocks
         self.state = np.zeros(4)
 
     def reset(self, ax: float = 0.0, ay: float = 0.0) -> None:
@@ -160,8 +160,8 @@ class LoadTransferFilter:
     def step(self, ax: float, ay: float) -> np.ndarray:
         """Advance by dt with inputs (ax, ay) [m/s^2]; returns the filtered loads [N]."""
         s = self.state
-        s[:2] = self._ax_a @ s[:2] + self._ax_b * ax
-        s[2:] = self._ay_a @ s[2:] + self._ay_b * ay
+        s[:2] = self.ax_a @ s[:2] + self.ax_b * ax
+        s[2:] = self.ay_a @ s[2:] + self.ay_b * ay
         return self.loads()
 
     def loads(self) -> np.ndarray:

@@ -1,0 +1,259 @@
+"""plant_sim_node: the simulated ATS/AGV behind the same topics as the real vehicle (rclpy shell).
+
+lockstep (default): publish /clock = t_k and the sensor samples stamped t_k, wait for the
+/agv/actuator_command stamped t_k, step, repeat. A command that does not come within
+``command_timeout`` (wall clock) is logged and diagnosed and the sim holds (it never steps on an
+unanswered sample). realtime: step on the wall clock with zero-order hold on the latest command,
+counting late and missing commands. MODE_HOLD, or no valid command for longer than the timeout,
+brings the vehicle to a controlled stop (wheels braked to rest, steer held) and says so.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
+
+from agv_common import qos, topics
+from agv_common.conversions import (MessageError, fill_joint_state, fill_odometry, finite_array,
+                                    ns_to_stamp, stamp_to_ns, yaw_to_quaternion)
+from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
+from agv_msgs.srv import ResetPlant
+from agv_vehicle import load_vehicle_params
+
+from .plant import Plant, PlantSettings
+from .sensors import SensorSettings, Sensors
+
+PARAMS = (
+    ParamSpec("time_mode", "lockstep", "how simulated time advances", choices=("lockstep", "realtime")),
+    ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
+    ParamSpec("plant_params_file", "", "a different vehicle/tyre YAML for the plant ('' = the same)"),
+    ParamSpec("mu_scale", [1.0, 1.0, 1.0, 1.0], "plant friction per wheel relative to the tyre model"),
+    ParamSpec("substeps", 16, "integration substeps per control step", "", 1, 1000),
+    ParamSpec("self_aligning", False, "add the self-aligning moment (pneumatic trail)"),
+    ParamSpec("initial_pose", [0.0, 0.0, 0.0], "initial world pose", "m, m, rad"),
+    ParamSpec("initial_velocity", [0.0, 0.0, 0.0], "initial body velocity", "m/s, m/s, rad/s"),
+    ParamSpec("command_timeout", 1.0, "wall time to wait for a command before hold/stop", "s", 0.001, 3600.0),
+    ParamSpec("min_clock_subscribers", 1, "lockstep starts when this many nodes listen to /clock", "", 0, 100),
+    ParamSpec("sensor_noise", True, "noise and bias on the sensors (false: ideal sensors)"),
+    ParamSpec("seed", 1, "sensor noise seed", "", 0, 2**31 - 1),
+    ParamSpec("wheel_speed_noise", 0.05, "wheel encoder speed noise", "rad/s", 0.0, 10.0),
+    ParamSpec("steer_angle_noise", 0.0005, "steer encoder angle noise", "rad", 0.0, 1.0),
+    ParamSpec("steer_rate_noise", 0.01, "steer encoder rate noise", "rad/s", 0.0, 10.0),
+    ParamSpec("gyro_noise", 0.005, "gyro noise", "rad/s", 0.0, 1.0),
+    ParamSpec("gyro_bias", 0.002, "gyro bias", "rad/s", -1.0, 1.0),
+    ParamSpec("accel_noise", 0.05, "accelerometer noise", "m/s^2", 0.0, 10.0),
+    ParamSpec("accel_bias", 0.0, "accelerometer bias", "m/s^2", -5.0, 5.0),
+    ParamSpec("magnet_rate", 100.0, "magnet-grid fix rate", "Hz", 0.1, 1000.0),
+    ParamSpec("magnet_noise", 0.005, "magnet-grid position noise", "m", 0.0, 1.0),
+    ParamSpec("magnet_yaw_noise", 0.002, "magnet-grid heading noise", "rad", 0.0, 1.0),
+)
+
+
+class PlantSimNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("plant_sim_node", **kwargs)
+        p = declare_params(self, PARAMS)
+        self.p = p
+        params = load_vehicle_params(p["vehicle_params_file"] or None)
+        plant_params = load_vehicle_params(p["plant_params_file"]) if p["plant_params_file"] else params
+        self.plant = Plant(plant_params, PlantSettings(substeps=p["substeps"],
+                                                       mu_scale=tuple(p["mu_scale"]),
+                                                       self_aligning=p["self_aligning"]))
+        self.dt_ns = int(round(params.control.sample_time * 1e9))
+        self.sensors = Sensors(SensorSettings(
+            seed=p["seed"], noise=p["sensor_noise"], wheel_speed_noise=p["wheel_speed_noise"],
+            steer_angle_noise=p["steer_angle_noise"], steer_rate_noise=p["steer_rate_noise"],
+            gyro_noise=p["gyro_noise"], gyro_bias=p["gyro_bias"], accel_noise=p["accel_noise"],
+            accel_bias=p["accel_bias"], magnet_rate=p["magnet_rate"], magnet_noise=p["magnet_noise"],
+            magnet_yaw_noise=p["magnet_yaw_noise"]), params.control.sample_rate)
+        self.plant.reset(p["initial_pose"], p["initial_velocity"])
+        self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)
+        self.diag = Diagnostics(self, "agv_plant_sim")
+        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
+        self.pub_joint = self.create_publisher(JointState, topics.JOINT_STATES, qos.CONTROL)
+        self.pub_imu = self.create_publisher(Imu, topics.IMU, qos.CONTROL)
+        self.pub_magnet = self.create_publisher(PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)
+        self.pub_truth = self.create_publisher(Odometry, topics.GROUND_TRUTH, qos.CONTROL)
+        self.pub_state = self.create_publisher(PlantStateMsg, topics.PLANT_STATE, qos.CONTROL)
+        self.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL)
+        self.create_service(ResetPlant, topics.RESET_PLANT, self.on_reset)
+        self.k = 0
+        self.lockstep = p["time_mode"] == "lockstep"
+        self.started = False
+        self.waiting_since = None           # wall time the current lockstep sample was published
+        self.last_valid = None              # (drive, steer) motor torques
+        self.last_valid_wall = None
+        self.hold_mode = False
+        self.counts = dict(steps=0, rejected=0, past=0, future=0, late=0, missing=0, timeouts=0,
+                           republished=0)
+        self.stopping = False
+        self.create_timer(0.05, self.on_watchdog)
+        if not self.lockstep:
+            self.create_timer(params.control.sample_time, self.on_realtime_tick)
+        self.get_logger().info(f"plant sim ready: {p['time_mode']}, dt {self.dt_ns / 1e6:.3f} ms, "
+                               f"{p['substeps']} substeps, mu {p['mu_scale']}")
+
+    # --- publishing ------------------------------------------------------------------------------
+    def publish_sample(self) -> None:
+        t_ns = self.k * self.dt_ns
+        stamp = ns_to_stamp(t_ns)
+        self.pub_clock.publish(Clock(clock=stamp))
+        st, out = self.plant.state, self.plant.outputs
+        s = self.sensors.sample(st, out)
+        js = fill_joint_state(JointState(), s.wheel_angle, s.omega, s.delta, s.delta_rate)
+        js.header.stamp = stamp
+        imu = Imu()
+        imu.header.stamp, imu.header.frame_id = stamp, topics.BODY_FRAME
+        imu.orientation_covariance[0] = -1.0          # no orientation estimate from this IMU
+        imu.angular_velocity.z = s.gyro_z
+        imu.linear_acceleration.x, imu.linear_acceleration.y = float(s.accel[0]), float(s.accel[1])
+        gn, an = self.p["gyro_noise"], self.p["accel_noise"]
+        imu.angular_velocity_covariance[8] = gn * gn
+        imu.linear_acceleration_covariance[0] = imu.linear_acceleration_covariance[4] = an * an
+        self.pub_joint.publish(js)
+        self.pub_imu.publish(imu)
+        if s.magnet is not None:
+            mg = PoseWithCovarianceStamped()
+            mg.header.stamp, mg.header.frame_id = stamp, topics.WORLD_FRAME
+            pose = mg.pose.pose
+            pose.position.x, pose.position.y = float(s.magnet[0]), float(s.magnet[1])
+            qx, qy, qz, qw = yaw_to_quaternion(s.magnet[2])
+            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = qx, qy, qz, qw
+            cov = np.zeros((6, 6))
+            cov[0, 0] = cov[1, 1] = self.p["magnet_noise"] ** 2
+            cov[5, 5] = self.p["magnet_yaw_noise"] ** 2
+            mg.pose.covariance = [float(v) for v in cov.ravel()]
+            self.pub_magnet.publish(mg)
+        truth = fill_odometry(Odometry(), st.pose, st.body_velocity)
+        truth.header.stamp, truth.header.frame_id = stamp, topics.WORLD_FRAME
+        truth.child_frame_id = topics.BODY_FRAME
+        self.pub_truth.publish(truth)
+        ps = PlantStateMsg()
+        ps.header.stamp = stamp
+        ps.kappa, ps.alpha, ps.fx, ps.fy, ps.fz = st.kappa, st.alpha, out.fx, out.fy, out.fz
+        ps.omega, ps.delta = st.omega, st.delta
+        ps.drive_torque, ps.steer_torque = st.drive_torque, st.steer_torque
+        ps.body_velocity, ps.body_acceleration = st.body_velocity, out.body_acceleration
+        ps.mu_scale = self.plant.mu
+        self.pub_state.publish(ps)
+        self.waiting_since = time.monotonic()
+
+    # --- commands --------------------------------------------------------------------------------
+    def validate(self, msg: ActuatorCommand):
+        drive = finite_array("actuator_command.drive_torque", msg.drive_torque, 4)
+        steer = finite_array("actuator_command.steer_torque", msg.steer_torque, 4)
+        if msg.mode not in (ActuatorCommand.MODE_RUN, ActuatorCommand.MODE_HOLD):
+            raise MessageError(f"unknown mode {msg.mode}")
+        return drive, steer
+
+    def on_command(self, msg: ActuatorCommand) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        current = self.k * self.dt_ns
+        if self.lockstep:
+            if not self.started:
+                return
+            if stamp != current:
+                key = "past" if stamp < current else "future"
+                self.counts[key] += 1
+                self.get_logger().warn(f"command stamped {stamp * 1e-9:.4f} s dropped ({key}; "
+                                       f"waiting for {current * 1e-9:.4f} s)", throttle_duration_sec=1.0)
+                return
+        elif stamp > current:
+            self.counts["future"] += 1
+            return
+        try:
+            drive, steer = self.validate(msg)
+            self.hold_mode = msg.mode == ActuatorCommand.MODE_HOLD
+            self.last_valid = (drive, steer)
+            self.last_valid_wall = time.monotonic()
+        except MessageError as exc:
+            self.counts["rejected"] += 1
+            self.get_logger().error(f"command rejected: {exc}; holding the last valid command",
+                                    throttle_duration_sec=1.0)
+            self.diag.error(f"command rejected: {exc}", **self.counts)
+            self.diag.publish(force=True)
+        if self.lockstep:
+            self.advance()
+            self.publish_sample()
+
+    def safe_stop_torques(self):
+        """Controlled stop: brake each wheel towards rest, hold the steer angles."""
+        st = self.plant.state
+        drive = np.clip(-20.0 * st.omega, -45.0, 45.0)            # motor torque, N m
+        steer = np.clip(-2.0 * st.delta_rate, -5.0, 5.0)
+        return drive, steer
+
+    def advance(self) -> None:
+        now = time.monotonic()
+        stale = self.last_valid is None or now - self.last_valid_wall > self.p["command_timeout"]
+        if self.hold_mode or stale:
+            if not self.stopping:
+                reason = "MODE_HOLD" if self.hold_mode else "no valid command within the timeout"
+                self.get_logger().warn(f"controlled stop: {reason}")
+                self.diag.warn(f"controlled stop: {reason}", **self.counts)
+                self.diag.publish(force=True)
+            self.stopping = True
+            drive, steer = self.safe_stop_torques()
+        else:
+            self.stopping = False
+            drive, steer = self.last_valid
+        self.plant.step(drive, steer)
+        self.k += 1
+        self.counts["steps"] += 1
+        self.diag.ok("stopping" if self.stopping else "running", sim_time=self.k * self.dt_ns * 1e-9,
+                     **self.counts)
+        self.diag.publish()
+
+    # --- timers ----------------------------------------------------------------------------------
+    def on_watchdog(self) -> None:
+        self.diag.values.update(self.counts)
+        self.diag.publish()                 # at most 1 Hz: the counters stay visible while waiting
+        if self.lockstep and not self.started:
+            if (self.count_subscribers(topics.CLOCK) >= self.p["min_clock_subscribers"]
+                    and self.count_publishers(topics.ACTUATOR_COMMAND) >= 1):
+                self.started = True
+                self.last_valid_wall = time.monotonic()
+                self.get_logger().info("lockstep started")
+                self.publish_sample()
+            return
+        if self.lockstep and self.waiting_since is not None:
+            waited = time.monotonic() - self.waiting_since
+            if waited > self.p["command_timeout"]:
+                self.counts["timeouts"] += 1
+                self.get_logger().error(
+                    f"no command for t = {self.k * self.dt_ns * 1e-9:.4f} s within "
+                    f"{self.p['command_timeout']} s: holding (not stepping)", throttle_duration_sec=5.0)
+                self.diag.error("holding: command missing", waiting_for=self.k * self.dt_ns * 1e-9,
+                                **self.counts)
+                self.diag.publish(force=True)
+                self.counts["republished"] += 1
+                self.publish_sample()   # offer the sample again (a message may have been lost)
+
+    def on_realtime_tick(self) -> None:
+        if self.last_valid is None or (self.last_valid_wall and
+                                       time.monotonic() - self.last_valid_wall > 2.0 / 400):
+            self.counts["missing" if self.last_valid is None else "late"] += 1
+        self.advance()
+        self.publish_sample()
+
+    def on_reset(self, request, response):
+        self.plant.reset(list(request.pose), list(request.body_velocity))
+        response.success, response.message = True, f"reset to {list(request.pose)} at t = {self.k * self.dt_ns * 1e-9:.3f} s"
+        self.get_logger().info(response.message)
+        return response
+
+
+def main(args=None):
+    return run_node(PlantSimNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,173 @@
+"""Plant physics against first principles: rolling resistance, rest, traction, cornering, sub-steps."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from agv_plant_sim.plant import Plant, PlantInputError, PlantSettings
+from agv_plant_sim.sensors import SensorSettings, Sensors
+from agv_vehicle import load_vehicle_params
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_vehicle_params()
+
+
+def test_free_rolling_decelerates_by_rolling_resistance_and_bearing_friction(params):
+    plant = Plant(params)
+    v0 = 5.0
+    plant.reset(body_velocity=(v0, 0.0, 0.0))
+    for _ in range(40):
+        plant.step(np.zeros(4), np.zeros(4))
+    v1 = plant.state.body_velocity[0]
+    for _ in range(40):
+        plant.step(np.zeros(4), np.zeros(4))
+    decel = (plant.state.body_velocity[0] - v1) / 0.1
+    c, w = params.chassis, params.wheel
+    v = plant.state.body_velocity[0]
+    omega = v / w.effective_radius
+    fz = c.mass * c.gravity / 4
+    resist = 4 * (w.viscous_friction * omega + c.rolling_resistance * fz * w.effective_radius
+                  * math.tanh(omega / 0.5)) / w.effective_radius
+    m_eff = c.mass + 4 * w.inertia / w.effective_radius ** 2
+    assert decel == pytest.approx(-resist / m_eff, rel=0.02)
+    np.testing.assert_allclose(plant.state.body_velocity[1:], 0.0, atol=1e-12)
+
+
+def test_at_rest_nothing_drifts_for_60_s(params):
+    plant = Plant(params)
+    plant.reset()
+    for _ in range(400 * 60):
+        plant.step(np.zeros(4), np.zeros(4))
+    assert np.all(np.isfinite(plant.state.vector))
+    np.testing.assert_allclose(plant.state.pose, 0.0, atol=1e-12)
+    np.testing.assert_allclose(plant.state.omega, 0.0, atol=1e-12)
+    assert plant.state.time == pytest.approx(60.0)
+
+
+def run_constant_torque(params, wheel_torque, seconds=1.0, v0=3.0):
+    plant = Plant(params)
+    plant.reset(body_velocity=(v0, 0.0, 0.0))
+    u = np.full(4, wheel_torque / params.drive.gear_ratio)
+    speeds = []
+    for _ in range(int(seconds * 400)):
+        plant.step(u, np.zeros(4))
+        speeds.append(plant.state.body_velocity[0])
+    return plant, np.array(speeds)
+
+
+def test_constant_drive_torque_matches_the_tyre_curve(params):
+    plant, v = run_constant_torque(params, 100.0)
+    a = (v[-1] - v[-41]) / 0.1
+    c, w = params.chassis, params.wheel
+    re = w.effective_radius
+    st = plant.state
+    rolling = c.rolling_resistance * plant.outputs.fz * re * np.tanh(st.omega / 0.5)
+    wheel_force = (100.0 - w.viscous_friction * st.omega - rolling) / re
+    m_eff = c.mass + 4 * w.inertia / re ** 2
+    assert a == pytest.approx(wheel_force.sum() / m_eff, rel=0.02)
+    # The slip each tyre runs at is the one its steady-state curve needs for the force it carries.
+    vx = st.body_velocity[0]
+    kappa_meas = (st.omega * re - vx) / vx
+    for i in range(4):
+        fx_needed = plant.outputs.fx[i]
+        kappa_curve = brentq(lambda k: plant.model.tyre.pure_longitudinal(k, plant.outputs.fz[i]) - fx_needed,
+                             -0.06, 0.06)
+        assert kappa_meas[i] == pytest.approx(kappa_curve, rel=0.02)
+
+
+def test_above_the_tyre_limit_the_wheels_spin_up(params):
+    plant, v = run_constant_torque(params, 450.0, seconds=0.5, v0=0.5)
+    a = (v[-1] - v[-41]) / 0.1
+    mu_g = params.tyre.longitudinal.mu_peak * params.chassis.gravity
+    assert a < mu_g
+    st = plant.state
+    kappa = (st.omega * params.wheel.effective_radius - st.body_velocity[0]) / st.body_velocity[0]
+    assert kappa[:2].min() > 0.06     # front wheels (unloaded by the pitch transfer) past the peak
+    assert np.all(kappa > 0.0)
+
+
+def test_steady_cornering_with_fixed_steer_reaches_v_squared_over_r(params):
+    plant = Plant(params, PlantSettings())
+    v_target = 6.0
+    plant.reset(body_velocity=(v_target, 0.0, 0.0))
+    # Ackermann-like fixed angles for R = 8 m about a centre at (0, R): front +, rear -.
+    radius = 8.0
+    x_w, y_w = plant.model.x_w, plant.model.y_w
+    delta_fix = np.arctan2(x_w, radius - y_w)
+    history = []
+    for k in range(400 * 8):
+        st = plant.state
+        steer = 200.0 * (delta_fix - st.delta) - 20.0 * st.delta_rate       # stiff PD to hold angles
+        speed = math.hypot(*st.body_velocity[:2])
+        drive = np.full(4, 8.0 * (v_target - speed) + 1.5)
+        plant.step(drive / params.drive.gear_ratio, steer / params.steer.gear_ratio)
+        history.append(st.pose[:2].copy())
+    st = plant.state
+    vx, vy, r = st.body_velocity
+    speed = math.hypot(vx, vy)
+    ay = plant.outputs.body_acceleration
+    # Steady state: the centripetal acceleration is speed * yaw rate and equals v^2/R of the path.
+    path = np.array(history[-800:])
+    centre_fit = np.linalg.lstsq(np.column_stack([2 * path, np.ones(len(path))]),
+                                 (path ** 2).sum(axis=1), rcond=None)[0]
+    r_path = math.sqrt(centre_fit[2] + centre_fit[0] ** 2 + centre_fit[1] ** 2)
+    assert math.hypot(ay[0], ay[1]) == pytest.approx(speed ** 2 / r_path, rel=0.02)
+    assert r == pytest.approx(speed / r_path, rel=0.02)
+    assert r_path == pytest.approx(radius, rel=0.1)
+
+
+def test_halving_the_substep_changes_the_final_pose_by_less_than_a_millimetre(params):
+    poses = []
+    default = PlantSettings().substeps
+    for substeps in (default, 2 * default):
+        plant = Plant(params, PlantSettings(substeps=substeps))
+        plant.reset(body_velocity=(4.0, 0.0, 0.0))
+        for k in range(400 * 5):   # a slalom with four-wheel steering and varying drive torque
+            t = k / 400
+            drive = np.full(4, 6.0 + 4.0 * math.sin(2 * t))
+            target = np.array([1.0, 1.0, -0.5, -0.5]) * 0.15 * math.sin(1.5 * t)
+            steer = (300.0 * (target - plant.state.delta) - 30.0 * plant.state.delta_rate) / 50.0
+            plant.step(drive, steer)
+        poses.append(plant.state.pose.copy())
+    assert np.linalg.norm(poses[0][:2] - poses[1][:2]) < 1e-3
+    assert abs(poses[0][2] - poses[1][2]) < 1e-3
+
+
+def test_deterministic_and_rejects_bad_commands(params):
+    a, b = Plant(params), Plant(params)
+    for plant in (a, b):
+        plant.reset(body_velocity=(3.0, 0.5, 0.2))
+        for _ in range(200):
+            plant.step(np.full(4, 3.0), np.full(4, 0.1))
+    np.testing.assert_array_equal(a.state.vector, b.state.vector)
+    with pytest.raises(PlantInputError, match="drive_torque"):
+        a.step(np.array([np.nan, 0, 0, 0]), np.zeros(4))
+    with pytest.raises(PlantInputError, match="4 elements"):
+        a.step(np.zeros(3), np.zeros(4))
+
+
+def test_split_friction_pulls_towards_the_grippy_side(params):
+    plant = Plant(params, PlantSettings(mu_scale=(1.0, 0.3, 1.0, 0.3)))
+    plant.reset(body_velocity=(5.0, 0.0, 0.0))
+    for _ in range(400):
+        plant.step(np.full(4, -30.0), np.zeros(4))    # hard braking
+    assert plant.state.body_velocity[2] > 0.01        # yaws towards the high-mu (left) side
+
+
+def test_sensors_are_seeded_and_can_be_ideal(params):
+    plant = Plant(params)
+    plant.reset(body_velocity=(2.0, 0.0, 0.0))
+    out = plant.step(np.zeros(4), np.zeros(4))
+    s1 = Sensors(SensorSettings(seed=3), 400.0).sample(plant.state, out)
+    s2 = Sensors(SensorSettings(seed=3), 400.0).sample(plant.state, out)
+    np.testing.assert_array_equal(s1.omega, s2.omega)
+    ideal = Sensors(SensorSettings(noise=False), 400.0)
+    s = ideal.sample(plant.state, out)
+    np.testing.assert_array_equal(s.omega, plant.state.omega)
+    assert s.gyro_z == plant.state.body_velocity[2]
+    assert s.magnet is not None
+    assert ideal.sample(plant.state, out).magnet is None   # 100 Hz: one fix every fourth sample

@@ -1,0 +1,102 @@
+"""plant_sim_node in lockstep over real DDS (separate process): every sample is answered exactly
+once, ground truth is identical across two runs; bad and mis-stamped commands are dropped and
+counted; config matches the declared spec."""
+
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from agv_common import qos, topics
+from agv_common.node import spec_names
+from agv_common.testing import node_executable
+from agv_msgs.msg import ActuatorCommand
+from agv_plant_sim.node import PARAMS
+
+CONFIG = Path(__file__).resolve().parent.parent / "config" / "plant_sim_node.yaml"
+
+
+def test_config_keys_match_declared_parameters():
+    data = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
+    assert set(data) == spec_names(PARAMS)
+    for spec in PARAMS:
+        assert type(data[spec.name]) is type(spec.default), spec.name
+
+
+def run_lockstep(samples=800, bad_every=0):
+    proc = subprocess.Popen([node_executable("agv_plant_sim", "plant_sim_node"), "--ros-args",
+                             "--params-file", str(CONFIG), "-p", "initial_velocity:=[3.0, 0.0, 0.0]",
+                             "-p", "command_timeout:=5.0"])
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("responder", context=ctx)
+        cmd_pub = node.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)
+        stamps, truth, diag = [], [], []
+        node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diag.append, qos.DIAGNOSTICS)
+        node.create_subscription(Clock, topics.CLOCK, lambda m: None, qos.CLOCK)
+
+        def answer(js):
+            stamps.append(js.header.stamp.sec * 10**9 + js.header.stamp.nanosec)
+            if len(stamps) > samples:
+                return
+            cmd = ActuatorCommand()
+            cmd.header.stamp = js.header.stamp
+            k = len(stamps)
+            cmd.drive_torque = [2.0] * 4
+            cmd.steer_torque = [0.2 * np.sin(k / 40.0)] * 4
+            if bad_every and k % bad_every == 0:
+                stale = ActuatorCommand()
+                stale.header.stamp.sec = 0       # from the past: must be dropped
+                cmd_pub.publish(stale)
+            cmd_pub.publish(cmd)
+
+        node.create_subscription(JointState, topics.JOINT_STATES, answer, qos.CONTROL)
+        node.create_subscription(Odometry, topics.GROUND_TRUTH,
+                                 lambda m: truth.append([m.pose.pose.position.x, m.pose.pose.position.y,
+                                                         m.twist.twist.linear.x]), qos.CONTROL)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        end = time.monotonic() + 60
+        while time.monotonic() < end and len(stamps) <= samples:
+            ex.spin_once(timeout_sec=0.05)
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:      # the sim diagnoses at 1 Hz and on events
+            ex.spin_once(timeout_sec=0.05)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+        proc.terminate()
+        proc.wait(timeout=10)
+    counts = {}
+    for d in diag:
+        for st in d.status:
+            counts.update({kv.key: kv.value for kv in st.values})
+    return np.array(stamps), np.array(truth), counts
+
+
+def test_lockstep_answers_each_sample_once_and_is_deterministic():
+    stamps_a, truth_a, _ = run_lockstep()
+    stamps_b, truth_b, _ = run_lockstep()
+    assert len(stamps_a) > 800
+    dt = 2_500_000
+    np.testing.assert_array_equal(stamps_a[:801], np.arange(801) * dt)   # no sample skipped or repeated
+    n = min(len(truth_a), len(truth_b), 800)
+    assert n >= 800
+    np.testing.assert_array_equal(truth_a[:n], truth_b[:n])
+    assert truth_a[n - 1, 0] > 4.0                                    # it moved: 2 s from 3 m/s
+
+
+def test_commands_from_the_past_are_dropped():
+    stamps, truth, counts = run_lockstep(samples=200, bad_every=10)
+    np.testing.assert_array_equal(stamps[:201], np.arange(201) * 2_500_000)
+    assert int(counts["past"]) >= 15 and int(counts["rejected"]) == 0
