@@ -1,0 +1,179 @@
+"""servo_node: the eight servo loops (thin rclpy shell).
+
+Event-driven on matched (/agv/wheel_references, /agv/joint_states) pairs by stamp; publishes
+/agv/actuator_command stamped with the joint-state stamp it answers and /agv/servos/status.
+A joint-state sample whose references have not come within ``reference_timeout`` (wall clock) is
+answered with a safe hold (wheels follow the rolling speed down to rest, steer held, MODE_HOLD);
+invalid references or joint states are rejected with a log line and a diagnostic and never reach
+the command.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from agv_common import qos, topics
+from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, stamp_to_ns
+from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
+from agv_vehicle import VehicleModel, load_vehicle_params
+
+from .design import design_drive, design_steer
+from .servo import ServoBank, ServoSettings
+
+PARAMS = (
+    ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
+    ParamSpec("drive_bandwidth", 15.0, "drive servo closed-loop bandwidth target", "Hz", 0.5, 100.0),
+    ParamSpec("steer_bandwidth", 5.0, "steer servo closed-loop bandwidth target", "Hz", 0.5, 50.0),
+    ParamSpec("drive_integral_ratio", 0.15, "PI zero as a fraction of the drive bandwidth", "", 0.01, 1.0),
+    ParamSpec("steer_q_rate", 0.001, "LQR weight on the steer rate (relative to the angle)", "", 0.0, 100.0),
+    ParamSpec("steer_q_integral", 0.1, "LQR weight on the integral state (relative to the angle)", "", 1e-6, 1e4),
+    ParamSpec("feedforward", True, "drive feedforward (inertia, friction, tyre force)"),
+    ParamSpec("feedforward_tyre", "magic_formula", "tyre force estimate in the feedforward",
+              choices=("magic_formula", "linear")),
+    ParamSpec("integrator_limit", 0.3, "drive integrator clamp as a fraction of nominal torque", "", 0.0, 1.0),
+    ParamSpec("reference_timeout", 0.1, "wait for references before a safe hold", "s", 0.001, 10.0),
+    ParamSpec("max_omega_reference", 150.0, "wheel-speed references beyond this are rejected", "rad/s", 1.0, 1000.0),
+)
+
+
+class ServoNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("servo_node", **kwargs)
+        p = declare_params(self, PARAMS)
+        self.p = p
+        params = load_vehicle_params(p["vehicle_params_file"] or None)
+        ts = params.control.sample_time
+        self.travel = params.steer.travel_limit
+        drive = design_drive(params, ts, p["drive_bandwidth"], p["drive_integral_ratio"])
+        steer = design_steer(params, ts, p["steer_bandwidth"], p["steer_q_rate"], p["steer_q_integral"])
+        self.bank = ServoBank(VehicleModel(params), drive, steer,
+                              ServoSettings(p["feedforward"], p["feedforward_tyre"], p["integrator_limit"]), ts)
+        self.get_logger().info(
+            f"drive PI: Kp {drive.kp:.3f} N m s/rad, Ki {drive.ki:.2f} N m/rad, bandwidth {drive.bandwidth:.2f} Hz, "
+            f"GM {drive.gain_margin_db:.1f} dB, PM {drive.phase_margin_deg:.1f} deg")
+        self.get_logger().info(
+            f"steer LQR: K {np.round(steer.k, 4).tolist()}, K_int {steer.k_int:.3f}, bandwidth "
+            f"{steer.bandwidth:.2f} Hz, GM {steer.gain_margin_db:.1f} dB, PM {steer.phase_margin_deg:.1f} deg, "
+            f"overshoot {100 * steer.overshoot:.2f} %")
+        self.diag = Diagnostics(self, "agv_servos")
+        self.diag.ok("ready", drive_bandwidth_hz=round(drive.bandwidth, 2),
+                     steer_bandwidth_hz=round(steer.bandwidth, 2))
+        self.pub_cmd = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)
+        self.pub_status = self.create_publisher(ServoStatus, topics.SERVO_STATUS, qos.CONTROL)
+        self.create_subscription(WheelReferences, topics.WHEEL_REFERENCES, self.on_references, qos.CONTROL)
+        self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL)
+        self.references: dict[int, dict] = {}   # stamp -> validated arrays
+        self.pending: dict[int, tuple] = {}     # stamp -> (arrival wall time, joint arrays)
+        self.answered_ns = -1
+        self.last_ref_ns = None
+        self.counts = dict(commands=0, holds=0, rejected_references=0, rejected_joint_states=0)
+        self.create_timer(0.01, self.on_timer)
+
+    def validate_references(self, msg: WheelReferences) -> dict:
+        out = {n: finite_array(f"wheel_references.{n}", getattr(msg, n), 4)
+               for n in ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")}
+        if np.abs(out["omega"]).max() > self.p["max_omega_reference"]:
+            raise MessageError(f"omega reference {out['omega'].tolist()} beyond "
+                               f"{self.p['max_omega_reference']} rad/s")
+        if np.abs(out["delta"]).max() > self.travel + 1e-6:
+            raise MessageError(f"steer reference {out['delta'].tolist()} beyond the travel limit")
+        if np.any(out["fz"] < 0.0):
+            raise MessageError("negative vertical load in the references")
+        return out
+
+    def on_references(self, msg: WheelReferences) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            refs = self.validate_references(msg)
+        except MessageError as exc:
+            self.counts["rejected_references"] += 1
+            self.get_logger().error(f"wheel references rejected: {exc}", throttle_duration_sec=1.0)
+            self.diag.error(f"wheel references rejected: {exc}", **self.counts)
+            self.diag.publish(force=True)
+            return
+        self.references[stamp] = refs
+        self.last_ref_ns = stamp
+        if stamp in self.pending:
+            self.answer(stamp, self.pending.pop(stamp)[1], refs)
+        for old in [s for s in self.references if s < stamp - 400_000_000]:
+            del self.references[old]
+
+    def on_joint_state(self, msg: JointState) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        try:
+            joints = joint_state_to_arrays(msg)
+        except MessageError as exc:
+            self.counts["rejected_joint_states"] += 1
+            self.get_logger().error(f"joint states rejected: {exc}", throttle_duration_sec=1.0)
+            self.diag.error(f"joint states rejected: {exc}", **self.counts)
+            self.diag.publish(force=True)
+            return
+        if stamp <= self.answered_ns:
+            return   # already answered (a re-offered sample)
+        refs = self.references.pop(stamp, None)
+        if refs is not None:
+            self.answer(stamp, joints, refs)
+        else:
+            self.pending[stamp] = (time.monotonic(), joints)
+
+    def on_timer(self) -> None:
+        now = time.monotonic()
+        for stamp in sorted(self.pending):
+            arrived, joints = self.pending[stamp]
+            if now - arrived > self.p["reference_timeout"]:
+                del self.pending[stamp]
+                self.answer(stamp, joints, None)
+        self.diag.values.update(self.counts)
+        self.diag.publish()
+
+    def answer(self, stamp: int, joints: dict, refs: dict | None) -> None:
+        if stamp <= self.answered_ns:
+            return
+        hold = refs is None
+        if hold:
+            out = self.bank.hold(joints["omega"], joints["delta"], joints["delta_rate"])
+            self.counts["holds"] += 1
+            self.get_logger().warn(f"no wheel references for t = {stamp * 1e-9:.4f} s within "
+                                   f"{self.p['reference_timeout']} s: safe hold", throttle_duration_sec=1.0)
+            self.diag.warn("safe hold: references stale", **self.counts)
+        else:
+            out = self.bank.update(refs["omega"], refs["omega_dot"], refs["kappa"], refs["alpha"], refs["fz"],
+                                   refs["delta"], joints["omega"], joints["delta"], joints["delta_rate"])
+            self.diag.ok("tracking", **self.counts)
+        if not (np.all(np.isfinite(out.drive_torque)) and np.all(np.isfinite(out.steer_torque))):
+            self.get_logger().error("non-finite servo output replaced by zero torque")
+            drive, steer = np.zeros(4), np.zeros(4)
+        else:
+            drive, steer = out.drive_torque, out.steer_torque
+        cmd = ActuatorCommand()
+        cmd.header.stamp.sec, cmd.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        cmd.drive_torque, cmd.steer_torque = drive, steer
+        cmd.mode = ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN
+        status = ServoStatus()
+        status.header.stamp = cmd.header.stamp
+        status.omega_error, status.delta_error = out.omega_error, out.delta_error
+        status.drive_feedforward, status.drive_feedback = out.drive_feedforward, out.drive_feedback
+        status.drive_saturated = [bool(v) for v in out.drive_saturated]
+        status.steer_saturated = [bool(v) for v in out.steer_saturated]
+        status.safe_hold = hold
+        status.reference_age = 0.0 if not hold or self.last_ref_ns is None else (stamp - self.last_ref_ns) * 1e-9
+        self.pub_cmd.publish(cmd)
+        self.pub_status.publish(status)
+        self.answered_ns = stamp
+        self.counts["commands"] += 1
+        for old in [s for s in self.pending if s < stamp]:
+            del self.pending[old]
+        self.diag.publish(force=hold)
+
+
+def main(args=None):
+    return run_node(ServoNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

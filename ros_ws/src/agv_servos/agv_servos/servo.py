@@ -1,0 +1,132 @@
+"""The eight servo loops at run time (no ROS), vectorised over the four wheels (report section 6.1).
+
+Drive (x4): u = Kp e + I + u_ff, e = w_ref - w, I+ = clamp(I + Ki Ts e, +-30 % of the nominal
+motor torque) (anti-windup: the integrator also stops while the output is saturated in the
+direction of e); u_ff = (J w_dot_ref + B w_ref + Re F_x,ref)/i_d with the tyre force estimate
+F_x,ref = Re c_kappa Fz kappa_ref (report eq. 6.3, ``linear``) or the Magic Formula at the reference
+slips (``magic_formula``). Torque and power limits at the motor.
+Steer (x4): Davison servo-compensator u = -k (x - [d_ref, 0, 0]) - k_int xi, xi+ = xi + Ts (d - d_ref),
+x = (delta, delta_rate, steer torque model state); the reference is rate-limited and taken on the
+2 pi branch nearest the measured angle within the travel limit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agv_vehicle import VehicleModel
+
+from .design import DriveGains, SteerGains
+
+
+@dataclass(frozen=True)
+class ServoSettings:
+    feedforward: bool = True
+    feedforward_tyre: str = "magic_formula"   # or "linear" (report eq. 6.3)
+    integrator_limit: float = 0.3              # fraction of the nominal motor torque
+
+    def __post_init__(self) -> None:
+        if self.feedforward_tyre not in ("magic_formula", "linear"):
+            raise ValueError("feedforward_tyre must be 'magic_formula' or 'linear'")
+        if not 0.0 <= self.integrator_limit <= 1.0:
+            raise ValueError("integrator_limit must be within [0, 1]")
+
+
+@dataclass(frozen=True)
+class ServoOutput:
+    drive_torque: np.ndarray        # motor torques [N m]
+    steer_torque: np.ndarray
+    omega_error: np.ndarray
+    delta_error: np.ndarray
+    drive_feedforward: np.ndarray
+    drive_feedback: np.ndarray
+    drive_saturated: np.ndarray
+    steer_saturated: np.ndarray
+
+
+def nearest_reachable(delta_ref, delta, travel):
+    """The angle delta_ref + 2 pi n nearest the measured delta among those within +-travel."""
+    cand = np.asarray(delta_ref, float)[None, :] + 2 * math.pi * np.arange(-2, 3)[:, None]
+    cost = np.where(np.abs(cand) <= travel, np.abs(cand - delta), np.inf)
+    best = cand[np.argmin(cost, axis=0), np.arange(cand.shape[1])]
+    return np.clip(best, -travel, travel)
+
+
+class ServoBank:
+    def __init__(self, model: VehicleModel, drive: DriveGains, steer: SteerGains,
+                 settings: ServoSettings, sample_time: float):
+        p = model.params
+        self.model = model
+        self.drive_gains, self.steer_gains = drive, steer
+        self.settings = settings
+        self.ts = sample_time
+        self.i_d, self.i_s = p.drive.gear_ratio, p.steer.gear_ratio
+        self.drive_limit = p.drive.wheel_torque_limit / self.i_d          # motor torque
+        self.power_limit = p.drive.power_limit
+        self.steer_limit = p.steer.torque_limit / self.i_s
+        self.int_limit = settings.integrator_limit * self.drive_limit
+        self.rate_limit = p.steer.rate_limit
+        self.travel = p.steer.travel_limit
+        self.lag_s = math.exp(-sample_time / p.steer.motor_time_constant)
+        self.reset()
+
+    def reset(self, delta=None) -> None:
+        self.integral = np.zeros(4)
+        self.xi = np.zeros(4)
+        self.steer_torque_model = np.zeros(4)      # at the steer axis, from the commands sent
+        self.delta_ref_filtered = None if delta is None else np.array(delta, float)
+
+    def feedforward(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz):
+        if not self.settings.feedforward:
+            return np.zeros(4)
+        w = self.model.params.wheel
+        if self.settings.feedforward_tyre == "linear":
+            fx = self.model.params.tyre.longitudinal.slip_stiffness * fz * kappa_ref
+        else:
+            fx = self.model.tyre.forces(kappa_ref, alpha_ref, fz, check=False).fx
+        return (w.inertia * omega_dot_ref + w.viscous_friction * omega_ref + w.effective_radius * fx) / self.i_d
+
+    def update(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, delta_ref, omega, delta,
+               delta_rate) -> ServoOutput:
+        g = self.drive_gains
+        # --- drive ---
+        e = omega_ref - omega
+        ff = self.feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz)
+        fb = g.kp * e + self.integral
+        raw = ff + fb
+        limit = np.minimum(self.drive_limit, self.power_limit / self.i_d / np.maximum(np.abs(omega), 1e-3))
+        drive = np.clip(raw, -limit, limit)
+        saturated = drive != raw
+        # Anti-windup: clamp, and freeze while saturated in the direction of the error.
+        grow = ~saturated | (np.sign(e) != np.sign(raw))
+        self.integral = np.clip(self.integral + np.where(grow, g.ki * self.ts * e, 0.0),
+                                -self.int_limit, self.int_limit)
+        # --- steer ---
+        sg = self.steer_gains
+        target = nearest_reachable(delta_ref, delta, self.travel)
+        if self.delta_ref_filtered is None:
+            self.delta_ref_filtered = np.array(delta, float)
+        step = np.clip(target - self.delta_ref_filtered, -self.rate_limit * self.ts, self.rate_limit * self.ts)
+        ref = self.delta_ref_filtered + step
+        self.delta_ref_filtered = ref
+        ed = delta - ref
+        raw_s = -(sg.k[0] * ed + sg.k[1] * delta_rate + sg.k[2] * self.steer_torque_model) - sg.k_int * self.xi
+        steer = np.clip(raw_s, -self.steer_limit, self.steer_limit)
+        steer_sat = steer != raw_s
+        self.xi = self.xi + np.where(steer_sat & (np.sign(ed) == np.sign(self.xi)), 0.0, self.ts * ed)
+        self.steer_torque_model = self.i_s * steer + (self.steer_torque_model - self.i_s * steer) * self.lag_s
+        return ServoOutput(drive, steer, e, target - delta, ff, fb, saturated, steer_sat)
+
+    def hold(self, omega, delta, delta_rate, decel: float = 3.0) -> ServoOutput:
+        """Safe hold: wheel-speed references ramp from the measured speed to rest at ``decel``
+        [m/s^2] (the wheels follow the vehicle's rolling speed down to a stop); steer held."""
+        re = self.model.wheel_radius
+        dw = decel / re * self.ts
+        omega_ref = np.sign(omega) * np.maximum(np.abs(omega) - dw, 0.0)
+        zero = np.zeros(4)
+        hold_delta = delta if self.delta_ref_filtered is None else self.delta_ref_filtered
+        return self.update(omega_ref, -np.sign(omega) * decel / re * (np.abs(omega) > dw), zero, zero,
+                           self.model.fz_static, hold_delta, omega, delta, delta_rate)

@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>agv_servos</name>
+  <version>0.1.0</version>
+  <description>Servo loops of the ATS/AGV: four drive PI loops with feedforward and four Davison steer servo-compensators with LQR gains, designed from bandwidth targets and verified in the frequency domain.</description>
+  <maintainer email="agv-dev@example.org">ATS/AGV motion-control developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>agv_msgs</exec_depend>
+  <exec_depend>agv_common</exec_depend>
+  <exec_depend>agv_vehicle</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

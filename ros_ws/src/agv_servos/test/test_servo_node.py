@@ -1,0 +1,129 @@
+"""servo_node over DDS: answers matched pairs with the joint-state stamp, holds within one timeout
+when references go stale, rejects NaN references with a diagnostic; config matches the spec."""
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from agv_common import qos, topics
+from agv_common.conversions import fill_joint_state, ns_to_stamp
+from agv_common.node import spec_names
+from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
+from agv_servos.node import PARAMS, ServoNode
+
+CONFIG = Path(__file__).resolve().parent.parent / "config" / "servo_node.yaml"
+
+
+def test_config_keys_match_declared_parameters():
+    data = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
+    assert set(data) == spec_names(PARAMS)
+    for spec in PARAMS:
+        assert type(data[spec.name]) is type(spec.default), spec.name
+
+
+@pytest.fixture
+def graph():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = ServoNode(context=ctx, parameter_overrides=[Parameter("reference_timeout", value=0.1)])
+    probe = rclpy.create_node("probe", context=ctx)
+    got = {"cmd": [], "status": [], "diag": []}
+    probe.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, got["cmd"].append, qos.CONTROL)
+    probe.create_subscription(ServoStatus, topics.SERVO_STATUS, got["status"].append, qos.CONTROL)
+    probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, got["diag"].append, qos.DIAGNOSTICS)
+    pubs = {"ref": probe.create_publisher(WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL),
+            "js": probe.create_publisher(JointState, topics.JOINT_STATES, qos.CONTROL)}
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    ex.add_node(probe)
+    end = time.monotonic() + 10
+    while time.monotonic() < end and not (all(p.get_subscription_count() for p in pubs.values())
+                                          and node.pub_cmd.get_subscription_count()):
+        ex.spin_once(timeout_sec=0.01)
+    yield node, pubs, got, ex
+    node.destroy_node()
+    probe.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def joint_state(k, omega=10.0):
+    js = fill_joint_state(JointState(), np.zeros(4), np.full(4, omega), np.zeros(4), np.zeros(4))
+    js.header.stamp = ns_to_stamp(k * 2_500_000)
+    return js
+
+
+def references(k, omega=11.0, delta=0.05):
+    w = WheelReferences()
+    w.header.stamp = ns_to_stamp(k * 2_500_000)
+    w.omega, w.delta, w.fz = [omega] * 4, [delta] * 4, [1200.0] * 4
+    return w
+
+
+def spin_for(ex, seconds):
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.005)
+
+
+def test_answers_pairs_with_the_joint_state_stamp(graph):
+    node, pubs, got, ex = graph
+    for k in range(10):
+        pubs["js"].publish(joint_state(k))
+        pubs["ref"].publish(references(k))
+        spin_for(ex, 0.02)
+    assert len(got["cmd"]) == 10
+    stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in got["cmd"]]
+    assert stamps == [k * 2_500_000 for k in range(10)]
+    c = got["cmd"][-1]
+    assert c.mode == ActuatorCommand.MODE_RUN and np.all(np.asarray(c.drive_torque) > 0)   # speeding up
+    assert np.all(np.asarray(c.steer_torque) > 0)                                          # steering left
+
+
+def test_stale_references_trigger_a_hold_within_one_timeout(graph):
+    node, pubs, got, ex = graph
+    pubs["js"].publish(joint_state(0))
+    pubs["ref"].publish(references(0))
+    spin_for(ex, 0.02)
+    t0 = time.monotonic()
+    pubs["js"].publish(joint_state(1))       # no references follow
+    end = t0 + 1.0
+    while time.monotonic() < end and len(got["cmd"]) < 2:
+        ex.spin_once(timeout_sec=0.005)
+    waited = time.monotonic() - t0
+    assert len(got["cmd"]) == 2 and waited < 0.1 + 0.05
+    hold = got["cmd"][-1]
+    assert hold.mode == ActuatorCommand.MODE_HOLD
+    assert np.all(np.asarray(hold.drive_torque) < 0)      # braking the wheels towards rest
+    spin_for(ex, 0.05)
+    assert got["status"][-1].safe_hold
+
+
+def test_nan_references_never_reach_the_command(graph):
+    node, pubs, got, ex = graph
+    bad = references(0)
+    bad.omega = [float("nan"), 1.0, 1.0, 1.0]
+    pubs["ref"].publish(bad)
+    pubs["js"].publish(joint_state(0))
+    spin_for(ex, 0.3)
+    assert node.counts["rejected_references"] == 1
+    assert all(np.all(np.isfinite(c.drive_torque)) and np.all(np.isfinite(c.steer_torque)) for c in got["cmd"])
+    assert got["cmd"] and got["cmd"][-1].mode == ActuatorCommand.MODE_HOLD
+    assert any(st.level == DiagnosticStatus.ERROR and "rejected" in st.message
+               for d in got["diag"] for st in d.status)
+
+
+def test_unknown_joint_names_are_rejected(graph):
+    node, pubs, got, ex = graph
+    js = joint_state(0)
+    js.name = list(js.name[:-1]) + ["steer_3X"]
+    pubs["js"].publish(js)
+    spin_for(ex, 0.1)
+    assert node.counts["rejected_joint_states"] == 1 and not got["cmd"]
