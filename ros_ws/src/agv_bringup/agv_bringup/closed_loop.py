@@ -1,0 +1,153 @@
+"""In-process closed loop (no ROS, no DDS): the same cores as the node graph, called in the same
+order per sample as lockstep runs them.
+
+Per sample k: sensors sample the plant at t_k; the estimator predicts with the IMU and updates with
+gyro and encoders (the magnet fix of t_k arrives after the estimate is published, so it is applied
+after); the reference for t_k; tracking + DIA on (reference, estimate); servos on (wheel references,
+joint states); the plant steps with the commands.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agv_dia.allocation import AllocationSettings, DynamicInverse
+from agv_dia.objective import ObjectiveWeights
+from agv_dia.solver import SolverSettings
+from agv_dia.tracking import PathFrame, TrackingController, TrackingSettings
+from agv_estimation.ekf import EkfSettings, PlanarEkf
+from agv_plant_sim.plant import Plant, PlantSettings
+from agv_plant_sim.sensors import SensorSettings, Sensors
+from agv_servos.design import design_drive, design_steer
+from agv_servos.servo import ServoBank, ServoSettings
+from agv_trajectory.manoeuvres import Trajectory
+from agv_trajectory.player import ReferencePlayer
+from agv_vehicle import VehicleModel, VehicleParams, load_vehicle_params
+
+
+@dataclass
+class LoopConfig:
+    params: VehicleParams = field(default_factory=load_vehicle_params)
+    plant: PlantSettings = field(default_factory=PlantSettings)
+    sensors: SensorSettings = field(default_factory=SensorSettings)
+    ekf: EkfSettings = field(default_factory=EkfSettings)
+    weights: ObjectiveWeights = field(default_factory=ObjectiveWeights)
+    solver: SolverSettings = field(default_factory=SolverSettings)
+    allocation: AllocationSettings = field(default_factory=AllocationSettings)
+    tracking: TrackingSettings = field(default_factory=TrackingSettings)
+    servo: ServoSettings = field(default_factory=ServoSettings)
+    drive_bandwidth: float = 15.0
+    steer_bandwidth: float = 5.0
+    use_estimate: bool = True        # False: feed the ground truth to the controller
+    magnet_outage: tuple | None = None   # (t_start, t_end) [s]: no magnet fixes in between
+    magnet_outlier_every: int = 0        # every n-th fix jumps by magnet_outlier (0 = none)
+    magnet_outlier: float = 1.0          # [m]
+
+
+def yaw_limit(params: VehicleParams) -> float:
+    c = params.chassis
+    return (params.tyre.longitudinal.mu_peak * c.gravity * c.mass
+            * math.hypot(c.cog_to_front_axle, c.half_track_front) / c.yaw_inertia)
+
+
+def estimator_initial_state(pose, body_velocity) -> np.ndarray:
+    x0 = np.zeros(7)
+    x0[:3], x0[3:6] = pose, body_velocity
+    return x0
+
+
+class ClosedLoop:
+    def __init__(self, trajectory: Trajectory, config: LoopConfig | None = None, settle: float = 1.0):
+        cfg = config or LoopConfig()
+        self.cfg = cfg
+        p = cfg.params
+        ts = p.control.sample_time
+        self.ts = ts
+        self.trajectory = trajectory
+        self.n = len(trajectory) + int(round(settle / ts))
+        model = VehicleModel(p)
+        self.model = model
+        self.plant = Plant(p, cfg.plant)
+        v0 = trajectory.initial_body_velocity()
+        self.plant.reset(trajectory.pose[0], v0)
+        self.sensors = Sensors(cfg.sensors, p.control.sample_rate)
+        self.ekf = PlanarEkf(cfg.ekf, model, ts)
+        self.ekf.reset(estimator_initial_state(trajectory.pose[0], v0))
+        mu_g = p.tyre.longitudinal.mu_peak * model.gravity
+        self.tracking = TrackingController(cfg.tracking, (mu_g, mu_g, yaw_limit(p)), ts)
+        self.frame = PathFrame()
+        self.dia = DynamicInverse(model, cfg.weights, cfg.solver, cfg.allocation, ts)
+        self.servos = ServoBank(model, design_drive(p, ts, cfg.drive_bandwidth),
+                                design_steer(p, ts, cfg.steer_bandwidth), cfg.servo, ts)
+        self.player = ReferencePlayer(trajectory)
+        self.fixes = 0
+        self.outliers = 0
+
+    def run(self, progress=None) -> dict:
+        n = self.n
+        log = {k: np.zeros((n, 3)) for k in ("ref_pose", "ref_vel", "truth_pose", "truth_twist", "est_pose",
+                                              "est_twist", "accel_command", "tracking_error", "model_error")}
+        for k in ("kappa_ref", "alpha_ref", "delta_ref", "kappa", "alpha", "delta", "omega", "omega_ref",
+                  "drive_torque", "steer_torque"):
+            log[k] = np.zeros((n, 4))
+        log["t"] = np.arange(n) * self.ts
+        log["nees"] = np.zeros(n)
+        log["est_std"] = np.zeros((n, 6))
+        log["solve_us"] = np.zeros(n)
+        log["fallback"] = np.zeros(n, bool)
+        for k in range(n):
+            t = k * self.ts
+            st, out = self.plant.state, self.plant.outputs
+            s = self.sensors.sample(st, out)
+            # Estimator (same order as estimator_node): predict, gyro, encoders; publish; magnet.
+            self.ekf.predict(t, s.gyro_z, s.accel)
+            self.ekf.update_gyro(s.gyro_z)
+            self.ekf.update_wheels(s.omega, s.delta)
+            self.ekf.check_health()
+            est = self.ekf.x.copy()
+            p6 = self.ekf.P[:6, :6].copy()
+            fix = s.magnet
+            if fix is not None and self.cfg.magnet_outage and self.cfg.magnet_outage[0] <= t < self.cfg.magnet_outage[1]:
+                fix = None
+            if fix is not None:
+                self.fixes += 1
+                if self.cfg.magnet_outlier_every and self.fixes % self.cfg.magnet_outlier_every == 0:
+                    fix = fix + np.array([self.cfg.magnet_outlier, 0.0, 0.0])
+                    self.outliers += 1
+                self.ekf.update_magnet(t, fix)
+            truth_pose, truth_twist = st.pose.copy(), st.body_velocity.copy()
+            err = np.concatenate([truth_pose, truth_twist]) - est[:6]
+            err[2] = math.remainder(err[2], 2 * math.pi)
+            log["nees"][k] = float(err @ np.linalg.solve(p6, err))
+            log["est_std"][k] = np.sqrt(np.diag(p6))
+            ref = self.player.sample(t)
+            if self.cfg.use_estimate:
+                pose_e, tw = est[:3], est[3:6]
+            else:
+                pose_e, tw = truth_pose, truth_twist
+            c, sn = math.cos(pose_e[2]), math.sin(pose_e[2])
+            world_vel = np.array([c * tw[0] - sn * tw[1], sn * tw[0] + c * tw[1], tw[2]])
+            theta = self.frame.update(ref.pose[2], ref.velocity, ref.acceleration)
+            track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration, pose_e, world_vel)
+            w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta)
+            cmd = self.servos.update(w.omega, w.omega_dot, w.kappa, w.alpha, w.fz, w.delta, s.omega, s.delta,
+                                     s.delta_rate)
+            self.plant.step(cmd.drive_torque, cmd.steer_torque)
+            log["ref_pose"][k], log["ref_vel"][k] = ref.pose, ref.velocity
+            log["truth_pose"][k], log["truth_twist"][k] = truth_pose, truth_twist
+            log["est_pose"][k], log["est_twist"][k] = est[:3], est[3:6]
+            log["accel_command"][k], log["tracking_error"][k] = track.command, track.error
+            log["model_error"][k] = w.model_error
+            log["kappa_ref"][k], log["alpha_ref"][k], log["delta_ref"][k] = w.kappa, w.alpha, w.delta
+            log["omega_ref"][k] = w.omega
+            log["kappa"][k], log["alpha"][k], log["delta"][k] = st.kappa, st.alpha, st.delta
+            log["omega"][k] = st.omega
+            log["drive_torque"][k], log["steer_torque"][k] = cmd.drive_torque, cmd.steer_torque
+            log["solve_us"][k], log["fallback"][k] = w.solve_time_us, w.result.fallback_used
+            if progress is not None and k % 400 == 0:
+                progress(k, n, log)
+        return log
+

@@ -1,0 +1,1 @@
+"""recorder_node placeholder (see issue 9)."""

@@ -1,0 +1,315 @@
+"""Extended Kalman filter for the planar state of the ATS/AGV (no ROS; report section 8, App. A).
+
+State x = [x, y, psi, vx, vy, r, b_g]: world position and heading, body velocity, yaw rate and the
+gyro bias. Prediction at the control rate with the IMU as input: the heading integrates the gyro
+minus its bias, the velocities the accelerometers (body-frame inertial acceleration); r and b_g are
+random walks. Updates: the gyro (r + b_g) every sample; the wheel
+encoders and steer encoders through the wheel kinematics (the velocity of each contact point along
+its wheel heading is omega*Re, across it zero), with a noise that grows with the acceleration the tyre
+transmits (slip-aware); magnet-grid fixes (x, y, psi) at their own rate, Mahalanobis-gated, also when
+they arrive late (corrected against the state stored for their stamp). A covariance that blows up,
+or a non-finite state, resets the filter with the reason recorded.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+X, Y, PSI, VX, VY, R, BG = range(7)
+N = 7
+CHI2_3DOF_999 = 16.27   # 99.9 % gate for a 3-dof innovation
+CHI2_1DOF_999 = 10.83
+
+
+@dataclass(frozen=True)
+class EkfSettings:
+    accel_noise: float = 0.05            # accelerometer white noise per sample [m/s^2]
+    accel_model_noise: float = 0.015     # planar-model error density on v [m/s^2 / sqrt(Hz)]
+    yaw_accel_noise: float = 20.0        # random walk of r [rad/s^2 / sqrt(Hz)]
+    gyro_noise: float = 0.005            # [rad/s]
+    gyro_bias_walk: float = 1e-4         # [rad/s / sqrt(s)]
+    wheel_speed_noise: float = 0.05      # encoder noise [rad/s]
+    slip_noise_per_g: float = 0.005      # longitudinal slip std per g of acceleration [-]
+    lateral_noise: float = 0.01          # lateral velocity of a contact point, std [m/s]
+    lateral_noise_per_g: float = 0.03    # ... plus this fraction of |v_wx| per g of acceleration
+    correlation: float = 6.0             # inflation of the encoder noise: slip errors are coloured
+    transient_gain: float = 2.0          # weight of the transient-slip error term [-]
+    relaxation_length: float = 0.2       # tyre relaxation length assumed by the filter [m]
+    accel_filter: float = 0.02           # time constant of the acceleration low-pass [s]
+    magnet_noise: float = 0.005          # [m]
+    magnet_yaw_noise: float = 0.002      # [rad]
+    gate: float = CHI2_3DOF_999
+    wheel_gate: float = 25.0
+    gate_lockout: int = 10               # this many fixes gated in a row re-synchronise the position
+    max_position_std: float = 5.0        # covariance blow-up threshold [m]
+    history: int = 80                    # stored states for late magnet fixes (samples)
+    outage_warning: float = 0.5          # no fix for this long: diagnostic [s]
+
+    def __post_init__(self) -> None:
+        for name, v in self.__dict__.items():
+            if isinstance(v, float) and not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"EKF setting {name} = {v} must be finite and >= 0")
+
+
+@dataclass
+class EkfCounters:
+    magnet_used: int = 0
+    magnet_gated: int = 0
+    magnet_late: int = 0
+    magnet_too_old: int = 0
+    wheel_gated: int = 0
+    rejected_inputs: int = 0
+    resets: int = 0
+
+
+class PlanarEkf:
+    def __init__(self, settings: EkfSettings, model, sample_time: float, slip_aware: bool = True):
+        """``model`` is the shared agv_vehicle VehicleModel (geometry, loads, tyre); with
+        ``slip_aware`` the encoders are interpreted through the tyre's slip curves."""
+        self.s = settings
+        self.model = model
+        self.x_w = model.x_w
+        self.y_w = model.y_w
+        self.re = model.wheel_radius
+        self.dt = sample_time
+        self.g = model.gravity
+        self._lever2 = float(np.sum(self.x_w ** 2 + self.y_w ** 2))
+        self._arm = float(np.sqrt(self._lever2 / 4.0))
+        tp = model.params.tyre
+        self._c_long, self._c_lat = tp.longitudinal.slip_stiffness, tp.lateral.slip_stiffness
+        self.counters = EkfCounters()
+        self.slip_curves = None
+        self.r_dot = 0.0
+        self.r_dot_rate = 0.0
+        self.jerk = 0.0
+        tyre = model.tyre
+        if slip_aware:   # tabulated pure-slip curves up to their peaks, for inversion
+            kx = np.linspace(0.0, tyre.params.longitudinal.slip_peak, 200)
+            ky = np.linspace(0.0, tyre.params.lateral.slip_peak, 200)
+            fx = tyre.pure_longitudinal(kx, 1.0)
+            fy = tyre.pure_lateral(ky, 1.0)
+            self.slip_curves = ((kx, fx), (ky, fy))
+        self.gated_in_a_row = 0
+        self.reset_reason = ""
+        self.last_fix_time: float | None = None
+        self.time: float | None = None
+        self.reset(np.zeros(N))
+
+    def reset(self, x0, p0=None) -> None:
+        self.x = np.array(x0, float)
+        self.P = np.diag([0.05, 0.05, 0.01, 0.1, 0.1, 0.05, 0.003]) ** 2 if p0 is None else np.array(p0, float)
+        self.history: OrderedDict[float, np.ndarray] = OrderedDict()
+        self.last_accel = np.zeros(2)
+        self._r_prev = self.x[R]
+        self._gyro_prev = None
+
+    # --- prediction ------------------------------------------------------------------------------
+    def predict(self, t: float, gyro_z: float, accel) -> None:
+        """Propagate to time ``t`` with the IMU sample (gyro [rad/s], body accelerations [m/s^2])."""
+        dt = self.dt if self.time is None else t - self.time
+        self.time = t
+        if dt <= 0.0:
+            return
+        x = self.x
+        ax, ay = float(accel[0]), float(accel[1])
+        # Low-passed acceleration, its rate (jerk) and the yaw acceleration (from the r state), for
+        # the slip-aware encoder model.
+        k = dt / (self.s.accel_filter + dt)
+        new_accel = self.last_accel + k * (np.array([ax, ay]) - self.last_accel)
+        self.jerk += k * (float(np.hypot(*(new_accel - self.last_accel))) / dt - self.jerk)
+        self.last_accel = new_accel
+        r_dot = (self.x[R] - self._r_prev) / dt
+        self._r_prev = self.x[R]
+        new_r_dot = self.r_dot + k * (r_dot - self.r_dot)
+        self.r_dot_rate += k * (abs(new_r_dot - self.r_dot) / dt - self.r_dot_rate)
+        self.r_dot = new_r_dot
+        psi, vx, vy, r = x[PSI], x[VX], x[VY], x[R]
+        c, s = math.cos(psi), math.sin(psi)
+        xn = x.copy()
+        xn[X] += dt * (c * vx - s * vy)
+        xn[Y] += dt * (s * vx + c * vy)
+        # Heading integrates the gyro minus its bias; the samples are taken at the ends of the
+        # interval, so the trapezoidal mean of the last two is the interval's rate.
+        gyro_mean = gyro_z if self._gyro_prev is None else 0.5 * (gyro_z + self._gyro_prev)
+        self._gyro_prev = gyro_z
+        xn[PSI] += dt * (gyro_mean - x[BG])
+        xn[VX] += dt * (ax + r * vy)
+        xn[VY] += dt * (ay - r * vx)
+        f = np.eye(N)
+        f[X, PSI] = dt * (-s * vx - c * vy)
+        f[X, VX], f[X, VY] = dt * c, -dt * s
+        f[Y, PSI] = dt * (c * vx - s * vy)
+        f[Y, VX], f[Y, VY] = dt * s, dt * c
+        f[PSI, BG] = -dt
+        f[VX, VY], f[VX, R] = dt * r, dt * vy
+        f[VY, VX], f[VY, R] = -dt * r, -dt * vx
+        q = np.zeros(N)
+        # Accelerometer white noise per sample, plus a density for what the planar model misses.
+        q[VX] = q[VY] = (self.s.accel_noise * dt) ** 2 + self.s.accel_model_noise ** 2 * dt
+        q[R] = self.s.yaw_accel_noise ** 2 * dt
+        q[BG] = self.s.gyro_bias_walk ** 2 * dt
+        q[X] = q[Y] = 1e-10
+        q[PSI] = (self.s.gyro_noise * dt) ** 2
+        self.x = xn
+        self.P = f @ self.P @ f.T + np.diag(q)
+        self.history[t] = self.x[:3].copy()
+        while len(self.history) > self.s.history:
+            self.history.popitem(last=False)
+
+    # --- updates ---------------------------------------------------------------------------------
+    def _update(self, innovation, h, r_cov, gate=None, states=None) -> bool:
+        """Kalman update; with ``states`` only those states are corrected (a Schmidt-Kalman
+        'consider' update: the gain of the others is zero, the Joseph form keeps P consistent)."""
+        s = h @ self.P @ h.T + r_cov
+        try:
+            s_inv = np.linalg.inv(s)
+        except np.linalg.LinAlgError:
+            return False
+        d2 = float(innovation @ s_inv @ innovation)
+        if gate is not None and d2 > gate:
+            return False
+        k = self.P @ h.T @ s_inv
+        if states is not None:
+            mask = np.zeros(N, bool)
+            mask[list(states)] = True
+            k[~mask] = 0.0
+        self.x = self.x + k @ innovation
+        i_kh = np.eye(N) - k @ h
+        self.P = i_kh @ self.P @ i_kh.T + k @ r_cov @ k.T     # Joseph form: stays symmetric PSD
+        return True
+
+    def update_gyro(self, gyro_z: float) -> None:
+        h = np.zeros((1, N))
+        h[0, R] = h[0, BG] = 1.0
+        self._update(np.array([gyro_z - self.x[R] - self.x[BG]]), h, np.array([[self.s.gyro_noise ** 2]]))
+
+    def expected_slips(self, delta):
+        """Slips the tyres need for the measured acceleration: each wheel carries a quarter of m a
+        plus its share of the yaw moment Iz r_dot (least-norm split over the contact points), over its
+        quasi-static load; the normalised demand in each wheel plane goes through the inverse of
+        the pure-slip curves (below their peaks)."""
+        if self.slip_curves is None:
+            return np.zeros(4), np.zeros(4)
+        m = self.model
+        ax, ay = self.last_accel
+        fz = np.maximum(m.quasi_static_loads(ax, ay), 1.0)
+        share = m.yaw_inertia * self.r_dot / self._lever2
+        fxb = m.mass * ax / 4.0 - share * self.y_w
+        fyb = m.mass * ay / 4.0 + share * self.x_w
+        c, s = np.cos(delta), np.sin(delta)
+        mu_x, mu_y = (c * fxb + s * fyb) / fz, (-s * fxb + c * fyb) / fz
+        (kx, fx), (ky, fy) = self.slip_curves
+        return np.sign(mu_x) * np.interp(np.abs(mu_x), fx, kx), np.sign(mu_y) * np.interp(np.abs(mu_y), fy, ky)
+
+    def update_wheels(self, omega, delta) -> None:
+        """Encoders: omega_i Re = v_wx,i + kappa_e |v_wx,i| and 0 = v_wy,i + alpha_e |v_wx,i|, with the
+        slips kappa_e, alpha_e the measured acceleration needs (slip-aware) and a noise for what that
+        estimate misses; inflated by ``correlation`` because slip errors are not white."""
+        x = self.x
+        vx, vy, r = x[VX], x[VY], x[R]
+        c, s = np.cos(delta), np.sin(delta)
+        vcx, vcy = vx - r * self.y_w, vy + r * self.x_w
+        vwx = c * vcx + s * vcy
+        vwy = -s * vcx + c * vcy
+        h = np.zeros((8, N))
+        h[:4, VX], h[:4, VY], h[:4, R] = c, s, -c * self.y_w + s * self.x_w
+        h[4:, VX], h[4:, VY], h[4:, R] = -s, c, s * self.y_w + c * self.x_w
+        kappa_e, alpha_e = self.expected_slips(delta)
+        speed = np.abs(vwx)
+        sgn = np.sign(vwx)
+        # d|v_wx|/dx = sign(v_wx) dv_wx/dx: the slip terms add to the measurement Jacobian.
+        h[:4] = h[:4] * (1.0 + (kappa_e * sgn))[:, None]
+        h[4:] = h[4:] + (alpha_e * sgn)[:, None] * (h[:4] / (1.0 + kappa_e * sgn)[:, None])
+        innovation = np.concatenate([np.asarray(omega) * self.re - vwx - kappa_e * speed,
+                                     -vwy - alpha_e * speed])
+        a_tot = float(np.hypot(*self.last_accel)) / self.g
+        # Transient slips lag the steady-state ones by sigma/|v|: an error ~ d(slip)/dt * sigma/|v|,
+        # i.e. a contact-point velocity error ~ (jerk / (g c)) * sigma, c the slip stiffness.
+        transient = self.s.transient_gain * (self.jerk / self.g + self.r_dot_rate * self._arm / self.g) \
+            * self.s.relaxation_length
+        var_long = (self.s.wheel_speed_noise * self.re) ** 2 + (self.s.slip_noise_per_g * a_tot * speed) ** 2 \
+            + (transient / self._c_long) ** 2
+        var_lat = self.s.lateral_noise ** 2 + (self.s.lateral_noise_per_g * a_tot * speed) ** 2 \
+            + (transient / self._c_lat) ** 2
+        r_cov = self.s.correlation * np.diag(np.concatenate([var_long, var_lat]))
+        # Per-wheel gating: a wheel spinning or locking is an outlier for this model.
+        s_diag = np.einsum("ij,jk,ik->i", h, self.P, h) + np.diag(r_cov)
+        ok = innovation ** 2 / s_diag < self.s.wheel_gate
+        self.counters.wheel_gated += int((~ok).sum())
+        if ok.any():
+            # The encoders inform the velocities only: their slip-model errors are coloured, and
+            # through the cross-covariances they would otherwise drag position and heading.
+            self._update(innovation[ok], h[ok], r_cov[np.ix_(ok, ok)], states=(VX, VY, R))
+
+    def update_magnet(self, t: float, fix) -> str:
+        """Fix (x, y, psi) stamped ``t``; returns 'used', 'gated', 'late' (used) or 'too old'."""
+        fix = np.asarray(fix, float)
+        status = "used"
+        ref = self.x[:3]
+        if self.time is not None and t < self.time - 1e-9:
+            stored = self.history.get(t)
+            if stored is None:
+                self.counters.magnet_too_old += 1
+                return "too old"
+            ref = stored       # innovation against the state at the fix's stamp, applied now
+            status = "late"
+        h = np.zeros((3, N))
+        h[0, X] = h[1, Y] = h[2, PSI] = 1.0
+        innovation = fix - ref
+        innovation[2] = math.remainder(innovation[2], 2 * math.pi)
+        r_cov = np.diag([self.s.magnet_noise ** 2, self.s.magnet_noise ** 2, self.s.magnet_yaw_noise ** 2])
+        if not self._update(innovation, h, r_cov, self.s.gate):
+            self.counters.magnet_gated += 1
+            self.gated_in_a_row += 1
+            if self.gated_in_a_row < self.s.gate_lockout:
+                return "gated"
+            # Many consistent fixes rejected in a row: the filter, not the grid, is wrong. Re-open
+            # the position covariance and take the fix.
+            self.P[:3, :] *= 0.0
+            self.P[:, :3] *= 0.0
+            self.P[:3, :3] = np.diag([0.05, 0.05, 0.02]) ** 2
+            self._update(innovation, h, r_cov)
+            self.counters.resets += 1
+            self.reset_reason = f"{self.gated_in_a_row} magnet fixes gated in a row: position re-synchronised"
+        self.gated_in_a_row = 0
+        self.counters.magnet_used += 1
+        self.counters.magnet_late += status == "late"
+        self.last_fix_time = t
+        return status
+
+    # --- health ----------------------------------------------------------------------------------
+    def check_health(self) -> str | None:
+        """Reset (keeping the last sane position with an inflated covariance) when the state is not
+        finite or the position covariance blew up; returns the reason or None."""
+        reason = None
+        if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.P))):
+            reason = "non-finite state or covariance"
+        elif max(self.P[X, X], self.P[Y, Y]) > self.s.max_position_std ** 2:
+            reason = f"position covariance blew up (std {math.sqrt(max(self.P[X, X], self.P[Y, Y])):.2f} m)"
+        if reason is None:
+            return None
+        last = next(reversed(self.history.values())) if self.history else np.zeros(3)
+        x0 = np.zeros(N)
+        x0[:3] = last if np.all(np.isfinite(last)) else 0.0
+        self.reset(x0, np.diag([1.0, 1.0, 0.5, 1.0, 1.0, 0.5, 0.01]) ** 2)
+        self.counters.resets += 1
+        self.reset_reason = reason
+        return reason
+
+    def fix_outage(self) -> float:
+        """Seconds since the last used magnet fix (inf before the first)."""
+        if self.last_fix_time is None or self.time is None:
+            return float("inf")
+        return self.time - self.last_fix_time
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        return self.P[:3, :3]
+
+    @property
+    def twist_covariance(self) -> np.ndarray:
+        return self.P[3:6, 3:6]

@@ -1,0 +1,136 @@
+"""estimator_node: Kalman filter on the vehicle's sensors (thin rclpy shell).
+
+Event-driven on matched (/agv/joint_states, /agv/imu) pairs: predict with the IMU, update with gyro
+and encoders, publish /agv/state_estimate (nav_msgs/Odometry with covariance) stamped with that
+sensor stamp. Magnet-grid fixes update the filter when they arrive (late fixes against the state of
+their stamp; Mahalanobis-gated). Malformed or non-finite messages are rejected and counted; a
+magnet outage is dead-reckoned with growing covariance and diagnosed; a diverging filter resets
+with a diagnostic instead of publishing garbage. Runs unchanged behind the simulator or a bridge.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import Imu, JointState
+
+from agv_common import qos, topics
+from agv_common.conversions import (MessageError, fill_odometry, finite_array, joint_state_to_arrays,
+                                    quaternion_to_yaw, stamp_to_ns)
+from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.sync import StampSynchronizer
+from agv_vehicle import VehicleModel, load_vehicle_params
+
+from .ekf import EkfSettings, PlanarEkf
+
+PARAMS = (
+    ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
+    ParamSpec("initial_pose", [0.0, 0.0, 0.0], "initial world pose", "m, m, rad"),
+    ParamSpec("initial_velocity", [0.0, 0.0, 0.0], "initial body velocity", "m/s, m/s, rad/s"),
+    ParamSpec("slip_aware", True, "interpret the encoders through the tyre's slip curves"),
+    ParamSpec("accel_noise", 0.05, "accelerometer noise per sample", "m/s^2", 0.0, 10.0),
+    ParamSpec("accel_model_noise", 0.015, "planar-model error density on the velocity", "m/s^2/sqrt(Hz)", 0.0, 10.0),
+    ParamSpec("gyro_noise", 0.005, "gyro noise", "rad/s", 1e-6, 1.0),
+    ParamSpec("gyro_bias_walk", 1e-4, "gyro bias random walk", "rad/s/sqrt(s)", 0.0, 1.0),
+    ParamSpec("wheel_speed_noise", 0.05, "wheel encoder noise", "rad/s", 1e-6, 10.0),
+    ParamSpec("magnet_noise", 0.005, "magnet-grid position noise", "m", 1e-6, 1.0),
+    ParamSpec("magnet_yaw_noise", 0.002, "magnet-grid heading noise", "rad", 1e-6, 1.0),
+    ParamSpec("gate", 16.27, "Mahalanobis gate of the magnet fixes (chi^2, 3 dof)", "", 1.0, 1000.0),
+    ParamSpec("outage_warning", 0.5, "diagnose when no fix was used for this long", "s", 0.01, 100.0),
+)
+
+
+class EstimatorNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("estimator_node", **kwargs)
+        p = declare_params(self, PARAMS)
+        self.p = p
+        params = load_vehicle_params(p["vehicle_params_file"] or None)
+        model = VehicleModel(params)
+        settings = EkfSettings(accel_noise=p["accel_noise"], accel_model_noise=p["accel_model_noise"],
+                               gyro_noise=p["gyro_noise"], gyro_bias_walk=p["gyro_bias_walk"],
+                               wheel_speed_noise=p["wheel_speed_noise"], magnet_noise=p["magnet_noise"],
+                               magnet_yaw_noise=p["magnet_yaw_noise"], gate=p["gate"],
+                               outage_warning=p["outage_warning"],
+                               relaxation_length=params.tyre.relaxation_length)
+        self.ekf = PlanarEkf(settings, model, params.control.sample_time, p["slip_aware"])
+        x0 = np.zeros(7)
+        x0[:3], x0[3:6] = p["initial_pose"], p["initial_velocity"]
+        self.ekf.reset(x0)
+        self.diag = Diagnostics(self, "agv_estimation")
+        self.pub = self.create_publisher(Odometry, topics.STATE_ESTIMATE, qos.CONTROL)
+        self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
+        self.create_subscription(JointState, topics.JOINT_STATES,
+                                 lambda m: self.sync.add("joints", stamp_to_ns(m.header.stamp), m), qos.CONTROL)
+        self.create_subscription(Imu, topics.IMU,
+                                 lambda m: self.sync.add("imu", stamp_to_ns(m.header.stamp), m), qos.CONTROL)
+        self.create_subscription(PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, qos.CONTROL)
+        self.rejected = 0
+        self.published = 0
+        self.last_reset = ""
+
+    def reject(self, what: str, exc: Exception) -> None:
+        self.rejected += 1
+        self.get_logger().error(f"{what} rejected: {exc}", throttle_duration_sec=1.0)
+        self.diag.error(f"{what} rejected: {exc}", rejected=self.rejected)
+        self.diag.publish(force=True)
+
+    def on_pair(self, stamp_ns: int, msgs: dict) -> None:
+        try:
+            joints = joint_state_to_arrays(msgs["joints"])
+            imu = msgs["imu"]
+            gyro = finite_array("imu.angular_velocity", [imu.angular_velocity.z], 1)[0]
+            accel = finite_array("imu.linear_acceleration", [imu.linear_acceleration.x,
+                                                             imu.linear_acceleration.y], 2)
+        except MessageError as exc:
+            self.reject("sensor sample", exc)
+            return
+        t = stamp_ns * 1e-9
+        ekf = self.ekf
+        ekf.predict(t, gyro, accel)
+        ekf.update_gyro(gyro)
+        ekf.update_wheels(joints["omega"], joints["delta"])
+        reason = ekf.check_health()
+        if reason:
+            self.get_logger().error(f"estimator reset: {reason}")
+            self.diag.error(f"estimator reset: {reason}", resets=ekf.counters.resets)
+            self.diag.publish(force=True)
+        msg = fill_odometry(Odometry(), ekf.x[:3], ekf.x[3:6], ekf.pose_covariance, ekf.twist_covariance)
+        msg.header.stamp = msgs["imu"].header.stamp
+        msg.header.frame_id, msg.child_frame_id = topics.WORLD_FRAME, topics.BODY_FRAME
+        self.pub.publish(msg)
+        self.published += 1
+        outage = ekf.fix_outage()
+        c = ekf.counters
+        values = dict(magnet_used=c.magnet_used, magnet_gated=c.magnet_gated, magnet_late=c.magnet_late,
+                      magnet_too_old=c.magnet_too_old, wheel_gated=c.wheel_gated, resets=c.resets,
+                      rejected=self.rejected, position_std_m=round(float(np.sqrt(ekf.P[0, 0])), 4),
+                      gyro_bias=round(float(ekf.x[6]), 5), dropped=self.sync.total_dropped())
+        if outage > self.p["outage_warning"]:
+            self.diag.warn(f"no magnet fix for {outage:.2f} s: dead reckoning", **values)
+        elif not reason:
+            self.diag.ok("tracking", **values)
+        self.diag.publish()
+
+    def on_magnet(self, msg: PoseWithCovarianceStamped) -> None:
+        try:
+            pose = msg.pose.pose
+            fix = finite_array("magnet_grid.pose", [pose.position.x, pose.position.y,
+                                                    quaternion_to_yaw(pose.orientation)], 3)
+        except MessageError as exc:
+            self.reject("magnet fix", exc)
+            return
+        status = self.ekf.update_magnet(stamp_to_ns(msg.header.stamp) * 1e-9, fix)
+        if status == "gated":
+            self.get_logger().warn(f"magnet fix {fix[:2].round(3).tolist()} gated out as an outlier",
+                                   throttle_duration_sec=1.0)
+
+
+def main(args=None):
+    return run_node(EstimatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

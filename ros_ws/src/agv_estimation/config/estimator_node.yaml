@@ -1,0 +1,15 @@
+/**:
+  ros__parameters:
+    vehicle_params_file: ""             # vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)
+    initial_pose: [0.0, 0.0, 0.0]       # initial world pose [m, m, rad]
+    initial_velocity: [0.0, 0.0, 0.0]   # initial body velocity [m/s, m/s, rad/s]
+    slip_aware: true                    # interpret the encoders through the tyre's slip curves
+    accel_noise: 0.05                   # accelerometer noise per sample [m/s^2]
+    accel_model_noise: 0.015            # planar-model error density on the velocity [m/s^2/sqrt(Hz)]
+    gyro_noise: 0.005                   # gyro noise [rad/s]
+    gyro_bias_walk: 0.0001              # gyro bias random walk [rad/s/sqrt(s)]
+    wheel_speed_noise: 0.05             # wheel encoder noise [rad/s]
+    magnet_noise: 0.005                 # magnet-grid position noise [m]
+    magnet_yaw_noise: 0.002             # magnet-grid heading noise [rad]
+    gate: 16.27                         # Mahalanobis gate of the magnet fixes (chi^2, 3 dof)
+    outage_warning: 0.5                 # diagnose when no fix was used for this long [s]
