@@ -17,5 +17,6 @@ setup(
     maintainer_email="agv-dev@example.org",
     description="Running the ATS/AGV stack: closed loop, graph runner, recorder, inspection.",
     license="Apache-2.0",
-    entry_points={"console_scripts": ["recorder_node = agv_bringup.recorder:main"]},
+    entry_points={"console_scripts": ["recorder_node = agv_bringup.recorder:main",
+                                      "composed_graph = agv_bringup.composed:main"]},
 )

@@ -1,1 +1,148 @@
-"""recorder_node placeholder (see issue 9)."""
+"""recorder_node: records every /agv topic, /clock and /diagnostics into an MCAP bag (rclpy shell).
+
+Raw (serialized CDR) subscriptions go straight into the bag (agv_bringup.bag). Topics are the known
+ones of the contract plus any other /agv topic discovered while running. The log time of a message
+is its header stamp (sim time in lockstep; every message of the stack is stamped), else the node's
+clock. The recorder checks the stamps for gaps: at the end it reports, per topic, what it received
+against what the publisher's stamps say was published, and writes that to ``recorder_report.json``
+in the bag.
+"""
+
+from __future__ import annotations
+
+import json
+
+from rclpy.node import Node
+
+from agv_common import qos, topics
+from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+
+from .bag import BagError, BagWriter, header_stamp_ns
+
+KNOWN_TOPICS = {
+    topics.CLOCK: ("rosgraph_msgs/msg/Clock", 400.0),
+    topics.REFERENCE: ("agv_msgs/msg/ReferenceState", 400.0),
+    topics.WHEEL_REFERENCES: ("agv_msgs/msg/WheelReferences", 400.0),
+    topics.DIA_STATUS: ("agv_msgs/msg/DiaStatus", 400.0),
+    topics.ACTUATOR_COMMAND: ("agv_msgs/msg/ActuatorCommand", 400.0),
+    topics.SERVO_STATUS: ("agv_msgs/msg/ServoStatus", 400.0),
+    topics.JOINT_STATES: ("sensor_msgs/msg/JointState", 400.0),
+    topics.IMU: ("sensor_msgs/msg/Imu", 400.0),
+    topics.MAGNET_GRID: ("geometry_msgs/msg/PoseWithCovarianceStamped", 100.0),
+    topics.STATE_ESTIMATE: ("nav_msgs/msg/Odometry", 400.0),
+    topics.GROUND_TRUTH: ("nav_msgs/msg/Odometry", 400.0),
+    topics.PLANT_STATE: ("agv_msgs/msg/PlantState", 400.0),
+    topics.DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", 0.0),
+}
+
+PARAMS = (
+    ParamSpec("bag_path", "", "bag directory to create (required)"),
+    ParamSpec("force", False, "overwrite an existing bag directory"),
+    ParamSpec("metadata_period", 2.0, "rewrite metadata.yaml this often", "s", 0.1, 3600.0),
+    ParamSpec("discover", True, "also record /agv topics that are not in the contract"),
+)
+
+
+class TopicStats:
+    def __init__(self, rate: float):
+        self.period_ns = int(1e9 / rate) if rate > 0 else 0
+        self.received = 0
+        self.first = None
+        self.last = None
+        self.gaps = 0        # missing samples inferred from the stamps
+        self.out_of_order = 0
+
+    def add(self, stamp: int | None) -> None:
+        self.received += 1
+        if stamp is None or not self.period_ns:
+            return
+        if self.last is not None:
+            if stamp < self.last:
+                self.out_of_order += 1
+                return
+            step = stamp - self.last
+            if step > 1.5 * self.period_ns:
+                self.gaps += int(round(step / self.period_ns)) - 1
+        if self.first is None:
+            self.first = stamp
+        self.last = stamp
+
+    def expected(self) -> int:
+        if not self.period_ns or self.first is None:
+            return self.received
+        return int(round((self.last - self.first) / self.period_ns)) + 1
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("recorder_node", **kwargs)
+        p = declare_params(self, PARAMS)
+        if not p["bag_path"]:
+            raise BagError("parameter bag_path is required")
+        self.p = p
+        self.bag = BagWriter(p["bag_path"], force=p["force"])
+        self.stats: dict[str, TopicStats] = {}
+        self.diag = Diagnostics(self, "agv_recorder")
+        for topic, (msgtype, rate) in KNOWN_TOPICS.items():
+            self.subscribe(topic, msgtype, rate)
+        self.create_timer(p["metadata_period"], self.on_timer)
+        if p["discover"]:
+            self.create_timer(1.0, self.discover)
+        self.get_logger().info(f"recording {len(self.stats)} topics to {self.bag.path}")
+
+    def subscribe(self, topic: str, msgtype: str, rate: float) -> None:
+        pkg, _, name = msgtype.split("/")
+        module = __import__(f"{pkg}.msg", fromlist=[name])
+        cls = getattr(module, name)
+        self.bag.add_topic(topic, msgtype)
+        self.stats[topic] = TopicStats(rate)
+        profile = qos.DIAGNOSTICS if topic == topics.DIAGNOSTICS else qos.RECORDER
+        self.create_subscription(cls, topic, lambda data, t=topic: self.on_message(t, data), profile, raw=True)
+
+    def discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic.startswith("/agv/") and topic not in self.stats and len(types) == 1:
+                try:
+                    self.subscribe(topic, types[0], 0.0)
+                    self.get_logger().info(f"recording discovered topic {topic} ({types[0]})")
+                except (BagError, ImportError, AttributeError) as exc:
+                    self.get_logger().warn(f"cannot record {topic}: {exc}", throttle_duration_sec=10.0)
+
+    def on_message(self, topic: str, data: bytes) -> None:
+        stamp = header_stamp_ns(data) if topic != topics.DIAGNOSTICS else None
+        self.stats[topic].add(stamp)
+        self.bag.write(topic, stamp if stamp is not None else self.get_clock().now().nanoseconds, data)
+
+    def on_timer(self) -> None:
+        self.bag.write_metadata()
+        lost = sum(s.gaps for s in self.stats.values())
+        self.diag.set(0 if lost == 0 else 1, "recording" if lost == 0 else f"{lost} samples missing",
+                      messages=sum(s.received for s in self.stats.values()), missing=lost)
+        self.diag.publish()
+
+    def report(self) -> dict:
+        out = {}
+        for topic, s in self.stats.items():
+            out[topic] = dict(received=s.received, expected=s.expected(), missing=s.gaps,
+                              out_of_order=s.out_of_order)
+        return out
+
+    def close(self) -> None:
+        self.bag.close()
+        report = self.report()
+        (self.bag.path / "recorder_report.json").write_text(json.dumps(report, indent=1))
+        missing = {t: r["missing"] for t, r in report.items() if r["missing"]}
+        total = sum(r["received"] for r in report.values())
+        if missing:
+            self.get_logger().warn(f"bag {self.bag.path}: {total} messages, missing by stamp: {missing}")
+        else:
+            self.get_logger().info(f"bag {self.bag.path}: {total} messages, none missing "
+                                   f"(received = published by stamp on every periodic topic)")
+
+
+def main(args=None):
+    return run_node(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,6 @@
+/**:
+  ros__parameters:
+    bag_path: ""                        # bag directory to create (required)
+    force: false                        # overwrite an existing bag directory
+    metadata_period: 2.0                # rewrite metadata.yaml this often [s]
+    discover: true                      # also record /agv topics that are not in the contract

@@ -8,6 +8,7 @@ description, range), so ranges are enforced by rclpy at declaration and the pack
 from __future__ import annotations
 
 import os
+import signal
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -15,6 +16,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
 from . import qos, topics
 
@@ -122,17 +124,34 @@ def spin_until_shutdown(executor, context=None, should_stop: Callable[[], bool] 
             break
 
 
+class StopFlag:
+    """SIGINT/SIGTERM set a flag that the spin loop checks: the node leaves its loop between two
+    callbacks and shuts down cleanly (no KeyboardInterrupt in the middle of a callback)."""
+
+    def __init__(self):
+        self.stop = False
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._set)
+
+    def _set(self, signum, frame):
+        self.stop = True
+
+    def __call__(self) -> bool:
+        return self.stop
+
+
 def run_node(node_factory: Callable[[], Any], args=None) -> int:
-    """Standard main(): init, build the node, spin, shut down cleanly (Jazzy idiom); returns an exit
-    code (1 when the node failed to start, e.g. a parameter outside its range)."""
-    rclpy.init(args=args)
+    """Standard main(): init, build the node, spin until SIGINT/SIGTERM, shut down cleanly; returns
+    an exit code (1 when the node failed to start, e.g. a parameter outside its range)."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopFlag()
     node = None
     code = 0
     try:
         node = node_factory()
         executor = make_executor()
         executor.add_node(node)
-        spin_until_shutdown(executor, should_stop=getattr(node, "finished", None))
+        spin_until_shutdown(executor, should_stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # a startup failure: say what and exit non-zero, no traceback spam

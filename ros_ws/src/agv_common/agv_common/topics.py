@@ -18,6 +18,7 @@ DIAGNOSTICS = "/diagnostics"
 
 START_MANOEUVRE = "/agv/trajectory/start"
 RESET_PLANT = "/agv/sim/reset"
+START_SIM = "/agv/sim/start"
 
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"

@@ -172,7 +172,8 @@ class DiaNode(Node):
             self.diag.warn(f"solver: {res.status}", samples=self.samples)
         else:
             self.diag.ok("allocating", samples=self.samples, fallbacks=self.fallbacks,
-                         failures=self.failures, dropped=self.sync.total_dropped())
+                         failures=self.failures, dropped=self.sync.total_dropped(),
+                         tracking_error_m=round(math.hypot(track.error[0], track.error[1]), 4))
         self.diag.publish()
 
     def publish_hold(self, header, status: DiaStatus) -> None:

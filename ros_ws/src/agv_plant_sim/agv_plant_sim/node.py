@@ -19,6 +19,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
+from std_srvs.srv import Trigger
 
 from agv_common import qos, topics
 from agv_common.conversions import (MessageError, fill_joint_state, fill_odometry, finite_array,
@@ -42,6 +43,8 @@ PARAMS = (
     ParamSpec("initial_velocity", [0.0, 0.0, 0.0], "initial body velocity", "m/s, m/s, rad/s"),
     ParamSpec("command_timeout", 1.0, "wall time to wait for a command before hold/stop", "s", 0.001, 3600.0),
     ParamSpec("min_clock_subscribers", 1, "lockstep starts when this many nodes listen to /clock", "", 0, 100),
+    ParamSpec("autostart", True, "start lockstep by itself (false: wait for the start service)"),
+    ParamSpec("end_time", 0.0, "stop stepping at this simulated time (0 = never)", "s", 0.0, 1e6),
     ParamSpec("sensor_noise", True, "noise and bias on the sensors (false: ideal sensors)"),
     ParamSpec("seed", 1, "sensor noise seed", "", 0, 2**31 - 1),
     ParamSpec("wheel_speed_noise", 0.05, "wheel encoder speed noise", "rad/s", 0.0, 10.0),
@@ -85,6 +88,8 @@ class PlantSimNode(Node):
         self.pub_state = self.create_publisher(PlantStateMsg, topics.PLANT_STATE, qos.CONTROL)
         self.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL)
         self.create_service(ResetPlant, topics.RESET_PLANT, self.on_reset)
+        self.create_service(Trigger, topics.START_SIM, self.on_start)
+        self.start_requested = p["autostart"]
         self.k = 0
         self.lockstep = p["time_mode"] == "lockstep"
         self.started = False
@@ -95,6 +100,8 @@ class PlantSimNode(Node):
         self.counts = dict(steps=0, rejected=0, past=0, future=0, late=0, missing=0, timeouts=0,
                            republished=0)
         self.stopping = False
+        self.stopping_done = False
+        self.last_sample = None
         self.create_timer(0.05, self.on_watchdog)
         if not self.lockstep:
             self.create_timer(params.control.sample_time, self.on_realtime_tick)
@@ -107,7 +114,9 @@ class PlantSimNode(Node):
         stamp = ns_to_stamp(t_ns)
         self.pub_clock.publish(Clock(clock=stamp))
         st, out = self.plant.state, self.plant.outputs
-        s = self.sensors.sample(st, out)
+        if self.last_sample is None or self.last_sample[0] != self.k:   # a re-offer keeps its noise
+            self.last_sample = (self.k, self.sensors.sample(st, out))
+        s = self.last_sample[1]
         js = fill_joint_state(JointState(), s.wheel_angle, s.omega, s.delta, s.delta_rate)
         js.header.stamp = stamp
         imu = Imu()
@@ -182,7 +191,22 @@ class PlantSimNode(Node):
             self.diag.publish(force=True)
         if self.lockstep:
             self.advance()
+            if self.finished():
+                return
             self.publish_sample()
+
+    def finished(self) -> bool:
+        """True (and said once) when the simulated time reached ``end_time``."""
+        end = self.p["end_time"]
+        if end <= 0.0 or self.k * self.dt_ns < end * 1e9:
+            return False
+        if not self.stopping_done:
+            self.stopping_done = True
+            self.waiting_since = None
+            self.get_logger().info(f"end_time {end:.3f} s reached: simulation finished")
+            self.diag.ok("finished", sim_time=self.k * self.dt_ns * 1e-9, **self.counts)
+            self.diag.publish(force=True)
+        return True
 
     def safe_stop_torques(self):
         """Controlled stop: brake each wheel towards rest, hold the steer angles."""
@@ -215,9 +239,10 @@ class PlantSimNode(Node):
     # --- timers ----------------------------------------------------------------------------------
     def on_watchdog(self) -> None:
         self.diag.values.update(self.counts)
+        self.diag.values["sim_time"] = self.k * self.dt_ns * 1e-9
         self.diag.publish()                 # at most 1 Hz: the counters stay visible while waiting
         if self.lockstep and not self.started:
-            if (self.count_subscribers(topics.CLOCK) >= self.p["min_clock_subscribers"]
+            if (self.start_requested and self.count_subscribers(topics.CLOCK) >= self.p["min_clock_subscribers"]
                     and self.count_publishers(topics.ACTUATOR_COMMAND) >= 1):
                 self.started = True
                 self.last_valid_wall = time.monotonic()
@@ -238,11 +263,20 @@ class PlantSimNode(Node):
                 self.publish_sample()   # offer the sample again (a message may have been lost)
 
     def on_realtime_tick(self) -> None:
+        if self.finished():
+            return
         if self.last_valid is None or (self.last_valid_wall and
                                        time.monotonic() - self.last_valid_wall > 2.0 / 400):
             self.counts["missing" if self.last_valid is None else "late"] += 1
         self.advance()
         self.publish_sample()
+
+    def on_start(self, request, response):
+        self.start_requested = True
+        response.success = True
+        response.message = "lockstep starts once /clock and the command are matched" if self.lockstep \
+            else "running in realtime"
+        return response
 
     def on_reset(self, request, response):
         self.plant.reset(list(request.pose), list(request.body_velocity))

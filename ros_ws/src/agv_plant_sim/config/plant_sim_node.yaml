@@ -10,6 +10,8 @@
     initial_velocity: [0.0, 0.0, 0.0]   # initial body velocity [m/s, m/s, rad/s]
     command_timeout: 1.0                # wall time to wait for a command before hold/stop [s]
     min_clock_subscribers: 1            # lockstep starts when this many nodes listen to /clock
+    autostart: true                     # start lockstep by itself (false: wait for the start service)
+    end_time: 0.0                       # stop stepping at this simulated time (0 = never) [s]
     sensor_noise: true                  # noise and bias on the sensors (false: ideal sensors)
     seed: 1                             # sensor noise seed
     wheel_speed_noise: 0.05             # wheel encoder speed noise [rad/s]

@@ -1,7 +1,7 @@
 """trajectory_node: publishes /agv/reference on every control tick (thin rclpy shell).
 
-With use_sim_time (lockstep) it publishes the sample for t_k on each /clock message t_k; otherwise
-on a wall-clock timer at sample_rate. Sources: the manoeuvre library, a CSV file, or a relayed
+With ``clock_ticks`` (default; lockstep and the simulator's realtime mode) it publishes the sample
+for t_k on each /clock message t_k; otherwise on a wall-clock timer at sample_rate. Sources: the manoeuvre library, a CSV file, or a relayed
 stream on /agv/reference_input (validated sample by sample). The service /agv/trajectory/start
 starts a new manoeuvre at the next tick.
 """
@@ -35,6 +35,7 @@ PARAMS = (
     ParamSpec("speed", 0.0, "manoeuvre speed override (0 = manoeuvre default)", "m/s", 0.0, 14.0),
     ParamSpec("radius", 0.0, "manoeuvre radius override (0 = manoeuvre default)", "m", 0.0, 1000.0),
     ParamSpec("non_smooth_yaw", True, "lane change with the report's non-smooth yaw profile"),
+    ParamSpec("clock_ticks", True, "publish on each /clock message (sim time); false: a wall-clock timer"),
 )
 
 
@@ -83,7 +84,7 @@ class TrajectoryNode(Node):
                 f"manoeuvre '{self.player.trajectory.name}': {len(self.player.trajectory)} samples, "
                 f"{self.player.trajectory.duration:.2f} s")
         self.create_service(StartManoeuvre, topics.START_MANOEUVRE, self.on_start)
-        if self.get_parameter("use_sim_time").value:
+        if self.p["clock_ticks"]:
             self.create_subscription(Clock, topics.CLOCK, self.on_clock, qos.CLOCK)
         else:
             self.create_timer(1.0 / self.p["sample_rate"], self.on_timer)

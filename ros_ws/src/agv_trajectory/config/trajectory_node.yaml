@@ -1,12 +1,13 @@
 /**:
   ros__parameters:
-    source: "library"          # library | csv | stream
-    manoeuvre: "j_turn"        # a name of the manoeuvre library (agv_trajectory.manoeuvres.MANOEUVRES)
-    csv_path: ""               # CSV file with t,x,y,psi when source = csv
-    initial_pose: [0.0, 0.0, 0.0]   # world pose the manoeuvre starts from [m, m, rad]
-    sample_rate: 400.0         # control rate [Hz]
-    accel_limit: 15.0          # CSV / stream acceleration limit [m/s^2]
-    strict: false              # refuse (instead of warn about) CSV accelerations beyond the limit
-    speed: 0.0                 # manoeuvre speed override [m/s]; 0 keeps the manoeuvre's default
-    radius: 0.0                # manoeuvre radius override [m]; 0 keeps the manoeuvre's default
-    non_smooth_yaw: true       # lane change: the report's non-smooth yaw profile
+    source: "library"                   # where the reference comes from
+    manoeuvre: "j_turn"                 # library manoeuvre name
+    csv_path: ""                        # CSV file with columns t,x,y,psi (source = csv)
+    initial_pose: [0.0, 0.0, 0.0]       # world pose the manoeuvre starts from [m, m, rad]
+    sample_rate: 400.0                  # control rate [Hz]
+    accel_limit: 15.0                   # acceleration limit for CSV and streamed input [m/s^2]
+    strict: false                       # refuse CSV accelerations beyond accel_limit instead of warning
+    speed: 0.0                          # manoeuvre speed override (0 = manoeuvre default) [m/s]
+    radius: 0.0                         # manoeuvre radius override (0 = manoeuvre default) [m]
+    non_smooth_yaw: true                # lane change with the report's non-smooth yaw profile
+    clock_ticks: true                   # publish on each /clock message (sim time); false: a wall-clock timer

@@ -46,7 +46,7 @@ def spin_until(ex, cond, timeout=10.0):
 
 def test_publishes_one_reference_per_clock_tick_then_holds(ros):
     node = TrajectoryNode(context=ros, parameter_overrides=[
-        Parameter("use_sim_time", value=True), Parameter("manoeuvre", value="spin")])
+        Parameter("manoeuvre", value="spin")])
     probe = rclpy.create_node("probe", context=ros)
     got = []
     probe.create_subscription(ReferenceState, topics.REFERENCE, got.append, qos.CONTROL)
@@ -74,7 +74,8 @@ def test_publishes_one_reference_per_clock_tick_then_holds(ros):
 
 
 def test_stream_relay_rejects_nan_and_holds(ros):
-    node = TrajectoryNode(context=ros, parameter_overrides=[Parameter("source", value="stream")])
+    node = TrajectoryNode(context=ros, parameter_overrides=[Parameter("source", value="stream"),
+                                                            Parameter("clock_ticks", value=False)])
     probe = rclpy.create_node("probe", context=ros)
     got = []
     probe.create_subscription(ReferenceState, topics.REFERENCE, got.append, qos.CONTROL)

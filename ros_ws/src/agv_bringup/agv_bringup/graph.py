@@ -1,0 +1,318 @@
+"""The node-graph runner: starts each node as its own process (the installed executable, as
+``ros2 run`` would, with ``--ros-args --params-file``), waits until every node is up and every topic
+matched, starts the lockstep simulator, shows progress, stops after the manoeuvre plus a settling
+time and shuts everything down cleanly (SIGINT, bounded wait, then kill). A node that dies stops
+the run with its name and log file. Launch is not available here, so this is the launch file.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from agv_common.testing import node_executable
+
+
+class RunError(RuntimeError):
+    """The run could not start or was stopped by a failure; the message says which and where."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str
+    package: str
+    executable: str
+
+
+GRAPH = (
+    NodeSpec("recorder_node", "agv_bringup", "recorder_node"),
+    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node"),
+    NodeSpec("estimator_node", "agv_estimation", "estimator_node"),
+    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node"),
+    NodeSpec("dia_node", "agv_dia", "dia_node"),
+    NodeSpec("servo_node", "agv_servos", "servo_node"),
+)
+
+# (topic, minimum publishers, minimum subscribers) that must be matched before the start.
+REQUIRED_MATCHES = (
+    ("/agv/reference", 1, 1), ("/agv/state_estimate", 1, 1), ("/agv/wheel_references", 1, 1),
+    ("/agv/actuator_command", 1, 1), ("/agv/joint_states", 1, 2), ("/agv/imu", 1, 1),
+    ("/agv/magnet_grid", 1, 1),
+)
+
+
+@dataclass
+class RunOptions:
+    manoeuvre: str = "j_turn"
+    csv_path: str = ""
+    mode: str = "lockstep"
+    closed_loop: bool = True
+    slip_compensation: bool = True
+    plant_mu: float = 1.0
+    params_file: str = ""
+    bag: str = ""
+    record: bool = True
+    force: bool = False
+    settle: float = 1.0
+    run_dir: str = ""
+    quiet: bool = False
+    composed: bool = False        # all nodes in one process (one executor) instead of one each
+    duration: float = 0.0         # > 0: stop at this simulated time instead of the manoeuvre's end
+    startup_timeout: float = 60.0
+    overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests
+
+
+def share_config(package: str, executable: str) -> dict:
+    """Default parameters of a node from its installed config/<executable>.yaml."""
+    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
+        f = Path(prefix) / "share" / package / "config" / f"{executable}.yaml"
+        if f.exists():
+            data = yaml.safe_load(f.read_text()) or {}
+            return dict(data.get("/**", {}).get("ros__parameters", {}))
+    raise RunError(f"{package} has no installed config/{executable}.yaml (run scripts/agv setup)")
+
+
+def load_user_params(path: str) -> dict:
+    """A ROS 2 params file keyed by node name (or '/**' for every node)."""
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise RunError(f"params file {p}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise RunError(f"params file {p}: not valid YAML ({exc})") from None
+    if not isinstance(data, dict):
+        raise RunError(f"params file {p}: expected a mapping of node names to ros__parameters")
+    known = {n.name for n in GRAPH} | {"/**"}
+    out = {}
+    for node, section in data.items():
+        key = node.lstrip("/") if node != "/**" else node
+        if key not in known:
+            raise RunError(f"params file {p}: unknown node '{node}' (known: {', '.join(sorted(known))})")
+        if not isinstance(section, dict) or "ros__parameters" not in section:
+            raise RunError(f"params file {p}: node '{node}' needs a 'ros__parameters' mapping")
+        out[key] = dict(section["ros__parameters"])
+    return out
+
+
+def build_trajectory(opts: RunOptions):
+    from agv_trajectory.node import PARAMS, build_trajectory as build
+    p = {s.name: s.default for s in PARAMS}
+    p.update(share_config("agv_trajectory", "trajectory_node"))
+    if opts.csv_path:
+        p["source"], p["csv_path"] = "csv", opts.csv_path
+    else:
+        p["manoeuvre"] = opts.manoeuvre
+    return build(p), p
+
+
+def node_parameters(opts: RunOptions, trajectory, bag_path: Path | None) -> dict:
+    pose0 = [float(v) for v in trajectory.pose[0]]
+    vel0 = [float(v) for v in trajectory.initial_body_velocity()]
+    params = {n.name: share_config(n.package, n.executable) for n in GRAPH}
+    # Every node is event-driven on stamped messages (the trajectory ticks on /clock by itself), so
+    # none needs use_sim_time: it would add a /clock subscription at 400 Hz to each process.
+    traj = params["trajectory_node"]
+    if opts.csv_path:
+        traj["source"], traj["csv_path"] = "csv", str(Path(opts.csv_path).resolve())
+    else:
+        traj["source"], traj["manoeuvre"] = "library", opts.manoeuvre
+    sim = params["plant_sim_node"]
+    sim.update(time_mode=opts.mode, initial_pose=pose0, initial_velocity=vel0, autostart=False,
+               mu_scale=[float(opts.plant_mu)] * 4, command_timeout=5.0,
+               end_time=float(opts.duration if opts.duration > 0 else trajectory.duration + opts.settle))
+    params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
+    params["dia_node"].update(closed_loop=opts.closed_loop, slip_compensation=opts.slip_compensation)
+    if bag_path is not None:
+        params["recorder_node"].update(bag_path=str(bag_path), force=opts.force)
+    if opts.params_file:
+        user = load_user_params(opts.params_file)
+        for node, values in user.items():
+            targets = params if node == "/**" else {node: params[node]}
+            for t in targets.values():
+                t.update(values)
+    for node, values in opts.overrides.items():
+        params[node].update(values)
+    return params
+
+
+class GraphRun:
+    def __init__(self, opts: RunOptions, root: Path):
+        self.opts = opts
+        self.root = root
+        self.trajectory, _ = build_trajectory(opts)
+        name = Path(opts.csv_path).stem if opts.csv_path else opts.manoeuvre
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        self.run_dir = Path(opts.run_dir) if opts.run_dir else root / "runs" / f"{stamp}_{name}"
+        self.bag_path = None
+        if opts.record:
+            self.bag_path = Path(opts.bag) if opts.bag else root / "bags" / f"{stamp}_{name}"
+            if self.bag_path.exists() and not opts.force:
+                raise RunError(f"bag directory {self.bag_path} exists already (use --force to overwrite)")
+        self.params = node_parameters(opts, self.trajectory, self.bag_path)
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+        self.end_time = opts.duration if opts.duration > 0 else self.trajectory.duration + opts.settle
+        self.env = dict(os.environ)
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
+        self.exit_codes: dict[str, int | None] = {}
+        self.wall = 0.0
+        self.sim_time = 0.0
+
+    def say(self, text: str) -> None:
+        if not self.opts.quiet:
+            print(f"[agv run] {text}", flush=True)
+
+    def nodes(self):
+        return [n for n in GRAPH if self.opts.record or n.name != "recorder_node"]
+
+    def start_processes(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "params").mkdir(exist_ok=True)
+        pfiles = []
+        for spec in self.nodes():
+            pfile = self.run_dir / "params" / f"{spec.name}.yaml"
+            pfile.write_text(yaml.safe_dump({spec.name: {"ros__parameters": self.params[spec.name]}}))
+            pfiles.append(pfile)
+            if self.opts.composed:
+                continue
+            self.launch(spec.name, [node_executable(spec.package, spec.executable), "--ros-args",
+                                    "--params-file", str(pfile)])
+        if self.opts.composed:
+            args = [node_executable("agv_bringup", "composed_graph"), "--nodes",
+                    ",".join(n.name for n in self.nodes()), "--ros-args"]
+            for f in pfiles:
+                args += ["--params-file", str(f)]
+            self.launch("composed_graph", args)
+        self.say(f"started {len(self.procs)} node processes (ROS_DOMAIN_ID {self.env['ROS_DOMAIN_ID']}); "
+                 f"logs in {self.run_dir}")
+
+    def launch(self, name: str, args: list) -> None:
+        log = self.run_dir / f"{name}.log"
+        self.logs[name] = log
+        fh = open(log, "w")
+        self.procs[name] = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
+                                            start_new_session=True)
+
+    def check_alive(self) -> None:
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None:
+                tail = self.logs[name].read_text().splitlines()[-5:]
+                raise RunError(f"node '{name}' died (exit code {code}); log: {self.logs[name]}\n    "
+                               + "\n    ".join(tail))
+
+    def run(self) -> dict:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        from diagnostic_msgs.msg import DiagnosticArray
+        from std_srvs.srv import Trigger
+
+        from agv_common import qos, topics
+
+        os.environ["ROS_DOMAIN_ID"] = self.env["ROS_DOMAIN_ID"]
+        self.start_processes()
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        failure = None
+        try:
+            mon = rclpy.create_node("agv_run_monitor", context=ctx)
+            ex = SingleThreadedExecutor(context=ctx)
+            ex.add_node(mon)
+            state = {"t": 0.0, "err": 0.0, "finished": False}
+
+            def on_diag(msg):
+                # Progress from the diagnostics only (1 Hz per node): the monitor must not be a load.
+                for st in msg.status:
+                    values = {kv.key: kv.value for kv in st.values}
+                    if st.name == "agv_plant_sim" and "sim_time" in values:
+                        state["t"] = float(values["sim_time"])
+                        state["finished"] |= st.message == "finished"
+                    elif st.name == "agv_dia" and "tracking_error_m" in values:
+                        state["err"] = float(values["tracking_error_m"])
+
+            mon.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
+            start_client = mon.create_client(Trigger, topics.START_SIM)
+            # --- wait for the graph ---
+            deadline = time.monotonic() + self.opts.startup_timeout
+            wanted = {n.name for n in self.nodes()}
+            while True:
+                self.check_alive()
+                ex.spin_once(timeout_sec=0.1)
+                names = set(mon.get_node_names())
+                matched = all(mon.count_publishers(t) >= p and mon.count_subscribers(t) >= s
+                              for t, p, s in REQUIRED_MATCHES)
+                if wanted <= names and matched and start_client.service_is_ready():
+                    break
+                if time.monotonic() > deadline:
+                    raise RunError(f"graph not ready after {self.opts.startup_timeout:.0f} s: nodes up "
+                                   f"{sorted(names & wanted)}, missing {sorted(wanted - names)}; "
+                                   f"see the logs in {self.run_dir}")
+            time.sleep(0.5)   # let late matches (recorder) settle
+            future = start_client.call_async(Trigger.Request())
+            while not future.done():
+                ex.spin_once(timeout_sec=0.1)
+            self.say(f"graph ready; {self.trajectory.name}: {self.trajectory.duration:.2f} s + "
+                     f"{self.opts.settle:.1f} s settling, {self.opts.mode}")
+            t0 = time.monotonic()
+            last_print = t0
+            last_progress = (t0, 0.0)
+            while not state["finished"]:
+                self.check_alive()
+                ex.spin_once(timeout_sec=0.05)
+                now = time.monotonic()
+                if state["t"] > last_progress[1]:
+                    last_progress = (now, state["t"])
+                elif now - last_progress[0] > 30.0:
+                    raise RunError(f"simulation stalled at t = {state['t']:.3f} s for 30 s (no progress "
+                                   f"in its diagnostics); "
+                                   f"see the logs in {self.run_dir}")
+                if now - last_print > 1.0:
+                    last_print = now
+                    rtf = state["t"] / max(now - t0, 1e-9)
+                    self.say(f"t = {state['t']:6.2f} / {self.end_time:.2f} s  real-time factor {rtf:4.2f}  "
+                             f"tracking error {state['err'] * 100:6.2f} cm")
+            self.wall = time.monotonic() - t0
+            self.sim_time = state["t"]
+            time.sleep(0.3)   # let the last messages reach the recorder
+            mon.destroy_node()
+        except RunError as exc:
+            failure = exc
+        except KeyboardInterrupt:
+            failure = RunError("interrupted by the user")
+        finally:
+            rclpy.try_shutdown(context=ctx)
+            self.shutdown()
+        if failure is not None:
+            raise failure
+        return {"wall": self.wall, "sim_time": self.sim_time, "rtf": self.sim_time / max(self.wall, 1e-9),
+                "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
+                "exit_codes": dict(self.exit_codes)}
+
+    def shutdown(self, grace: float = 8.0) -> None:
+        """SIGINT in order (the simulator first, the recorder last), bounded wait, then kill."""
+        order = [n for n in ("plant_sim_node", "trajectory_node", "dia_node", "servo_node", "estimator_node",
+                             "recorder_node", "composed_graph") if n in self.procs]
+        for name in order:
+            proc = self.procs[name]
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=grace)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+                    self.say(f"{name} did not stop within {grace:.0f} s: killed")
+            self.exit_codes[name] = proc.returncode
+        bad = {n: c for n, c in self.exit_codes.items() if c not in (0, -signal.SIGINT)}
+        self.say("exit status: " + ", ".join(f"{n} {c}" for n, c in self.exit_codes.items())
+                 + ("" if not bad else f"  (non-zero: {bad})"))

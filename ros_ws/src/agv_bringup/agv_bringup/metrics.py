@@ -1,0 +1,107 @@
+"""Figures of a run, computed from its bag (or from an in-process log) — the numbers the demo,
+the evaluation and the notes quote (no ROS)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .bag import read_bag
+
+
+def wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def series_from_bag(path) -> dict:
+    """Arrays by stamp [ns] from a bag: reference, ground truth, estimate, plant state, DIA status."""
+    out = {k: {} for k in ("ref", "truth", "est", "plant", "dia", "clock", "wheel")}
+    for topic, _, t, msg in read_bag(path):
+        if topic == "/agv/reference":
+            out["ref"][t] = (np.array(msg.pose), np.array(msg.velocity), np.array(msg.acceleration))
+        elif topic in ("/agv/sim/ground_truth", "/agv/state_estimate"):
+            p, tw = msg.pose.pose, msg.twist.twist
+            q = p.orientation
+            psi = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
+            out["truth" if "ground" in topic else "est"][t] = (
+                np.array([p.position.x, p.position.y, psi]), np.array([tw.linear.x, tw.linear.y, tw.angular.z]))
+        elif topic == "/agv/sim/plant_state":
+            out["plant"][t] = (np.array(msg.kappa), np.array(msg.alpha), np.array(msg.delta))
+        elif topic == "/agv/dia/status":
+            out["dia"][t] = (np.array(msg.model_error), np.array(msg.accel_reference), msg.solve_time_us,
+                             np.array(msg.tracking_error), msg.fallback_used, msg.safe_hold)
+        elif topic == "/agv/wheel_references":
+            out["wheel"][t] = (np.array(msg.kappa), np.array(msg.alpha), np.array(msg.delta))
+        elif topic == "/clock":
+            out["clock"][t] = True
+    return out
+
+
+def aligned(series: dict):
+    """Reference and ground truth on common stamps, as log arrays like ClosedLoop.run's."""
+    stamps = sorted(set(series["ref"]) & set(series["truth"]))
+    log = {"t": np.array(stamps) * 1e-9}
+    log["ref_pose"] = np.array([series["ref"][s][0] for s in stamps])
+    log["truth_pose"] = np.array([series["truth"][s][0] for s in stamps])
+    log["truth_twist"] = np.array([series["truth"][s][1] for s in stamps])
+    if series["est"]:
+        st = [s for s in stamps if s in series["est"]]
+        log["est_pose"] = np.array([series["est"][s][0] for s in st])
+        log["est_truth_pose"] = np.array([series["truth"][s][0] for s in st])
+    ps = [s for s in sorted(series["plant"])]
+    log["kappa"] = np.array([series["plant"][s][0] for s in ps]).reshape(-1, 4)
+    log["alpha"] = np.array([series["plant"][s][1] for s in ps]).reshape(-1, 4)
+    ds = sorted(series["dia"])
+    log["model_error"] = np.array([series["dia"][s][0] for s in ds]).reshape(-1, 3)
+    log["accel_reference"] = np.array([series["dia"][s][1] for s in ds]).reshape(-1, 3)
+    log["solve_us"] = np.array([series["dia"][s][2] for s in ds])
+    log["fallback"] = np.array([series["dia"][s][4] for s in ds], bool)
+    log["safe_hold"] = np.array([series["dia"][s][5] for s in ds], bool)
+    return log
+
+
+def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict:
+    """Tracking, side slip, slips, DIA model error and solve time of a run."""
+    pos = np.hypot(*(log["ref_pose"][:, :2] - log["truth_pose"][:, :2]).T)
+    yaw = np.degrees(np.abs(wrap(log["ref_pose"][:, 2] - log["truth_pose"][:, 2])))
+    vx, vy = log["truth_twist"][:, 0], log["truth_twist"][:, 1]
+    moving = np.hypot(vx, vy) > 1.0
+    beta = np.degrees(np.arctan2(vy[moving], vx[moving])) if moving.any() else np.zeros(1)
+    out = {
+        "max_position_error_m": float(pos.max()), "rms_position_error_m": float(np.sqrt(np.mean(pos ** 2))),
+        "max_yaw_error_deg": float(yaw.max()), "rms_yaw_error_deg": float(np.sqrt(np.mean(yaw ** 2))),
+        "max_side_slip_deg": float(np.abs(beta).max()),
+    }
+    if len(log.get("kappa", [])):
+        out["max_kappa"] = float(np.abs(log["kappa"]).max())
+        out["max_alpha_deg"] = float(np.degrees(np.arctan(np.abs(log["alpha"]).max())))
+        out["kappa_peak"], out["alpha_peak_deg"] = mu_peak_slip[0], math.degrees(math.atan(mu_peak_slip[1]))
+    if len(log.get("model_error", [])):
+        ref = np.maximum(np.abs(log["accel_reference"]).max(axis=0), 1e-9)
+        out["dia_model_error_pct"] = [float(v) for v in 100 * np.abs(log["model_error"]).max(axis=0) / ref]
+        out["dia_solve_us_p50"] = float(np.median(log["solve_us"]))
+        out["dia_solve_us_p99"] = float(np.percentile(log["solve_us"], 99))
+        out["dia_fallback_pct"] = float(100 * np.mean(log["fallback"]))
+        if "safe_hold" in log:
+            out["dia_safe_hold_samples"] = int(np.sum(log["safe_hold"]))
+    if "est_pose" in log and len(log["est_pose"]):
+        e = np.hypot(*(log["est_pose"][:, :2] - log["est_truth_pose"][:, :2]).T)
+        out["estimate_rms_position_error_m"] = float(np.sqrt(np.mean(e ** 2)))
+    return out
+
+
+def recorder_report(bag: str | Path) -> dict:
+    f = Path(bag) / "recorder_report.json"
+    return json.loads(f.read_text()) if f.exists() else {}
+
+
+def print_table(title: str, rows: list[tuple[str, str]]) -> None:
+    width = max(len(k) for k, _ in rows)
+    print(f"\n{title}")
+    print("-" * (width + 30))
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+    print("-" * (width + 30))

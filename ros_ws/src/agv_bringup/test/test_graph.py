@@ -1,0 +1,114 @@
+"""The real node graph (one process per node) in lockstep: the bag, the tracking, agreement with
+the in-process runner, and a node killed mid-run."""
+
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agv_bringup import metrics
+from agv_bringup.bag import read_bag
+from agv_bringup.closed_loop import ClosedLoop
+from agv_bringup.graph import GraphRun, RunError, RunOptions
+from agv_trajectory.manoeuvres import generate
+
+ROOT = Path(__file__).resolve().parents[4]
+
+
+@pytest.fixture(scope="module")
+def lane_change_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("graph")
+    opts = RunOptions(manoeuvre="lane_change", bag=str(tmp / "bag"), run_dir=str(tmp / "run"), duration=3.0,
+                      quiet=True)
+    run = GraphRun(opts, ROOT)
+    result = run.run()
+    return run, result
+
+
+def test_graph_bag_is_complete_and_consistent(lane_change_run):
+    run, result = lane_change_run
+    assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
+    bag = Path(result["bag"])
+    assert (bag / "metadata.yaml").exists() and (bag / f"{bag.name}.mcap").exists()
+    counts, clock = {}, []
+    for topic, _, t, msg in read_bag(bag):
+        counts[topic] = counts.get(topic, 0) + 1
+        if topic == "/clock":
+            clock.append(msg.clock.sec * 10**9 + msg.clock.nanosec)
+    for topic in ("/clock", "/agv/reference", "/agv/wheel_references", "/agv/dia/status", "/agv/actuator_command",
+                  "/agv/joint_states", "/agv/imu", "/agv/magnet_grid", "/agv/state_estimate",
+                  "/agv/sim/ground_truth", "/agv/sim/plant_state", "/agv/servos/status", "/diagnostics"):
+        assert counts.get(topic, 0) > 0, topic
+    n = int(round(3.0 * 400))
+    assert np.array_equal(np.diff(clock), np.full(len(clock) - 1, 2_500_000))     # no gap in /clock
+    assert len(clock) == n
+    for topic in ("/agv/reference", "/agv/state_estimate", "/agv/wheel_references", "/agv/actuator_command",
+                  "/agv/joint_states"):
+        assert counts[topic] == n, (topic, counts[topic])
+    assert abs(counts["/agv/magnet_grid"] - n / 4) <= 1
+    report = metrics.recorder_report(bag)
+    assert sum(r["missing"] for r in report.values()) == 0
+
+
+def test_graph_tracks_the_lane_change(lane_change_run):
+    run, result = lane_change_run
+    fig = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
+    assert fig["max_position_error_m"] < 0.05
+    assert fig["max_yaw_error_deg"] < 3.0
+
+
+def test_graph_and_in_process_runner_agree(lane_change_run):
+    run, result = lane_change_run
+    log_graph = metrics.aligned(metrics.series_from_bag(result["bag"]))
+    loop = ClosedLoop(generate("lane_change"), settle=0.0)
+    loop.n = len(log_graph["t"])
+    log = loop.run()
+    truth_g = log_graph["truth_pose"]
+    truth_p = log["truth_pose"][: len(truth_g)]
+    assert len(truth_g) == 1200
+    # Whole trajectories, not just the final value: within 1 mm and 0.01 deg at every sample.
+    assert np.abs(truth_g[:, :2] - truth_p[:, :2]).max() < 1e-3
+    assert np.degrees(np.abs(metrics.wrap(truth_g[:, 2] - truth_p[:, 2]))).max() < 0.01
+
+
+def test_killing_a_node_fails_fast_and_leaves_a_readable_bag(tmp_path):
+    opts = RunOptions(manoeuvre="j_turn", bag=str(tmp_path / "bag"), run_dir=str(tmp_path / "run"), quiet=True)
+    run = GraphRun(opts, ROOT)
+
+    def killer():
+        end = time.monotonic() + 60
+        while time.monotonic() < end:
+            proc = run.procs.get("dia_node")
+            log = run.logs.get("plant_sim_node")
+            if proc is not None and log is not None and "lockstep started" in log.read_text():
+                time.sleep(1.0)
+                proc.kill()
+                return
+            time.sleep(0.1)
+
+    threading.Thread(target=killer, daemon=True).start()
+    t0 = time.monotonic()
+    with pytest.raises(RunError, match=r"node 'dia_node' died .*dia_node\.log"):
+        run.run()
+    assert time.monotonic() - t0 < 60
+    msgs = sum(1 for _ in read_bag(tmp_path / "bag"))
+    assert msgs > 100
+
+
+def test_existing_bag_directory_is_not_overwritten(tmp_path):
+    (tmp_path / "bag").mkdir()
+    with pytest.raises(RunError, match="exists already"):
+        GraphRun(RunOptions(manoeuvre="spin", bag=str(tmp_path / "bag"), quiet=True), ROOT)
+
+
+def test_bad_params_file_is_named(tmp_path):
+    bad = tmp_path / "p.yaml"
+    bad.write_text("wrong_node:\n  ros__parameters: {a: 1}\n")
+    with pytest.raises(RunError, match=r"p.yaml: unknown node 'wrong_node'"):
+        GraphRun(RunOptions(manoeuvre="spin", params_file=str(bad), record=False, quiet=True), ROOT)
+    with pytest.raises(RunError, match="cannot read"):
+        GraphRun(RunOptions(manoeuvre="spin", params_file=str(tmp_path / "none.yaml"), record=False,
+                            quiet=True), ROOT)

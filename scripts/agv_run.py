@@ -1,0 +1,92 @@
+#!/usr/bin/env python3
+"""scripts/agv run: the closed loop as a node graph (one process per node) on one manoeuvre."""
+
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def parser(prog="scripts/agv run"):
+    from agv_trajectory.manoeuvres import MANOEUVRES
+    ap = argparse.ArgumentParser(prog=prog, description="Run the ATS/AGV node graph on a manoeuvre.")
+    ap.add_argument("manoeuvre", help=f"a library manoeuvre ({', '.join(sorted(MANOEUVRES))}) or a CSV file "
+                                      "with columns t,x,y,psi")
+    ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
+    ap.add_argument("--open-loop", action="store_true", help="DIA as pure feedforward (no tracking feedback)")
+    ap.add_argument("--no-slip-compensation", action="store_true")
+    ap.add_argument("--plant-mu", type=float, default=1.0, help="plant friction relative to the tyre model")
+    ap.add_argument("--params", default="", help="ROS 2 params file keyed by node name (or /**)")
+    ap.add_argument("--bag", default="", help="bag directory (default bags/<time>_<manoeuvre>)")
+    ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--force", action="store_true", help="overwrite an existing bag directory")
+    ap.add_argument("--settle", type=float, default=1.0, help="seconds after the manoeuvre's end")
+    ap.add_argument("--composed", action="store_true",
+                    help="all nodes in one process on one executor (faster; separate processes are the default)")
+    return ap
+
+
+def options_from_args(args):
+    from agv_bringup.graph import RunError, RunOptions
+    from agv_trajectory.manoeuvres import MANOEUVRES
+    target = args.manoeuvre
+    csv = ""
+    if target.endswith(".csv") or Path(target).exists():
+        if not Path(target).is_file():
+            raise RunError(f"CSV file {target}: no such file")
+        csv = target
+    elif target not in MANOEUVRES:
+        raise RunError(f"unknown manoeuvre '{target}'; known manoeuvres: {', '.join(sorted(MANOEUVRES))}")
+    if not 0.05 <= args.plant_mu <= 3.0:
+        raise RunError(f"--plant-mu {args.plant_mu} must be within [0.05, 3]")
+    return RunOptions(manoeuvre=target if not csv else "", csv_path=csv, mode=args.mode,
+                      closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
+                      plant_mu=args.plant_mu, params_file=args.params, bag=args.bag, record=not args.no_record,
+                      force=args.force, settle=args.settle, composed=args.composed)
+
+
+def run_and_report(opts, title="run"):
+    from agv_bringup.graph import GraphRun
+    from agv_bringup import metrics
+    run = GraphRun(opts, ROOT)
+    result = run.run()
+    rows = [("manoeuvre", run.trajectory.name),
+            ("mode", opts.mode + (", composed (one process)" if opts.composed else ", one process per node")),
+            ("simulated / wall time", f"{result['sim_time']:.2f} s / {result['wall']:.2f} s"),
+            ("real-time factor", f"{result['rtf']:.2f}")]
+    figures = {}
+    if result["bag"]:
+        figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
+        rep = metrics.recorder_report(result["bag"])
+        missing = sum(r["missing"] for r in rep.values())
+        received = sum(r["received"] for r in rep.values())
+        rows += [("max / RMS position error", f"{figures['max_position_error_m']:.3f} / "
+                                              f"{figures['rms_position_error_m']:.3f} m"),
+                 ("max / RMS yaw error", f"{figures['max_yaw_error_deg']:.2f} / {figures['rms_yaw_error_deg']:.2f} deg"),
+                 ("max |side slip beta|", f"{figures['max_side_slip_deg']:.2f} deg"),
+                 ("peak |kappa| (tyre peak)", f"{figures.get('max_kappa', 0):.4f} ({figures.get('kappa_peak', 0.06):.2f})"),
+                 ("peak |alpha| (tyre peak)", f"{figures.get('max_alpha_deg', 0):.2f} deg ({figures.get('alpha_peak_deg', 7):.1f} deg)"),
+                 ("DIA model error p1/p2/yaw", " / ".join(f"{v:.2f}" for v in figures.get("dia_model_error_pct", [])) + " % of the reference"),
+                 ("DIA solve time p50 / p99", f"{figures.get('dia_solve_us_p50', 0):.0f} / {figures.get('dia_solve_us_p99', 0):.0f} us"),
+                 ("estimator RMS position error", f"{100 * figures.get('estimate_rms_position_error_m', 0):.2f} cm"),
+                 ("recorded messages (missing)", f"{received} ({missing})"),
+                 ("bag", result["bag"])]
+    rows.append(("run folder (logs, params)", result["run_dir"]))
+    metrics.print_table(title, rows)
+    return result, figures
+
+
+def main(argv=None):
+    from agv_bringup.graph import RunError
+    args = parser().parse_args(argv)
+    try:
+        run_and_report(options_from_args(args))
+    except RunError as exc:
+        print(f"[agv run] ERROR: {exc}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
