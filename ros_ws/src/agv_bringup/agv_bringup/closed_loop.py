@@ -89,7 +89,8 @@ class ClosedLoop:
     def run(self, progress=None) -> dict:
         n = self.n
         log = {k: np.zeros((n, 3)) for k in ("ref_pose", "ref_vel", "truth_pose", "truth_twist", "est_pose",
-                                              "est_twist", "accel_command", "tracking_error", "model_error")}
+                                              "est_twist", "accel_command", "accel_reference", "tracking_error",
+                                              "model_error")}
         for k in ("kappa_ref", "alpha_ref", "delta_ref", "kappa", "alpha", "delta", "omega", "omega_ref",
                   "drive_torque", "steer_torque"):
             log[k] = np.zeros((n, 4))
@@ -140,6 +141,7 @@ class ClosedLoop:
             log["truth_pose"][k], log["truth_twist"][k] = truth_pose, truth_twist
             log["est_pose"][k], log["est_twist"][k] = est[:3], est[3:6]
             log["accel_command"][k], log["tracking_error"][k] = track.command, track.error
+            log["accel_reference"][k] = track.accel_reference
             log["model_error"][k] = w.model_error
             log["kappa_ref"][k], log["alpha_ref"][k], log["delta_ref"][k] = w.kappa, w.alpha, w.delta
             log["omega_ref"][k] = w.omega

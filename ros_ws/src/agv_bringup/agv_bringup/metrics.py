@@ -88,7 +88,8 @@ def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict
         if "safe_hold" in log:
             out["dia_safe_hold_samples"] = int(np.sum(log["safe_hold"]))
     if "est_pose" in log and len(log["est_pose"]):
-        e = np.hypot(*(log["est_pose"][:, :2] - log["est_truth_pose"][:, :2]).T)
+        truth = log.get("est_truth_pose", log["truth_pose"])
+        e = np.hypot(*(log["est_pose"][:, :2] - truth[:, :2]).T)
         out["estimate_rms_position_error_m"] = float(np.sqrt(np.mean(e ** 2)))
     return out
 

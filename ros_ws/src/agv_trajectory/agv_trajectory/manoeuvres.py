@@ -298,7 +298,7 @@ MANOEUVRES: dict[str, ManoeuvreSpec] = {
                                        dict(radius=7.2, speed=math.sqrt(5.0 * 7.2))),
     "eight_track": ManoeuvreSpec(eight_track, "two circles R = 4 m at 16 km/h (5 m/s^2)"),
     "eight_track_25": ManoeuvreSpec(eight_track, "two circles R = 4 m at 25 km/h (12 m/s^2, limit)",
-                                    dict(speed=25.0 * KMH)),
+                                    dict(speed=25.0 * KMH, transition=1.0)),
     "eight_track_experiment": ManoeuvreSpec(eight_track, "experiment variant at 16.1 km/h",
                                             dict(speed=16.1 * KMH)),
     "straight": ManoeuvreSpec(straight, "5 m/s^2 (peak jerk 50 m/s^3) to 16 km/h, cruise, stop"),
