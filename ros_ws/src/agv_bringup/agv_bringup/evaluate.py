@@ -1,0 +1,203 @@
+"""The evaluation against the report: the manoeuvre set in closed and open loop, with and without
+slip compensation, nominal and +-30 % plant friction, on the in-process runner (the same cores as the
+graph, which agrees with it sample by sample); writes docs/results.md with tables and figures."""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+MATRIX = ("lane_change", "j_turn", "eight_track", "eight_track_25")
+NOMINAL_ONLY = ("straight", "crab", "spin", "translate_and_yaw", "j_turn_experiment", "eight_track_experiment")
+
+
+def run_case(case):
+    from agv_bringup.closed_loop import ClosedLoop, LoopConfig
+    from agv_bringup.metrics import summary
+    from agv_dia.allocation import AllocationSettings
+    from agv_dia.tracking import TrackingSettings
+    from agv_plant_sim.plant import PlantSettings
+    from agv_trajectory.manoeuvres import generate
+    name, closed, slip, mu, lateral = case
+    cfg = LoopConfig(plant=PlantSettings(mu_scale=(mu,) * 4),
+                     allocation=AllocationSettings(slip_compensation=slip, lateral_compensation=lateral),
+                     tracking=TrackingSettings(closed_loop=closed))
+    t0 = time.perf_counter()
+    log = ClosedLoop(generate(name), cfg).run()
+    s = summary(log)
+    s["wall_s"] = time.perf_counter() - t0
+    s["lateral_response_s"] = lateral_response(log)
+    return case, s, {k: log[k] for k in ("t", "ref_pose", "truth_pose")} if closed and mu == 1.0 else None
+
+
+def lateral_response(log) -> float:
+    """Time from the start of the reference's lateral acceleration to 90 % of its peak reached by
+    the vehicle (centripetal acceleration speed * yaw-rate-of-path from ground truth)."""
+    ref = log["accel_reference"][:, 1]
+    if np.abs(ref).max() < 1.0:
+        return float("nan")
+    peak = np.abs(ref).max()
+    start = np.argmax(np.abs(ref) > 0.02 * peak)
+    vx, vy, r = log["truth_twist"].T
+    speed = np.hypot(vx, vy)
+    # Lateral acceleration normal to the velocity, from the truth: v * (heading rate of velocity).
+    course = np.unwrap(log["truth_pose"][:, 2] + np.arctan2(vy, np.maximum(np.abs(vx), 1e-3)))
+    a_lat = speed * np.gradient(course, log["t"])
+    hit = np.nonzero(np.abs(a_lat[start:]) >= 0.9 * peak)[0]
+    return float(hit[0] * (log["t"][1] - log["t"][0])) if hit.size else float("nan")
+
+
+def open_loop_figures(out: Path) -> dict:
+    """The DIA-only figures of the report's section 5.4 (sweep, cornering, lane change) and plots."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from agv_dia.allocation import AllocationSettings, DynamicInverse
+    from agv_dia.objective import ObjectiveWeights
+    from agv_dia.offline import run_open_loop
+    from agv_dia.solver import SolverSettings
+    from agv_trajectory.manoeuvres import generate
+    from agv_vehicle import VehicleModel, load_vehicle_params
+    model = VehicleModel(load_vehicle_params())
+    ts = 1 / 400
+    res = {}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for mu in (0.5, 1.0, 1.5):
+        dia = DynamicInverse(model, ObjectiveWeights(), SolverSettings(), AllocationSettings(mu_scale=mu), ts)
+        n = 3000
+        t = np.arange(n) * ts
+        pose = np.column_stack([8 * t, np.zeros(n), np.zeros(n)])
+        vel = np.tile([8.0, 0, 0], (n, 1))
+        a = np.linspace(0, 15 * max(mu, 1.0), n)
+        run = run_open_loop(dia, t, pose, vel, np.zeros((n, 3)), commands=np.column_stack([a, 0 * a, 0 * a]))
+        ax.plot(a, run.kappa[:, 0], label=f"mu x {mu}")
+        ok = np.abs(run.model_error[:, 0]) < 0.01 * np.maximum(a, 1.0)
+        res[f"sweep_mu{mu}"] = {"limit_accel": float(a[ok].max()), "kappa_sat": float(run.kappa[-1].mean()),
+                                "kappa_spread": float(np.max(run.kappa.max(1) - run.kappa.min(1)))}
+    ax.set_xlabel("requested a_p1 [m/s^2]")
+    ax.set_ylabel("kappa_ref [-]")
+    ax.set_title("DIA, pure longitudinal request at 8 m/s (report fig. 5.2)")
+    ax.grid(True)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "dia_accel_sweep.png", dpi=110)
+    plt.close(fig)
+    tr = generate("steady_cornering", ts)
+    dia = DynamicInverse(model, ObjectiveWeights(), SolverSettings(), AllocationSettings(), ts)
+    run = run_open_loop(dia, tr.t, tr.pose, tr.velocity, tr.acceleration)
+    ramp = tr.t < tr.info["ramp_end"]
+    ay = (tr.velocity[ramp, 0] ** 2 + tr.velocity[ramp, 1] ** 2) / 5.0
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(ay, np.degrees(np.arctan(run.alpha[ramp])))
+    ax.set_xlabel("v^2/R [m/s^2]")
+    ax.set_ylabel("alpha_ref [deg]")
+    ax.set_title("DIA, steady cornering R = 5 m (report fig. 5.3)")
+    ax.grid(True)
+    fig.tight_layout()
+    fig.savefig(out / "dia_cornering.png", dpi=110)
+    plt.close(fig)
+    res["cornering_alpha_max_deg"] = float(np.degrees(np.arctan(np.abs(run.alpha[ramp]).max())))
+    tr = generate("lane_change", ts)
+    run = run_open_loop(DynamicInverse(model, ObjectiveWeights(), SolverSettings(), AllocationSettings(), ts),
+                        tr.t, tr.pose, tr.velocity, tr.acceleration)
+    ref = np.abs(run.accel_reference).max(axis=0)
+    err = np.abs(run.model_error).max(axis=0)
+    res["lane_change_model_error_pct"] = [float(100 * err[0] / ref[1]), float(100 * err[1] / ref[1]),
+                                          float(100 * err[2] / ref[2])]
+    res["lane_change_solve_us"] = [float(np.median(run.solve_time_us)), float(np.percentile(run.solve_time_us, 99))]
+    return res
+
+
+def write_results(root: Path, progress=print, workers: int = 2) -> Path:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    docs = root / "docs"
+    figs = docs / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    cases = [(m, c, s, mu, True) for m in MATRIX for c in (True, False) for s in (True, False)
+             for mu in (0.7, 1.0, 1.3)]
+    cases += [(m, True, s, 1.0, True) for m in NOMINAL_ONLY for s in (True, False)]
+    cases += [("j_turn", True, True, 1.0, False)]          # lateral compensation off
+    results, paths = {}, {}
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        for i, (case, s, path) in enumerate(pool.map(run_case, cases)):
+            results[case] = s
+            if path is not None:
+                paths[case] = path
+            progress(f"[{i + 1}/{len(cases)}] {case[0]:24s} {'closed' if case[1] else 'open  '} "
+                     f"slip {'on ' if case[2] else 'off'} mu {case[3]:.1f}: max position error "
+                     f"{s['max_position_error_m']:.3f} m ({time.perf_counter() - t0:.0f} s)")
+    dia = open_loop_figures(figs)
+    for m in MATRIX:
+        fig, ax = plt.subplots(figsize=(6, 5))
+        for slip, style in ((True, "-"), (False, "--")):
+            key = (m, True, slip, 1.0, True)
+            if key in paths:
+                if slip:
+                    ax.plot(paths[key]["ref_pose"][:, 0], paths[key]["ref_pose"][:, 1], "k:", label="reference")
+                ax.plot(paths[key]["truth_pose"][:, 0], paths[key]["truth_pose"][:, 1], style,
+                        label=f"slip compensation {'on' if slip else 'off'}")
+        ax.set_aspect("equal")
+        ax.legend()
+        ax.set_title(f"{m}: closed loop, nominal friction")
+        fig.tight_layout()
+        fig.savefig(figs / f"closed_loop_{m}.png", dpi=110)
+        plt.close(fig)
+    jt_on = results[("j_turn", True, True, 1.0, True)]["lateral_response_s"]
+    jt_off = results[("j_turn", True, True, 1.0, False)]["lateral_response_s"]
+    lines = ["# Results against the report", "",
+             "Written by `scripts/agv evaluate` (in-process runner: the same cores as the node graph, which",
+             "agrees with it within 1 mm over whole trajectories, see `agv_bringup/test/test_graph.py`).",
+             "Plant noise on, lockstep, default parameters unless a column says otherwise.", "",
+             "## DIA alone (open loop, report section 5.4)", "",
+             "| figure | this stack | report / target |", "|---|---|---|"]
+    for mu in (0.5, 1.0, 1.5):
+        d = dia[f"sweep_mu{mu}"]
+        lines.append(f"| longitudinal sweep, mu x {mu}: achievable a_p1 / saturated kappa | {d['limit_accel']:.2f} m/s^2 / "
+                     f"{d['kappa_sat']:.4f} | about {13.0 * mu:.1f} m/s^2 / about 0.06 (fig. 5.2) |")
+    lines += [f"| steady cornering R = 5 m: alpha_ref approaches | {dia['cornering_alpha_max_deg']:.2f} deg | about 7 deg |",
+              "| lane change model errors p1 / p2 / yaw (% of reference) | " + " / ".join(
+                  f"{v:.2f}" for v in dia["lane_change_model_error_pct"]) + " | < 5 / 5 / 10 % |",
+              f"| solve time median / p99 (lane change) | {dia['lane_change_solve_us'][0]:.0f} / "
+              f"{dia['lane_change_solve_us'][1]:.0f} us | report: linear tyre model needed for 400 Hz |", "",
+              "![sweep](figures/dia_accel_sweep.png) ![cornering](figures/dia_cornering.png)", "",
+              "## Closed and open loop on the plant", "",
+              "| manoeuvre | loop | slip comp. | plant mu | max / RMS position error [m] | max yaw error [deg] | max beta [deg] |",
+              "|---|---|---|---|---|---|---|"]
+    for case, s in results.items():
+        m, closed, slip, mu, lateral = case
+        if not lateral:
+            continue
+        lines.append(f"| {m} | {'closed' if closed else 'open'} | {'on' if slip else 'off'} | {mu:.1f} | "
+                     f"{s['max_position_error_m']:.3f} / {s['rms_position_error_m']:.3f} | "
+                     f"{s['max_yaw_error_deg']:.2f} | {s['max_side_slip_deg']:.2f} |")
+    jt = results[("j_turn", True, True, 1.0, True)]
+    e8 = results[("eight_track", True, True, 1.0, True)]
+    e25 = results[("eight_track_25", True, True, 1.0, True)]
+    e25n = results[("eight_track_25", True, False, 1.0, True)]
+    gain = 100 * (jt_off - jt_on) / jt_off if jt_off and not math.isnan(jt_off) else float("nan")
+    lines += ["", "## Headline comparisons", "", "| figure | this stack | report / target |", "|---|---|---|",
+              f"| J-turn closed loop: max position / yaw error | {jt['max_position_error_m']:.3f} m / "
+              f"{jt['max_yaw_error_deg']:.2f} deg | < 0.20 m / < 3 deg |",
+              f"| eight-track 16 km/h: max position / yaw error | {e8['max_position_error_m']:.3f} m / "
+              f"{e8['max_yaw_error_deg']:.2f} deg | < 0.20 m / < 3 deg |",
+              f"| J-turn side slip beta | {jt['max_side_slip_deg']:.2f} deg | about 3 deg (report), < 1 deg desirable |",
+              f"| eight-track 25 km/h RMS position error, slip comp. on / off | {e25['rms_position_error_m']:.3f} / "
+              f"{e25n['rms_position_error_m']:.3f} m | compensation lower |",
+              f"| J-turn lateral response (to 90 % of 10 m/s^2), lateral comp. on / off | {jt_on:.3f} / {jt_off:.3f} s "
+              f"({gain:.0f} % faster) | about 25 % faster with lateral slip compensation |", ""]
+    for m in MATRIX:
+        lines.append(f"![{m}](figures/closed_loop_{m}.png)")
+    lines.append("")
+    out = docs / "results.md"
+    out.write_text("\n".join(lines) + "\n")
+    return out
