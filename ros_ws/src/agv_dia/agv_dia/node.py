@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -59,6 +60,8 @@ PARAMS = (
     ParamSpec("saturation", 1.2, "command limit as a multiple of the achievable acceleration", "", 0.1, 5.0),
     ParamSpec("hold_decay", 0.98, "per-sample decay of the wheel-speed references in safe hold", "", 0.0, 1.0),
     ParamSpec("sync_max_age", 0.1, "drop unmatched inputs older than this", "s", 0.001, 10.0),
+    ParamSpec("input_timeout", 0.25, "a reference whose estimate has not come within this (wall time) "
+              "is answered with the safe hold", "s", 0.001, 10.0),
 )
 
 
@@ -92,9 +95,7 @@ class DiaNode(Node):
         self.pub_status = self.create_publisher(DiaStatus, topics.DIA_STATUS, qos.CONTROL)
         inputs = ("reference", "estimate") if p["closed_loop"] else ("reference",)
         self.sync = StampSynchronizer(inputs, self.on_pair, max_age_ns=int(p["sync_max_age"] * 1e9))
-        self.create_subscription(ReferenceState, topics.REFERENCE,
-                                 lambda m: self.sync.add("reference", stamp_to_ns(m.header.stamp), m),
-                                 qos.CONTROL)
+        self.create_subscription(ReferenceState, topics.REFERENCE, self.on_reference, qos.CONTROL)
         if p["closed_loop"]:
             self.create_subscription(Odometry, topics.STATE_ESTIMATE,
                                      lambda m: self.sync.add("estimate", stamp_to_ns(m.header.stamp), m),
@@ -103,6 +104,10 @@ class DiaNode(Node):
             self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction,
                                      qos.CONTROL)
         self.last_valid: WheelReferences | None = None
+        self.waiting: dict[int, tuple] = {}   # reference stamp -> (arrival wall time, header)
+        self.stale = 0
+        if p["closed_loop"]:
+            self.create_timer(0.01, self.on_timer)
         self.samples = 0
         self.failures = 0
         self.fallbacks = 0
@@ -110,6 +115,31 @@ class DiaNode(Node):
             f"DIA ready: {'closed' if p['closed_loop'] else 'open'} loop, slip compensation "
             f"{'on' if p['slip_compensation'] else 'off'}, Kp = {self.tracking.kp.round(2).tolist()}, "
             f"Kd = {self.tracking.kd.round(2).tolist()}")
+
+    def on_reference(self, msg: ReferenceState) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if not self.sync.add("reference", stamp, msg) and self.p["closed_loop"]:
+            self.waiting[stamp] = (time.monotonic(), msg.header)
+
+    def on_timer(self) -> None:
+        """References whose estimate did not come in time: answered with the safe hold."""
+        now = time.monotonic()
+        answered = self.sync.last_matched_ns if self.sync.last_matched_ns is not None else -1
+        for stamp in sorted(self.waiting):
+            arrived, header = self.waiting[stamp]
+            if stamp <= answered:
+                del self.waiting[stamp]
+            elif now - arrived > self.p["input_timeout"]:
+                del self.waiting[stamp]
+                self.stale += 1
+                # A late estimate for this stamp must not produce a second answer: mark it matched.
+                self.sync.last_matched_ns = max(stamp, answered)
+                self.get_logger().error(f"no state estimate for t = {stamp * 1e-9:.4f} s within "
+                                        f"{self.p['input_timeout']} s: safe hold", throttle_duration_sec=1.0)
+                self.diag.error("safe hold: state estimate missing or stale", stale=self.stale)
+                status = DiaStatus()
+                status.header = header
+                self.publish_hold(header, status)
 
     def on_friction(self, msg: FrictionEstimate) -> None:
         if math.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0:

@@ -30,3 +30,4 @@
     saturation: 1.2                     # command limit as a multiple of the achievable acceleration
     hold_decay: 0.98                    # per-sample decay of the wheel-speed references in safe hold
     sync_max_age: 0.1                   # drop unmatched inputs older than this [s]
+    input_timeout: 0.25                 # a reference whose estimate has not come within this (wall time) is answered with the safe hold [s]

@@ -105,3 +105,20 @@ def test_nan_reference_gives_safe_hold_and_diagnostic(graph):
     assert got["status"][-1].safe_hold
     assert any(st.level == DiagnosticStatus.ERROR and "safe hold" in st.message
                for d in got["diag"] for st in d.status)
+
+
+def test_missing_estimate_gives_safe_hold_within_the_timeout(graph):
+    node, pubs, got, ex = graph
+    for k in range(3):
+        send(ex, pubs, got, k, 5.0 * k * 0.0025)
+    ref = ReferenceState()
+    ref.header.stamp = ns_to_stamp(3 * 2_500_000)
+    ref.pose, ref.velocity = [0.04, 0.0, 0.0], [5.0, 0.0, 0.0]
+    t0 = time.monotonic()
+    pubs[0].publish(ref)                       # its estimate never comes
+    while time.monotonic() - t0 < 1.0 and len(got["wheel"]) < 4:
+        ex.spin_once(timeout_sec=0.005)
+    assert len(got["wheel"]) == 4 and time.monotonic() - t0 < 0.25 + 0.1
+    hold = got["wheel"][-1]
+    assert hold.header.stamp == ref.header.stamp and not hold.slip_compensation
+    assert np.all(np.isfinite(hold.omega)) and node.stale == 1

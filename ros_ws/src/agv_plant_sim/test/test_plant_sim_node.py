@@ -100,3 +100,39 @@ def test_commands_from_the_past_are_dropped():
     stamps, truth, counts = run_lockstep(samples=200, bad_every=10)
     np.testing.assert_array_equal(stamps[:201], np.arange(201) * 2_500_000)
     assert int(counts["past"]) >= 15 and int(counts["rejected"]) == 0
+
+
+def test_realtime_mode_hold_brings_the_vehicle_to_a_controlled_stop():
+    from rclpy.parameter import Parameter
+
+    from agv_plant_sim.node import PlantSimNode
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        sim = PlantSimNode(context=ctx, parameter_overrides=[
+            Parameter("time_mode", value="realtime"), Parameter("initial_velocity", value=[4.0, 0.0, 0.0]),
+            Parameter("command_timeout", value=0.2), Parameter("sensor_noise", value=False)])
+        probe = rclpy.create_node("probe", context=ctx)
+        speeds, diag = [], []
+        probe.create_subscription(Odometry, topics.GROUND_TRUTH,
+                                  lambda m: speeds.append(m.twist.twist.linear.x), qos.CONTROL)
+        probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, diag.append, qos.DIAGNOSTICS)
+        pub = probe.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(sim)
+        ex.add_node(probe)
+        end = time.monotonic() + 4.0
+        while time.monotonic() < end:
+            cmd = ActuatorCommand()
+            cmd.header.stamp.sec, cmd.header.stamp.nanosec = divmod(sim.k * sim.dt_ns, 10**9)
+            cmd.mode = ActuatorCommand.MODE_HOLD
+            pub.publish(cmd)
+            ex.spin_once(timeout_sec=0.002)
+        assert speeds[0] == pytest.approx(4.0, abs=0.05)
+        assert abs(speeds[-1]) < 0.05 * 4.0                 # stopped (wheels braked), not rolling on
+        assert sim.stopping and sim.counts["steps"] > 400
+        assert any("controlled stop" in st.message for d in diag for st in d.status)
+        sim.destroy_node()
+        probe.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
