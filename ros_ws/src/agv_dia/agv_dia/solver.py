@@ -115,6 +115,19 @@ class DiaSolver:
         self.scale = np.concatenate([np.full(4, settings.kappa_scale), np.full(4, settings.delta_scale)])
         self._grad, self._step = np.empty(N_Z), np.empty(N_Z)
         self._hess, self._chol = np.empty((N_Z, N_Z)), np.zeros((N_Z, N_Z))
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load from the numba cache) every kernel now, not on the first control
+        sample: a first sample that takes seconds would trip the servos' reference timeout."""
+        m = self.objective.model
+        vcx, zeros = np.full(4, 1.0), np.zeros(4)
+        ctx = SampleContext(vcx, zeros, m.fz_static, np.zeros(3), 0.0, np.zeros(N_Z), zeros, zeros, zeros,
+                            np.ones(4))
+        ev = self.objective.evaluate(np.zeros(N_Z), ctx)
+        _kernels.gauss_newton(ev.jac, ev.r, self._grad, self._hess, self._chol, self._step)
+        self.step_bounds(ev, ctx)
+        self.objective.evaluations = 0
 
     def step_bounds(self, ev: Evaluation, ctx: SampleContext):
         """Box l <= s <= u for the step from ev.z (kappa, linearised alpha, steer rate, trust)."""
