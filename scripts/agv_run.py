@@ -54,7 +54,9 @@ def run_and_report(opts, title="run"):
     rows = [("manoeuvre", run.trajectory.name),
             ("mode", opts.mode + (", composed (one process)" if opts.composed else ", one process per node")),
             ("simulated / wall time", f"{result['sim_time']:.2f} s / {result['wall']:.2f} s"),
-            ("real-time factor", f"{result['rtf']:.2f}")]
+            ("real-time factor", f"{result['rtf']:.2f}"),
+            ("CPU per node (share of one core)", ", ".join(f"{n.replace('_node', '')} {100 * c:.0f} %"
+                                                          for n, c in result["cpu_share"].items()))]
     figures = {}
     if result["bag"]:
         figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))

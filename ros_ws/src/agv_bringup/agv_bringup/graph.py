@@ -131,6 +131,10 @@ def node_parameters(opts: RunOptions, trajectory, bag_path: Path | None) -> dict
                end_time=float(opts.duration if opts.duration > 0 else trajectory.duration + opts.settle))
     params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
     params["dia_node"].update(closed_loop=opts.closed_loop, slip_compensation=opts.slip_compensation)
+    if opts.mode == "lockstep":
+        # Simulated time waits for the graph: a wall-clock hiccup of the machine is no stale input.
+        params["dia_node"]["input_timeout"] = 1.0
+        params["servo_node"]["reference_timeout"] = 1.0
     if bag_path is not None:
         params["recorder_node"].update(bag_path=str(bag_path), force=opts.force)
     if opts.params_file:
@@ -165,6 +169,8 @@ class GraphRun:
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
         self.exit_codes: dict[str, int | None] = {}
+        self.cpu: dict[str, float] = {}
+        self.cpu_start: dict[str, float] = {}
         self.wall = 0.0
         self.sim_time = 0.0
 
@@ -264,6 +270,7 @@ class GraphRun:
             self.say(f"graph ready; {self.trajectory.name}: {self.trajectory.duration:.2f} s + "
                      f"{self.opts.settle:.1f} s settling, {self.opts.mode}")
             t0 = time.monotonic()
+            self.cpu_start = self.cpu_seconds()
             last_print = t0
             last_progress = (t0, 0.0)
             while not state["finished"]:
@@ -296,10 +303,25 @@ class GraphRun:
             raise failure
         return {"wall": self.wall, "sim_time": self.sim_time, "rtf": self.sim_time / max(self.wall, 1e-9),
                 "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
-                "exit_codes": dict(self.exit_codes)}
+                "exit_codes": dict(self.exit_codes),
+                "cpu_share": {n: (c - self.cpu_start.get(n, 0.0)) / max(self.wall, 1e-9)
+                              for n, c in self.cpu.items()}}
+
+    def cpu_seconds(self) -> dict:
+        """CPU time (user + system) each node process has used so far, from /proc."""
+        out = {}
+        tick = os.sysconf("SC_CLK_TCK")
+        for name, proc in self.procs.items():
+            try:
+                fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+                out[name] = (int(fields[11]) + int(fields[12])) / tick
+            except (OSError, IndexError, ValueError):
+                out[name] = float("nan")
+        return out
 
     def shutdown(self, grace: float = 8.0) -> None:
         """SIGINT in order (the simulator first, the recorder last), bounded wait, then kill."""
+        self.cpu = self.cpu_seconds()
         order = [n for n in ("plant_sim_node", "trajectory_node", "dia_node", "servo_node", "estimator_node",
                              "recorder_node", "composed_graph") if n in self.procs]
         for name in order:
