@@ -13,7 +13,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from agv_common import qos, topics
-from agv_common.testing import node_executable
+from agv_common.paths import node_executable
 from agv_msgs.msg import ActuatorCommand
 from agv_plant_sim.plant import Plant, PlantSettings
 from agv_vehicle import load_vehicle_params

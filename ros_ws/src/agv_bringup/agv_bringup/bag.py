@@ -9,12 +9,13 @@ bag cut short by a crash still opens. Reader: rosbags (the independent implement
 
 from __future__ import annotations
 
-import os
 import struct
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer as McapWriter
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from agv_common.paths import find_installed
 
 AGV_MSG_PACKAGE = "agv_msgs"
 
@@ -25,11 +26,7 @@ class BagError(RuntimeError):
 
 def find_msg_dir(package: str = AGV_MSG_PACKAGE) -> Path | None:
     """share/<package>/msg of the installed interface package (through AMENT_PREFIX_PATH)."""
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        d = Path(prefix) / "share" / package / "msg"
-        if d.is_dir():
-            return d
-    return None
+    return find_installed(f"share/{package}/msg")
 
 
 def make_typestore():

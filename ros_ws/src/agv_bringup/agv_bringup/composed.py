@@ -14,7 +14,7 @@ from rclpy.executors import ExternalShutdownException
 
 from rclpy.signals import SignalHandlerOptions
 
-from agv_common.node import StopFlag, make_executor, spin_until_shutdown
+from agv_common.node import StopFlag, close_node, make_executor, spin_until_shutdown
 
 
 def node_classes():
@@ -55,10 +55,7 @@ def main(argv=None):
         code = 1
     finally:
         for n in reversed(nodes):
-            close = getattr(n, "close", None)
-            if close is not None:
-                close()
-            n.destroy_node()
+            close_node(n)
         rclpy.try_shutdown()
     return code
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import yaml
 
-from agv_common.testing import node_executable
+from agv_common.paths import find_installed, node_executable
 
 
 class RunError(RuntimeError):
@@ -72,11 +72,10 @@ class RunOptions:
 
 def share_config(package: str, executable: str) -> dict:
     """Default parameters of a node from its installed config/<executable>.yaml."""
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        f = Path(prefix) / "share" / package / "config" / f"{executable}.yaml"
-        if f.exists():
-            data = yaml.safe_load(f.read_text()) or {}
-            return dict(data.get("/**", {}).get("ros__parameters", {}))
+    f = find_installed(f"share/{package}/config/{executable}.yaml")
+    if f is not None:
+        data = yaml.safe_load(f.read_text()) or {}
+        return dict(data.get("/**", {}).get("ros__parameters", {}))
     raise RunError(f"{package} has no installed config/{executable}.yaml (run scripts/agv setup)")
 
 

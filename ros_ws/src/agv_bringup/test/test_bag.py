@@ -69,3 +69,9 @@ def test_existing_directory_refused(tmp_path):
     (tmp_path / "bag").mkdir()
     with pytest.raises(BagError, match="exists already"):
         BagWriter(tmp_path / "bag")
+
+
+def test_recorder_config_matches_declared_parameters():
+    from agv_bringup.recorder import PARAMS
+    from agv_common.testing import check_config
+    check_config(Path(__file__).resolve().parent.parent / "config" / "recorder_node.yaml", PARAMS)

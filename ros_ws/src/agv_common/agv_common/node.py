@@ -61,10 +61,6 @@ def declare_params(node, specs: Sequence[ParamSpec]) -> dict:
     return values
 
 
-def spec_names(specs: Sequence[ParamSpec]) -> set:
-    return {s.name for s in specs}
-
-
 class Diagnostics:
     """Publishes a DiagnosticArray for one node at most every ``period_s`` (and on demand)."""
 
@@ -160,9 +156,14 @@ def run_node(node_factory: Callable[[], Any], args=None) -> int:
         code = 1
     finally:
         if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
-            node.destroy_node()
+            close_node(node)
         rclpy.try_shutdown()
     return code
+
+
+def close_node(node) -> None:
+    """Let a node release what it holds (``close()``, e.g. the recorder's bag), then destroy it."""
+    close = getattr(node, "close", None)
+    if close is not None:
+        close()
+    node.destroy_node()

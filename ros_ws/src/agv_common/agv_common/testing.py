@@ -68,13 +68,24 @@ def message_fields(msg) -> dict:
     return out
 
 
-def node_executable(package: str, executable: str) -> str:
-    """Path of an installed node executable (install/<pkg>/lib/<pkg>/<exe>), found through
-    AMENT_PREFIX_PATH as ``ros2 run`` would."""
-    import os
+
+def spin_until(executor, condition, timeout: float = 10.0) -> bool:
+    """Spin ``executor`` until ``condition()`` holds or ``timeout`` [s] passes; returns condition()."""
+    import time
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not condition():
+        executor.spin_once(timeout_sec=0.005)
+    return condition()
+
+
+def check_config(config_path, specs) -> None:
+    """Assert that a node's config YAML sets exactly the declared parameters, with their types."""
     from pathlib import Path
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        path = Path(prefix) / "lib" / package / executable
-        if path.exists():
-            return str(path)
-    raise FileNotFoundError(f"{package}/{executable} is not installed (run scripts/agv setup)")
+
+    import yaml
+    data = yaml.safe_load(Path(config_path).read_text())["/**"]["ros__parameters"]
+    declared = {s.name for s in specs}
+    assert set(data) == declared, (f"{config_path}: extra {sorted(set(data) - declared)}, "
+                                   f"missing {sorted(declared - set(data))}")
+    for spec in specs:
+        assert type(data[spec.name]) is type(spec.default), f"{config_path}: {spec.name} has the wrong type"

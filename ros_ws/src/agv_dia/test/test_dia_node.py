@@ -8,14 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 
 from agv_common import qos, topics
+from agv_common.testing import check_config
 from agv_common.conversions import fill_odometry, ns_to_stamp
-from agv_common.node import spec_names
 from agv_dia.node import PARAMS, DiaNode
 from agv_msgs.msg import DiaStatus, ReferenceState, WheelReferences
 
@@ -23,10 +22,7 @@ CONFIG = Path(__file__).resolve().parent.parent / "config" / "dia_node.yaml"
 
 
 def test_config_keys_match_declared_parameters():
-    data = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
-    assert set(data) == spec_names(PARAMS)
-    for spec in PARAMS:
-        assert type(data[spec.name]) is type(spec.default), spec.name
+    check_config(CONFIG, PARAMS)
 
 
 @pytest.fixture

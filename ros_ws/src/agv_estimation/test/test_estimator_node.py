@@ -7,25 +7,21 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
-import yaml
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics
+from agv_common.testing import check_config
 from agv_common.conversions import fill_joint_state, ns_to_stamp
-from agv_common.node import spec_names
 from agv_estimation.node import PARAMS, EstimatorNode
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "estimator_node.yaml"
 
 
 def test_config_keys_match_declared_parameters():
-    data = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
-    assert set(data) == spec_names(PARAMS)
-    for spec in PARAMS:
-        assert type(data[spec.name]) is type(spec.default), spec.name
+    check_config(CONFIG, PARAMS)
 
 
 def test_estimates_follow_the_sensor_stamps_and_reject_nan():

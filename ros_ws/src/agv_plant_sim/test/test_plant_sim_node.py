@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rclpy
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
@@ -17,8 +16,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from agv_common import qos, topics
-from agv_common.node import spec_names
-from agv_common.testing import node_executable
+from agv_common.testing import check_config
+from agv_common.paths import node_executable
 from agv_msgs.msg import ActuatorCommand
 from agv_plant_sim.node import PARAMS
 
@@ -26,10 +25,7 @@ CONFIG = Path(__file__).resolve().parent.parent / "config" / "plant_sim_node.yam
 
 
 def test_config_keys_match_declared_parameters():
-    data = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
-    assert set(data) == spec_names(PARAMS)
-    for spec in PARAMS:
-        assert type(data[spec.name]) is type(spec.default), spec.name
+    check_config(CONFIG, PARAMS)
 
 
 def run_lockstep(samples=800, bad_every=0):

@@ -1,20 +1,18 @@
 """trajectory_node over real DDS: one reference per /clock tick, last sample marked, then a hold;
 stream relay rejects bad samples and holds the last valid reference; config matches the spec."""
 
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import rclpy
-import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock
 
 from agv_common import qos, topics
+from agv_common.testing import check_config, spin_until
 from agv_common.conversions import ns_to_stamp
-from agv_common.node import spec_names
 from agv_msgs.msg import ReferenceState
 from agv_trajectory.manoeuvres import generate
 from agv_trajectory.node import PARAMS, TrajectoryNode
@@ -23,10 +21,7 @@ CONFIG = Path(__file__).resolve().parent.parent / "config" / "trajectory_node.ya
 
 
 def test_config_keys_match_declared_parameters():
-    data = yaml.safe_load(CONFIG.read_text())["/**"]["ros__parameters"]
-    assert set(data) == spec_names(PARAMS)
-    for spec in PARAMS:
-        assert type(data[spec.name]) is type(spec.default), spec.name
+    check_config(CONFIG, PARAMS)
 
 
 @pytest.fixture
@@ -35,13 +30,6 @@ def ros():
     rclpy.init(context=ctx)
     yield ctx
     rclpy.try_shutdown(context=ctx)
-
-
-def spin_until(ex, cond, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end and not cond():
-        ex.spin_once(timeout_sec=0.01)
-    return cond()
 
 
 def test_publishes_one_reference_per_clock_tick_then_holds(ros):
