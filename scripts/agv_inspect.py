@@ -16,6 +16,15 @@ def main(argv=None):
     args = ap.parse_args(argv)
     try:
         print_description(describe(args.bag))
+        from agv_bringup.bag import validate_independently
+        for mcap in sorted(Path(args.bag).glob("*.mcap")):
+            try:
+                ok, line = validate_independently(mcap, Path(__file__).resolve().parent.parent)
+                print(f"MCAP validation (independent TypeScript reader): {line}")
+                if not ok:
+                    return 1
+            except BagError as exc:
+                print(f"MCAP validation skipped: {exc}")
         if args.plot:
             files = plot(args.bag, args.out or Path(args.bag) / "plots")
             print("plots:")

@@ -9,6 +9,7 @@ bag cut short by a crash still opens. Reader: rosbags (the independent implement
 
 from __future__ import annotations
 
+import os
 import struct
 from pathlib import Path
 
@@ -150,3 +151,17 @@ def read_bag(path: str | Path, topics=None):
         conns = [c for c in reader.connections if topics is None or c.topic in topics]
         for conn, t, raw in reader.messages(connections=conns):
             yield conn.topic, conn.msgtype, t, store.deserialize_cdr(raw, conn.msgtype)
+
+
+def validate_independently(mcap_file, root=None) -> tuple[bool, str]:
+    """Run the independent MCAP validator (tools/mcap_validate, Foxglove's TypeScript reader) on a
+    file; returns (valid, its report line). Raises BagError when Node.js or the tool is missing."""
+    import shutil
+    import subprocess
+    root = Path(root) if root else Path(os.environ.get("AGV_ROOT", Path.cwd()))
+    tool = root / "tools" / "mcap_validate" / "validate.js"
+    node = shutil.which("node")
+    if node is None or not (tool.parent / "node_modules" / "@mcap" / "core").exists():
+        raise BagError("the independent MCAP validator is not installed (needs Node.js; scripts/agv setup)")
+    proc = subprocess.run([node, str(tool), str(mcap_file)], capture_output=True, text=True, timeout=300)
+    return proc.returncode == 0, (proc.stdout or proc.stderr).strip()

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from agv_bringup.bag import BagError, BagWriter, header_stamp_ns, make_typestore, read_bag
+from agv_bringup.bag import (BagError, BagWriter, header_stamp_ns, make_typestore, read_bag,
+                             validate_independently)
 
 
 def write_bag(path: Path, n=2000):
@@ -37,6 +38,8 @@ def test_round_trip_with_the_independent_reader(tmp_path):
     got = [(t, m) for _, _, t, m in read_bag(tmp_path / "bag")]
     assert len(got) == len(sent)
     assert all(m.objective == float(k) and m.iterations == k % 7 for k, (_, m) in zip(sent, got))
+    ok, line = validate_independently(tmp_path / "bag" / "bag.mcap", Path(__file__).resolve().parents[4])
+    assert ok, line
     meta = (tmp_path / "bag" / "metadata.yaml").read_text()
     assert "version: 9" in meta and "storage_identifier: mcap" in meta and "RIHS01_" in meta
     with open(tmp_path / "bag" / "bag.mcap", "rb") as f:
@@ -63,6 +66,9 @@ def test_corruption_is_detected(tmp_path):
     with open(mcap, "rb") as f, pytest.raises(Exception):
         for _ in make_reader(f, validate_crcs=True).iter_messages():
             pass
+    root = Path(__file__).resolve().parents[4]
+    ok, line = validate_independently(mcap, root)       # the independent TypeScript reader too
+    assert not ok and "INVALID" in line          # a bad CRC or undecodable zstd data
 
 
 def test_existing_directory_refused(tmp_path):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from agv_bringup import metrics
-from agv_bringup.bag import read_bag
+from agv_bringup.bag import read_bag, validate_independently
 from agv_bringup.closed_loop import ClosedLoop
 from agv_bringup.graph import GraphRun, RunError, RunOptions
 from agv_trajectory.manoeuvres import generate
@@ -51,6 +51,8 @@ def test_graph_bag_is_complete_and_consistent(lane_change_run):
     assert abs(counts["/agv/magnet_grid"] - n / 4) <= 1
     report = metrics.recorder_report(bag)
     assert sum(r["missing"] for r in report.values()) == 0
+    ok, line = validate_independently(bag / f"{bag.name}.mcap", ROOT)
+    assert ok, line
 
 
 def test_graph_tracks_the_lane_change(lane_change_run):
