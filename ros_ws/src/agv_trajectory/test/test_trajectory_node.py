@@ -100,3 +100,31 @@ def test_unknown_manoeuvre_fails_start(ros):
     from agv_trajectory.manoeuvres import UnknownManoeuvreError
     with pytest.raises(UnknownManoeuvreError, match="known manoeuvres"):
         TrajectoryNode(context=ros, parameter_overrides=[Parameter("manoeuvre", value="nope")])
+
+
+def test_start_service_switches_manoeuvre_at_the_next_tick(ros):
+    from agv_msgs.srv import StartManoeuvre
+    node = TrajectoryNode(context=ros, parameter_overrides=[Parameter("manoeuvre", value="spin")])
+    probe = rclpy.create_node("probe", context=ros)
+    got = []
+    probe.create_subscription(ReferenceState, topics.REFERENCE, got.append, qos.CONTROL)
+    clock = probe.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
+    client = probe.create_client(StartManoeuvre, topics.START_MANOEUVRE)
+    ex = SingleThreadedExecutor(context=ros)
+    ex.add_node(node)
+    ex.add_node(probe)
+    assert spin_until(ex, lambda: clock.get_subscription_count() > 0 and client.service_is_ready()
+                      and node.pub.get_subscription_count() > 0)
+    clock.publish(Clock(clock=ns_to_stamp(0)))
+    assert spin_until(ex, lambda: len(got) == 1)
+    bad = client.call_async(StartManoeuvre.Request(manoeuvre="barrel_roll"))
+    assert spin_until(ex, bad.done)
+    assert not bad.result().success and "known manoeuvres" in bad.result().message
+    fut = client.call_async(StartManoeuvre.Request(manoeuvre="crab"))
+    assert spin_until(ex, fut.done) and fut.result().success
+    clock.publish(Clock(clock=ns_to_stamp(2_500_000)))
+    assert spin_until(ex, lambda: len(got) == 2)
+    assert got[0].manoeuvre == "spin" and got[1].manoeuvre == "crab"
+    np.testing.assert_allclose(got[1].pose, generate("crab").pose[0])     # the new one from its start
+    node.destroy_node()
+    probe.destroy_node()
