@@ -263,8 +263,12 @@ class PlantSimNode(Node):
                 self.publish_sample()   # offer the sample again (a message may have been lost)
 
     def on_realtime_tick(self) -> None:
-        if self.finished():
+        if not self.start_requested or self.finished():
             return
+        if not self.started:
+            self.started = True
+            self.last_valid_wall = time.monotonic()
+            self.get_logger().info("realtime stepping started")
         if self.last_valid is None or (self.last_valid_wall and
                                        time.monotonic() - self.last_valid_wall > 2.0 / 400):
             self.counts["missing" if self.last_valid is None else "late"] += 1
