@@ -94,7 +94,7 @@ def test_stale_references_trigger_a_hold_within_one_timeout(graph):
     while time.monotonic() < end and len(got["cmd"]) < 2:
         ex.spin_once(timeout_sec=0.005)
     waited = time.monotonic() - t0
-    assert len(got["cmd"]) == 2 and waited < 0.1 + 0.05
+    assert len(got["cmd"]) == 2 and 0.1 <= waited < 2 * 0.1   # after one timeout, not much later
     hold = got["cmd"][-1]
     assert hold.mode == ActuatorCommand.MODE_HOLD
     assert np.all(np.asarray(hold.drive_torque) < 0)      # braking the wheels towards rest
