@@ -35,16 +35,6 @@ def corner_velocities(vx, vy, r, x_w, y_w):
     return vx - r * y_w, vy + r * x_w
 
 
-def corner_accelerations(ax, ay, r, r_dot, x_w, y_w):
-    """Acceleration of each contact point in the body frame [m/s^2], for the rigid body with CoG
-    acceleration (ax, ay) in body axes, yaw rate r and yaw acceleration r_dot."""
-    ax = np.asarray(ax, float)[..., None]
-    ay = np.asarray(ay, float)[..., None]
-    r = np.asarray(r, float)[..., None]
-    rd = np.asarray(r_dot, float)[..., None]
-    return ax - rd * y_w - r * r * x_w, ay + rd * x_w - r * r * y_w
-
-
 def nearest_branch(angle, previous):
     """``angle + k*pi`` nearest ``previous``, and whether k is odd (the wheel then rolls backwards)."""
     k = np.round((previous - angle) / np.pi)
@@ -90,21 +80,3 @@ def steady_state_slips(omega, vwx, vwy, wheel_radius: float, v_floor: float):
     """Steady-state slips kappa = (omega Re - v_wx)/d and alpha = -v_wy/d, d = max(|v_wx|, v_floor)."""
     d = slip_denominator(vwx, v_floor)
     return (np.asarray(omega, float) * wheel_radius - vwx) / d, -np.asarray(vwy, float) / d
-
-
-def lateral_slip_from_steer(delta, vcx, vcy, v_floor: float):
-    """Lateral slip alpha(delta) = -v_wy/max(|v_wx|, v_floor) for steer angles ``delta`` and its
-    derivative d(alpha)/d(delta) (equals tan(delta - delta_ideal) above the floor)."""
-    vwx, vwy = wheel_plane_velocities(vcx, vcy, delta)
-    d = slip_denominator(vwx, v_floor)
-    above = np.abs(vwx) > v_floor
-    alpha = -vwy / d
-    # dv_wx/d(delta) = v_wy, dv_wy/d(delta) = -v_wx.
-    dd = np.where(above, np.sign(vwx) * vwy, 0.0)
-    dalpha = vwx / d + vwy * dd / (d * d)
-    return alpha, dalpha, vwx, vwy
-
-
-def wrap_to_pi(angle):
-    """Angle wrapped to [-pi, pi)."""
-    return (np.asarray(angle, float) + np.pi) % (2.0 * np.pi) - np.pi

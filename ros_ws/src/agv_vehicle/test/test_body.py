@@ -86,7 +86,7 @@ def test_slips_safe_at_standstill(model):
 def test_lateral_slip_from_steer_is_tan_of_slip_angle(model):
     vcx, vcy = np.full(4, 5.0), np.full(4, 1.0)
     delta = np.array([0.1, 0.3, -0.2, 0.25])
-    alpha, _, _, _ = kinematics.lateral_slip_from_steer(delta, vcx, vcy, 0.5)
+    alpha = model.allocation_forces(np.zeros(4), delta, vcx, vcy, model.fz_static).alpha
     np.testing.assert_allclose(alpha, np.tan(delta - math.atan2(1.0, 5.0)))
 
 
