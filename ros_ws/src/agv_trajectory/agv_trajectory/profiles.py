@@ -4,7 +4,7 @@ The skew-sine step sigma(u) = u - sin(2 pi u)/(2 pi) on [0, 1] rises from 0 to 1
 second derivatives at both ends. Speed profiles are sums of skew-sine *acceleration* steps (so the
 acceleration is C1, peak jerk = 2 * step / duration), curvature and yaw-rate profiles are sums of
 skew-sine steps of curvature (lateral acceleration C1). Everything is analytic in time except the
-heading and position of a curved path, which :func:`integrate_path` integrates with RK4 on a fine grid.
+heading and position of a curved path, which :func:`integrate_path` integrates by Simpson's rule on a fine grid.
 """
 
 from __future__ import annotations
