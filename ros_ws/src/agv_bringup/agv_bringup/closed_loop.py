@@ -99,6 +99,7 @@ class ClosedLoop:
         log["est_std"] = np.zeros((n, 6))
         log["solve_us"] = np.zeros(n)
         log["fallback"] = np.zeros(n, bool)
+        log["saturated"] = np.zeros(n, bool)
         for k in range(n):
             t = k * self.ts
             st, out = self.plant.state, self.plant.outputs
@@ -149,6 +150,7 @@ class ClosedLoop:
             log["omega"][k] = st.omega
             log["drive_torque"][k], log["steer_torque"][k] = cmd.drive_torque, cmd.steer_torque
             log["solve_us"][k], log["fallback"][k] = w.solve_time_us, w.result.fallback_used
+            log["saturated"][k] = track.saturated
             if progress is not None and k % 400 == 0:
                 progress(k, n, log)
         return log

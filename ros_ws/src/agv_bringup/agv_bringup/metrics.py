@@ -32,7 +32,7 @@ def series_from_bag(path) -> dict:
             out["plant"][t] = (np.array(msg.kappa), np.array(msg.alpha), np.array(msg.delta))
         elif topic == "/agv/dia/status":
             out["dia"][t] = (np.array(msg.model_error), np.array(msg.accel_reference), msg.solve_time_us,
-                             np.array(msg.tracking_error), msg.fallback_used, msg.safe_hold)
+                             np.array(msg.tracking_error), msg.fallback_used, msg.safe_hold, msg.saturated)
         elif topic == "/agv/wheel_references":
             out["wheel"][t] = (np.array(msg.kappa), np.array(msg.alpha), np.array(msg.delta))
         elif topic == "/clock":
@@ -60,6 +60,7 @@ def aligned(series: dict):
     log["solve_us"] = np.array([series["dia"][s][2] for s in ds])
     log["fallback"] = np.array([series["dia"][s][4] for s in ds], bool)
     log["safe_hold"] = np.array([series["dia"][s][5] for s in ds], bool)
+    log["saturated"] = np.array([series["dia"][s][6] for s in ds], bool)
     return log
 
 
@@ -82,6 +83,12 @@ def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict
     if len(log.get("model_error", [])):
         ref = np.maximum(np.abs(log["accel_reference"]).max(axis=0), 1e-9)
         out["dia_model_error_pct"] = [float(v) for v in 100 * np.abs(log["model_error"]).max(axis=0) / ref]
+        if "saturated" in log and (~log["saturated"]).any():
+            # Where the command was within the achievable range: the allocation's own error.
+            free = ~log["saturated"]
+            out["dia_model_error_pct_unsaturated"] = [
+                float(v) for v in 100 * np.abs(log["model_error"][free]).max(axis=0) / ref]
+            out["dia_saturated_pct"] = float(100 * np.mean(log["saturated"]))
         out["dia_solve_us_p50"] = float(np.median(log["solve_us"]))
         out["dia_solve_us_p99"] = float(np.percentile(log["solve_us"], 99))
         out["dia_fallback_pct"] = float(100 * np.mean(log["fallback"]))
