@@ -201,6 +201,19 @@ class GraphRun:
         self.say(f"started {len(self.procs)} node processes (ROS_DOMAIN_ID {self.env['ROS_DOMAIN_ID']}); "
                  f"logs in {self.run_dir}")
 
+    def required_matches(self) -> list:
+        """Topic matches to wait for; when recording, every recorded topic also needs the
+        recorder's subscription, so the bag starts with the first sample."""
+        need = {t: (p, s) for t, p, s in REQUIRED_MATCHES}
+        if self.opts.record:
+            from .recorder import KNOWN_TOPICS
+            for topic in KNOWN_TOPICS:
+                if topic == "/diagnostics":
+                    continue
+                p, s = need.get(topic, (1, 0))
+                need[topic] = (p, s + 1)
+        return [(t, p, s) for t, (p, s) in need.items()]
+
     def launch(self, name: str, args: list) -> None:
         log = self.run_dir / f"{name}.log"
         self.logs[name] = log
@@ -250,12 +263,13 @@ class GraphRun:
             # --- wait for the graph ---
             deadline = time.monotonic() + self.opts.startup_timeout
             wanted = {n.name for n in self.nodes()}
+            required = self.required_matches()
             while True:
                 self.check_alive()
                 ex.spin_once(timeout_sec=0.1)
                 names = set(mon.get_node_names())
                 matched = all(mon.count_publishers(t) >= p and mon.count_subscribers(t) >= s
-                              for t, p, s in REQUIRED_MATCHES)
+                              for t, p, s in required)
                 if wanted <= names and matched and start_client.service_is_ready():
                     break
                 if time.monotonic() > deadline:

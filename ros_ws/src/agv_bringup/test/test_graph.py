@@ -71,9 +71,10 @@ def test_graph_and_in_process_runner_agree(lane_change_run):
     truth_g = log_graph["truth_pose"]
     truth_p = log["truth_pose"][: len(truth_g)]
     assert len(truth_g) == 1200
-    # Whole trajectories, not just the final value: within 1 mm and 0.01 deg at every sample.
-    assert np.abs(truth_g[:, :2] - truth_p[:, :2]).max() < 1e-3
-    assert np.degrees(np.abs(metrics.wrap(truth_g[:, 2] - truth_p[:, 2]))).max() < 0.01
+    # Whole trajectories, not just the final value: the same computations in the same order, so
+    # equal to round-off at every sample (the estimate's yaw passes through a quaternion).
+    assert np.abs(truth_g[:, :2] - truth_p[:, :2]).max() < 1e-9
+    assert np.abs(metrics.wrap(truth_g[:, 2] - truth_p[:, 2])).max() < 1e-9
 
 
 def test_killing_a_node_fails_fast_and_leaves_a_readable_bag(tmp_path):
@@ -81,23 +82,27 @@ def test_killing_a_node_fails_fast_and_leaves_a_readable_bag(tmp_path):
     run = GraphRun(opts, ROOT)
 
     def killer():
-        end = time.monotonic() + 60
+        """Kill the DIA once the recorder has written more than 1000 messages (its metadata.yaml,
+        rewritten every 2 s, says how many)."""
+        meta = tmp_path / "bag" / "metadata.yaml"
+        end = time.monotonic() + 90
         while time.monotonic() < end:
             proc = run.procs.get("dia_node")
-            log = run.logs.get("plant_sim_node")
-            if proc is not None and log is not None and "lockstep started" in log.read_text():
-                time.sleep(1.0)
-                proc.kill()
-                return
+            if proc is not None and meta.exists():
+                text = meta.read_text()
+                count = int(text.split("message_count:")[1].split()[0]) if "message_count:" in text else 0
+                if count > 1000:
+                    proc.kill()
+                    return
             time.sleep(0.1)
 
     threading.Thread(target=killer, daemon=True).start()
     t0 = time.monotonic()
     with pytest.raises(RunError, match=r"node 'dia_node' died .*dia_node\.log"):
         run.run()
-    assert time.monotonic() - t0 < 60
+    assert time.monotonic() - t0 < 90
     msgs = sum(1 for _ in read_bag(tmp_path / "bag"))
-    assert msgs > 100
+    assert msgs > 1000
 
 
 def test_existing_bag_directory_is_not_overwritten(tmp_path):

@@ -69,6 +69,7 @@ class EstimatorNode(Node):
         self.create_subscription(PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, qos.CONTROL)
         self.rejected = 0
         self.published = 0
+        self.pending_fixes: dict[int, np.ndarray] = {}   # fixes stamped ahead of the filter
         self.last_reset = ""
 
     def reject(self, what: str, exc: Exception) -> None:
@@ -102,6 +103,10 @@ class EstimatorNode(Node):
         msg.header.frame_id, msg.child_frame_id = topics.WORLD_FRAME, topics.BODY_FRAME
         self.pub.publish(msg)
         self.published += 1
+        # A fix stamped t_k is applied after the estimate of t_k is out, whatever order the topics
+        # arrived in (the filter's result then does not depend on DDS delivery order).
+        for stamp in sorted(s for s in self.pending_fixes if s <= stamp_ns):
+            self.apply_fix(stamp, self.pending_fixes.pop(stamp))
         outage = ekf.fix_outage()
         c = ekf.counters
         values = dict(magnet_used=c.magnet_used, magnet_gated=c.magnet_gated, magnet_late=c.magnet_late,
@@ -122,7 +127,16 @@ class EstimatorNode(Node):
         except MessageError as exc:
             self.reject("magnet fix", exc)
             return
-        status = self.ekf.update_magnet(stamp_to_ns(msg.header.stamp) * 1e-9, fix)
+        stamp = stamp_to_ns(msg.header.stamp)
+        if self.ekf.time is None or stamp * 1e-9 > self.ekf.time + 1e-9:
+            self.pending_fixes[stamp] = fix     # ahead of the filter: wait for its sensor sample
+            for old in [s for s in self.pending_fixes if s < stamp - 1_000_000_000]:
+                del self.pending_fixes[old]
+            return
+        self.apply_fix(stamp, fix)
+
+    def apply_fix(self, stamp: int, fix) -> None:
+        status = self.ekf.update_magnet(stamp * 1e-9, fix)
         if status == "gated":
             self.get_logger().warn(f"magnet fix {fix[:2].round(3).tolist()} gated out as an outlier",
                                    throttle_duration_sec=1.0)
