@@ -112,10 +112,14 @@ def make_executor(context=None):
 
 
 def spin_until_shutdown(executor, context=None, should_stop: Callable[[], bool] | None = None) -> None:
-    """Loop ``spin_once(timeout_sec=0.1)``: the EventsExecutor dispatches nothing from ``spin()``
-    without a timeout and ignores SIGTERM there (DESIGN.md section 12)."""
+    """Spin in slices of 0.1 s until shutdown or ``should_stop()``: the EventsExecutor dispatches
+    nothing from ``spin()`` without a timeout and ignores SIGTERM there (DESIGN.md section 12), so
+    each slice is a ``spin_until_future_complete`` on a future that never completes, which keeps
+    the dispatching inside the executor instead of returning to Python after every event."""
+    from rclpy.task import Future
+    never = Future()
     while rclpy.ok(context=context):
-        executor.spin_once(timeout_sec=0.1)
+        executor.spin_until_future_complete(never, timeout_sec=0.1)
         if should_stop is not None and should_stop():
             break
 
