@@ -110,7 +110,12 @@ def build_trajectory(opts: RunOptions):
         p["source"], p["csv_path"] = "csv", opts.csv_path
     else:
         p["manoeuvre"] = opts.manoeuvre
-    return build(p), p
+    from agv_trajectory.manoeuvres import UnknownManoeuvreError
+    from agv_trajectory.user_input import TrajectoryInputError
+    try:
+        return build(p), p
+    except (TrajectoryInputError, UnknownManoeuvreError) as exc:
+        raise RunError(str(exc)) from None
 
 
 def node_parameters(opts: RunOptions, trajectory, bag_path: Path | None) -> dict:

@@ -1,0 +1,43 @@
+"""The command line: unknown commands and manoeuvres, unreadable CSV files."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[4]
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import agv_run  # noqa: E402
+from agv_bringup.graph import RunError  # noqa: E402
+
+
+def test_unknown_command_prints_usage_and_exits_2():
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "agv"), "fly"], capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert "unknown command 'fly'" in proc.stderr and "usage: scripts/agv" in proc.stderr
+
+
+def test_unknown_manoeuvre_lists_the_known_ones():
+    with pytest.raises(RunError, match=r"unknown manoeuvre 'barrel_roll'; known manoeuvres: .*j_turn"):
+        agv_run.options_from_args(agv_run.parser().parse_args(["barrel_roll"]))
+
+
+def test_missing_csv_is_named(tmp_path):
+    with pytest.raises(RunError, match=r"nope\.csv: no such file"):
+        agv_run.options_from_args(agv_run.parser().parse_args([str(tmp_path / "nope.csv")]))
+
+
+def test_malformed_csv_is_named_with_the_line(tmp_path):
+    from agv_bringup.graph import GraphRun
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t,x,y,psi\n0,0,0,0\n1,1,0,0\n1,2,0,0\n2,3,0,0\n")
+    opts = agv_run.options_from_args(agv_run.parser().parse_args([str(bad), "--no-record"]))
+    with pytest.raises(RunError, match=r"bad\.csv:4: time 1\.0 does not increase"):
+        GraphRun(opts, ROOT)
+
+
+def test_plant_mu_out_of_range_is_refused():
+    with pytest.raises(RunError, match="--plant-mu"):
+        agv_run.options_from_args(agv_run.parser().parse_args(["spin", "--plant-mu", "7"]))
