@@ -17,7 +17,7 @@ import numpy as np
 from agv_dia.allocation import AllocationSettings, DynamicInverse
 from agv_dia.objective import ObjectiveWeights
 from agv_dia.solver import SolverSettings
-from agv_dia.tracking import PathFrame, TrackingController, TrackingSettings
+from agv_dia.tracking import PathFrame, TrackingController, TrackingSettings, achievable_accelerations
 from agv_estimation.ekf import EkfSettings, PlanarEkf
 from agv_plant_sim.plant import Plant, PlantSettings
 from agv_plant_sim.sensors import SensorSettings, Sensors
@@ -47,12 +47,6 @@ class LoopConfig:
     magnet_outlier: float = 1.0          # [m]
 
 
-def yaw_limit(params: VehicleParams) -> float:
-    c = params.chassis
-    return (params.tyre.longitudinal.mu_peak * c.gravity * c.mass
-            * math.hypot(c.cog_to_front_axle, c.half_track_front) / c.yaw_inertia)
-
-
 def estimator_initial_state(pose, body_velocity) -> np.ndarray:
     x0 = np.zeros(7)
     x0[:3], x0[3:6] = pose, body_velocity
@@ -76,8 +70,7 @@ class ClosedLoop:
         self.sensors = Sensors(cfg.sensors, p.control.sample_rate)
         self.ekf = PlanarEkf(cfg.ekf, model, ts)
         self.ekf.reset(estimator_initial_state(trajectory.pose[0], v0))
-        mu_g = p.tyre.longitudinal.mu_peak * model.gravity
-        self.tracking = TrackingController(cfg.tracking, (mu_g, mu_g, yaw_limit(p)), ts)
+        self.tracking = TrackingController(cfg.tracking, achievable_accelerations(p), ts)
         self.frame = PathFrame()
         self.dia = DynamicInverse(model, cfg.weights, cfg.solver, cfg.allocation, ts)
         self.servos = ServoBank(model, design_drive(p, ts, cfg.drive_bandwidth),
@@ -130,8 +123,7 @@ class ClosedLoop:
                 pose_e, tw = est[:3], est[3:6]
             else:
                 pose_e, tw = truth_pose, truth_twist
-            c, sn = math.cos(pose_e[2]), math.sin(pose_e[2])
-            world_vel = np.array([c * tw[0] - sn * tw[1], sn * tw[0] + c * tw[1], tw[2]])
+            world_vel = np.array([*self.model.world_velocity(pose_e[2], tw[0], tw[1]), tw[2]])
             theta = self.frame.update(ref.pose[2], ref.velocity, ref.acceleration)
             track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration, pose_e, world_vel)
             w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta)

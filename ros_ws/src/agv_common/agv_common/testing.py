@@ -37,8 +37,6 @@ def fill_random(msg, rng: np.random.Generator):
             base, count = base[len("sequence<"):-1], int(rng.integers(0, 5))
         if base in _SCALARS:
             value = [_SCALARS[base](rng) for _ in range(count)] if count is not None else _SCALARS[base](rng)
-            if base == "builtin_interfaces/Time":
-                pass
             setattr(msg, field, value)
         elif base == "builtin_interfaces/Time":
             getattr(msg, field).sec = int(rng.integers(0, 2**31))

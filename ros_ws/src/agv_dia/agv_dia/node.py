@@ -27,7 +27,7 @@ from agv_vehicle import VehicleModel, load_vehicle_params
 from .allocation import AllocationSettings, DynamicInverse
 from .objective import ObjectiveWeights
 from .solver import SolverSettings
-from .tracking import PathFrame, TrackingController, TrackingSettings
+from .tracking import PathFrame, TrackingController, TrackingSettings, achievable_accelerations
 
 PARAMS = (
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
@@ -81,14 +81,11 @@ class DiaNode(Node):
         self.settings = AllocationSettings(p["slip_compensation"], p["lateral_compensation"],
                                            p["load_estimate"], mu_scale=p["mu_scale"])
         self.dia = DynamicInverse(self.model, weights, solver, self.settings, ts)
-        g, mu = self.model.gravity, params.tyre.longitudinal.mu_peak
-        arm = math.hypot(params.chassis.cog_to_front_axle, params.chassis.half_track_front)
-        yaw_limit = mu * g * self.model.mass * arm / self.model.yaw_inertia
         self.tracking = TrackingController(
             TrackingSettings(p["bandwidth_translation"], p["bandwidth_yaw"], p["damping"],
                              p["velocity_feedback"], p["integral_bandwidth"],
                              saturation=p["saturation"], closed_loop=p["closed_loop"]),
-            (mu * g, mu * g, yaw_limit), ts)
+            achievable_accelerations(params), ts)
         self.frame = PathFrame()
         self.diag = Diagnostics(self, "agv_dia")
         self.pub_ref = self.create_publisher(WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL)
@@ -156,10 +153,8 @@ class DiaNode(Node):
             acc = finite_array("reference.acceleration", ref.acceleration, 3)
             if "estimate" in msgs:
                 est = odometry_to_arrays(msgs["estimate"])
-                psi = est["pose"][2]
-                c, s = math.cos(psi), math.sin(psi)
                 tw = est["twist"]
-                est_world_vel = np.array([c * tw[0] - s * tw[1], s * tw[0] + c * tw[1], tw[2]])
+                est_world_vel = np.array([*self.model.world_velocity(est["pose"][2], tw[0], tw[1]), tw[2]])
                 est_pose = est["pose"]
             else:
                 est_pose, est_world_vel = pose, vel

@@ -67,6 +67,15 @@ class PathFrame:
         return self.theta
 
 
+def achievable_accelerations(params) -> tuple:
+    """(a_p1, a_p2, psi_ddot) the tyres can give at most: mu g in translation, and the yaw
+    acceleration of all four peak forces acting tangentially at the contact points [m/s^2, rad/s^2]."""
+    c = params.chassis
+    mu_g = params.tyre.longitudinal.mu_peak * c.gravity
+    arm = math.hypot(c.cog_to_front_axle, c.half_track_front)
+    return mu_g, mu_g, mu_g * c.mass * arm / c.yaw_inertia
+
+
 def rotate_to_path(theta: float, vec_xy) -> np.ndarray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([c * vec_xy[0] + s * vec_xy[1], -s * vec_xy[0] + c * vec_xy[1]])

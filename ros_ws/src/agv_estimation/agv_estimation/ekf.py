@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agv_vehicle import kinematics
+
 X, Y, PSI, VX, VY, R, BG = range(7)
 N = 7
 CHI2_3DOF_999 = 16.27   # 99.9 % gate for a 3-dof innovation
@@ -212,7 +214,7 @@ class PlanarEkf:
         x = self.x
         vx, vy, r = x[VX], x[VY], x[R]
         c, s = np.cos(delta), np.sin(delta)
-        vcx, vcy = vx - r * self.y_w, vy + r * self.x_w
+        vcx, vcy = kinematics.corner_velocities(vx, vy, r, self.x_w, self.y_w)
         vwx = c * vcx + s * vcy
         vwy = -s * vcx + c * vcy
         h = np.zeros((8, N))

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import LoadTransferFilter, VehicleModel, VehicleParams
+from agv_vehicle import LoadTransferFilter, VehicleModel, VehicleParams, kinematics
 
 from . import _kernel as K
 
@@ -121,7 +121,7 @@ class Plant:
         v[K.X:K.PSI + 1] = pose
         v[K.VX:K.R + 1] = body_velocity
         vx, vy, r = body_velocity
-        vcx, vcy = vx - r * self.model.y_w, vy + r * self.model.x_w
+        vcx, vcy = kinematics.corner_velocities(vx, vy, r, self.model.x_w, self.model.y_w)
         if delta is None:
             delta = np.where(np.hypot(vcx, vcy) > 1e-6, np.arctan2(vcy, vcx), 0.0)
         v[K.DELTA] = delta

@@ -17,7 +17,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from agv_common import qos, topics
-from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, stamp_to_ns
+from agv_common.conversions import (MessageError, finite_array, joint_state_to_arrays, ns_to_stamp,
+                                    stamp_to_ns)
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
 from agv_vehicle import VehicleModel, load_vehicle_params
@@ -151,7 +152,7 @@ class ServoNode(Node):
         else:
             drive, steer = out.drive_torque, out.steer_torque
         cmd = ActuatorCommand()
-        cmd.header.stamp.sec, cmd.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+        cmd.header.stamp = ns_to_stamp(stamp)
         cmd.drive_torque, cmd.steer_torque = drive, steer
         cmd.mode = ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN
         status = ServoStatus()

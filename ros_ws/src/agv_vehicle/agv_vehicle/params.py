@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -173,51 +174,34 @@ class VehicleParams:
 
 
 def _build(cls: type, data: Any, where: str, source: str):
+    """Build dataclass ``cls`` from mapping ``data``, refusing unknown and missing keys; ``where`` is
+    the key path so far ('' at the top level), used in the messages."""
     if not isinstance(data, Mapping):
-        raise ParameterError(f"{source}: '{where}' must be a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+        what = f"'{where}'" if where else "the top level"
+        raise ParameterError(f"{source}: {what} must be a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = [f.name for f in dataclasses.fields(cls)]
+
+    def key(name: str) -> str:
+        return f"{where}.{name}" if where else name
+
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ParameterError(f"{source}: unknown key '{where}.{unknown[0]}' "
-                             f"(known: {', '.join(sorted(fields))})")
+        raise ParameterError(f"{source}: unknown key '{key(unknown[0])}' (known: {', '.join(sorted(fields))})")
     missing = sorted(set(fields) - set(data))
     if missing:
-        raise ParameterError(f"{source}: missing key '{where}.{missing[0]}'")
-    kwargs = {}
-    for name, f in fields.items():
-        value = data[name]
-        sub = f.type if isinstance(f.type, type) else _SECTION_TYPES.get(f.type)
-        if sub is not None and dataclasses.is_dataclass(sub):
-            kwargs[name] = _build(sub, value, f"{where}.{name}", source)
-        else:
-            kwargs[name] = value
+        raise ParameterError(f"{source}: missing key '{key(missing[0])}'")
+    kwargs = {name: _build(hints[name], data[name], key(name), source)
+              if dataclasses.is_dataclass(hints[name]) else data[name] for name in fields}
     try:
         return cls(**kwargs)
     except ParameterError as exc:
         raise ParameterError(f"{source}: '{where}': {exc}") from None
 
 
-_SECTION_TYPES = {c.__name__: c for c in (
-    ChassisParams, WheelParams, DriveParams, SteerParams, MagicFormulaParams, CombinedSlipParams,
-    TyreParams, LoadTransferParams, KinematicsParams, ControlParams)}
-
-
 def params_from_dict(data: Mapping[str, Any], source: str = "<dict>") -> VehicleParams:
     """Build and validate :class:`VehicleParams` from a nested mapping (the YAML layout)."""
-    if not isinstance(data, Mapping):
-        raise ParameterError(f"{source}: the top level must be a mapping of sections")
-    top = {f.name for f in dataclasses.fields(VehicleParams)}
-    unknown = sorted(set(data) - top)
-    if unknown:
-        raise ParameterError(f"{source}: unknown key '{unknown[0]}' (known: {', '.join(sorted(top))})")
-    missing = sorted(top - set(data))
-    if missing:
-        raise ParameterError(f"{source}: missing key '{missing[0]}'")
-    sections = {}
-    for f in dataclasses.fields(VehicleParams):
-        sections[f.name] = _build(_SECTION_TYPES[f.type] if isinstance(f.type, str) else f.type,
-                                  data[f.name], f.name, source)
-    return VehicleParams(**sections)
+    return _build(VehicleParams, data, "", source)
 
 
 def params_to_dict(params: VehicleParams) -> dict:
