@@ -15,6 +15,7 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- pip: rosbags (CDR codec of agv_common.wire), pinned in requirements.lock -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -14,33 +14,21 @@ import struct
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer as McapWriter
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from agv_common.paths import find_installed
-
-AGV_MSG_PACKAGE = "agv_msgs"
+from agv_common.wire import typestore
 
 
 class BagError(RuntimeError):
     """A bag cannot be written or read (existing directory, unknown type, corrupt file)."""
 
 
-def find_msg_dir(package: str = AGV_MSG_PACKAGE) -> Path | None:
-    """share/<package>/msg of the installed interface package (through AMENT_PREFIX_PATH)."""
-    return find_installed(f"share/{package}/msg")
-
-
 def make_typestore():
-    """The ROS 2 Jazzy type store with the agv_msgs messages registered."""
-    store = get_typestore(Stores.ROS2_JAZZY)
-    msg_dir = find_msg_dir()
-    if msg_dir is None:
-        raise BagError("agv_msgs is not installed (no share/agv_msgs/msg on AMENT_PREFIX_PATH)")
-    types = {}
-    for f in sorted(msg_dir.glob("*.msg")):
-        types.update(get_types_from_msg(f.read_text(), f"{AGV_MSG_PACKAGE}/msg/{f.stem}"))
-    store.register(types)
-    return store
+    """The ROS 2 Jazzy type store with the agv_msgs messages registered (agv_common.wire's, the
+    one the nodes encode and decode with)."""
+    try:
+        return typestore()
+    except FileNotFoundError as exc:
+        raise BagError(str(exc)) from None
 
 
 def header_stamp_ns(data: bytes) -> int | None:

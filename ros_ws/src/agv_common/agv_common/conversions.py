@@ -37,7 +37,7 @@ def finite_array(name: str, values, length: int | None = None) -> np.ndarray:
     arr = np.asarray(values, dtype=float)
     if length is not None and arr.shape != (length,):
         raise MessageError(f"'{name}' has {arr.size} elements, expected {length}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise MessageError(f"'{name}' is not finite: {arr.tolist()}")
     return arr
 

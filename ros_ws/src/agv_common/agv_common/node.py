@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -87,11 +88,14 @@ class Diagnostics:
     def error(self, message: str, **values) -> None:
         self.set(DiagnosticStatus.ERROR, message, **values)
 
+    def due(self) -> bool:
+        """True when the next ``publish()`` would send (a node builds its values only then)."""
+        return self._last_ns is None or not 0 <= time.monotonic_ns() - self._last_ns < self._period_ns
+
     def publish(self, force: bool = False) -> None:
-        now = self._node.get_clock().now().nanoseconds
-        if not force and self._last_ns is not None and 0 <= now - self._last_ns < self._period_ns:
+        if not force and not self.due():
             return
-        self._last_ns = now
+        self._last_ns = time.monotonic_ns()
         status = DiagnosticStatus(level=self.level, name=self._name, message=self.message,
                                   hardware_id="ats_agv")
         status.values = [KeyValue(key=str(k), value=str(v)) for k, v in self.values.items()]

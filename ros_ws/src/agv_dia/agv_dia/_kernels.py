@@ -8,7 +8,6 @@ from __future__ import annotations
 import math
 
 import numba
-import numpy as np
 
 from agv_vehicle._kernels import allocation
 

@@ -13,11 +13,10 @@ import math
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from agv_common import qos, topics
+from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, odometry_to_arrays, stamp_to_ns
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
@@ -28,6 +27,8 @@ from .allocation import AllocationSettings, DynamicInverse
 from .objective import ObjectiveWeights
 from .solver import SolverSettings
 from .tracking import PathFrame, TrackingController, TrackingSettings, achievable_accelerations
+
+WHEEL_FIELDS = ("omega", "delta", "kappa", "alpha", "delta_ideal", "omega_dot", "fz")
 
 PARAMS = (
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
@@ -88,19 +89,20 @@ class DiaNode(Node):
             achievable_accelerations(params), ts)
         self.frame = PathFrame()
         self.diag = Diagnostics(self, "agv_dia")
-        self.pub_ref = self.create_publisher(WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL)
-        self.pub_status = self.create_publisher(DiaStatus, topics.DIA_STATUS, qos.CONTROL)
+        self.pub_ref = wire.WirePublisher(self, WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL)
+        self.pub_status = wire.WirePublisher(self, DiaStatus, topics.DIA_STATUS, qos.CONTROL)
         inputs = ("reference", "estimate") if p["closed_loop"] else ("reference",)
         self.sync = StampSynchronizer(inputs, self.on_pair, max_age_ns=int(p["sync_max_age"] * 1e9))
-        self.create_subscription(ReferenceState, topics.REFERENCE, self.on_reference, qos.CONTROL)
+        wire.subscribe(self, ReferenceState, topics.REFERENCE, self.on_reference, qos.CONTROL,
+                       lambda exc: self.on_malformed("reference", exc))
         if p["closed_loop"]:
-            self.create_subscription(Odometry, topics.STATE_ESTIMATE,
-                                     lambda m: self.sync.add("estimate", stamp_to_ns(m.header.stamp), m),
-                                     qos.CONTROL)
+            wire.subscribe(self, Odometry, topics.STATE_ESTIMATE,
+                           lambda m: self.sync.add("estimate", stamp_to_ns(m.header.stamp), m), qos.CONTROL,
+                           lambda exc: self.on_malformed("state estimate", exc))
         if p["use_friction_estimate"]:
             self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction,
                                      qos.CONTROL)
-        self.last_valid: WheelReferences | None = None
+        self.last_valid: dict | None = None     # wheel reference arrays last published
         self.waiting: dict[int, tuple] = {}   # reference stamp -> (arrival wall time, header)
         self.stale = 0
         if p["closed_loop"]:
@@ -113,7 +115,12 @@ class DiaNode(Node):
             f"{'on' if p['slip_compensation'] else 'off'}, Kp = {self.tracking.kp.round(2).tolist()}, "
             f"Kd = {self.tracking.kd.round(2).tolist()}")
 
-    def on_reference(self, msg: ReferenceState) -> None:
+    def on_malformed(self, what: str, exc: MessageError) -> None:
+        self.failures += 1
+        self.get_logger().error(f"{what} rejected: {exc}", throttle_duration_sec=1.0)
+        self.diag.error(f"{what} rejected: {exc}", failures=self.failures)
+
+    def on_reference(self, msg) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         if not self.sync.add("reference", stamp, msg) and self.p["closed_loop"]:
             self.waiting[stamp] = (time.monotonic(), msg.header)
@@ -134,9 +141,7 @@ class DiaNode(Node):
                 self.get_logger().error(f"no state estimate for t = {stamp * 1e-9:.4f} s within "
                                         f"{self.p['input_timeout']} s: safe hold", throttle_duration_sec=1.0)
                 self.diag.error("safe hold: state estimate missing or stale", stale=self.stale)
-                status = DiaStatus()
-                status.header = header
-                self.publish_hold(header, status)
+                self.publish_hold(header)
 
     def on_friction(self, msg: FrictionEstimate) -> None:
         if math.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0:
@@ -145,8 +150,6 @@ class DiaNode(Node):
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
         ref = msgs["reference"]
-        status = DiaStatus()
-        status.header = ref.header
         try:
             pose = finite_array("reference.pose", ref.pose, 3)
             vel = finite_array("reference.velocity", ref.velocity, 3)
@@ -161,38 +164,33 @@ class DiaNode(Node):
             theta = self.frame.update(pose[2], vel, acc)
             track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel)
             out = self.dia.allocate(pose, vel, acc, track.command, theta)
-            wheel = WheelReferences()
-            wheel.header = ref.header
-            for name in ("omega", "delta", "kappa", "alpha", "delta_ideal", "omega_dot", "fz"):
-                value = getattr(out, name)
-                if not np.all(np.isfinite(value)):
-                    raise FloatingPointError(f"DIA output '{name}' is not finite")
-                setattr(wheel, name, value)
-            wheel.slip_compensation = out.slip_compensation
+            wheel = {name: np.asarray(getattr(out, name), dtype=float) for name in WHEEL_FIELDS}
+            if not np.isfinite(np.concatenate(list(wheel.values()))).all():
+                bad = [name for name, value in wheel.items() if not np.isfinite(value).all()]
+                raise FloatingPointError(f"DIA output {bad} is not finite")
         except (MessageError, ValueError, FloatingPointError) as exc:
             self.failures += 1
             self.get_logger().error(f"DIA sample at {stamp_ns * 1e-9:.4f} s failed: {exc}; "
                                     f"publishing the safe hold", throttle_duration_sec=1.0)
             self.diag.error(f"safe hold: {exc}", failures=self.failures)
-            self.publish_hold(ref.header, status)
+            self.publish_hold(ref.header)
             return
         res = out.result
         self.samples += 1
         self.fallbacks += int(res.fallback_used)
-        status.accel_reference = track.accel_reference
-        status.accel_command = track.command
-        status.tracking_error = track.error
-        status.model_error = out.model_error
-        status.objective = float(res.h)
-        status.iterations = int(res.iterations)
-        status.converged = bool(res.converged)
-        status.fallback_used = bool(res.fallback_used)
-        status.saturated = track.saturated
-        status.safe_hold = False
-        status.solve_time_us = float(out.solve_time_us)
-        self.pub_ref.publish(wheel)
-        self.pub_status.publish(status)
+        self.pub_ref.publish(self.pub_ref.make(header=ref.header, slip_compensation=bool(out.slip_compensation),
+                                               **wheel))
+        self.pub_status.publish(self.pub_status.make(
+            header=ref.header, accel_reference=np.asarray(track.accel_reference, dtype=float),
+            accel_command=np.asarray(track.command, dtype=float),
+            tracking_error=np.asarray(track.error, dtype=float),
+            model_error=np.asarray(out.model_error, dtype=float), objective=float(res.h),
+            iterations=int(res.iterations), converged=bool(res.converged),
+            fallback_used=bool(res.fallback_used), saturated=bool(track.saturated), safe_hold=False,
+            solve_time_us=float(out.solve_time_us)))
         self.last_valid = wheel
+        if not self.diag.due():
+            return
         if res.status != "ok":
             self.diag.warn(f"solver: {res.status}", samples=self.samples)
         else:
@@ -201,24 +199,24 @@ class DiaNode(Node):
                          tracking_error_m=round(math.hypot(track.error[0], track.error[1]), 4))
         self.diag.publish()
 
-    def publish_hold(self, header, status: DiaStatus) -> None:
+    def publish_hold(self, header) -> None:
         """Previous valid references with wheel speeds decayed and slips zeroed (or all zero)."""
-        hold = WheelReferences()
-        hold.header = header
+        zero = np.zeros(4)
+        hold = {name: zero for name in WHEEL_FIELDS}
         if self.last_valid is not None:
-            decay = self.p["hold_decay"]
-            hold.omega = np.asarray(self.last_valid.omega) * decay
-            hold.delta = self.last_valid.delta
-            hold.delta_ideal = self.last_valid.delta_ideal
-            hold.fz = self.last_valid.fz
-            hold.omega_dot = (np.asarray(hold.omega) - np.asarray(self.last_valid.omega)) / self.ts
+            last = self.last_valid
+            hold["omega"] = last["omega"] * self.p["hold_decay"]
+            hold["delta"], hold["delta_ideal"], hold["fz"] = last["delta"], last["delta_ideal"], last["fz"]
+            hold["omega_dot"] = (hold["omega"] - last["omega"]) / self.ts
         else:
-            hold.fz = self.model.fz_static
-        hold.slip_compensation = False
+            hold["fz"] = np.asarray(self.model.fz_static, dtype=float)
         self.last_valid = hold
-        status.safe_hold = True
-        self.pub_ref.publish(hold)
-        self.pub_status.publish(status)
+        z3 = np.zeros(3)
+        self.pub_ref.publish(self.pub_ref.make(header=header, slip_compensation=False, **hold))
+        self.pub_status.publish(self.pub_status.make(
+            header=header, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,
+            objective=0.0, iterations=0, converged=False, fallback_used=False, saturated=False,
+            safe_hold=True, solve_time_us=0.0))
         self.diag.publish(force=True)
 
 

@@ -19,10 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import kinematics
-
-X, Y, PSI, VX, VY, R, BG = range(7)
-N = 7
+from . import _kernels
+from ._kernels import BG, N, PSI, R, VX, VY, X, Y
 CHI2_3DOF_999 = 16.27   # 99.9 % gate for a 3-dof innovation
 CHI2_1DOF_999 = 10.83
 
@@ -97,6 +95,10 @@ class PlanarEkf:
             self.slip_curves = ((kx, fx), (ky, fy))
         self.gated_in_a_row = 0
         self.reset_reason = ""
+        self._q_cache = None
+        self._all_states = np.ones(N, bool)
+        self._velocity_states = self._mask((VX, VY, R))
+        _kernels.warm_up()
         self.last_fix_time: float | None = None
         self.time: float | None = None
         self.reset(np.zeros(N))
@@ -141,48 +143,40 @@ class PlanarEkf:
         xn[PSI] += dt * (gyro_mean - x[BG])
         xn[VX] += dt * (ax + r * vy)
         xn[VY] += dt * (ay - r * vx)
-        f = np.eye(N)
-        f[X, PSI] = dt * (-s * vx - c * vy)
-        f[X, VX], f[X, VY] = dt * c, -dt * s
-        f[Y, PSI] = dt * (c * vx - s * vy)
-        f[Y, VX], f[Y, VY] = dt * s, dt * c
-        f[PSI, BG] = -dt
-        f[VX, VY], f[VX, R] = dt * r, dt * vy
-        f[VY, VX], f[VY, R] = -dt * r, -dt * vx
-        q = np.zeros(N)
-        # Accelerometer white noise per sample, plus a density for what the planar model misses.
-        q[VX] = q[VY] = (self.s.accel_noise * dt) ** 2 + self.s.accel_model_noise ** 2 * dt
-        q[R] = self.s.yaw_accel_noise ** 2 * dt
-        q[BG] = self.s.gyro_bias_walk ** 2 * dt
-        q[X] = q[Y] = 1e-10
-        q[PSI] = (self.s.gyro_noise * dt) ** 2
         self.x = xn
-        self.P = f @ self.P @ f.T + np.diag(q)
+        self.P = _kernels.predict_covariance(self.P, dt, psi, vx, vy, r, self._process_noise(dt))
         self.history[t] = self.x[:3].copy()
         while len(self.history) > self.s.history:
             self.history.popitem(last=False)
 
+    def _process_noise(self, dt: float) -> np.ndarray:
+        """Diagonal of Q over ``dt`` (cached: the sample time is constant in the loop)."""
+        if self._q_cache is None or self._q_cache[0] != dt:
+            q = np.zeros(N)
+            # Accelerometer white noise per sample, plus a density for what the planar model misses.
+            q[VX] = q[VY] = (self.s.accel_noise * dt) ** 2 + self.s.accel_model_noise ** 2 * dt
+            q[R] = self.s.yaw_accel_noise ** 2 * dt
+            q[BG] = self.s.gyro_bias_walk ** 2 * dt
+            q[X] = q[Y] = 1e-10
+            q[PSI] = (self.s.gyro_noise * dt) ** 2
+            self._q_cache = (dt, q)
+        return self._q_cache[1]
+
     # --- updates ---------------------------------------------------------------------------------
     def _update(self, innovation, h, r_cov, gate=None, states=None) -> bool:
-        """Kalman update; with ``states`` only those states are corrected (a Schmidt-Kalman
-        'consider' update: the gain of the others is zero, the Joseph form keeps P consistent)."""
-        s = h @ self.P @ h.T + r_cov
-        try:
-            s_inv = np.linalg.inv(s)
-        except np.linalg.LinAlgError:
-            return False
-        d2 = float(innovation @ s_inv @ innovation)
-        if gate is not None and d2 > gate:
-            return False
-        k = self.P @ h.T @ s_inv
-        if states is not None:
-            mask = np.zeros(N, bool)
-            mask[list(states)] = True
-            k[~mask] = 0.0
-        self.x = self.x + k @ innovation
-        i_kh = np.eye(N) - k @ h
-        self.P = i_kh @ self.P @ i_kh.T + k @ r_cov @ k.T     # Joseph form: stays symmetric PSD
-        return True
+        """Kalman update (Joseph form: P stays symmetric PSD); with ``states`` only those states are
+        corrected (a Schmidt-Kalman 'consider' update: the gain of the others is zero)."""
+        mask = self._all_states if states is None else self._mask(states)
+        accepted, _ = _kernels.kalman_update(self.x, self.P, np.asarray(innovation, float),
+                                             np.asarray(h, float), np.asarray(r_cov, float),
+                                             -1.0 if gate is None else float(gate), mask)
+        return accepted
+
+    @staticmethod
+    def _mask(states) -> np.ndarray:
+        mask = np.zeros(N, bool)
+        mask[list(states)] = True
+        return mask
 
     def update_gyro(self, gyro_z: float) -> None:
         h = np.zeros((1, N))
@@ -211,23 +205,11 @@ class PlanarEkf:
         """Encoders: omega_i Re = v_wx,i + kappa_e |v_wx,i| and 0 = v_wy,i + alpha_e |v_wx,i|, with the
         slips kappa_e, alpha_e the measured acceleration needs (slip-aware) and a noise for what that
         estimate misses; inflated by ``correlation`` because slip errors are not white."""
-        x = self.x
-        vx, vy, r = x[VX], x[VY], x[R]
-        c, s = np.cos(delta), np.sin(delta)
-        vcx, vcy = kinematics.corner_velocities(vx, vy, r, self.x_w, self.y_w)
-        vwx = c * vcx + s * vcy
-        vwy = -s * vcx + c * vcy
-        h = np.zeros((8, N))
-        h[:4, VX], h[:4, VY], h[:4, R] = c, s, -c * self.y_w + s * self.x_w
-        h[4:, VX], h[4:, VY], h[4:, R] = -s, c, s * self.y_w + c * self.x_w
+        vx, vy, r = self.x[VX], self.x[VY], self.x[R]
         kappa_e, alpha_e = self.expected_slips(delta)
-        speed = np.abs(vwx)
-        sgn = np.sign(vwx)
-        # d|v_wx|/dx = sign(v_wx) dv_wx/dx: the slip terms add to the measurement Jacobian.
-        h[:4] = h[:4] * (1.0 + (kappa_e * sgn))[:, None]
-        h[4:] = h[4:] + (alpha_e * sgn)[:, None] * (h[:4] / (1.0 + kappa_e * sgn)[:, None])
-        innovation = np.concatenate([np.asarray(omega) * self.re - vwx - kappa_e * speed,
-                                     -vwy - alpha_e * speed])
+        # |v_wx| per wheel, for the noise model (the kernel recomputes it with the Jacobian).
+        c, s = np.cos(delta), np.sin(delta)
+        speed = np.abs(c * (vx - r * self.y_w) + s * (vy + r * self.x_w))
         a_tot = float(np.hypot(*self.last_accel)) / self.g
         # Transient slips lag the steady-state ones by sigma/|v|: an error ~ d(slip)/dt * sigma/|v|,
         # i.e. a contact-point velocity error ~ (jerk / (g c)) * sigma, c the slip stiffness.
@@ -237,15 +219,13 @@ class PlanarEkf:
             + (transient / self._c_long) ** 2
         var_lat = self.s.lateral_noise ** 2 + (self.s.lateral_noise_per_g * a_tot * speed) ** 2 \
             + (transient / self._c_lat) ** 2
-        r_cov = self.s.correlation * np.diag(np.concatenate([var_long, var_lat]))
-        # Per-wheel gating: a wheel spinning or locking is an outlier for this model.
-        s_diag = np.einsum("ij,jk,ik->i", h, self.P, h) + np.diag(r_cov)
-        ok = innovation ** 2 / s_diag < self.s.wheel_gate
-        self.counters.wheel_gated += int((~ok).sum())
-        if ok.any():
-            # The encoders inform the velocities only: their slip-model errors are coloured, and
-            # through the cross-covariances they would otherwise drag position and heading.
-            self._update(innovation[ok], h[ok], r_cov[np.ix_(ok, ok)], states=(VX, VY, R))
+        # Per-wheel gating (a wheel spinning or locking is an outlier for this model); the encoders
+        # inform the velocities only: their slip-model errors are coloured, and through the
+        # cross-covariances they would otherwise drag position and heading.
+        self.counters.wheel_gated += int(_kernels.encoder_update(
+            self.x, self.P, np.asarray(omega, float), np.asarray(delta, float), self.x_w, self.y_w,
+            self.re, kappa_e, alpha_e, var_long, var_lat, self.s.correlation, self.s.wheel_gate,
+            self._velocity_states))
 
     def update_magnet(self, t: float, fix) -> str:
         """Fix (x, y, psi) stamped ``t``; returns 'used', 'gated', 'late' (used) or 'too old'."""

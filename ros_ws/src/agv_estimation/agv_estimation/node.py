@@ -16,9 +16,9 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
-from agv_common import qos, topics
-from agv_common.conversions import (MessageError, fill_odometry, finite_array, joint_state_to_arrays,
-                                    quaternion_to_yaw, stamp_to_ns)
+from agv_common import qos, topics, wire
+from agv_common.conversions import (MessageError, finite_array, joint_state_to_arrays, quaternion_to_yaw,
+                                    stamp_to_ns)
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
 from agv_vehicle import VehicleModel, load_vehicle_params
@@ -60,13 +60,15 @@ class EstimatorNode(Node):
         x0[:3], x0[3:6] = p["initial_pose"], p["initial_velocity"]
         self.ekf.reset(x0)
         self.diag = Diagnostics(self, "agv_estimation")
-        self.pub = self.create_publisher(Odometry, topics.STATE_ESTIMATE, qos.CONTROL)
+        self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.CONTROL)
         self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
-        self.create_subscription(JointState, topics.JOINT_STATES,
-                                 lambda m: self.sync.add("joints", stamp_to_ns(m.header.stamp), m), qos.CONTROL)
-        self.create_subscription(Imu, topics.IMU,
-                                 lambda m: self.sync.add("imu", stamp_to_ns(m.header.stamp), m), qos.CONTROL)
-        self.create_subscription(PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, qos.CONTROL)
+        wire.subscribe(self, JointState, topics.JOINT_STATES,
+                       lambda m: self.sync.add("joints", stamp_to_ns(m.header.stamp), m), qos.CONTROL,
+                       lambda exc: self.reject("joint states", exc))
+        wire.subscribe(self, Imu, topics.IMU, lambda m: self.sync.add("imu", stamp_to_ns(m.header.stamp), m),
+                       qos.CONTROL, lambda exc: self.reject("imu", exc))
+        wire.subscribe(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, qos.CONTROL,
+                       lambda exc: self.reject("magnet fix", exc))
         self.rejected = 0
         self.published = 0
         self.pending_fixes: dict[int, np.ndarray] = {}   # fixes stamped ahead of the filter
@@ -98,15 +100,15 @@ class EstimatorNode(Node):
             self.get_logger().error(f"estimator reset: {reason}")
             self.diag.error(f"estimator reset: {reason}", resets=ekf.counters.resets)
             self.diag.publish(force=True)
-        msg = fill_odometry(Odometry(), ekf.x[:3], ekf.x[3:6], ekf.pose_covariance, ekf.twist_covariance)
-        msg.header.stamp = msgs["imu"].header.stamp
-        msg.header.frame_id, msg.child_frame_id = topics.WORLD_FRAME, topics.BODY_FRAME
-        self.pub.publish(msg)
+        self.pub.publish(wire.odometry(stamp_ns, topics.WORLD_FRAME, topics.BODY_FRAME, ekf.x[:3],
+                                       ekf.x[3:6], ekf.pose_covariance, ekf.twist_covariance))
         self.published += 1
         # A fix stamped t_k is applied after the estimate of t_k is out, whatever order the topics
         # arrived in (the filter's result then does not depend on DDS delivery order).
         for stamp in sorted(s for s in self.pending_fixes if s <= stamp_ns):
             self.apply_fix(stamp, self.pending_fixes.pop(stamp))
+        if not self.diag.due():
+            return
         outage = ekf.fix_outage()
         c = ekf.counters
         values = dict(magnet_used=c.magnet_used, magnet_gated=c.magnet_gated, magnet_late=c.magnet_late,
@@ -119,7 +121,7 @@ class EstimatorNode(Node):
             self.diag.ok("tracking", **values)
         self.diag.publish()
 
-    def on_magnet(self, msg: PoseWithCovarianceStamped) -> None:
+    def on_magnet(self, msg) -> None:
         try:
             pose = msg.pose.pose
             fix = finite_array("magnet_grid.pose", [pose.position.x, pose.position.y,

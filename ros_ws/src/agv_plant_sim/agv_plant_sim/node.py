@@ -13,7 +13,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -21,9 +20,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
 
-from agv_common import qos, topics
-from agv_common.conversions import (MessageError, fill_joint_state, fill_odometry, finite_array,
-                                    ns_to_stamp, stamp_to_ns, yaw_to_quaternion)
+from agv_common import qos, topics, wire
+from agv_common.conversions import MessageError, finite_array, stamp_to_ns
+from agv_common.wheels import JOINT_NAMES
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
 from agv_msgs.srv import ResetPlant
@@ -80,13 +79,16 @@ class PlantSimNode(Node):
         self.plant.reset(p["initial_pose"], p["initial_velocity"])
         self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)
         self.diag = Diagnostics(self, "agv_plant_sim")
-        self.pub_clock = self.create_publisher(Clock, topics.CLOCK, qos.CLOCK)
-        self.pub_joint = self.create_publisher(JointState, topics.JOINT_STATES, qos.CONTROL)
-        self.pub_imu = self.create_publisher(Imu, topics.IMU, qos.CONTROL)
-        self.pub_magnet = self.create_publisher(PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)
-        self.pub_truth = self.create_publisher(Odometry, topics.GROUND_TRUTH, qos.CONTROL)
-        self.pub_state = self.create_publisher(PlantStateMsg, topics.PLANT_STATE, qos.CONTROL)
-        self.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL)
+        self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.CLOCK)
+        self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.CONTROL)
+        self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, qos.CONTROL)
+        self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)
+        self.pub_truth = wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, qos.CONTROL)
+        self.pub_state = wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, qos.CONTROL)
+        wire.subscribe(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL,
+                       self.on_malformed)
+        gn, an, mn, myn = p["gyro_noise"], p["accel_noise"], p["magnet_noise"], p["magnet_yaw_noise"]
+        self.sensor_variances = (gn * gn, an * an, np.diag([mn * mn, mn * mn, myn * myn]))
         self.create_service(ResetPlant, topics.RESET_PLANT, self.on_reset)
         self.create_service(Trigger, topics.START_SIM, self.on_start)
         self.start_requested = p["autostart"]
@@ -110,49 +112,29 @@ class PlantSimNode(Node):
 
     # --- publishing ------------------------------------------------------------------------------
     def publish_sample(self) -> None:
+        """Publish the sensors of sample k first (the estimator and the servos wait for them), then
+        /clock (the trajectory), then ground truth and the plant state (only recorded)."""
         t_ns = self.k * self.dt_ns
-        stamp = ns_to_stamp(t_ns)
-        self.pub_clock.publish(Clock(clock=stamp))
         st, out = self.plant.state, self.plant.outputs
         if self.last_sample is None or self.last_sample[0] != self.k:   # a re-offer keeps its noise
             self.last_sample = (self.k, self.sensors.sample(st, out))
         s = self.last_sample[1]
-        js = fill_joint_state(JointState(), s.wheel_angle, s.omega, s.delta, s.delta_rate)
-        js.header.stamp = stamp
-        imu = Imu()
-        imu.header.stamp, imu.header.frame_id = stamp, topics.BODY_FRAME
-        imu.orientation_covariance[0] = -1.0          # no orientation estimate from this IMU
-        imu.angular_velocity.z = s.gyro_z
-        imu.linear_acceleration.x, imu.linear_acceleration.y = float(s.accel[0]), float(s.accel[1])
-        gn, an = self.p["gyro_noise"], self.p["accel_noise"]
-        imu.angular_velocity_covariance[8] = gn * gn
-        imu.linear_acceleration_covariance[0] = imu.linear_acceleration_covariance[4] = an * an
-        self.pub_joint.publish(js)
-        self.pub_imu.publish(imu)
+        gyro_var, accel_var, magnet_cov = self.sensor_variances
+        self.pub_joint.publish(wire.joint_state(t_ns, JOINT_NAMES, s.wheel_angle, s.omega, s.delta,
+                                                s.delta_rate))
+        self.pub_imu.publish(wire.imu(t_ns, topics.BODY_FRAME, s.gyro_z, s.accel[0], s.accel[1],
+                                      gyro_var, accel_var))
         if s.magnet is not None:
-            mg = PoseWithCovarianceStamped()
-            mg.header.stamp, mg.header.frame_id = stamp, topics.WORLD_FRAME
-            pose = mg.pose.pose
-            pose.position.x, pose.position.y = float(s.magnet[0]), float(s.magnet[1])
-            qx, qy, qz, qw = yaw_to_quaternion(s.magnet[2])
-            pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w = qx, qy, qz, qw
-            cov = np.zeros((6, 6))
-            cov[0, 0] = cov[1, 1] = self.p["magnet_noise"] ** 2
-            cov[5, 5] = self.p["magnet_yaw_noise"] ** 2
-            mg.pose.covariance = [float(v) for v in cov.ravel()]
-            self.pub_magnet.publish(mg)
-        truth = fill_odometry(Odometry(), st.pose, st.body_velocity)
-        truth.header.stamp, truth.header.frame_id = stamp, topics.WORLD_FRAME
-        truth.child_frame_id = topics.BODY_FRAME
-        self.pub_truth.publish(truth)
-        ps = PlantStateMsg()
-        ps.header.stamp = stamp
-        ps.kappa, ps.alpha, ps.fx, ps.fy, ps.fz = st.kappa, st.alpha, out.fx, out.fy, out.fz
-        ps.omega, ps.delta = st.omega, st.delta
-        ps.drive_torque, ps.steer_torque = st.drive_torque, st.steer_torque
-        ps.body_velocity, ps.body_acceleration = st.body_velocity, out.body_acceleration
-        ps.mu_scale = self.plant.mu
-        self.pub_state.publish(ps)
+            self.pub_magnet.publish(wire.pose_with_covariance_stamped(t_ns, topics.WORLD_FRAME, s.magnet,
+                                                                      magnet_cov))
+        self.pub_clock.publish(wire.clock(t_ns))
+        self.pub_truth.publish(wire.odometry(t_ns, topics.WORLD_FRAME, topics.BODY_FRAME, st.pose,
+                                             st.body_velocity))
+        self.pub_state.publish(self.pub_state.make(
+            header=wire.header(t_ns), kappa=st.kappa, alpha=st.alpha, fx=out.fx, fy=out.fy, fz=out.fz,
+            omega=st.omega, delta=st.delta, drive_torque=st.drive_torque, steer_torque=st.steer_torque,
+            body_velocity=st.body_velocity, body_acceleration=out.body_acceleration,
+            mu_scale=np.asarray(self.plant.mu, dtype=float)))
         self.waiting_since = time.monotonic()
 
     # --- commands --------------------------------------------------------------------------------
@@ -163,7 +145,14 @@ class PlantSimNode(Node):
             raise MessageError(f"unknown mode {msg.mode}")
         return drive, steer
 
-    def on_command(self, msg: ActuatorCommand) -> None:
+    def on_malformed(self, exc: MessageError) -> None:
+        self.counts["rejected"] += 1
+        self.get_logger().error(f"command rejected: {exc}; holding the last valid command",
+                                throttle_duration_sec=1.0)
+        self.diag.error(f"command rejected: {exc}", **self.counts)
+        self.diag.publish(force=True)
+
+    def on_command(self, msg) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         current = self.k * self.dt_ns
         if self.lockstep:
@@ -232,9 +221,10 @@ class PlantSimNode(Node):
         self.plant.step(drive, steer)
         self.k += 1
         self.counts["steps"] += 1
-        self.diag.ok("stopping" if self.stopping else "running", sim_time=self.k * self.dt_ns * 1e-9,
-                     **self.counts)
-        self.diag.publish()
+        if self.diag.due():
+            self.diag.ok("stopping" if self.stopping else "running", sim_time=self.k * self.dt_ns * 1e-9,
+                         **self.counts)
+            self.diag.publish()
 
     # --- timers ----------------------------------------------------------------------------------
     def on_watchdog(self) -> None:

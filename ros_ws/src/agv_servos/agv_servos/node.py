@@ -16,9 +16,8 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from agv_common import qos, topics
-from agv_common.conversions import (MessageError, finite_array, joint_state_to_arrays, ns_to_stamp,
-                                    stamp_to_ns)
+from agv_common import qos, topics, wire
+from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, stamp_to_ns
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
 from agv_vehicle import VehicleModel, load_vehicle_params
@@ -64,10 +63,12 @@ class ServoNode(Node):
         self.diag = Diagnostics(self, "agv_servos")
         self.diag.ok("ready", drive_bandwidth_hz=round(drive.bandwidth, 2),
                      steer_bandwidth_hz=round(steer.bandwidth, 2))
-        self.pub_cmd = self.create_publisher(ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)
-        self.pub_status = self.create_publisher(ServoStatus, topics.SERVO_STATUS, qos.CONTROL)
-        self.create_subscription(WheelReferences, topics.WHEEL_REFERENCES, self.on_references, qos.CONTROL)
-        self.create_subscription(JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL)
+        self.pub_cmd = wire.WirePublisher(self, ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)
+        self.pub_status = wire.WirePublisher(self, ServoStatus, topics.SERVO_STATUS, qos.CONTROL)
+        wire.subscribe(self, WheelReferences, topics.WHEEL_REFERENCES, self.on_references, qos.CONTROL,
+                       lambda exc: self.reject("references", "wheel references", exc))
+        wire.subscribe(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
+                       lambda exc: self.reject("joint_states", "joint states", exc))
         self.references: dict[int, dict] = {}   # stamp -> validated arrays
         self.pending: dict[int, tuple] = {}     # stamp -> (arrival wall time, joint arrays)
         self.answered_ns = -1
@@ -75,7 +76,7 @@ class ServoNode(Node):
         self.counts = dict(commands=0, holds=0, rejected_references=0, rejected_joint_states=0)
         self.create_timer(0.01, self.on_timer)
 
-    def validate_references(self, msg: WheelReferences) -> dict:
+    def validate_references(self, msg) -> dict:
         out = {n: finite_array(f"wheel_references.{n}", getattr(msg, n), 4)
                for n in ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")}
         if np.abs(out["omega"]).max() > self.p["max_omega_reference"]:
@@ -87,15 +88,18 @@ class ServoNode(Node):
             raise MessageError("negative vertical load in the references")
         return out
 
-    def on_references(self, msg: WheelReferences) -> None:
+    def reject(self, counter: str, what: str, exc: MessageError) -> None:
+        self.counts[f"rejected_{counter}"] += 1
+        self.get_logger().error(f"{what} rejected: {exc}", throttle_duration_sec=1.0)
+        self.diag.error(f"{what} rejected: {exc}", **self.counts)
+        self.diag.publish(force=True)
+
+    def on_references(self, msg) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         try:
             refs = self.validate_references(msg)
         except MessageError as exc:
-            self.counts["rejected_references"] += 1
-            self.get_logger().error(f"wheel references rejected: {exc}", throttle_duration_sec=1.0)
-            self.diag.error(f"wheel references rejected: {exc}", **self.counts)
-            self.diag.publish(force=True)
+            self.reject("references", "wheel references", exc)
             return
         self.references[stamp] = refs
         self.last_ref_ns = stamp
@@ -104,15 +108,12 @@ class ServoNode(Node):
         for old in [s for s in self.references if s < stamp - 400_000_000]:
             del self.references[old]
 
-    def on_joint_state(self, msg: JointState) -> None:
+    def on_joint_state(self, msg) -> None:
         stamp = stamp_to_ns(msg.header.stamp)
         try:
             joints = joint_state_to_arrays(msg)
         except MessageError as exc:
-            self.counts["rejected_joint_states"] += 1
-            self.get_logger().error(f"joint states rejected: {exc}", throttle_duration_sec=1.0)
-            self.diag.error(f"joint states rejected: {exc}", **self.counts)
-            self.diag.publish(force=True)
+            self.reject("joint_states", "joint states", exc)
             return
         if stamp <= self.answered_ns:
             return   # already answered (a re-offered sample)
@@ -151,20 +152,19 @@ class ServoNode(Node):
             drive, steer = np.zeros(4), np.zeros(4)
         else:
             drive, steer = out.drive_torque, out.steer_torque
-        cmd = ActuatorCommand()
-        cmd.header.stamp = ns_to_stamp(stamp)
-        cmd.drive_torque, cmd.steer_torque = drive, steer
-        cmd.mode = ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN
-        status = ServoStatus()
-        status.header.stamp = cmd.header.stamp
-        status.omega_error, status.delta_error = out.omega_error, out.delta_error
-        status.drive_feedforward, status.drive_feedback = out.drive_feedforward, out.drive_feedback
-        status.drive_saturated = [bool(v) for v in out.drive_saturated]
-        status.steer_saturated = [bool(v) for v in out.steer_saturated]
-        status.safe_hold = hold
-        status.reference_age = 0.0 if not hold or self.last_ref_ns is None else (stamp - self.last_ref_ns) * 1e-9
-        self.pub_cmd.publish(cmd)
-        self.pub_status.publish(status)
+        header = wire.header(stamp)
+        self.pub_cmd.publish(self.pub_cmd.make(
+            header=header, drive_torque=np.asarray(drive, dtype=float), steer_torque=np.asarray(steer, dtype=float),
+            mode=ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN))
+        age = 0.0 if not hold or self.last_ref_ns is None else (stamp - self.last_ref_ns) * 1e-9
+        self.pub_status.publish(self.pub_status.make(
+            header=header, omega_error=np.asarray(out.omega_error, dtype=float),
+            delta_error=np.asarray(out.delta_error, dtype=float),
+            drive_feedforward=np.asarray(out.drive_feedforward, dtype=float),
+            drive_feedback=np.asarray(out.drive_feedback, dtype=float),
+            drive_saturated=np.asarray(out.drive_saturated, dtype=bool),
+            steer_saturated=np.asarray(out.steer_saturated, dtype=bool), safe_hold=bool(hold),
+            reference_age=float(age)))
         self.answered_ns = stamp
         self.counts["commands"] += 1
         for old in [s for s in self.pending if s < stamp]:

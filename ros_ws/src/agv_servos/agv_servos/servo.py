@@ -19,6 +19,7 @@ import numpy as np
 
 from agv_vehicle import VehicleModel
 
+from . import _kernels
 from .design import DriveGains, SteerGains
 
 
@@ -49,10 +50,8 @@ class ServoOutput:
 
 def nearest_reachable(delta_ref, delta, travel):
     """The angle delta_ref + 2 pi n nearest the measured delta among those within +-travel."""
-    cand = np.asarray(delta_ref, float)[None, :] + 2 * math.pi * np.arange(-2, 3)[:, None]
-    cost = np.where(np.abs(cand) <= travel, np.abs(cand - delta), np.inf)
-    best = cand[np.argmin(cost, axis=0), np.arange(cand.shape[1])]
-    return np.clip(best, -travel, travel)
+    return _kernels.nearest_reachable(np.atleast_1d(np.asarray(delta_ref, float)),
+                                      np.atleast_1d(np.asarray(delta, float)), float(travel))
 
 
 class ServoBank:
@@ -71,6 +70,7 @@ class ServoBank:
         self.rate_limit = p.steer.rate_limit
         self.travel = p.steer.travel_limit
         self.lag_s = math.exp(-sample_time / p.steer.motor_time_constant)
+        _kernels.warm_up()
         self.reset()
 
     def reset(self, delta=None) -> None:
@@ -91,34 +91,19 @@ class ServoBank:
 
     def update(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, delta_ref, omega, delta,
                delta_rate) -> ServoOutput:
-        g = self.drive_gains
-        # --- drive ---
-        e = omega_ref - omega
-        ff = self.feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz)
-        fb = g.kp * e + self.integral
-        raw = ff + fb
-        limit = np.minimum(self.drive_limit, self.power_limit / self.i_d / np.maximum(np.abs(omega), 1e-3))
-        drive = np.clip(raw, -limit, limit)
-        saturated = drive != raw
-        # Anti-windup: clamp, and freeze while saturated in the direction of the error.
-        grow = ~saturated | (np.sign(e) != np.sign(raw))
-        self.integral = np.clip(self.integral + np.where(grow, g.ki * self.ts * e, 0.0),
-                                -self.int_limit, self.int_limit)
-        # --- steer ---
-        sg = self.steer_gains
-        target = nearest_reachable(delta_ref, delta, self.travel)
+        as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
+        omega_ref, omega, delta = as_array(omega_ref), as_array(omega), as_array(delta)
+        ff = as_array(self.feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz))
         if self.delta_ref_filtered is None:
             self.delta_ref_filtered = np.array(delta, float)
-        step = np.clip(target - self.delta_ref_filtered, -self.rate_limit * self.ts, self.rate_limit * self.ts)
-        ref = self.delta_ref_filtered + step
-        self.delta_ref_filtered = ref
-        ed = delta - ref
-        raw_s = -(sg.k[0] * ed + sg.k[1] * delta_rate + sg.k[2] * self.steer_torque_model) - sg.k_int * self.xi
-        steer = np.clip(raw_s, -self.steer_limit, self.steer_limit)
-        steer_sat = steer != raw_s
-        self.xi = self.xi + np.where(steer_sat & (np.sign(ed) == np.sign(self.xi)), 0.0, self.ts * ed)
-        self.steer_torque_model = self.i_s * steer + (self.steer_torque_model - self.i_s * steer) * self.lag_s
-        return ServoOutput(drive, steer, e, target - delta, ff, fb, saturated, steer_sat)
+        g, sg = self.drive_gains, self.steer_gains
+        drive, steer, e, e_delta, fb, saturated, steer_sat = _kernels.servo_step(
+            omega_ref, omega, ff, as_array(delta_ref), delta, as_array(delta_rate),
+            self.integral, self.xi, self.steer_torque_model, self.delta_ref_filtered,
+            float(g.kp), float(g.ki), float(sg.k[0]), float(sg.k[1]), float(sg.k[2]), float(sg.k_int),
+            self.ts, self.drive_limit, self.power_limit, self.i_d, self.int_limit, self.rate_limit,
+            self.travel, self.steer_limit, self.i_s, self.lag_s)
+        return ServoOutput(drive, steer, e, e_delta, ff, fb, saturated, steer_sat)
 
     def hold(self, omega, delta, delta_rate, decel: float = 3.0) -> ServoOutput:
         """Safe hold: wheel-speed references ramp from the measured speed to rest at ``decel``

@@ -15,7 +15,7 @@ from typing import Callable
 import numpy as np
 from scipy.integrate import cumulative_simpson
 
-from .profiles import PathProfile, StepSum, integrate_path, skew_sine, speed_change_steps
+from .profiles import PathProfile, StepSum, integrate_path, speed_change_steps
 
 KMH = 1.0 / 3.6
 

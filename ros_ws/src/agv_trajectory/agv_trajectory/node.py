@@ -9,13 +9,12 @@ starts a new manoeuvre at the next tick.
 from __future__ import annotations
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
-from agv_common import qos, topics
-from agv_common.conversions import ns_to_stamp, stamp_to_ns
+from agv_common import qos, topics, wire
+from agv_common.conversions import stamp_to_ns
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ReferenceState
 from agv_msgs.srv import StartManoeuvre
@@ -67,14 +66,15 @@ class TrajectoryNode(Node):
         super().__init__("trajectory_node", **kwargs)
         self.p = declare_params(self, PARAMS)
         self.diag = Diagnostics(self, "agv_trajectory")
-        self.pub = self.create_publisher(ReferenceState, topics.REFERENCE, qos.CONTROL)
+        self.pub = wire.WirePublisher(self, ReferenceState, topics.REFERENCE, qos.CONTROL)
         self.player = None
         self.stream = None
-        self.last_msg: ReferenceState | None = None
+        self.last_msg = None       # the last published reference (wire message)
         self.published = 0
         if self.p["source"] == "stream":
             self.stream = StreamValidator(self.p["accel_limit"])
-            self.create_subscription(ReferenceState, topics.REFERENCE_INPUT, self.on_stream, qos.CONTROL)
+            wire.subscribe(self, ReferenceState, topics.REFERENCE_INPUT, self.on_stream, qos.CONTROL,
+                           self.on_malformed)
         else:
             warnings: list = []
             self.player = ReferencePlayer(build_trajectory(self.p, warnings=warnings))
@@ -85,12 +85,13 @@ class TrajectoryNode(Node):
                 f"{self.player.trajectory.duration:.2f} s")
         self.create_service(StartManoeuvre, topics.START_MANOEUVRE, self.on_start)
         if self.p["clock_ticks"]:
-            self.create_subscription(Clock, topics.CLOCK, self.on_clock, qos.CLOCK)
+            wire.subscribe(self, Clock, topics.CLOCK, self.on_clock, qos.CLOCK,
+                           lambda exc: self.get_logger().error(f"/clock: {exc}", throttle_duration_sec=1.0))
         else:
             self.create_timer(1.0 / self.p["sample_rate"], self.on_timer)
 
     # --- ticks -----------------------------------------------------------------------------------
-    def on_clock(self, msg: Clock) -> None:
+    def on_clock(self, msg) -> None:
         self.tick(stamp_to_ns(msg.clock))
 
     def on_timer(self) -> None:
@@ -99,24 +100,32 @@ class TrajectoryNode(Node):
     def tick(self, t_ns: int) -> None:
         if self.player is not None:
             s = self.player.sample(t_ns * 1e-9)
-            msg = ReferenceState()
-            msg.header.stamp = ns_to_stamp(t_ns)
-            msg.header.frame_id = topics.WORLD_FRAME
-            msg.manoeuvre = self.player.trajectory.name
-            msg.pose, msg.velocity, msg.acceleration = s.pose, s.velocity, s.acceleration
-            msg.last_sample = s.last_sample
-            self.publish(msg)
-            self.diag.ok("finished, holding the final pose" if s.finished else "playing",
-                         manoeuvre=msg.manoeuvre, published=self.published)
+            self.publish(self.reference(wire.header(t_ns, topics.WORLD_FRAME), self.player.trajectory.name,
+                                        s.pose, s.velocity, s.acceleration, s.last_sample))
+            if self.diag.due():
+                self.diag.ok("finished, holding the final pose" if s.finished else "playing",
+                             manoeuvre=self.player.trajectory.name, published=self.published)
         self.diag.publish()
 
-    def publish(self, msg: ReferenceState) -> None:
+    def reference(self, header, manoeuvre: str, pose, velocity, acceleration, last_sample: bool):
+        as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
+        return self.pub.make(header=header, manoeuvre=manoeuvre, pose=as_array(pose),
+                             velocity=as_array(velocity), acceleration=as_array(acceleration),
+                             last_sample=bool(last_sample))
+
+    def publish(self, msg) -> None:
         self.pub.publish(msg)
         self.last_msg = msg
         self.published += 1
 
     # --- stream relay ----------------------------------------------------------------------------
-    def on_stream(self, msg: ReferenceState) -> None:
+    def on_malformed(self, exc) -> None:
+        self.stream.rejected += 1
+        self.get_logger().warn(f"streamed reference rejected: {exc}", throttle_duration_sec=1.0)
+        self.diag.warn(f"streamed reference rejected: {exc}", rejected=self.stream.rejected)
+        self.diag.publish(force=True)
+
+    def on_stream(self, msg) -> None:
         t = stamp_to_ns(msg.header.stamp)
         try:
             s = self.stream.check(self.stream.accepted + self.stream.rejected, t * 1e-9, msg.pose,
@@ -125,21 +134,13 @@ class TrajectoryNode(Node):
             self.get_logger().warn(f"streamed reference rejected: {exc}", throttle_duration_sec=1.0)
             self.diag.warn(f"streamed reference rejected: {exc}", rejected=self.stream.rejected)
             if self.last_msg is not None:   # hold the last valid reference, restamped, never a jump
-                hold = ReferenceState()
-                hold.header.stamp = msg.header.stamp
-                hold.header.frame_id = topics.WORLD_FRAME
-                hold.manoeuvre = "stream"
-                hold.pose = self.last_msg.pose
-                self.publish(hold)
+                header = wire.header(t, topics.WORLD_FRAME)
+                self.publish(self.reference(header, "stream", self.last_msg.pose, np.zeros(3), np.zeros(3),
+                                            False))
             self.diag.publish(force=True)
             return
-        out = ReferenceState()
-        out.header.stamp = msg.header.stamp
-        out.header.frame_id = topics.WORLD_FRAME
-        out.manoeuvre = "stream"
-        out.pose, out.velocity, out.acceleration = s.pose, s.velocity, s.acceleration
-        out.last_sample = msg.last_sample
-        self.publish(out)
+        self.publish(self.reference(wire.header(t, topics.WORLD_FRAME), "stream", s.pose, s.velocity,
+                                    s.acceleration, msg.last_sample))
         self.diag.ok("relaying", accepted=self.stream.accepted, rejected=self.stream.rejected)
         self.diag.publish()
 
