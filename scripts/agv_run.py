@@ -24,6 +24,9 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--settle", type=float, default=1.0, help="seconds after the manoeuvre's end")
     ap.add_argument("--composed", action="store_true",
                     help="all nodes in one process on one executor (faster; separate processes are the default)")
+    ap.add_argument("--scheduling", choices=("auto", "realtime", "default"), default="auto",
+                    help="control chain (plant, estimator, DIA, servos) under SCHED_FIFO: auto = when "
+                         "permitted (root or CAP_SYS_NICE), realtime = required, default = never")
     return ap
 
 
@@ -43,7 +46,8 @@ def options_from_args(args):
     return RunOptions(manoeuvre=target if not csv else "", csv_path=csv, mode=args.mode,
                       closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
                       plant_mu=args.plant_mu, params_file=args.params, bag=args.bag, record=not args.no_record,
-                      force=args.force, settle=args.settle, composed=args.composed)
+                      force=args.force, settle=args.settle, composed=args.composed,
+                      scheduling=args.scheduling)
 
 
 def run_and_report(opts, title="run"):
@@ -52,7 +56,8 @@ def run_and_report(opts, title="run"):
     run = GraphRun(opts, ROOT)
     result = run.run()
     rows = [("manoeuvre", run.trajectory.name),
-            ("mode", opts.mode + (", composed (one process)" if opts.composed else ", one process per node")),
+            ("mode", opts.mode + (", composed (one process)" if opts.composed else ", one process per node")
+             + (", control chain SCHED_FIFO" if run.realtime else "")),
             ("simulated / wall time", f"{result['sim_time']:.2f} s / {result['wall']:.2f} s"),
             ("real-time factor", f"{result['rtf']:.2f}"),
             ("CPU per node (share of one core)", ", ".join(f"{n.replace('_node', '')} {100 * c:.0f} %"

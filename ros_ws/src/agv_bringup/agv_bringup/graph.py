@@ -29,16 +29,31 @@ class NodeSpec:
     name: str
     package: str
     executable: str
+    control_chain: bool = False   # on the sample's critical path: real-time scheduling if allowed
 
 
 GRAPH = (
     NodeSpec("recorder_node", "agv_bringup", "recorder_node"),
-    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node"),
-    NodeSpec("estimator_node", "agv_estimation", "estimator_node"),
+    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", control_chain=True),
+    NodeSpec("estimator_node", "agv_estimation", "estimator_node", control_chain=True),
     NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node"),
-    NodeSpec("dia_node", "agv_dia", "dia_node"),
-    NodeSpec("servo_node", "agv_servos", "servo_node"),
+    NodeSpec("dia_node", "agv_dia", "dia_node", control_chain=True),
+    NodeSpec("servo_node", "agv_servos", "servo_node", control_chain=True),
 )
+
+CHAIN_PRIORITY = 40     # SCHED_FIFO priority of the control chain (the kernel's RT throttling stays on)
+
+
+def promote_to_realtime(pid: int) -> bool:
+    """Every thread of process ``pid`` under SCHED_FIFO at CHAIN_PRIORITY (threads it starts later
+    inherit it); False when not permitted (it needs root or CAP_SYS_NICE) or not on Linux."""
+    try:
+        for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(CHAIN_PRIORITY))
+    except (OSError, AttributeError):
+        return False
+    return True
+
 
 # (topic, minimum publishers, minimum subscribers) that must be matched before the start.
 REQUIRED_MATCHES = (
@@ -64,6 +79,7 @@ class RunOptions:
     run_dir: str = ""
     quiet: bool = False
     composed: bool = False        # all nodes in one process (one executor) instead of one each
+    scheduling: str = "auto"      # control chain under SCHED_FIFO: auto (when allowed) | realtime | default
     duration: float = 0.0         # > 0: stop at this simulated time instead of the manoeuvre's end
     startup_timeout: float = 60.0
     overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests
@@ -172,6 +188,9 @@ class GraphRun:
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
         self.exit_codes: dict[str, int | None] = {}
+        if opts.scheduling not in ("auto", "realtime", "default"):
+            raise RunError(f"scheduling '{opts.scheduling}' is not one of auto, realtime, default")
+        self.realtime = False      # the control chain runs under SCHED_FIFO (set at the start)
         self.cpu: dict[str, float] = {}
         self.cpu_start: dict[str, float] = {}
         self.wall = 0.0
@@ -204,6 +223,23 @@ class GraphRun:
             self.launch("composed_graph", args)
         self.say(f"started {len(self.procs)} node processes (ROS_DOMAIN_ID {self.env['ROS_DOMAIN_ID']}); "
                  f"logs in {self.run_dir}")
+
+
+    def schedule_chain(self) -> None:
+        """Once every node is up (imports, compilation and discovery ran at normal priority), put
+        the nodes of the control chain under SCHED_FIFO, as a real-time deployment would."""
+        if self.opts.scheduling == "default" or self.opts.composed:
+            return
+        chain = [n.name for n in self.nodes() if n.control_chain]
+        self.realtime = all(promote_to_realtime(self.procs[name].pid) for name in chain)
+        if self.realtime:
+            self.say(f"control chain ({', '.join(chain)}) under SCHED_FIFO priority {CHAIN_PRIORITY}")
+        elif self.opts.scheduling == "realtime":
+            raise RunError("real-time scheduling (SCHED_FIFO) is not permitted here: it needs root or "
+                           "CAP_SYS_NICE (use --scheduling default)")
+        else:
+            self.say("real-time scheduling not permitted (needs root or CAP_SYS_NICE): every node at the "
+                     "default priority (the real-time factor is lower)")
 
     def required_matches(self) -> list:
         """Topic matches to wait for; when recording, every recorded topic also needs the
@@ -281,6 +317,7 @@ class GraphRun:
                                    f"{sorted(names & wanted)}, missing {sorted(wanted - names)}; "
                                    f"see the logs in {self.run_dir}")
             time.sleep(0.5)   # let late matches (recorder) settle
+            self.schedule_chain()
             future = start_client.call_async(Trigger.Request())
             while not future.done():
                 ex.spin_once(timeout_sec=0.1)
@@ -337,20 +374,29 @@ class GraphRun:
         return out
 
     def shutdown(self, grace: float = 8.0) -> None:
-        """SIGINT in order (the simulator first, the recorder last), bounded wait, then kill."""
+        """SIGINT to every node at once (the recorder last, after the others have stopped, so it
+        gets everything they published), bounded wait, then kill. At once: a node stopped late would
+        see its inputs end and answer them as missing (the DIA's safe hold after input_timeout)."""
         self.cpu = self.cpu_seconds()
         order = [n for n in ("plant_sim_node", "trajectory_node", "dia_node", "servo_node", "estimator_node",
-                             "recorder_node", "composed_graph") if n in self.procs]
-        for name in order:
+                             "composed_graph") if n in self.procs]
+        self._stop(order, grace)
+        if "recorder_node" in self.procs:
+            self._stop(["recorder_node"], grace)
+
+    def _stop(self, names: list, grace: float) -> None:
+        for name in names:
+            if self.procs[name].poll() is None:
+                self.procs[name].send_signal(signal.SIGINT)
+        deadline = time.monotonic() + grace
+        for name in names:
             proc = self.procs[name]
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGINT)
-                try:
-                    proc.wait(timeout=grace)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-                    self.say(f"{name} did not stop within {grace:.0f} s: killed")
+            try:
+                proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                self.say(f"{name} did not stop within {grace:.0f} s: killed")
             self.exit_codes[name] = proc.returncode
         bad = {n: c for n, c in self.exit_codes.items() if c not in (0, -signal.SIGINT)}
         self.say("exit status: " + ", ".join(f"{n} {c}" for n, c in self.exit_codes.items())

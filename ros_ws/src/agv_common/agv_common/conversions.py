@@ -6,6 +6,8 @@ Each ``*_to_arrays`` function validates what it reads (length, finiteness, joint
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from builtin_interfaces.msg import Time
 
@@ -47,17 +49,23 @@ def joint_state_to_arrays(msg) -> dict:
 
     Joint order in the message may differ; names must be exactly the eight known ones.
     """
-    names = list(msg.name)
+    names = tuple(msg.name)
+    index = _joint_index(names)
+    pos = finite_array("joint_states.position", msg.position, len(names))
+    vel = finite_array("joint_states.velocity", msg.velocity, len(names))
+    w, s = index
+    return {"wheel_angle": pos[w], "omega": vel[w], "delta": pos[s], "delta_rate": vel[s]}
+
+
+@functools.lru_cache(maxsize=8)
+def _joint_index(names: tuple):
+    """(wheel, steer) index arrays of the joints in a message's name order (cached per order)."""
     if sorted(names) != sorted(JOINT_NAMES):
         unknown = sorted(set(names) - set(JOINT_NAMES))
         missing = sorted(set(JOINT_NAMES) - set(names))
         raise MessageError(f"joint names do not match the AGV's: unknown {unknown}, missing {missing}")
-    pos = finite_array("joint_states.position", msg.position, len(names))
-    vel = finite_array("joint_states.velocity", msg.velocity, len(names))
     index = {n: i for i, n in enumerate(names)}
-    w = [index[n] for n in WHEEL_JOINTS]
-    s = [index[n] for n in STEER_JOINTS]
-    return {"wheel_angle": pos[w], "omega": vel[w], "delta": pos[s], "delta_rate": vel[s]}
+    return np.array([index[n] for n in WHEEL_JOINTS]), np.array([index[n] for n in STEER_JOINTS])
 
 
 def fill_joint_state(msg, wheel_angle, omega, delta, delta_rate):

@@ -40,6 +40,18 @@ class AllocationSettings:
 
 
 @dataclass(frozen=True)
+class ReferenceKinematics:
+    """What a sample's allocation needs from its reference alone (:meth:`DynamicInverse.prepare`)."""
+    psi: float                  # reference heading [rad]
+    vcx: np.ndarray             # reference corner velocities, body frame [m/s]
+    vcy: np.ndarray
+    delta_ideal: np.ndarray     # zero-lateral-slip steer angles [rad]
+    direction: np.ndarray       # +1 rolling forwards, -1 backwards
+    align: np.ndarray           # low-speed weight of the steer-alignment term [0, 1]
+    elapsed_us: float           # time prepare() took (counted in the sample's solve time)
+
+
+@dataclass(frozen=True)
 class WheelReferenceOutput:
     omega: np.ndarray
     delta: np.ndarray
@@ -79,6 +91,12 @@ class DynamicInverse:
                  ) -> WheelReferenceOutput:
         """Wheel references for world-frame reference (pose, velocity, acceleration), the
         operational-space command U (3,) and the path angle theta [rad]."""
+        return self.solve(self.prepare(ref_pose, ref_velocity, ref_acceleration), command, theta)
+
+    def prepare(self, ref_pose, ref_velocity, ref_acceleration) -> ReferenceKinematics:
+        """The part of a sample that needs the reference alone (a node runs it when the reference
+        arrives, before the state estimate of that sample). References must be prepared in
+        stamp order; :meth:`solve` of a sample may come after later samples were prepared."""
         t0 = time.perf_counter()
         m = self.model
         st = self.settings
@@ -98,9 +116,22 @@ class DynamicInverse:
             vcx, vcy, previous, dcx, dcy, low_speed=st.low_speed, lookahead=st.lookahead)
         over = np.abs(delta_ideal) > self.travel_limit
         delta_ideal = np.where(over, delta_ideal - np.sign(delta_ideal) * np.pi, delta_ideal)
+        speed = np.hypot(vcx, vcy)
         self.backwards = np.where(over, ~backwards, backwards) if np.any(over) else \
-            np.where(np.hypot(vcx, vcy) > 1e-6, backwards, self.backwards)
-        direction = np.where(self.backwards, -1.0, 1.0)
+            np.where(speed > 1e-6, backwards, self.backwards)
+        self.delta_ideal_prev = delta_ideal
+        return ReferenceKinematics(
+            psi=psi, vcx=vcx, vcy=vcy, delta_ideal=delta_ideal,
+            direction=np.where(self.backwards, -1.0, 1.0),
+            align=np.clip(1.0 - speed / st.low_speed, 0.0, 1.0),
+            elapsed_us=(time.perf_counter() - t0) * 1e6)
+
+    def solve(self, kin: ReferenceKinematics, command, theta: float) -> WheelReferenceOutput:
+        """The rest of the sample: loads from the command U, the solve, the wheel references."""
+        t0 = time.perf_counter()
+        m = self.model
+        st = self.settings
+        psi, vcx, vcy, delta_ideal, direction = kin.psi, kin.vcx, kin.vcy, kin.delta_ideal, kin.direction
         # Loads from the commanded accelerations in body axes, clipped to mu g.
         if st.load_estimate == "reference":
             cb, sb = math.cos(theta - psi), math.sin(theta - psi)
@@ -115,10 +146,8 @@ class DynamicInverse:
         else:
             z0 = self.z_prev.copy()
             z_prev = self.z_prev
-        speed = np.hypot(vcx, vcy)
-        align = np.clip(1.0 - speed / st.low_speed, 0.0, 1.0)
         ctx = SampleContext(vcx, vcy, fz, np.asarray(command, float), theta - psi, z_prev,
-                            self.alpha_prev, delta_ideal, align, direction, st.mu_scale)
+                            self.alpha_prev, delta_ideal, kin.align, direction, st.mu_scale)
         result = self.solver.solve(z0, ctx)
         ev = result.evaluation
         z = result.z
@@ -134,9 +163,8 @@ class DynamicInverse:
         omega = (vwx + kappa_ref * kinematics.slip_denominator(vwx, m.v_floor)) / m.wheel_radius
         omega_dot = np.zeros(4) if self.omega_prev is None else (omega - self.omega_prev) / self.ts
         self.z_prev = z.copy()
-        self.delta_ideal_prev = delta_ideal
         self.alpha_prev = ev.alpha.copy()
         self.omega_prev = omega
-        elapsed = (time.perf_counter() - t0) * 1e6
+        elapsed = kin.elapsed_us + (time.perf_counter() - t0) * 1e6
         return WheelReferenceOutput(omega, delta_ref, kappa_ref, alpha_ref, delta_ideal, omega_dot, fz,
                                     st.slip_compensation, result, ev.model_error.copy(), elapsed)

@@ -121,8 +121,17 @@ class DiaNode(Node):
         self.diag.error(f"{what} rejected: {exc}", failures=self.failures)
 
     def on_reference(self, msg) -> None:
+        """Validate the reference and run the reference-only part of its sample now (the estimate
+        of the sample comes later), then wait for the estimate of the same stamp."""
         stamp = stamp_to_ns(msg.header.stamp)
-        if not self.sync.add("reference", stamp, msg) and self.p["closed_loop"]:
+        try:
+            pose = finite_array("reference.pose", msg.pose, 3)
+            vel = finite_array("reference.velocity", msg.velocity, 3)
+            acc = finite_array("reference.acceleration", msg.acceleration, 3)
+            prepared = (pose, vel, acc, self.dia.prepare(pose, vel, acc), self.frame.update(pose[2], vel, acc))
+        except (MessageError, ValueError, FloatingPointError) as exc:
+            prepared = exc
+        if not self.sync.add("reference", stamp, (msg.header, prepared)) and self.p["closed_loop"]:
             self.waiting[stamp] = (time.monotonic(), msg.header)
 
     def on_timer(self) -> None:
@@ -149,11 +158,11 @@ class DiaNode(Node):
             self.dia.settings = dataclasses.replace(self.settings, mu_scale=mu)
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
-        ref = msgs["reference"]
+        header, prepared = msgs["reference"]
         try:
-            pose = finite_array("reference.pose", ref.pose, 3)
-            vel = finite_array("reference.velocity", ref.velocity, 3)
-            acc = finite_array("reference.acceleration", ref.acceleration, 3)
+            if isinstance(prepared, Exception):
+                raise prepared
+            pose, vel, acc, kinematics, theta = prepared
             if "estimate" in msgs:
                 est = odometry_to_arrays(msgs["estimate"])
                 tw = est["twist"]
@@ -161,9 +170,8 @@ class DiaNode(Node):
                 est_pose = est["pose"]
             else:
                 est_pose, est_world_vel = pose, vel
-            theta = self.frame.update(pose[2], vel, acc)
             track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel)
-            out = self.dia.allocate(pose, vel, acc, track.command, theta)
+            out = self.dia.solve(kinematics, track.command, theta)
             wheel = {name: np.asarray(getattr(out, name), dtype=float) for name in WHEEL_FIELDS}
             if not np.isfinite(np.concatenate(list(wheel.values()))).all():
                 bad = [name for name, value in wheel.items() if not np.isfinite(value).all()]
@@ -173,15 +181,15 @@ class DiaNode(Node):
             self.get_logger().error(f"DIA sample at {stamp_ns * 1e-9:.4f} s failed: {exc}; "
                                     f"publishing the safe hold", throttle_duration_sec=1.0)
             self.diag.error(f"safe hold: {exc}", failures=self.failures)
-            self.publish_hold(ref.header)
+            self.publish_hold(header)
             return
         res = out.result
         self.samples += 1
         self.fallbacks += int(res.fallback_used)
-        self.pub_ref.publish(self.pub_ref.make(header=ref.header, slip_compensation=bool(out.slip_compensation),
+        self.pub_ref.publish(self.pub_ref.make(header=header, slip_compensation=bool(out.slip_compensation),
                                                **wheel))
         self.pub_status.publish(self.pub_status.make(
-            header=ref.header, accel_reference=np.asarray(track.accel_reference, dtype=float),
+            header=header, accel_reference=np.asarray(track.accel_reference, dtype=float),
             accel_command=np.asarray(track.command, dtype=float),
             tracking_error=np.asarray(track.error, dtype=float),
             model_error=np.asarray(out.model_error, dtype=float), objective=float(res.h),

@@ -1,7 +1,7 @@
 """estimator_node: Kalman filter on the vehicle's sensors (thin rclpy shell).
 
-Event-driven on matched (/agv/joint_states, /agv/imu) pairs: predict with the IMU, update with gyro
-and encoders, publish /agv/state_estimate (nav_msgs/Odometry with covariance) stamped with that
+Event-driven: an IMU sample is predicted with (and its gyro used) when it arrives; on the matched
+/agv/joint_states of the same stamp the encoders update the filter and the node publishes /agv/state_estimate (nav_msgs/Odometry with covariance) stamped with that
 sensor stamp. Magnet-grid fixes update the filter when they arrive (late fixes against the state of
 their stamp; Mahalanobis-gated). Malformed or non-finite messages are rejected and counted; a
 magnet outage is dead-reckoned with growing covariance and diagnosed; a diverging filter resets
@@ -62,17 +62,17 @@ class EstimatorNode(Node):
         self.diag = Diagnostics(self, "agv_estimation")
         self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.CONTROL)
         self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
-        wire.subscribe(self, JointState, topics.JOINT_STATES,
-                       lambda m: self.sync.add("joints", stamp_to_ns(m.header.stamp), m), qos.CONTROL,
+        wire.subscribe(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
                        lambda exc: self.reject("joint states", exc))
-        wire.subscribe(self, Imu, topics.IMU, lambda m: self.sync.add("imu", stamp_to_ns(m.header.stamp), m),
-                       qos.CONTROL, lambda exc: self.reject("imu", exc))
+        wire.subscribe(self, Imu, topics.IMU, self.on_imu, qos.CONTROL, lambda exc: self.reject("imu", exc))
         wire.subscribe(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, qos.CONTROL,
                        lambda exc: self.reject("magnet fix", exc))
         self.rejected = 0
         self.published = 0
         self.pending_fixes: dict[int, np.ndarray] = {}   # fixes stamped ahead of the filter
         self.last_reset = ""
+        self.predicted_ns = -1           # stamp of the last IMU sample predicted with
+        self.published_ns = -1           # stamp of the last estimate published
 
     def reject(self, what: str, exc: Exception) -> None:
         self.rejected += 1
@@ -80,20 +80,39 @@ class EstimatorNode(Node):
         self.diag.error(f"{what} rejected: {exc}", rejected=self.rejected)
         self.diag.publish(force=True)
 
-    def on_pair(self, stamp_ns: int, msgs: dict) -> None:
+    def on_imu(self, msg) -> None:
+        """Validate; the prediction and the gyro update of the sample run now when it is the next
+        one (the encoders of the same stamp are then the only work left when they arrive)."""
+        stamp = stamp_to_ns(msg.header.stamp)
         try:
-            joints = joint_state_to_arrays(msgs["joints"])
-            imu = msgs["imu"]
-            gyro = finite_array("imu.angular_velocity", [imu.angular_velocity.z], 1)[0]
-            accel = finite_array("imu.linear_acceleration", [imu.linear_acceleration.x,
-                                                             imu.linear_acceleration.y], 2)
+            gyro = finite_array("imu.angular_velocity", [msg.angular_velocity.z], 1)[0]
+            accel = finite_array("imu.linear_acceleration", [msg.linear_acceleration.x,
+                                                             msg.linear_acceleration.y], 2)
         except MessageError as exc:
-            self.reject("sensor sample", exc)
+            self.reject("imu", exc)
             return
-        t = stamp_ns * 1e-9
+        if stamp > self.predicted_ns and stamp > self.published_ns:
+            self.predict(stamp, gyro, accel)
+        self.sync.add("imu", stamp, (gyro, accel))
+
+    def on_joint_state(self, msg) -> None:
+        try:
+            joints = joint_state_to_arrays(msg)
+        except MessageError as exc:
+            self.reject("joint states", exc)
+            return
+        self.sync.add("joints", stamp_to_ns(msg.header.stamp), joints)
+
+    def predict(self, stamp_ns: int, gyro: float, accel) -> None:
+        self.ekf.predict(stamp_ns * 1e-9, gyro, accel)
+        self.ekf.update_gyro(gyro)
+        self.predicted_ns = stamp_ns
+
+    def on_pair(self, stamp_ns: int, msgs: dict) -> None:
+        joints = msgs["joints"]
+        if self.predicted_ns != stamp_ns:
+            self.predict(stamp_ns, *msgs["imu"])
         ekf = self.ekf
-        ekf.predict(t, gyro, accel)
-        ekf.update_gyro(gyro)
         ekf.update_wheels(joints["omega"], joints["delta"])
         reason = ekf.check_health()
         if reason:
@@ -103,6 +122,7 @@ class EstimatorNode(Node):
         self.pub.publish(wire.odometry(stamp_ns, topics.WORLD_FRAME, topics.BODY_FRAME, ekf.x[:3],
                                        ekf.x[3:6], ekf.pose_covariance, ekf.twist_covariance))
         self.published += 1
+        self.published_ns = stamp_ns
         # A fix stamped t_k is applied after the estimate of t_k is out, whatever order the topics
         # arrived in (the filter's result then does not depend on DDS delivery order).
         for stamp in sorted(s for s in self.pending_fixes if s <= stamp_ns):
@@ -130,8 +150,8 @@ class EstimatorNode(Node):
             self.reject("magnet fix", exc)
             return
         stamp = stamp_to_ns(msg.header.stamp)
-        if self.ekf.time is None or stamp * 1e-9 > self.ekf.time + 1e-9:
-            self.pending_fixes[stamp] = fix     # ahead of the filter: wait for its sensor sample
+        if stamp > self.published_ns:
+            self.pending_fixes[stamp] = fix     # ahead of the estimate: wait for its sensor sample
             for old in [s for s in self.pending_fixes if s < stamp - 1_000_000_000]:
                 del self.pending_fixes[old]
             return

@@ -112,18 +112,19 @@ class PlantSimNode(Node):
 
     # --- publishing ------------------------------------------------------------------------------
     def publish_sample(self) -> None:
-        """Publish the sensors of sample k first (the estimator and the servos wait for them), then
-        /clock (the trajectory), then ground truth and the plant state (only recorded)."""
+        """Publish the sensors of sample k first (the IMU first: the estimator predicts with it while
+        the encoders are on their way; the servos wait for the encoders), then /clock (the
+        trajectory), then ground truth and the plant state (only recorded)."""
         t_ns = self.k * self.dt_ns
         st, out = self.plant.state, self.plant.outputs
         if self.last_sample is None or self.last_sample[0] != self.k:   # a re-offer keeps its noise
             self.last_sample = (self.k, self.sensors.sample(st, out))
         s = self.last_sample[1]
         gyro_var, accel_var, magnet_cov = self.sensor_variances
-        self.pub_joint.publish(wire.joint_state(t_ns, JOINT_NAMES, s.wheel_angle, s.omega, s.delta,
-                                                s.delta_rate))
         self.pub_imu.publish(wire.imu(t_ns, topics.BODY_FRAME, s.gyro_z, s.accel[0], s.accel[1],
                                       gyro_var, accel_var))
+        self.pub_joint.publish(wire.joint_state(t_ns, JOINT_NAMES, s.wheel_angle, s.omega, s.delta,
+                                                s.delta_rate))
         if s.magnet is not None:
             self.pub_magnet.publish(wire.pose_with_covariance_stamped(t_ns, topics.WORLD_FRAME, s.magnet,
                                                                       magnet_cov))

@@ -76,15 +76,23 @@ class ServoNode(Node):
         self.counts = dict(commands=0, holds=0, rejected_references=0, rejected_joint_states=0)
         self.create_timer(0.01, self.on_timer)
 
+    REFERENCE_FIELDS = ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")
+
     def validate_references(self, msg) -> dict:
-        out = {n: finite_array(f"wheel_references.{n}", getattr(msg, n), 4)
-               for n in ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")}
+        try:
+            table = np.array([getattr(msg, n) for n in self.REFERENCE_FIELDS], dtype=float)
+        except ValueError:       # ragged: some field has the wrong length
+            table = None
+        if table is None or table.shape != (len(self.REFERENCE_FIELDS), 4) or not np.isfinite(table).all():
+            for n in self.REFERENCE_FIELDS:     # name the offending field
+                finite_array(f"wheel_references.{n}", getattr(msg, n), 4)
+        out = dict(zip(self.REFERENCE_FIELDS, table))
         if np.abs(out["omega"]).max() > self.p["max_omega_reference"]:
             raise MessageError(f"omega reference {out['omega'].tolist()} beyond "
                                f"{self.p['max_omega_reference']} rad/s")
         if np.abs(out["delta"]).max() > self.travel + 1e-6:
             raise MessageError(f"steer reference {out['delta'].tolist()} beyond the travel limit")
-        if np.any(out["fz"] < 0.0):
+        if (out["fz"] < 0.0).any():
             raise MessageError("negative vertical load in the references")
         return out
 

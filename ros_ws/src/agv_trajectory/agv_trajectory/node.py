@@ -34,6 +34,8 @@ PARAMS = (
     ParamSpec("speed", 0.0, "manoeuvre speed override (0 = manoeuvre default)", "m/s", 0.0, 14.0),
     ParamSpec("radius", 0.0, "manoeuvre radius override (0 = manoeuvre default)", "m", 0.0, 1000.0),
     ParamSpec("non_smooth_yaw", True, "lane change with the report's non-smooth yaw profile"),
+    ParamSpec("lookahead_samples", 1, "on the tick of t publish the reference of t + this many samples "
+              "(the controller then has it before the state estimate of its sample)", "", 0, 40),
     ParamSpec("clock_ticks", True, "publish on each /clock message (sim time); false: a wall-clock timer"),
 )
 
@@ -70,6 +72,7 @@ class TrajectoryNode(Node):
         self.player = None
         self.stream = None
         self.last_msg = None       # the last published reference (wire message)
+        self.next_ns: int | None = None     # the next stamp to publish (ticks publish ahead)
         self.published = 0
         if self.p["source"] == "stream":
             self.stream = StreamValidator(self.p["accel_limit"])
@@ -98,10 +101,20 @@ class TrajectoryNode(Node):
         self.tick(self.get_clock().now().nanoseconds)
 
     def tick(self, t_ns: int) -> None:
+        """Publish every sample stamp from t (or after the last one published) to t + lookahead."""
         if self.player is not None:
-            s = self.player.sample(t_ns * 1e-9)
-            self.publish(self.reference(wire.header(t_ns, topics.WORLD_FRAME), self.player.trajectory.name,
-                                        s.pose, s.velocity, s.acceleration, s.last_sample))
+            dt_ns = int(round(1e9 / self.p["sample_rate"]))
+            ahead = self.p["lookahead_samples"] * dt_ns
+            if self.next_ns is None or t_ns >= self.next_ns or t_ns + ahead + dt_ns < self.next_ns:
+                first = t_ns        # the start, ticks missed, or a clock that went back
+            else:
+                first = self.next_ns
+            for stamp in range(first, t_ns + ahead + 1, dt_ns):
+                s = self.player.sample(stamp * 1e-9)
+                self.publish(self.reference(wire.header(stamp, topics.WORLD_FRAME),
+                                            self.player.trajectory.name, s.pose, s.velocity,
+                                            s.acceleration, s.last_sample))
+            self.next_ns = t_ns + ahead + dt_ns
             if self.diag.due():
                 self.diag.ok("finished, holding the final pose" if s.finished else "playing",
                              manoeuvre=self.player.trajectory.name, published=self.published)
@@ -155,6 +168,7 @@ class TrajectoryNode(Node):
             self.diag.set(DiagnosticStatus.WARN, f"start refused: {exc}")
             return response
         self.player = ReferencePlayer(traj)
+        self.next_ns = None       # the new manoeuvre starts at the next tick
         response.success = True
         response.message = f"started '{traj.name}' ({traj.duration:.2f} s) at the next tick"
         self.get_logger().info(response.message)

@@ -10,4 +10,5 @@
     speed: 0.0                          # manoeuvre speed override (0 = manoeuvre default) [m/s]
     radius: 0.0                         # manoeuvre radius override (0 = manoeuvre default) [m]
     non_smooth_yaw: true                # lane change with the report's non-smooth yaw profile
+    lookahead_samples: 1                # on the tick of t publish the reference of t + this many samples (the controller then has it before the state estimate of its sample)
     clock_ticks: true                   # publish on each /clock message (sim time); false: a wall-clock timer

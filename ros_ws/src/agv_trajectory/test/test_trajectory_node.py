@@ -32,9 +32,11 @@ def ros():
     rclpy.try_shutdown(context=ctx)
 
 
-def test_publishes_one_reference_per_clock_tick_then_holds(ros):
+@pytest.mark.parametrize("lookahead", [0, 1, 3])
+def test_publishes_one_reference_per_clock_tick_then_holds(ros, lookahead):
+    """Each tick of t publishes up to t + lookahead samples; every stamp exactly once, in order."""
     node = TrajectoryNode(context=ros, parameter_overrides=[
-        Parameter("manoeuvre", value="spin")])
+        Parameter("manoeuvre", value="spin"), Parameter("lookahead_samples", value=lookahead)])
     probe = rclpy.create_node("probe", context=ros)
     got = []
     probe.create_subscription(ReferenceState, topics.REFERENCE, got.append, qos.CONTROL)
@@ -45,10 +47,13 @@ def test_publishes_one_reference_per_clock_tick_then_holds(ros):
     assert spin_until(ex, lambda: clock.get_subscription_count() > 0
                       and node.pub.get_subscription_count() > 0)
     ref = generate("spin")
-    n = len(ref) + 5
-    for k in range(n):
+    ticks = len(ref) + 5
+    for k in range(ticks):
         clock.publish(Clock(clock=ns_to_stamp(k * 2_500_000)))
-        spin_until(ex, lambda: len(got) > k, timeout=2.0)
+        assert spin_until(ex, lambda: len(got) == k + 1 + lookahead, timeout=2.0)
+    clock.publish(Clock(clock=ns_to_stamp((ticks - 1) * 2_500_000)))    # a repeated tick: nothing new
+    spin_until(ex, lambda: len(got) > ticks + lookahead, timeout=0.3)
+    n = ticks + lookahead
     assert len(got) == n
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got]
     assert stamps == [k * 2_500_000 for k in range(n)]
@@ -116,15 +121,18 @@ def test_start_service_switches_manoeuvre_at_the_next_tick(ros):
     assert spin_until(ex, lambda: clock.get_subscription_count() > 0 and client.service_is_ready()
                       and node.pub.get_subscription_count() > 0)
     clock.publish(Clock(clock=ns_to_stamp(0)))
-    assert spin_until(ex, lambda: len(got) == 1)
+    assert spin_until(ex, lambda: len(got) == 2)          # t = 0 and, one sample ahead, 2.5 ms
     bad = client.call_async(StartManoeuvre.Request(manoeuvre="barrel_roll"))
     assert spin_until(ex, bad.done)
     assert not bad.result().success and "known manoeuvres" in bad.result().message
     fut = client.call_async(StartManoeuvre.Request(manoeuvre="crab"))
     assert spin_until(ex, fut.done) and fut.result().success
     clock.publish(Clock(clock=ns_to_stamp(2_500_000)))
-    assert spin_until(ex, lambda: len(got) == 2)
-    assert got[0].manoeuvre == "spin" and got[1].manoeuvre == "crab"
-    np.testing.assert_allclose(got[1].pose, generate("crab").pose[0])     # the new one from its start
+    assert spin_until(ex, lambda: len(got) == 4)
+    assert [m.manoeuvre for m in got] == ["spin", "spin", "crab", "crab"]
+    # The new manoeuvre starts at the tick (its first sample replaces the one published ahead).
+    assert [m.header.stamp.nanosec for m in got[2:]] == [2_500_000, 5_000_000]
+    np.testing.assert_allclose(got[2].pose, generate("crab").pose[0])
+    np.testing.assert_allclose(got[3].pose, generate("crab").pose[1])
     node.destroy_node()
     probe.destroy_node()
