@@ -36,7 +36,7 @@ GRAPH = (
     NodeSpec("recorder_node", "agv_bringup", "recorder_node"),
     NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", control_chain=True),
     NodeSpec("estimator_node", "agv_estimation", "estimator_node", control_chain=True),
-    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node"),
+    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", control_chain=True),
     NodeSpec("dia_node", "agv_dia", "dia_node", control_chain=True),
     NodeSpec("servo_node", "agv_servos", "servo_node", control_chain=True),
 )

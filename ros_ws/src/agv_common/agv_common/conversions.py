@@ -7,6 +7,7 @@ Each ``*_to_arrays`` function validates what it reads (length, finiteness, joint
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -84,18 +85,22 @@ def yaw_to_quaternion(psi: float):
 
 def quaternion_to_yaw(q) -> float:
     """Yaw of a geometry_msgs/Quaternion (planar: roll and pitch ignored)."""
-    return float(np.arctan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z)))
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
 def odometry_to_arrays(msg) -> dict:
     """Planar pose (x, y, psi) [world] and body twist (vx, vy, r) of a nav_msgs/Odometry."""
     p = msg.pose.pose
     q = p.orientation
-    pose = finite_array("odometry.pose", [p.position.x, p.position.y, quaternion_to_yaw(q)])
-    finite_array("odometry.orientation", [q.x, q.y, q.z, q.w])
     t = msg.twist.twist
-    twist = finite_array("odometry.twist", [t.linear.x, t.linear.y, t.angular.z])
-    return {"pose": pose, "twist": twist}
+    values = np.array([p.position.x, p.position.y, q.x, q.y, q.z, q.w, t.linear.x, t.linear.y, t.angular.z],
+                      dtype=float)
+    if not np.isfinite(values).all():
+        names = ("position.x", "position.y", "orientation.x", "orientation.y", "orientation.z",
+                 "orientation.w", "twist.linear.x", "twist.linear.y", "twist.angular.z")
+        bad = [n for n, v in zip(names, values) if not np.isfinite(v)]
+        raise MessageError(f"'odometry' is not finite: {bad}")
+    return {"pose": np.array([values[0], values[1], quaternion_to_yaw(q)]), "twist": values[6:9]}
 
 
 def fill_odometry(msg, pose, twist, pose_cov=None, twist_cov=None):

@@ -98,6 +98,9 @@ class PlanarEkf:
         self._q_cache = None
         self._all_states = np.ones(N, bool)
         self._velocity_states = self._mask((VX, VY, R))
+        self._gyro_h = np.zeros((1, N))
+        self._gyro_h[0, R] = self._gyro_h[0, BG] = 1.0
+        self._gyro_r = np.array([[settings.gyro_noise ** 2]])
         _kernels.warm_up()
         self.last_fix_time: float | None = None
         self.time: float | None = None
@@ -179,9 +182,8 @@ class PlanarEkf:
         return mask
 
     def update_gyro(self, gyro_z: float) -> None:
-        h = np.zeros((1, N))
-        h[0, R] = h[0, BG] = 1.0
-        self._update(np.array([gyro_z - self.x[R] - self.x[BG]]), h, np.array([[self.s.gyro_noise ** 2]]))
+        """The gyro measures r + b_g."""
+        self._update(np.array([gyro_z - self.x[R] - self.x[BG]]), self._gyro_h, self._gyro_r)
 
     def expected_slips(self, delta):
         """Slips the tyres need for the measured acceleration: each wheel carries a quarter of m a
