@@ -1,0 +1,40 @@
+"""Real-time scheduling of the control chain: every thread of a running process is moved to
+SCHED_FIFO when the user may do so, and nothing changes (False) when not."""
+
+import os
+import subprocess
+import sys
+import time
+
+from agv_bringup.graph import CHAIN_PRIORITY, GRAPH, promote_to_realtime
+
+
+def _policies(pid: int) -> set:
+    return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
+
+
+def test_promotion_moves_every_thread_or_reports_not_permitted():
+    # A child with a few threads, as a node has (the DDS threads).
+    code = "import threading, time\n[threading.Thread(target=time.sleep, args=(5,), daemon=True).start() " \
+           "for _ in range(3)]\ntime.sleep(5)\n"
+    child = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.monotonic() + 5.0
+        while len(os.listdir(f"/proc/{child.pid}/task")) < 4 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert len(os.listdir(f"/proc/{child.pid}/task")) == 4
+        before = _policies(child.pid)
+        if promote_to_realtime(child.pid):
+            assert _policies(child.pid) == {os.SCHED_FIFO}
+            assert os.sched_getparam(child.pid).sched_priority == CHAIN_PRIORITY
+        else:      # not permitted here: the policy of every thread is what it was
+            assert _policies(child.pid) == before
+    finally:
+        child.kill()
+        child.wait()
+    assert promote_to_realtime(child.pid) is False      # a process that is gone: False, no exception
+
+
+def test_chain_is_the_loop_and_the_recorder_is_background():
+    chain = {n.name for n in GRAPH if n.control_chain}
+    assert chain == {"plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node"}
