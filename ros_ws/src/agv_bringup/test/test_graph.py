@@ -1,7 +1,6 @@
 """The real node graph (one process per node) in lockstep: the bag, the tracking, agreement with
 the in-process runner, and a node killed mid-run."""
 
-import math
 import threading
 import time
 from pathlib import Path

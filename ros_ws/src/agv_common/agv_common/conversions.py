@@ -69,15 +69,6 @@ def _joint_index(names: tuple):
     return np.array([index[n] for n in WHEEL_JOINTS]), np.array([index[n] for n in STEER_JOINTS])
 
 
-def fill_joint_state(msg, wheel_angle, omega, delta, delta_rate):
-    """Fill a sensor_msgs/JointState (names in JOINT_NAMES order)."""
-    msg.name = list(JOINT_NAMES)
-    msg.position = [float(v) for v in np.concatenate([wheel_angle, delta])]
-    msg.velocity = [float(v) for v in np.concatenate([omega, delta_rate])]
-    msg.effort = []
-    return msg
-
-
 def yaw_to_quaternion(psi: float):
     """(x, y, z, w) of a rotation by ``psi`` about z."""
     return 0.0, 0.0, float(np.sin(psi / 2.0)), float(np.cos(psi / 2.0))
@@ -101,26 +92,3 @@ def odometry_to_arrays(msg) -> dict:
         bad = [n for n, v in zip(names, values) if not np.isfinite(v)]
         raise MessageError(f"'odometry' is not finite: {bad}")
     return {"pose": np.array([values[0], values[1], quaternion_to_yaw(q)]), "twist": values[6:9]}
-
-
-def fill_odometry(msg, pose, twist, pose_cov=None, twist_cov=None):
-    """Fill a nav_msgs/Odometry with planar pose [x, y, psi] and body twist [vx, vy, r].
-
-    ``pose_cov``/``twist_cov`` are 3x3 covariances of (x, y, psi) and (vx, vy, r), written into
-    the (x, y, yaw) entries of the 6x6 ROS covariances.
-    """
-    p = msg.pose.pose
-    p.position.x, p.position.y, p.position.z = float(pose[0]), float(pose[1]), 0.0
-    qx, qy, qz, qw = yaw_to_quaternion(pose[2])
-    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = qx, qy, qz, qw
-    t = msg.twist.twist
-    t.linear.x, t.linear.y, t.linear.z = float(twist[0]), float(twist[1]), 0.0
-    t.angular.x, t.angular.y, t.angular.z = 0.0, 0.0, float(twist[2])
-    for cov, target in ((pose_cov, msg.pose), (twist_cov, msg.twist)):
-        if cov is None:
-            continue
-        full = np.zeros((6, 6))
-        idx = [0, 1, 5]
-        full[np.ix_(idx, idx)] = cov
-        target.covariance = [float(v) for v in full.ravel()]
-    return msg

@@ -67,6 +67,15 @@ def message_fields(msg) -> dict:
 
 
 
+def typed(wire_msg, ros_cls):
+    """The rclpy message of a wire (agv_common.wire) message: tests publish typed messages into the
+    nodes, as any other ROS 2 node would."""
+    from rclpy.serialization import deserialize_message
+
+    from .wire import WireType
+    return deserialize_message(WireType(ros_cls).encode(wire_msg), ros_cls)
+
+
 def spin_until(executor, condition, timeout: float = 10.0) -> bool:
     """Spin ``executor`` until ``condition()`` holds or ``timeout`` [s] passes; returns condition()."""
     import time

@@ -6,11 +6,11 @@ message type. Field names are those of the ROS messages, numeric arrays are nump
 bytes on the wire are standard CDR (any ROS 2 node, ``ros2 topic echo`` and the recorder read
 them unchanged; tests check the round trip against rclpy's own serializer field by field).
 
-Why not rclpy's typed path: it builds a tree of generated Python message objects per message.
-Measured on this 2-core machine (``scripts/agv bench wire``), a two-process ping-pong of
-nav_msgs/Odometry costs about 400 us of CPU per delivery plus publication through the typed path
-against about 100 us raw plus this codec; with about 20 deliveries per control sample that is the
-difference between a node graph slower and faster than real time.
+Why not rclpy's typed path: it builds a tree of generated Python message objects per message
+inside the executor's take. Measured with ``scripts/agv bench wire`` on this 2-core machine: a
+two-process ping-pong of nav_msgs/Odometry costs the pinger 290 us of CPU per delivery plus
+publication through typed subscriptions and 133 us raw with this codec (round trip 558 vs 187 us);
+with about 20 deliveries per control sample that decides whether the graph keeps up with 400 Hz.
 
 The same type store (ROS 2 Jazzy definitions + agv_msgs registered from their installed ``.msg``
 files) gives the recorder its schemas, so there is one description of every message.
@@ -126,19 +126,10 @@ def subscribe(node, ros_cls, topic: str, callback, qos_profile, on_error):
 
 
 # --- builders of the messages the nodes publish ------------------------------------------------
-_Time = None
-
-
-def _types():
-    global _Time
-    if _Time is None:
-        _Time = message_type("builtin_interfaces/msg/Time")
-    return _Time
-
-
 def stamp(ns: int):
     """A wire builtin_interfaces/Time of ``ns`` nanoseconds."""
-    return _types()(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+    return message_type("builtin_interfaces/msg/Time")(sec=int(ns // 1_000_000_000),
+                                                       nanosec=int(ns % 1_000_000_000))
 
 
 def header(ns: int, frame_id: str = ""):

@@ -9,7 +9,7 @@ import math
 
 import numba
 
-from agv_vehicle._kernels import allocation
+from agv_vehicle._kernels import allocation, cholesky
 
 
 @numba.njit(cache=True)
@@ -90,18 +90,8 @@ def gauss_newton(jac, r, grad, hess, chol, step):
     scale = 0.0
     for i in range(n):
         scale = max(scale, hess[i, i])
-    for j in range(n):
-        d = hess[j, j]
-        for k in range(j):
-            d -= chol[j, k] * chol[j, k]
-        if not (d > 1e-12 * scale) or not math.isfinite(d):
-            return False
-        chol[j, j] = math.sqrt(d)
-        for i in range(j + 1, n):
-            s = hess[i, j]
-            for k in range(j):
-                s -= chol[i, k] * chol[j, k]
-            chol[i, j] = s / chol[j, j]
+    if not cholesky(hess, chol, 1e-12 * scale):
+        return False
     for i in range(n):            # forward: L y = -grad
         s = -grad[i]
         for k in range(i):

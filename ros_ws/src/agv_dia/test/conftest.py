@@ -1,4 +1,3 @@
-import numpy as np
 import pytest
 
 from agv_dia.allocation import AllocationSettings, DynamicInverse

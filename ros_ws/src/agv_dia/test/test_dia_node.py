@@ -1,7 +1,6 @@
 """dia_node over real DDS: matched reference/estimate pairs give wheel references and status with
 the same stamp; NaN input gives the safe hold and a diagnostic; config matches the declared spec."""
 
-import math
 import time
 from pathlib import Path
 
@@ -14,7 +13,9 @@ from rclpy.executors import SingleThreadedExecutor
 
 from agv_common import qos, topics
 from agv_common.testing import check_config
-from agv_common.conversions import fill_odometry, ns_to_stamp
+from agv_common import wire
+from agv_common.conversions import ns_to_stamp
+from agv_common.testing import typed
 from agv_dia.node import PARAMS, DiaNode
 from agv_msgs.msg import DiaStatus, ReferenceState, WheelReferences
 
@@ -55,9 +56,8 @@ def send(ex, pubs, got, k, x, speed=5.0, accel=(1.0, 0.5, 0.0)):
     ref = ReferenceState()
     ref.header.stamp = stamp
     ref.pose, ref.velocity, ref.acceleration = [x, 0.0, 0.0], [speed, 0.0, 0.0], list(accel)
-    est = Odometry()
-    est.header.stamp = stamp
-    fill_odometry(est, [x - 0.01, 0.0, 0.0], [speed, 0.0, 0.0])
+    est = typed(wire.odometry(k * 2_500_000, "world", "base_link", [x - 0.01, 0.0, 0.0], [speed, 0.0, 0.0]),
+                Odometry)
     n = len(got["wheel"])
     pubs[1].publish(est)
     pubs[0].publish(ref)

@@ -11,6 +11,8 @@ import math
 import numba
 import numpy as np
 
+from agv_vehicle._kernels import cholesky
+
 N = 7
 X, Y, PSI, VX, VY, R, BG = range(N)
 
@@ -20,18 +22,8 @@ def spd_inverse(a):
     """Inverse of a symmetric positive-definite matrix by Cholesky; (inverse, ok)."""
     n = a.shape[0]
     low = np.zeros((n, n))
-    for j in range(n):
-        d = a[j, j]
-        for k in range(j):
-            d -= low[j, k] * low[j, k]
-        if not d > 0.0:
-            return low, False
-        low[j, j] = math.sqrt(d)
-        for i in range(j + 1, n):
-            v = a[i, j]
-            for k in range(j):
-                v -= low[i, k] * low[j, k]
-            low[i, j] = v / low[j, j]
+    if not cholesky(a, low, 0.0):
+        return low, False
     inv_low = np.zeros((n, n))      # L^-1 by forward substitution
     for j in range(n):
         inv_low[j, j] = 1.0 / low[j, j]

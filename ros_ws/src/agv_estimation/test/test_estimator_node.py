@@ -5,7 +5,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import rclpy
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
@@ -14,7 +13,10 @@ from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics
 from agv_common.testing import check_config
-from agv_common.conversions import fill_joint_state, ns_to_stamp
+from agv_common import wire
+from agv_common.conversions import ns_to_stamp
+from agv_common.testing import typed
+from agv_common.wheels import JOINT_NAMES
 from agv_estimation.node import PARAMS, EstimatorNode
 
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "estimator_node.yaml"
@@ -44,8 +46,7 @@ def test_estimates_follow_the_sensor_stamps_and_reject_nan():
             ex.spin_once(timeout_sec=0.01)
         for k in range(40):
             stamp = ns_to_stamp(k * 2_500_000)
-            js = fill_joint_state(JointState(), np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4))
-            js.header.stamp = stamp
+            js = typed(wire.joint_state(k * 2_500_000, JOINT_NAMES, *[np.zeros(4)] * 4), JointState)
             imu = Imu()
             imu.header.stamp = stamp
             imu.angular_velocity.z = float("nan") if k == 20 else 0.0

@@ -14,7 +14,10 @@ from sensor_msgs.msg import JointState
 
 from agv_common import qos, topics
 from agv_common.testing import check_config
-from agv_common.conversions import fill_joint_state, ns_to_stamp
+from agv_common import wire
+from agv_common.conversions import ns_to_stamp
+from agv_common.testing import typed
+from agv_common.wheels import JOINT_NAMES
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
 from agv_servos.node import PARAMS, ServoNode
 
@@ -51,9 +54,8 @@ def graph():
 
 
 def joint_state(k, omega=10.0):
-    js = fill_joint_state(JointState(), np.zeros(4), np.full(4, omega), np.zeros(4), np.zeros(4))
-    js.header.stamp = ns_to_stamp(k * 2_500_000)
-    return js
+    return typed(wire.joint_state(k * 2_500_000, JOINT_NAMES, np.zeros(4), np.full(4, omega), np.zeros(4),
+                                  np.zeros(4)), JointState)
 
 
 def references(k, omega=11.0, delta=0.05):

@@ -1,6 +1,6 @@
 """Compiled (numba) kernels of the tyre and allocation model: the one implementation of the
 combined-slip Magic Formula used by TyreModel (simulator, estimator, tests) and by the DIA's
-allocation Jacobian. Scalar per-wheel code, compiled; called once per array, so there is no Python
+allocation Jacobian; and the Cholesky factorisation the DIA and the EKF share. Scalar per-wheel code, compiled; called once per array, so there is no Python
 loop over wheels anywhere. Formulas: see tyre.py.
 """
 
@@ -114,6 +114,28 @@ def allocation(kappa, delta, vcx, vcy, fz, mu, alpha_scale, x_w, y_w, v_floor, c
         fx_out[i] = fx
         fy_out[i] = fy
         vwx_out[i] = vwx
+    return True
+
+
+@numba.njit(cache=True)
+def cholesky(a, low, min_pivot):
+    """Lower Cholesky factor of the symmetric matrix ``a`` written into ``low`` (its strict upper
+    part is not touched); False when a pivot is not finite or not above ``min_pivot`` (not
+    positive definite, or not enough). The one factorisation of the DIA's Gauss-Newton step and the
+    EKF's innovation covariance."""
+    n = a.shape[0]
+    for j in range(n):
+        d = a[j, j]
+        for k in range(j):
+            d -= low[j, k] * low[j, k]
+        if not (d > min_pivot) or not math.isfinite(d):
+            return False
+        low[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            v = a[i, j]
+            for k in range(j):
+                v -= low[i, k] * low[j, k]
+            low[i, j] = v / low[j, j]
     return True
 
 
