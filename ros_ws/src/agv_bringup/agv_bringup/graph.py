@@ -151,9 +151,10 @@ def node_parameters(opts: RunOptions, trajectory, bag_path: Path | None) -> dict
     params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
     params["dia_node"].update(closed_loop=opts.closed_loop, slip_compensation=opts.slip_compensation)
     if opts.mode == "lockstep":
-        # Simulated time waits for the graph: a wall-clock hiccup of the machine is no stale input.
-        params["dia_node"]["input_timeout"] = 1.0
-        params["servo_node"]["reference_timeout"] = 1.0
+        # Simulated time waits for the graph: a wall-clock hiccup of the machine is no stale input
+        # (the same bound as the simulator's command_timeout; a dead node is still caught).
+        params["dia_node"]["input_timeout"] = 5.0
+        params["servo_node"]["reference_timeout"] = 5.0
     if bag_path is not None:
         params["recorder_node"].update(bag_path=str(bag_path), force=opts.force)
     if opts.params_file:

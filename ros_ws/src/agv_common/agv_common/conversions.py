@@ -36,8 +36,11 @@ def s_to_ns(t: float) -> int:
 
 
 def finite_array(name: str, values, length: int | None = None) -> np.ndarray:
-    """``values`` as a float array, checked for length and finiteness."""
-    arr = np.asarray(values, dtype=float)
+    """``values`` as a new (writable, contiguous) float array, checked for length and finiteness.
+
+    A copy, not a view of the message buffer: decoded wire arrays are read-only views, and a
+    read-only array would make a compiled kernel compile a second variant on its first call."""
+    arr = np.array(values, dtype=float)
     if length is not None and arr.shape != (length,):
         raise MessageError(f"'{name}' has {arr.size} elements, expected {length}")
     if not np.isfinite(arr).all():
