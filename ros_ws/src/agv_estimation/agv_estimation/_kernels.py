@@ -11,7 +11,7 @@ import math
 import numba
 import numpy as np
 
-from agv_vehicle._kernels import cholesky
+from agv_vehicle._kernels import cholesky, corner_velocity, to_wheel_plane
 
 N = 7
 X, Y, PSI, VX, VY, R, BG = range(N)
@@ -92,10 +92,8 @@ def encoder_update(x, p, omega, delta, x_w, y_w, re, kappa_e, alpha_e, var_long,
     r_diag = np.zeros(8)
     for i in range(4):
         c, s = math.cos(delta[i]), math.sin(delta[i])
-        vcx = vx - r * y_w[i]
-        vcy = vy + r * x_w[i]
-        vwx = c * vcx + s * vcy
-        vwy = -s * vcx + c * vcy
+        vcx, vcy = corner_velocity(vx, vy, r, x_w[i], y_w[i])
+        vwx, vwy = to_wheel_plane(vcx, vcy, c, s)
         sgn = 1.0 if vwx > 0.0 else (-1.0 if vwx < 0.0 else 0.0)
         speed = abs(vwx)
         # d|v_wx|/dx = sign(v_wx) dv_wx/dx: the slip terms add to the measurement Jacobian.

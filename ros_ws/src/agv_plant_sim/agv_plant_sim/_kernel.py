@@ -8,7 +8,7 @@ import math
 import numba
 import numpy as np
 
-from agv_vehicle._kernels import _tyre
+from agv_vehicle._kernels import _tyre, corner_velocity, to_wheel_plane
 
 # State vector layout.
 X, Y, PSI, VX, VY, R = range(6)
@@ -76,11 +76,9 @@ def advance(s, u_d, u_s, substeps, p, coeffs, mu, out):
             s[26 + i] = st_cmd + (s[26 + i] - st_cmd) * p[P_DECAY_S]
             # Contact-point kinematics in the wheel plane.
             xw, yw = p[P_XW + i], p[P_YW + i]
-            vcx = vx - r * yw
-            vcy = vy + r * xw
             cd, sd = math.cos(s[18 + i]), math.sin(s[18 + i])
-            vwx = cd * vcx + sd * vcy
-            vwy = -sd * vcx + cd * vcy
+            vcx, vcy = corner_velocity(vx, vy, r, xw, yw)
+            vwx, vwy = to_wheel_plane(vcx, vcy, cd, sd)
             # Transient slips: sigma x' + |v_wx| x = (omega Re - v_wx) resp. (-v_wy).
             rate = abs(vwx) / p[P_SIGMA]
             s[30 + i] = _relax(s[30 + i], (omega * re - vwx) / p[P_SIGMA], rate, h)

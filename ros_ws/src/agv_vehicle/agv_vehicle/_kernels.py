@@ -60,6 +60,20 @@ def _tyre(kappa, alpha, fz, mu, c):
 
 
 @numba.njit(cache=True)
+def corner_velocity(vx, vy, r, x, y):
+    """Body-frame velocity of the contact point at (x, y) of a body moving with (vx, vy, r)."""
+    return vx - r * y, vy + r * x
+
+
+@numba.njit(cache=True)
+def to_wheel_plane(vcx, vcy, c, s):
+    """A body-frame vector resolved in the plane of a wheel steered by (cos, sin) = (c, s): (along
+    the wheel heading, to its left). The one implementation the allocation, the plant and the
+    estimator's encoder model compile in."""
+    return c * vcx + s * vcy, -s * vcx + c * vcy
+
+
+@numba.njit(cache=True)
 def tyre_forces(kappa, alpha, fz, mu, coeffs, out):
     """Flat arrays of length n in; ``out`` (8, n) gets fx, fy, dfx/dk, dfx/da, dfx/dfz, dfy/dk,
     dfy/da, dfy/dfz."""
@@ -86,8 +100,7 @@ def allocation(kappa, delta, vcx, vcy, fz, mu, alpha_scale, x_w, y_w, v_floor, c
     for i in range(4):
         cd = math.cos(delta[i])
         sd = math.sin(delta[i])
-        vwx = cd * vcx[i] + sd * vcy[i]
-        vwy = -sd * vcx[i] + cd * vcy[i]
+        vwx, vwy = to_wheel_plane(vcx[i], vcy[i], cd, sd)
         d = max(abs(vwx), v_floor)
         alpha = -alpha_scale[i] * vwy / d
         dd = (1.0 if vwx > 0.0 else -1.0) * vwy if abs(vwx) > v_floor else 0.0
