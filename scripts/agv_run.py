@@ -60,6 +60,7 @@ def run_and_report(opts, title="run"):
              + (", control chain SCHED_FIFO" if run.realtime else "")),
             ("simulated / wall time", f"{result['sim_time']:.2f} s / {result['wall']:.2f} s"),
             ("real-time factor", f"{result['rtf']:.2f}"),
+            ("CPU time taken by the host (steal)", f"{100 * result['steal']:.0f} % of the machine's CPU time"),
             ("CPU per node (share of one core)", ", ".join(f"{n.replace('_node', '')} {100 * c:.0f} %"
                                                           for n, c in result["cpu_share"].items()))]
     figures = {}

@@ -5,8 +5,9 @@ Runs the J-turn (the demo's manoeuvre, 11.2 s simulated) several times per confi
 the real-time factor (simulated / wall time from the start of the lockstep to the end) as median,
 min and max, with the CPU share of each node: recording on and off, the control chain under
 SCHED_FIFO (when permitted) and at the default priority, and the composed graph (one process).
-Machines differ from run to run (other load, a noisy neighbour); the spread is the point of the
-repeats. Run: scripts/agv bench graph   (about 4 minutes; AGV_BENCH_REPEATS=N to change the 3)
+Each run also reports the host's steal time (the share of CPU time the hypervisor gave to other
+guests, from /proc/stat): the loop is latency-bound, so a busy host slows it far more than its
+share. The spread is the point of the repeats. Run: scripts/agv bench graph   (about 4 minutes; AGV_BENCH_REPEATS=N to change the 3)
 """
 
 import os
@@ -41,7 +42,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="agv_bench_graph_") as tmp:
         k = 0
         for name, options in CONFIGS:
-            rtf, cpu, realtime = [], {}, False
+            rtf, cpu, realtime, steal = [], {}, False, []
             for _ in range(REPEATS):
                 k += 1
                 try:
@@ -50,16 +51,19 @@ def main() -> int:
                     print(f"{name}: run failed: {exc}", file=sys.stderr)
                     return 1
                 rtf.append(result["rtf"])
+                steal.append(result["steal"])
                 realtime = result["realtime"]
                 for node, share in result["cpu_share"].items():
                     cpu.setdefault(node, []).append(share)
-                print(f"  {name}: run {len(rtf)}/{REPEATS} real-time factor {rtf[-1]:.2f}", flush=True)
+                print(f"  {name}: run {len(rtf)}/{REPEATS} real-time factor {rtf[-1]:.2f} (host steal "
+                      f"{100 * steal[-1]:.0f} %)", flush=True)
             if options.get("scheduling") == "auto" and not options.get("composed") and not realtime:
                 name += " (SCHED_FIFO not permitted: default priority)"
             shares = ", ".join(f"{n.replace('_node', '')} {100 * statistics.median(v):.0f} %"
                                for n, v in cpu.items())
             print(f"{name}: real-time factor median {statistics.median(rtf):.2f} (min {min(rtf):.2f}, "
-                  f"max {max(rtf):.2f}, {REPEATS} runs); CPU {shares}", flush=True)
+                  f"max {max(rtf):.2f}, {REPEATS} runs; host steal {100 * min(steal):.0f}-{100 * max(steal):.0f} %); "
+                  f"CPU {shares}", flush=True)
     return 0
 
 

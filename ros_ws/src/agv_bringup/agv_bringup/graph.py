@@ -55,6 +55,23 @@ def promote_to_realtime(pid: int) -> bool:
     return True
 
 
+def machine_cpu_times() -> list | None:
+    """The machine's cumulative CPU times (the ``cpu`` line of /proc/stat), None off Linux."""
+    try:
+        return [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def steal_share(start: list | None, end: list | None) -> float:
+    """Share of the machine's CPU time the hypervisor gave to other guests between two readings
+    (the 'steal' column): on a virtual machine it slows a latency-bound loop like this one."""
+    if not start or not end or len(start) < 8 or len(end) < 8:
+        return float("nan")
+    total = sum(end[:8]) - sum(start[:8])
+    return (end[7] - start[7]) / total if total > 0 else float("nan")
+
+
 # (topic, minimum publishers, minimum subscribers) that must be matched before the start.
 REQUIRED_MATCHES = (
     ("/agv/reference", 1, 1), ("/agv/state_estimate", 1, 1), ("/agv/wheel_references", 1, 1),
@@ -192,6 +209,7 @@ class GraphRun:
         if opts.scheduling not in ("auto", "realtime", "default"):
             raise RunError(f"scheduling '{opts.scheduling}' is not one of auto, realtime, default")
         self.realtime = False      # the control chain runs under SCHED_FIFO (set at the start)
+        self.machine_start = self.machine_end = None   # /proc/stat around the lockstep phase
         self.cpu: dict[str, float] = {}
         self.cpu_start: dict[str, float] = {}
         self.wall = 0.0
@@ -326,6 +344,7 @@ class GraphRun:
                      f"{self.opts.settle:.1f} s settling, {self.opts.mode}")
             t0 = time.monotonic()
             self.cpu_start = self.cpu_seconds()
+            self.machine_start = machine_cpu_times()
             last_print = t0
             last_progress = (t0, 0.0)
             while not state["finished"]:
@@ -359,6 +378,7 @@ class GraphRun:
         return {"wall": self.wall, "sim_time": self.sim_time, "rtf": self.sim_time / max(self.wall, 1e-9),
                 "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
                 "exit_codes": dict(self.exit_codes),
+                "steal": steal_share(self.machine_start, self.machine_end),
                 "cpu_share": {n: (c - self.cpu_start.get(n, 0.0)) / max(self.wall, 1e-9)
                               for n, c in self.cpu.items()}}
 
@@ -379,6 +399,7 @@ class GraphRun:
         gets everything they published), bounded wait, then kill. At once: a node stopped late would
         see its inputs end and answer them as missing (the DIA's safe hold after input_timeout)."""
         self.cpu = self.cpu_seconds()
+        self.machine_end = machine_cpu_times()
         order = [n for n in ("plant_sim_node", "trajectory_node", "dia_node", "servo_node", "estimator_node",
                              "composed_graph") if n in self.procs]
         self._stop(order, grace)

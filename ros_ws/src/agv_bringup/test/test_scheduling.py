@@ -6,7 +6,9 @@ import subprocess
 import sys
 import time
 
-from agv_bringup.graph import CHAIN_PRIORITY, GRAPH, promote_to_realtime
+import math
+
+from agv_bringup.graph import CHAIN_PRIORITY, GRAPH, machine_cpu_times, promote_to_realtime, steal_share
 
 
 def _policies(pid: int) -> set:
@@ -38,3 +40,13 @@ def test_promotion_moves_every_thread_or_reports_not_permitted():
 def test_chain_is_the_loop_and_the_recorder_is_background():
     chain = {n.name for n in GRAPH if n.control_chain}
     assert chain == {"plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node"}
+
+
+def test_steal_share_is_the_steal_column_over_all_cpu_time():
+    # user nice system idle iowait irq softirq steal
+    start = [100, 0, 10, 800, 0, 0, 0, 10]
+    end = [150, 0, 20, 900, 0, 0, 0, 40]
+    assert steal_share(start, end) == 30 / 190
+    assert math.isnan(steal_share(None, end)) and math.isnan(steal_share(start, start))
+    now = machine_cpu_times()
+    assert now is None or (len(now) >= 8 and all(v >= 0 for v in now))
