@@ -135,14 +135,19 @@ class DiaNode(Node):
             self.waiting[stamp] = (time.monotonic(), msg.header)
 
     def on_timer(self) -> None:
-        """References whose estimate did not come in time: answered with the safe hold."""
+        """References whose estimate did not come in time, while newer references keep coming (the
+        reference stream is alive, so the estimate is what is missing): answered with the safe
+        hold. The newest reference waits for its estimate or for the next reference: at the end of
+        a run the trajectory has published one sample ahead of the last estimate, and that sample
+        is no fault."""
         now = time.monotonic()
         answered = self.sync.last_matched_ns if self.sync.last_matched_ns is not None else -1
-        for stamp in sorted(self.waiting):
+        stamps = sorted(self.waiting)
+        for stamp in stamps:
             arrived, header = self.waiting[stamp]
             if stamp <= answered:
                 del self.waiting[stamp]
-            elif now - arrived > self.p["input_timeout"]:
+            elif stamp != stamps[-1] and now - arrived > self.p["input_timeout"]:
                 del self.waiting[stamp]
                 self.stale += 1
                 # A late estimate for this stamp must not produce a second answer: mark it matched.

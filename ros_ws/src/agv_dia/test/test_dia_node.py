@@ -107,14 +107,24 @@ def test_missing_estimate_gives_safe_hold_within_the_timeout(graph):
     node, pubs, got, ex = graph
     for k in range(3):
         send(ex, pubs, got, k, 5.0 * k * 0.0025)
-    ref = ReferenceState()
-    ref.header.stamp = ns_to_stamp(3 * 2_500_000)
-    ref.pose, ref.velocity = [0.04, 0.0, 0.0], [5.0, 0.0, 0.0]
+
+    def reference(k):
+        ref = ReferenceState()
+        ref.header.stamp = ns_to_stamp(k * 2_500_000)
+        ref.pose, ref.velocity = [0.0125 * k, 0.0, 0.0], [5.0, 0.0, 0.0]
+        return ref
+
     t0 = time.monotonic()
-    pubs[0].publish(ref)                       # its estimate never comes
+    pubs[0].publish(reference(3))              # its estimate never comes ...
+    pubs[0].publish(reference(4))              # ... while the references keep coming
     while time.monotonic() - t0 < 1.0 and len(got["wheel"]) < 4:
         ex.spin_once(timeout_sec=0.005)
     assert len(got["wheel"]) == 4 and time.monotonic() - t0 < 0.25 + 0.1
     hold = got["wheel"][-1]
-    assert hold.header.stamp == ref.header.stamp and not hold.slip_compensation
+    assert hold.header.stamp == reference(3).header.stamp and not hold.slip_compensation
     assert np.all(np.isfinite(hold.omega)) and node.stale == 1
+    # The newest reference alone (the end of a run: the trajectory is one sample ahead) is no fault.
+    t1 = time.monotonic()
+    while time.monotonic() - t1 < 0.5:
+        ex.spin_once(timeout_sec=0.005)
+    assert len(got["wheel"]) == 4 and node.stale == 1

@@ -102,6 +102,7 @@ class PlantSimNode(Node):
         self.counts = dict(steps=0, rejected=0, past=0, future=0, late=0, missing=0, timeouts=0,
                            republished=0)
         self.stopping = False
+        self.stop_reason: str | None = None     # why the vehicle is being stopped (said once)
         self.stopping_done = False
         self.last_sample = None
         self.create_timer(0.05, self.on_watchdog)
@@ -209,15 +210,21 @@ class PlantSimNode(Node):
         now = time.monotonic()
         stale = self.last_valid is None or now - self.last_valid_wall > self.p["command_timeout"]
         if self.hold_mode or stale:
-            if not self.stopping:
-                reason = "MODE_HOLD" if self.hold_mode else "no valid command within the timeout"
-                self.get_logger().warn(f"controlled stop: {reason}")
-                self.diag.warn(f"controlled stop: {reason}", **self.counts)
-                self.diag.publish(force=True)
+            reason = "MODE_HOLD" if self.hold_mode else \
+                "no command yet" if self.last_valid is None else "no valid command within the timeout"
+            if reason != self.stop_reason:      # said once per reason
+                if reason == "no command yet":  # realtime start: it steps before the first answer
+                    self.get_logger().info("no command yet: wheels braked, steer held until the first one")
+                else:
+                    self.get_logger().warn(f"controlled stop: {reason}")
+                    self.diag.warn(f"controlled stop: {reason}", **self.counts)
+                    self.diag.publish(force=True)
+                self.stop_reason = reason
             self.stopping = True
             drive, steer = self.safe_stop_torques()
         else:
             self.stopping = False
+            self.stop_reason = None
             drive, steer = self.last_valid
         self.plant.step(drive, steer)
         self.k += 1
