@@ -100,9 +100,10 @@ class PlantSimNode(Node):
         self.last_valid_wall = None
         self.hold_mode = False
         self.counts = dict(steps=0, rejected=0, past=0, future=0, late=0, missing=0, timeouts=0,
-                           republished=0)
+                           overruns=0, republished=0)
         self.stopping = False
         self.stop_reason: str | None = None     # why the vehicle is being stopped (said once)
+        self.realtime_origin = 0.0              # realtime: wall time of simulated t = 0
         self.stopping_done = False
         self.last_sample = None
         self.create_timer(0.05, self.on_watchdog)
@@ -260,18 +261,36 @@ class PlantSimNode(Node):
                 self.counts["republished"] += 1
                 self.publish_sample()   # offer the sample again (a message may have been lost)
 
+    MAX_CATCH_UP = 8     # realtime: at most this many steps on one late timer tick
+
     def on_realtime_tick(self) -> None:
+        """Step as many samples as the wall clock asks since the start (a late tick catches up, up
+        to MAX_CATCH_UP steps; beyond that the samples are counted as overruns and the clock is
+        re-anchored), then publish the newest sample only: an overloaded host shows as gaps in
+        the sensor stamps, not as simulated time falling behind the wall clock."""
         if not self.start_requested or self.finished():
             return
+        now = time.monotonic()
+        dt = self.dt_ns * 1e-9
         if not self.started:
             self.started = True
-            self.last_valid_wall = time.monotonic()
+            self.last_valid_wall = now
+            self.realtime_origin = now - self.k * dt
             self.get_logger().info("realtime stepping started")
-        if self.last_valid is None or (self.last_valid_wall and
-                                       time.monotonic() - self.last_valid_wall > 2.0 / 400):
-            self.counts["missing" if self.last_valid is None else "late"] += 1
-        self.advance()
-        self.publish_sample()
+        due = int((now - self.realtime_origin) / dt) + 1
+        steps = 0
+        while self.k < due and steps < self.MAX_CATCH_UP and not self.finished():
+            if self.last_valid is None or (self.last_valid_wall and now - self.last_valid_wall > 2.0 * dt):
+                self.counts["missing" if self.last_valid is None else "late"] += 1
+            self.advance()
+            steps += 1
+        if self.k < due and not self.finished():
+            self.counts["overruns"] += due - self.k
+            self.get_logger().warn(f"realtime: {due - self.k} samples behind the wall clock after "
+                                   f"{steps} catch-up steps: skipped", throttle_duration_sec=1.0)
+            self.realtime_origin = now - (self.k - 1) * dt
+        if steps:
+            self.publish_sample()
 
     def on_start(self, request, response):
         self.start_requested = True

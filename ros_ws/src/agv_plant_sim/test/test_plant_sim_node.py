@@ -132,3 +132,38 @@ def test_realtime_mode_hold_brings_the_vehicle_to_a_controlled_stop():
         probe.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_realtime_mode_keeps_wall_time_on_late_ticks():
+    """A late timer tick steps the samples the wall clock asks for (catch-up, zero-order hold);
+    beyond MAX_CATCH_UP the rest are counted as overruns and the clock is re-anchored."""
+    from rclpy.parameter import Parameter
+
+    from agv_plant_sim.node import PlantSimNode
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        sim = PlantSimNode(context=ctx, parameter_overrides=[
+            Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False)])
+        dt = sim.dt_ns * 1e-9
+        sim.on_realtime_tick()                      # the first tick starts the clock: one step
+        assert sim.k == 1
+        time.sleep(4.5 * dt)
+        origin = sim.realtime_origin
+        k0, before = sim.k, time.monotonic()
+        sim.on_realtime_tick()                      # late by a few samples: caught up
+        due = int((before - origin) / dt) + 1
+        assert sim.k >= min(due, k0 + sim.MAX_CATCH_UP) >= 5
+        time.sleep(40 * dt)
+        k0, origin, before = sim.k, sim.realtime_origin, time.monotonic()
+        sim.on_realtime_tick()                      # 40 samples late: 8 steps, the rest skipped
+        behind = int((before - origin) / dt) + 1 - k0
+        assert sim.k == k0 + sim.MAX_CATCH_UP
+        assert sim.counts["overruns"] >= behind - sim.MAX_CATCH_UP >= 20
+        k0 = sim.k
+        sim.on_realtime_tick()                      # re-anchored: only what came due since
+        assert sim.k - k0 <= int((time.monotonic() - before) / dt) + 1 < behind
+        assert sim.counts["missing"] == sim.k        # no controller answered: every step counted
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
