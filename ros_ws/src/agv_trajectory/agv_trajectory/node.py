@@ -115,8 +115,9 @@ class TrajectoryNode(Node):
                                             self.player.trajectory.name, s.pose, s.velocity,
                                             s.acceleration, s.last_sample))
             self.next_ns = t_ns + ahead + dt_ns
-            if self.diag.due():
-                self.diag.ok("finished, holding the final pose" if s.finished else "playing",
+            if self.diag.due():      # (a repeated tick publishes nothing: ask the player for t)
+                finished = self.player.sample(t_ns * 1e-9).finished
+                self.diag.ok("finished, holding the final pose" if finished else "playing",
                              manoeuvre=self.player.trajectory.name, published=self.published)
         self.diag.publish()
 
@@ -134,9 +135,12 @@ class TrajectoryNode(Node):
     # --- stream relay ----------------------------------------------------------------------------
     def on_malformed(self, exc) -> None:
         self.stream.rejected += 1
+        self.say_rejected(exc)
+        self.diag.publish(force=True)
+
+    def say_rejected(self, exc) -> None:
         self.get_logger().warn(f"streamed reference rejected: {exc}", throttle_duration_sec=1.0)
         self.diag.warn(f"streamed reference rejected: {exc}", rejected=self.stream.rejected)
-        self.diag.publish(force=True)
 
     def on_stream(self, msg) -> None:
         t = stamp_to_ns(msg.header.stamp)
@@ -144,8 +148,7 @@ class TrajectoryNode(Node):
             s = self.stream.check(self.stream.accepted + self.stream.rejected, t * 1e-9, msg.pose,
                                   msg.velocity, msg.acceleration)
         except TrajectoryInputError as exc:
-            self.get_logger().warn(f"streamed reference rejected: {exc}", throttle_duration_sec=1.0)
-            self.diag.warn(f"streamed reference rejected: {exc}", rejected=self.stream.rejected)
+            self.say_rejected(exc)
             if self.last_msg is not None:   # hold the last valid reference, restamped, never a jump
                 header = wire.header(t, topics.WORLD_FRAME)
                 self.publish(self.reference(header, "stream", self.last_msg.pose, np.zeros(3), np.zeros(3),

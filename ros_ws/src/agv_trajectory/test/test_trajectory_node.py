@@ -51,10 +51,11 @@ def test_publishes_one_reference_per_clock_tick_then_holds(ros, lookahead):
     for k in range(ticks):
         clock.publish(Clock(clock=ns_to_stamp(k * 2_500_000)))
         assert spin_until(ex, lambda: len(got) == k + 1 + lookahead, timeout=2.0)
+    node.diag._last_ns = None             # the repeated tick also builds the diagnostic
     clock.publish(Clock(clock=ns_to_stamp((ticks - 1) * 2_500_000)))    # a repeated tick: nothing new
     spin_until(ex, lambda: len(got) > ticks + lookahead, timeout=0.3)
     n = ticks + lookahead
-    assert len(got) == n
+    assert len(got) == n and node.diag.message.startswith("finished")
     stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got]
     assert stamps == [k * 2_500_000 for k in range(n)]
     np.testing.assert_allclose(np.array([m.pose for m in got[:len(ref)]]), ref.pose, atol=1e-12)
