@@ -86,7 +86,7 @@ class PlantSimNode(Node):
         self.pub_truth = wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, qos.CONTROL)
         self.pub_state = wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, qos.CONTROL)
         wire.subscribe(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL,
-                       self.on_malformed)
+                       self.reject_command)
         gn, an, mn, myn = p["gyro_noise"], p["accel_noise"], p["magnet_noise"], p["magnet_yaw_noise"]
         self.sensor_variances = (gn * gn, an * an, np.diag([mn * mn, mn * mn, myn * myn]))
         self.create_service(ResetPlant, topics.RESET_PLANT, self.on_reset)
@@ -148,7 +148,7 @@ class PlantSimNode(Node):
             raise MessageError(f"unknown mode {msg.mode}")
         return drive, steer
 
-    def on_malformed(self, exc: MessageError) -> None:
+    def reject_command(self, exc: MessageError) -> None:
         self.counts["rejected"] += 1
         self.get_logger().error(f"command rejected: {exc}; holding the last valid command",
                                 throttle_duration_sec=1.0)
@@ -176,11 +176,7 @@ class PlantSimNode(Node):
             self.last_valid = (drive, steer)
             self.last_valid_wall = time.monotonic()
         except MessageError as exc:
-            self.counts["rejected"] += 1
-            self.get_logger().error(f"command rejected: {exc}; holding the last valid command",
-                                    throttle_duration_sec=1.0)
-            self.diag.error(f"command rejected: {exc}", **self.counts)
-            self.diag.publish(force=True)
+            self.reject_command(exc)
         if self.lockstep:
             self.advance()
             if self.finished():
