@@ -400,9 +400,7 @@ class GraphRun:
         see its inputs end and answer them as missing (the DIA's safe hold after input_timeout)."""
         self.cpu = self.cpu_seconds()
         self.machine_end = machine_cpu_times()
-        order = [n for n in ("plant_sim_node", "trajectory_node", "dia_node", "servo_node", "estimator_node",
-                             "composed_graph") if n in self.procs]
-        self._stop(order, grace)
+        self._stop([n for n in self.procs if n != "recorder_node"], grace)
         if "recorder_node" in self.procs:
             self._stop(["recorder_node"], grace)
 

@@ -87,11 +87,6 @@ def odometry_to_arrays(msg) -> dict:
     p = msg.pose.pose
     q = p.orientation
     t = msg.twist.twist
-    values = np.array([p.position.x, p.position.y, q.x, q.y, q.z, q.w, t.linear.x, t.linear.y, t.angular.z],
-                      dtype=float)
-    if not np.isfinite(values).all():
-        names = ("position.x", "position.y", "orientation.x", "orientation.y", "orientation.z",
-                 "orientation.w", "twist.linear.x", "twist.linear.y", "twist.angular.z")
-        bad = [n for n, v in zip(names, values) if not np.isfinite(v)]
-        raise MessageError(f"'odometry' is not finite: {bad}")
+    values = finite_array("odometry (position x, y, orientation x, y, z, w, twist vx, vy, r)",
+                          [p.position.x, p.position.y, q.x, q.y, q.z, q.w, t.linear.x, t.linear.y, t.angular.z])
     return {"pose": np.array([values[0], values[1], quaternion_to_yaw(q)]), "twist": values[6:9]}

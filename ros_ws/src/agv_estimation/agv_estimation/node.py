@@ -1,8 +1,8 @@
 """estimator_node: Kalman filter on the vehicle's sensors (thin rclpy shell).
 
 Event-driven: an IMU sample is predicted with (and its gyro used) when it arrives; on the matched
-/agv/joint_states of the same stamp the encoders update the filter and the node publishes /agv/state_estimate (nav_msgs/Odometry with covariance) stamped with that
-sensor stamp. Magnet-grid fixes update the filter when they arrive (late fixes against the state of
+/agv/joint_states of the same stamp the encoders update the filter and the node publishes
+/agv/state_estimate (nav_msgs/Odometry with covariance) stamped with that sensor stamp. Magnet-grid fixes update the filter when they arrive (late fixes against the state of
 their stamp; Mahalanobis-gated). Malformed or non-finite messages are rejected and counted; a
 magnet outage is dead-reckoned with growing covariance and diagnosed; a diverging filter resets
 with a diagnostic instead of publishing garbage. Runs unchanged behind the simulator or a bridge.

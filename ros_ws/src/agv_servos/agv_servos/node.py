@@ -79,14 +79,7 @@ class ServoNode(Node):
     REFERENCE_FIELDS = ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")
 
     def validate_references(self, msg) -> dict:
-        try:
-            table = np.array([getattr(msg, n) for n in self.REFERENCE_FIELDS], dtype=float)
-        except ValueError:       # ragged: some field has the wrong length
-            table = None
-        if table is None or table.shape != (len(self.REFERENCE_FIELDS), 4) or not np.isfinite(table).all():
-            for n in self.REFERENCE_FIELDS:     # name the offending field
-                finite_array(f"wheel_references.{n}", getattr(msg, n), 4)
-        out = dict(zip(self.REFERENCE_FIELDS, table))
+        out = {n: finite_array(f"wheel_references.{n}", getattr(msg, n), 4) for n in self.REFERENCE_FIELDS}
         if np.abs(out["omega"]).max() > self.p["max_omega_reference"]:
             raise MessageError(f"omega reference {out['omega'].tolist()} beyond "
                                f"{self.p['max_omega_reference']} rad/s")
