@@ -74,7 +74,7 @@ def _joint_index(names: tuple):
 
 def yaw_to_quaternion(psi: float):
     """(x, y, z, w) of a rotation by ``psi`` about z."""
-    return 0.0, 0.0, float(np.sin(psi / 2.0)), float(np.cos(psi / 2.0))
+    return 0.0, 0.0, math.sin(0.5 * psi), math.cos(0.5 * psi)
 
 
 def quaternion_to_yaw(q) -> float:

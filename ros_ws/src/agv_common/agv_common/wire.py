@@ -26,6 +26,7 @@ import numpy as np
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from .cdr_layout import FixedLayout, LayoutError
 from .conversions import MessageError, yaw_to_quaternion
 from .paths import find_installed
 
@@ -67,8 +68,9 @@ class WireType:
     """Encoder/decoder of one message type; ``make(**fields)`` builds a message to encode."""
 
     def __init__(self, ros_cls):
+        """``ros_cls``: the rclpy message class or its type name ('nav_msgs/msg/Odometry')."""
         self.ros_cls = ros_cls
-        self.name = type_name(ros_cls)
+        self.name = ros_cls if isinstance(ros_cls, str) else type_name(ros_cls)
         store = typestore()
         self.make = store.types[self.name]
         self._store = store
@@ -94,16 +96,58 @@ class WireType:
         return bytes(self._store.serialize_cdr(msg, self.name))
 
 
-class WirePublisher:
-    """A publisher of wire messages on ``topic`` (the topic's type is the rclpy class)."""
+class FieldsEncoder:
+    """Fast encoder of a flat message type (a header, then numeric fields and arrays: the agv_msgs
+    messages) through its precompiled layout: ``encode(stamp_ns, field=value, ...)`` with every
+    field but the header given by name; ``strings`` fixes the string fields (e.g. the header's
+    frame_id) for this publisher."""
 
-    def __init__(self, node, ros_cls, topic: str, qos_profile):
+    def __init__(self, ros_cls, strings: dict | None = None):
+        self.name = type_name(ros_cls)
+        self.layout = FixedLayout(typestore(), self.name, strings)
+        self._float_fields, start = [], 0
+        for path, count in self.layout.float_paths:
+            if "." in path:
+                raise LayoutError(f"{self.name}.{path}: FieldsEncoder takes flat messages only")
+            self._float_fields.append((path, start, start + count))
+            start += count
+        self._other_fields = [path for path, _, _ in self.layout.other_paths]
+        if any("." in path for path in self._other_fields):
+            raise LayoutError(f"{self.name}: FieldsEncoder takes flat messages only")
+        self._n_fields = len(self._float_fields) + len(self._other_fields)
+
+    def encode(self, stamp_ns: int, **fields) -> bytes:
+        if len(fields) != self._n_fields:
+            expected = sorted(p for p, _, _ in self._float_fields) + sorted(self._other_fields)
+            raise LayoutError(f"{self.name}: fields {sorted(fields)} given, expected {expected}")
+        floats = np.empty(self.layout.n_floats)
+        for name, a, b in self._float_fields:
+            floats[a:b] = fields[name]
+        return self.layout.encode(stamp_ns, floats, [fields[name] for name in self._other_fields])
+
+
+class WirePublisher:
+    """A publisher of wire messages on ``topic`` (the topic's type is the rclpy class).
+    ``publish(msg)`` encodes a wire message object; ``send(stamp_ns, **fields)`` encodes a flat
+    message with the publisher's :class:`FieldsEncoder` (the hot path); ``publish_bytes`` takes
+    CDR bytes from any encoder of this module."""
+
+    def __init__(self, node, ros_cls, topic: str, qos_profile, strings: dict | None = None):
         self.type = WireType(ros_cls)
         self.make = self.type.make
+        self._ros_cls, self._strings, self._encoder = ros_cls, strings, None
         self._pub = node.create_publisher(ros_cls, topic, qos_profile)
 
     def publish(self, msg) -> None:
         self._pub.publish(self.type.encode(msg))
+
+    def publish_bytes(self, data: bytes) -> None:
+        self._pub.publish(data)
+
+    def send(self, stamp_ns: int, **fields) -> None:
+        if self._encoder is None:
+            self._encoder = FieldsEncoder(self._ros_cls, self._strings)
+        self._pub.publish(self._encoder.encode(stamp_ns, **fields))
 
     def get_subscription_count(self) -> int:
         return self._pub.get_subscription_count()
@@ -140,70 +184,129 @@ def header(ns: int, frame_id: str = ""):
 _PLANAR_IN_6X6 = np.array([6 * i + j for i in (0, 1, 5) for j in (0, 1, 5)])
 
 
-def _covariance(cov) -> np.ndarray:
-    """The 6x6 ROS covariance (row-major, 36) with the 3x3 (x, y, yaw) block ``cov``."""
-    full = np.zeros(36)
-    if cov is not None:
-        full[_PLANAR_IN_6X6] = np.asarray(cov, dtype=float).ravel()
-    return full
+# The hot messages of the standard types, laid out once per publisher (frame ids, joint names):
+# the builders below return the same message as a wire object, decoded from these bytes, so the
+# field mapping exists once.
+class OdometryEncoder:
+    """nav_msgs/Odometry of a planar pose [x, y, psi] and body twist [vx, vy, r] with optional 3x3
+    covariances of (x, y, psi) / (vx, vy, r) placed in the 6x6 ROS ones."""
+
+    def __init__(self, frame_id: str, child_frame_id: str):
+        self.layout = FixedLayout(typestore(), "nav_msgs/msg/Odometry",
+                                  {"header.frame_id": frame_id, "child_frame_id": child_frame_id})
+        self._floats = np.zeros(self.layout.n_floats)   # pose (7), cov (36), twist (6), cov (36)
+
+    def encode(self, ns: int, planar_pose, body_twist, pose_cov=None, twist_cov=None) -> bytes:
+        f = self._floats
+        f[0], f[1] = planar_pose[0], planar_pose[1]
+        f[3:7] = yaw_to_quaternion(planar_pose[2])
+        f[43], f[44], f[48] = body_twist[0], body_twist[1], body_twist[2]
+        _put_covariance(f, 7, pose_cov)
+        _put_covariance(f, 49, twist_cov)
+        return self.layout.encode(ns, f)
 
 
-def pose(x: float, y: float, psi: float):
-    point = message_type("geometry_msgs/msg/Point")(x=float(x), y=float(y), z=0.0)
-    qx, qy, qz, qw = yaw_to_quaternion(psi)
-    quat = message_type("geometry_msgs/msg/Quaternion")(x=qx, y=qy, z=qz, w=qw)
-    return message_type("geometry_msgs/msg/Pose")(position=point, orientation=quat)
+class PoseWithCovarianceEncoder:
+    """geometry_msgs/PoseWithCovarianceStamped of [x, y, psi] with a 3x3 (x, y, psi) covariance."""
+
+    def __init__(self, frame_id: str):
+        self.layout = FixedLayout(typestore(), "geometry_msgs/msg/PoseWithCovarianceStamped",
+                                  {"header.frame_id": frame_id})
+        self._floats = np.zeros(self.layout.n_floats)   # pose (7), cov (36)
+
+    def encode(self, ns: int, planar_pose, cov) -> bytes:
+        f = self._floats
+        f[0], f[1] = planar_pose[0], planar_pose[1]
+        f[3:7] = yaw_to_quaternion(planar_pose[2])
+        _put_covariance(f, 7, cov)
+        return self.layout.encode(ns, f)
 
 
-def vector3(x: float = 0.0, y: float = 0.0, z: float = 0.0):
-    return message_type("geometry_msgs/msg/Vector3")(x=float(x), y=float(y), z=float(z))
+class JointStateEncoder:
+    """sensor_msgs/JointState of the eight joints (``names`` order: four wheels, four steers;
+    positions and velocities, no efforts)."""
+
+    def __init__(self, names):
+        self.layout = FixedLayout(typestore(), "sensor_msgs/msg/JointState", None,
+                                  {"name": list(names), "position": 8, "velocity": 8, "effort": 0})
+        self._floats = np.zeros(16)
+
+    def encode(self, ns: int, wheel_angle, omega, delta, delta_rate) -> bytes:
+        f = self._floats
+        f[0:4], f[4:8], f[8:12], f[12:16] = wheel_angle, delta, omega, delta_rate
+        return self.layout.encode(ns, f)
+
+
+class ImuEncoder:
+    """sensor_msgs/Imu with yaw rate and planar accelerations (no orientation: covariance[0] = -1)."""
+
+    def __init__(self, frame_id: str):
+        self.layout = FixedLayout(typestore(), "sensor_msgs/msg/Imu", {"header.frame_id": frame_id})
+        f = np.zeros(self.layout.n_floats)    # quaternion (4), cov (9), gyro (3), cov (9), accel (3), cov (9)
+        f[3], f[4] = 1.0, -1.0
+        self._floats = f
+
+    def encode(self, ns: int, gyro_z: float, accel_x: float, accel_y: float, gyro_var: float,
+               accel_var: float) -> bytes:
+        f = self._floats
+        f[15], f[24] = gyro_z, gyro_var
+        f[25], f[26], f[28], f[32] = accel_x, accel_y, accel_var, accel_var
+        return self.layout.encode(ns, f)
+
+
+class ClockEncoder:
+    def __init__(self):
+        self.layout = FixedLayout(typestore(), "rosgraph_msgs/msg/Clock")
+
+    def encode(self, ns: int) -> bytes:
+        return self.layout.encode(ns, EMPTY)
+
+
+def _put_covariance(floats: np.ndarray, start: int, cov) -> None:
+    """The 3x3 (x, y, yaw) block ``cov`` (None: zeros) into the row-major 6x6 ROS covariance at
+    ``start`` (its other entries stay zero)."""
+    floats[start + _PLANAR_IN_6X6] = 0.0 if cov is None else np.asarray(cov, dtype=float).ravel()
+
+
+@functools.lru_cache(maxsize=32)
+def _encoder(cls, *args):
+    return cls(*args)
+
+
+def _decoded(type_name_: str, data: bytes):
+    return _wire_type(type_name_).decode(data)
+
+
+@functools.lru_cache(maxsize=32)
+def _wire_type(type_name_: str) -> WireType:
+    return WireType(type_name_)
 
 
 def odometry(ns: int, frame_id: str, child_frame_id: str, planar_pose, body_twist,
              pose_cov=None, twist_cov=None):
-    """nav_msgs/Odometry of a planar pose [x, y, psi] and body twist [vx, vy, r]; ``pose_cov`` /
-    ``twist_cov`` are 3x3 covariances of (x, y, psi) / (vx, vy, r) placed in the 6x6 ROS ones."""
-    twist = message_type("geometry_msgs/msg/Twist")(linear=vector3(body_twist[0], body_twist[1]),
-                                                    angular=vector3(0.0, 0.0, body_twist[2]))
-    return message_type("nav_msgs/msg/Odometry")(
-        header=header(ns, frame_id), child_frame_id=child_frame_id,
-        pose=message_type("geometry_msgs/msg/PoseWithCovariance")(
-            pose=pose(*planar_pose[:3]), covariance=_covariance(pose_cov)),
-        twist=message_type("geometry_msgs/msg/TwistWithCovariance")(
-            twist=twist, covariance=_covariance(twist_cov)))
+    """The wire message of :class:`OdometryEncoder`."""
+    return _decoded("nav_msgs/msg/Odometry", _encoder(OdometryEncoder, frame_id, child_frame_id).encode(
+        ns, planar_pose, body_twist, pose_cov, twist_cov))
 
 
 def pose_with_covariance_stamped(ns: int, frame_id: str, planar_pose, cov):
-    """geometry_msgs/PoseWithCovarianceStamped of [x, y, psi] with a 3x3 (x, y, psi) covariance."""
-    return message_type("geometry_msgs/msg/PoseWithCovarianceStamped")(
-        header=header(ns, frame_id),
-        pose=message_type("geometry_msgs/msg/PoseWithCovariance")(pose=pose(*planar_pose[:3]),
-                                                                  covariance=_covariance(cov)))
+    """The wire message of :class:`PoseWithCovarianceEncoder`."""
+    return _decoded("geometry_msgs/msg/PoseWithCovarianceStamped",
+                    _encoder(PoseWithCovarianceEncoder, frame_id).encode(ns, planar_pose, cov))
 
 
 def joint_state(ns: int, names, wheel_angle, omega, delta, delta_rate):
-    """sensor_msgs/JointState of the eight joints (``names`` order: four wheels, four steers)."""
-    return message_type("sensor_msgs/msg/JointState")(
-        header=header(ns), name=list(names),
-        position=np.concatenate([wheel_angle, delta]).astype(float),
-        velocity=np.concatenate([omega, delta_rate]).astype(float), effort=EMPTY)
+    """The wire message of :class:`JointStateEncoder`."""
+    return _decoded("sensor_msgs/msg/JointState", _encoder(JointStateEncoder, tuple(names)).encode(
+        ns, wheel_angle, omega, delta, delta_rate))
 
 
 def clock(ns: int):
-    return message_type("rosgraph_msgs/msg/Clock")(clock=stamp(ns))
+    return _decoded("rosgraph_msgs/msg/Clock", _encoder(ClockEncoder).encode(ns))
 
 
 def imu(ns: int, frame_id: str, gyro_z: float, accel_x: float, accel_y: float,
         gyro_var: float, accel_var: float):
-    """sensor_msgs/Imu with yaw rate and planar accelerations (no orientation: covariance[0] = -1)."""
-    orientation_cov = np.zeros(9)
-    orientation_cov[0] = -1.0
-    gyro_cov = np.zeros(9)
-    gyro_cov[8] = gyro_var
-    accel_cov = np.zeros(9)
-    accel_cov[0] = accel_cov[4] = accel_var
-    quat = message_type("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=0.0, w=1.0)
-    return message_type("sensor_msgs/msg/Imu")(
-        header=header(ns, frame_id), orientation=quat, orientation_covariance=orientation_cov,
-        angular_velocity=vector3(0.0, 0.0, gyro_z), angular_velocity_covariance=gyro_cov,
-        linear_acceleration=vector3(accel_x, accel_y, 0.0), linear_acceleration_covariance=accel_cov)
+    """The wire message of :class:`ImuEncoder`."""
+    return _decoded("sensor_msgs/msg/Imu", _encoder(ImuEncoder, frame_id).encode(
+        ns, gyro_z, accel_x, accel_y, gyro_var, accel_var))

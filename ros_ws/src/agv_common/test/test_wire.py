@@ -86,3 +86,49 @@ def test_malformed_bytes_raise_message_error(damage):
         data[16:20] = (2**31).to_bytes(4, "little")
     with pytest.raises(MessageError, match="sensor_msgs/msg/JointState"):
         wire.WireType(cls).decode(bytes(data))
+
+
+FLAT_TYPES = ["agv_msgs/msg/ReferenceState", "agv_msgs/msg/WheelReferences", "agv_msgs/msg/DiaStatus",
+              "agv_msgs/msg/ActuatorCommand", "agv_msgs/msg/PlantState", "agv_msgs/msg/ServoStatus",
+              "agv_msgs/msg/FrictionEstimate"]
+
+
+@pytest.mark.parametrize("type_name", FLAT_TYPES)
+def test_fields_encoder_bytes_deserialize_to_the_same_message(type_name):
+    """The precompiled layout of every flat loop type against rclpy's deserializer: random fields
+    in, the same fields out (stamp, strings, floats, bools, integers)."""
+    cls = message_class(type_name)
+    rng = np.random.default_rng(11)
+    for _ in range(5):
+        original = fill_random(cls(), rng)
+        fields = {k: v for k, v in message_fields(original).items() if k != "header"}
+        strings = {k: fields.pop(k) for k in [k for k, v in fields.items() if isinstance(v, str)]}
+        strings["header.frame_id"] = original.header.frame_id
+        encoder = wire.FieldsEncoder(cls, strings)
+        ns = original.header.stamp.sec * 1_000_000_000 + original.header.stamp.nanosec
+        back = deserialize_message(encoder.encode(ns, **fields), cls)
+        assert message_fields(back) == message_fields(original)
+
+
+def test_layout_refuses_what_it_cannot_lay_out():
+    from agv_common.cdr_layout import FixedLayout, LayoutError
+    store = wire.typestore()
+    with pytest.raises(LayoutError, match="give the sequence"):
+        FixedLayout(store, "sensor_msgs/msg/JointState")                 # sequence lengths unknown
+    with pytest.raises(LayoutError, match="no string/sequence field"):
+        FixedLayout(store, "sensor_msgs/msg/Imu", {"header.frame": "x"})  # a typo in a path
+    layout = FixedLayout(store, "agv_msgs/msg/ActuatorCommand")
+    with pytest.raises(LayoutError, match="expected 8 floats"):
+        layout.encode(0, np.zeros(7), [0])
+    with pytest.raises(LayoutError, match="fields"):
+        wire.FieldsEncoder(message_class("agv_msgs/msg/ActuatorCommand")).encode(0, drive_torque=np.zeros(4))
+
+
+def test_stale_covariance_is_not_carried_to_the_next_message():
+    """The encoders reuse their float buffer: a message without covariance after one with it has
+    zeros there."""
+    cls = message_class("nav_msgs/msg/Odometry")
+    enc = wire.OdometryEncoder("world", "base_link")
+    enc.encode(1, [1.0, 2.0, 0.3], [1.0, 0.0, 0.0], np.eye(3), np.eye(3))
+    msg = deserialize_message(enc.encode(2, [1.0, 2.0, 0.3], [1.0, 0.0, 0.0]), cls)
+    assert not np.any(msg.pose.covariance) and not np.any(msg.twist.covariance)

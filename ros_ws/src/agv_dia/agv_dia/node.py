@@ -191,16 +191,13 @@ class DiaNode(Node):
         res = out.result
         self.samples += 1
         self.fallbacks += int(res.fallback_used)
-        self.pub_ref.publish(self.pub_ref.make(header=header, slip_compensation=bool(out.slip_compensation),
-                                               **wheel))
-        self.pub_status.publish(self.pub_status.make(
-            header=header, accel_reference=np.asarray(track.accel_reference, dtype=float),
-            accel_command=np.asarray(track.command, dtype=float),
-            tracking_error=np.asarray(track.error, dtype=float),
-            model_error=np.asarray(out.model_error, dtype=float), objective=float(res.h),
+        self.pub_ref.send(stamp_ns, slip_compensation=bool(out.slip_compensation), **wheel)
+        self.pub_status.send(
+            stamp_ns, accel_reference=track.accel_reference, accel_command=track.command,
+            tracking_error=track.error, model_error=out.model_error, objective=float(res.h),
             iterations=int(res.iterations), converged=bool(res.converged),
             fallback_used=bool(res.fallback_used), saturated=bool(track.saturated), safe_hold=False,
-            solve_time_us=float(out.solve_time_us)))
+            solve_time_us=float(out.solve_time_us))
         self.last_valid = wheel
         if not self.diag.due():
             return
@@ -225,11 +222,12 @@ class DiaNode(Node):
             hold["fz"] = np.asarray(self.model.fz_static, dtype=float)
         self.last_valid = hold
         z3 = np.zeros(3)
-        self.pub_ref.publish(self.pub_ref.make(header=header, slip_compensation=False, **hold))
-        self.pub_status.publish(self.pub_status.make(
-            header=header, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,
+        stamp_ns = stamp_to_ns(header.stamp)
+        self.pub_ref.send(stamp_ns, slip_compensation=False, **hold)
+        self.pub_status.send(
+            stamp_ns, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,
             objective=0.0, iterations=0, converged=False, fallback_used=False, saturated=False,
-            safe_hold=True, solve_time_us=0.0))
+            safe_hold=True, solve_time_us=0.0)
         self.diag.publish(force=True)
 
 

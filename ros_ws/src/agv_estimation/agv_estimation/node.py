@@ -61,6 +61,7 @@ class EstimatorNode(Node):
         self.ekf.reset(x0)
         self.diag = Diagnostics(self, "agv_estimation")
         self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.CONTROL)
+        self.encoder = wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME)
         self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
         wire.subscribe(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
                        lambda exc: self.reject("joint states", exc))
@@ -119,8 +120,8 @@ class EstimatorNode(Node):
             self.get_logger().error(f"estimator reset: {reason}")
             self.diag.error(f"estimator reset: {reason}", resets=ekf.counters.resets)
             self.diag.publish(force=True)
-        self.pub.publish(wire.odometry(stamp_ns, topics.WORLD_FRAME, topics.BODY_FRAME, ekf.x[:3],
-                                       ekf.x[3:6], ekf.pose_covariance, ekf.twist_covariance))
+        self.pub.publish_bytes(self.encoder.encode(stamp_ns, ekf.x[:3], ekf.x[3:6], ekf.pose_covariance,
+                                                   ekf.twist_covariance))
         self.published += 1
         self.published_ns = stamp_ns
         # A fix stamped t_k is applied after the estimate of t_k is out, whatever order the topics

@@ -85,6 +85,9 @@ class PlantSimNode(Node):
         self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)
         self.pub_truth = wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, qos.CONTROL)
         self.pub_state = wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, qos.CONTROL)
+        self.encoders = dict(imu=wire.ImuEncoder(topics.BODY_FRAME), joint=wire.JointStateEncoder(JOINT_NAMES),
+                             magnet=wire.PoseWithCovarianceEncoder(topics.WORLD_FRAME), clock=wire.ClockEncoder(),
+                             truth=wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME))
         wire.subscribe(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL,
                        self.reject_command)
         gn, an, mn, myn = p["gyro_noise"], p["accel_noise"], p["magnet_noise"], p["magnet_yaw_noise"]
@@ -123,21 +126,17 @@ class PlantSimNode(Node):
             self.last_sample = (self.k, self.sensors.sample(st, out))
         s = self.last_sample[1]
         gyro_var, accel_var, magnet_cov = self.sensor_variances
-        self.pub_imu.publish(wire.imu(t_ns, topics.BODY_FRAME, s.gyro_z, s.accel[0], s.accel[1],
-                                      gyro_var, accel_var))
-        self.pub_joint.publish(wire.joint_state(t_ns, JOINT_NAMES, s.wheel_angle, s.omega, s.delta,
-                                                s.delta_rate))
+        enc = self.encoders
+        self.pub_imu.publish_bytes(enc["imu"].encode(t_ns, s.gyro_z, s.accel[0], s.accel[1], gyro_var, accel_var))
+        self.pub_joint.publish_bytes(enc["joint"].encode(t_ns, s.wheel_angle, s.omega, s.delta, s.delta_rate))
         if s.magnet is not None:
-            self.pub_magnet.publish(wire.pose_with_covariance_stamped(t_ns, topics.WORLD_FRAME, s.magnet,
-                                                                      magnet_cov))
-        self.pub_clock.publish(wire.clock(t_ns))
-        self.pub_truth.publish(wire.odometry(t_ns, topics.WORLD_FRAME, topics.BODY_FRAME, st.pose,
-                                             st.body_velocity))
-        self.pub_state.publish(self.pub_state.make(
-            header=wire.header(t_ns), kappa=st.kappa, alpha=st.alpha, fx=out.fx, fy=out.fy, fz=out.fz,
-            omega=st.omega, delta=st.delta, drive_torque=st.drive_torque, steer_torque=st.steer_torque,
-            body_velocity=st.body_velocity, body_acceleration=out.body_acceleration,
-            mu_scale=np.asarray(self.plant.mu, dtype=float)))
+            self.pub_magnet.publish_bytes(enc["magnet"].encode(t_ns, s.magnet, magnet_cov))
+        self.pub_clock.publish_bytes(enc["clock"].encode(t_ns))
+        self.pub_truth.publish_bytes(enc["truth"].encode(t_ns, st.pose, st.body_velocity))
+        self.pub_state.send(
+            t_ns, kappa=st.kappa, alpha=st.alpha, fx=out.fx, fy=out.fy, fz=out.fz, omega=st.omega,
+            delta=st.delta, drive_torque=st.drive_torque, steer_torque=st.steer_torque,
+            body_velocity=st.body_velocity, body_acceleration=out.body_acceleration, mu_scale=self.plant.mu)
         self.waiting_since = time.monotonic()
 
     # --- commands --------------------------------------------------------------------------------

@@ -153,19 +153,14 @@ class ServoNode(Node):
             drive, steer = np.zeros(4), np.zeros(4)
         else:
             drive, steer = out.drive_torque, out.steer_torque
-        header = wire.header(stamp)
-        self.pub_cmd.publish(self.pub_cmd.make(
-            header=header, drive_torque=np.asarray(drive, dtype=float), steer_torque=np.asarray(steer, dtype=float),
-            mode=ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN))
+        self.pub_cmd.send(stamp, drive_torque=drive, steer_torque=steer,
+                          mode=ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN)
         age = 0.0 if not hold or self.last_ref_ns is None else (stamp - self.last_ref_ns) * 1e-9
-        self.pub_status.publish(self.pub_status.make(
-            header=header, omega_error=np.asarray(out.omega_error, dtype=float),
-            delta_error=np.asarray(out.delta_error, dtype=float),
-            drive_feedforward=np.asarray(out.drive_feedforward, dtype=float),
-            drive_feedback=np.asarray(out.drive_feedback, dtype=float),
-            drive_saturated=np.asarray(out.drive_saturated, dtype=bool),
-            steer_saturated=np.asarray(out.steer_saturated, dtype=bool), safe_hold=bool(hold),
-            reference_age=float(age)))
+        self.pub_status.send(
+            stamp, omega_error=out.omega_error, delta_error=out.delta_error,
+            drive_feedforward=out.drive_feedforward, drive_feedback=out.drive_feedback,
+            drive_saturated=out.drive_saturated, steer_saturated=out.steer_saturated, safe_hold=bool(hold),
+            reference_age=float(age))
         self.answered_ns = stamp
         self.counts["commands"] += 1
         for old in [s for s in self.pending if s < stamp]:
