@@ -128,3 +128,75 @@ def step_box(z, z_prev, alpha, dalpha, kappa_max, alpha_max, rate_step, trust_ka
     for i in range(8):
         lo[i] = min(lo[i], 0.0)
         hi[i] = max(hi[i], 0.0)
+
+
+# Outcomes of newton_phase.
+CONVERGED, MAX_ITERATIONS, NEEDS_FALLBACK, NON_FINITE = 0, 1, 2, 3
+
+
+@numba.njit(cache=True)
+def newton_phase(it, max_iterations, z, r, jac, model_error, alpha, dalpha, vwx, h,
+                 vcx, vcy, fz, mu, x_w, y_w, v_floor, coeffs, command, c_pt, s_pt, inv_m, inv_iz,
+                 z_prev, alpha_prev, delta_ideal, align, direction, sqrt_w, rate_on_alpha,
+                 kappa_max, alpha_max, rate_step, trust_kappa, trust_delta, armijo, tolerance, scale,
+                 grad, hess, chol, step, lo, hi, h_history,
+                 z_t, r_t, jac_t, me_t, alpha_t, dalpha_t, vwx_t, force, jf, fx, fy, fade):
+    """Gauss-Newton iterations it, it+1, ... < max_iterations from the evaluation (z, r, jac,
+    model_error, alpha, dalpha, vwx, h), which is updated in place on each accepted step (h_history
+    gets the h of each accepted step). A step is taken when H is positive definite, the step is a
+    descent direction inside the box and Armijo holds on the true h. Returns (outcome, iterations,
+    h, accepted steps): CONVERGED (stationary, a step below round-off or below the tolerance),
+    MAX_ITERATIONS or NON_FINITE with the iterations counted so far, or NEEDS_FALLBACK with the
+    index of the iteration that needs it and grad, hess, lo and hi of the current point set for the
+    fallback QP (DiaSolver runs OSQP and the line search there, then calls this again)."""
+    steps = 0
+    n = z.shape[0]
+    while it < max_iterations:
+        pd = gauss_newton(jac, r, grad, hess, chol, step)
+        g_max = 0.0
+        for i in range(n):
+            g_max = max(g_max, abs(grad[i]))
+        if g_max <= 1e-12 * (1.0 + h):               # stationary already
+            return CONVERGED, it + 1, h, steps
+        step_box(z, z_prev, alpha, dalpha, kappa_max, alpha_max, rate_step, trust_kappa, trust_delta, lo, hi)
+        if not pd:
+            return NEEDS_FALLBACK, it, h, steps
+        slope = 0.0
+        inside = True
+        for i in range(n):
+            slope += grad[i] * step[i]
+            if step[i] < lo[i] - 1e-12 or step[i] > hi[i] + 1e-12:
+                inside = False
+        if -slope <= 1e-12 * (1.0 + h):               # Newton step below round-off: optimum
+            return CONVERGED, it + 1, h, steps
+        if not (slope < 0.0 and inside):
+            return NEEDS_FALLBACK, it, h, steps
+        for i in range(n):
+            z_t[i] = z[i] + step[i]
+        h_t = evaluate(z_t, vcx, vcy, fz, mu, x_w, y_w, v_floor, coeffs, command, c_pt, s_pt, inv_m, inv_iz,
+                       z_prev, alpha_prev, delta_ideal, align, direction, sqrt_w, rate_on_alpha, True,
+                       r_t, jac_t, me_t, alpha_t, dalpha_t, vwx_t, force, jf, fx, fy, fade)
+        if not h_t <= h + armijo * slope:            # (a NaN trial also goes to the fallback)
+            return NEEDS_FALLBACK, it, h, steps
+        z[:] = z_t
+        r[:] = r_t
+        jac[:, :] = jac_t
+        model_error[:] = me_t
+        alpha[:] = alpha_t
+        dalpha[:] = dalpha_t
+        vwx[:] = vwx_t
+        h = h_t
+        h_history[steps] = h
+        steps += 1
+        it += 1
+        small = True
+        for i in range(n):
+            if not math.isfinite(z[i]):
+                return NON_FINITE, it, h, steps
+            if abs(step[i]) / scale[i] >= tolerance:
+                small = False
+        if not math.isfinite(h):
+            return NON_FINITE, it, h, steps
+        if small:
+            return CONVERGED, it, h, steps
+    return MAX_ITERATIONS, it, h, steps

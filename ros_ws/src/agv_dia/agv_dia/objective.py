@@ -126,7 +126,7 @@ class DiaObjective:
 
     def evaluate(self, z: np.ndarray, ctx: SampleContext, jacobian: bool = True) -> Evaluation:
         self.evaluations += 1
-        z = np.ascontiguousarray(z, dtype=float)
+        z = np.array(z, dtype=float)       # its own copy: the solver's kernel updates it in place
         r = np.empty(N_R)
         jac = np.empty((N_R, N_Z))
         model_error, alpha, dalpha, vwx = np.empty(3), np.empty(4), np.empty(4), np.empty(4)

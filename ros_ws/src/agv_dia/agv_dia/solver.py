@@ -22,7 +22,7 @@ import osqp
 import scipy.sparse as sp
 
 from . import _kernels
-from .objective import N_Z, DiaObjective, Evaluation, SampleContext
+from .objective import N_R, N_Z, DiaObjective, Evaluation, SampleContext
 
 
 @dataclass(frozen=True)
@@ -115,6 +115,11 @@ class DiaSolver:
         self.scale = np.concatenate([np.full(4, settings.kappa_scale), np.full(4, settings.delta_scale)])
         self._grad, self._step = np.empty(N_Z), np.empty(N_Z)
         self._hess, self._chol = np.empty((N_Z, N_Z)), np.zeros((N_Z, N_Z))
+        self._lo, self._hi = np.empty(N_Z), np.empty(N_Z)
+        self._h_steps = np.empty(settings.max_iterations)
+        # Trial evaluation and scratch buffers of the compiled iterations.
+        self._trial = (np.empty(N_Z), np.empty(N_R), np.empty((N_R, N_Z)), np.empty(3), np.empty(4), np.empty(4),
+                       np.empty(4), np.empty(3), np.empty((3, 8)), np.empty(4), np.empty(4), np.empty(4))
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -124,71 +129,95 @@ class DiaSolver:
         vcx, zeros = np.full(4, 1.0), np.zeros(4)
         ctx = SampleContext(vcx, zeros, m.fz_static, np.zeros(3), 0.0, np.zeros(N_Z), zeros, zeros, zeros,
                             np.ones(4))
-        ev = self.objective.evaluate(np.zeros(N_Z), ctx)
-        _kernels.gauss_newton(ev.jac, ev.r, self._grad, self._hess, self._chol, self._step)
-        self.step_bounds(ev, ctx)
+        self.solve(np.zeros(N_Z), ctx)
+        self._solve_pure_newton(self.objective.evaluate(np.zeros(N_Z), ctx), ctx,
+                                SolveResult(np.zeros(N_Z), 0.0, 0.0, 0, False, False))
         self.objective.evaluations = 0
-
-    def step_bounds(self, ev: Evaluation, ctx: SampleContext):
-        """Box l <= s <= u for the step from ev.z (kappa, linearised alpha, steer rate, trust)."""
-        st = self.settings
-        lo, hi = np.empty(N_Z), np.empty(N_Z)
-        _kernels.step_box(ev.z, ctx.z_prev, ev.alpha, ev.dalpha, st.kappa_max, st.alpha_max,
-                          st.steer_rate * self.objective.ts, st.trust_kappa, st.trust_delta, lo, hi)
-        return lo, hi
 
     def solve(self, z0: np.ndarray, ctx: SampleContext) -> SolveResult:
         st = self.settings
-        obj = self.objective
-        ev = obj.evaluate(z0, ctx)
+        ev = self.objective.evaluate(z0, ctx)
         result = SolveResult(z0, ev.h, ev.h, 0, False, False, evaluation=ev, h_history=[ev.h])
+        if st.fallback:
+            ev = self._solve_with_fallback(ev, ctx, result)
+        else:
+            ev = self._solve_pure_newton(ev, ctx, result)
+        result.z, result.h, result.evaluation = ev.z, ev.h, ev
+        return result
+
+    def _solve_with_fallback(self, ev: Evaluation, ctx: SampleContext, result: SolveResult) -> Evaluation:
+        """Compiled Gauss-Newton iterations (``_kernels.newton_phase``); where a Newton step is not
+        taken, one OSQP step with the Armijo line search here, then the kernel again."""
+        st = self.settings
+        obj = self.objective
+        m = obj.model
+        c, s = math.cos(ctx.path_minus_yaw), math.sin(ctx.path_minus_yaw)
+        grad, hess, chol, step, lo, hi = self._grad, self._hess, self._chol, self._step, self._lo, self._hi
+        it = 0
+        while it < st.max_iterations:
+            outcome, it, h, steps = _kernels.newton_phase(
+                it, st.max_iterations, ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx, ev.h,
+                ctx.vcx, ctx.vcy, ctx.fz, ctx.mu, m.x_w, m.y_w, m.v_floor, m.tyre.coeffs, ctx.command, c, s,
+                obj.inv_mass, obj.inv_iz, ctx.z_prev, ctx.alpha_prev, ctx.delta_ideal, ctx.align_weight,
+                ctx.direction, obj.sqrt_w, obj.weights.rate_on_alpha, st.kappa_max, st.alpha_max,
+                st.steer_rate * obj.ts, st.trust_kappa, st.trust_delta, st.armijo, st.tolerance, self.scale,
+                grad, hess, chol, step, lo, hi, self._h_steps, *self._trial)
+            ev.h = h
+            result.iterations = it
+            result.newton_steps += steps
+            result.h_history.extend(self._h_steps[:steps].tolist())
+            if outcome == _kernels.CONVERGED:
+                result.converged = True
+                return ev
+            if outcome == _kernels.NON_FINITE:
+                result.status = "non-finite iterate"
+                return ev
+            if outcome == _kernels.MAX_ITERATIONS:
+                return ev
+            # NEEDS_FALLBACK: iteration ``it`` takes the OSQP step (grad, hess, lo, hi are set).
+            result.iterations = it + 1
+            reg = st.levenberg * max(float(np.trace(hess)) / N_Z, 1e-12)
+            qp_step = self.qp.solve(hess + reg * np.eye(N_Z), grad, lo, hi)
+            result.fallback_used = True
+            result.fallback_steps += 1
+            if qp_step is None:
+                result.status = "fallback QP failed"
+                return ev
+            slope = float(grad @ qp_step)
+            if -slope <= 1e-12 * (1.0 + ev.h):   # at the optimum within round-off
+                result.converged = True
+                return ev
+            new = self._line_search(ev, qp_step, slope, ctx)
+            if new is None:
+                result.status = "line search failed"
+                return ev
+            taken = new.z - ev.z
+            ev = new
+            result.h_history.append(ev.h)
+            it += 1
+            if not np.all(np.isfinite(ev.z)) or not math.isfinite(ev.h):
+                result.status = "non-finite iterate"
+                return ev
+            if np.max(np.abs(taken) / self.scale) < st.tolerance:
+                result.converged = True
+                return ev
+        return ev
+
+    def _solve_pure_newton(self, ev: Evaluation, ctx: SampleContext, result: SolveResult) -> Evaluation:
+        """Full Newton steps without bounds or line search, whatever h does (for comparisons)."""
+        st = self.settings
         for it in range(st.max_iterations):
             result.iterations = it + 1
-            grad, hess, chol, step = self._grad, self._hess, self._chol, self._step
-            pd = _kernels.gauss_newton(ev.jac, ev.r, grad, hess, chol, step)
-            if not st.fallback:
-                if not pd:
-                    try:
-                        step = np.linalg.solve(hess, -grad)
-                    except np.linalg.LinAlgError:
-                        result.status = "singular Hessian"
-                        break
-                new = obj.evaluate(ev.z + step, ctx)   # pure Newton: the full step, whatever h does
-                result.newton_steps += 1
-            else:
-                if float(np.abs(grad).max()) <= 1e-12 * (1.0 + ev.h):   # stationary already
-                    result.converged = True
+            pd = _kernels.gauss_newton(ev.jac, ev.r, self._grad, self._hess, self._chol, self._step)
+            step = self._step
+            if not pd:
+                try:
+                    step = np.linalg.solve(self._hess, -self._grad)
+                except np.linalg.LinAlgError:
+                    result.status = "singular Hessian"
                     break
-                lo, hi = self.step_bounds(ev, ctx)
-                new = None
-                if pd:
-                    slope = float(grad @ step)
-                    if -slope <= 1e-12 * (1.0 + ev.h):   # Newton step below round-off: optimum
-                        result.converged = True
-                        break
-                    if slope < 0.0 and np.all(step >= lo - 1e-12) and np.all(step <= hi + 1e-12):
-                        trial = obj.evaluate(ev.z + step, ctx)
-                        if trial.h <= ev.h + st.armijo * slope:
-                            new = trial
-                            result.newton_steps += 1
-                if new is None:
-                    reg = st.levenberg * max(float(np.trace(hess)) / N_Z, 1e-12)
-                    step = self.qp.solve(hess + reg * np.eye(N_Z), grad, lo, hi)
-                    result.fallback_used = True
-                    result.fallback_steps += 1
-                    if step is None:
-                        result.status = "fallback QP failed"
-                        break
-                    slope = float(grad @ step)
-                    if -slope <= 1e-12 * (1.0 + ev.h):   # at the optimum within round-off
-                        result.converged = True
-                        break
-                    new = self._line_search(ev, step, slope, ctx)
-                    if new is None:
-                        result.status = "line search failed"
-                        break
-                    step = new.z - ev.z
-            ev = new
+            ev = self.objective.evaluate(ev.z + step, ctx)
+            result.newton_steps += 1
             result.h_history.append(ev.h)
             if not np.all(np.isfinite(ev.z)) or not math.isfinite(ev.h):
                 result.status = "non-finite iterate"
@@ -196,8 +225,7 @@ class DiaSolver:
             if np.max(np.abs(step) / self.scale) < st.tolerance:
                 result.converged = True
                 break
-        result.z, result.h, result.evaluation = ev.z, ev.h, ev
-        return result
+        return ev
 
     def _line_search(self, ev: Evaluation, step, slope, ctx):
         st = self.settings
