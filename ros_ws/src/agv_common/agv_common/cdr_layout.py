@@ -1,16 +1,20 @@
-"""Precompiled CDR layouts: the hot publishers' fast encoder.
+"""Precompiled CDR layouts: the loop's fast encoder and decoder.
 
-A node publishes the same message shape 400 times a second: the same type, the same strings
-(frame ids, joint names) and the same sequence lengths; only the stamp and the numbers change.
-:class:`FixedLayout` walks the type store's definition of the type once for such a shape and
-records where every numeric field lands in the little-endian CDR buffer (XCDR1 as rmw_fastrtps
+A node publishes and receives the same message shape 400 times a second: the same type, the same
+strings (frame ids, joint names) and the same sequence lengths; only the stamp and the numbers
+change. :class:`FixedLayout` walks the type store's definition of the type once for such a shape
+and records where every numeric field lands in the little-endian CDR buffer (XCDR1 as rmw_fastrtps
 and rosbags write it: each primitive aligned to its size from the start of the payload, strings
-and sequences with a uint32 length). Encoding a sample then copies a template and writes the
-float64 fields as contiguous runs through one numpy view, the other fields with ``struct``: no
-message objects are built. Each layout checks itself at construction against the type store's
-own serializer on a probe message (a definition it cannot lay out, or any difference, raises
-:class:`LayoutError`), so the bytes are those every ROS 2 node reads; the tests also decode them
-with rclpy's deserializer.
+and sequences with a uint32 length).
+
+Encoding a sample copies a template and writes the float64 fields as contiguous runs, the other
+fields with ``struct``; decoding checks the encapsulation, every string and every sequence length
+against the layout and reads the numbers back, into a :class:`Decoded` (flat leaves by dotted
+path). No message objects are built either way. Bytes of another shape (a foreign publisher's
+frame id or joint order) are decoded by the type store's generated code and flattened into the
+same :class:`Decoded`, so a node sees one kind of message. Each layout checks itself at
+construction against the type store's serializer on a probe message (a definition it cannot lay
+out, or any difference, raises :class:`LayoutError`); the tests also round-trip through rclpy.
 """
 
 from __future__ import annotations
@@ -25,10 +29,39 @@ _FORMAT = {"bool": "?", "byte": "B", "char": "B", "int8": "b", "uint8": "B", "in
            "float32": "f", "float64": "d"}
 _STAMP = struct.Struct("<iI")
 ENCAPSULATION = b"\x00\x01\x00\x00"     # CDR, little endian
+_FLOAT, _OTHER, _STRING = 0, 1, 2
+STAMP_PATHS = ("header.stamp", "clock")  # the stamp of a message (std_msgs/Header or a Clock)
 
 
 class LayoutError(ValueError):
     """The message type (or the given shape) cannot be laid out as a fixed CDR buffer."""
+
+
+class Decoded:
+    """A received message as flat leaves: ``stamp_ns`` (header.stamp, or a Clock's clock),
+    ``floats`` (every float64 leaf in declaration order, an own writable copy) and ``msg[path]``
+    for any leaf by dotted path ('pose.pose.position.x', 'drive_torque', 'name', 'mode'): a float,
+    a float array view, another number or array, a string or a list of strings."""
+
+    __slots__ = ("stamp_ns", "floats", "others", "strings", "_index")
+
+    def __init__(self, stamp_ns, floats, others, strings, index):
+        self.stamp_ns, self.floats, self.others, self.strings, self._index = stamp_ns, floats, others, strings, index
+
+    def __getitem__(self, path: str):
+        kind, i = self._index[path]
+        if kind == _FLOAT:
+            return self.floats[i]
+        if kind == _OTHER:
+            return self.others[i]
+        return self.strings[path]
+
+    def __contains__(self, path: str) -> bool:
+        return path in self._index
+
+    def float_paths(self) -> list:
+        """The float64 leaves' paths, in order."""
+        return [p for p, (kind, _) in self._index.items() if kind == _FLOAT]
 
 
 class FixedLayout:
@@ -36,9 +69,9 @@ class FixedLayout:
 
     ``strings`` fixes the value of every string field by dotted path ('header.frame_id' defaults
     to ''), ``sequences`` the content of string sequences (a list of str) and the length of numeric
-    sequences (an int). The numeric fields other than ``header.stamp`` are the *leaves*: the
-    float64 leaves in declaration order form the ``floats`` vector of :meth:`encode` (arrays
-    flattened), every other numeric leaf is one entry of ``others``, in declaration order.
+    sequences (an int). The numeric fields other than the stamp are the *leaves*: the float64
+    leaves in declaration order form the ``floats`` vector of :meth:`encode` (arrays flattened),
+    every other numeric leaf is one entry of ``others``, in declaration order.
     """
 
     def __init__(self, store, type_name: str, strings: dict | None = None, sequences: dict | None = None):
@@ -49,29 +82,36 @@ class FixedLayout:
         self._payload = bytearray()
         self.float_paths: list[tuple[str, int]] = []      # (path, count) in order
         self.other_paths: list[tuple[str, str, int]] = []  # (path, type, count)
+        self.index: dict = {}                              # path -> (kind, int index or slice)
         self._float_leaves: list[tuple[int, int]] = []    # (payload offset, count)
         self._others: list[tuple[int, struct.Struct, int]] = []
+        self._checks: list[tuple[int, bytes]] = [(0, ENCAPSULATION[:2])]   # constant byte segments
         self._stamp_offset = None
         self._used: set[str] = set()
+        self.n_floats = 0
         self._walk(type_name, "")
         unused = (set(self._strings) | set(self._sequences)) - self._used
         if unused:
             raise LayoutError(f"{type_name} has no string/sequence field {sorted(unused)}")
-        self.n_floats = sum(n for _, n in self._float_leaves)
         self._runs = self._float_runs()
+        self._string_values = {p: self._strings.get(p, "") for p, (k, _) in self.index.items() if k == _STRING}
+        self._string_values.update({p: list(v) for p, v in self._sequences.items() if p in self._string_values})
         self._template = bytes(ENCAPSULATION + self._payload)
+        self.size = len(self._template)
         self._self_check()
 
     # --- layout -----------------------------------------------------------------------------------
     def _align(self, size: int) -> None:
         self._payload += b"\x00" * ((-len(self._payload)) % size)
 
-    def _string(self, value: str) -> None:
+    def _string(self, path: str, value: str) -> None:
         data = value.encode() + b"\x00"
         self._align(4)
-        self._payload += struct.pack("<I", len(data)) + data
+        segment = struct.pack("<I", len(data)) + data
+        self._checks.append((4 + len(self._payload), segment))
+        self._payload += segment
 
-    def _numeric(self, path: str, typ: str, count: int) -> None:
+    def _numeric(self, path: str, typ: str, count: int, scalar: bool) -> None:
         fmt = _FORMAT.get(typ)
         if fmt is None:
             raise LayoutError(f"{self.type_name}.{path}: type {typ} has no fixed layout")
@@ -79,34 +119,39 @@ class FixedLayout:
         if count:
             self._align(size)
         offset = len(self._payload)
-        if path == "header.stamp.sec" or (path == "clock.sec" and self.type_name.endswith("/Clock")):
-            self._stamp_offset = offset
-        elif path in ("header.stamp.nanosec", "clock.nanosec") and self._stamp_offset is not None:
-            pass
-        elif typ == "float64":
+        if typ == "float64":
+            first = self.n_floats
+            self.index[path] = (_FLOAT, first if scalar else slice(first, first + count))
             self.float_paths.append((path, count))
             self._float_leaves.append((offset, count))
+            self.n_floats += count
         else:
+            self.index[path] = (_OTHER, len(self._others))
             self.other_paths.append((path, typ, count))
-            self._others.append((offset, struct.Struct("<" + fmt * count), count))
+            self._others.append((offset, struct.Struct("<" + fmt * count), 0 if scalar else count))
         self._payload += b"\x00" * (size * count)
 
     def _walk(self, type_name: str, prefix: str) -> None:
         for name, (kind, desc) in self._store.get_msgdef(type_name).fields:
             path = prefix + name
-            if kind == Nodetype.NAME:
+            if kind == Nodetype.NAME and path in STAMP_PATHS and desc == "builtin_interfaces/msg/Time":
+                self._align(4)
+                self._stamp_offset = len(self._payload)
+                self._payload += b"\x00" * 8
+            elif kind == Nodetype.NAME:
                 self._walk(desc, path + ".")
             elif kind == Nodetype.BASE:
                 if desc[0] == "string":
                     self._used.add(path)
-                    self._string(self._strings.get(path, ""))
+                    self.index[path] = (_STRING, None)
+                    self._string(path, self._strings.get(path, ""))
                 else:
-                    self._numeric(path, desc[0], 1)
+                    self._numeric(path, desc[0], 1, scalar=True)
             elif kind == Nodetype.ARRAY:
                 (sub_kind, sub), count = desc
                 if sub_kind != Nodetype.BASE or sub[0] == "string":
                     raise LayoutError(f"{self.type_name}.{path}: arrays of {sub} are not laid out")
-                self._numeric(path, sub[0], count)
+                self._numeric(path, sub[0], count, scalar=False)
             elif kind == Nodetype.SEQUENCE:
                 (sub_kind, sub), _ = desc
                 if sub_kind != Nodetype.BASE:
@@ -117,17 +162,19 @@ class FixedLayout:
                 value = self._sequences[path]
                 self._align(4)
                 if sub[0] == "string":
-                    self._payload += struct.pack("<I", len(value))
+                    count = struct.pack("<I", len(value))
+                    self._checks.append((4 + len(self._payload), count))
+                    self._payload += count
+                    self.index[path] = (_STRING, None)
                     for s in value:
-                        self._string(str(s))
+                        self._string(path, str(s))
                 else:
-                    self._payload += struct.pack("<I", int(value))
-                    self._numeric(path, sub[0], int(value))
+                    count = struct.pack("<I", int(value))
+                    self._checks.append((4 + len(self._payload), count))
+                    self._payload += count
+                    self._numeric(path, sub[0], int(value), scalar=False)
             else:
                 raise LayoutError(f"{self.type_name}.{path}: field kind {kind} is not laid out")
-        if prefix == "" and self._stamp_offset is None and any(
-                p.startswith("header.") for p, _ in self.float_paths):
-            raise LayoutError(f"{self.type_name}: header without a stamp")
 
     def _float_runs(self):
         """Contiguous runs of float64 leaves: (payload offset, index of the first float, count)."""
@@ -136,16 +183,16 @@ class FixedLayout:
         for offset, count in self._float_leaves:
             if runs and runs[-1][0] + 8 * runs[-1][2] == offset:
                 runs[-1][2] += count
-            else:
+            elif count:
                 runs.append([offset, start, count])
             start += count
         return [tuple(run) for run in runs]
 
     # --- encoding ---------------------------------------------------------------------------------
     def encode(self, stamp_ns: int, floats, others=()) -> bytes:
-        """The CDR bytes of one sample: ``stamp_ns`` into header.stamp (or Clock.clock), ``floats``
-        (n_floats float64 values in leaf order), ``others`` (one value per other leaf: a scalar, or
-        a sequence for an array leaf)."""
+        """The CDR bytes of one sample: ``stamp_ns`` into the stamp, ``floats`` (n_floats float64
+        values in leaf order), ``others`` (one value per other leaf: a scalar, or a sequence for an
+        array leaf)."""
         buf = bytearray(self._template)
         if self._stamp_offset is not None:
             _STAMP.pack_into(buf, 4 + self._stamp_offset, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
@@ -160,57 +207,134 @@ class FixedLayout:
         if len(others) != len(self._others):
             raise LayoutError(f"{self.type_name}: expected {len(self._others)} other values, got {len(others)}")
         for (off, packer, count), value in zip(self._others, others):
-            if count == 1:
-                packer.pack_into(buf, 4 + off, value)
-            else:
+            if count:
                 packer.pack_into(buf, 4 + off, *value)
+            else:
+                packer.pack_into(buf, 4 + off, value)
         return bytes(buf)
+
+    # --- decoding ---------------------------------------------------------------------------------
+    def decode(self, data: bytes) -> Decoded | None:
+        """The message in ``data`` if it has this layout's shape (encapsulation, strings, sequence
+        lengths; trailing bytes allowed, as rmw_fastrtps pads), else None."""
+        if len(data) < self.size:
+            return None
+        for off, expected in self._checks:
+            if data[off:off + len(expected)] != expected:
+                return None
+        stamp = 0
+        if self._stamp_offset is not None:
+            sec, nsec = _STAMP.unpack_from(data, 4 + self._stamp_offset)
+            stamp = sec * 1_000_000_000 + nsec
+        runs = self._runs
+        if len(runs) == 1 and runs[0][2] == self.n_floats:
+            floats = np.frombuffer(data, "<f8", self.n_floats, 4 + runs[0][0]).copy()
+        else:
+            floats = np.empty(self.n_floats)
+            for off, first, n in runs:
+                floats[first:first + n] = np.frombuffer(data, "<f8", n, 4 + off)
+        others = [packer.unpack_from(data, 4 + off) if count else packer.unpack_from(data, 4 + off)[0]
+                  for off, packer, count in self._others]
+        return Decoded(stamp, floats, others, self._string_values, self.index)
 
     # --- self check -------------------------------------------------------------------------------
     def _self_check(self) -> None:
-        """Encode a probe (distinct values in every leaf) and compare with the type store's bytes."""
+        """Encode a probe (distinct values in every leaf), compare with the type store's bytes and
+        decode it back."""
         floats = np.arange(1, self.n_floats + 1, dtype=float) * 1.25
         others = []
-        for _, typ, count in self.other_paths:
+        for (_, typ, count), (_, _, array) in zip(self.other_paths, self._others):
             vals = [(i % 2 == 0) if typ == "bool" else (i + 3) % 100 for i in range(count)]
-            others.append(vals[0] if count == 1 else vals)
+            others.append(vals if array else vals[0])
         stamp = 1_234_567_890_123
         mine = self.encode(stamp, floats, others)
-        msg = self._probe(self.type_name, "", floats, others, stamp, [0], [0])
+        msg = _probe(self._store, self.type_name, "", self._strings, self._sequences, floats, others,
+                     stamp, [0], [0])
         theirs = bytes(self._store.serialize_cdr(msg, self.type_name))
-        if mine != theirs:
+        back = self.decode(mine)
+        if mine != theirs or back is None or not np.array_equal(back.floats, floats) or (
+                self._stamp_offset is not None and back.stamp_ns != stamp):
             raise LayoutError(f"{self.type_name}: the compiled layout differs from the type store's CDR")
 
-    def _probe(self, type_name, prefix, floats, others, stamp, fi, oi):
-        cls = self._store.types[type_name]
-        kwargs = {}
-        for name, (kind, desc) in self._store.get_msgdef(type_name).fields:
-            path = prefix + name
-            if kind == Nodetype.NAME:
-                if path in ("header.stamp", "clock"):
-                    kwargs[name] = self._store.types[desc](sec=stamp // 1_000_000_000,
-                                                           nanosec=stamp % 1_000_000_000)
-                else:
-                    kwargs[name] = self._probe(desc, path + ".", floats, others, stamp, fi, oi)
-            elif kind == Nodetype.BASE and desc[0] == "string":
-                kwargs[name] = self._strings.get(path, "")
-            elif kind == Nodetype.SEQUENCE and desc[0][1][0] == "string":
-                kwargs[name] = list(self._sequences[path])
+
+def _probe(store, type_name, prefix, strings, sequences, floats, others, stamp, fi, oi):
+    """The type store's message with the probe values (to check a layout against)."""
+    cls = store.types[type_name]
+    kwargs = {}
+    for name, (kind, desc) in store.get_msgdef(type_name).fields:
+        path = prefix + name
+        if kind == Nodetype.NAME:
+            if path in STAMP_PATHS and desc == "builtin_interfaces/msg/Time":
+                kwargs[name] = store.types[desc](sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
             else:
+                kwargs[name] = _probe(store, desc, path + ".", strings, sequences, floats, others, stamp, fi, oi)
+        elif kind == Nodetype.BASE and desc[0] == "string":
+            kwargs[name] = strings.get(path, "")
+        elif kind == Nodetype.SEQUENCE and desc[0][1][0] == "string":
+            kwargs[name] = list(sequences[path])
+        else:
+            typ = desc[0] if kind == Nodetype.BASE else desc[0][1][0]
+            count = 1 if kind == Nodetype.BASE else (desc[1] if kind == Nodetype.ARRAY else int(sequences[path]))
+            if typ == "float64":
+                vals = floats[fi[0]:fi[0] + count]
+                fi[0] += count
+                kwargs[name] = float(vals[0]) if kind == Nodetype.BASE else np.array(vals)
+            else:
+                val = others[oi[0]]
+                oi[0] += 1
+                kwargs[name] = val if kind == Nodetype.BASE else np.array(
+                    val, dtype=bool if typ == "bool" else np.dtype({"byte": "uint8", "char": "uint8"}.get(typ, typ)))
+    return cls(**kwargs)
+
+
+def flatten(store, type_name: str, msg) -> Decoded:
+    """A type-store message of any shape as a :class:`Decoded` (the leaves in the same order and
+    under the same paths as a layout of its shape would give them)."""
+    return flatten_with_shape(store, type_name, msg)[0]
+
+
+def flatten_with_shape(store, type_name: str, msg):
+    """:func:`flatten` and the message's shape: (Decoded, strings, sequences) as the arguments of
+    a :class:`FixedLayout` of the same shape."""
+    floats: list = []
+    others: list = []
+    strings: dict = {}
+    sequences: dict = {}
+    index: dict = {}
+    stamp = [0]
+
+    def walk(tn, m, prefix):
+        for name, (kind, desc) in store.get_msgdef(tn).fields:
+            path = prefix + name
+            v = getattr(m, name)
+            if kind == Nodetype.NAME and path in STAMP_PATHS and desc == "builtin_interfaces/msg/Time":
+                stamp[0] = int(v.sec) * 1_000_000_000 + int(v.nanosec)
+            elif kind == Nodetype.NAME:
+                walk(desc, v, path + ".")
+            elif kind == Nodetype.BASE and desc[0] == "string":
+                index[path], strings[path] = (_STRING, None), v
+            elif kind == Nodetype.SEQUENCE and desc[0][1][0] == "string":
+                index[path], strings[path] = (_STRING, None), list(v)
+                sequences[path] = list(v)
+            elif kind == Nodetype.BASE or (kind in (Nodetype.ARRAY, Nodetype.SEQUENCE)
+                                           and desc[0][0] == Nodetype.BASE):
                 typ = desc[0] if kind == Nodetype.BASE else desc[0][1][0]
-                count = 1 if kind == Nodetype.BASE else (desc[1] if kind == Nodetype.ARRAY
-                                                         else int(self._sequences[path]))
+                if kind == Nodetype.SEQUENCE:
+                    sequences[path] = len(v)
                 if typ == "float64":
-                    vals = floats[fi[0]:fi[0] + count]
-                    fi[0] += count
-                    kwargs[name] = float(vals[0]) if kind == Nodetype.BASE else np.array(vals)
+                    if kind == Nodetype.BASE:
+                        index[path] = (_FLOAT, len(floats))
+                        floats.append(float(v))
+                    else:
+                        arr = np.asarray(v, dtype=float).ravel()
+                        index[path] = (_FLOAT, slice(len(floats), len(floats) + arr.size))
+                        floats.extend(arr.tolist())
                 else:
-                    val = others[oi[0]]
-                    oi[0] += 1
-                    kwargs[name] = val if kind == Nodetype.BASE else np.array(
-                        val, dtype=bool if typ == "bool" else np.dtype(_numpy_type(typ)))
-        return cls(**kwargs)
+                    index[path] = (_OTHER, len(others))
+                    others.append(v if kind == Nodetype.BASE else tuple(np.asarray(v).tolist()))
+            else:
+                raise LayoutError(f"{type_name}.{path}: not flattened")
 
-
-def _numpy_type(typ: str) -> str:
-    return {"byte": "uint8", "char": "uint8"}.get(typ, typ)
+    walk(type_name, msg, "")
+    decoded = Decoded(stamp[0], np.array(floats, dtype=float), others, strings, index)
+    return decoded, {p: v for p, v in strings.items() if p not in sequences}, sequences

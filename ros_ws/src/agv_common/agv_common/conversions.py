@@ -49,14 +49,15 @@ def finite_array(name: str, values, length: int | None = None) -> np.ndarray:
 
 
 def joint_state_to_arrays(msg) -> dict:
-    """Split an 8-joint JointState into wheel angle/speed and steer angle/rate arrays (wheel order).
+    """Split an 8-joint JointState (a :class:`agv_common.cdr_layout.Decoded`) into wheel
+    angle/speed and steer angle/rate arrays (wheel order).
 
     Joint order in the message may differ; names must be exactly the eight known ones.
     """
-    names = tuple(msg.name)
+    names = tuple(msg["name"])
     index = _joint_index(names)
-    pos = finite_array("joint_states.position", msg.position, len(names))
-    vel = finite_array("joint_states.velocity", msg.velocity, len(names))
+    pos = finite_array("joint_states.position", msg["position"], len(names))
+    vel = finite_array("joint_states.velocity", msg["velocity"], len(names))
     w, s = index
     return {"wheel_angle": pos[w], "omega": vel[w], "delta": pos[s], "delta_rate": vel[s]}
 
@@ -79,14 +80,24 @@ def yaw_to_quaternion(psi: float):
 
 def quaternion_to_yaw(q) -> float:
     """Yaw of a geometry_msgs/Quaternion (planar: roll and pitch ignored)."""
-    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+    return yaw_of_quaternion(q.x, q.y, q.z, q.w)
+
+
+def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 def odometry_to_arrays(msg) -> dict:
-    """Planar pose (x, y, psi) [world] and body twist (vx, vy, r) of a nav_msgs/Odometry."""
-    p = msg.pose.pose
-    q = p.orientation
-    t = msg.twist.twist
-    values = finite_array("odometry (position x, y, orientation x, y, z, w, twist vx, vy, r)",
-                          [p.position.x, p.position.y, q.x, q.y, q.z, q.w, t.linear.x, t.linear.y, t.angular.z])
-    return {"pose": np.array([values[0], values[1], quaternion_to_yaw(q)]), "twist": values[6:9]}
+    """Planar pose (x, y, psi) [world] and body twist (vx, vy, r) of a nav_msgs/Odometry (a
+    :class:`agv_common.cdr_layout.Decoded`), checked finite."""
+    twist = finite_array("odometry twist (vx, vy, r)", [msg["twist.twist.linear.x"], msg["twist.twist.linear.y"],
+                                                        msg["twist.twist.angular.z"]])
+    return {"pose": planar_pose_of(msg), "twist": twist}
+
+
+def planar_pose_of(msg, prefix: str = "pose.pose.") -> np.ndarray:
+    """(x, y, psi) of the geometry_msgs/Pose at ``prefix`` of a Decoded message, checked finite."""
+    values = finite_array(f"{prefix}(position x, y, orientation x, y, z, w)",
+                          [msg[prefix + p] for p in ("position.x", "position.y", "orientation.x",
+                                                     "orientation.y", "orientation.z", "orientation.w")])
+    return np.array([values[0], values[1], yaw_of_quaternion(*values[2:6])])

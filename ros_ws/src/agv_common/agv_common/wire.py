@@ -26,7 +26,7 @@ import numpy as np
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from .cdr_layout import FixedLayout, LayoutError
+from .cdr_layout import Decoded, FixedLayout, LayoutError, flatten_with_shape
 from .conversions import MessageError, yaw_to_quaternion
 from .paths import find_installed
 
@@ -153,6 +153,49 @@ class WirePublisher:
         return self._pub.get_subscription_count()
 
 
+class LayoutDecoder:
+    """Decoder of a hot subscription into :class:`Decoded`: the first message of each shape (its
+    strings and sequence lengths) is decoded by the type store's code and a precompiled layout of
+    that shape is made, so the next ones of the shape take the fast path (up to ``max_shapes``
+    shapes; a type that cannot be laid out always takes the type store's path). Malformed bytes
+    raise :class:`MessageError`."""
+
+    def __init__(self, ros_cls, max_shapes: int = 4):
+        self.wire = WireType(ros_cls)
+        self.layouts: list[FixedLayout] = []
+        self.max_shapes = max_shapes
+        self._layoutable = True
+
+    def decode(self, data: bytes) -> Decoded:
+        for layout in self.layouts:
+            decoded = layout.decode(data)
+            if decoded is not None:
+                return decoded
+        decoded, strings, sequences = flatten_with_shape(typestore(), self.wire.name, self.wire.decode(data))
+        if self._layoutable and len(self.layouts) < self.max_shapes:
+            try:
+                self.layouts.append(FixedLayout(typestore(), self.wire.name, strings, sequences))
+            except LayoutError:
+                self._layoutable = False
+        return decoded
+
+
+def subscribe_decoded(node, ros_cls, topic: str, callback, qos_profile, on_error):
+    """A raw subscription whose messages reach ``callback`` as :class:`Decoded` (the loop's hot
+    subscriptions); bytes that do not decode go to ``on_error(MessageError)``."""
+    decoder = LayoutDecoder(ros_cls)
+
+    def take(data: bytes) -> None:
+        try:
+            msg = decoder.decode(data)
+        except MessageError as exc:
+            on_error(exc)
+            return
+        callback(msg)
+
+    return node.create_subscription(ros_cls, topic, take, qos_profile, raw=True)
+
+
 def subscribe(node, ros_cls, topic: str, callback, qos_profile, on_error):
     """A raw subscription whose messages reach ``callback`` decoded; bytes that do not decode go
     to ``on_error(MessageError)`` (the node logs and counts them) instead of raising."""
@@ -228,8 +271,10 @@ class JointStateEncoder:
 
     def __init__(self, names):
         self.layout = FixedLayout(typestore(), "sensor_msgs/msg/JointState", None,
-                                  {"name": list(names), "position": 8, "velocity": 8, "effort": 0})
-        self._floats = np.zeros(16)
+                                  {"name": list(names), "position": len(names), "velocity": len(names), "effort": 0})
+        self._floats = np.zeros(2 * len(names))
+        if len(names) != 8:
+            raise LayoutError(f"JointStateEncoder: eight joint names expected, got {len(names)}")
 
     def encode(self, ns: int, wheel_angle, omega, delta, delta_rate) -> bytes:
         f = self._floats

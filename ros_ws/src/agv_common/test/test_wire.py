@@ -42,7 +42,8 @@ def test_odometry_builder_matches_the_typed_message():
                                 message_class("nav_msgs/msg/Odometry"))
     assert (typed.header.stamp.sec, typed.header.stamp.nanosec) == (12, 345_678_901)
     assert typed.header.frame_id == "world" and typed.child_frame_id == "base_link"
-    arrays = odometry_to_arrays(typed)
+    arrays = odometry_to_arrays(wire.LayoutDecoder(message_class("nav_msgs/msg/Odometry")).decode(
+        serialize_message(typed)))
     np.testing.assert_allclose(arrays["pose"], pose, atol=1e-12)
     np.testing.assert_allclose(arrays["twist"], twist, atol=1e-12)
     cov = np.asarray(typed.pose.covariance).reshape(6, 6)
@@ -132,3 +133,44 @@ def test_stale_covariance_is_not_carried_to_the_next_message():
     enc.encode(1, [1.0, 2.0, 0.3], [1.0, 0.0, 0.0], np.eye(3), np.eye(3))
     msg = deserialize_message(enc.encode(2, [1.0, 2.0, 0.3], [1.0, 0.0, 0.0]), cls)
     assert not np.any(msg.pose.covariance) and not np.any(msg.twist.covariance)
+
+
+@pytest.mark.parametrize("type_name", TYPES)
+def test_layout_decoder_gives_every_leaf_of_rclpys_message(type_name):
+    """Random messages serialized by rclpy: the first of a shape through the type store's code,
+    the next of that shape through the learned layout; both give every leaf as rclpy holds it."""
+    cls = message_class(type_name)
+    rng = np.random.default_rng(5)
+    decoder = wire.LayoutDecoder(cls)
+    for _ in range(4):
+        original = fill_random(cls(), rng)
+        data = serialize_message(original)
+        for attempt in range(2):                       # slow path (new shape), then fast path
+            decoded = decoder.decode(data)
+            fields = message_fields(original)
+            stamp = fields.get("header", {}).get("stamp") or fields.get("clock")
+            if stamp is not None:
+                assert decoded.stamp_ns == stamp["sec"] * 1_000_000_000 + stamp["nanosec"]
+            for path in decoded.float_paths():
+                value = fields
+                for part in path.split("."):
+                    value = value[part]
+                np.testing.assert_array_equal(decoded[path], value)
+        assert decoder.layouts and len(decoder.layouts) <= decoder.max_shapes
+
+
+def test_layout_decoder_reads_another_joint_order_and_refuses_malformed_bytes():
+    cls = message_class("sensor_msgs/msg/JointState")
+    decoder = wire.LayoutDecoder(cls)
+    names = ["steer_1L", "wheel_1L", "steer_1R", "wheel_1R", "steer_2L", "wheel_2L", "steer_2R", "wheel_2R"]
+    msg = cls(name=names, position=[float(i) for i in range(8)], velocity=[10.0 + i for i in range(8)])
+    for _ in range(2):
+        decoded = decoder.decode(serialize_message(msg))
+        assert decoded["name"] == names and list(decoded["velocity"]) == [10.0 + i for i in range(8)]
+    from agv_common.conversions import joint_state_to_arrays
+    joints = joint_state_to_arrays(decoded)
+    np.testing.assert_array_equal(joints["omega"], [11.0, 13.0, 15.0, 17.0])
+    np.testing.assert_array_equal(joints["delta"], [0.0, 2.0, 4.0, 6.0])
+    data = bytearray(serialize_message(msg))
+    with pytest.raises(MessageError, match="JointState"):
+        decoder.decode(bytes(data[: len(data) // 2]))          # truncated: not the learned shape either

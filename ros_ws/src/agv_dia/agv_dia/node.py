@@ -17,7 +17,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
 from agv_common import qos, topics, wire
-from agv_common.conversions import MessageError, finite_array, odometry_to_arrays, stamp_to_ns
+from agv_common.conversions import MessageError, finite_array, odometry_to_arrays
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
 from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
@@ -93,17 +93,17 @@ class DiaNode(Node):
         self.pub_status = wire.WirePublisher(self, DiaStatus, topics.DIA_STATUS, qos.CONTROL)
         inputs = ("reference", "estimate") if p["closed_loop"] else ("reference",)
         self.sync = StampSynchronizer(inputs, self.on_pair, max_age_ns=int(p["sync_max_age"] * 1e9))
-        wire.subscribe(self, ReferenceState, topics.REFERENCE, self.on_reference, qos.CONTROL,
-                       lambda exc: self.on_malformed("reference", exc))
+        wire.subscribe_decoded(self, ReferenceState, topics.REFERENCE, self.on_reference, qos.CONTROL,
+                               lambda exc: self.on_malformed("reference", exc))
         if p["closed_loop"]:
-            wire.subscribe(self, Odometry, topics.STATE_ESTIMATE,
-                           lambda m: self.sync.add("estimate", stamp_to_ns(m.header.stamp), m), qos.CONTROL,
-                           lambda exc: self.on_malformed("state estimate", exc))
+            wire.subscribe_decoded(self, Odometry, topics.STATE_ESTIMATE,
+                                   lambda m: self.sync.add("estimate", m.stamp_ns, m), qos.CONTROL,
+                                   lambda exc: self.on_malformed("state estimate", exc))
         if p["use_friction_estimate"]:
             self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction,
                                      qos.CONTROL)
         self.last_valid: dict | None = None     # wheel reference arrays last published
-        self.waiting: dict[int, tuple] = {}   # reference stamp -> (arrival wall time, header)
+        self.waiting: dict[int, float] = {}   # reference stamp -> arrival wall time
         self.stale = 0
         if p["closed_loop"]:
             self.create_timer(0.01, self.on_timer)
@@ -123,16 +123,16 @@ class DiaNode(Node):
     def on_reference(self, msg) -> None:
         """Validate the reference and run the reference-only part of its sample now (the estimate
         of the sample comes later), then wait for the estimate of the same stamp."""
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = msg.stamp_ns
         try:
-            pose = finite_array("reference.pose", msg.pose, 3)
-            vel = finite_array("reference.velocity", msg.velocity, 3)
-            acc = finite_array("reference.acceleration", msg.acceleration, 3)
+            pose = finite_array("reference.pose", msg["pose"], 3)
+            vel = finite_array("reference.velocity", msg["velocity"], 3)
+            acc = finite_array("reference.acceleration", msg["acceleration"], 3)
             prepared = (pose, vel, acc, self.dia.prepare(pose, vel, acc), self.frame.update(pose[2], vel, acc))
         except (MessageError, ValueError, FloatingPointError) as exc:
             prepared = exc
-        if not self.sync.add("reference", stamp, (msg.header, prepared)) and self.p["closed_loop"]:
-            self.waiting[stamp] = (time.monotonic(), msg.header)
+        if not self.sync.add("reference", stamp, prepared) and self.p["closed_loop"]:
+            self.waiting[stamp] = time.monotonic()
 
     def on_timer(self) -> None:
         """References whose estimate did not come in time, while newer references keep coming (the
@@ -144,7 +144,7 @@ class DiaNode(Node):
         answered = self.sync.last_matched_ns if self.sync.last_matched_ns is not None else -1
         stamps = sorted(self.waiting)
         for stamp in stamps:
-            arrived, header = self.waiting[stamp]
+            arrived = self.waiting[stamp]
             if stamp <= answered:
                 del self.waiting[stamp]
             elif stamp != stamps[-1] and now - arrived > self.p["input_timeout"]:
@@ -155,7 +155,7 @@ class DiaNode(Node):
                 self.get_logger().error(f"no state estimate for t = {stamp * 1e-9:.4f} s within "
                                         f"{self.p['input_timeout']} s: safe hold", throttle_duration_sec=1.0)
                 self.diag.error("safe hold: state estimate missing or stale", stale=self.stale)
-                self.publish_hold(header)
+                self.publish_hold(stamp)
 
     def on_friction(self, msg: FrictionEstimate) -> None:
         if math.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0:
@@ -163,7 +163,7 @@ class DiaNode(Node):
             self.dia.settings = dataclasses.replace(self.settings, mu_scale=mu)
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
-        header, prepared = msgs["reference"]
+        prepared = msgs["reference"]
         try:
             if isinstance(prepared, Exception):
                 raise prepared
@@ -186,7 +186,7 @@ class DiaNode(Node):
             self.get_logger().error(f"DIA sample at {stamp_ns * 1e-9:.4f} s failed: {exc}; "
                                     f"publishing the safe hold", throttle_duration_sec=1.0)
             self.diag.error(f"safe hold: {exc}", failures=self.failures)
-            self.publish_hold(header)
+            self.publish_hold(stamp_ns)
             return
         res = out.result
         self.samples += 1
@@ -209,7 +209,7 @@ class DiaNode(Node):
                          tracking_error_m=round(math.hypot(track.error[0], track.error[1]), 4))
         self.diag.publish()
 
-    def publish_hold(self, header) -> None:
+    def publish_hold(self, stamp_ns: int) -> None:
         """Previous valid references with wheel speeds decayed and slips zeroed (or all zero)."""
         zero = np.zeros(4)
         hold = {name: zero for name in WHEEL_FIELDS}
@@ -222,7 +222,6 @@ class DiaNode(Node):
             hold["fz"] = np.asarray(self.model.fz_static, dtype=float)
         self.last_valid = hold
         z3 = np.zeros(3)
-        stamp_ns = stamp_to_ns(header.stamp)
         self.pub_ref.send(stamp_ns, slip_compensation=False, **hold)
         self.pub_status.send(
             stamp_ns, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,

@@ -17,8 +17,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics, wire
-from agv_common.conversions import (MessageError, finite_array, joint_state_to_arrays, quaternion_to_yaw,
-                                    stamp_to_ns)
+from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, planar_pose_of
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
 from agv_vehicle import VehicleModel, load_vehicle_params
@@ -63,11 +62,11 @@ class EstimatorNode(Node):
         self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.CONTROL)
         self.encoder = wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME)
         self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
-        wire.subscribe(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
-                       lambda exc: self.reject("joint states", exc))
-        wire.subscribe(self, Imu, topics.IMU, self.on_imu, qos.CONTROL, lambda exc: self.reject("imu", exc))
-        wire.subscribe(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, qos.CONTROL,
-                       lambda exc: self.reject("magnet fix", exc))
+        wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
+                               lambda exc: self.reject("joint states", exc))
+        wire.subscribe_decoded(self, Imu, topics.IMU, self.on_imu, qos.CONTROL, lambda exc: self.reject("imu", exc))
+        wire.subscribe_decoded(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, qos.CONTROL,
+                               lambda exc: self.reject("magnet fix", exc))
         self.rejected = 0
         self.published = 0
         self.pending_fixes: dict[int, np.ndarray] = {}   # fixes stamped ahead of the filter
@@ -84,11 +83,11 @@ class EstimatorNode(Node):
     def on_imu(self, msg) -> None:
         """Validate; the prediction and the gyro update of the sample run now when it is the next
         one (the encoders of the same stamp are then the only work left when they arrive)."""
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = msg.stamp_ns
         try:
-            gyro = finite_array("imu.angular_velocity", [msg.angular_velocity.z], 1)[0]
-            accel = finite_array("imu.linear_acceleration", [msg.linear_acceleration.x,
-                                                             msg.linear_acceleration.y], 2)
+            gyro = finite_array("imu.angular_velocity", [msg["angular_velocity.z"]], 1)[0]
+            accel = finite_array("imu.linear_acceleration", [msg["linear_acceleration.x"],
+                                                             msg["linear_acceleration.y"]], 2)
         except MessageError as exc:
             self.reject("imu", exc)
             return
@@ -102,7 +101,7 @@ class EstimatorNode(Node):
         except MessageError as exc:
             self.reject("joint states", exc)
             return
-        self.sync.add("joints", stamp_to_ns(msg.header.stamp), joints)
+        self.sync.add("joints", msg.stamp_ns, joints)
 
     def predict(self, stamp_ns: int, gyro: float, accel) -> None:
         self.ekf.predict(stamp_ns * 1e-9, gyro, accel)
@@ -144,13 +143,11 @@ class EstimatorNode(Node):
 
     def on_magnet(self, msg) -> None:
         try:
-            pose = msg.pose.pose
-            fix = finite_array("magnet_grid.pose", [pose.position.x, pose.position.y,
-                                                    quaternion_to_yaw(pose.orientation)], 3)
+            fix = planar_pose_of(msg)
         except MessageError as exc:
             self.reject("magnet fix", exc)
             return
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = msg.stamp_ns
         if stamp > self.published_ns:
             self.pending_fixes[stamp] = fix     # ahead of the estimate: wait for its sensor sample
             for old in [s for s in self.pending_fixes if s < stamp - 1_000_000_000]:

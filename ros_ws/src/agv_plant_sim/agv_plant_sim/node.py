@@ -21,7 +21,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
 
 from agv_common import qos, topics, wire
-from agv_common.conversions import MessageError, finite_array, stamp_to_ns
+from agv_common.conversions import MessageError, finite_array
 from agv_common.wheels import JOINT_NAMES
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
@@ -88,8 +88,8 @@ class PlantSimNode(Node):
         self.encoders = dict(imu=wire.ImuEncoder(topics.BODY_FRAME), joint=wire.JointStateEncoder(JOINT_NAMES),
                              magnet=wire.PoseWithCovarianceEncoder(topics.WORLD_FRAME), clock=wire.ClockEncoder(),
                              truth=wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME))
-        wire.subscribe(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL,
-                       self.reject_command)
+        wire.subscribe_decoded(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL,
+                               self.reject_command)
         gn, an, mn, myn = p["gyro_noise"], p["accel_noise"], p["magnet_noise"], p["magnet_yaw_noise"]
         self.sensor_variances = (gn * gn, an * an, np.diag([mn * mn, mn * mn, myn * myn]))
         self.create_service(ResetPlant, topics.RESET_PLANT, self.on_reset)
@@ -141,10 +141,10 @@ class PlantSimNode(Node):
 
     # --- commands --------------------------------------------------------------------------------
     def validate(self, msg: ActuatorCommand):
-        drive = finite_array("actuator_command.drive_torque", msg.drive_torque, 4)
-        steer = finite_array("actuator_command.steer_torque", msg.steer_torque, 4)
-        if msg.mode not in (ActuatorCommand.MODE_RUN, ActuatorCommand.MODE_HOLD):
-            raise MessageError(f"unknown mode {msg.mode}")
+        drive = finite_array("actuator_command.drive_torque", msg["drive_torque"], 4)
+        steer = finite_array("actuator_command.steer_torque", msg["steer_torque"], 4)
+        if msg["mode"] not in (ActuatorCommand.MODE_RUN, ActuatorCommand.MODE_HOLD):
+            raise MessageError(f"unknown mode {msg['mode']}")
         return drive, steer
 
     def reject_command(self, exc: MessageError) -> None:
@@ -155,7 +155,7 @@ class PlantSimNode(Node):
         self.diag.publish(force=True)
 
     def on_command(self, msg) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = msg.stamp_ns
         current = self.k * self.dt_ns
         if self.lockstep:
             if not self.started:
@@ -171,7 +171,7 @@ class PlantSimNode(Node):
             return
         try:
             drive, steer = self.validate(msg)
-            self.hold_mode = msg.mode == ActuatorCommand.MODE_HOLD
+            self.hold_mode = msg["mode"] == ActuatorCommand.MODE_HOLD
             self.last_valid = (drive, steer)
             self.last_valid_wall = time.monotonic()
         except MessageError as exc:

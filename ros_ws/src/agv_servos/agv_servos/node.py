@@ -17,7 +17,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from agv_common import qos, topics, wire
-from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, stamp_to_ns
+from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
 from agv_vehicle import VehicleModel, load_vehicle_params
@@ -65,10 +65,10 @@ class ServoNode(Node):
                      steer_bandwidth_hz=round(steer.bandwidth, 2))
         self.pub_cmd = wire.WirePublisher(self, ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)
         self.pub_status = wire.WirePublisher(self, ServoStatus, topics.SERVO_STATUS, qos.CONTROL)
-        wire.subscribe(self, WheelReferences, topics.WHEEL_REFERENCES, self.on_references, qos.CONTROL,
-                       lambda exc: self.reject("references", "wheel references", exc))
-        wire.subscribe(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
-                       lambda exc: self.reject("joint_states", "joint states", exc))
+        wire.subscribe_decoded(self, WheelReferences, topics.WHEEL_REFERENCES, self.on_references, qos.CONTROL,
+                               lambda exc: self.reject("references", "wheel references", exc))
+        wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
+                               lambda exc: self.reject("joint_states", "joint states", exc))
         self.references: dict[int, dict] = {}   # stamp -> validated arrays
         self.pending: dict[int, tuple] = {}     # stamp -> (arrival wall time, joint arrays)
         self.answered_ns = -1
@@ -79,7 +79,7 @@ class ServoNode(Node):
     REFERENCE_FIELDS = ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")
 
     def validate_references(self, msg) -> dict:
-        out = {n: finite_array(f"wheel_references.{n}", getattr(msg, n), 4) for n in self.REFERENCE_FIELDS}
+        out = {n: finite_array(f"wheel_references.{n}", msg[n], 4) for n in self.REFERENCE_FIELDS}
         if np.abs(out["omega"]).max() > self.p["max_omega_reference"]:
             raise MessageError(f"omega reference {out['omega'].tolist()} beyond "
                                f"{self.p['max_omega_reference']} rad/s")
@@ -96,7 +96,7 @@ class ServoNode(Node):
         self.diag.publish(force=True)
 
     def on_references(self, msg) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = msg.stamp_ns
         try:
             refs = self.validate_references(msg)
         except MessageError as exc:
@@ -110,7 +110,7 @@ class ServoNode(Node):
             del self.references[old]
 
     def on_joint_state(self, msg) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
+        stamp = msg.stamp_ns
         try:
             joints = joint_state_to_arrays(msg)
         except MessageError as exc:

@@ -88,14 +88,14 @@ class TrajectoryNode(Node):
                 f"{self.player.trajectory.duration:.2f} s")
         self.create_service(StartManoeuvre, topics.START_MANOEUVRE, self.on_start)
         if self.p["clock_ticks"]:
-            wire.subscribe(self, Clock, topics.CLOCK, self.on_clock, qos.CLOCK,
-                           lambda exc: self.get_logger().error(f"/clock: {exc}", throttle_duration_sec=1.0))
+            wire.subscribe_decoded(self, Clock, topics.CLOCK, self.on_clock, qos.CLOCK,
+                                   lambda exc: self.get_logger().error(f"/clock: {exc}", throttle_duration_sec=1.0))
         else:
             self.create_timer(1.0 / self.p["sample_rate"], self.on_timer)
 
     # --- ticks -----------------------------------------------------------------------------------
     def on_clock(self, msg) -> None:
-        self.tick(stamp_to_ns(msg.clock))
+        self.tick(msg.stamp_ns)
 
     def on_timer(self) -> None:
         self.tick(self.get_clock().now().nanoseconds)
