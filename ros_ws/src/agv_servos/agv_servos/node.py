@@ -79,7 +79,12 @@ class ServoNode(Node):
     REFERENCE_FIELDS = ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")
 
     def validate_references(self, msg) -> dict:
-        out = {n: finite_array(f"wheel_references.{n}", msg[n], 4) for n in self.REFERENCE_FIELDS}
+        if not np.isfinite(msg.floats).all():      # one check; the name of the culprit when it fails
+            for n in self.REFERENCE_FIELDS:
+                finite_array(f"wheel_references.{n}", msg[n], 4)
+        out = {n: msg[n] for n in self.REFERENCE_FIELDS}      # views of the message's own float copy
+        if any(v.shape != (4,) for v in out.values()):
+            raise MessageError("wheel references need four values per field")
         if np.abs(out["omega"]).max() > self.p["max_omega_reference"]:
             raise MessageError(f"omega reference {out['omega'].tolist()} beyond "
                                f"{self.p['max_omega_reference']} rad/s")
@@ -106,8 +111,9 @@ class ServoNode(Node):
         self.last_ref_ns = stamp
         if stamp in self.pending:
             self.answer(stamp, self.pending.pop(stamp)[1], refs)
-        for old in [s for s in self.references if s < stamp - 400_000_000]:
-            del self.references[old]
+        if len(self.references) > 16:          # references never answered (their joint state was lost)
+            for old in [s for s in self.references if s < stamp - 400_000_000]:
+                del self.references[old]
 
     def on_joint_state(self, msg) -> None:
         stamp = msg.stamp_ns
@@ -147,7 +153,8 @@ class ServoNode(Node):
         else:
             out = self.bank.update(refs["omega"], refs["omega_dot"], refs["kappa"], refs["alpha"], refs["fz"],
                                    refs["delta"], joints["omega"], joints["delta"], joints["delta_rate"])
-            self.diag.ok("tracking", **self.counts)
+            if self.diag.due():
+                self.diag.ok("tracking", **self.counts)
         if not (np.all(np.isfinite(out.drive_torque)) and np.all(np.isfinite(out.steer_torque))):
             self.get_logger().error("non-finite servo output replaced by zero torque")
             drive, steer = np.zeros(4), np.zeros(4)

@@ -77,8 +77,13 @@ class TyreModel:
         ``alpha`` [-] (tan of the slip angle) and vertical load ``fz`` [N] (negative loads give zero
         force: a lifted wheel), scaled by the friction scale ``mu_scale``. With ``derivatives`` the
         six partials d(Fx, Fy)/d(kappa, alpha, Fz). Inputs broadcast against each other."""
-        kappa, alpha, fz, mu = np.broadcast_arrays(np.asarray(kappa, float), np.asarray(alpha, float),
-                                                   np.asarray(fz, float), np.asarray(mu_scale, float))
+        if (type(kappa) is np.ndarray and type(alpha) is np.ndarray and type(fz) is np.ndarray
+                and kappa.ndim == 1 and kappa.dtype == np.float64 and kappa.shape == alpha.shape == fz.shape
+                and alpha.dtype == fz.dtype == np.float64 and isinstance(mu_scale, float)):
+            mu = np.full(kappa.shape, mu_scale)       # the per-wheel call: no broadcasting needed
+        else:
+            kappa, alpha, fz, mu = np.broadcast_arrays(np.asarray(kappa, float), np.asarray(alpha, float),
+                                                       np.asarray(fz, float), np.asarray(mu_scale, float))
         if check:
             for name, v in (("kappa", kappa), ("alpha", alpha), ("fz", fz), ("mu_scale", mu)):
                 if not np.all(np.isfinite(v)):
