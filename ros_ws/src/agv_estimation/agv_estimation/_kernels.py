@@ -131,9 +131,43 @@ def encoder_update(x, p, omega, delta, x_w, y_w, re, kappa_e, alpha_e, var_long,
     return 8 - n_ok
 
 
+@numba.njit(cache=True)
+def encoder_model(delta, fz, ax, ay, share, mass, x_w, y_w, kx, fx, ky, fy, vx, vy, r, a_tot,
+                  base_long, slip_noise_per_g, base_lat, lateral_noise_per_g, transient_long, transient_lat,
+                  kappa_e, alpha_e, var_long, var_lat):
+    """The slip-aware encoder model of each wheel: the slips (kappa_e, alpha_e) its tyre needs for
+    the measured acceleration (a quarter of m a plus the wheel's ``share`` of the yaw moment over
+    its load ``fz``, resolved in the wheel plane and passed through the inverse pure-slip curves
+    (kx, fx) and (ky, fy); no curves: zero) and the variances of the two encoder rows: a base
+    (speed noise, lateral noise), a part growing with |a| |v_wx| and the transient-slip part."""
+    use_curves = kx.shape[0] > 1
+    for i in range(4):
+        c, s = math.cos(delta[i]), math.sin(delta[i])
+        if use_curves:
+            fxb = mass * ax / 4.0 - share * y_w[i]
+            fyb = mass * ay / 4.0 + share * x_w[i]
+            load = max(fz[i], 1.0)
+            mu_x, mu_y = (c * fxb + s * fyb) / load, (-s * fxb + c * fyb) / load
+            kappa_e[i] = math.copysign(np.interp(abs(mu_x), fx, kx), mu_x) if mu_x != 0.0 else 0.0
+            alpha_e[i] = math.copysign(np.interp(abs(mu_y), fy, ky), mu_y) if mu_y != 0.0 else 0.0
+        else:
+            kappa_e[i] = 0.0
+            alpha_e[i] = 0.0
+        vcx, vcy = corner_velocity(vx, vy, r, x_w[i], y_w[i])
+        speed = abs(c * vcx + s * vcy)
+        grow_long = slip_noise_per_g * a_tot * speed
+        grow_lat = lateral_noise_per_g * a_tot * speed
+        var_long[i] = base_long + grow_long * grow_long + transient_long
+        var_lat[i] = base_lat + grow_lat * grow_lat + transient_lat
+
+
 def warm_up() -> None:
     """Compile (or load from the numba cache) now, not on the first sensor sample."""
     x, p, z4 = np.zeros(N), np.eye(N), np.zeros(4)
     predict_covariance(p, 0.0025, 0.0, 0.0, 0.0, 0.0, np.zeros(N))
     kalman_update(x, p, np.zeros(1), np.ones((1, N)), np.eye(1), -1.0, np.ones(N, np.bool_))
     encoder_update(x, p, z4, z4, z4, z4, 0.3, z4, z4, np.ones(4), np.ones(4), 1.0, 25.0, np.ones(N, np.bool_))
+    curve = np.linspace(0.0, 1.0, 3)
+    for table in (curve, np.zeros(1)):
+        encoder_model(z4, np.ones(4), 0.0, 0.0, 0.0, 1.0, z4, z4, table, table, table, table, 0.0, 0.0, 0.0,
+                      0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, z4.copy(), z4.copy(), z4.copy(), z4.copy())

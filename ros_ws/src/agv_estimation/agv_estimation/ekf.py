@@ -98,6 +98,8 @@ class PlanarEkf:
         self._q_cache = None
         self._all_states = np.ones(N, bool)
         self._velocity_states = self._mask((VX, VY, R))
+        self._encoder_work = tuple(np.zeros(4) for _ in range(4))   # kappa_e, alpha_e, var_long, var_lat
+        self._no_curve, self._no_loads = np.zeros(1), np.ones(4)
         self._gyro_h = np.zeros((1, N))
         self._gyro_h[0, R] = self._gyro_h[0, BG] = 1.0
         self._gyro_r = np.array([[settings.gyro_noise ** 2]])
@@ -185,49 +187,33 @@ class PlanarEkf:
         """The gyro measures r + b_g."""
         self._update(np.array([gyro_z - self.x[R] - self.x[BG]]), self._gyro_h, self._gyro_r)
 
-    def expected_slips(self, delta):
-        """Slips the tyres need for the measured acceleration: each wheel carries a quarter of m a
-        plus its share of the yaw moment Iz r_dot (least-norm split over the contact points), over its
-        quasi-static load; the normalised demand in each wheel plane goes through the inverse of
-        the pure-slip curves (below their peaks)."""
-        if self.slip_curves is None:
-            return np.zeros(4), np.zeros(4)
-        m = self.model
-        ax, ay = self.last_accel
-        fz = np.maximum(m.quasi_static_loads(ax, ay), 1.0)
-        share = m.yaw_inertia * self.r_dot / self._lever2
-        fxb = m.mass * ax / 4.0 - share * self.y_w
-        fyb = m.mass * ay / 4.0 + share * self.x_w
-        c, s = np.cos(delta), np.sin(delta)
-        mu_x, mu_y = (c * fxb + s * fyb) / fz, (-s * fxb + c * fyb) / fz
-        (kx, fx), (ky, fy) = self.slip_curves
-        return np.sign(mu_x) * np.interp(np.abs(mu_x), fx, kx), np.sign(mu_y) * np.interp(np.abs(mu_y), fy, ky)
-
     def update_wheels(self, omega, delta) -> None:
         """Encoders: omega_i Re = v_wx,i + kappa_e |v_wx,i| and 0 = v_wy,i + alpha_e |v_wx,i|, with the
-        slips kappa_e, alpha_e the measured acceleration needs (slip-aware) and a noise for what that
-        estimate misses; inflated by ``correlation`` because slip errors are not white."""
-        vx, vy, r = self.x[VX], self.x[VY], self.x[R]
-        kappa_e, alpha_e = self.expected_slips(delta)
-        # |v_wx| per wheel, for the noise model (the kernel recomputes it with the Jacobian).
-        c, s = np.cos(delta), np.sin(delta)
-        speed = np.abs(c * (vx - r * self.y_w) + s * (vy + r * self.x_w))
-        a_tot = float(np.hypot(*self.last_accel)) / self.g
+        slips kappa_e, alpha_e the measured acceleration needs (slip-aware: each wheel carries a
+        quarter of m a plus its share of the yaw moment Iz r_dot, least-norm split over the contact
+        points, over its quasi-static load, through the inverse of the pure-slip curves below their
+        peaks) and a noise for what that estimate misses; inflated by ``correlation`` because slip
+        errors are not white. The arithmetic is ``_kernels.encoder_model`` and ``encoder_update``."""
+        st, m = self.s, self.model
+        ax, ay = float(self.last_accel[0]), float(self.last_accel[1])
+        fz = m.quasi_static_loads(ax, ay) if self.slip_curves is not None else self._no_loads
+        (kx, fx), (ky, fy) = self.slip_curves if self.slip_curves is not None else (self._no_curve,) * 2
         # Transient slips lag the steady-state ones by sigma/|v|: an error ~ d(slip)/dt * sigma/|v|,
         # i.e. a contact-point velocity error ~ (jerk / (g c)) * sigma, c the slip stiffness.
-        transient = self.s.transient_gain * (self.jerk / self.g + self.r_dot_rate * self._arm / self.g) \
-            * self.s.relaxation_length
-        var_long = (self.s.wheel_speed_noise * self.re) ** 2 + (self.s.slip_noise_per_g * a_tot * speed) ** 2 \
-            + (transient / self._c_long) ** 2
-        var_lat = self.s.lateral_noise ** 2 + (self.s.lateral_noise_per_g * a_tot * speed) ** 2 \
-            + (transient / self._c_lat) ** 2
+        transient = st.transient_gain * (self.jerk / self.g + self.r_dot_rate * self._arm / self.g) \
+            * st.relaxation_length
+        w = self._encoder_work
+        _kernels.encoder_model(
+            np.asarray(delta, float), fz, ax, ay, m.yaw_inertia * self.r_dot / self._lever2, m.mass, self.x_w,
+            self.y_w, kx, fx, ky, fy, self.x[VX], self.x[VY], self.x[R], math.hypot(ax, ay) / self.g,
+            (st.wheel_speed_noise * self.re) ** 2, st.slip_noise_per_g, st.lateral_noise ** 2,
+            st.lateral_noise_per_g, (transient / self._c_long) ** 2, (transient / self._c_lat) ** 2, *w)
         # Per-wheel gating (a wheel spinning or locking is an outlier for this model); the encoders
         # inform the velocities only: their slip-model errors are coloured, and through the
         # cross-covariances they would otherwise drag position and heading.
         self.counters.wheel_gated += int(_kernels.encoder_update(
             self.x, self.P, np.asarray(omega, float), np.asarray(delta, float), self.x_w, self.y_w,
-            self.re, kappa_e, alpha_e, var_long, var_lat, self.s.correlation, self.s.wheel_gate,
-            self._velocity_states))
+            self.re, w[0], w[1], w[2], w[3], st.correlation, st.wheel_gate, self._velocity_states))
 
     def update_magnet(self, t: float, fix) -> str:
         """Fix (x, y, psi) stamped ``t``; returns 'used', 'gated', 'late' (used) or 'too old'."""
@@ -270,7 +256,7 @@ class PlanarEkf:
         """Reset (keeping the last sane position with an inflated covariance) when the state is not
         finite or the position covariance blew up; returns the reason or None."""
         reason = None
-        if not (np.all(np.isfinite(self.x)) and np.all(np.isfinite(self.P))):
+        if not math.isfinite(float(self.x.sum()) + float(self.P.sum())):   # NaN and inf propagate
             reason = "non-finite state or covariance"
         elif max(self.P[X, X], self.P[Y, Y]) > self.s.max_position_std ** 2:
             reason = f"position covariance blew up (std {math.sqrt(max(self.P[X, X], self.P[Y, Y])):.2f} m)"
