@@ -8,8 +8,9 @@ from __future__ import annotations
 import math
 
 import numba
+import numpy as np
 
-from agv_vehicle._kernels import allocation, cholesky
+from agv_vehicle._kernels import allocation, cholesky, corner_velocity, ideal_steer_angle
 
 
 @numba.njit(cache=True)
@@ -200,3 +201,41 @@ def newton_phase(it, max_iterations, z, r, jac, model_error, alpha, dalpha, vwx,
         if small:
             return CONVERGED, it, h, steps
     return MAX_ITERATIONS, it, h, steps
+
+
+@numba.njit(cache=True)
+def reference_kinematics(psi, xd, yd, r, ax_w, ay_w, r_dot, x_w, y_w, previous, backwards, low_speed,
+                         lookahead, travel_limit, vcx, vcy, delta_ideal, direction, align):
+    """The reference-only part of a sample (DynamicInverse.prepare): the body-frame reference
+    corner velocities (vcx, vcy), the ideal steer angles (look-ahead below ``low_speed``, branch
+    nearest ``previous``, the other branch where the travel limit forces it: that wheel then rolls
+    the other way), the rolling direction (``backwards`` is updated in place: kept for wheels at
+    rest) and the low-speed alignment weight."""
+    c, s = math.cos(psi), math.sin(psi)
+    vx, vy = c * xd + s * yd, -s * xd + c * yd
+    # Body-frame derivative of the reference body velocity (for the look-ahead).
+    ax_b, ay_b = c * ax_w + s * ay_w + r * vy, -s * ax_w + c * ay_w - r * vx
+    over = np.zeros(4, dtype=np.bool_)
+    back = np.zeros(4, dtype=np.bool_)
+    for i in range(4):
+        vcx[i], vcy[i] = corner_velocity(vx, vy, r, x_w[i], y_w[i])
+        dx, dy = vcx[i], vcy[i]
+        if math.hypot(vcx[i], vcy[i]) < low_speed:
+            dx = vcx[i] + lookahead * (ax_b - r_dot * y_w[i])
+            dy = vcy[i] + lookahead * (ay_b + r_dot * x_w[i])
+        angle, back[i] = ideal_steer_angle(dx, dy, previous[i], 1.0e-3)
+        if abs(angle) > travel_limit:
+            over[i] = True
+            angle -= math.copysign(math.pi, angle)
+        delta_ideal[i] = angle
+    any_over = False
+    for i in range(4):
+        any_over = any_over or over[i]
+    for i in range(4):
+        speed = math.hypot(vcx[i], vcy[i])
+        if any_over:
+            backwards[i] = (not back[i]) if over[i] else back[i]
+        elif speed > 1e-6:
+            backwards[i] = back[i]
+        direction[i] = -1.0 if backwards[i] else 1.0
+        align[i] = min(max(1.0 - speed / low_speed, 0.0), 1.0)

@@ -19,6 +19,7 @@ import numpy as np
 
 from agv_vehicle import VehicleModel, kinematics
 
+from . import _kernels
 from .objective import DELTA, KAPPA, DiaObjective, ObjectiveWeights, SampleContext
 from .solver import DiaSolver, SolveResult, SolverSettings
 
@@ -100,31 +101,19 @@ class DynamicInverse:
         t0 = time.perf_counter()
         m = self.model
         st = self.settings
-        psi = ref_pose[2]
-        c, s = math.cos(psi), math.sin(psi)
-        xd, yd, r = ref_velocity
-        vx, vy = c * xd + s * yd, -s * xd + c * yd
-        vcx, vcy = kinematics.corner_velocities(vx, vy, r, m.x_w, m.y_w)
-        # Body-frame derivative of the reference body velocity (for the look-ahead).
-        ax_w, ay_w, r_dot = ref_acceleration
-        ax_b, ay_b = c * ax_w + s * ay_w + r * vy, -s * ax_w + c * ay_w - r * vx
-        dcx, dcy = ax_b - r_dot * m.y_w, ay_b + r_dot * m.x_w
         # Branch continuity on the ideal angle itself (not on the solution, which may wander near
         # standstill); the travel limit forces the other branch (the wheel then rolls backwards).
         previous = self.delta_ideal_prev if self.delta_ideal_prev is not None else np.zeros(4)
-        delta_ideal, backwards = kinematics.ideal_steer_angles(
-            vcx, vcy, previous, dcx, dcy, low_speed=st.low_speed, lookahead=st.lookahead)
-        over = np.abs(delta_ideal) > self.travel_limit
-        delta_ideal = np.where(over, delta_ideal - np.sign(delta_ideal) * np.pi, delta_ideal)
-        speed = np.hypot(vcx, vcy)
-        self.backwards = np.where(over, ~backwards, backwards) if np.any(over) else \
-            np.where(speed > 1e-6, backwards, self.backwards)
+        vcx, vcy, delta_ideal, direction, align = (np.empty(4) for _ in range(5))
+        _kernels.reference_kinematics(
+            float(ref_pose[2]), float(ref_velocity[0]), float(ref_velocity[1]), float(ref_velocity[2]),
+            float(ref_acceleration[0]), float(ref_acceleration[1]), float(ref_acceleration[2]), m.x_w, m.y_w,
+            previous, self.backwards, st.low_speed, st.lookahead, self.travel_limit, vcx, vcy, delta_ideal,
+            direction, align)
         self.delta_ideal_prev = delta_ideal
-        return ReferenceKinematics(
-            psi=psi, vcx=vcx, vcy=vcy, delta_ideal=delta_ideal,
-            direction=np.where(self.backwards, -1.0, 1.0),
-            align=np.clip(1.0 - speed / st.low_speed, 0.0, 1.0),
-            elapsed_us=(time.perf_counter() - t0) * 1e6)
+        return ReferenceKinematics(psi=float(ref_pose[2]), vcx=vcx, vcy=vcy, delta_ideal=delta_ideal,
+                                   direction=direction, align=align,
+                                   elapsed_us=(time.perf_counter() - t0) * 1e6)
 
     def solve(self, kin: ReferenceKinematics, command, theta: float) -> WheelReferenceOutput:
         """The rest of the sample: loads from the command U, the solve, the wheel references."""

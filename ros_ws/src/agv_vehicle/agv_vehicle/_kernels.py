@@ -130,6 +130,31 @@ def allocation(kappa, delta, vcx, vcy, fz, mu, alpha_scale, x_w, y_w, v_floor, c
     return True
 
 
+@numba.njit(cache=True, inline="always")
+def ideal_steer_angle(dx, dy, previous, hold_speed):
+    """Zero-lateral-slip steer angle of one wheel moving along (dx, dy): atan2(dy, dx) + k pi
+    nearest ``previous``, and whether k is odd (the wheel then rolls backwards); ``previous`` held
+    (not backwards) when |(dx, dy)| <= hold_speed. The one implementation of the rule
+    (kinematics.ideal_steer_angles and the DIA's reference kinematics compile it in)."""
+    if not math.hypot(dx, dy) > hold_speed:
+        return previous, False
+    raw = math.atan2(dy, dx)
+    k = np.round((previous - raw) / math.pi)
+    return raw + k * math.pi, (int(k) % 2) == 1
+
+
+@numba.njit(cache=True)
+def ideal_steer_angles(vcx, vcy, previous, acx, acy, low_speed, lookahead, hold_speed, angle_out, back_out):
+    """Flat arrays: the ideal angle of each corner velocity, below ``low_speed`` of the look-ahead
+    velocity v_c + lookahead * a_c."""
+    for i in range(vcx.size):
+        dx, dy = vcx[i], vcy[i]
+        if math.hypot(vcx[i], vcy[i]) < low_speed:
+            dx = vcx[i] + lookahead * acx[i]
+            dy = vcy[i] + lookahead * acy[i]
+        angle_out[i], back_out[i] = ideal_steer_angle(dx, dy, previous[i], hold_speed)
+
+
 @numba.njit(cache=True)
 def cholesky(a, low, min_pivot):
     """Lower Cholesky factor of the symmetric matrix ``a`` written into ``low`` (its strict upper
@@ -153,8 +178,9 @@ def cholesky(a, low, min_pivot):
 
 
 def warm_up(coeffs: np.ndarray) -> None:
-    """Compile (or load from cache) both kernels once, outside any timed path."""
+    """Compile (or load from cache) the kernels once, outside any timed path."""
     z = np.zeros(4)
+    ideal_steer_angles(z, z, z, z, z, 0.5, 0.1, 1e-3, np.empty(4), np.empty(4, np.bool_))
     out = np.empty((8, 4))
     tyre_forces(z, z, np.full(4, 1000.0), np.ones(4), coeffs, out)
     allocation(z, z, np.ones(4), z, np.full(4, 1000.0), np.ones(4), np.ones(4), z, z, 0.5, coeffs,

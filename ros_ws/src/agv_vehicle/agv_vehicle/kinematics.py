@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _kernels
 from .params import VehicleParams
 
 WHEEL_NAMES = ("1L", "1R", "2L", "2R")
@@ -35,12 +36,6 @@ def corner_velocities(vx, vy, r, x_w, y_w):
     return vx - r * y_w, vy + r * x_w
 
 
-def nearest_branch(angle, previous):
-    """``angle + k*pi`` nearest ``previous``, and whether k is odd (the wheel then rolls backwards)."""
-    k = np.round((previous - angle) / np.pi)
-    return angle + k * np.pi, (k.astype(np.int64) % 2) == 1
-
-
 def ideal_steer_angles(vcx, vcy, previous, acx=None, acy=None, low_speed: float = 0.5,
                        lookahead: float = 0.1, hold_speed: float = 1.0e-3):
     """Zero-lateral-slip steer angles [rad] and a per-wheel 'rolls backwards' flag.
@@ -48,21 +43,16 @@ def ideal_steer_angles(vcx, vcy, previous, acx=None, acy=None, low_speed: float 
     Above ``low_speed`` the direction of the corner velocity is used; below it the look-ahead
     velocity v_c + lookahead * a_c (when accelerations are given), so that a vehicle starting from
     rest steers towards where it will move; when that too is below ``hold_speed`` the previous angle
-    is held.
+    is held. The angle is atan2 + k pi nearest the previous one (odd k: the wheel rolls
+    backwards); the rule is the compiled ``_kernels.ideal_steer_angle``.
     """
-    vcx = np.asarray(vcx, float)
-    vcy = np.asarray(vcy, float)
-    previous = np.asarray(previous, float)
-    speed = np.hypot(vcx, vcy)
-    dx, dy = vcx, vcy
-    if acx is not None:
-        slow = speed < low_speed
-        dx = np.where(slow, vcx + lookahead * np.asarray(acx, float), vcx)
-        dy = np.where(slow, vcy + lookahead * np.asarray(acy, float), vcy)
-    moving = np.hypot(dx, dy) > hold_speed
-    raw = np.arctan2(dy, dx)
-    angle, backwards = nearest_branch(raw, previous)
-    return np.where(moving, angle, previous), np.where(moving, backwards, False)
+    if acx is None:
+        acx = acy = 0.0
+    vcx, vcy, previous, acx, acy = np.broadcast_arrays(*(np.asarray(v, float) for v in (vcx, vcy, previous, acx, acy)))
+    flat = [np.ascontiguousarray(v).ravel() for v in (vcx, vcy, previous, acx, acy)]
+    angle, backwards = np.empty(vcx.size), np.empty(vcx.size, bool)
+    _kernels.ideal_steer_angles(*flat, float(low_speed), float(lookahead), float(hold_speed), angle, backwards)
+    return angle.reshape(vcx.shape), backwards.reshape(vcx.shape)
 
 
 def wheel_plane_velocities(vcx, vcy, delta):
