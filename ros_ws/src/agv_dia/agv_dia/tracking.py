@@ -116,5 +116,5 @@ class TrackingController:
                 lim = self.settings.integral_limit
                 self.integral = np.clip(self.integral + err * self.ts, -lim, lim)
             u = a_ref + self.kp * err + self.kd * derr + self.ki * self.integral
-        clipped = np.clip(u, -self.limits, self.limits)
-        return TrackingOutput(clipped, a_ref, err, bool(np.any(clipped != u)))
+        clipped = np.minimum(np.maximum(u, -self.limits), self.limits)
+        return TrackingOutput(clipped, a_ref, err, bool((clipped != u).any()))
