@@ -29,27 +29,33 @@ class NodeSpec:
     name: str
     package: str
     executable: str
-    control_chain: bool = False   # on the sample's critical path: real-time scheduling if allowed
+    control_chain: bool = False   # real-time scheduling if allowed
+    priority: int = 0             # its SCHED_FIFO priority
 
+
+# SCHED_FIFO priorities (the kernel's RT throttling stays on): the nodes on the sample's critical
+# path (sensors -> estimate -> wheel references -> torques -> next sample) above the trajectory,
+# which publishes a sample ahead (lookahead_samples) and so has a sample period of slack: it
+# never delays the critical path, and it still pre-empts the recorder (normal priority).
+CHAIN_PRIORITY = 40
+AHEAD_PRIORITY = 30
 
 GRAPH = (
     NodeSpec("recorder_node", "agv_bringup", "recorder_node"),
-    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", control_chain=True),
-    NodeSpec("estimator_node", "agv_estimation", "estimator_node", control_chain=True),
-    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", control_chain=True),
-    NodeSpec("dia_node", "agv_dia", "dia_node", control_chain=True),
-    NodeSpec("servo_node", "agv_servos", "servo_node", control_chain=True),
+    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", True, CHAIN_PRIORITY),
+    NodeSpec("estimator_node", "agv_estimation", "estimator_node", True, CHAIN_PRIORITY),
+    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", True, AHEAD_PRIORITY),
+    NodeSpec("dia_node", "agv_dia", "dia_node", True, CHAIN_PRIORITY),
+    NodeSpec("servo_node", "agv_servos", "servo_node", True, CHAIN_PRIORITY),
 )
 
-CHAIN_PRIORITY = 40     # SCHED_FIFO priority of the control chain (the kernel's RT throttling stays on)
 
-
-def promote_to_realtime(pid: int) -> bool:
-    """Every thread of process ``pid`` under SCHED_FIFO at CHAIN_PRIORITY (threads it starts later
+def promote_to_realtime(pid: int, priority: int = CHAIN_PRIORITY) -> bool:
+    """Every thread of process ``pid`` under SCHED_FIFO at ``priority`` (threads it starts later
     inherit it); False when not permitted (it needs root or CAP_SYS_NICE) or not on Linux."""
     try:
         for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(CHAIN_PRIORITY))
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
     except (OSError, AttributeError):
         return False
     return True
@@ -249,10 +255,10 @@ class GraphRun:
         the nodes of the control chain under SCHED_FIFO, as a real-time deployment would."""
         if self.opts.scheduling == "default" or self.opts.composed:
             return
-        chain = [n.name for n in self.nodes() if n.control_chain]
-        self.realtime = all(promote_to_realtime(self.procs[name].pid) for name in chain)
+        chain = [n for n in self.nodes() if n.control_chain]
+        self.realtime = all(promote_to_realtime(self.procs[n.name].pid, n.priority) for n in chain)
         if self.realtime:
-            self.say(f"control chain ({', '.join(chain)}) under SCHED_FIFO priority {CHAIN_PRIORITY}")
+            self.say("control chain under SCHED_FIFO: " + ", ".join(f"{n.name} {n.priority}" for n in chain))
         elif self.opts.scheduling == "realtime":
             raise RunError("real-time scheduling (SCHED_FIFO) is not permitted here: it needs root or "
                            "CAP_SYS_NICE (use --scheduling default)")

@@ -8,7 +8,7 @@ import time
 
 import math
 
-from agv_bringup.graph import CHAIN_PRIORITY, GRAPH, machine_cpu_times, promote_to_realtime, steal_share
+from agv_bringup.graph import AHEAD_PRIORITY, CHAIN_PRIORITY, GRAPH, machine_cpu_times, promote_to_realtime, steal_share
 
 
 def _policies(pid: int) -> set:
@@ -26,9 +26,10 @@ def test_promotion_moves_every_thread_or_reports_not_permitted():
             time.sleep(0.02)
         assert len(os.listdir(f"/proc/{child.pid}/task")) == 4
         before = _policies(child.pid)
-        if promote_to_realtime(child.pid):
+        if promote_to_realtime(child.pid, AHEAD_PRIORITY):
             assert _policies(child.pid) == {os.SCHED_FIFO}
-            assert os.sched_getparam(child.pid).sched_priority == CHAIN_PRIORITY
+            assert {os.sched_getparam(int(t)).sched_priority for t in os.listdir(f"/proc/{child.pid}/task")} \
+                == {AHEAD_PRIORITY}
         else:      # not permitted here: the policy of every thread is what it was
             assert _policies(child.pid) == before
     finally:
@@ -40,6 +41,10 @@ def test_promotion_moves_every_thread_or_reports_not_permitted():
 def test_chain_is_the_loop_and_the_recorder_is_background():
     chain = {n.name for n in GRAPH if n.control_chain}
     assert chain == {"plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node"}
+    # The critical path above the trajectory (a sample ahead, it has slack), all real-time.
+    priority = {n.name: n.priority for n in GRAPH if n.control_chain}
+    assert priority.pop("trajectory_node") == AHEAD_PRIORITY < CHAIN_PRIORITY
+    assert set(priority.values()) == {CHAIN_PRIORITY}
 
 
 def test_steal_share_is_the_steal_column_over_all_cpu_time():
