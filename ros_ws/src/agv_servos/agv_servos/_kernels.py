@@ -11,6 +11,8 @@ import math
 import numba
 import numpy as np
 
+from agv_vehicle._kernels import _tyre
+
 
 @numba.njit(cache=True)
 def _sign(v):
@@ -79,8 +81,50 @@ def servo_step(omega_ref, omega, feedforward, delta_ref, delta, delta_rate,
     return drive, steer, e_omega, e_delta, feedback, drive_sat, steer_sat
 
 
+# Feedforward tyre force models (ServoSettings.feedforward / feedforward_tyre).
+FF_OFF, FF_LINEAR, FF_MAGIC_FORMULA = 0, 1, 2
+# Layout of the constants vector of servo_sample (ServoBank builds it once).
+(KP, KI, K_DELTA, K_RATE, K_TORQUE, K_INT, TS, DRIVE_LIMIT, POWER_LIMIT, I_D, INT_LIMIT, RATE_LIMIT, TRAVEL,
+ STEER_LIMIT, I_S, LAG_S, INERTIA, VISCOUS, RE, SLIP_STIFFNESS) = range(20)
+N_CONSTANTS = 20
+
+
+@numba.njit(cache=True)
+def drive_feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, mode, k, coeffs, out):
+    """u_ff = (J w_dot_ref + B w_ref + Re F_x,ref) / i_d per wheel, F_x,ref from the linear slip
+    stiffness (c_kappa Fz kappa_ref, report eq. 6.3) or the shared Magic Formula at the reference
+    slips; zero with FF_OFF."""
+    for i in range(omega_ref.shape[0]):
+        if mode == FF_OFF:
+            out[i] = 0.0
+            continue
+        if mode == FF_LINEAR:
+            fx = k[SLIP_STIFFNESS] * fz[i] * kappa_ref[i]
+        else:
+            fx = _tyre(kappa_ref[i], alpha_ref[i], max(fz[i], 0.0), 1.0, coeffs)[0]
+        out[i] = (k[INERTIA] * omega_dot_ref[i] + k[VISCOUS] * omega_ref[i] + k[RE] * fx) / k[I_D]
+
+
+@numba.njit(cache=True)
+def servo_sample(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, delta_ref, omega, delta, delta_rate,
+                 integral, xi, steer_torque_model, delta_ref_filtered, k, ff_mode, coeffs):
+    """Feedforward and one servo_step with the constants vector ``k``: (drive, steer, omega_error,
+    delta_error, feedback, drive_saturated, steer_saturated, feedforward)."""
+    ff = np.empty(omega_ref.shape[0])
+    drive_feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, ff_mode, k, coeffs, ff)
+    drive, steer, e, e_delta, fb, sat, steer_sat = servo_step(
+        omega_ref, omega, ff, delta_ref, delta, delta_rate, integral, xi, steer_torque_model, delta_ref_filtered,
+        k[KP], k[KI], k[K_DELTA], k[K_RATE], k[K_TORQUE], k[K_INT], k[TS], k[DRIVE_LIMIT], k[POWER_LIMIT], k[I_D],
+        k[INT_LIMIT], k[RATE_LIMIT], k[TRAVEL], k[STEER_LIMIT], k[I_S], k[LAG_S])
+    return drive, steer, e, e_delta, fb, sat, steer_sat, ff
+
+
 def warm_up() -> None:
     """Compile (or load from the numba cache) now, not on the first control sample."""
     z = np.zeros(4)
     servo_step(z, z, z, z, z, z, z.copy(), z.copy(), z.copy(), z.copy(),
                1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0025, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5)
+    k = np.ones(N_CONSTANTS)
+    for mode in (FF_OFF, FF_LINEAR, FF_MAGIC_FORMULA):
+        servo_sample(z, z, z, z, np.full(4, 1000.0), z, z, z, z, z.copy(), z.copy(), z.copy(), z.copy(), k, mode,
+                     np.ones(12))

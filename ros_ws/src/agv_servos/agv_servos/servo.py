@@ -70,6 +70,18 @@ class ServoBank:
         self.rate_limit = p.steer.rate_limit
         self.travel = p.steer.travel_limit
         self.lag_s = math.exp(-sample_time / p.steer.motor_time_constant)
+        K = _kernels
+        k = np.empty(K.N_CONSTANTS)
+        k[K.KP], k[K.KI] = drive.kp, drive.ki
+        k[K.K_DELTA], k[K.K_RATE], k[K.K_TORQUE], k[K.K_INT] = steer.k[0], steer.k[1], steer.k[2], steer.k_int
+        k[K.TS], k[K.DRIVE_LIMIT], k[K.POWER_LIMIT], k[K.I_D] = sample_time, self.drive_limit, self.power_limit, self.i_d
+        k[K.INT_LIMIT], k[K.RATE_LIMIT], k[K.TRAVEL] = self.int_limit, self.rate_limit, self.travel
+        k[K.STEER_LIMIT], k[K.I_S], k[K.LAG_S] = self.steer_limit, self.i_s, self.lag_s
+        k[K.INERTIA], k[K.VISCOUS], k[K.RE] = p.wheel.inertia, p.wheel.viscous_friction, p.wheel.effective_radius
+        k[K.SLIP_STIFFNESS] = p.tyre.longitudinal.slip_stiffness
+        self.constants = k
+        self.ff_mode = (K.FF_OFF if not settings.feedforward else
+                        K.FF_LINEAR if settings.feedforward_tyre == "linear" else K.FF_MAGIC_FORMULA)
         _kernels.warm_up()
         self.reset()
 
@@ -79,30 +91,25 @@ class ServoBank:
         self.steer_torque_model = np.zeros(4)      # at the steer axis, from the commands sent
         self.delta_ref_filtered = None if delta is None else np.array(delta, float)
 
-    def feedforward(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz):
-        if not self.settings.feedforward:
-            return np.zeros(4)
-        w = self.model.params.wheel
-        if self.settings.feedforward_tyre == "linear":
-            fx = self.model.params.tyre.longitudinal.slip_stiffness * fz * kappa_ref
-        else:
-            fx = self.model.tyre.forces(kappa_ref, alpha_ref, fz, check=False).fx
-        return (w.inertia * omega_dot_ref + w.viscous_friction * omega_ref + w.effective_radius * fx) / self.i_d
+    def feedforward(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz) -> np.ndarray:
+        """The drive feedforward torques u_ff [N m at the motor] (``_kernels.drive_feedforward``)."""
+        out = np.empty(4)
+        as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
+        _kernels.drive_feedforward(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
+                                   as_array(alpha_ref), as_array(fz), self.ff_mode, self.constants,
+                                   self.model.tyre.coeffs, out)
+        return out
 
     def update(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, delta_ref, omega, delta,
                delta_rate) -> ServoOutput:
         as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
-        omega_ref, omega, delta = as_array(omega_ref), as_array(omega), as_array(delta)
-        ff = as_array(self.feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz))
+        delta = as_array(delta)
         if self.delta_ref_filtered is None:
             self.delta_ref_filtered = np.array(delta, float)
-        g, sg = self.drive_gains, self.steer_gains
-        drive, steer, e, e_delta, fb, saturated, steer_sat = _kernels.servo_step(
-            omega_ref, omega, ff, as_array(delta_ref), delta, as_array(delta_rate),
-            self.integral, self.xi, self.steer_torque_model, self.delta_ref_filtered,
-            float(g.kp), float(g.ki), float(sg.k[0]), float(sg.k[1]), float(sg.k[2]), float(sg.k_int),
-            self.ts, self.drive_limit, self.power_limit, self.i_d, self.int_limit, self.rate_limit,
-            self.travel, self.steer_limit, self.i_s, self.lag_s)
+        drive, steer, e, e_delta, fb, saturated, steer_sat, ff = _kernels.servo_sample(
+            as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref), as_array(alpha_ref), as_array(fz),
+            as_array(delta_ref), as_array(omega), delta, as_array(delta_rate), self.integral, self.xi,
+            self.steer_torque_model, self.delta_ref_filtered, self.constants, self.ff_mode, self.model.tyre.coeffs)
         return ServoOutput(drive, steer, e, e_delta, ff, fb, saturated, steer_sat)
 
     def hold(self, omega, delta, delta_rate, decel: float = 3.0) -> ServoOutput:
