@@ -71,7 +71,8 @@ class TrajectoryNode(Node):
         self.pub = wire.WirePublisher(self, ReferenceState, topics.REFERENCE, qos.CONTROL)
         self.player = None
         self.stream = None
-        self.last_msg = None       # the last published reference (wire message)
+        self.last_pose = None      # pose of the last published reference
+        self.encoders: dict[str, wire.FieldsEncoder] = {}   # per manoeuvre name (a string of the message)
         self.next_ns: int | None = None     # the next stamp to publish (ticks publish ahead)
         self.published = 0
         if self.p["source"] == "stream":
@@ -111,9 +112,8 @@ class TrajectoryNode(Node):
                 first = self.next_ns
             for stamp in range(first, t_ns + ahead + 1, dt_ns):
                 s = self.player.sample(stamp * 1e-9)
-                self.publish(self.reference(wire.header(stamp, topics.WORLD_FRAME),
-                                            self.player.trajectory.name, s.pose, s.velocity,
-                                            s.acceleration, s.last_sample))
+                self.publish(stamp, self.player.trajectory.name, s.pose, s.velocity, s.acceleration,
+                             s.last_sample)
             self.next_ns = t_ns + ahead + dt_ns
             if self.diag.due():      # (a repeated tick publishes nothing: ask the player for t)
                 finished = self.player.sample(t_ns * 1e-9).finished
@@ -121,15 +121,15 @@ class TrajectoryNode(Node):
                              manoeuvre=self.player.trajectory.name, published=self.published)
         self.diag.publish()
 
-    def reference(self, header, manoeuvre: str, pose, velocity, acceleration, last_sample: bool):
-        as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
-        return self.pub.make(header=header, manoeuvre=manoeuvre, pose=as_array(pose),
-                             velocity=as_array(velocity), acceleration=as_array(acceleration),
-                             last_sample=bool(last_sample))
-
-    def publish(self, msg) -> None:
-        self.pub.publish(msg)
-        self.last_msg = msg
+    def publish(self, stamp_ns: int, manoeuvre: str, pose, velocity, acceleration, last_sample: bool) -> None:
+        """One /agv/reference sample (world frame), encoded by the layout of its manoeuvre name."""
+        encoder = self.encoders.get(manoeuvre)
+        if encoder is None:
+            encoder = self.encoders[manoeuvre] = wire.FieldsEncoder(
+                ReferenceState, {"header.frame_id": topics.WORLD_FRAME, "manoeuvre": manoeuvre})
+        self.pub.publish_bytes(encoder.encode(stamp_ns, pose=pose, velocity=velocity, acceleration=acceleration,
+                                              last_sample=bool(last_sample)))
+        self.last_pose = np.array(pose, dtype=float)
         self.published += 1
 
     # --- stream relay ----------------------------------------------------------------------------
@@ -149,14 +149,11 @@ class TrajectoryNode(Node):
                                   msg.velocity, msg.acceleration)
         except TrajectoryInputError as exc:
             self.say_rejected(exc)
-            if self.last_msg is not None:   # hold the last valid reference, restamped, never a jump
-                header = wire.header(t, topics.WORLD_FRAME)
-                self.publish(self.reference(header, "stream", self.last_msg.pose, np.zeros(3), np.zeros(3),
-                                            False))
+            if self.last_pose is not None:   # hold the last valid reference, restamped, never a jump
+                self.publish(t, "stream", self.last_pose, np.zeros(3), np.zeros(3), False)
             self.diag.publish(force=True)
             return
-        self.publish(self.reference(wire.header(t, topics.WORLD_FRAME), "stream", s.pose, s.velocity,
-                                    s.acceleration, msg.last_sample))
+        self.publish(t, "stream", s.pose, s.velocity, s.acceleration, msg.last_sample)
         self.diag.ok("relaying", accepted=self.stream.accepted, rejected=self.stream.rejected)
         self.diag.publish()
 
