@@ -31,22 +31,26 @@ class NodeSpec:
     executable: str
     control_chain: bool = False   # real-time scheduling if allowed
     priority: int = 0             # its SCHED_FIFO priority
+    path_position: int | None = None   # place on the sample's critical path (CPU pinning)
 
 
 # SCHED_FIFO priorities (the kernel's RT throttling stays on): the nodes on the sample's critical
 # path (sensors -> estimate -> wheel references -> torques -> next sample) above the trajectory,
 # which publishes a sample ahead (lookahead_samples) and so has a sample period of slack: it
 # never delays the critical path, and it still pre-empts the recorder (normal priority).
+# The critical-path nodes are also pinned to the CPUs in turn along the path (plant 0, estimator
+# 1, DIA 0, servos 1 on two CPUs): each hop lands on the CPU the previous node is not still busy
+# on (its status and recording-only publications), and each process keeps its CPU's caches.
 CHAIN_PRIORITY = 40
 AHEAD_PRIORITY = 30
 
 GRAPH = (
     NodeSpec("recorder_node", "agv_bringup", "recorder_node"),
-    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", True, CHAIN_PRIORITY),
-    NodeSpec("estimator_node", "agv_estimation", "estimator_node", True, CHAIN_PRIORITY),
+    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", True, CHAIN_PRIORITY, 0),
+    NodeSpec("estimator_node", "agv_estimation", "estimator_node", True, CHAIN_PRIORITY, 1),
     NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", True, AHEAD_PRIORITY),
-    NodeSpec("dia_node", "agv_dia", "dia_node", True, CHAIN_PRIORITY),
-    NodeSpec("servo_node", "agv_servos", "servo_node", True, CHAIN_PRIORITY),
+    NodeSpec("dia_node", "agv_dia", "dia_node", True, CHAIN_PRIORITY, 2),
+    NodeSpec("servo_node", "agv_servos", "servo_node", True, CHAIN_PRIORITY, 3),
 )
 
 
@@ -59,6 +63,22 @@ def promote_to_realtime(pid: int, priority: int = CHAIN_PRIORITY) -> bool:
     except (OSError, AttributeError):
         return False
     return True
+
+
+def pin_to_cpu(pid: int, cpu: int) -> bool:
+    """Every thread of process ``pid`` on CPU ``cpu`` only; False when that fails (or not Linux)."""
+    try:
+        for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
+            os.sched_setaffinity(tid, {cpu})
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+def chain_cpus(path_position: int, cpus: list) -> int | None:
+    """The CPU of the node at ``path_position`` on the critical path: the CPUs in turn (None with a
+    single CPU: nothing to alternate)."""
+    return None if len(cpus) < 2 else cpus[path_position % len(cpus)]
 
 
 def machine_cpu_times() -> list | None:
@@ -259,6 +279,14 @@ class GraphRun:
         self.realtime = all(promote_to_realtime(self.procs[n.name].pid, n.priority) for n in chain)
         if self.realtime:
             self.say("control chain under SCHED_FIFO: " + ", ".join(f"{n.name} {n.priority}" for n in chain))
+            cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+            pinned = []
+            for n in chain:
+                cpu = None if n.path_position is None else chain_cpus(n.path_position, cpus)
+                if cpu is not None and pin_to_cpu(self.procs[n.name].pid, cpu):
+                    pinned.append(f"{n.name} CPU {cpu}")
+            if pinned:
+                self.say("critical path pinned: " + ", ".join(pinned))
         elif self.opts.scheduling == "realtime":
             raise RunError("real-time scheduling (SCHED_FIFO) is not permitted here: it needs root or "
                            "CAP_SYS_NICE (use --scheduling default)")

@@ -8,7 +8,7 @@ import time
 
 import math
 
-from agv_bringup.graph import AHEAD_PRIORITY, CHAIN_PRIORITY, GRAPH, machine_cpu_times, promote_to_realtime, steal_share
+from agv_bringup.graph import AHEAD_PRIORITY, CHAIN_PRIORITY, GRAPH, chain_cpus, pin_to_cpu, machine_cpu_times, promote_to_realtime, steal_share
 
 
 def _policies(pid: int) -> set:
@@ -55,3 +55,28 @@ def test_steal_share_is_the_steal_column_over_all_cpu_time():
     assert math.isnan(steal_share(None, end)) and math.isnan(steal_share(start, start))
     now = machine_cpu_times()
     assert now is None or (len(now) >= 8 and all(v >= 0 for v in now))
+
+
+def test_critical_path_alternates_over_the_cpus():
+    path = sorted((n.path_position, n.name) for n in GRAPH if n.path_position is not None)
+    assert [name for _, name in path] == ["plant_sim_node", "estimator_node", "dia_node", "servo_node"]
+    assert [chain_cpus(pos, [0, 1]) for pos, _ in path] == [0, 1, 0, 1]
+    assert [chain_cpus(pos, [2, 5, 7]) for pos, _ in path] == [2, 5, 7, 2]
+    assert chain_cpus(0, [3]) is None                   # one CPU: nothing to alternate
+
+
+def test_pinning_moves_every_thread():
+    code = "import threading, time\n[threading.Thread(target=time.sleep, args=(5,), daemon=True).start() " \
+           "for _ in range(2)]\ntime.sleep(5)\n"
+    child = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        deadline = time.monotonic() + 5.0
+        while len(os.listdir(f"/proc/{child.pid}/task")) < 3 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        cpu = sorted(os.sched_getaffinity(0))[-1]
+        assert pin_to_cpu(child.pid, cpu)
+        assert all(os.sched_getaffinity(int(t)) == {cpu} for t in os.listdir(f"/proc/{child.pid}/task"))
+    finally:
+        child.kill()
+        child.wait()
+    assert pin_to_cpu(child.pid, 0) is False     # a process that is gone: False, no exception

@@ -1,16 +1,20 @@
 """The control loop's wire path: serialized (CDR) messages, encoded and decoded in Python.
 
 Every topic of the 400 Hz loop is published and subscribed *raw* (rclpy hands over / takes the
-CDR bytes) and the bytes are converted here by the code that the rosbags type store generates per
-message type. Field names are those of the ROS messages, numeric arrays are numpy arrays, the
-bytes on the wire are standard CDR (any ROS 2 node, ``ros2 topic echo`` and the recorder read
-them unchanged; tests check the round trip against rclpy's own serializer field by field).
+CDR bytes). The hot path goes through precompiled layouts (``cdr_layout``): publishers encode with
+``FieldsEncoder`` / the standard-message encoders here, subscriptions decode with
+``LayoutDecoder`` into flat ``Decoded`` messages; any shape a layout does not cover goes through
+the code the rosbags type store generates per message type. The bytes on the wire are standard CDR
+(any ROS 2 node, ``ros2 topic echo`` and the recorder read them unchanged; tests check both paths
+against rclpy's own serializer).
 
 Why not rclpy's typed path: it builds a tree of generated Python message objects per message
 inside the executor's take. Measured with ``scripts/agv bench wire`` on this 2-core machine: a
 two-process ping-pong of nav_msgs/Odometry costs the pinger 290 us of CPU per delivery plus
-publication through typed subscriptions and 133 us raw with this codec (round trip 558 vs 187 us);
-with about 20 deliveries per control sample that decides whether the graph keeps up with 400 Hz.
+publication through typed subscriptions and 133 us raw with the type store's codec (round trip
+558 vs 187 us); the layouts cut the codec's part again (decode 3-9 us instead of 9-25 us, encode
+2-5 us instead of 15-30 us with message objects), and with about 20 deliveries per control sample
+that decides whether the graph keeps up with 400 Hz.
 
 The same type store (ROS 2 Jazzy definitions + agv_msgs registered from their installed ``.msg``
 files) gives the recorder its schemas, so there is one description of every message.
@@ -183,27 +187,20 @@ class LayoutDecoder:
 def subscribe_decoded(node, ros_cls, topic: str, callback, qos_profile, on_error):
     """A raw subscription whose messages reach ``callback`` as :class:`Decoded` (the loop's hot
     subscriptions); bytes that do not decode go to ``on_error(MessageError)``."""
-    decoder = LayoutDecoder(ros_cls)
-
-    def take(data: bytes) -> None:
-        try:
-            msg = decoder.decode(data)
-        except MessageError as exc:
-            on_error(exc)
-            return
-        callback(msg)
-
-    return node.create_subscription(ros_cls, topic, take, qos_profile, raw=True)
+    return _raw_subscription(node, ros_cls, topic, LayoutDecoder(ros_cls).decode, callback, qos_profile, on_error)
 
 
 def subscribe(node, ros_cls, topic: str, callback, qos_profile, on_error):
-    """A raw subscription whose messages reach ``callback`` decoded; bytes that do not decode go
-    to ``on_error(MessageError)`` (the node logs and counts them) instead of raising."""
-    wire = WireType(ros_cls)
+    """A raw subscription whose messages reach ``callback`` decoded as type-store message objects;
+    bytes that do not decode go to ``on_error(MessageError)`` (the node logs and counts them)
+    instead of raising."""
+    return _raw_subscription(node, ros_cls, topic, WireType(ros_cls).decode, callback, qos_profile, on_error)
 
+
+def _raw_subscription(node, ros_cls, topic, decode, callback, qos_profile, on_error):
     def take(data: bytes) -> None:
         try:
-            msg = wire.decode(data)
+            msg = decode(data)
         except MessageError as exc:
             on_error(exc)
             return
