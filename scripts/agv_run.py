@@ -25,8 +25,9 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--composed", action="store_true",
                     help="all nodes in one process on one executor (faster; separate processes are the default)")
     ap.add_argument("--scheduling", choices=("auto", "realtime", "default"), default="auto",
-                    help="control chain (plant, estimator, DIA, servos) under SCHED_FIFO: auto = when "
-                         "permitted (root or CAP_SYS_NICE), realtime = required, default = never")
+                    help="control chain (plant, estimator, DIA, servos; the trajectory below them) under "
+                         "SCHED_FIFO, the critical path pinned to the CPUs in turn: auto = when permitted "
+                         "(root or CAP_SYS_NICE), realtime = required, default = never")
     return ap
 
 
