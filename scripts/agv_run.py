@@ -25,9 +25,9 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--composed", action="store_true",
                     help="all nodes in one process on one executor (faster; separate processes are the default)")
     ap.add_argument("--scheduling", choices=("auto", "realtime", "default"), default="auto",
-                    help="control chain (plant, estimator, DIA, servos; the trajectory below them) under "
-                         "SCHED_FIFO, the critical path pinned to the CPUs in turn: auto = when permitted "
-                         "(root or CAP_SYS_NICE), realtime = required, default = never")
+                    help="nodes under SCHED_FIFO (plant, estimator, DIA, servos; the trajectory and then the "
+                         "recorder below them), the critical path pinned to the CPUs in turn: auto = when "
+                         "permitted (root or CAP_SYS_NICE), realtime = required, default = never")
     return ap
 
 
@@ -58,7 +58,7 @@ def run_and_report(opts, title="run"):
     result = run.run()
     rows = [("manoeuvre", run.trajectory.name),
             ("mode", opts.mode + (", composed (one process)" if opts.composed else ", one process per node")
-             + (", control chain SCHED_FIFO" if run.realtime else "")),
+             + (", SCHED_FIFO, critical path pinned" if run.realtime else "")),
             ("simulated / wall time", f"{result['sim_time']:.2f} s / {result['wall']:.2f} s"),
             ("real-time factor", f"{result['rtf']:.2f}"),
             ("CPU time taken by the host (steal)", f"{100 * result['steal']:.0f} % of the machine's CPU time"),

@@ -29,7 +29,7 @@ class NodeSpec:
     name: str
     package: str
     executable: str
-    control_chain: bool = False   # real-time scheduling if allowed
+    realtime: bool = False        # SCHED_FIFO when permitted
     priority: int = 0             # its SCHED_FIFO priority
     path_position: int | None = None   # place on the sample's critical path (CPU pinning)
 
@@ -37,15 +37,17 @@ class NodeSpec:
 # SCHED_FIFO priorities (the kernel's RT throttling stays on): the nodes on the sample's critical
 # path (sensors -> estimate -> wheel references -> torques -> next sample) above the trajectory,
 # which publishes a sample ahead (lookahead_samples) and so has a sample period of slack: it
-# never delays the critical path, and it still pre-empts the recorder (normal priority).
+# never delays the critical path. The recorder runs below both (it takes what the chain leaves,
+# before any normal-priority work; the publishers keep a second of samples for it, qos.PUBLISH).
 # The critical-path nodes are also pinned to the CPUs in turn along the path (plant 0, estimator
 # 1, DIA 0, servos 1 on two CPUs): each hop lands on the CPU the previous node is not still busy
 # on (its status and recording-only publications), and each process keeps its CPU's caches.
 CHAIN_PRIORITY = 40
 AHEAD_PRIORITY = 30
+RECORDER_PRIORITY = 20
 
 GRAPH = (
-    NodeSpec("recorder_node", "agv_bringup", "recorder_node"),
+    NodeSpec("recorder_node", "agv_bringup", "recorder_node", True, RECORDER_PRIORITY),
     NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", True, CHAIN_PRIORITY, 0),
     NodeSpec("estimator_node", "agv_estimation", "estimator_node", True, CHAIN_PRIORITY, 1),
     NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", True, AHEAD_PRIORITY),
@@ -234,7 +236,7 @@ class GraphRun:
         self.exit_codes: dict[str, int | None] = {}
         if opts.scheduling not in ("auto", "realtime", "default"):
             raise RunError(f"scheduling '{opts.scheduling}' is not one of auto, realtime, default")
-        self.realtime = False      # the control chain runs under SCHED_FIFO (set at the start)
+        self.realtime = False      # the nodes run under SCHED_FIFO (set at the start)
         self.machine_start = self.machine_end = None   # /proc/stat around the lockstep phase
         self.cpu: dict[str, float] = {}
         self.cpu_start: dict[str, float] = {}
@@ -272,13 +274,14 @@ class GraphRun:
 
     def schedule_chain(self) -> None:
         """Once every node is up (imports, compilation and discovery ran at normal priority), put
-        the nodes of the control chain under SCHED_FIFO, as a real-time deployment would."""
+        the nodes under SCHED_FIFO at their priorities (critical path, trajectory, recorder) and pin
+        the critical path to the CPUs in turn, as a real-time deployment would."""
         if self.opts.scheduling == "default" or self.opts.composed:
             return
-        chain = [n for n in self.nodes() if n.control_chain]
+        chain = [n for n in self.nodes() if n.realtime]
         self.realtime = all(promote_to_realtime(self.procs[n.name].pid, n.priority) for n in chain)
         if self.realtime:
-            self.say("control chain under SCHED_FIFO: " + ", ".join(f"{n.name} {n.priority}" for n in chain))
+            self.say("SCHED_FIFO priorities: " + ", ".join(f"{n.name} {n.priority}" for n in chain))
             cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
             pinned = []
             for n in chain:

@@ -8,7 +8,7 @@ import time
 
 import math
 
-from agv_bringup.graph import AHEAD_PRIORITY, CHAIN_PRIORITY, GRAPH, chain_cpus, pin_to_cpu, machine_cpu_times, promote_to_realtime, steal_share
+from agv_bringup.graph import AHEAD_PRIORITY, CHAIN_PRIORITY, GRAPH, RECORDER_PRIORITY, chain_cpus, pin_to_cpu, machine_cpu_times, promote_to_realtime, steal_share
 
 
 def _policies(pid: int) -> set:
@@ -38,11 +38,12 @@ def test_promotion_moves_every_thread_or_reports_not_permitted():
     assert promote_to_realtime(child.pid) is False      # a process that is gone: False, no exception
 
 
-def test_chain_is_the_loop_and_the_recorder_is_background():
-    chain = {n.name for n in GRAPH if n.control_chain}
-    assert chain == {"plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node"}
-    # The critical path above the trajectory (a sample ahead, it has slack), all real-time.
-    priority = {n.name: n.priority for n in GRAPH if n.control_chain}
+def test_critical_path_above_the_trajectory_above_the_recorder():
+    priority = {n.name: n.priority for n in GRAPH if n.realtime}
+    assert set(priority) == {"recorder_node", "plant_sim_node", "estimator_node", "trajectory_node", "dia_node",
+                             "servo_node"}
+    # The critical path above the trajectory (a sample ahead, it has slack), the recorder below both.
+    assert priority.pop("recorder_node") == RECORDER_PRIORITY < AHEAD_PRIORITY
     assert priority.pop("trajectory_node") == AHEAD_PRIORITY < CHAIN_PRIORITY
     assert set(priority.values()) == {CHAIN_PRIORITY}
 

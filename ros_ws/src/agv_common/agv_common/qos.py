@@ -1,8 +1,8 @@
 """QoS profiles of the stack.
 
 Control streams (references, commands, sensors, estimates) are RELIABLE, KEEP_LAST with a small depth:
-in lockstep every sample matters and must not be lost; a stale sample is worthless, so the history is
-short. /clock follows the ROS convention (reliable, keep last). Diagnostics are reliable, depth 10.
+in lockstep every sample matters and must not be lost; a stale sample is worthless, so a reader's
+history is short (the publishers keep a second of samples for the recorder: ``PUBLISH``). /clock follows the ROS convention (reliable, keep last). Diagnostics are reliable, depth 10.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -13,6 +13,12 @@ CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+# Publishers of the loop's topics: the writer keeps one second of samples, so a reader that falls
+# behind for a moment (the recorder runs below the control chain) gets them re-sent instead of
+# losing them; a reliable KEEP_LAST writer drops what its history no longer holds. Matches the
+# CONTROL and CLOCK readers (depth is not part of QoS matching).
+PUBLISH = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=400,
+                     reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 # For the recorder: deep enough to absorb a scheduling hiccup at 400 Hz without loss.
 RECORDER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

@@ -89,8 +89,8 @@ class DiaNode(Node):
             achievable_accelerations(params), ts)
         self.frame = PathFrame()
         self.diag = Diagnostics(self, "agv_dia")
-        self.pub_ref = wire.WirePublisher(self, WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL)
-        self.pub_status = wire.WirePublisher(self, DiaStatus, topics.DIA_STATUS, qos.CONTROL)
+        self.pub_ref = wire.WirePublisher(self, WheelReferences, topics.WHEEL_REFERENCES, qos.PUBLISH)
+        self.pub_status = wire.WirePublisher(self, DiaStatus, topics.DIA_STATUS, qos.PUBLISH)
         inputs = ("reference", "estimate") if p["closed_loop"] else ("reference",)
         self.sync = StampSynchronizer(inputs, self.on_pair, max_age_ns=int(p["sync_max_age"] * 1e9))
         wire.subscribe_decoded(self, ReferenceState, topics.REFERENCE, self.on_reference, qos.CONTROL,

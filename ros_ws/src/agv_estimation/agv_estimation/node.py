@@ -59,7 +59,7 @@ class EstimatorNode(Node):
         x0[:3], x0[3:6] = p["initial_pose"], p["initial_velocity"]
         self.ekf.reset(x0)
         self.diag = Diagnostics(self, "agv_estimation")
-        self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.CONTROL)
+        self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.PUBLISH)
         self.encoder = wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME)
         self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
         wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,

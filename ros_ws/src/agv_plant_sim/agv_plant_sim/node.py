@@ -79,12 +79,12 @@ class PlantSimNode(Node):
         self.plant.reset(p["initial_pose"], p["initial_velocity"])
         self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)
         self.diag = Diagnostics(self, "agv_plant_sim")
-        self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.CLOCK)
-        self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.CONTROL)
-        self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, qos.CONTROL)
-        self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)
-        self.pub_truth = wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, qos.CONTROL)
-        self.pub_state = wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, qos.CONTROL)
+        self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.PUBLISH)
+        self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.PUBLISH)
+        self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, qos.PUBLISH)
+        self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.PUBLISH)
+        self.pub_truth = wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, qos.PUBLISH)
+        self.pub_state = wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, qos.PUBLISH)
         self.encoders = dict(imu=wire.ImuEncoder(topics.BODY_FRAME), joint=wire.JointStateEncoder(JOINT_NAMES),
                              magnet=wire.PoseWithCovarianceEncoder(topics.WORLD_FRAME), clock=wire.ClockEncoder(),
                              truth=wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME))

@@ -63,8 +63,8 @@ class ServoNode(Node):
         self.diag = Diagnostics(self, "agv_servos")
         self.diag.ok("ready", drive_bandwidth_hz=round(drive.bandwidth, 2),
                      steer_bandwidth_hz=round(steer.bandwidth, 2))
-        self.pub_cmd = wire.WirePublisher(self, ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)
-        self.pub_status = wire.WirePublisher(self, ServoStatus, topics.SERVO_STATUS, qos.CONTROL)
+        self.pub_cmd = wire.WirePublisher(self, ActuatorCommand, topics.ACTUATOR_COMMAND, qos.PUBLISH)
+        self.pub_status = wire.WirePublisher(self, ServoStatus, topics.SERVO_STATUS, qos.PUBLISH)
         wire.subscribe_decoded(self, WheelReferences, topics.WHEEL_REFERENCES, self.on_references, qos.CONTROL,
                                lambda exc: self.reject("references", "wheel references", exc))
         wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,

@@ -68,7 +68,7 @@ class TrajectoryNode(Node):
         super().__init__("trajectory_node", **kwargs)
         self.p = declare_params(self, PARAMS)
         self.diag = Diagnostics(self, "agv_trajectory")
-        self.pub = wire.WirePublisher(self, ReferenceState, topics.REFERENCE, qos.CONTROL)
+        self.pub = wire.WirePublisher(self, ReferenceState, topics.REFERENCE, qos.PUBLISH)
         self.player = None
         self.stream = None
         self.last_pose = None      # pose of the last published reference
