@@ -12,16 +12,25 @@ from . import metrics
 
 
 def describe(path) -> dict:
+    """Topics, types, counts and rates of a bag; a topic's rate is over its own span of log times
+    (count - 1 intervals), so a topic that starts late or stops early is not diluted."""
     from rosbags.rosbag2 import Reader
     path = Path(path)
     if not (path / "metadata.yaml").exists():
         raise BagError(f"{path} is not a bag directory (no metadata.yaml)")
     with Reader(path) as reader:
         duration = reader.duration * 1e-9
+        span: dict[str, list] = {}
+        for c, t, _ in reader.messages():
+            s = span.setdefault(c.topic, [t, t])
+            s[0], s[1] = min(s[0], t), max(s[1], t)
         topics = {}
         for c in reader.connections:
-            topics[c.topic] = {"type": c.msgtype, "count": c.msgcount,
-                               "rate_hz": c.msgcount / duration if duration > 0 else 0.0}
+            first, last = span.get(c.topic, (0, 0))
+            seconds = (last - first) * 1e-9
+            entry = topics.setdefault(c.topic, {"type": c.msgtype, "count": 0})
+            entry["count"] += c.msgcount
+            entry["rate_hz"] = (entry["count"] - 1) / seconds if seconds > 0 else 0.0
         return {"path": str(path), "duration_s": duration, "messages": reader.message_count,
                 "start_s": reader.start_time * 1e-9, "topics": topics}
 

@@ -2,8 +2,9 @@
 
 Raw (serialized CDR) subscriptions go straight into the bag (agv_bringup.bag). Topics are the known
 ones of the contract plus any other /agv topic discovered while running. The log time of a message
-is its header stamp (sim time in lockstep; every message of the stack is stamped), else the node's
-clock. The recorder checks the stamps for gaps: at the end it reports, per topic, what it received
+is its header stamp (sim time in lockstep; every message of the stack is stamped); /diagnostics
+(stamped with each node's wall clock) and unstamped messages are logged at the newest stamp seen,
+so the bag has one time line (its duration is the simulated one). The recorder checks the stamps for gaps: at the end it reports, per topic, what it received
 against what the publisher's stamps say was published, and writes that to ``recorder_report.json``
 in the bag.
 """
@@ -82,6 +83,7 @@ class RecorderNode(Node):
         self.p = p
         self.bag = BagWriter(p["bag_path"], force=p["force"])
         self.stats: dict[str, TopicStats] = {}
+        self.newest_ns = 0          # the newest header stamp recorded (the bag's time line)
         self.diag = Diagnostics(self, "agv_recorder")
         for topic, (msgtype, rate) in KNOWN_TOPICS.items():
             self.subscribe(topic, msgtype, rate)
@@ -111,7 +113,11 @@ class RecorderNode(Node):
     def on_message(self, topic: str, data: bytes) -> None:
         stamp = header_stamp_ns(data) if topic != topics.DIAGNOSTICS else None
         self.stats[topic].add(stamp)
-        self.bag.write(topic, stamp if stamp is not None else self.get_clock().now().nanoseconds, data)
+        if stamp is not None:
+            self.newest_ns = max(self.newest_ns, stamp)
+        # One timeline: an unstamped message (and /diagnostics, stamped with its node's wall clock)
+        # is logged at the newest stamp seen so far (0 before the first).
+        self.bag.write(topic, stamp if stamp is not None else self.newest_ns, data)
 
     def on_timer(self) -> None:
         self.bag.write_metadata()

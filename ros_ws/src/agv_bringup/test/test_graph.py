@@ -54,6 +54,14 @@ def test_graph_bag_is_complete_and_consistent(lane_change_run):
     assert abs(counts["/agv/magnet_grid"] - n / 4) <= 1
     report = metrics.recorder_report(bag)
     assert sum(r["missing"] for r in report.values()) == 0
+    # One time line (the /diagnostics of each node carry wall-clock stamps; they are logged at the
+    # newest sim stamp): the bag lasts the simulated 3 s and each 400 Hz topic inspects at 400 Hz.
+    from agv_bringup.inspect_bag import describe
+    info = describe(bag)
+    assert 2.99 <= info["duration_s"] <= 3.01, info["duration_s"]
+    for topic in ("/clock", "/agv/imu", "/agv/state_estimate", "/agv/actuator_command"):
+        assert abs(info["topics"][topic]["rate_hz"] - 400.0) < 1.0, (topic, info["topics"][topic])
+    assert abs(info["topics"]["/agv/magnet_grid"]["rate_hz"] - 100.0) < 1.0
     ok, line = validate_independently(bag / f"{bag.name}.mcap", ROOT)
     assert ok, line
 
