@@ -1,30 +1,40 @@
-"""Real-time scheduling of the control chain: every thread of a running process is moved to
-SCHED_FIFO when the user may do so, and nothing changes (False) when not."""
+"""Real-time scheduling of the graph: every thread of a running process is moved to SCHED_FIFO
+(or pinned to a CPU) when the user may do so, and nothing changes (False) when not."""
 
+import contextlib
+import math
 import os
 import subprocess
 import sys
 import time
 
-import math
-
-from agv_bringup.graph import AHEAD_PRIORITY, CHAIN_PRIORITY, GRAPH, RECORDER_PRIORITY, chain_cpus, pin_to_cpu, machine_cpu_times, promote_to_realtime, steal_share
+from agv_bringup.graph import (AHEAD_PRIORITY, CHAIN_PRIORITY, GRAPH, RECORDER_PRIORITY, chain_cpus,
+                               machine_cpu_times, pin_to_cpu, promote_to_realtime, steal_share)
 
 
 def _policies(pid: int) -> set:
     return {os.sched_getscheduler(int(tid)) for tid in os.listdir(f"/proc/{pid}/task")}
 
 
-def test_promotion_moves_every_thread_or_reports_not_permitted():
-    # A child with a few threads, as a node has (the DDS threads).
+@contextlib.contextmanager
+def threaded_child(threads: int):
+    """A child process with ``threads`` extra threads, as a node has (the DDS threads); killed after."""
     code = "import threading, time\n[threading.Thread(target=time.sleep, args=(5,), daemon=True).start() " \
-           "for _ in range(3)]\ntime.sleep(5)\n"
+           f"for _ in range({threads})]\ntime.sleep(5)\n"
     child = subprocess.Popen([sys.executable, "-c", code])
     try:
         deadline = time.monotonic() + 5.0
-        while len(os.listdir(f"/proc/{child.pid}/task")) < 4 and time.monotonic() < deadline:
+        while len(os.listdir(f"/proc/{child.pid}/task")) < threads + 1 and time.monotonic() < deadline:
             time.sleep(0.02)
-        assert len(os.listdir(f"/proc/{child.pid}/task")) == 4
+        assert len(os.listdir(f"/proc/{child.pid}/task")) == threads + 1
+        yield child
+    finally:
+        child.kill()
+        child.wait()
+
+
+def test_promotion_moves_every_thread_or_reports_not_permitted():
+    with threaded_child(3) as child:
         before = _policies(child.pid)
         if promote_to_realtime(child.pid, AHEAD_PRIORITY):
             assert _policies(child.pid) == {os.SCHED_FIFO}
@@ -32,9 +42,6 @@ def test_promotion_moves_every_thread_or_reports_not_permitted():
                 == {AHEAD_PRIORITY}
         else:      # not permitted here: the policy of every thread is what it was
             assert _policies(child.pid) == before
-    finally:
-        child.kill()
-        child.wait()
     assert promote_to_realtime(child.pid) is False      # a process that is gone: False, no exception
 
 
@@ -67,17 +74,8 @@ def test_critical_path_alternates_over_the_cpus():
 
 
 def test_pinning_moves_every_thread():
-    code = "import threading, time\n[threading.Thread(target=time.sleep, args=(5,), daemon=True).start() " \
-           "for _ in range(2)]\ntime.sleep(5)\n"
-    child = subprocess.Popen([sys.executable, "-c", code])
-    try:
-        deadline = time.monotonic() + 5.0
-        while len(os.listdir(f"/proc/{child.pid}/task")) < 3 and time.monotonic() < deadline:
-            time.sleep(0.02)
+    with threaded_child(2) as child:
         cpu = sorted(os.sched_getaffinity(0))[-1]
         assert pin_to_cpu(child.pid, cpu)
         assert all(os.sched_getaffinity(int(t)) == {cpu} for t in os.listdir(f"/proc/{child.pid}/task"))
-    finally:
-        child.kill()
-        child.wait()
     assert pin_to_cpu(child.pid, 0) is False     # a process that is gone: False, no exception
