@@ -104,7 +104,7 @@ class FixedLayout:
     def _align(self, size: int) -> None:
         self._payload += b"\x00" * ((-len(self._payload)) % size)
 
-    def _string(self, path: str, value: str) -> None:
+    def _string(self, value: str) -> None:
         data = value.encode() + b"\x00"
         self._align(4)
         segment = struct.pack("<I", len(data)) + data
@@ -144,7 +144,7 @@ class FixedLayout:
                 if desc[0] == "string":
                     self._used.add(path)
                     self.index[path] = (_STRING, None)
-                    self._string(path, self._strings.get(path, ""))
+                    self._string(self._strings.get(path, ""))
                 else:
                     self._numeric(path, desc[0], 1, scalar=True)
             elif kind == Nodetype.ARRAY:
@@ -167,7 +167,7 @@ class FixedLayout:
                     self._payload += count
                     self.index[path] = (_STRING, None)
                     for s in value:
-                        self._string(path, str(s))
+                        self._string(str(s))
                 else:
                     count = struct.pack("<I", int(value))
                     self._checks.append((4 + len(self._payload), count))
@@ -287,15 +287,10 @@ def _probe(store, type_name, prefix, strings, sequences, floats, others, stamp, 
     return cls(**kwargs)
 
 
-def flatten(store, type_name: str, msg) -> Decoded:
-    """A type-store message of any shape as a :class:`Decoded` (the leaves in the same order and
-    under the same paths as a layout of its shape would give them)."""
-    return flatten_with_shape(store, type_name, msg)[0]
-
-
 def flatten_with_shape(store, type_name: str, msg):
-    """:func:`flatten` and the message's shape: (Decoded, strings, sequences) as the arguments of
-    a :class:`FixedLayout` of the same shape."""
+    """A type-store message of any shape as a :class:`Decoded` (the leaves in the same order and
+    under the same paths as a layout of its shape would give them), and that shape: (Decoded,
+    strings, sequences) with strings and sequences as the arguments of a :class:`FixedLayout`."""
     floats: list = []
     others: list = []
     strings: dict = {}
