@@ -29,8 +29,7 @@ class NodeSpec:
     name: str
     package: str
     executable: str
-    realtime: bool = False        # SCHED_FIFO when permitted
-    priority: int = 0             # its SCHED_FIFO priority
+    priority: int = 0             # its SCHED_FIFO priority (0: normal scheduling)
     path_position: int | None = None   # place on the sample's critical path (CPU pinning)
 
 
@@ -47,34 +46,35 @@ AHEAD_PRIORITY = 30
 RECORDER_PRIORITY = 20
 
 GRAPH = (
-    NodeSpec("recorder_node", "agv_bringup", "recorder_node", True, RECORDER_PRIORITY),
-    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", True, CHAIN_PRIORITY, 0),
-    NodeSpec("estimator_node", "agv_estimation", "estimator_node", True, CHAIN_PRIORITY, 1),
-    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", True, AHEAD_PRIORITY),
-    NodeSpec("dia_node", "agv_dia", "dia_node", True, CHAIN_PRIORITY, 2),
-    NodeSpec("servo_node", "agv_servos", "servo_node", True, CHAIN_PRIORITY, 3),
+    NodeSpec("recorder_node", "agv_bringup", "recorder_node", RECORDER_PRIORITY),
+    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", CHAIN_PRIORITY, 0),
+    NodeSpec("estimator_node", "agv_estimation", "estimator_node", CHAIN_PRIORITY, 1),
+    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", AHEAD_PRIORITY),
+    NodeSpec("dia_node", "agv_dia", "dia_node", CHAIN_PRIORITY, 2),
+    NodeSpec("servo_node", "agv_servos", "servo_node", CHAIN_PRIORITY, 3),
 )
+
+
+def _each_thread(pid: int, apply) -> bool:
+    """``apply(tid)`` on every thread of process ``pid``; False when one fails (not permitted, the
+    process is gone, not Linux)."""
+    try:
+        for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
+            apply(tid)
+    except (OSError, AttributeError):
+        return False
+    return True
 
 
 def promote_to_realtime(pid: int, priority: int = CHAIN_PRIORITY) -> bool:
     """Every thread of process ``pid`` under SCHED_FIFO at ``priority`` (threads it starts later
     inherit it); False when not permitted (it needs root or CAP_SYS_NICE) or not on Linux."""
-    try:
-        for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError):
-        return False
-    return True
+    return _each_thread(pid, lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
 
 
 def pin_to_cpu(pid: int, cpu: int) -> bool:
     """Every thread of process ``pid`` on CPU ``cpu`` only; False when that fails (or not Linux)."""
-    try:
-        for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
-            os.sched_setaffinity(tid, {cpu})
-    except (OSError, AttributeError):
-        return False
-    return True
+    return _each_thread(pid, lambda tid: os.sched_setaffinity(tid, {cpu}))
 
 
 def chain_cpus(path_position: int, cpus: list) -> int | None:
@@ -278,7 +278,7 @@ class GraphRun:
         the critical path to the CPUs in turn, as a real-time deployment would."""
         if self.opts.scheduling == "default" or self.opts.composed:
             return
-        chain = [n for n in self.nodes() if n.realtime]
+        chain = [n for n in self.nodes() if n.priority > 0]
         self.realtime = all(promote_to_realtime(self.procs[n.name].pid, n.priority) for n in chain)
         if self.realtime:
             self.say("SCHED_FIFO priorities: " + ", ".join(f"{n.name} {n.priority}" for n in chain))

@@ -46,7 +46,7 @@ def test_promotion_moves_every_thread_or_reports_not_permitted():
 
 
 def test_critical_path_above_the_trajectory_above_the_recorder():
-    priority = {n.name: n.priority for n in GRAPH if n.realtime}
+    priority = {n.name: n.priority for n in GRAPH if n.priority > 0}
     assert set(priority) == {"recorder_node", "plant_sim_node", "estimator_node", "trajectory_node", "dia_node",
                              "servo_node"}
     # The critical path above the trajectory (a sample ahead, it has slack), the recorder below both.

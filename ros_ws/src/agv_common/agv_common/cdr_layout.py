@@ -56,9 +56,6 @@ class Decoded:
             return self.others[i]
         return self.strings[path]
 
-    def __contains__(self, path: str) -> bool:
-        return path in self._index
-
     def float_paths(self) -> list:
         """The float64 leaves' paths, in order."""
         return [p for p, (kind, _) in self._index.items() if kind == _FLOAT]

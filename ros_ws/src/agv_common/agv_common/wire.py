@@ -131,26 +131,20 @@ class FieldsEncoder:
 
 
 class WirePublisher:
-    """A publisher of wire messages on ``topic`` (the topic's type is the rclpy class).
-    ``publish(msg)`` encodes a wire message object; ``send(stamp_ns, **fields)`` encodes a flat
-    message with the publisher's :class:`FieldsEncoder` (the hot path); ``publish_bytes`` takes
-    CDR bytes from any encoder of this module."""
+    """A publisher of the loop's CDR bytes on ``topic`` (the topic's type is the rclpy class):
+    ``send(stamp_ns, **fields)`` encodes a flat message with the publisher's
+    :class:`FieldsEncoder`, ``publish_bytes`` takes the bytes of any encoder of this module."""
 
-    def __init__(self, node, ros_cls, topic: str, qos_profile, strings: dict | None = None):
-        self.type = WireType(ros_cls)
-        self.make = self.type.make
-        self._ros_cls, self._strings, self._encoder = ros_cls, strings, None
+    def __init__(self, node, ros_cls, topic: str, qos_profile):
+        self._ros_cls, self._encoder = ros_cls, None
         self._pub = node.create_publisher(ros_cls, topic, qos_profile)
-
-    def publish(self, msg) -> None:
-        self._pub.publish(self.type.encode(msg))
 
     def publish_bytes(self, data: bytes) -> None:
         self._pub.publish(data)
 
     def send(self, stamp_ns: int, **fields) -> None:
         if self._encoder is None:
-            self._encoder = FieldsEncoder(self._ros_cls, self._strings)
+            self._encoder = FieldsEncoder(self._ros_cls)
         self._pub.publish(self._encoder.encode(stamp_ns, **fields))
 
     def get_subscription_count(self) -> int:
@@ -238,10 +232,8 @@ class OdometryEncoder:
 
     def encode(self, ns: int, planar_pose, body_twist, pose_cov=None, twist_cov=None) -> bytes:
         f = self._floats
-        f[0], f[1] = planar_pose[0], planar_pose[1]
-        f[3:7] = yaw_to_quaternion(planar_pose[2])
+        _put_pose_with_covariance(f, planar_pose, pose_cov)
         f[43], f[44], f[48] = body_twist[0], body_twist[1], body_twist[2]
-        _put_covariance(f, 7, pose_cov)
         _put_covariance(f, 49, twist_cov)
         return self.layout.encode(ns, f)
 
@@ -255,11 +247,8 @@ class PoseWithCovarianceEncoder:
         self._floats = np.zeros(self.layout.n_floats)   # pose (7), cov (36)
 
     def encode(self, ns: int, planar_pose, cov) -> bytes:
-        f = self._floats
-        f[0], f[1] = planar_pose[0], planar_pose[1]
-        f[3:7] = yaw_to_quaternion(planar_pose[2])
-        _put_covariance(f, 7, cov)
-        return self.layout.encode(ns, f)
+        _put_pose_with_covariance(self._floats, planar_pose, cov)
+        return self.layout.encode(ns, self._floats)
 
 
 class JointStateEncoder:
@@ -267,11 +256,11 @@ class JointStateEncoder:
     positions and velocities, no efforts)."""
 
     def __init__(self, names):
-        self.layout = FixedLayout(typestore(), "sensor_msgs/msg/JointState", None,
-                                  {"name": list(names), "position": len(names), "velocity": len(names), "effort": 0})
-        self._floats = np.zeros(2 * len(names))
         if len(names) != 8:
             raise LayoutError(f"JointStateEncoder: eight joint names expected, got {len(names)}")
+        self.layout = FixedLayout(typestore(), "sensor_msgs/msg/JointState", None,
+                                  {"name": list(names), "position": 8, "velocity": 8, "effort": 0})
+        self._floats = np.zeros(16)
 
     def encode(self, ns: int, wheel_angle, omega, delta, delta_rate) -> bytes:
         f = self._floats
@@ -302,6 +291,14 @@ class ClockEncoder:
 
     def encode(self, ns: int) -> bytes:
         return self.layout.encode(ns, EMPTY)
+
+
+def _put_pose_with_covariance(floats: np.ndarray, planar_pose, cov) -> None:
+    """geometry_msgs/PoseWithCovariance leaves (position 0-2, orientation 3-6, covariance 7-42) of
+    a planar pose [x, y, psi] and its 3x3 covariance (None: zeros)."""
+    floats[0], floats[1] = planar_pose[0], planar_pose[1]
+    floats[3:7] = yaw_to_quaternion(planar_pose[2])
+    _put_covariance(floats, 7, cov)
 
 
 def _put_covariance(floats: np.ndarray, start: int, cov) -> None:
