@@ -44,6 +44,10 @@ def options_from_args(args):
         raise RunError(f"unknown manoeuvre '{target}'; known manoeuvres: {', '.join(sorted(MANOEUVRES))}")
     if not 0.05 <= args.plant_mu <= 3.0:
         raise RunError(f"--plant-mu {args.plant_mu} must be within [0.05, 3]")
+    if not 0.0 <= args.settle <= 60.0:
+        raise RunError(f"--settle {args.settle} must be within [0, 60] s")
+    if args.params and not Path(args.params).is_file():
+        raise RunError(f"--params {args.params}: no such file")
     return RunOptions(manoeuvre=target if not csv else "", csv_path=csv, mode=args.mode,
                       closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
                       plant_mu=args.plant_mu, params_file=args.params, bag=args.bag, record=not args.no_record,
@@ -52,10 +56,15 @@ def options_from_args(args):
 
 
 def run_and_report(opts, title="run"):
+    """Run the graph and print its summary; returns (result, figures, problems): ``problems`` lists
+    what went wrong in a run that completed (safe holds, samples missing in the bag)."""
     from agv_bringup.graph import GraphRun
     from agv_bringup import metrics
     run = GraphRun(opts, ROOT)
     result = run.run()
+    problems = []
+    if result["safe_holds"]:
+        problems.append("safe holds: " + ", ".join(f"{n} {k}" for n, k in result["safe_holds"].items()))
     rows = [("manoeuvre", run.trajectory.name),
             ("mode", opts.mode + (", composed (one process)" if opts.composed else ", one process per node")
              + (", SCHED_FIFO, critical path pinned" if run.realtime else "")),
@@ -70,6 +79,8 @@ def run_and_report(opts, title="run"):
         rep = metrics.recorder_report(result["bag"])
         missing = sum(r["missing"] for r in rep.values())
         received = sum(r["received"] for r in rep.values())
+        if missing:
+            problems.append(f"{missing} samples missing in the bag (unpublished or lost)")
         rows += [("max / RMS position error", f"{figures['max_position_error_m']:.3f} / "
                                               f"{figures['rms_position_error_m']:.3f} m"),
                  ("max / RMS yaw error", f"{figures['max_yaw_error_deg']:.2f} / {figures['rms_yaw_error_deg']:.2f} deg"),
@@ -84,18 +95,28 @@ def run_and_report(opts, title="run"):
                  ("recorded messages (missing)", f"{received} ({missing})"),
                  ("bag", result["bag"])]
     rows.append(("run folder (logs, params)", result["run_dir"]))
+    rows.append(("verdict", "; ".join(problems) if problems else "clean: no safe hold, no sample missing"))
     metrics.print_table(title, rows)
-    return result, figures
+    return result, figures, problems
 
 
 def main(argv=None):
-    from agv_bringup.graph import RunError
+    """Exit status: 0 a clean run, 1 a failed run (the last line says why), 3 a run that completed
+    with safe holds or missing samples (the verdict row says which), 128 + N when signal N
+    (SIGINT, SIGTERM) interrupted it."""
+    from agv_bringup.graph import RunError, RunInterrupted
     args = parser().parse_args(argv)
     try:
-        run_and_report(options_from_args(args))
+        _, _, problems = run_and_report(options_from_args(args))
+    except RunInterrupted as exc:
+        print(f"[agv run] INTERRUPTED: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except RunError as exc:
         print(f"[agv run] ERROR: {exc}", file=sys.stderr)
         return 1
+    if problems:
+        print(f"[agv run] COMPLETED WITH FAULTS: {'; '.join(problems)}", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -41,9 +41,10 @@ def replay(name: str, messages: list, run_dir: Path | None, profile: bool = Fals
     if run_dir is not None:
         params = rp.run_parameters(run_dir, name)
     else:
-        from agv_bringup.graph import RunOptions, build_trajectory, node_parameters
+        from agv_bringup.graph import GRAPH, RunOptions
+        from agv_bringup.run_params import build_trajectory, node_parameters
         opts = RunOptions(manoeuvre="j_turn")
-        params = node_parameters(opts, build_trajectory(opts)[0], None)[name]
+        params = node_parameters(opts, GRAPH, build_trajectory(opts)[0], None)[name]
     node = rp.build_node(name, params)
     profiler = cProfile.Profile() if profile else None
     per_topic = rp.replay(node, messages, profiler)

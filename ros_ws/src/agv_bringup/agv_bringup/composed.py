@@ -9,12 +9,7 @@ from __future__ import annotations
 
 import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
-
-from rclpy.signals import SignalHandlerOptions
-
-from agv_common.node import StopFlag, close_node, make_executor, spin_until_shutdown
+from agv_common.node import run_nodes
 
 
 def node_classes():
@@ -35,29 +30,8 @@ def main(argv=None):
         i = argv.index("--nodes")
         names = argv[i + 1].split(",")
         del argv[i:i + 2]
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
-    stop = StopFlag()
     classes = node_classes()
-    nodes = []
-    code = 0
-    try:
-        for name in names or list(classes):
-            nodes.append(classes[name]())
-        executor = make_executor()
-        for n in nodes:
-            executor.add_node(n)
-        spin_until_shutdown(executor, should_stop=stop)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:
-        from rclpy.logging import get_logger
-        get_logger("agv").fatal(f"{type(exc).__name__}: {exc}")
-        code = 1
-    finally:
-        for n in reversed(nodes):
-            close_node(n)
-        rclpy.try_shutdown()
-    return code
+    return run_nodes([classes[name] for name in names or list(classes)], argv)
 
 
 if __name__ == "__main__":

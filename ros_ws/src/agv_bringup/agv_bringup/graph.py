@@ -1,8 +1,13 @@
 """The node-graph runner: starts each node as its own process (the installed executable, as
-``ros2 run`` would, with ``--ros-args --params-file``), waits until every node is up and every topic
-matched, starts the lockstep simulator, shows progress, stops after the manoeuvre plus a settling
-time and shuts everything down cleanly (SIGINT, bounded wait, then kill). A node that dies stops
-the run with its name and log file. Launch is not available here, so this is the launch file.
+``ros2 run`` would, with ``--ros-args --params-file``), waits until every node is up and every link
+the first sample needs is matched, starts the simulator, shows progress, watches liveness, stops
+after the manoeuvre plus a settling time and shuts everything down (SIGINT, bounded wait, then
+kill). Launch is not available here, so this is the launch file.
+
+Supervision: every node gets the runner's pid (``AGV_SUPERVISOR_PID``) and dies with it
+(parent-death signal); SIGINT/SIGTERM to the runner stop the whole run within 2 s and end it with
+:class:`RunInterrupted`. A node that dies, hangs, stops making progress or stays in its safe hold
+ends the run with a :class:`RunError` naming it and the cause (agv_bringup.liveness).
 """
 
 from __future__ import annotations
@@ -17,11 +22,24 @@ from pathlib import Path
 
 import yaml
 
-from agv_common.paths import find_installed, node_executable
+from agv_common.paths import node_executable
+from agv_common.supervision import SUPERVISOR_ENV
+
+from .liveness import LivenessMonitor, links_missing, parse_links
+from .procstat import machine_cpu_times, process_cpu_seconds, steal_share
+from .run_params import RunError, build_trajectory, node_parameters
+from .scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY, chain_cpus, pin_to_cpu,
+                         promote_to_realtime)
+
+__all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
 
 
-class RunError(RuntimeError):
-    """The run could not start or was stopped by a failure; the message says which and where."""
+class RunInterrupted(RunError):
+    """SIGINT or SIGTERM stopped the run; ``signum`` says which (exit status 128 + signum)."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"interrupted by {signal.Signals(signum).name}: every node stopped")
+        self.signum = signum
 
 
 @dataclass(frozen=True)
@@ -29,86 +47,37 @@ class NodeSpec:
     name: str
     package: str
     executable: str
-    priority: int = 0             # its SCHED_FIFO priority (0: normal scheduling)
-    path_position: int | None = None   # place on the sample's critical path (CPU pinning)
+    params_module: str                  # the module whose PARAMS the node declares
+    status_name: str                    # the name of its DiagnosticStatus
+    priority: int = 0                   # its SCHED_FIFO priority (0: normal scheduling)
+    path_position: int | None = None    # place on the sample's critical path (CPU pinning)
 
-
-# SCHED_FIFO priorities (the kernel's RT throttling stays on): the nodes on the sample's critical
-# path (sensors -> estimate -> wheel references -> torques -> next sample) above the trajectory,
-# which publishes a sample ahead (lookahead_samples) and so has a sample period of slack: it
-# never delays the critical path. The recorder runs below both (it takes what the chain leaves,
-# before any normal-priority work; the publishers keep a second of samples for it, qos.PUBLISH).
-# The critical-path nodes are also pinned to the CPUs in turn along the path (plant 0, estimator
-# 1, DIA 0, servos 1 on two CPUs): each hop lands on the CPU the previous node is not still busy
-# on (its status and recording-only publications), and each process keeps its CPU's caches.
-CHAIN_PRIORITY = 40
-AHEAD_PRIORITY = 30
-RECORDER_PRIORITY = 20
 
 GRAPH = (
-    NodeSpec("recorder_node", "agv_bringup", "recorder_node", RECORDER_PRIORITY),
-    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", CHAIN_PRIORITY, 0),
-    NodeSpec("estimator_node", "agv_estimation", "estimator_node", CHAIN_PRIORITY, 1),
-    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", AHEAD_PRIORITY),
-    NodeSpec("dia_node", "agv_dia", "dia_node", CHAIN_PRIORITY, 2),
-    NodeSpec("servo_node", "agv_servos", "servo_node", CHAIN_PRIORITY, 3),
+    NodeSpec("recorder_node", "agv_bringup", "recorder_node", "agv_bringup.recorder", "agv_recorder",
+             RECORDER_PRIORITY),
+    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", "agv_plant_sim.node", "agv_plant_sim",
+             CHAIN_PRIORITY, 0),
+    NodeSpec("estimator_node", "agv_estimation", "estimator_node", "agv_estimation.node", "agv_estimation",
+             CHAIN_PRIORITY, 1),
+    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", "agv_trajectory.node", "agv_trajectory",
+             AHEAD_PRIORITY),
+    NodeSpec("dia_node", "agv_dia", "dia_node", "agv_dia.node", "agv_dia", CHAIN_PRIORITY, 2),
+    NodeSpec("servo_node", "agv_servos", "servo_node", "agv_servos.node", "agv_servos", CHAIN_PRIORITY, 3),
 )
+# The order a sample passes the nodes (the liveness check names the first that holds it up).
+CHAIN = ("plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node")
 
-
-def _each_thread(pid: int, apply) -> bool:
-    """``apply(tid)`` on every thread of process ``pid``; False when one fails (not permitted, the
-    process is gone, not Linux)."""
-    try:
-        for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
-            apply(tid)
-    except (OSError, AttributeError):
-        return False
-    return True
-
-
-def promote_to_realtime(pid: int, priority: int = CHAIN_PRIORITY) -> bool:
-    """Every thread of process ``pid`` under SCHED_FIFO at ``priority`` (threads it starts later
-    inherit it); False when not permitted (it needs root or CAP_SYS_NICE) or not on Linux."""
-    return _each_thread(pid, lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
-
-
-def pin_to_cpu(pid: int, cpu: int) -> bool:
-    """Every thread of process ``pid`` on CPU ``cpu`` only; False when that fails (or not Linux)."""
-    return _each_thread(pid, lambda tid: os.sched_setaffinity(tid, {cpu}))
-
-
-def chain_cpus(path_position: int, cpus: list) -> int | None:
-    """The CPU of the node at ``path_position`` on the critical path: the CPUs in turn (None with a
-    single CPU: nothing to alternate)."""
-    return None if len(cpus) < 2 else cpus[path_position % len(cpus)]
-
-
-def machine_cpu_times() -> list | None:
-    """The machine's cumulative CPU times (the ``cpu`` line of /proc/stat), None off Linux."""
-    try:
-        return [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
-    except (OSError, ValueError, IndexError):
-        return None
-
-
-def steal_share(start: list | None, end: list | None) -> float:
-    """Share of the machine's CPU time the hypervisor gave to other guests between two readings
-    (the 'steal' column): on a virtual machine it slows a latency-bound loop like this one."""
-    if not start or not end or len(start) < 8 or len(end) < 8:
-        return float("nan")
-    total = sum(end[:8]) - sum(start[:8])
-    return (end[7] - start[7]) / total if total > 0 else float("nan")
-
-
-# (topic, minimum publishers, minimum subscribers) that must be matched before the start.
+# (topic, publishers, subscribers) that must be matched before the start.
 REQUIRED_MATCHES = (
-    ("/agv/reference", 1, 1), ("/agv/state_estimate", 1, 1), ("/agv/wheel_references", 1, 1),
-    ("/agv/actuator_command", 1, 1), ("/agv/joint_states", 1, 2), ("/agv/imu", 1, 1),
-    ("/agv/magnet_grid", 1, 1),
+    ("/clock", 1, 1), ("/agv/reference", 1, 1), ("/agv/state_estimate", 1, 1),
+    ("/agv/wheel_references", 1, 1), ("/agv/actuator_command", 1, 1), ("/agv/joint_states", 1, 2),
+    ("/agv/imu", 1, 1), ("/agv/magnet_grid", 1, 1),
 )
+STOP_GRACE_S = 1.5       # a node gets this long after SIGINT before it is killed
 
 
-@dataclass
+@dataclass(frozen=True)
 class RunOptions:
     manoeuvre: str = "j_turn"
     csv_path: str = ""
@@ -127,90 +96,24 @@ class RunOptions:
     scheduling: str = "auto"      # control chain under SCHED_FIFO: auto (when allowed) | realtime | default
     duration: float = 0.0         # > 0: stop at this simulated time instead of the manoeuvre's end
     startup_timeout: float = 60.0
-    overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests
+    stall_timeout: float = 1.5    # lockstep: no progress for this long (wall) fails the run
+    overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests and tools
 
-
-def share_config(package: str, executable: str) -> dict:
-    """Default parameters of a node from its installed config/<executable>.yaml."""
-    f = find_installed(f"share/{package}/config/{executable}.yaml")
-    if f is not None:
-        data = yaml.safe_load(f.read_text()) or {}
-        return dict(data.get("/**", {}).get("ros__parameters", {}))
-    raise RunError(f"{package} has no installed config/{executable}.yaml (run scripts/agv setup)")
-
-
-def load_user_params(path: str) -> dict:
-    """A ROS 2 params file keyed by node name (or '/**' for every node)."""
-    p = Path(path)
-    try:
-        data = yaml.safe_load(p.read_text())
-    except OSError as exc:
-        raise RunError(f"params file {p}: cannot read ({exc.strerror})") from None
-    except yaml.YAMLError as exc:
-        raise RunError(f"params file {p}: not valid YAML ({exc})") from None
-    if not isinstance(data, dict):
-        raise RunError(f"params file {p}: expected a mapping of node names to ros__parameters")
-    known = {n.name for n in GRAPH} | {"/**"}
-    out = {}
-    for node, section in data.items():
-        key = node.lstrip("/") if node != "/**" else node
-        if key not in known:
-            raise RunError(f"params file {p}: unknown node '{node}' (known: {', '.join(sorted(known))})")
-        if not isinstance(section, dict) or "ros__parameters" not in section:
-            raise RunError(f"params file {p}: node '{node}' needs a 'ros__parameters' mapping")
-        out[key] = dict(section["ros__parameters"])
-    return out
-
-
-def build_trajectory(opts: RunOptions):
-    from agv_trajectory.node import PARAMS, build_trajectory as build
-    p = {s.name: s.default for s in PARAMS}
-    p.update(share_config("agv_trajectory", "trajectory_node"))
-    if opts.csv_path:
-        p["source"], p["csv_path"] = "csv", opts.csv_path
-    else:
-        p["manoeuvre"] = opts.manoeuvre
-    from agv_trajectory.manoeuvres import UnknownManoeuvreError
-    from agv_trajectory.user_input import TrajectoryInputError
-    try:
-        return build(p), p
-    except (TrajectoryInputError, UnknownManoeuvreError) as exc:
-        raise RunError(str(exc)) from None
-
-
-def node_parameters(opts: RunOptions, trajectory, bag_path: Path | None) -> dict:
-    pose0 = [float(v) for v in trajectory.pose[0]]
-    vel0 = [float(v) for v in trajectory.initial_body_velocity()]
-    params = {n.name: share_config(n.package, n.executable) for n in GRAPH}
-    # Every node is event-driven on stamped messages (the trajectory ticks on /clock by itself), so
-    # none needs use_sim_time: it would add a /clock subscription at 400 Hz to each process.
-    traj = params["trajectory_node"]
-    if opts.csv_path:
-        traj["source"], traj["csv_path"] = "csv", str(Path(opts.csv_path).resolve())
-    else:
-        traj["source"], traj["manoeuvre"] = "library", opts.manoeuvre
-    sim = params["plant_sim_node"]
-    sim.update(time_mode=opts.mode, initial_pose=pose0, initial_velocity=vel0, autostart=False,
-               mu_scale=[float(opts.plant_mu)] * 4, command_timeout=5.0,
-               end_time=float(opts.duration if opts.duration > 0 else trajectory.duration + opts.settle))
-    params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
-    params["dia_node"].update(closed_loop=opts.closed_loop, slip_compensation=opts.slip_compensation)
-    if opts.mode == "lockstep":
-        # Simulated time waits for the graph: a wall-clock hiccup of the machine is no stale input
-        # (the same bound as the simulator's command_timeout; a dead node is still caught).
-        params["dia_node"]["input_timeout"] = 5.0
-        params["servo_node"]["reference_timeout"] = 5.0
-    if bag_path is not None:
-        params["recorder_node"].update(bag_path=str(bag_path), force=opts.force)
-    if opts.params_file:
-        user = load_user_params(opts.params_file)
-        for node, values in user.items():
-            targets = params if node == "/**" else {node: params[node]}
-            for t in targets.values():
-                t.update(values)
-    for node, values in opts.overrides.items():
-        params[node].update(values)
-    return params
+    def __post_init__(self) -> None:
+        checks = (
+            (self.mode in ("lockstep", "realtime"), f"mode '{self.mode}' is not lockstep or realtime"),
+            (self.scheduling in ("auto", "realtime", "default"),
+             f"scheduling '{self.scheduling}' is not one of auto, realtime, default"),
+            (0.05 <= self.plant_mu <= 3.0, f"plant mu {self.plant_mu} must be within [0.05, 3]"),
+            (0.0 <= self.settle <= 60.0, f"settle {self.settle} s must be within [0, 60] s"),
+            (0.0 <= self.duration <= 3600.0, f"duration {self.duration} s must be within [0, 3600] s"),
+            (1.0 <= self.startup_timeout <= 600.0, f"startup timeout {self.startup_timeout} s must be within [1, 600] s"),
+            (0.2 <= self.stall_timeout <= 60.0, f"stall timeout {self.stall_timeout} s must be within [0.2, 60] s"),
+            (bool(self.manoeuvre) or bool(self.csv_path), "a manoeuvre or a CSV file is needed"),
+        )
+        for ok, message in checks:
+            if not ok:
+                raise RunError(message)
 
 
 class GraphRun:
@@ -226,22 +129,23 @@ class GraphRun:
             self.bag_path = Path(opts.bag) if opts.bag else root / "bags" / f"{stamp}_{name}"
             if self.bag_path.exists() and not opts.force:
                 raise RunError(f"bag directory {self.bag_path} exists already (use --force to overwrite)")
-        self.params = node_parameters(opts, self.trajectory, self.bag_path)
+        self.params = node_parameters(opts, self.nodes(), self.trajectory, self.bag_path)
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.end_time = opts.duration if opts.duration > 0 else self.trajectory.duration + opts.settle
         self.env = dict(os.environ)
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
+        self.env[SUPERVISOR_ENV] = str(os.getpid())
         self.exit_codes: dict[str, int | None] = {}
-        if opts.scheduling not in ("auto", "realtime", "default"):
-            raise RunError(f"scheduling '{opts.scheduling}' is not one of auto, realtime, default")
         self.realtime = False      # the nodes run under SCHED_FIFO (set at the start)
-        self.machine_start = self.machine_end = None   # /proc/stat around the lockstep phase
+        self.machine_start = self.machine_end = None   # /proc/stat around the stepping phase
         self.cpu: dict[str, float] = {}
         self.cpu_start: dict[str, float] = {}
         self.wall = 0.0
         self.sim_time = 0.0
+        self.liveness: LivenessMonitor | None = None
+        self.interrupted: int | None = None
 
     def say(self, text: str) -> None:
         if not self.opts.quiet:
@@ -250,6 +154,7 @@ class GraphRun:
     def nodes(self):
         return [n for n in GRAPH if self.opts.record or n.name != "recorder_node"]
 
+    # --- processes -------------------------------------------------------------------------------
     def start_processes(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "params").mkdir(exist_ok=True)
@@ -258,10 +163,9 @@ class GraphRun:
             pfile = self.run_dir / "params" / f"{spec.name}.yaml"
             pfile.write_text(yaml.safe_dump({spec.name: {"ros__parameters": self.params[spec.name]}}))
             pfiles.append(pfile)
-            if self.opts.composed:
-                continue
-            self.launch(spec.name, [node_executable(spec.package, spec.executable), "--ros-args",
-                                    "--params-file", str(pfile)])
+            if not self.opts.composed:
+                self.launch(spec.name, [node_executable(spec.package, spec.executable), "--ros-args",
+                                        "--params-file", str(pfile)])
         if self.opts.composed:
             args = [node_executable("agv_bringup", "composed_graph"), "--nodes",
                     ",".join(n.name for n in self.nodes()), "--ros-args"]
@@ -271,11 +175,17 @@ class GraphRun:
         self.say(f"started {len(self.procs)} node processes (ROS_DOMAIN_ID {self.env['ROS_DOMAIN_ID']}); "
                  f"logs in {self.run_dir}")
 
+    def launch(self, name: str, args: list) -> None:
+        log = self.run_dir / f"{name}.log"
+        self.logs[name] = log
+        with open(log, "w") as fh:        # the child keeps its own copy of the descriptor
+            self.procs[name] = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
+                                                start_new_session=True)
 
     def schedule_chain(self) -> None:
         """Once every node is up (imports, compilation and discovery ran at normal priority), put
-        the nodes under SCHED_FIFO at their priorities (critical path, trajectory, recorder) and pin
-        the critical path to the CPUs in turn, as a real-time deployment would."""
+        the nodes under SCHED_FIFO at their priorities and pin the critical path to the CPUs in
+        turn, as a real-time deployment would (agv_bringup.scheduling)."""
         if self.opts.scheduling == "default" or self.opts.composed:
             return
         chain = [n for n in self.nodes() if n.priority > 0]
@@ -310,14 +220,9 @@ class GraphRun:
                 need[topic] = (p, s + 1)
         return [(t, p, s) for t, (p, s) in need.items()]
 
-    def launch(self, name: str, args: list) -> None:
-        log = self.run_dir / f"{name}.log"
-        self.logs[name] = log
-        fh = open(log, "w")
-        self.procs[name] = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
-                                            start_new_session=True)
-
     def check_alive(self) -> None:
+        if self.interrupted is not None:
+            raise RunInterrupted(self.interrupted)
         for name, proc in self.procs.items():
             code = proc.poll()
             if code is not None:
@@ -325,7 +230,19 @@ class GraphRun:
                 raise RunError(f"node '{name}' died (exit code {code}); log: {self.logs[name]}\n    "
                                + "\n    ".join(tail))
 
+    def _on_signal(self, signum, frame) -> None:
+        self.interrupted = signum
+
+    # --- the run ---------------------------------------------------------------------------------
     def run(self) -> dict:
+        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return self._run()
+        finally:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+    def _run(self) -> dict:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from diagnostic_msgs.msg import DiagnosticArray
@@ -337,109 +254,111 @@ class GraphRun:
         self.start_processes()
         ctx = rclpy.Context()
         rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        names = {n.status_name: n.name for n in self.nodes()}
+        self.liveness = live = LivenessMonitor(list(CHAIN), names, self.opts.mode == "lockstep",
+                                               self.trajectory.dt, stall_s=self.opts.stall_timeout)
+        links: dict[str, dict] = {}
+        state = {"err": 0.0}
         failure = None
         try:
             mon = rclpy.create_node("agv_run_monitor", context=ctx)
             ex = SingleThreadedExecutor(context=ctx)
             ex.add_node(mon)
-            state = {"t": 0.0, "err": 0.0, "finished": False}
 
             def on_diag(msg):
-                # Progress from the diagnostics only (1 Hz per node): the monitor must not be a load.
                 for st in msg.status:
                     values = {kv.key: kv.value for kv in st.values}
-                    if st.name == "agv_plant_sim" and "sim_time" in values:
-                        state["t"] = float(values["sim_time"])
-                        state["finished"] |= st.message == "finished"
-                    elif st.name == "agv_dia" and "tracking_error_m" in values:
+                    node = names.get(st.name)
+                    if node is not None and "links" in values:
+                        links[node] = parse_links(values["links"])
+                    level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+                    live.on_status(st.name, level, st.message, values)
+                    if st.name == "agv_dia" and "tracking_error_m" in values:
                         state["err"] = float(values["tracking_error_m"])
 
             mon.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
             start_client = mon.create_client(Trigger, topics.START_SIM)
-            # --- wait for the graph ---
-            deadline = time.monotonic() + self.opts.startup_timeout
-            wanted = {n.name for n in self.nodes()}
-            required = self.required_matches()
-            while True:
-                self.check_alive()
-                ex.spin_once(timeout_sec=0.1)
-                names = set(mon.get_node_names())
-                matched = all(mon.count_publishers(t) >= p and mon.count_subscribers(t) >= s
-                              for t, p, s in required)
-                if wanted <= names and matched and start_client.service_is_ready():
-                    break
-                if time.monotonic() > deadline:
-                    raise RunError(f"graph not ready after {self.opts.startup_timeout:.0f} s: nodes up "
-                                   f"{sorted(names & wanted)}, missing {sorted(wanted - names)}; "
-                                   f"see the logs in {self.run_dir}")
-            time.sleep(0.5)   # let late matches (recorder) settle
+            self.wait_for_graph(ex, mon, start_client, links)
             self.schedule_chain()
             future = start_client.call_async(Trigger.Request())
             while not future.done():
+                self.check_alive()
                 ex.spin_once(timeout_sec=0.1)
             self.say(f"graph ready; {self.trajectory.name}: {self.trajectory.duration:.2f} s + "
                      f"{self.opts.settle:.1f} s settling, {self.opts.mode}")
             t0 = time.monotonic()
             self.cpu_start = self.cpu_seconds()
             self.machine_start = machine_cpu_times()
+            live.start()
             last_print = t0
-            last_progress = (t0, 0.0)
-            while not state["finished"]:
+            while not live.finished:
                 self.check_alive()
                 ex.spin_once(timeout_sec=0.05)
+                reason = live.check()
+                if reason is not None:
+                    raise RunError(f"{reason}; logs in {self.run_dir}")
                 now = time.monotonic()
-                if state["t"] > last_progress[1]:
-                    last_progress = (now, state["t"])
-                elif now - last_progress[0] > 30.0:
-                    raise RunError(f"simulation stalled at t = {state['t']:.3f} s for 30 s (no progress "
-                                   f"in its diagnostics); "
-                                   f"see the logs in {self.run_dir}")
                 if now - last_print > 1.0:
                     last_print = now
-                    rtf = state["t"] / max(now - t0, 1e-9)
-                    self.say(f"t = {state['t']:6.2f} / {self.end_time:.2f} s  real-time factor {rtf:4.2f}  "
+                    rtf = live.sim_time / max(now - t0, 1e-9)
+                    self.say(f"t = {live.sim_time:6.2f} / {self.end_time:.2f} s  real-time factor {rtf:4.2f}  "
                              f"tracking error {state['err'] * 100:6.2f} cm")
             self.wall = time.monotonic() - t0
-            self.sim_time = state["t"]
+            self.sim_time = live.sim_time
             time.sleep(0.3)   # let the last messages reach the recorder
             mon.destroy_node()
         except RunError as exc:
             failure = exc
         except KeyboardInterrupt:
-            failure = RunError("interrupted by the user")
+            failure = RunInterrupted(signal.SIGINT)
         finally:
             rclpy.try_shutdown(context=ctx)
-            self.shutdown()
+            self.shutdown(at_once=failure is not None)
         if failure is not None:
             raise failure
         return {"wall": self.wall, "sim_time": self.sim_time, "rtf": self.sim_time / max(self.wall, 1e-9),
                 "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
-                "exit_codes": dict(self.exit_codes),
+                "exit_codes": dict(self.exit_codes), "safe_holds": live.holds(),
                 "steal": steal_share(self.machine_start, self.machine_end),
                 "cpu_share": {n: (c - self.cpu_start.get(n, 0.0)) / max(self.wall, 1e-9)
                               for n, c in self.cpu.items()}}
 
-    def cpu_seconds(self) -> dict:
-        """CPU time (user + system) each node process has used so far, from /proc."""
-        out = {}
-        tick = os.sysconf("SC_CLK_TCK")
-        for name, proc in self.procs.items():
-            try:
-                fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-                out[name] = (int(fields[11]) + int(fields[12])) / tick
-            except (OSError, IndexError, ValueError):
-                out[name] = float("nan")
-        return out
+    def wait_for_graph(self, ex, mon, start_client, links: dict) -> None:
+        """Every node up, every required topic in the graph, and every node's own endpoints
+        matched (from its heartbeat: a topic seen in the graph is not yet a matched link, and a
+        sample published before its reader matched is lost)."""
+        deadline = time.monotonic() + self.opts.startup_timeout
+        wanted = {n.name for n in self.nodes()}
+        required = self.required_matches()
+        while True:
+            self.check_alive()
+            ex.spin_once(timeout_sec=0.05)
+            up = set(mon.get_node_names())
+            in_graph = all(mon.count_publishers(t) >= p and mon.count_subscribers(t) >= s for t, p, s in required)
+            unmatched = links_missing(links, required)
+            if wanted <= up and in_graph and set(links) >= wanted and not unmatched and start_client.service_is_ready():
+                return
+            if time.monotonic() > deadline:
+                raise RunError(f"graph not ready after {self.opts.startup_timeout:.0f} s: nodes up "
+                               f"{sorted(up & wanted)}, missing {sorted(wanted - up)}, links not matched "
+                               f"{unmatched[:4]}; see the logs in {self.run_dir}")
 
-    def shutdown(self, grace: float = 8.0) -> None:
+    def cpu_seconds(self) -> dict:
+        return {name: process_cpu_seconds(proc.pid) for name, proc in self.procs.items()}
+
+    def shutdown(self, at_once: bool = False) -> None:
         """SIGINT to every node at once (the recorder last, after the others have stopped, so it
         gets everything they published), bounded wait, then kill. At once: a node stopped late would
-        see its inputs end and answer them as missing (the DIA's safe hold after input_timeout)."""
+        see its inputs end and answer them as missing. After a failure or an interrupt the recorder
+        stops with the others (the whole run is down within 2 s)."""
         self.cpu = self.cpu_seconds()
         self.machine_end = machine_cpu_times()
-        self._stop([n for n in self.procs if n != "recorder_node"], grace)
+        if at_once:
+            self._stop(list(self.procs), STOP_GRACE_S)
+            return
+        self._stop([n for n in self.procs if n != "recorder_node"], STOP_GRACE_S)
         if "recorder_node" in self.procs:
-            self._stop(["recorder_node"], grace)
+            self._stop(["recorder_node"], STOP_GRACE_S)
 
     def _stop(self, names: list, grace: float) -> None:
         for name in names:
@@ -453,7 +372,7 @@ class GraphRun:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait()
-                self.say(f"{name} did not stop within {grace:.0f} s: killed")
+                self.say(f"{name} did not stop within {grace:.1f} s: killed")
             self.exit_codes[name] = proc.returncode
         bad = {n: c for n, c in self.exit_codes.items() if c not in (0, -signal.SIGINT)}
         self.say("exit status: " + ", ".join(f"{n} {c}" for n, c in self.exit_codes.items())

@@ -7,17 +7,19 @@ from pathlib import Path
 
 import numpy as np
 
-from .bag import BagError
+from .bag import BagError, open_bag
 from . import metrics
 
 
 def describe(path) -> dict:
     """Topics, types, counts and rates of a bag; a topic's rate is over its own span of log times
-    (count - 1 intervals), so a topic that starts late or stops early is not diluted."""
+    (count - 1 intervals), so a topic that starts late or stops early is not diluted. A bag that
+    does not open (a killed recorder) is recovered first; ``recovered`` says what was done."""
     from rosbags.rosbag2 import Reader
     path = Path(path)
-    if not (path / "metadata.yaml").exists():
-        raise BagError(f"{path} is not a bag directory (no metadata.yaml)")
+    if not (path / "metadata.yaml").exists() and not list(path.glob("*.mcap")):
+        raise BagError(f"{path} is not a bag directory (no metadata.yaml, no .mcap file)")
+    recovered = open_bag(path)
     with Reader(path) as reader:
         duration = reader.duration * 1e-9
         span: dict[str, list] = {}
@@ -32,10 +34,12 @@ def describe(path) -> dict:
             entry["count"] += c.msgcount
             entry["rate_hz"] = (entry["count"] - 1) / seconds if seconds > 0 else 0.0
         return {"path": str(path), "duration_s": duration, "messages": reader.message_count,
-                "start_s": reader.start_time * 1e-9, "topics": topics}
+                "start_s": reader.start_time * 1e-9, "topics": topics, "recovered": recovered}
 
 
 def print_description(d: dict) -> None:
+    if d.get("recovered"):
+        print(f"recovered {d['recovered']}")
     print(f"bag       {d['path']}")
     print(f"duration  {d['duration_s']:.3f} s, {d['messages']} messages")
     width = max(len(t) for t in d["topics"])

@@ -7,6 +7,12 @@ is its header stamp (sim time in lockstep; every message of the stack is stamped
 so the bag has one time line (its duration is the simulated one). The recorder checks the stamps for gaps: at the end it reports, per topic, what it received
 against what the publisher's stamps say was published, and writes that to ``recorder_report.json``
 in the bag.
+
+Untrusted input: any bytes and any stamp are recorded. A stamp outside the recorder's window
+(agv_common.stamps: negative, far future, far past, or garbage that is no stamp) does not become a
+log time or a gap: the message is logged at the newest plausible stamp and counted
+(``bad_stamps``). Chunks are flushed every ``flush_period`` (a killed recorder loses at most that
+much; agv_bringup.bag.recover rebuilds the rest).
 """
 
 from __future__ import annotations
@@ -16,7 +22,8 @@ import json
 from rclpy.node import Node
 
 from agv_common import qos, topics
-from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
+from agv_common.stamps import StampWindow
 
 from .bag import BagError, BagWriter, header_stamp_ns
 
@@ -41,6 +48,8 @@ PARAMS = (
     ParamSpec("force", False, "overwrite an existing bag directory"),
     ParamSpec("metadata_period", 2.0, "rewrite metadata.yaml this often", "s", 0.1, 3600.0),
     ParamSpec("discover", True, "also record /agv topics that are not in the contract"),
+    ParamSpec("flush_period", 0.5, "hand a chunk to the file at least this often", "s", 0.05, 10.0),
+    ParamSpec("sample_rate", 400.0, "the loop's sample rate (the stamp window's unit)", "Hz", 1.0, 10000.0),
 )
 
 
@@ -84,10 +93,14 @@ class RecorderNode(Node):
         self.bag = BagWriter(p["bag_path"], force=p["force"])
         self.stats: dict[str, TopicStats] = {}
         self.newest_ns = 0          # the newest header stamp recorded (the bag's time line)
+        self.window = StampWindow(int(round(1e9 / p["sample_rate"])), behind_samples=4000, ahead_samples=400)
+        self.bad_stamps = 0
+        self.throttle = Throttle(1.0)
         self.diag = Diagnostics(self, "agv_recorder")
         for topic, (msgtype, rate) in KNOWN_TOPICS.items():
             self.subscribe(topic, msgtype, rate)
         self.create_timer(p["metadata_period"], self.on_timer)
+        self.create_timer(p["flush_period"], self.bag.flush)
         if p["discover"]:
             self.create_timer(1.0, self.discover)
         self.get_logger().info(f"recording {len(self.stats)} topics to {self.bag.path}")
@@ -112,6 +125,12 @@ class RecorderNode(Node):
 
     def on_message(self, topic: str, data: bytes) -> None:
         stamp = header_stamp_ns(data) if topic != topics.DIAGNOSTICS else None
+        if stamp is not None and self.window.admit(topic, stamp) is not None:
+            self.bad_stamps += 1
+            if self.throttle.due(topic):
+                self.get_logger().warn(f"{topic}: {self.window.describe(stamp, self.window.check(stamp) or 'window')}: "
+                                       f"recorded at {self.newest_ns * 1e-9:.4f} s ({self.bad_stamps} so far)")
+            stamp = None
         self.stats[topic].add(stamp)
         if stamp is not None:
             self.newest_ns = max(self.newest_ns, stamp)
@@ -123,7 +142,8 @@ class RecorderNode(Node):
         self.bag.write_metadata()
         lost = sum(s.gaps for s in self.stats.values())
         self.diag.set(0 if lost == 0 else 1, "recording" if lost == 0 else f"{lost} samples missing",
-                      messages=sum(s.received for s in self.stats.values()), missing=lost)
+                      messages=sum(s.received for s in self.stats.values()), missing=lost,
+                      bad_stamps=self.bad_stamps, written_late=self.bag.late)
         self.diag.publish()
 
     def report(self) -> dict:
@@ -131,6 +151,8 @@ class RecorderNode(Node):
         for topic, s in self.stats.items():
             out[topic] = dict(received=s.received, expected=s.expected(), missing=s.gaps,
                               out_of_order=s.out_of_order)
+        out["_recorder"] = dict(received=0, expected=0, missing=0, out_of_order=0, bad_stamps=self.bad_stamps,
+                                written_late=self.bag.late)
         return out
 
     def close(self) -> None:

@@ -81,3 +81,84 @@ def test_recorder_config_matches_declared_parameters():
     from agv_bringup.recorder import PARAMS
     from agv_common.testing import check_config
     check_config(Path(__file__).resolve().parent.parent / "config" / "recorder_node.yaml", PARAMS)
+
+
+def test_messages_leave_the_reordering_window_in_log_time_order(tmp_path):
+    """Arrival order is not log-time order (topics come from different processes): the file is
+    in strict log-time order, and a message older than the window is written at the window's time."""
+    store = make_typestore()
+    clock = store.types["rosgraph_msgs/msg/Clock"]
+    tm = store.types["builtin_interfaces/msg/Time"]
+    w = BagWriter(tmp_path / "bag", reorder_ns=50_000_000)
+    w.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+    rng = np.random.default_rng(3)
+    stamps = np.arange(400) * 2_500_000
+    order = np.argsort(stamps + rng.integers(-5, 5, 400) * 2_500_000, kind="stable")  # jittered arrival
+    for k in order:
+        ns = int(stamps[k])
+        w.write("/clock", ns, store.serialize_cdr(clock(clock=tm(sec=0, nanosec=ns)), "rosgraph_msgs/msg/Clock"))
+    w.write("/clock", 0, store.serialize_cdr(clock(clock=tm(sec=0, nanosec=0)), "rosgraph_msgs/msg/Clock"))
+    w.close()
+    times = [t for _, _, t, _ in read_bag(tmp_path / "bag")]
+    assert times == sorted(times) and len(times) == 401
+    assert w.late == 1
+
+
+def test_a_killed_recorder_leaves_a_bag_that_is_recovered_up_to_its_last_flush(tmp_path):
+    """The file of a recorder killed after a flush and in the middle of the next chunk: no summary,
+    no footer, a cut-off record at the end. open_bag recovers every flushed message."""
+    import shutil
+    store = make_typestore()
+    clock = store.types["rosgraph_msgs/msg/Clock"]
+    tm = store.types["builtin_interfaces/msg/Time"]
+    w = BagWriter(tmp_path / "live" / "dead", reorder_ns=0)
+    w.add_topic("/clock", "rosgraph_msgs/msg/Clock")
+    dead = tmp_path / "dead"
+    dead.mkdir()
+    for k in range(1000):
+        w.write("/clock", k * 2_500_000, store.serialize_cdr(clock(clock=tm(sec=0, nanosec=k * 2_500_000)),
+                                                             "rosgraph_msgs/msg/Clock"))
+        if k == 799:                  # the last flush before the kill: a snapshot of the file then
+            w.flush()
+            w.write_metadata()
+            data = (tmp_path / "live" / "dead" / "dead.mcap").read_bytes()
+            (dead / "dead.mcap").write_bytes(data + b"\x06\x40\x00\x00\x00\x00")   # a cut-off record
+            shutil.copy(tmp_path / "live" / "dead" / "metadata.yaml", dead / "metadata.yaml")
+    w.close()
+    from rosbags.rosbag2 import Reader
+    with pytest.raises(Exception):
+        with Reader(dead) as reader:
+            list(reader.messages())
+    from agv_bringup.bag import open_bag
+    line = open_bag(dead)
+    assert "recovered 800 messages" in line
+    times = [t for _, _, t, _ in read_bag(dead)]
+    assert times == [k * 2_500_000 for k in range(800)]
+    assert (dead / "dead.mcap.damaged").exists()
+    assert open_bag(dead) is None                              # now a valid bag
+    root = Path(__file__).resolve().parents[4]
+    try:
+        ok, report = validate_independently(dead / "dead.mcap", root)
+        assert ok, report
+    except BagError as exc:                 # no Node.js on this machine
+        pytest.skip(f"independent validator not available: {exc}")
+
+
+def test_padding_after_a_message_decodes_and_garbage_is_skipped_and_counted(tmp_path):
+    """rclpy publishes a JointState with an empty effort array followed by pad bytes; a message of
+    garbage bytes is skipped and counted, never a traceback."""
+    from agv_bringup.bag import ReadCounts
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+    js = JointState(name=["wheel_1L"], position=[1.0], velocity=[2.0], effort=[])
+    js.header.stamp.sec = 1
+    data = serialize_message(js) + b"\x00\x00\x00\x00"
+    w = BagWriter(tmp_path / "bag", reorder_ns=0)
+    w.add_topic("/agv/joint_states", "sensor_msgs/msg/JointState")
+    w.write("/agv/joint_states", 1_000_000_000, data)
+    w.write("/agv/joint_states", 1_000_000_001, b"\x00\x01\x00\x00\xff\xff\xff\x7f garbage")
+    w.close()
+    counts = ReadCounts()
+    got = list(read_bag(tmp_path / "bag", counts=counts))
+    assert len(got) == 1 and list(got[0][3].velocity) == [2.0]
+    assert counts.read == 1 and counts.skipped == {"/agv/joint_states": 1}

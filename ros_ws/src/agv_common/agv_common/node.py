@@ -8,7 +8,6 @@ description, range), so ranges are enforced by rclpy at declaration and the pack
 from __future__ import annotations
 
 import os
-import signal
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -20,6 +19,8 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from . import qos, topics
+from .stamps import StampWindow
+from .supervision import StopFlag, follow_supervisor
 
 
 @dataclass(frozen=True)
@@ -62,18 +63,45 @@ def declare_params(node, specs: Sequence[ParamSpec]) -> dict:
     return values
 
 
-class Diagnostics:
-    """Publishes a DiagnosticArray for one node at most every ``period_s`` (and on demand)."""
+class Throttle:
+    """Says whether a repeating event is due to be logged: at most once per ``period_s`` per key.
+    Cheaper than the logger's own throttling (no caller lookup), so a flood of rejected messages
+    costs a dictionary look-up each, not a log call."""
 
-    def __init__(self, node, name: str, period_s: float = 1.0):
+    def __init__(self, period_s: float = 1.0):
+        self._period_ns = int(period_s * 1e9)
+        self._last: dict = {}
+
+    def due(self, key) -> bool:
+        now = time.monotonic_ns()
+        last = self._last.get(key)
+        if last is not None and 0 <= now - last < self._period_ns:
+            return False
+        self._last[key] = now
+        return True
+
+
+class Diagnostics:
+    """Publishes a DiagnosticArray for one node at most every ``period_s`` (and on demand), and a
+    heartbeat every ``heartbeat_s`` from a timer: the graph runner tells a hung or stopped node (no
+    heartbeat) from one that is alive but makes no progress (heartbeat, ``progress_s`` behind)."""
+
+    HEARTBEAT_S = 0.25
+
+    def __init__(self, node, name: str, period_s: float = 1.0, heartbeat_s: float | None = HEARTBEAT_S):
         self._node = node
         self._name = name
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
         self._period_ns = int(period_s * 1e9)
         self._last_ns = None
+        self._last_any_ns = None
         self.level = DiagnosticStatus.OK
         self.message = "ok"
         self.values: dict = {}
+        self.progress_ns: int | None = None     # newest sample stamp the node produced output for
+        if heartbeat_s:
+            self._heartbeat_ns = int(heartbeat_s * 1e9)
+            node.create_timer(heartbeat_s, self._beat)
 
     def set(self, level: int, message: str, **values) -> None:
         self.level, self.message = level, message
@@ -92,17 +120,80 @@ class Diagnostics:
         """True when the next ``publish()`` would send (a node builds its values only then)."""
         return self._last_ns is None or not 0 <= time.monotonic_ns() - self._last_ns < self._period_ns
 
+    def _beat(self) -> None:
+        """The heartbeat: publish unless something was published within the last period (it does
+        not move the node's own 1 Hz schedule, so values built when ``due()`` stay fresh)."""
+        self.values["links"] = self.links()
+        if self._last_any_ns is None or not 0 <= time.monotonic_ns() - self._last_any_ns < self._heartbeat_ns:
+            self._send()
+
+    def links(self) -> str:
+        """The matched count of each of the node's /clock and /agv endpoints, as
+        'topic>readers' (publishers) and 'topic<writers' (subscriptions): the graph runner starts
+        lockstep only once every link the first sample needs is matched."""
+        items = []
+        for pub in self._node.publishers:
+            if pub.topic_name.startswith(("/agv/", "/clock")):
+                items.append(f"{pub.topic_name}>{pub.get_subscription_count()}")
+        for sub in self._node.subscriptions:
+            if sub.topic_name.startswith(("/agv/", "/clock")):
+                items.append(f"{sub.topic_name}<{sub.get_publisher_count()}")
+        return ",".join(items)
+
     def publish(self, force: bool = False) -> None:
         if not force and not self.due():
             return
         self._last_ns = time.monotonic_ns()
+        self._send()
+
+    def _send(self) -> None:
+        self._last_any_ns = time.monotonic_ns()
         status = DiagnosticStatus(level=self.level, name=self._name, message=self.message,
                                   hardware_id="ats_agv")
-        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in self.values.items()]
+        values = dict(self.values)
+        if self.progress_ns is not None:
+            values["progress_s"] = f"{self.progress_ns * 1e-9:.4f}"
+        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = [status]
         self._pub.publish(msg)
+
+
+class InputGuard:
+    """A node's checks on what it receives: the stamp window (agv_common.stamps) shared by all of
+    its inputs, plausibility rejections, throttled log lines and the counters in its diagnostics.
+    A rejection costs a comparison and a counter; the log line comes at most once a second per
+    topic and reason, the diagnostic with the node's next (rate-limited) publication."""
+
+    def __init__(self, node, diag: Diagnostics, period_ns: int, behind_samples: int = 40,
+                 ahead_samples: int = 8, max_time_rate: float = 20.0):
+        self._node = node
+        self._diag = diag
+        self.window = StampWindow(period_ns, behind_samples, ahead_samples, max_time_rate)
+        self.throttle = Throttle(1.0)
+        self.implausible = 0
+        self.last_rejection = ""
+
+    def admit(self, topic: str, stamp_ns: int) -> bool:
+        """True when ``stamp_ns`` of a message on ``topic`` is inside the node's window."""
+        reason = self.window.admit(topic, stamp_ns)
+        if reason is None:
+            return True
+        self.last_rejection = f"{topic}: {self.window.describe(stamp_ns, reason)}"
+        if self.throttle.due((topic, reason)):
+            self._node.get_logger().warn(f"{self.last_rejection}: dropped "
+                                         f"({self.window.rejected[(topic, reason)]} so far)")
+        self._diag.values.update(self.window.counts())
+        return False
+
+    def reject(self, topic: str, what: str) -> None:
+        """A message on ``topic`` whose values are implausible (``what`` says which)."""
+        self.implausible += 1
+        self.last_rejection = f"{topic}: {what}"
+        if self.throttle.due((topic, "implausible")):
+            self._node.get_logger().error(f"{self.last_rejection}: rejected ({self.implausible} so far)")
+        self._diag.values["implausible"] = self.implausible
 
 
 def make_executor(context=None):
@@ -128,33 +219,28 @@ def spin_until_shutdown(executor, context=None, should_stop: Callable[[], bool] 
             break
 
 
-class StopFlag:
-    """SIGINT/SIGTERM set a flag that the spin loop checks: the node leaves its loop between two
-    callbacks and shuts down cleanly (no KeyboardInterrupt in the middle of a callback)."""
-
-    def __init__(self):
-        self.stop = False
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, self._set)
-
-    def _set(self, signum, frame):
-        self.stop = True
-
-    def __call__(self) -> bool:
-        return self.stop
-
-
 def run_node(node_factory: Callable[[], Any], args=None) -> int:
-    """Standard main(): init, build the node, spin until SIGINT/SIGTERM, shut down cleanly; returns
-    an exit code (1 when the node failed to start, e.g. a parameter outside its range)."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    """Standard main() of one node: :func:`run_nodes` with one factory."""
+    return run_nodes([node_factory], args)
+
+
+def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
+    """init, build the nodes, spin them on one executor until SIGINT/SIGTERM, close them in
+    reverse order and shut down; returns an exit code (1 when a node failed to start, e.g. a
+    parameter outside its range). Started by the graph runner, the process dies with it
+    (agv_common.supervision); it leaves within ``supervision.STOP_GRACE_S`` of SIGTERM, cleanly or
+    by the watchdog."""
+    follow_supervisor()
     stop = StopFlag()
-    node = None
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    nodes = []
     code = 0
     try:
-        node = node_factory()
+        for factory in node_factories:
+            nodes.append(factory())
         executor = make_executor()
-        executor.add_node(node)
+        for node in nodes:
+            executor.add_node(node)
         spin_until_shutdown(executor, should_stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -163,9 +249,10 @@ def run_node(node_factory: Callable[[], Any], args=None) -> int:
         get_logger("agv").fatal(f"{type(exc).__name__}: {exc}")
         code = 1
     finally:
-        if node is not None:
+        for node in reversed(nodes):
             close_node(node)
         rclpy.try_shutdown()
+        stop.disarm()
     return code
 
 

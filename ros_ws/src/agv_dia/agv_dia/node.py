@@ -18,10 +18,10 @@ from rclpy.node import Node
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, odometry_to_arrays
-from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
 from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
-from agv_vehicle import VehicleModel, load_vehicle_params
+from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
 
 from .allocation import AllocationSettings, DynamicInverse
 from .objective import ObjectiveWeights
@@ -89,6 +89,9 @@ class DiaNode(Node):
             achievable_accelerations(params), ts)
         self.frame = PathFrame()
         self.diag = Diagnostics(self, "agv_dia")
+        self.limits = PlausibilityLimits.from_params(params)
+        self.guard = InputGuard(self, self.diag, int(round(ts * 1e9)))
+        self.last_reference_pose = None     # pose of the last plausible reference
         self.pub_ref = wire.WirePublisher(self, WheelReferences, topics.WHEEL_REFERENCES, qos.PUBLISH)
         self.pub_status = wire.WirePublisher(self, DiaStatus, topics.DIA_STATUS, qos.PUBLISH)
         inputs = ("reference", "estimate") if p["closed_loop"] else ("reference",)
@@ -96,8 +99,7 @@ class DiaNode(Node):
         wire.subscribe_decoded(self, ReferenceState, topics.REFERENCE, self.on_reference, qos.CONTROL,
                                lambda exc: self.on_malformed("reference", exc))
         if p["closed_loop"]:
-            wire.subscribe_decoded(self, Odometry, topics.STATE_ESTIMATE,
-                                   lambda m: self.sync.add("estimate", m.stamp_ns, m), qos.CONTROL,
+            wire.subscribe_decoded(self, Odometry, topics.STATE_ESTIMATE, self.on_estimate, qos.CONTROL,
                                    lambda exc: self.on_malformed("state estimate", exc))
         if p["use_friction_estimate"]:
             self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction,
@@ -108,6 +110,7 @@ class DiaNode(Node):
         if p["closed_loop"]:
             self.create_timer(0.01, self.on_timer)
         self.samples = 0
+        self.holds = 0
         self.failures = 0
         self.fallbacks = 0
         self.get_logger().info(
@@ -115,19 +118,49 @@ class DiaNode(Node):
             f"{'on' if p['slip_compensation'] else 'off'}, Kp = {self.tracking.kp.round(2).tolist()}, "
             f"Kd = {self.tracking.kd.round(2).tolist()}")
 
-    def on_malformed(self, what: str, exc: MessageError) -> None:
+    def on_malformed(self, what: str, exc) -> None:
         self.failures += 1
-        self.get_logger().error(f"{what} rejected: {exc}", throttle_duration_sec=1.0)
+        self.guard.reject(what, str(exc))
         self.diag.error(f"{what} rejected: {exc}", failures=self.failures)
+
+    def plausible_reference(self, pose, vel, acc) -> None:
+        """Raise MessageError when a finite reference is beyond what the vehicle can do."""
+        lim = self.limits
+        bad = (lim.beyond("reference speed", float(np.hypot(vel[0], vel[1])), lim.speed, "m/s")
+               or lim.beyond("reference yaw rate", vel[2], lim.yaw_rate, "rad/s")
+               or lim.beyond("reference acceleration", float(np.hypot(acc[0], acc[1])), lim.acceleration, "m/s^2")
+               or lim.beyond("reference yaw acceleration", acc[2], lim.yaw_acceleration, "rad/s^2"))
+        if not bad and self.last_reference_pose is not None:
+            jump = float(np.hypot(*(pose[:2] - self.last_reference_pose[:2])))
+            bad = lim.beyond("reference position jump", jump, lim.position_jump, "m")
+        if bad:
+            raise MessageError(bad)
+        self.last_reference_pose = pose
+
+    def on_estimate(self, msg) -> None:
+        if not self.guard.admit(topics.STATE_ESTIMATE, msg.stamp_ns):
+            return
+        lim = self.limits
+        bad = (lim.beyond("estimated speed", float(np.hypot(msg["twist.twist.linear.x"], msg["twist.twist.linear.y"])),
+                          lim.speed, "m/s")
+               or lim.beyond("estimated yaw rate", msg["twist.twist.angular.z"], lim.yaw_rate, "rad/s"))
+        if bad:
+            self.on_malformed("state estimate", bad)
+            return
+        self.sync.add("estimate", msg.stamp_ns, msg)
 
     def on_reference(self, msg) -> None:
         """Validate the reference and run the reference-only part of its sample now (the estimate
-        of the sample comes later), then wait for the estimate of the same stamp."""
+        of the sample comes later), then wait for the estimate of the same stamp. An invalid or
+        implausible reference is answered with the safe hold when its sample is due."""
         stamp = msg.stamp_ns
+        if not self.guard.admit(topics.REFERENCE, stamp):
+            return
         try:
             pose = finite_array("reference.pose", msg["pose"], 3)
             vel = finite_array("reference.velocity", msg["velocity"], 3)
             acc = finite_array("reference.acceleration", msg["acceleration"], 3)
+            self.plausible_reference(pose, vel, acc)
             prepared = (pose, vel, acc, self.dia.prepare(pose, vel, acc), self.frame.update(pose[2], vel, acc))
         except (MessageError, ValueError, FloatingPointError) as exc:
             prepared = exc
@@ -183,13 +216,15 @@ class DiaNode(Node):
                 raise FloatingPointError(f"DIA output {bad} is not finite")
         except (MessageError, ValueError, FloatingPointError) as exc:
             self.failures += 1
-            self.get_logger().error(f"DIA sample at {stamp_ns * 1e-9:.4f} s failed: {exc}; "
-                                    f"publishing the safe hold", throttle_duration_sec=1.0)
+            if self.guard.throttle.due("failed sample"):
+                self.get_logger().error(f"DIA sample at {stamp_ns * 1e-9:.4f} s failed: {exc}; "
+                                        f"publishing the safe hold ({self.failures} failed so far)")
             self.diag.error(f"safe hold: {exc}", failures=self.failures)
             self.publish_hold(stamp_ns)
             return
         res = out.result
         self.samples += 1
+        self.diag.progress_ns = stamp_ns
         self.fallbacks += int(res.fallback_used)
         self.pub_ref.send(stamp_ns, slip_compensation=bool(out.slip_compensation), **wheel)
         self.pub_status.send(
@@ -221,13 +256,16 @@ class DiaNode(Node):
         else:
             hold["fz"] = np.asarray(self.model.fz_static, dtype=float)
         self.last_valid = hold
+        self.holds += 1
+        self.diag.values["safe_holds"] = self.holds
+        self.diag.progress_ns = stamp_ns
         z3 = np.zeros(3)
         self.pub_ref.send(stamp_ns, slip_compensation=False, **hold)
         self.pub_status.send(
             stamp_ns, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,
             objective=0.0, iterations=0, converged=False, fallback_used=False, saturated=False,
             safe_hold=True, solve_time_us=0.0)
-        self.diag.publish(force=True)
+        self.diag.publish()
 
 
 def main(args=None):

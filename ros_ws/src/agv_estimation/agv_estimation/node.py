@@ -18,9 +18,9 @@ from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, planar_pose_of
-from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
-from agv_vehicle import VehicleModel, load_vehicle_params
+from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
 
 from .ekf import EkfSettings, PlanarEkf
 
@@ -59,6 +59,8 @@ class EstimatorNode(Node):
         x0[:3], x0[3:6] = p["initial_pose"], p["initial_velocity"]
         self.ekf.reset(x0)
         self.diag = Diagnostics(self, "agv_estimation")
+        self.limits = PlausibilityLimits.from_params(params)
+        self.guard = InputGuard(self, self.diag, int(round(params.control.sample_time * 1e9)))
         self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.PUBLISH)
         self.encoder = wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME)
         self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
@@ -74,16 +76,18 @@ class EstimatorNode(Node):
         self.predicted_ns = -1           # stamp of the last IMU sample predicted with
         self.published_ns = -1           # stamp of the last estimate published
 
-    def reject(self, what: str, exc: Exception) -> None:
+    def reject(self, what: str, exc) -> None:
+        """Malformed, non-finite or implausible input: dropped, logged (throttled), counted."""
         self.rejected += 1
-        self.get_logger().error(f"{what} rejected: {exc}", throttle_duration_sec=1.0)
+        self.guard.reject(what, str(exc))
         self.diag.error(f"{what} rejected: {exc}", rejected=self.rejected)
-        self.diag.publish(force=True)
 
     def on_imu(self, msg) -> None:
         """Validate; the prediction and the gyro update of the sample run now when it is the next
         one (the encoders of the same stamp are then the only work left when they arrive)."""
         stamp = msg.stamp_ns
+        if not self.guard.admit(topics.IMU, stamp):
+            return
         try:
             gyro = finite_array("imu.angular_velocity", [msg["angular_velocity.z"]], 1)[0]
             accel = finite_array("imu.linear_acceleration", [msg["linear_acceleration.x"],
@@ -91,15 +95,27 @@ class EstimatorNode(Node):
         except MessageError as exc:
             self.reject("imu", exc)
             return
+        lim = self.limits
+        bad = lim.beyond("gyro z", gyro, lim.yaw_rate, "rad/s") or \
+            lim.beyond("acceleration", float(np.hypot(accel[0], accel[1])), lim.acceleration, "m/s^2")
+        if bad:
+            self.reject("imu", bad)
+            return
         if stamp > self.predicted_ns and stamp > self.published_ns:
             self.predict(stamp, gyro, accel)
         self.sync.add("imu", stamp, (gyro, accel))
 
     def on_joint_state(self, msg) -> None:
+        if not self.guard.admit(topics.JOINT_STATES, msg.stamp_ns):
+            return
         try:
             joints = joint_state_to_arrays(msg)
         except MessageError as exc:
             self.reject("joint states", exc)
+            return
+        bad = self.limits.joint_violation(joints["omega"], joints["delta"], joints["delta_rate"])
+        if bad:
+            self.reject("joint states", bad)
             return
         self.sync.add("joints", msg.stamp_ns, joints)
 
@@ -123,6 +139,7 @@ class EstimatorNode(Node):
                                                    ekf.twist_covariance))
         self.published += 1
         self.published_ns = stamp_ns
+        self.diag.progress_ns = stamp_ns
         # A fix stamped t_k is applied after the estimate of t_k is out, whatever order the topics
         # arrived in (the filter's result then does not depend on DDS delivery order).
         for stamp in sorted(s for s in self.pending_fixes if s <= stamp_ns):
@@ -142,12 +159,21 @@ class EstimatorNode(Node):
         self.diag.publish()
 
     def on_magnet(self, msg) -> None:
+        stamp = msg.stamp_ns
+        if not self.guard.admit(topics.MAGNET_GRID, stamp):
+            return
         try:
             fix = planar_pose_of(msg)
         except MessageError as exc:
             self.reject("magnet fix", exc)
             return
-        stamp = msg.stamp_ns
+        jump = float(np.hypot(fix[0] - self.ekf.x[0], fix[1] - self.ekf.x[1]))
+        # beyond any plausible error of the estimate (a bound that grows with its uncertainty)
+        bound = self.limits.position_jump + 6.0 * float(np.sqrt(self.ekf.P[0, 0] + self.ekf.P[1, 1]))
+        bad = self.limits.beyond("distance of the fix from the estimate", jump, bound, "m")
+        if bad:
+            self.reject("magnet fix", bad)
+            return
         if stamp > self.published_ns:
             self.pending_fixes[stamp] = fix     # ahead of the estimate: wait for its sensor sample
             for old in [s for s in self.pending_fixes if s < stamp - 1_000_000_000]:

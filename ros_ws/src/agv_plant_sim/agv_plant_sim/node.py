@@ -23,7 +23,7 @@ from std_srvs.srv import Trigger
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array
 from agv_common.wheels import JOINT_NAMES
-from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
 from agv_msgs.srv import ResetPlant
 from agv_vehicle import load_vehicle_params
@@ -40,7 +40,14 @@ PARAMS = (
     ParamSpec("self_aligning", False, "add the self-aligning moment (pneumatic trail)"),
     ParamSpec("initial_pose", [0.0, 0.0, 0.0], "initial world pose", "m, m, rad"),
     ParamSpec("initial_velocity", [0.0, 0.0, 0.0], "initial body velocity", "m/s, m/s, rad/s"),
-    ParamSpec("command_timeout", 1.0, "wall time to wait for a command before hold/stop", "s", 0.001, 3600.0),
+    ParamSpec("command_timeout", 1.0, "lockstep: wall time to wait for a command before the sample is "
+              "offered again", "s", 0.001, 3600.0),
+    ParamSpec("command_timeout_samples", 4, "realtime: a command answering a sample older than this many "
+              "samples is stale: controlled stop", "", 1, 1000),
+    ParamSpec("stop_deceleration", 3.0, "deceleration of the controlled stop (within the tyres' envelope "
+              "down to mu 0.3)", "m/s^2", 0.1, 10.0),
+    ParamSpec("command_window_samples", 40, "realtime: commands stamped further back than this are "
+              "refused", "", 1, 100000),
     ParamSpec("min_clock_subscribers", 1, "lockstep starts when this many nodes listen to /clock", "", 0, 100),
     ParamSpec("autostart", True, "start lockstep by itself (false: wait for the start service)"),
     ParamSpec("end_time", 0.0, "stop stepping at this simulated time (0 = never)", "s", 0.0, 1e6),
@@ -78,6 +85,14 @@ class PlantSimNode(Node):
             magnet_yaw_noise=p["magnet_yaw_noise"]), params.control.sample_rate)
         self.plant.reset(p["initial_pose"], p["initial_velocity"])
         self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)
+        self.motor_limits = (params.drive.wheel_torque_limit / params.drive.gear_ratio,
+                             params.steer.torque_limit / params.steer.gear_ratio)
+        # Controlled stop: the wheel torque that decelerates a quarter of the mass and the wheel's
+        # own inertia at stop_deceleration, tapered to zero over the last 0.5 rad/s of wheel speed.
+        radius, a_stop = params.wheel.effective_radius, p["stop_deceleration"]
+        wheel_torque = (params.chassis.mass / 4.0 * a_stop * radius + params.wheel.inertia * a_stop / radius)
+        self.stop_motor_torque = min(wheel_torque / params.drive.gear_ratio, self.motor_limits[0])
+        self.throttle = Throttle(1.0)
         self.diag = Diagnostics(self, "agv_plant_sim")
         self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.PUBLISH)
         self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.PUBLISH)
@@ -101,9 +116,10 @@ class PlantSimNode(Node):
         self.waiting_since = None           # wall time the current lockstep sample was published
         self.last_valid = None              # (drive, steer) motor torques
         self.last_valid_wall = None
+        self.last_valid_stamp = None        # stamp of the sample the last valid command answered
         self.hold_mode = False
         self.counts = dict(steps=0, rejected=0, past=0, future=0, late=0, missing=0, timeouts=0,
-                           overruns=0, republished=0)
+                           overruns=0, republished=0, stops=0)
         self.stopping = False
         self.stop_reason: str | None = None     # why the vehicle is being stopped (said once)
         self.realtime_origin = 0.0              # realtime: wall time of simulated t = 0
@@ -145,14 +161,18 @@ class PlantSimNode(Node):
         steer = finite_array("actuator_command.steer_torque", msg["steer_torque"], 4)
         if msg["mode"] not in (ActuatorCommand.MODE_RUN, ActuatorCommand.MODE_HOLD):
             raise MessageError(f"unknown mode {msg['mode']}")
+        for name, torque, limit in (("drive", drive, self.motor_limits[0]), ("steer", steer, self.motor_limits[1])):
+            peak = float(np.abs(torque).max())
+            if peak > limit * (1.0 + 1e-9):
+                raise MessageError(f"{name} torque {peak:.4g} N m beyond the motor limit {limit:.4g} N m")
         return drive, steer
 
     def reject_command(self, exc: MessageError) -> None:
         self.counts["rejected"] += 1
-        self.get_logger().error(f"command rejected: {exc}; holding the last valid command",
-                                throttle_duration_sec=1.0)
+        if self.throttle.due("rejected"):
+            self.get_logger().error(f"command rejected: {exc}; holding the last valid command "
+                                    f"({self.counts['rejected']} rejected so far)")
         self.diag.error(f"command rejected: {exc}", **self.counts)
-        self.diag.publish(force=True)
 
     def on_command(self, msg) -> None:
         stamp = msg.stamp_ns
@@ -161,19 +181,17 @@ class PlantSimNode(Node):
             if not self.started:
                 return
             if stamp != current:
-                key = "past" if stamp < current else "future"
-                self.counts[key] += 1
-                self.get_logger().warn(f"command stamped {stamp * 1e-9:.4f} s dropped ({key}; "
-                                       f"waiting for {current * 1e-9:.4f} s)", throttle_duration_sec=1.0)
+                self.refuse_stamp(stamp, "past" if stamp < current else "future", "waiting for")
                 return
-        elif stamp > current:
-            self.counts["future"] += 1
+        elif stamp > current or stamp < current - self.p["command_window_samples"] * self.dt_ns:
+            self.refuse_stamp(stamp, "future" if stamp > current else "past", "current sample")
             return
         try:
             drive, steer = self.validate(msg)
             self.hold_mode = msg["mode"] == ActuatorCommand.MODE_HOLD
             self.last_valid = (drive, steer)
             self.last_valid_wall = time.monotonic()
+            self.last_valid_stamp = stamp
         except MessageError as exc:
             self.reject_command(exc)
         if self.lockstep:
@@ -181,6 +199,12 @@ class PlantSimNode(Node):
             if self.finished():
                 return
             self.publish_sample()
+
+    def refuse_stamp(self, stamp: int, key: str, what: str) -> None:
+        self.counts[key] += 1
+        if self.throttle.due(key):
+            self.get_logger().warn(f"command stamped {stamp * 1e-9:.4f} s dropped ({key}; {what} "
+                                   f"{self.k * self.dt_ns * 1e-9:.4f} s; {self.counts[key]} so far)")
 
     def finished(self) -> bool:
         """True (and said once) when the simulated time reached ``end_time``."""
@@ -196,25 +220,37 @@ class PlantSimNode(Node):
         return True
 
     def safe_stop_torques(self):
-        """Controlled stop: brake each wheel towards rest, hold the steer angles."""
+        """Controlled stop: each wheel braked towards rest at ``stop_deceleration`` (not at the
+        torque limit: the tyres stay far inside their envelope), the steer angles held."""
         st = self.plant.state
-        drive = np.clip(-20.0 * st.omega, -45.0, 45.0)            # motor torque, N m
+        t_stop = self.stop_motor_torque
+        drive = np.clip(-(t_stop / 0.5) * st.omega, -t_stop, t_stop)      # motor torque, N m
         steer = np.clip(-2.0 * st.delta_rate, -5.0, 5.0)
         return drive, steer
 
+    def command_stale(self) -> bool:
+        """No valid command, or (realtime) the newest answers a sample more than
+        ``command_timeout_samples`` old; lockstep never steps on an unanswered sample."""
+        if self.last_valid is None:
+            return True
+        if self.lockstep:
+            return False
+        return self.k * self.dt_ns - self.last_valid_stamp > self.p["command_timeout_samples"] * self.dt_ns
+
     def advance(self) -> None:
-        now = time.monotonic()
-        stale = self.last_valid is None or now - self.last_valid_wall > self.p["command_timeout"]
+        stale = self.command_stale()
+        announce = False
         if self.hold_mode or stale:
             reason = "MODE_HOLD" if self.hold_mode else \
-                "no command yet" if self.last_valid is None else "no valid command within the timeout"
+                "no command yet" if self.last_valid is None else \
+                f"no valid command for {self.p['command_timeout_samples']} samples"
             if reason != self.stop_reason:      # said once per reason
                 if reason == "no command yet":  # realtime start: it steps before the first answer
                     self.get_logger().info("no command yet: wheels braked, steer held until the first one")
                 else:
-                    self.get_logger().warn(f"controlled stop: {reason}")
-                    self.diag.warn(f"controlled stop: {reason}", **self.counts)
-                    self.diag.publish(force=True)
+                    self.counts["stops"] += 1
+                    self.get_logger().warn(f"controlled stop at t = {self.k * self.dt_ns * 1e-9:.4f} s: {reason}")
+                    announce = True
                 self.stop_reason = reason
             self.stopping = True
             drive, steer = self.safe_stop_torques()
@@ -225,10 +261,22 @@ class PlantSimNode(Node):
         self.plant.step(drive, steer)
         self.k += 1
         self.counts["steps"] += 1
-        if self.diag.due():
-            self.diag.ok("stopping" if self.stopping else "running", sim_time=self.k * self.dt_ns * 1e-9,
-                         **self.counts)
-            self.diag.publish()
+        self.diag.progress_ns = self.k * self.dt_ns
+        self.say_state(force=announce)
+
+    def say_state(self, force: bool = False) -> None:
+        """The diagnostic of the current state (at most 1 Hz unless forced): running, or the
+        controlled stop and its reason (ERROR when commands were lost, WARN on MODE_HOLD)."""
+        if not force and not self.diag.due():
+            return
+        values = dict(sim_time=self.k * self.dt_ns * 1e-9, **self.counts)
+        if not self.stopping or self.stop_reason == "no command yet":
+            self.diag.ok("running", **values)
+        elif self.stop_reason == "MODE_HOLD":
+            self.diag.warn("controlled stop: MODE_HOLD", **values)
+        else:
+            self.diag.error(f"controlled stop: {self.stop_reason}", **values)
+        self.diag.publish(force=force)
 
     # --- timers ----------------------------------------------------------------------------------
     def on_watchdog(self) -> None:
@@ -247,12 +295,13 @@ class PlantSimNode(Node):
             waited = time.monotonic() - self.waiting_since
             if waited > self.p["command_timeout"]:
                 self.counts["timeouts"] += 1
-                self.get_logger().error(
-                    f"no command for t = {self.k * self.dt_ns * 1e-9:.4f} s within "
-                    f"{self.p['command_timeout']} s: holding (not stepping)", throttle_duration_sec=5.0)
+                if self.throttle.due("timeout"):
+                    self.get_logger().error(
+                        f"no command for t = {self.k * self.dt_ns * 1e-9:.4f} s within "
+                        f"{self.p['command_timeout']} s: holding (not stepping)")
                 self.diag.error("holding: command missing", waiting_for=self.k * self.dt_ns * 1e-9,
                                 **self.counts)
-                self.diag.publish(force=True)
+                self.diag.publish()
                 self.counts["republished"] += 1
                 self.publish_sample()   # offer the sample again (a message may have been lost)
 
@@ -275,14 +324,15 @@ class PlantSimNode(Node):
         due = int((now - self.realtime_origin) / dt) + 1
         steps = 0
         while self.k < due and steps < self.MAX_CATCH_UP and not self.finished():
-            if self.last_valid is None or (self.last_valid_wall and now - self.last_valid_wall > 2.0 * dt):
+            if self.last_valid is None or self.k * self.dt_ns - self.last_valid_stamp > self.dt_ns:
                 self.counts["missing" if self.last_valid is None else "late"] += 1
             self.advance()
             steps += 1
         if self.k < due and not self.finished():
             self.counts["overruns"] += due - self.k
-            self.get_logger().warn(f"realtime: {due - self.k} samples behind the wall clock after "
-                                   f"{steps} catch-up steps: skipped", throttle_duration_sec=1.0)
+            if self.throttle.due("overrun"):
+                self.get_logger().warn(f"realtime: {due - self.k} samples behind the wall clock after "
+                                       f"{steps} catch-up steps: skipped ({self.counts['overruns']} so far)")
             self.realtime_origin = now - (self.k - 1) * dt
         if steps:
             self.publish_sample()

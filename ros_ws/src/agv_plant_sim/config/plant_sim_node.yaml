@@ -8,7 +8,10 @@
     self_aligning: false                # add the self-aligning moment (pneumatic trail)
     initial_pose: [0.0, 0.0, 0.0]       # initial world pose [m, m, rad]
     initial_velocity: [0.0, 0.0, 0.0]   # initial body velocity [m/s, m/s, rad/s]
-    command_timeout: 1.0                # wall time to wait for a command before hold/stop [s]
+    command_timeout: 1.0                # lockstep: wall time to wait for a command before the sample is offered again [s]
+    command_timeout_samples: 4          # realtime: a command answering a sample older than this many samples is stale: controlled stop
+    stop_deceleration: 3.0              # deceleration of the controlled stop (within the tyres' envelope down to mu 0.3) [m/s^2]
+    command_window_samples: 40          # realtime: commands stamped further back than this are refused
     min_clock_subscribers: 1            # lockstep starts when this many nodes listen to /clock
     autostart: true                     # start lockstep by itself (false: wait for the start service)
     end_time: 0.0                       # stop stepping at this simulated time (0 = never) [s]

@@ -18,9 +18,9 @@ from sensor_msgs.msg import JointState
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays
-from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
-from agv_vehicle import VehicleModel, load_vehicle_params
+from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
 
 from .design import design_drive, design_steer
 from .servo import ServoBank, ServoSettings
@@ -61,6 +61,8 @@ class ServoNode(Node):
             f"{steer.bandwidth:.2f} Hz, GM {steer.gain_margin_db:.1f} dB, PM {steer.phase_margin_deg:.1f} deg, "
             f"overshoot {100 * steer.overshoot:.2f} %")
         self.diag = Diagnostics(self, "agv_servos")
+        self.limits = PlausibilityLimits.from_params(params)
+        self.guard = InputGuard(self, self.diag, int(round(ts * 1e9)))
         self.diag.ok("ready", drive_bandwidth_hz=round(drive.bandwidth, 2),
                      steer_bandwidth_hz=round(steer.bandwidth, 2))
         self.pub_cmd = wire.WirePublisher(self, ActuatorCommand, topics.ACTUATOR_COMMAND, qos.PUBLISH)
@@ -92,16 +94,25 @@ class ServoNode(Node):
             raise MessageError(f"steer reference {out['delta'].tolist()} beyond the travel limit")
         if (out["fz"] < 0.0).any():
             raise MessageError("negative vertical load in the references")
+        lim = self.limits
+        bad = (lim.beyond("kappa reference", float(np.abs(out["kappa"]).max()), lim.kappa, "")
+               or lim.beyond("alpha reference", float(np.abs(out["alpha"]).max()), lim.alpha, "")
+               or lim.beyond("omega_dot reference", float(np.abs(out["omega_dot"]).max()),
+                             lim.wheel_acceleration, "rad/s^2")
+               or lim.beyond("vertical load reference", float(out["fz"].max()), lim.vertical_load, "N"))
+        if bad:
+            raise MessageError(bad)
         return out
 
-    def reject(self, counter: str, what: str, exc: MessageError) -> None:
+    def reject(self, counter: str, what: str, exc) -> None:
         self.counts[f"rejected_{counter}"] += 1
-        self.get_logger().error(f"{what} rejected: {exc}", throttle_duration_sec=1.0)
+        self.guard.reject(what, str(exc))
         self.diag.error(f"{what} rejected: {exc}", **self.counts)
-        self.diag.publish(force=True)
 
     def on_references(self, msg) -> None:
         stamp = msg.stamp_ns
+        if not self.guard.admit(topics.WHEEL_REFERENCES, stamp):
+            return
         try:
             refs = self.validate_references(msg)
         except MessageError as exc:
@@ -117,10 +128,16 @@ class ServoNode(Node):
 
     def on_joint_state(self, msg) -> None:
         stamp = msg.stamp_ns
+        if not self.guard.admit(topics.JOINT_STATES, stamp):
+            return
         try:
             joints = joint_state_to_arrays(msg)
         except MessageError as exc:
             self.reject("joint_states", "joint states", exc)
+            return
+        bad = self.limits.joint_violation(joints["omega"], joints["delta"], joints["delta_rate"])
+        if bad:
+            self.reject("joint_states", "joint states", bad)
             return
         if stamp <= self.answered_ns:
             return   # already answered (a re-offered sample)
@@ -147,8 +164,9 @@ class ServoNode(Node):
         if hold:
             out = self.bank.hold(joints["omega"], joints["delta"], joints["delta_rate"])
             self.counts["holds"] += 1
-            self.get_logger().warn(f"no wheel references for t = {stamp * 1e-9:.4f} s within "
-                                   f"{self.p['reference_timeout']} s: safe hold", throttle_duration_sec=1.0)
+            if self.guard.throttle.due("hold"):
+                self.get_logger().warn(f"no wheel references for t = {stamp * 1e-9:.4f} s within "
+                                       f"{self.p['reference_timeout']} s: safe hold ({self.counts['holds']} so far)")
             self.diag.warn("safe hold: references stale", **self.counts)
         else:
             out = self.bank.update(refs["omega"], refs["omega_dot"], refs["kappa"], refs["alpha"], refs["fz"],
@@ -156,7 +174,8 @@ class ServoNode(Node):
             if self.diag.due():
                 self.diag.ok("tracking", **self.counts)
         if not (np.all(np.isfinite(out.drive_torque)) and np.all(np.isfinite(out.steer_torque))):
-            self.get_logger().error("non-finite servo output replaced by zero torque")
+            if self.guard.throttle.due("non-finite"):
+                self.get_logger().error("non-finite servo output replaced by zero torque")
             drive, steer = np.zeros(4), np.zeros(4)
         else:
             drive, steer = out.drive_torque, out.steer_torque
@@ -169,10 +188,12 @@ class ServoNode(Node):
             drive_saturated=out.drive_saturated, steer_saturated=out.steer_saturated, safe_hold=bool(hold),
             reference_age=float(age))
         self.answered_ns = stamp
+        self.diag.progress_ns = stamp
         self.counts["commands"] += 1
         for old in [s for s in self.pending if s < stamp]:
             del self.pending[old]
-        self.diag.publish(force=hold)
+        self.diag.values["safe_holds"] = self.counts["holds"]
+        self.diag.publish()
 
 
 def main(args=None):

@@ -15,7 +15,7 @@ from rosgraph_msgs.msg import Clock
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import stamp_to_ns
-from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ReferenceState
 from agv_msgs.srv import StartManoeuvre
 
@@ -68,6 +68,7 @@ class TrajectoryNode(Node):
         super().__init__("trajectory_node", **kwargs)
         self.p = declare_params(self, PARAMS)
         self.diag = Diagnostics(self, "agv_trajectory")
+        self.guard = InputGuard(self, self.diag, int(round(1e9 / self.p["sample_rate"])))
         self.pub = wire.WirePublisher(self, ReferenceState, topics.REFERENCE, qos.PUBLISH)
         self.player = None
         self.stream = None
@@ -90,13 +91,14 @@ class TrajectoryNode(Node):
         self.create_service(StartManoeuvre, topics.START_MANOEUVRE, self.on_start)
         if self.p["clock_ticks"]:
             wire.subscribe_decoded(self, Clock, topics.CLOCK, self.on_clock, qos.CLOCK,
-                                   lambda exc: self.get_logger().error(f"/clock: {exc}", throttle_duration_sec=1.0))
+                                   lambda exc: self.guard.reject(topics.CLOCK, str(exc)))
         else:
             self.create_timer(1.0 / self.p["sample_rate"], self.on_timer)
 
     # --- ticks -----------------------------------------------------------------------------------
     def on_clock(self, msg) -> None:
-        self.tick(msg.stamp_ns)
+        if self.guard.admit(topics.CLOCK, msg.stamp_ns):
+            self.tick(msg.stamp_ns)
 
     def on_timer(self) -> None:
         self.tick(self.get_clock().now().nanoseconds)
@@ -115,6 +117,7 @@ class TrajectoryNode(Node):
                 self.publish(stamp, self.player.trajectory.name, s.pose, s.velocity, s.acceleration,
                              s.last_sample)
             self.next_ns = t_ns + ahead + dt_ns
+            self.diag.progress_ns = t_ns
             if self.diag.due():      # (a repeated tick publishes nothing: ask the player for t)
                 finished = self.player.sample(t_ns * 1e-9).finished
                 self.diag.ok("finished, holding the final pose" if finished else "playing",
@@ -136,14 +139,15 @@ class TrajectoryNode(Node):
     def on_malformed(self, exc) -> None:
         self.stream.rejected += 1
         self.say_rejected(exc)
-        self.diag.publish(force=True)
 
     def say_rejected(self, exc) -> None:
-        self.get_logger().warn(f"streamed reference rejected: {exc}", throttle_duration_sec=1.0)
+        self.guard.reject(topics.REFERENCE_INPUT, f"streamed reference rejected: {exc}")
         self.diag.warn(f"streamed reference rejected: {exc}", rejected=self.stream.rejected)
 
     def on_stream(self, msg) -> None:
         t = stamp_to_ns(msg.header.stamp)
+        if not self.guard.admit(topics.REFERENCE_INPUT, t):
+            return
         try:
             s = self.stream.check(self.stream.accepted + self.stream.rejected, t * 1e-9, msg.pose,
                                   msg.velocity, msg.acceleration)
@@ -151,7 +155,7 @@ class TrajectoryNode(Node):
             self.say_rejected(exc)
             if self.last_pose is not None:   # hold the last valid reference, restamped, never a jump
                 self.publish(t, "stream", self.last_pose, np.zeros(3), np.zeros(3), False)
-            self.diag.publish(force=True)
+            self.diag.publish()
             return
         self.publish(t, "stream", s.pose, s.velocity, s.acceleration, msg.last_sample)
         self.diag.ok("relaying", accepted=self.stream.accepted, rejected=self.stream.rejected)

@@ -1,0 +1,178 @@
+"""Liveness of a running graph, judged from the nodes' diagnostics heartbeats (no ROS).
+
+Every node publishes its diagnostics at least every 0.25 s (agv_common.node.Diagnostics), with the
+newest sample stamp it produced output for (``progress_s``), its counters (``safe_holds``,
+rejections) and the matched count of each of its topic endpoints (``links``). From these the
+runner tells apart:
+
+- a node that is **not responding** (no heartbeat for ``beat_timeout_s``: hung, SIGSTOPped, dead);
+- a node that is alive but **makes no progress** (its ``progress_s`` is behind the sample the
+  simulator waits for: it rejects or misses its inputs), named with its own diagnostic message;
+- a node **stuck in a safe hold** (its ``safe_holds`` counter keeps rising for ``stall_s``);
+- in realtime, **lost control**: the simulator (or vehicle) reports a controlled stop because
+  commands stopped coming (it detects that within a few samples; see the plant's
+  ``command_timeout_samples``).
+
+In lockstep a run stalls when simulated time advances by less than ``min_advance_samples`` over
+``stall_s`` of wall time; a run crawling one sample per input timeout is a stall too.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+OK, WARN, ERROR, STALE = 0, 1, 2, 3
+
+
+@dataclass
+class NodeHealth:
+    name: str
+    last_beat: float | None = None     # wall time of the newest diagnostics
+    level: int = OK
+    message: str = ""
+    values: dict = field(default_factory=dict)
+    holds: int = 0
+    holds_since: float | None = None   # wall time the current run of safe holds began
+
+    def progress(self) -> float | None:
+        try:
+            return float(self.values["progress_s"])
+        except (KeyError, ValueError):
+            return None
+
+
+def parse_links(text: str) -> dict:
+    """'/agv/imu>2,/agv/clock<1' -> {('/agv/imu', '>'): 2, ...} (> publisher: matched readers;
+    < subscription: matched writers)."""
+    out = {}
+    for item in filter(None, (text or "").split(",")):
+        for sep in (">", "<"):
+            if sep in item:
+                topic, _, n = item.partition(sep)
+                try:
+                    out[(topic, sep)] = int(n)
+                except ValueError:
+                    pass
+                break
+    return out
+
+
+def links_missing(links_by_node: dict, required) -> list:
+    """The (node, topic, what) whose endpoints are not all matched yet: ``required`` is
+    [(topic, publishers, subscribers)]; a node that publishes ``topic`` must have matched
+    ``subscribers`` readers, a node that subscribes it ``publishers`` writers."""
+    missing = []
+    need = {t: (p, s) for t, p, s in required}
+    for node, links in links_by_node.items():
+        for (topic, sep), n in links.items():
+            if topic not in need:
+                continue
+            pubs, subs = need[topic]
+            want = subs if sep == ">" else pubs
+            if n < want:
+                missing.append((node, topic, f"{'readers' if sep == '>' else 'writers'} {n}/{want}"))
+    return missing
+
+
+class LivenessMonitor:
+    """Fed with every node's diagnostics, ``check()`` says why the run cannot go on (None: it can).
+
+    ``chain`` lists the nodes in the order a sample passes them (the simulator first);
+    ``names`` maps each diagnostic status name to its node name."""
+
+    def __init__(self, chain: list, names: dict, lockstep: bool, sample_time: float,
+                 stall_s: float = 1.5, beat_timeout_s: float = 1.0, min_advance_samples: int = 10,
+                 clock=time.monotonic):
+        self.chain = list(chain)
+        self.names = dict(names)
+        self.lockstep = lockstep
+        self.dt = sample_time
+        self.stall_s = stall_s
+        self.beat_timeout_s = beat_timeout_s
+        self.min_advance = min_advance_samples * sample_time
+        self.clock = clock
+        self.nodes = {n: NodeHealth(n) for n in self.chain}
+        self.simulator = self.chain[0]
+        self.sim_time = 0.0
+        self._ref = None                   # (wall, sim_time) of the last real advance
+        self.lost_control_at: float | None = None
+        self.finished = False
+
+    def start(self) -> None:
+        now = self.clock()
+        self._ref = (now, self.sim_time)
+        for h in self.nodes.values():
+            h.last_beat = now if h.last_beat is None else max(h.last_beat, now - self.beat_timeout_s / 2)
+
+    def on_status(self, status_name: str, level: int, message: str, values: dict) -> None:
+        node = self.names.get(status_name)
+        if node is None or node not in self.nodes:
+            return
+        now = self.clock()
+        h = self.nodes[node]
+        h.last_beat, h.level, h.message = now, level, message
+        h.values.update(values)
+        holds = int(float(values.get("safe_holds", h.holds) or 0))
+        if holds > h.holds:
+            h.holds_since = h.holds_since or now
+        elif level == OK:
+            h.holds_since = None
+        h.holds = holds
+        if node == self.simulator:
+            if "sim_time" in values:
+                self.sim_time = float(values["sim_time"])
+            self.finished |= message == "finished"
+            if not self.lockstep and level == ERROR and message.startswith("controlled stop"):
+                self.lost_control_at = self.lost_control_at or now
+            if self._ref is not None and self.sim_time - self._ref[1] >= self.min_advance:
+                self._ref = (now, self.sim_time)
+
+    def silent(self, now: float) -> list:
+        return [(n, now - h.last_beat) for n, h in self.nodes.items()
+                if h.last_beat is not None and now - h.last_beat > self.beat_timeout_s]
+
+    def culprit(self, now: float) -> str:
+        """The node that holds the run up, and why (the first along the chain)."""
+        for name, age in self.silent(now):
+            return f"{name} is not responding (no heartbeat for {age:.1f} s: hung, stopped or dead)"
+        waiting = self.sim_time
+        for name in self.chain[1:]:
+            h = self.nodes[name]
+            progress = h.progress()
+            if progress is None or progress + 0.5 * self.dt < waiting:
+                at = "no sample yet" if progress is None else f"last output for t = {progress:.4f} s"
+                return f"{name} makes no progress ({at}; its status: {h.message or 'none'})"
+        for name in self.chain[1:]:
+            h = self.nodes[name]
+            if h.level >= WARN:
+                return f"{name}: {h.message}"
+        return "no node reports a fault (the simulator waits for a command)"
+
+    def check(self) -> str | None:
+        """Why the run has to stop now (None while it may go on)."""
+        if self._ref is None or self.finished:
+            return None
+        now = self.clock()
+        sim = self.nodes[self.simulator]
+        if now - sim.last_beat > self.beat_timeout_s:
+            return self.culprit(now)
+        for name in self.chain[1:]:
+            h = self.nodes[name]
+            if h.holds_since is not None and now - h.holds_since > self.stall_s:
+                return (f"{name} has been in its safe hold for {now - h.holds_since:.1f} s "
+                        f"({h.holds} safe holds): {h.message}")
+        if self.lockstep:
+            if now - self._ref[0] > self.stall_s:
+                return (f"no progress in lockstep for {now - self._ref[0]:.1f} s at t = {self.sim_time:.4f} s: "
+                        + self.culprit(now))
+            return None
+        if self.lost_control_at is not None:
+            silent = self.silent(now)
+            if silent or now - self.lost_control_at > self.beat_timeout_s + 0.25:
+                return f"lost control at t = {self.sim_time:.4f} s ({sim.message}): " + self.culprit(now)
+        return None
+
+    def holds(self) -> dict:
+        """{node: safe holds} of the nodes that made any."""
+        return {n: h.holds for n, h in self.nodes.items() if h.holds}

@@ -1,0 +1,183 @@
+"""The parameters each node of a run gets: the installed config/<node>.yaml, the run's options, the
+user's ``--params`` file, checked against each node's declared parameters before any node starts.
+
+A key a node does not declare is an error naming the key and the closest declared one; a value
+of the wrong type, outside its range or not one of its choices is an error naming the node, the
+key, the value and what is allowed. An integer given for a floating-point parameter is taken as
+a float (YAML writes 2 for 2.0; rclpy would refuse it).
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+from pathlib import Path
+
+import yaml
+
+from agv_common.paths import find_installed
+
+
+class RunError(RuntimeError):
+    """The run could not start or was stopped by a failure; the message says which and where."""
+
+
+def node_specs(params_module: str) -> dict:
+    """{name: ParamSpec} declared by the node module ``params_module`` (its PARAMS tuple)."""
+    return {s.name: s for s in importlib.import_module(params_module).PARAMS}
+
+
+def share_config(package: str, executable: str) -> dict:
+    """Default parameters of a node from its installed config/<executable>.yaml."""
+    f = find_installed(f"share/{package}/config/{executable}.yaml")
+    if f is not None:
+        data = yaml.safe_load(f.read_text()) or {}
+        return dict(data.get("/**", {}).get("ros__parameters", {}))
+    raise RunError(f"{package} has no installed config/{executable}.yaml (run scripts/agv setup)")
+
+
+def load_user_params(path: str, known_nodes) -> dict:
+    """A ROS 2 params file keyed by node name (or '/**' for every node)."""
+    p = Path(path)
+    try:
+        data = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise RunError(f"params file {p}: cannot read ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise RunError(f"params file {p}: not valid YAML ({exc})") from None
+    if not isinstance(data, dict):
+        raise RunError(f"params file {p}: expected a mapping of node names to ros__parameters")
+    known = set(known_nodes) | {"/**"}
+    out = {}
+    for node, section in data.items():
+        key = node.lstrip("/") if node != "/**" else node
+        if key not in known:
+            raise RunError(f"params file {p}: unknown node '{node}'{closest(key, known)} "
+                           f"(known: {', '.join(sorted(known))})")
+        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+            raise RunError(f"params file {p}: node '{node}' needs a 'ros__parameters' mapping")
+        out[key] = dict(section["ros__parameters"])
+    return out
+
+
+def closest(name: str, candidates) -> str:
+    match = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.5)
+    return f" (did you mean '{match[0]}'?)" if match else ""
+
+
+def checked_value(node: str, spec, value):
+    """``value`` for parameter ``spec`` of ``node``, converted where lossless; RunError otherwise."""
+    default = spec.default
+    where = f"parameter '{spec.name}' of {node}"
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise RunError(f"{where} must be true or false, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, str):          # PyYAML reads 1.0e9 (no exponent sign) as a string; rcl does not
+            try:
+                value = float(value)
+            except ValueError:
+                pass
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise RunError(f"{where} must be a number, got {value!r}")
+        value = float(value)
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise RunError(f"{where} must be an integer, got {value!r}")
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise RunError(f"{where} must be a string, got {value!r}")
+    elif isinstance(default, list):
+        if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+            raise RunError(f"{where} must be a list of numbers, got {value!r}")
+        value = [float(v) for v in value]
+    if spec.lo is not None and not isinstance(value, list) and not (spec.lo <= value <= spec.hi):
+        unit = f" {spec.unit}" if spec.unit else ""
+        raise RunError(f"{where} = {value!r} is outside its range [{spec.lo}, {spec.hi}]{unit}")
+    if spec.choices and value not in spec.choices:
+        raise RunError(f"{where} = {value!r} is not one of {', '.join(map(str, spec.choices))}")
+    return value
+
+
+def check_node_parameters(node: str, values: dict, specs: dict, source: str) -> dict:
+    """Every key of ``values`` declared in ``specs`` and valid; returns the converted values."""
+    out = {}
+    for key, value in values.items():
+        if key not in specs:
+            raise RunError(f"{source}: unknown parameter '{key}' for {node}{closest(key, specs)}")
+        out[key] = checked_value(node, specs[key], value)
+    return out
+
+
+def apply_user_params(params: dict, user: dict, specs_by_node: dict, source: str) -> None:
+    """Merge the user's file into ``params`` (in place), checked node by node; '/**' keys go to
+    every node that declares them and must be declared by at least one."""
+    for node, values in user.items():
+        if node == "/**":
+            every = set().union(*(s.keys() for s in specs_by_node.values()))
+            for key in values:
+                if key not in every:
+                    raise RunError(f"{source}: unknown parameter '{key}' for /**{closest(key, every)}")
+            for target, specs in specs_by_node.items():
+                mine = {k: v for k, v in values.items() if k in specs}
+                params[target].update(check_node_parameters(target, mine, specs, source))
+        else:
+            params[node].update(check_node_parameters(node, values, specs_by_node[node], source))
+
+
+def build_trajectory(opts):
+    """The run's Trajectory (as the trajectory node will build it) and its parameters."""
+    from agv_trajectory.manoeuvres import UnknownManoeuvreError
+    from agv_trajectory.node import PARAMS, build_trajectory as build
+    from agv_trajectory.user_input import TrajectoryInputError
+    p = {s.name: s.default for s in PARAMS}
+    p.update(share_config("agv_trajectory", "trajectory_node"))
+    if opts.csv_path:
+        p["source"], p["csv_path"] = "csv", opts.csv_path
+    else:
+        p["manoeuvre"] = opts.manoeuvre
+    try:
+        return build(p), p
+    except (TrajectoryInputError, UnknownManoeuvreError) as exc:
+        raise RunError(str(exc)) from None
+
+
+def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
+    """{node name: parameters} for the nodes of ``graph`` (NodeSpecs) in the run ``opts``."""
+    pose0 = [float(v) for v in trajectory.pose[0]]
+    vel0 = [float(v) for v in trajectory.initial_body_velocity()]
+    params = {n.name: share_config(n.package, n.executable) for n in graph}
+    specs = {n.name: node_specs(n.params_module) for n in graph}
+    # Every node is event-driven on stamped messages (the trajectory ticks on /clock by itself), so
+    # none needs use_sim_time: it would add a /clock subscription at 400 Hz to each process.
+    traj = params["trajectory_node"]
+    if opts.csv_path:
+        traj["source"], traj["csv_path"] = "csv", str(Path(opts.csv_path).resolve())
+    else:
+        traj["source"], traj["manoeuvre"] = "library", opts.manoeuvre
+    sim = params["plant_sim_node"]
+    sim.update(time_mode=opts.mode, initial_pose=pose0, initial_velocity=vel0, autostart=False,
+               mu_scale=[float(opts.plant_mu)] * 4,
+               end_time=float(opts.duration if opts.duration > 0 else trajectory.duration + opts.settle))
+    params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
+    params["dia_node"].update(closed_loop=opts.closed_loop, slip_compensation=opts.slip_compensation)
+    if opts.mode == "lockstep":
+        # Simulated time waits for the graph: a wall-clock hiccup of the machine is no stale input.
+        # A node that stops answering is found by the runner's liveness check within 2 s, before
+        # any of these timeouts: lockstep never crawls one sample per timeout.
+        sim["command_timeout"] = 5.0
+        params["dia_node"]["input_timeout"] = 5.0
+        params["servo_node"]["reference_timeout"] = 5.0
+    if bag_path is not None and "recorder_node" in params:
+        params["recorder_node"].update(bag_path=str(bag_path), force=opts.force)
+    if opts.params_file:
+        user = load_user_params(opts.params_file, params)
+        apply_user_params(params, user, specs, f"params file {opts.params_file}")
+    for node, values in opts.overrides.items():
+        if node not in params:
+            raise RunError(f"override for unknown node '{node}'{closest(node, params)}")
+        params[node].update(check_node_parameters(node, values, specs[node], "override"))
+    for node, values in params.items():        # the installed files and the run's own values too
+        check_node_parameters(node, values, specs[node], f"parameters of {node}")
+    return params

@@ -1,0 +1,46 @@
+"""OS scheduling of the graph's processes (Linux): SCHED_FIFO priorities and CPU pinning.
+
+The nodes on the sample's critical path (sensors -> estimate -> wheel references -> torques ->
+next sample) run above the trajectory, which publishes a sample ahead (lookahead_samples) and so
+has a sample period of slack: it never delays the critical path. The recorder runs below both (it
+takes what the chain leaves; the publishers keep a second of samples for it, qos.PUBLISH). The
+critical-path nodes are also pinned to the CPUs in turn along the path (plant 0, estimator 1, DIA
+0, servos 1 on two CPUs): each hop lands on the CPU the previous node is not still busy on.
+The kernel's RT throttling stays on.
+"""
+
+from __future__ import annotations
+
+import os
+
+CHAIN_PRIORITY = 40
+AHEAD_PRIORITY = 30
+RECORDER_PRIORITY = 20
+
+
+def _each_thread(pid: int, apply) -> bool:
+    """``apply(tid)`` on every thread of process ``pid``; False when one fails (not permitted, the
+    process is gone, not Linux)."""
+    try:
+        for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
+            apply(tid)
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+def promote_to_realtime(pid: int, priority: int = CHAIN_PRIORITY) -> bool:
+    """Every thread of process ``pid`` under SCHED_FIFO at ``priority`` (threads it starts later
+    inherit it); False when not permitted (it needs root or CAP_SYS_NICE) or not on Linux."""
+    return _each_thread(pid, lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
+
+
+def pin_to_cpu(pid: int, cpu: int) -> bool:
+    """Every thread of process ``pid`` on CPU ``cpu`` only; False when that fails (or not Linux)."""
+    return _each_thread(pid, lambda tid: os.sched_setaffinity(tid, {cpu}))
+
+
+def chain_cpus(path_position: int, cpus: list) -> int | None:
+    """The CPU of the node at ``path_position`` on the critical path: the CPUs in turn (None with a
+    single CPU: nothing to alternate)."""
+    return None if len(cpus) < 2 else cpus[path_position % len(cpus)]

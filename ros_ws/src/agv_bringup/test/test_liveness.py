@@ -1,0 +1,136 @@
+"""The runner's liveness judgement from heartbeats: a silent node, a node behind, a persistent
+safe hold, lost control in realtime, and a healthy run that is left alone."""
+
+from agv_bringup.liveness import ERROR, OK, WARN, LivenessMonitor, links_missing, parse_links
+
+CHAIN = ["plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node"]
+NAMES = {"agv_plant_sim": "plant_sim_node", "agv_estimation": "estimator_node",
+         "agv_trajectory": "trajectory_node", "agv_dia": "dia_node", "agv_servos": "servo_node"}
+STATUS = {v: k for k, v in NAMES.items()}
+DT = 0.0025
+
+
+class Clock:
+    t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def monitor(lockstep=True):
+    clock = Clock()
+    m = LivenessMonitor(CHAIN, NAMES, lockstep, DT, stall_s=1.5, beat_timeout_s=1.0, clock=clock)
+    return m, clock
+
+
+def beat(m, sim, skip=(), level=OK, message="ok", behind=None, holds=None):
+    m.on_status("agv_plant_sim", OK, "running", {"sim_time": str(sim), "progress_s": str(sim)})
+    for node in CHAIN[1:]:
+        if node in skip:
+            continue
+        progress = sim if node != behind else sim - 0.5
+        values = {"progress_s": str(progress)}
+        if holds and node in holds:
+            values["safe_holds"] = str(holds[node])
+        m.on_status(STATUS[node], level if node == behind else OK, message if node == behind else "ok", values)
+
+
+def test_a_healthy_lockstep_run_is_left_alone():
+    m, clock = monitor()
+    beat(m, 0.0)
+    m.start()
+    for k in range(40):
+        clock.t += 0.25
+        beat(m, k * 0.3)
+        assert m.check() is None
+
+
+def test_a_stopped_node_is_named_within_two_seconds():
+    m, clock = monitor()
+    beat(m, 0.0)
+    m.start()
+    for k in range(4):
+        clock.t += 0.25
+        beat(m, 0.3 * (k + 1))
+    found_at = None
+    for k in range(12):            # the DIA stops; the simulator's time stands still
+        clock.t += 0.25
+        beat(m, 1.2, skip=("dia_node",))
+        reason = m.check()
+        if reason:
+            found_at = (k + 1) * 0.25
+            break
+    assert found_at is not None and found_at <= 2.0
+    assert "dia_node is not responding" in reason
+
+
+def test_a_node_that_rejects_its_inputs_is_named_with_its_message():
+    m, clock = monitor()
+    beat(m, 0.0)
+    m.start()
+    reason = None
+    for k in range(8):
+        clock.t += 0.25
+        beat(m, 0.5, behind="servo_node", level=2, message="wheel references rejected: kappa 1e30")
+        reason = m.check() or reason
+        if reason:
+            break
+    assert reason and "servo_node makes no progress" in reason and "kappa 1e30" in reason
+
+
+def test_a_crawl_of_one_sample_per_timeout_is_a_stall():
+    m, clock = monitor()
+    beat(m, 0.0)
+    m.start()
+    sim = 0.0
+    reason = None
+    for k in range(10):
+        clock.t += 0.25
+        sim += DT / 2.0                 # a sample every half second: far below 10 per 1.5 s
+        beat(m, sim)
+        reason = m.check() or reason
+    assert reason and "no progress in lockstep" in reason
+
+
+def test_a_safe_hold_that_does_not_recover_fails_the_run():
+    m, clock = monitor()
+    beat(m, 0.0)
+    m.start()
+    reason = None
+    for k in range(10):
+        clock.t += 0.25
+        beat(m, 0.3 * k, holds={"dia_node": 10 * (k + 1)}, behind=None)
+        m.on_status("agv_dia", ERROR, "safe hold: reference speed 1e3 m/s", {"safe_holds": str(10 * (k + 1)),
+                                                                             "progress_s": str(0.3 * k)})
+        reason = m.check() or reason
+    assert reason and "dia_node has been in its safe hold" in reason
+    assert m.holds() == {"dia_node": 100}
+
+
+def test_realtime_lost_control_is_reported_with_the_culprit():
+    m, clock = monitor(lockstep=False)
+    beat(m, 0.0)
+    m.start()
+    clock.t += 0.25
+    beat(m, 0.25)
+    m.on_status("agv_servos", OK, "tracking", {"progress_s": "0.25"})
+    m.on_status("agv_plant_sim", ERROR, "controlled stop: no valid command for 4 samples", {"sim_time": "0.26"})
+    reason = None
+    for k in range(8):
+        clock.t += 0.25
+        m.on_status("agv_plant_sim", ERROR, "controlled stop: no valid command for 4 samples",
+                    {"sim_time": str(0.26 + 0.25 * k)})
+        for node in ("estimator_node", "trajectory_node", "dia_node"):
+            m.on_status(STATUS[node], OK, "ok", {"progress_s": str(0.26 + 0.25 * k)})
+        reason = m.check() or reason
+        if reason:
+            break
+    assert reason and "lost control" in reason and "servo_node" in reason
+
+
+def test_links_are_parsed_and_unmatched_ones_found():
+    links = {"plant_sim_node": parse_links("/agv/imu>2,/agv/actuator_command<1,/clock>1"),
+             "estimator_node": parse_links("/agv/imu<1,/agv/state_estimate>0")}
+    required = [("/agv/imu", 1, 2), ("/agv/state_estimate", 1, 2), ("/agv/actuator_command", 1, 1)]
+    assert links_missing(links, required) == [("estimator_node", "/agv/state_estimate", "readers 0/2")]
+    assert WARN == 1

@@ -1,0 +1,60 @@
+"""Strict parameters: unknown keys name the closest known one, wrong types and ranges are refused
+before any node starts, and the options refuse absurd values."""
+
+import pytest
+
+from agv_bringup.graph import GraphRun, RunOptions
+from agv_bringup.run_params import RunError
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[4]
+
+
+def params_file(tmp_path, text):
+    f = tmp_path / "p.yaml"
+    f.write_text(text)
+    return str(f)
+
+
+def test_a_misspelled_key_is_an_error_naming_the_closest_one(tmp_path):
+    f = params_file(tmp_path, "dia_node:\n  ros__parameters:\n    bandwith_yaw: 2.0\n")
+    with pytest.raises(RunError, match=r"unknown parameter 'bandwith_yaw' for dia_node \(did you mean 'bandwidth_yaw'\?\)"):
+        GraphRun(RunOptions(manoeuvre="spin", params_file=f, record=False, quiet=True), ROOT)
+
+
+def test_an_out_of_range_value_is_reported_as_such(tmp_path):
+    f = params_file(tmp_path, "servo_node:\n  ros__parameters:\n    drive_bandwidth: 1.0e9\n")
+    with pytest.raises(RunError, match=r"'drive_bandwidth' of servo_node = 1000000000.0 is outside its range \[0.5, 100.0\] Hz"):
+        GraphRun(RunOptions(manoeuvre="spin", params_file=f, record=False, quiet=True), ROOT)
+
+
+def test_wrong_types_and_choices_are_refused_and_integers_become_floats(tmp_path):
+    f = params_file(tmp_path, "dia_node:\n  ros__parameters:\n    fallback: 3\n")
+    with pytest.raises(RunError, match="must be true or false"):
+        GraphRun(RunOptions(manoeuvre="spin", params_file=f, record=False, quiet=True), ROOT)
+    f = params_file(tmp_path, "dia_node:\n  ros__parameters:\n    load_estimate: magic\n")
+    with pytest.raises(RunError, match="is not one of reference, static"):
+        GraphRun(RunOptions(manoeuvre="spin", params_file=f, record=False, quiet=True), ROOT)
+    f = params_file(tmp_path, "/**:\n  ros__parameters:\n    q1: 2\n")
+    run = GraphRun(RunOptions(manoeuvre="spin", params_file=f, record=False, quiet=True), ROOT)
+    assert run.params["dia_node"]["q1"] == 2.0 and isinstance(run.params["dia_node"]["q1"], float)
+    f = params_file(tmp_path, "/**:\n  ros__parameters:\n    q_one: 2\n")
+    with pytest.raises(RunError, match=r"unknown parameter 'q_one' for /\*\*"):
+        GraphRun(RunOptions(manoeuvre="spin", params_file=f, record=False, quiet=True), ROOT)
+
+
+@pytest.mark.parametrize("field,value,message", [("settle", -5.0, "settle -5.0 s must be within"),
+                                                 ("plant_mu", 0.0, "plant mu 0.0 must be within"),
+                                                 ("mode", "fast", "mode 'fast' is not"),
+                                                 ("duration", -1.0, "duration -1.0 s")])
+def test_run_options_refuse_absurd_values(field, value, message):
+    with pytest.raises(RunError, match=message):
+        RunOptions(**{field: value})
+
+
+def test_the_command_line_refuses_a_negative_settle():
+    import sys
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import agv_run
+    with pytest.raises(RunError, match=r"--settle -5.0 must be within"):
+        agv_run.options_from_args(agv_run.parser().parse_args(["lane_change", "--settle", "-5"]))

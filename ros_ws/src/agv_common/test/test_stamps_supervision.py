@@ -1,0 +1,105 @@
+"""The stamp window (untrusted stamps never become the time base) and process supervision (a
+child dies with its supervisor; SIGTERM is never ignored)."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import pytest
+
+from agv_common.stamps import FUTURE, PAST, StampWindow
+
+DT = 2_500_000
+
+
+class FakeClock:
+    def __init__(self):
+        self.ns = 0
+
+    def __call__(self):
+        return self.ns
+
+
+def test_window_accepts_the_next_samples_and_rejects_far_future_and_far_past():
+    clock = FakeClock()
+    w = StampWindow(DT, behind_samples=4, ahead_samples=8, max_time_rate=20.0, clock_ns=clock)
+    for k in range(10):
+        assert w.admit("/t", k * DT) is None
+    assert w.now_ns == 9 * DT
+    assert w.admit("/t", 2_000_000_000 * 10**9) == FUTURE        # sec = 2e9
+    assert w.now_ns == 9 * DT                                      # never the new time base
+    assert w.admit("/t", 9 * DT - 5 * DT) == PAST
+    assert w.admit("/t", 9 * DT - 4 * DT) is None                  # inside: late but accepted
+    assert w.admit("/t", 17 * DT) is None                          # 8 samples ahead
+    assert w.admit("/t", 17 * DT + 9 * DT) == FUTURE
+    assert w.rejected[("/t", FUTURE)] == 2 and w.rejected[("/t", PAST)] == 1
+    assert w.counts() == {"past_stamps": 1, "future_stamps": 2}
+
+
+def test_window_grows_with_wall_time_so_a_resumed_realtime_stream_is_accepted():
+    clock = FakeClock()
+    w = StampWindow(DT, ahead_samples=8, max_time_rate=20.0, clock_ns=clock)
+    assert w.admit("/t", 0) is None
+    clock.ns = 2 * 10**9                      # the node was stopped for 2 s of wall time
+    assert w.admit("/t", 800 * DT) is None   # realtime moved on by 2 s: accepted
+    assert w.admit("/t", 800 * DT + 100 * 10**9) == FUTURE
+
+
+def test_window_refuses_bad_settings():
+    with pytest.raises(ValueError):
+        StampWindow(0)
+
+
+def _child(code: str, env=None):
+    return subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux only")
+def test_a_supervised_grandchild_dies_within_a_second_of_its_supervisor_being_killed():
+    """supervisor (SIGKILLed) -> node with AGV_SUPERVISOR_PID: the node gets SIGTERM and exits."""
+    sup = _child("""
+        import os, subprocess, sys, time
+        env = dict(os.environ, AGV_SUPERVISOR_PID=str(os.getpid()))
+        node = subprocess.Popen([sys.executable, "-c",
+            "from agv_common.supervision import StopFlag, follow_supervisor\\n"
+            "import time\\nfollow_supervisor(); stop = StopFlag()\\n"
+            "while not stop(): time.sleep(0.01)\\n"], env=env)
+        print(node.pid, flush=True)
+        time.sleep(60)
+    """)
+    node_pid = int(sup.stdout.readline())
+    time.sleep(1.0)                       # the node is up and has set its parent-death signal
+    os.kill(sup.pid, signal.SIGKILL)
+    sup.wait()
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline:
+        try:
+            os.kill(node_pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.02)
+    else:
+        os.kill(node_pid, signal.SIGKILL)
+        pytest.fail("the node outlived its supervisor by 2 s")
+
+
+def test_stop_flag_watchdog_ends_a_process_that_does_not_leave():
+    """A process whose main loop never checks the flag is still gone within the grace time."""
+    child = _child("""
+        from agv_common.supervision import StopFlag
+        import time
+        stop = StopFlag(grace_s=0.3)
+        print("ready", flush=True)
+        while True:
+            time.sleep(0.01)          # never looks at the flag
+    """)
+    assert child.stdout.readline().strip() == "ready"
+    t0 = time.monotonic()
+    child.send_signal(signal.SIGTERM)
+    code = child.wait(timeout=5)
+    assert code == 128 + signal.SIGTERM
+    assert time.monotonic() - t0 < 1.0
