@@ -146,6 +146,7 @@ class GraphRun:
         self.sim_time = 0.0
         self.liveness: LivenessMonitor | None = None
         self.interrupted: int | None = None
+        self.failed_at: float | None = None   # wall time the run was found failed
 
     def say(self, text: str) -> None:
         if not self.opts.quiet:
@@ -294,6 +295,8 @@ class GraphRun:
             while not live.finished:
                 self.check_alive()
                 ex.spin_once(timeout_sec=0.05)
+                for _ in range(64):            # every diagnostic that waits, before judging liveness
+                    ex.spin_once(timeout_sec=0.0)
                 reason = live.check()
                 if reason is not None:
                     raise RunError(f"{reason}; logs in {self.run_dir}")
@@ -309,6 +312,7 @@ class GraphRun:
             mon.destroy_node()
         except RunError as exc:
             failure = exc
+            self.failed_at = time.monotonic()
         except KeyboardInterrupt:
             failure = RunInterrupted(signal.SIGINT)
         finally:

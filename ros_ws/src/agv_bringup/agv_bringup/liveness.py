@@ -10,8 +10,9 @@ runner tells apart:
   simulator waits for: it rejects or misses its inputs), named with its own diagnostic message;
 - a node **stuck in a safe hold** (its ``safe_holds`` counter keeps rising for ``stall_s``);
 - in realtime, **lost control**: the simulator (or vehicle) reports a controlled stop because
-  commands stopped coming (it detects that within a few samples; see the plant's
-  ``command_timeout_samples``).
+  commands stopped coming (it stops within a few samples, the plant's
+  ``command_timeout_samples``) and it lasts ``lost_control_s`` (a command late by a few samples
+  gives a stop that ends with the next command: safe, and not a lost run).
 
 In lockstep a run stalls when simulated time advances by less than ``min_advance_samples`` over
 ``stall_s`` of wall time; a run crawling one sample per input timeout is a stall too.
@@ -97,6 +98,7 @@ class LivenessMonitor:
         self.sim_time = 0.0
         self._ref = None                   # (wall, sim_time) of the last real advance
         self.lost_control_at: float | None = None
+        self.lost_control_s = 0.25         # realtime: a stop that lasts this long is lost control
         self.finished = False
 
     def start(self) -> None:
@@ -125,6 +127,8 @@ class LivenessMonitor:
             self.finished |= message == "finished"
             if not self.lockstep and level == ERROR and message.startswith("controlled stop"):
                 self.lost_control_at = self.lost_control_at or now
+            elif level == OK:
+                self.lost_control_at = None          # commands came back: a stop of a few samples
             if self._ref is not None and self.sim_time - self._ref[1] >= self.min_advance:
                 self._ref = (now, self.sim_time)
 
@@ -155,7 +159,7 @@ class LivenessMonitor:
             return None
         now = self.clock()
         sim = self.nodes[self.simulator]
-        if now - sim.last_beat > self.beat_timeout_s:
+        if not self.lockstep and now - sim.last_beat > self.beat_timeout_s:
             return self.culprit(now)
         for name in self.chain[1:]:
             h = self.nodes[name]
@@ -167,9 +171,9 @@ class LivenessMonitor:
                 return (f"no progress in lockstep for {now - self._ref[0]:.1f} s at t = {self.sim_time:.4f} s: "
                         + self.culprit(now))
             return None
-        if self.lost_control_at is not None:
+        if self.lost_control_at is not None and now - self.lost_control_at > self.lost_control_s:
             silent = self.silent(now)
-            if silent or now - self.lost_control_at > self.beat_timeout_s + 0.25:
+            if silent or now - self.lost_control_at > self.beat_timeout_s + self.lost_control_s:
                 return f"lost control at t = {self.sim_time:.4f} s ({sim.message}): " + self.culprit(now)
         return None
 

@@ -1,13 +1,15 @@
 """QoS profiles of the stack.
 
-Control streams (references, commands, sensors, estimates) are RELIABLE, KEEP_LAST with a small depth:
-in lockstep every sample matters and must not be lost; a stale sample is worthless, so a reader's
-history is short (the publishers keep a second of samples for the recorder: ``PUBLISH``). /clock follows the ROS convention (reliable, keep last). Diagnostics are reliable, depth 10.
+Control streams (references, commands, sensors, estimates) are RELIABLE, KEEP_LAST: in lockstep
+every sample matters and must not be lost; readers and writers keep a second of samples (a reader
+that falls behind, a flood of rejected messages on the same topic). /clock follows the ROS convention (reliable, keep last). Diagnostics are reliable, depth 10.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-CONTROL = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
+# Readers keep a second of samples too: a flood of messages the node rejects (a broken or hostile
+# sender on the same topic) must not push the real samples out of the reader's history.
+CONTROL = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=400,
                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

@@ -255,6 +255,9 @@ class PlantSimNode(Node):
             self.stopping = True
             drive, steer = self.safe_stop_torques()
         else:
+            if self.stop_reason not in (None, "no command yet"):
+                self.get_logger().info(f"commands back at t = {self.k * self.dt_ns * 1e-9:.4f} s: running")
+                announce = True
             self.stopping = False
             self.stop_reason = None
             drive, steer = self.last_valid

@@ -1,0 +1,97 @@
+"""Supervision of the real graph: SIGTERM and SIGKILL to the runner leave no process behind, and a
+node that stops answering in lockstep fails the run within 2 s with its name (no crawl)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[4]
+
+
+def _descendants_alive(pids):
+    alive = []
+    for pid in pids:
+        try:
+            os.kill(pid, 0)
+            with open(f"/proc/{pid}/stat") as fh:
+                if fh.read().split(") ")[1].split()[0] != "Z":
+                    alive.append(pid)
+        except (ProcessLookupError, FileNotFoundError):
+            pass
+    return alive
+
+
+def _node_pids(runner_pid):
+    """Processes whose environment names ``runner_pid`` as their supervisor."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            env = Path(f"/proc/{entry}/environ").read_bytes()
+        except OSError:
+            continue
+        if f"AGV_SUPERVISOR_PID={runner_pid}".encode() in env.split(b"\0"):
+            out.append(int(entry))
+    return out
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_the_runner_stopped_by_a_signal_leaves_no_process_behind(tmp_path, sig):
+    runner = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "agv_run.py"), "eight_track", "--no-record",
+                               "--force"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              cwd=tmp_path)
+    nodes = []
+    try:
+        deadline = time.monotonic() + 90
+        for line in runner.stdout:
+            if "graph ready" in line:
+                break
+            assert time.monotonic() < deadline, "graph did not come up"
+        time.sleep(1.0)
+        nodes = _node_pids(runner.pid)
+        assert len(nodes) == 5, nodes
+        t0 = time.monotonic()
+        runner.send_signal(sig)
+        code = runner.wait(timeout=10)
+        while _descendants_alive(nodes) and time.monotonic() - t0 < 5.0:
+            time.sleep(0.05)
+        left = _descendants_alive(nodes)
+        assert not left, f"left behind after 5 s: {left}"
+        gone_after = time.monotonic() - t0
+        if sig == signal.SIGTERM:
+            assert code == 128 + signal.SIGTERM
+            assert gone_after < 2.5, gone_after
+    finally:
+        for pid in _descendants_alive(nodes):
+            os.kill(pid, signal.SIGKILL)
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()
+
+
+def test_a_node_that_rejects_every_input_fails_a_lockstep_run_within_two_seconds(tmp_path):
+    """The servos get a wheel-speed limit of 1 rad/s, so once the wheels pass it they reject every
+    wheel reference; the run fails with their name and their reason instead of crawling forward one
+    sample per input timeout (5 s in lockstep)."""
+    from agv_bringup.graph import GraphRun, RunError, RunOptions
+    opts = RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path / "run"), quiet=True,
+                      overrides={"servo_node": {"max_omega_reference": 1.0}})
+    run = GraphRun(opts, ROOT)
+    with pytest.raises(RunError, match=r"servo_node makes no progress.*wheel references rejected: omega reference"):
+        run.run()
+    # it stopped at the first refused sample (not one sample per 5 s timeout later)
+    assert run.liveness.sim_time < 6.0 and run.failed_at is not None
+
+
+def test_a_stopped_dia_is_named_within_two_seconds(tmp_path):
+    from agv_bringup.faults import FaultCase, run_case, send_signal
+    out = run_case(FaultCase("stop_dia", action=send_signal("dia_node", signal.SIGSTOP),
+                             expect_failure="dia_node is not responding"), ROOT, tmp_path)
+    assert out.passed, out
+    assert out.detect_s <= 2.0, out.detect_s
