@@ -18,8 +18,11 @@ class Clock:
 
 
 def monitor(lockstep=True):
+    """A monitor that has seen every node once at t = 0 and started judging."""
     clock = Clock()
     m = LivenessMonitor(CHAIN, NAMES, lockstep, DT, stall_s=1.5, beat_timeout_s=1.0, clock=clock)
+    beat(m, 0.0)
+    m.start()
     return m, clock
 
 
@@ -37,8 +40,6 @@ def beat(m, sim, skip=(), level=OK, message="ok", behind=None, holds=None):
 
 def test_a_healthy_lockstep_run_is_left_alone():
     m, clock = monitor()
-    beat(m, 0.0)
-    m.start()
     for k in range(40):
         clock.t += 0.25
         beat(m, k * 0.3)
@@ -47,8 +48,6 @@ def test_a_healthy_lockstep_run_is_left_alone():
 
 def test_a_stopped_node_is_named_within_two_seconds():
     m, clock = monitor()
-    beat(m, 0.0)
-    m.start()
     for k in range(4):
         clock.t += 0.25
         beat(m, 0.3 * (k + 1))
@@ -66,8 +65,6 @@ def test_a_stopped_node_is_named_within_two_seconds():
 
 def test_a_node_that_rejects_its_inputs_is_named_with_its_message():
     m, clock = monitor()
-    beat(m, 0.0)
-    m.start()
     reason = None
     for k in range(8):
         clock.t += 0.25
@@ -80,8 +77,6 @@ def test_a_node_that_rejects_its_inputs_is_named_with_its_message():
 
 def test_a_crawl_of_one_sample_per_timeout_is_a_stall():
     m, clock = monitor()
-    beat(m, 0.0)
-    m.start()
     sim = 0.0
     reason = None
     for k in range(10):
@@ -94,8 +89,6 @@ def test_a_crawl_of_one_sample_per_timeout_is_a_stall():
 
 def test_a_safe_hold_that_does_not_recover_fails_the_run():
     m, clock = monitor()
-    beat(m, 0.0)
-    m.start()
     reason = None
     for k in range(10):
         clock.t += 0.25
@@ -109,8 +102,6 @@ def test_a_safe_hold_that_does_not_recover_fails_the_run():
 
 def test_realtime_lost_control_is_reported_with_the_culprit():
     m, clock = monitor(lockstep=False)
-    beat(m, 0.0)
-    m.start()
     clock.t += 0.25
     beat(m, 0.25)
     m.on_status("agv_servos", OK, "tracking", {"progress_s": "0.25"})
