@@ -115,7 +115,6 @@ class PlantSimNode(Node):
         self.started = False
         self.waiting_since = None           # wall time the current lockstep sample was published
         self.last_valid = None              # (drive, steer) motor torques
-        self.last_valid_wall = None
         self.last_valid_stamp = None        # stamp of the sample the last valid command answered
         self.hold_mode = False
         self.counts = dict(steps=0, rejected=0, past=0, future=0, late=0, missing=0, timeouts=0,
@@ -190,7 +189,6 @@ class PlantSimNode(Node):
             drive, steer = self.validate(msg)
             self.hold_mode = msg["mode"] == ActuatorCommand.MODE_HOLD
             self.last_valid = (drive, steer)
-            self.last_valid_wall = time.monotonic()
             self.last_valid_stamp = stamp
         except MessageError as exc:
             self.reject_command(exc)
@@ -290,7 +288,6 @@ class PlantSimNode(Node):
             if (self.start_requested and self.count_subscribers(topics.CLOCK) >= self.p["min_clock_subscribers"]
                     and self.count_publishers(topics.ACTUATOR_COMMAND) >= 1):
                 self.started = True
-                self.last_valid_wall = time.monotonic()
                 self.get_logger().info("lockstep started")
                 self.publish_sample()
             return
@@ -321,7 +318,6 @@ class PlantSimNode(Node):
         dt = self.dt_ns * 1e-9
         if not self.started:
             self.started = True
-            self.last_valid_wall = now
             self.realtime_origin = now - self.k * dt
             self.get_logger().info("realtime stepping started")
         due = int((now - self.realtime_origin) / dt) + 1
