@@ -232,7 +232,6 @@ def recover(mcap_file: str | Path) -> tuple[int, str]:
     """Rewrite a truncated or footer-less MCAP file (a killed recorder) from its complete chunks:
     the original is kept as ``<name>.mcap.damaged``, a valid bag with a fresh summary and
     metadata.yaml takes its place. Returns (messages recovered, what was lost)."""
-    from mcap.exceptions import McapError
     from mcap.records import Channel, Chunk, Message, Schema
     from mcap.stream_reader import StreamReader, breakup_chunk
     mcap_file = Path(mcap_file)
@@ -256,12 +255,9 @@ def recover(mcap_file: str | Path) -> tuple[int, str]:
         try:
             for record in StreamReader(fh, skip_magic=False, emit_chunks=True, validate_crcs=True).records:
                 take(record)
-        except (McapError, EOFError, ValueError, struct.error, OSError) as exc:
+        except Exception as exc:     # McapError, EOF, struct, or a decompressor's error on a cut-off chunk
             lost = f"stopped at {type(exc).__name__}: {exc}"
-        except Exception as exc:     # a decompressor's own error on a cut-off chunk
-            lost = f"stopped at {type(exc).__name__}: {exc}"
-    writer = BagWriter.__new__(BagWriter)
-    _reopen_in_place(writer, mcap_file)
+    writer = BagWriter(mcap_file.parent, _keep=True, _mcap_name=mcap_file.name)
     for cid, ch in channels.items():
         schema = schemas.get(ch.schema_id)
         if schema is not None:
@@ -272,11 +268,6 @@ def recover(mcap_file: str | Path) -> tuple[int, str]:
             writer.write(ch.topic, m.log_time, m.data)
     writer.close()
     return sum(c["count"] for c in writer.channels.values()), lost
-
-
-def _reopen_in_place(writer: "BagWriter", mcap_file: Path) -> None:
-    """Initialise ``writer`` on ``mcap_file`` in an existing bag directory (recovery)."""
-    BagWriter.__init__(writer, mcap_file.parent, force=False, _keep=True, _mcap_name=mcap_file.name)
 
 
 def validate_independently(mcap_file, root=None) -> tuple[bool, str]:

@@ -125,10 +125,11 @@ class RecorderNode(Node):
 
     def on_message(self, topic: str, data: bytes) -> None:
         stamp = header_stamp_ns(data) if topic != topics.DIAGNOSTICS else None
-        if stamp is not None and self.window.admit(topic, stamp) is not None:
+        reason = None if stamp is None else self.window.admit(topic, stamp)
+        if reason is not None:
             self.bad_stamps += 1
             if self.throttle.due(topic):
-                self.get_logger().warn(f"{topic}: {self.window.describe(stamp, self.window.check(stamp) or 'window')}: "
+                self.get_logger().warn(f"{topic}: {self.window.describe(stamp, reason)}: "
                                        f"recorded at {self.newest_ns * 1e-9:.4f} s ({self.bad_stamps} so far)")
             stamp = None
         self.stats[topic].add(stamp)

@@ -173,16 +173,14 @@ class InputGuard:
         self.window = StampWindow(period_ns, behind_samples, ahead_samples, max_time_rate)
         self.throttle = Throttle(1.0)
         self.implausible = 0
-        self.last_rejection = ""
 
     def admit(self, topic: str, stamp_ns: int) -> bool:
         """True when ``stamp_ns`` of a message on ``topic`` is inside the node's window."""
         reason = self.window.admit(topic, stamp_ns)
         if reason is None:
             return True
-        self.last_rejection = f"{topic}: {self.window.describe(stamp_ns, reason)}"
         if self.throttle.due((topic, reason)):
-            self._node.get_logger().warn(f"{self.last_rejection}: dropped "
+            self._node.get_logger().warn(f"{topic}: {self.window.describe(stamp_ns, reason)}: dropped "
                                          f"({self.window.rejected[(topic, reason)]} so far)")
         self._diag.values.update(self.window.counts())
         return False
@@ -190,9 +188,8 @@ class InputGuard:
     def reject(self, topic: str, what: str) -> None:
         """A message on ``topic`` whose values are implausible (``what`` says which)."""
         self.implausible += 1
-        self.last_rejection = f"{topic}: {what}"
         if self.throttle.due((topic, "implausible")):
-            self._node.get_logger().error(f"{self.last_rejection}: rejected ({self.implausible} so far)")
+            self._node.get_logger().error(f"{topic}: {what}: rejected ({self.implausible} so far)")
         self._diag.values["implausible"] = self.implausible
 
 

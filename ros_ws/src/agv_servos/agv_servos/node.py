@@ -95,11 +95,10 @@ class ServoNode(Node):
         if (out["fz"] < 0.0).any():
             raise MessageError("negative vertical load in the references")
         lim = self.limits
-        bad = (lim.beyond("kappa reference", float(np.abs(out["kappa"]).max()), lim.kappa, "")
-               or lim.beyond("alpha reference", float(np.abs(out["alpha"]).max()), lim.alpha, "")
-               or lim.beyond("omega_dot reference", float(np.abs(out["omega_dot"]).max()),
-                             lim.wheel_acceleration, "rad/s^2")
-               or lim.beyond("vertical load reference", float(out["fz"].max()), lim.vertical_load, "N"))
+        bad = lim.peak_violation((("kappa reference", out["kappa"], lim.kappa, ""),
+                                  ("alpha reference", out["alpha"], lim.alpha, ""),
+                                  ("omega_dot reference", out["omega_dot"], lim.wheel_acceleration, "rad/s^2"),
+                                  ("vertical load reference", out["fz"], lim.vertical_load, "N")))
         if bad:
             raise MessageError(bad)
         return out

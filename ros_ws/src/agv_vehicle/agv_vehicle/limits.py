@@ -70,12 +70,17 @@ class PlausibilityLimits:
 
     def joint_violation(self, omega, delta, delta_rate) -> str | None:
         """Why a joint-state sample is implausible (None when it is plausible)."""
-        for name, values, bound, unit in (("wheel speed", omega, self.wheel_speed, "rad/s"),
-                                          ("steer angle", delta, self.steer_angle, "rad"),
-                                          ("steer rate", delta_rate, self.steer_rate, "rad/s")):
-            peak = float(np.max(np.abs(values)))
-            if peak > bound:
-                return f"{name} {peak:.4g} {unit} beyond the plausible {bound:.4g} {unit}"
+        return self.peak_violation((("wheel speed", omega, self.wheel_speed, "rad/s"),
+                                    ("steer angle", delta, self.steer_angle, "rad"),
+                                    ("steer rate", delta_rate, self.steer_rate, "rad/s")))
+
+    def peak_violation(self, checks) -> str | None:
+        """The first of ``checks`` — (name, values, bound, unit) — whose largest |value| is beyond its
+        bound, said as by :meth:`beyond` (None when every one is plausible)."""
+        for name, values, bound, unit in checks:
+            bad = self.beyond(name, float(np.max(np.abs(values))), bound, unit)
+            if bad:
+                return bad
         return None
 
     def beyond(self, name: str, value: float, bound: float, unit: str) -> str | None:
