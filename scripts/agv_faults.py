@@ -14,11 +14,26 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 
 
+class _kept:
+    """A directory the caller keeps (``--keep``): the context manager of TemporaryDirectory's shape."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def __enter__(self) -> str:
+        return self.path
+
+    def __exit__(self, *exc) -> None:
+        print(f"[agv faults] bags and logs kept in {self.path}")
+
+
 def main(argv=None):
     from agv_bringup.faults import print_table, run_case, standard_cases
     cases = standard_cases()
     ap = argparse.ArgumentParser(prog="scripts/agv faults", description=__doc__)
     ap.add_argument("cases", nargs="*", help=f"cases to run (default all): {', '.join(c.name for c in cases)}")
+    ap.add_argument("--keep", default="", metavar="DIR",
+                    help="keep every case's bag and node logs under DIR (default: a temporary directory)")
     args = ap.parse_args(argv)
     unknown = [c for c in args.cases if c not in {k.name for k in cases}]
     if unknown:
@@ -26,7 +41,9 @@ def main(argv=None):
         return 2
     chosen = [c for c in cases if not args.cases or c.name in args.cases]
     outcomes = []
-    with tempfile.TemporaryDirectory(prefix="agv_faults_") as tmp:
+    if args.keep:
+        Path(args.keep).mkdir(parents=True, exist_ok=True)
+    with (tempfile.TemporaryDirectory(prefix="agv_faults_") if not args.keep else _kept(args.keep)) as tmp:
         for i, case in enumerate(chosen, 1):
             t0 = time.monotonic()
             print(f"[agv faults] {i}/{len(chosen)} {case.name} ({case.mode}) ...", flush=True)

@@ -198,8 +198,9 @@ class FaultOutcome:
     rejections: int = 0
     safe_holds: int = 0
     bad_commands: int = 0
+    missing: int = 0                  # samples missing in the bag (unpublished or lost), by stamp
     detect_s: float = float("nan")    # wall time from the injection to the end of the run
-    stop_samples: float = float("nan")   # realtime: samples from the injection to the plant's stop
+    stop_samples: float = float("nan")   # realtime: samples from the last command the plant got to its stop
     outcome: str = ""
     bag_readable: bool = False
     max_position_error_m: float = float("nan")
@@ -275,9 +276,23 @@ def plant_stop_sample(run_dir: Path, after_s: float) -> float | None:
     return None
 
 
+def last_command_before(bag, t_s: float) -> float | None:
+    """Stamp [s] of the newest /agv/actuator_command stamped at or before ``t_s``: the command the
+    plant ran on when it stopped (the contract's timeout counts from it, not from the moment of
+    the injection, which the injector only knows through its own, lagging, /clock)."""
+    from .bag import read_bag
+    last = None
+    for _, _, _, msg in read_bag(bag, topics={"/agv/actuator_command"}):
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        if t <= t_s + 1e-9 and (last is None or t > last):
+            last = t
+    return last
+
+
 def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
     from .bag import open_bag
     from .graph import GraphRun, RunError, RunOptions
+    from .metrics import recorder_report
     out = FaultOutcome(case.name, case.mode)
     domain = str(random.randint(100, 200))
     os.environ["AGV_ROS_DOMAIN_ID"] = domain
@@ -310,19 +325,21 @@ def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
         out.rejections = int(sum(v for c in counters.values() for k, v in c.items() if k in REJECTION_KEYS))
         out.safe_holds = max(out.safe_holds, int(sum(c.get("safe_holds", 0) for c in counters.values())))
         out.max_position_error_m = path_error(bag, case.manoeuvre)
+        out.missing = sum(r["missing"] for r in recorder_report(bag).values())
         out.bag_readable = True
     except Exception as exc:       # an unreadable bag is a result of the table, not a crash of it
         out.notes.append(f"bag: {type(exc).__name__}: {exc}")
     if case.mode == "realtime" and inj.fired_ns is not None:
         stop = plant_stop_sample(work / f"{case.name}_run", inj.fired_ns * 1e-9)
-        if stop is not None:
-            out.stop_samples = (stop - inj.fired_ns * 1e-9) / (SAMPLE_NS * 1e-9)
+        last = last_command_before(bag, stop) if stop is not None and out.bag_readable else None
+        if last is not None:
+            out.stop_samples = (stop - last) / (SAMPLE_NS * 1e-9)
     out.outcome = failure or "completed"
     if case.expect_failure:
         out.passed = case.expect_failure in failure and out.bad_commands == 0 and out.bag_readable
     else:
-        out.passed = (not failure and out.bad_commands == 0 and out.safe_holds == 0 and out.bag_readable
-                      and out.max_position_error_m < 0.05)
+        out.passed = (not failure and out.bad_commands == 0 and out.safe_holds == 0 and out.missing == 0
+                      and out.bag_readable and out.max_position_error_m < 0.05)
     if case.mode == "realtime" and case.expect_failure and not (out.stop_samples <= 6):
         out.passed = False
         out.notes.append("no controlled stop within 6 samples")
@@ -350,14 +367,14 @@ def standard_cases() -> list:
 
 
 def print_table(outcomes: list) -> None:
-    head = (f"{'case':<26} {'mode':<8} {'inputs':>6} {'rejected':>8} {'holds':>5} {'bad cmd':>7} "
+    head = (f"{'case':<26} {'mode':<8} {'inputs':>6} {'rejected':>8} {'holds':>5} {'bad cmd':>7} {'missing':>7} "
             f"{'detect [s]':>10} {'stop [samples]':>14} {'max err [m]':>11} {'bag':>4}  result")
     print(head)
     print("-" * len(head))
     for o in outcomes:
         def num(v, fmt):
             return format(v, fmt) if isinstance(v, (int, float)) and not (isinstance(v, float) and math.isnan(v)) else "-"
-        print(f"{o.case:<26} {o.mode:<8} {o.inputs:>6} {o.rejections:>8} {o.safe_holds:>5} {o.bad_commands:>7} "
+        print(f"{o.case:<26} {o.mode:<8} {o.inputs:>6} {o.rejections:>8} {o.safe_holds:>5} {o.bad_commands:>7} {o.missing:>7} "
               f"{num(o.detect_s, '.2f'):>10} {num(o.stop_samples, '.1f'):>14} {num(o.max_position_error_m, '.3f'):>11} "
               f"{'ok' if o.bag_readable else 'NO':>4}  {'PASS' if o.passed else 'FAIL'}: {o.outcome[:90]}"
               + ("" if not o.notes else f" [{'; '.join(o.notes)}]"))

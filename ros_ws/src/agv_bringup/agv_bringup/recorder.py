@@ -142,9 +142,12 @@ class RecorderNode(Node):
     def on_timer(self) -> None:
         self.bag.write_metadata()
         lost = sum(s.gaps for s in self.stats.values())
-        self.diag.set(0 if lost == 0 else 1, "recording" if lost == 0 else f"{lost} samples missing",
-                      messages=sum(s.received for s in self.stats.values()), missing=lost,
+        values = dict(messages=sum(s.received for s in self.stats.values()), missing=lost,
                       bad_stamps=self.bad_stamps, written_late=self.bag.late)
+        if lost:
+            self.diag.warn(f"{lost} samples missing", **values)
+        else:
+            self.diag.ok("recording", **values)
         self.diag.publish()
 
     def report(self) -> dict:

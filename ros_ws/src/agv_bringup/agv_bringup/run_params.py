@@ -165,8 +165,11 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
     if opts.mode == "lockstep":
         # Simulated time waits for the graph: a wall-clock hiccup of the machine is no stale input.
         # A node that stops answering is found by the runner's liveness check within 2 s, before
-        # any of these timeouts: lockstep never crawls one sample per timeout.
-        sim["command_timeout"] = 5.0
+        # the DIA's and the servos' timeouts: lockstep never crawls one sample per timeout. The
+        # simulator offers an unanswered sample again after 0.5 s, well inside that check: a
+        # message a reader lost (a flood overflowing its history) costs 0.5 s, not the run.
+        # Offering again is harmless: every node drops stamps it has already answered.
+        sim["command_timeout"] = 0.5
         params["dia_node"]["input_timeout"] = 5.0
         params["servo_node"]["reference_timeout"] = 5.0
     if bag_path is not None and "recorder_node" in params:

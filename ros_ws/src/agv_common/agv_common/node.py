@@ -97,6 +97,7 @@ class Diagnostics:
         self._last_any_ns = None
         self.level = DiagnosticStatus.OK
         self.message = "ok"
+        self._unsent = False                    # a status was set since the last publication
         self.values: dict = {}
         self.progress_ns: int | None = None     # newest sample stamp the node produced output for
         if heartbeat_s:
@@ -104,7 +105,12 @@ class Diagnostics:
             node.create_timer(heartbeat_s, self._beat)
 
     def set(self, level: int, message: str, **values) -> None:
-        self.level, self.message = level, message
+        """The node's status from now on. A more severe status that has not been sent yet stays
+        until it is (an ERROR of one rejected message is not hidden by the WARN or OK of the next
+        sample before the rate-limited publication gets to it); the values always update."""
+        if not (self._unsent and self.level > level):
+            self.level, self.message = level, message
+        self._unsent = True
         self.values.update(values)
 
     def ok(self, message: str = "ok", **values) -> None:
@@ -148,6 +154,7 @@ class Diagnostics:
 
     def _send(self) -> None:
         self._last_any_ns = time.monotonic_ns()
+        self._unsent = False
         status = DiagnosticStatus(level=self.level, name=self._name, message=self.message,
                                   hardware_id="ats_agv")
         values = dict(self.values)
@@ -205,7 +212,7 @@ def make_executor(context=None):
 
 def spin_until_shutdown(executor, context=None, should_stop: Callable[[], bool] | None = None) -> None:
     """Spin in slices of 0.1 s until shutdown or ``should_stop()``: the EventsExecutor dispatches
-    nothing from ``spin()`` without a timeout and ignores SIGTERM there (DESIGN.md section 12), so
+    nothing from ``spin()`` without a timeout and ignores SIGTERM there (rclpy Jazzy, measured), so
     each slice is a ``spin_until_future_complete`` on a future that never completes, which keeps
     the dispatching inside the executor instead of returning to Python after every event."""
     from rclpy.task import Future

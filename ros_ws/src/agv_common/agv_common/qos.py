@@ -2,14 +2,15 @@
 
 Control streams (references, commands, sensors, estimates) are RELIABLE, KEEP_LAST: in lockstep
 every sample matters and must not be lost; readers and writers keep a second of samples (a reader
-that falls behind, a flood of rejected messages on the same topic). /clock follows the ROS convention (reliable, keep last). Diagnostics are reliable, depth 10.
+that falls behind, a flood of rejected messages on the same topic; readers keep five). /clock follows the ROS convention (reliable, keep last). Diagnostics are reliable, depth 10.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# Readers keep a second of samples too: a flood of messages the node rejects (a broken or hostile
-# sender on the same topic) must not push the real samples out of the reader's history.
-CONTROL = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=400,
+# Readers keep five seconds of samples: a flood of messages the node rejects (a broken or hostile
+# sender on the same topic, all writers share one reader history) must not push the real samples
+# out of the reader's history while the node works through the backlog.
+CONTROL = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 CLOCK = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=20,
                    reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
@@ -21,6 +22,7 @@ DIAGNOSTICS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 # CONTROL and CLOCK readers (depth is not part of QoS matching).
 PUBLISH = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=400,
                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-# For the recorder: deep enough to absorb a scheduling hiccup at 400 Hz without loss.
-RECORDER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
+# For the recorder: deep enough to absorb a scheduling hiccup at 400 Hz, or a flood on a topic it
+# records (12.5 s of samples), without loss.
+RECORDER = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)

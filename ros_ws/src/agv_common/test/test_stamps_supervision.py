@@ -103,3 +103,33 @@ def test_stop_flag_watchdog_ends_a_process_that_does_not_leave():
     code = child.wait(timeout=5)
     assert code == 128 + signal.SIGTERM
     assert time.monotonic() - t0 < 1.0
+
+
+def test_an_unsent_error_is_not_hidden_by_a_later_ok():
+    """Diagnostics are rate-limited: an ERROR set between two publications (one rejected
+    message) goes out with the next one even when the next sample sets OK; after it is sent, the
+    status follows the node again."""
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from agv_common.node import Diagnostics
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("diag_probe", context=ctx)
+        sent = []
+        diag = Diagnostics(node, "probe", heartbeat_s=None)
+        diag._pub.publish = lambda msg: sent.append(msg.status[0])
+        diag.ok("tracking")
+        diag.publish()
+        diag.error("wheel references rejected: NaN", rejected=1)
+        diag.ok("tracking", rejected=1)
+        diag.publish(force=True)
+        assert sent[-1].level == DiagnosticStatus.ERROR and "rejected" in sent[-1].message
+        assert {kv.key: kv.value for kv in sent[-1].values}["rejected"] == "1"
+        diag.ok("tracking")
+        diag.publish(force=True)
+        assert sent[-1].level == DiagnosticStatus.OK
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)

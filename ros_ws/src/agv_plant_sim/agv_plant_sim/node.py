@@ -4,7 +4,8 @@ lockstep (default): publish /clock = t_k and the sensor samples stamped t_k, wai
 /agv/actuator_command stamped t_k, step, repeat. A command that does not come within
 ``command_timeout`` (wall clock) is logged and diagnosed and the sim holds (it never steps on an
 unanswered sample). realtime: step on the wall clock with zero-order hold on the latest command,
-counting late and missing commands. MODE_HOLD, or no valid command for longer than the timeout,
+counting late and missing commands; the wall clock starts only once the first sample is answered
+(the chain's first pass, with its one-off costs, is not paced). MODE_HOLD, or no valid command for longer than the timeout,
 brings the vehicle to a controlled stop (wheels braked to rest, steer held) and says so.
 """
 
@@ -41,7 +42,8 @@ PARAMS = (
     ParamSpec("initial_pose", [0.0, 0.0, 0.0], "initial world pose", "m, m, rad"),
     ParamSpec("initial_velocity", [0.0, 0.0, 0.0], "initial body velocity", "m/s, m/s, rad/s"),
     ParamSpec("command_timeout", 1.0, "lockstep: wall time to wait for a command before the sample is "
-              "offered again", "s", 0.001, 3600.0),
+              "offered again; realtime: the longest wait for the answer to the first sample before the "
+              "wall clock starts anyway (wheels braked)", "s", 0.001, 3600.0),
     ParamSpec("command_timeout_samples", 4, "realtime: a command answering a sample older than this many "
               "samples is stale: controlled stop", "", 1, 1000),
     ParamSpec("stop_deceleration", 3.0, "deceleration of the controlled stop (within the tyres' envelope "
@@ -122,6 +124,8 @@ class PlantSimNode(Node):
         self.stopping = False
         self.stop_reason: str | None = None     # why the vehicle is being stopped (said once)
         self.realtime_origin = 0.0              # realtime: wall time of simulated t = 0
+        self.first_offer = None                 # realtime: wall times sample 0 was first / last offered
+        self.last_offer = 0.0
         self.stopping_done = False
         self.last_sample = None
         self.create_timer(0.05, self.on_watchdog)
@@ -317,9 +321,10 @@ class PlantSimNode(Node):
         now = time.monotonic()
         dt = self.dt_ns * 1e-9
         if not self.started:
+            if not self.first_sample_answered(now):
+                return
             self.started = True
             self.realtime_origin = now - self.k * dt
-            self.get_logger().info("realtime stepping started")
         due = int((now - self.realtime_origin) / dt) + 1
         steps = 0
         while self.k < due and steps < self.MAX_CATCH_UP and not self.finished():
@@ -335,6 +340,25 @@ class PlantSimNode(Node):
             self.realtime_origin = now - (self.k - 1) * dt
         if steps:
             self.publish_sample()
+
+    def first_sample_answered(self, now: float) -> bool:
+        """Realtime start: offer sample 0 (again every 0.25 s) until a valid command answers it, so
+        the chain's first pass (first publications, first solves) is not paced by the wall clock
+        and the run does not begin with stale commands. After ``command_timeout`` the clock starts
+        anyway, with the wheels braked until a command comes."""
+        if self.last_valid is not None:
+            self.get_logger().info(f"realtime stepping started: sample 0 answered after "
+                                   f"{1e3 * (now - self.first_offer):.0f} ms")
+            return True
+        if self.first_offer is not None and now - self.first_offer > self.p["command_timeout"]:
+            self.get_logger().error(f"no answer to sample 0 within {self.p['command_timeout']} s: realtime "
+                                    "stepping starts with the wheels braked")
+            return True
+        if self.first_offer is None or now - self.last_offer >= 0.25:
+            self.first_offer = self.first_offer or now
+            self.last_offer = now
+            self.publish_sample()
+        return False
 
     def on_start(self, request, response):
         self.start_requested = True

@@ -144,10 +144,14 @@ def test_realtime_mode_keeps_wall_time_on_late_ticks():
     rclpy.init(context=ctx)
     try:
         sim = PlantSimNode(context=ctx, parameter_overrides=[
-            Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False)])
+            Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False),
+            Parameter("command_timeout", value=0.02)])
         dt = sim.dt_ns * 1e-9
-        sim.on_realtime_tick()                      # the first tick starts the clock: one step
-        assert sim.k == 1
+        sim.on_realtime_tick()                      # sample 0 offered; the clock waits for its answer
+        assert sim.k == 0 and not sim.started
+        time.sleep(0.03)
+        sim.on_realtime_tick()                      # no answer within command_timeout: the clock starts
+        assert sim.k == 1 and sim.started
         time.sleep(4.5 * dt)
         origin = sim.realtime_origin
         k0, before = sim.k, time.monotonic()
@@ -164,6 +168,36 @@ def test_realtime_mode_keeps_wall_time_on_late_ticks():
         sim.on_realtime_tick()                      # re-anchored: only what came due since
         assert sim.k - k0 <= int((time.monotonic() - before) / dt) + 1
         assert sim.counts["missing"] == sim.k        # no controller answered: every step counted
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_realtime_clock_starts_when_sample_0_is_answered():
+    """Realtime start: the simulator offers sample 0 and does not step until a command answers
+    it, so the chain's first pass is not paced by the wall clock (no stale first commands)."""
+    from rclpy.parameter import Parameter
+
+    from rclpy.serialization import serialize_message
+
+    from agv_common import wire
+    from agv_plant_sim.node import PlantSimNode
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        sim = PlantSimNode(context=ctx, parameter_overrides=[
+            Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False),
+            Parameter("command_timeout", value=5.0)])
+        for _ in range(5):                          # 5 ticks, 25 ms: still waiting, nothing stepped
+            sim.on_realtime_tick()
+            time.sleep(0.005)
+        assert sim.k == 0 and not sim.started
+        answer = ActuatorCommand(mode=ActuatorCommand.MODE_RUN)
+        answer.drive_torque, answer.steer_torque = [1.0] * 4, [0.0] * 4
+        sim.on_command(wire.LayoutDecoder(ActuatorCommand).decode(serialize_message(answer)))
+        sim.on_realtime_tick()
+        assert sim.started and sim.k == 1
+        assert sim.counts["missing"] == 0 and sim.counts["late"] == 0 and not sim.stopping
         sim.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)

@@ -45,7 +45,8 @@ def graph():
     ex.add_node(probe)
     end = time.monotonic() + 10
     while time.monotonic() < end and not (all(p.get_subscription_count() for p in pubs.values())
-                                          and node.pub_cmd.get_subscription_count()):
+                                          and node.pub_cmd.get_subscription_count()
+                                          and node.diag._pub.get_subscription_count()):
         ex.spin_once(timeout_sec=0.01)
     yield node, pubs, got, ex
     node.destroy_node()
@@ -110,12 +111,16 @@ def test_nan_references_never_reach_the_command(graph):
     bad.omega = [float("nan"), 1.0, 1.0, 1.0]
     pubs["ref"].publish(bad)
     pubs["js"].publish(joint_state(0))
-    spin_for(ex, 0.3)
+    def rejection_said():
+        return any(st.level == DiagnosticStatus.ERROR and "rejected" in st.message
+                   for d in got["diag"] for st in d.status)
+    end = time.monotonic() + 2.0            # the heartbeat (4 Hz) carries it; a later OK must not hide it
+    while time.monotonic() < end and not (rejection_said() and got["cmd"]):
+        ex.spin_once(timeout_sec=0.01)
     assert node.counts["rejected_references"] == 1
     assert all(np.all(np.isfinite(c.drive_torque)) and np.all(np.isfinite(c.steer_torque)) for c in got["cmd"])
     assert got["cmd"] and got["cmd"][-1].mode == ActuatorCommand.MODE_HOLD
-    assert any(st.level == DiagnosticStatus.ERROR and "rejected" in st.message
-               for d in got["diag"] for st in d.status)
+    assert rejection_said()
 
 
 def test_unknown_joint_names_are_rejected(graph):
