@@ -162,3 +162,23 @@ def test_padding_after_a_message_decodes_and_garbage_is_skipped_and_counted(tmp_
     got = list(read_bag(tmp_path / "bag", counts=counts))
     assert len(got) == 1 and list(got[0][3].velocity) == [2.0]
     assert counts.read == 1 and counts.skipped == {"/agv/joint_states": 1}
+
+
+def test_the_independent_validator_flags_messages_out_of_log_time_order(tmp_path):
+    """The check `mcap doctor --strict-message-order` makes, in the TypeScript validator: a file
+    written by plain mcap with one message late in log time is refused, ours is accepted."""
+    from mcap.writer import Writer
+    root = Path(__file__).resolve().parents[4]
+    path = tmp_path / "unordered.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("std_msgs/msg/Empty", "ros2msg", b"")
+        channel = w.register_channel("/x", "cdr", schema)
+        for t in (0, 2_500_000, 1_000_000, 5_000_000):
+            w.add_message(channel, log_time=t, data=b"\x00\x01\x00\x00\x00", publish_time=t)
+        w.finish()
+    ok, line = validate_independently(path, root)
+    assert not ok and "1 messages out of log-time order" in line
+    write_bag(tmp_path / "bag", n=50)
+    assert validate_independently(tmp_path / "bag" / "bag.mcap", root)[0]
