@@ -1,4 +1,4 @@
-"""The DIA objective h(z) = r(z)^T r(z) and its analytic Jacobian (report ch. 5, DESIGN.md section 6).
+"""The DIA objective h(z) = r(z)^T r(z) and its analytic Jacobian (report ch. 5; docs/model.md, section 6).
 
 Decision vector z = [kappa_1L, kappa_1R, kappa_2L, kappa_2R, delta_1L, delta_1R, delta_2L, delta_2R].
 The weighted residual r (weights folded in as square roots) stacks, in this order:
@@ -46,7 +46,7 @@ DELTA = slice(4, 8)
 
 @dataclass(frozen=True)
 class ObjectiveWeights:
-    """Weights q1..q9 of the DIA objective (DESIGN.md section 6 starting values)."""
+    """Weights q1..q9 of the DIA objective (docs/model.md, section 6)."""
 
     q1: float = 1.0
     q2: float = 1.0

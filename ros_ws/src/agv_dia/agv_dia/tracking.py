@@ -1,4 +1,4 @@
-"""Tracking controller in operational space (report section 6.2, DESIGN.md section 7).
+"""Tracking controller in operational space (report section 6.2; docs/model.md, section 7).
 
 e = R(theta)^T [x_ref - x, y_ref - y], e3 = psi_ref - psi (wrapped), from the state estimate;
 U = a_ref + Kp e + Kd e_dot + Ki integral(e), each axis saturated at +-limit (120 % of the achievable

@@ -1,4 +1,4 @@
-"""Two-track vehicle plant of the ATS/AGV (no ROS): the simulator's physics (DESIGN.md sections 3-5).
+"""Two-track vehicle plant of the ATS/AGV (no ROS): the simulator's physics (docs/model.md, sections 3-5).
 
 State: world pose (x, y, psi), body velocity (vx, vy, r), per wheel: spin rate omega, wheel angle,
 drive torque at the wheel (after the motor lag), steer angle and rate, steer torque at the steer

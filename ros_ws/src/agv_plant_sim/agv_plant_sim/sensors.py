@@ -1,5 +1,5 @@
 """Sensor models of the ATS/AGV (no ROS): what the real vehicle measures, with noise, bias and rate
-(report section 8, DESIGN.md section 9). Seeded, so runs are reproducible; every noise source can
+(report section 8; docs/model.md, section 9). Seeded, so runs are reproducible; every noise source can
 be switched off.
 
 - joint encoders: wheel angle and speed, steer angle and rate (400 Hz)

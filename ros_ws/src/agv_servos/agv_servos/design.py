@@ -2,8 +2,8 @@
 
 Drive (per wheel): motor lag tau_d and wheel inertia, T' = (i_d u - T)/tau_d, J w' = T - B w (the tyre
 force is a disturbance the feedforward compensates); a discrete PI on w whose proportional gain is
-found by root-finding so the closed loop's -3 dB bandwidth equals the target, integral zero at a
-quarter of it.
+found by root-finding so the closed loop's -3 dB bandwidth equals the target, integral zero at
+0.15 of it (``integral_ratio``).
 Steer (per wheel): motor lag tau_s and steer inertia, Ts' = (i_st u - Ts)/tau_s, Js d'' = Ts - Bs d';
 Davison servo-compensator: integral of the steer error plus state feedback, gains by discrete LQR on
 the augmented model, the weight scale found by root-finding for the target bandwidth.

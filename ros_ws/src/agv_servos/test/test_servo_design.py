@@ -1,4 +1,4 @@
-"""Servo design verified in the frequency and time domain (report section 6.1, DESIGN.md section 8)."""
+"""Servo design verified in the frequency and time domain (report section 6.1; docs/model.md, section 8)."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""The manoeuvre library of the report (shared DESIGN.md section 10) and the motions only an
+"""The manoeuvre library of the report (docs/model.md, section 11) and the motions only an
 over-actuated vehicle can do; each returns a :class:`Trajectory` sampled at the control rate.
 
 Every manoeuvre starts and ends at rest (so holding the final pose at zero velocity after the last

@@ -1,6 +1,6 @@
 """Two-track body model: tyre forces in the body frame, total force and yaw moment, the allocation
 Jacobian d(Fx, Fy, Mz)/d(kappa, delta) used by the DIA, the planar equations of motion and the
-vertical-load (load transfer) model (shared DESIGN.md sections 3 and 5).
+vertical-load (load transfer) model (docs/model.md, sections 3 and 5).
 
 :class:`VehicleModel` is the one object DIA, simulator, servos and estimator build from the parameter
 file; everything is vectorised over the wheel axis (last axis, order [1L, 1R, 2L, 2R]).

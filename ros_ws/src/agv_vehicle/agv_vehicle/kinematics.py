@@ -1,5 +1,5 @@
 """Wheel kinematics of the four-wheel-steered vehicle: corner velocities, ideal steer angles,
-wheel-plane velocities and steady-state slips (shared DESIGN.md section 3).
+wheel-plane velocities and steady-state slips (docs/model.md, section 2).
 
 Standstill convention (documented choice): slip denominators are ``max(|v_wx|, v_min)`` with
 ``v_min = kinematics.slip_speed_floor`` (0.5 m/s by default), so slips are finite everywhere and equal

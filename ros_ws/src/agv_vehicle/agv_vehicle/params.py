@@ -1,6 +1,6 @@
 """Vehicle and tyre parameters: typed, range-checked, loaded from one YAML file.
 
-This module owns the parameter schema of the ATS/AGV (shared DESIGN.md section 1). Each field carries
+This module owns the parameter schema of the ATS/AGV (docs/model.md, section 1). Each field carries
 its unit and allowed range; constructing a dataclass validates it (finite, in range), and
 :func:`load_vehicle_params` refuses missing and unknown keys, naming the key and the file.
 """

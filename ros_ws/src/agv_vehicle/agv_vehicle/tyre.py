@@ -1,6 +1,6 @@
 """Magic Formula tyre model with combined slip: the one tyre model of the stack.
 
-Owns tyre forces and their analytic partial derivatives (shared DESIGN.md section 3). The DIA inverts
+Owns tyre forces and their analytic partial derivatives (docs/model.md, section 3). The DIA inverts
 exactly this code and the simulator integrates exactly this code.
 
 Pure slip, normalised by the vertical load:  F0 / Fz = mu(Fz) * sin(C * atan(B * x)),  x = kappa or

@@ -31,7 +31,7 @@ def test_initial_slope_is_slip_stiffness(model, params):
     ky = (model.tyre.pure_lateral(h, FZ) - model.tyre.pure_lateral(-h, FZ)) / (2 * h)
     assert kx == pytest.approx(params.tyre.longitudinal.slip_stiffness * FZ, rel=1e-6)
     assert ky == pytest.approx(params.tyre.lateral.slip_stiffness * FZ, rel=1e-6)
-    # DESIGN.md section 3 table: c = BCD = 49.7 and 25.8.
+    # docs/model.md section 3 table: c = BCD = 49.7 and 25.8.
     assert params.tyre.longitudinal.slip_stiffness == pytest.approx(49.7, abs=0.05)
     assert params.tyre.lateral.slip_stiffness == pytest.approx(25.8, abs=0.05)
 
@@ -56,7 +56,7 @@ def test_combined_slip_inside_friction_circle(model, params):
     k, a = np.meshgrid(np.linspace(-1.0, 1.0, 201), np.linspace(-1.0, 1.0, 201))
     f = model.tyre.forces(k, a, FZ)
     resultant = np.hypot(f.fx, f.fy) / (params.tyre.longitudinal.mu_peak * FZ)
-    # DESIGN.md: the combined force stays within about 1 % of the friction circle.
+    # docs/model.md section 3: the combined force stays within about 1 % of the friction circle.
     assert resultant.max() <= 1.01
 
 
@@ -72,7 +72,7 @@ def test_combined_reduces_to_pure_slip(model):
 
 def test_weighting_values_quoted_in_design(model):
     # Gx at the lateral peak slip (small kappa) and Gy at the longitudinal peak slip (small alpha),
-    # DESIGN.md section 3: about 0.45 and 0.64.
+    # docs/model.md section 3: about 0.45 and 0.64.
     a_peak, k_small, a_small = math.tan(math.radians(7)), 1e-4, 1e-4
     gx = model.tyre.forces(k_small, a_peak, FZ).fx / model.tyre.pure_longitudinal(k_small, FZ)
     gy = model.tyre.forces(0.06, a_small, FZ).fy / model.tyre.pure_lateral(a_small, FZ)

@@ -1,7 +1,7 @@
 # ATS/AGV vehicle and tyre parameters: the single source of truth of the stack.
 # SI units and radians throughout. Loaded and validated by agv_vehicle.params.load_vehicle_params();
-# every package (DIA, servos, simulator, estimator) reads this file. Values marked *default* in
-# shared DESIGN.md section 1 are calibrated choices, the others come from the report.
+# every package (DIA, servos, simulator, estimator) reads this file. Values marked *default* are
+# our calibrated choices, the others come from the report; the equations are in docs/model.md.
 # Floats are written with a decimal point so that YAML loads them as floats.
 
 chassis:
