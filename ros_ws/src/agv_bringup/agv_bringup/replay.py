@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 
@@ -70,3 +71,35 @@ def replay(node, messages: list, profiler=None) -> dict:
             profiler.disable()
         cpu.setdefault(topic, []).append(dt / 1e3)
     return cpu
+
+
+# (node, the output compared, its type) of :func:`compare_with_bag`.
+REPLAYED_OUTPUTS = (("plant_sim_node", "/agv/sim/ground_truth", "nav_msgs/msg/Odometry"),
+                    ("estimator_node", "/agv/state_estimate", "nav_msgs/msg/Odometry"),
+                    ("trajectory_node", "/agv/reference", "agv_msgs/msg/ReferenceState"),
+                    ("dia_node", "/agv/wheel_references", "agv_msgs/msg/WheelReferences"),
+                    ("servo_node", "/agv/actuator_command", "agv_msgs/msg/ActuatorCommand"))
+
+
+def compare_with_bag(bag: str | Path, run_dir: str | Path, outputs=REPLAYED_OUTPUTS) -> dict:
+    """Replay ``bag`` into each node of ``outputs`` (built with the parameters of ``run_dir``, the
+    run that recorded it) and compare what it publishes with what the bag holds, stamp by stamp and
+    bit for bit. Returns {node: (recorded, compared, differing, first differing stamp [ns] or None)}.
+    rclpy must be initialised. Shows that a refactor left a node's arithmetic alone: record a bag
+    before, replay it after."""
+    from agv_common import wire
+    from agv_common.testing import message_class
+    messages = read_messages(bag)
+    out = {}
+    for name, topic, type_name in outputs:
+        node = build_node(name, run_parameters(run_dir, name))
+        published = capture(node, topic)
+        replay(node, messages)
+        node.destroy_node()
+        decoder = wire.LayoutDecoder(message_class(type_name))
+        recorded = {m.stamp_ns: m.floats for m in (decoder.decode(raw) for t, raw in messages if t == topic)}
+        mine = {m.stamp_ns: m.floats for m in map(decoder.decode, published)}
+        common = sorted(set(recorded) & set(mine))
+        differ = [s for s in common if not np.array_equal(recorded[s], mine[s])]
+        out[name] = (len(recorded), len(common), len(differ), differ[0] if differ else None)
+    return out

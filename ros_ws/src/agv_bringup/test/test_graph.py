@@ -132,13 +132,6 @@ def test_bad_params_file_is_named(tmp_path):
                             quiet=True), ROOT)
 
 
-REPLAYED_OUTPUTS = (("plant_sim_node", "/agv/sim/ground_truth", "nav_msgs/msg/Odometry"),
-                    ("estimator_node", "/agv/state_estimate", "nav_msgs/msg/Odometry"),
-                    ("trajectory_node", "/agv/reference", "agv_msgs/msg/ReferenceState"),
-                    ("dia_node", "/agv/wheel_references", "agv_msgs/msg/WheelReferences"),
-                    ("servo_node", "/agv/actuator_command", "agv_msgs/msg/ActuatorCommand"))
-
-
 def test_each_node_replayed_from_the_bag_publishes_what_the_graph_recorded(lane_change_run):
     """A node's outputs depend on its inputs alone: built in this process with the run's parameters
     and fed the recorded inputs, every node publishes, stamp by stamp and bit for bit, what the
@@ -146,23 +139,12 @@ def test_each_node_replayed_from_the_bag_publishes_what_the_graph_recorded(lane_
     import rclpy
 
     from agv_bringup import replay
-    from agv_common import wire
-    from agv_common.testing import message_class
     run, result = lane_change_run
-    messages = replay.read_messages(result["bag"])
     rclpy.init()
     try:
-        for name, topic, type_name in REPLAYED_OUTPUTS:
-            node = replay.build_node(name, replay.run_parameters(run.run_dir, name))
-            published = replay.capture(node, topic)
-            replay.replay(node, messages)
-            node.destroy_node()
-            decoder = wire.LayoutDecoder(message_class(type_name))
-            recorded = {m.stamp_ns: m.floats for m in (decoder.decode(raw) for t, raw in messages if t == topic)}
-            mine = {m.stamp_ns: m.floats for m in map(decoder.decode, published)}
-            common = set(recorded) & set(mine)
-            assert len(common) >= len(recorded) - 1, (name, len(common), len(recorded))
-            differ = [s for s in sorted(common) if not np.array_equal(recorded[s], mine[s])]
-            assert not differ, f"{name}: {len(differ)} of {len(common)} samples differ, first at {differ[0]} ns"
+        outcome = replay.compare_with_bag(result["bag"], run.run_dir)
     finally:
         rclpy.try_shutdown()
+    for name, (recorded, common, differ, first) in outcome.items():
+        assert common >= recorded - 1, (name, common, recorded)
+        assert not differ, f"{name}: {differ} of {common} samples differ, first at {first} ns"
