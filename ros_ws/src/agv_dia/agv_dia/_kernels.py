@@ -6,68 +6,105 @@ one tyre model). Layout of r and J: see objective.py.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 import numpy as np
 
-from agv_vehicle._kernels import allocation, cholesky, corner_velocity, ideal_steer_angle
+from agv_vehicle._kernels import (FX_B, FY_B, M_Z, N_Z, Z_DELTA, Z_KAPPA, AllocationOut, allocation,
+                                  cholesky, corner_velocity, ideal_steer_angle)
+
+# First row of each block of the weighted residual r (objective.py documents the rows).
+ROW_MODEL = 0             # 3: e1, e2 (p1, p2), e3 (yaw)
+ROW_EQUAL_KAPPA = 3       # 3: equal longitudinal slip, wheels 1R, 2L, 2R against 1L
+ROW_EQUAL_ALPHA = 6       # 3: the same with alpha
+ROW_EFFORT_KAPPA = 9      # 4
+ROW_EFFORT_ALPHA = 13     # 4
+ROW_RATE_KAPPA = 17       # 4
+ROW_RATE_STEER = 21       # 4
+N_R = 25
+E_P1, E_P2, E_YAW = 0, 1, 2   # model-error components (and of the command U)
+
+# The kernels' inputs, grouped (numba takes them as typed tuples; every field is an array or a number).
+DiaModel = namedtuple("DiaModel", "allocation inv_m inv_iz sqrt_w rate_on_alpha")
+DiaSample = namedtuple("DiaSample", "vcx vcy fz mu command c_pt s_pt z_prev alpha_prev delta_ideal align "
+                                    "direction")
+DiaPoint = namedtuple("DiaPoint", "z r jac model_error alpha dalpha vwx")     # an evaluation, filled in place
+DiaScratch = namedtuple("DiaScratch", "force jf fx fy fade")
+StepRules = namedtuple("StepRules", "max_iterations kappa_max alpha_max rate_step trust_kappa trust_delta "
+                                    "armijo tolerance scale")
+NewtonWork = namedtuple("NewtonWork", "grad hess chol step lo hi h_history")
+
+
+def dia_point() -> DiaPoint:
+    return DiaPoint(np.empty(N_Z), np.empty(N_R), np.empty((N_R, N_Z)), np.empty(3), np.empty(4), np.empty(4),
+                    np.empty(4))
+
+
+def dia_scratch() -> DiaScratch:
+    return DiaScratch(np.empty(3), np.empty((3, N_Z)), np.empty(4), np.empty(4), np.empty(4))
 
 
 @numba.njit(cache=True)
-def evaluate(z, vcx, vcy, fz, mu, x_w, y_w, v_floor, coeffs, command, c_pt, s_pt, inv_m, inv_iz,
-             z_prev, alpha_prev, delta_ideal, align, direction, sqrt_w, rate_on_alpha, want_jac,
-             r, jac, model_error, alpha, dalpha, vwx, force, jf, fx, fy, fade):
-    """Fill the weighted residual r (25,), its Jacobian jac (25, 8) (when want_jac), the model error
-    (3,) and the per-wheel alpha, d alpha/d delta, v_wx; returns h = r.r (NaN on non-finite input)."""
-    kappa = z[:4]
-    delta = z[4:]
+def evaluate(point, sample, model, want_jac, scratch):
+    """Fill the weighted residual ``point.r`` (N_R,), its Jacobian ``point.jac`` (N_R, N_Z) (when
+    want_jac), the model error (3,) and the per-wheel alpha, d alpha/d delta, v_wx at ``point.z``;
+    returns h = r.r (NaN on non-finite input)."""
+    z, r, jac, model_error, alpha, dalpha = point.z, point.r, point.jac, point.model_error, point.alpha, point.dalpha
+    kappa = z[Z_KAPPA:Z_KAPPA + 4]
+    delta = z[Z_DELTA:Z_DELTA + 4]
+    align, direction = sample.align, sample.direction
+    c_pt, s_pt, inv_m = sample.c_pt, sample.s_pt, model.inv_m
+    force, jf, fade = scratch.force, scratch.jf, scratch.fade
     # Lateral slip fades in from standstill: at rest misalignment produces no force in this
     # steady-state model (the real tyre builds it over its relaxation length) and the effort term
     # pulls delta towards the look-ahead ideal angle instead.
     for i in range(4):
         fade[i] = 1.0 - align[i]
-    if not allocation(kappa, delta, vcx, vcy, fz, mu, fade, x_w, y_w, v_floor, coeffs, force, jf,
-                      alpha, dalpha, fx, fy, vwx):
+    if not allocation(kappa, delta, sample.vcx, sample.vcy, sample.fz, sample.mu, fade, model.allocation,
+                      AllocationOut(force, jf, alpha, dalpha, scratch.fx, scratch.fy, point.vwx)):
         return math.nan
-    ax = (c_pt * force[0] + s_pt * force[1]) * inv_m
-    ay = (-s_pt * force[0] + c_pt * force[1]) * inv_m
-    ar = force[2] * inv_iz
-    model_error[0] = ax - command[0]
-    model_error[1] = ay - command[1]
-    model_error[2] = ar - command[2]
+    ax = (c_pt * force[FX_B] + s_pt * force[FY_B]) * inv_m
+    ay = (-s_pt * force[FX_B] + c_pt * force[FY_B]) * inv_m
+    ar = force[M_Z] * model.inv_iz
+    model_error[E_P1] = ax - sample.command[E_P1]
+    model_error[E_P2] = ay - sample.command[E_P2]
+    model_error[E_YAW] = ar - sample.command[E_YAW]
     # Weight-transfer criteria on slips signed by the rolling direction (+1 forward, -1 backward),
     # so that wheels rolling backwards (crab, spin) are asked for the same utilisation, not sign.
+    z_prev, rate_on_alpha = sample.z_prev, model.rate_on_alpha
     for i in range(3):
-        r[i] = model_error[i]
-        r[3 + i] = direction[1 + i] * kappa[1 + i] - direction[0] * kappa[0]
-        r[6 + i] = direction[1 + i] * alpha[1 + i] - direction[0] * alpha[0]
+        r[ROW_MODEL + i] = model_error[i]
+        r[ROW_EQUAL_KAPPA + i] = direction[1 + i] * kappa[1 + i] - direction[0] * kappa[0]
+        r[ROW_EQUAL_ALPHA + i] = direction[1 + i] * alpha[1 + i] - direction[0] * alpha[0]
     for i in range(4):
-        r[9 + i] = kappa[i]
-        r[13 + i] = alpha[i] + align[i] * (delta[i] - delta_ideal[i])
-        r[17 + i] = kappa[i] - z_prev[i]
-        r[21 + i] = (alpha[i] - alpha_prev[i]) if rate_on_alpha else (delta[i] - z_prev[4 + i])
+        r[ROW_EFFORT_KAPPA + i] = kappa[i]
+        r[ROW_EFFORT_ALPHA + i] = alpha[i] + align[i] * (delta[i] - sample.delta_ideal[i])
+        r[ROW_RATE_KAPPA + i] = kappa[i] - z_prev[Z_KAPPA + i]
+        r[ROW_RATE_STEER + i] = (alpha[i] - sample.alpha_prev[i]) if rate_on_alpha else (delta[i] - z_prev[Z_DELTA + i])
+    sqrt_w = model.sqrt_w
     h = 0.0
-    for i in range(25):
+    for i in range(N_R):
         r[i] *= sqrt_w[i]
         h += r[i] * r[i]
     if want_jac:
         jac[:, :] = 0.0
-        for j in range(8):
-            jac[0, j] = (c_pt * jf[0, j] + s_pt * jf[1, j]) * inv_m
-            jac[1, j] = (-s_pt * jf[0, j] + c_pt * jf[1, j]) * inv_m
-            jac[2, j] = jf[2, j] * inv_iz
+        for j in range(N_Z):
+            jac[ROW_MODEL + E_P1, j] = (c_pt * jf[FX_B, j] + s_pt * jf[FY_B, j]) * inv_m
+            jac[ROW_MODEL + E_P2, j] = (-s_pt * jf[FX_B, j] + c_pt * jf[FY_B, j]) * inv_m
+            jac[ROW_MODEL + E_YAW, j] = jf[M_Z, j] * model.inv_iz
         for i in range(3):
-            jac[3 + i, 0] = -direction[0]
-            jac[3 + i, 1 + i] = direction[1 + i]
-            jac[6 + i, 4] = -direction[0] * dalpha[0]
-            jac[6 + i, 5 + i] = direction[1 + i] * dalpha[1 + i]
+            jac[ROW_EQUAL_KAPPA + i, Z_KAPPA] = -direction[0]
+            jac[ROW_EQUAL_KAPPA + i, Z_KAPPA + 1 + i] = direction[1 + i]
+            jac[ROW_EQUAL_ALPHA + i, Z_DELTA] = -direction[0] * dalpha[0]
+            jac[ROW_EQUAL_ALPHA + i, Z_DELTA + 1 + i] = direction[1 + i] * dalpha[1 + i]
         for i in range(4):
-            jac[9 + i, i] = 1.0
-            jac[13 + i, 4 + i] = dalpha[i] + align[i]
-            jac[17 + i, i] = 1.0
-            jac[21 + i, 4 + i] = dalpha[i] if rate_on_alpha else 1.0
-        for i in range(25):
-            for j in range(8):
+            jac[ROW_EFFORT_KAPPA + i, Z_KAPPA + i] = 1.0
+            jac[ROW_EFFORT_ALPHA + i, Z_DELTA + i] = dalpha[i] + align[i]
+            jac[ROW_RATE_KAPPA + i, Z_KAPPA + i] = 1.0
+            jac[ROW_RATE_STEER + i, Z_DELTA + i] = dalpha[i] if rate_on_alpha else 1.0
+        for i in range(N_R):
+            for j in range(N_Z):
                 jac[i, j] *= sqrt_w[i]
     return h
 
@@ -107,26 +144,25 @@ def gauss_newton(jac, r, grad, hess, chol, step):
 
 
 @numba.njit(cache=True)
-def step_box(z, z_prev, alpha, dalpha, kappa_max, alpha_max, rate_step, trust_kappa, trust_delta,
-             lo, hi):
+def step_box(z, z_prev, alpha, dalpha, rules, lo, hi):
     """Box lo <= s <= hi of the step from z: |kappa| <= kappa_max, linearised |alpha| <= alpha_max,
     |delta - delta_prev| <= rate_step, a trust region; the rate limit wins over an unreachable alpha
     bound, and s = 0 is always inside."""
     for i in range(4):
-        lo[i] = max(-kappa_max - z[i], -trust_kappa)
-        hi[i] = min(kappa_max - z[i], trust_kappa)
-        d = z[4 + i]
-        r_lo = max(z_prev[4 + i] - rate_step - d, -trust_delta)
-        r_hi = min(z_prev[4 + i] + rate_step - d, trust_delta)
+        k, d = Z_KAPPA + i, Z_DELTA + i
+        lo[k] = max(-rules.kappa_max - z[k], -rules.trust_kappa)
+        hi[k] = min(rules.kappa_max - z[k], rules.trust_kappa)
+        r_lo = max(z_prev[d] - rules.rate_step - z[d], -rules.trust_delta)
+        r_hi = min(z_prev[d] + rules.rate_step - z[d], rules.trust_delta)
         lo_d, hi_d = r_lo, r_hi
         if dalpha[i] > 1e-6:
-            lo_d = max(r_lo, (-alpha_max - alpha[i]) / dalpha[i])
-            hi_d = min(r_hi, (alpha_max - alpha[i]) / dalpha[i])
+            lo_d = max(r_lo, (-rules.alpha_max - alpha[i]) / dalpha[i])
+            hi_d = min(r_hi, (rules.alpha_max - alpha[i]) / dalpha[i])
             if lo_d > hi_d:
                 lo_d, hi_d = r_lo, r_hi
-        lo[4 + i] = lo_d
-        hi[4 + i] = hi_d
-    for i in range(8):
+        lo[d] = lo_d
+        hi[d] = hi_d
+    for i in range(N_Z):
         lo[i] = min(lo[i], 0.0)
         hi[i] = max(hi[i], 0.0)
 
@@ -136,30 +172,28 @@ CONVERGED, MAX_ITERATIONS, NEEDS_FALLBACK, NON_FINITE = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
-def newton_phase(it, max_iterations, z, r, jac, model_error, alpha, dalpha, vwx, h,
-                 vcx, vcy, fz, mu, x_w, y_w, v_floor, coeffs, command, c_pt, s_pt, inv_m, inv_iz,
-                 z_prev, alpha_prev, delta_ideal, align, direction, sqrt_w, rate_on_alpha,
-                 kappa_max, alpha_max, rate_step, trust_kappa, trust_delta, armijo, tolerance, scale,
-                 grad, hess, chol, step, lo, hi, h_history,
-                 z_t, r_t, jac_t, me_t, alpha_t, dalpha_t, vwx_t, force, jf, fx, fy, fade):
-    """Gauss-Newton iterations it, it+1, ... < max_iterations from the evaluation (z, r, jac,
-    model_error, alpha, dalpha, vwx, h), which is updated in place on each accepted step (h_history
-    gets the h of each accepted step). A step is taken when H is positive definite, the step is a
-    descent direction inside the box and Armijo holds on the true h. Returns (outcome, iterations,
-    h, accepted steps): CONVERGED (stationary, a step below round-off or below the tolerance),
-    MAX_ITERATIONS or NON_FINITE with the iterations counted so far, or NEEDS_FALLBACK with the
-    index of the iteration that needs it and grad, hess, lo and hi of the current point set for the
-    fallback QP (DiaSolver runs OSQP and the line search there, then calls this again)."""
+def newton_phase(it, point, h, sample, model, rules, work, trial, scratch):
+    """Gauss-Newton iterations it, it+1, ... < rules.max_iterations from the evaluation ``point``
+    (objective h), which is updated in place on each accepted step (work.h_history gets the h of
+    each accepted step); ``trial`` holds the trial evaluations. A step is taken when H is positive
+    definite, the step is a descent direction inside the box and Armijo holds on the true h.
+    Returns (outcome, iterations, h, accepted steps): CONVERGED (stationary, a step below round-off
+    or below the tolerance), MAX_ITERATIONS or NON_FINITE with the iterations counted so far, or
+    NEEDS_FALLBACK with the index of the iteration that needs it and work.grad, hess, lo and hi of
+    the current point set for the fallback QP (DiaSolver runs OSQP and the line search there, then
+    calls this again)."""
     steps = 0
+    z = point.z
+    grad, step, lo, hi = work.grad, work.step, work.lo, work.hi
     n = z.shape[0]
-    while it < max_iterations:
-        pd = gauss_newton(jac, r, grad, hess, chol, step)
+    while it < rules.max_iterations:
+        pd = gauss_newton(point.jac, point.r, grad, work.hess, work.chol, step)
         g_max = 0.0
         for i in range(n):
             g_max = max(g_max, abs(grad[i]))
         if g_max <= 1e-12 * (1.0 + h):               # stationary already
             return CONVERGED, it + 1, h, steps
-        step_box(z, z_prev, alpha, dalpha, kappa_max, alpha_max, rate_step, trust_kappa, trust_delta, lo, hi)
+        step_box(z, sample.z_prev, point.alpha, point.dalpha, rules, lo, hi)
         if not pd:
             return NEEDS_FALLBACK, it, h, steps
         slope = 0.0
@@ -173,28 +207,26 @@ def newton_phase(it, max_iterations, z, r, jac, model_error, alpha, dalpha, vwx,
         if not (slope < 0.0 and inside):
             return NEEDS_FALLBACK, it, h, steps
         for i in range(n):
-            z_t[i] = z[i] + step[i]
-        h_t = evaluate(z_t, vcx, vcy, fz, mu, x_w, y_w, v_floor, coeffs, command, c_pt, s_pt, inv_m, inv_iz,
-                       z_prev, alpha_prev, delta_ideal, align, direction, sqrt_w, rate_on_alpha, True,
-                       r_t, jac_t, me_t, alpha_t, dalpha_t, vwx_t, force, jf, fx, fy, fade)
-        if not h_t <= h + armijo * slope:            # (a NaN trial also goes to the fallback)
+            trial.z[i] = z[i] + step[i]
+        h_t = evaluate(trial, sample, model, True, scratch)
+        if not h_t <= h + rules.armijo * slope:      # (a NaN trial also goes to the fallback)
             return NEEDS_FALLBACK, it, h, steps
-        z[:] = z_t
-        r[:] = r_t
-        jac[:, :] = jac_t
-        model_error[:] = me_t
-        alpha[:] = alpha_t
-        dalpha[:] = dalpha_t
-        vwx[:] = vwx_t
+        z[:] = trial.z
+        point.r[:] = trial.r
+        point.jac[:, :] = trial.jac
+        point.model_error[:] = trial.model_error
+        point.alpha[:] = trial.alpha
+        point.dalpha[:] = trial.dalpha
+        point.vwx[:] = trial.vwx
         h = h_t
-        h_history[steps] = h
+        work.h_history[steps] = h
         steps += 1
         it += 1
         small = True
         for i in range(n):
             if not math.isfinite(z[i]):
                 return NON_FINITE, it, h, steps
-            if abs(step[i]) / scale[i] >= tolerance:
+            if abs(step[i]) / rules.scale[i] >= rules.tolerance:
                 small = False
         if not math.isfinite(h):
             return NON_FINITE, it, h, steps
@@ -203,14 +235,21 @@ def newton_phase(it, max_iterations, z, r, jac, model_error, alpha, dalpha, vwx,
     return MAX_ITERATIONS, it, h, steps
 
 
+ReferenceMotion = namedtuple("ReferenceMotion", "psi xd yd r ax ay r_dot")   # world-frame reference
+SteerRules = namedtuple("SteerRules", "low_speed lookahead travel_limit")
+ReferenceOut = namedtuple("ReferenceOut", "vcx vcy delta_ideal direction align")
+
+
 @numba.njit(cache=True)
-def reference_kinematics(psi, xd, yd, r, ax_w, ay_w, r_dot, x_w, y_w, previous, backwards, low_speed,
-                         lookahead, travel_limit, vcx, vcy, delta_ideal, direction, align):
+def reference_kinematics(ref, x_w, y_w, rules, previous, backwards, out):
     """The reference-only part of a sample (DynamicInverse.prepare): the body-frame reference
-    corner velocities (vcx, vcy), the ideal steer angles (look-ahead below ``low_speed``, branch
-    nearest ``previous``, the other branch where the travel limit forces it: that wheel then rolls
-    the other way), the rolling direction (``backwards`` is updated in place: kept for wheels at
-    rest) and the low-speed alignment weight."""
+    corner velocities (out.vcx, out.vcy), the ideal steer angles (look-ahead below
+    ``rules.low_speed``, branch nearest ``previous``, the other branch where the travel limit
+    forces it: that wheel then rolls the other way), the rolling direction (``backwards`` is
+    updated in place: kept for wheels at rest) and the low-speed alignment weight."""
+    psi, xd, yd, r, ax_w, ay_w, r_dot = ref.psi, ref.xd, ref.yd, ref.r, ref.ax, ref.ay, ref.r_dot
+    low_speed, lookahead, travel_limit = rules.low_speed, rules.lookahead, rules.travel_limit
+    vcx, vcy, delta_ideal, direction, align = out.vcx, out.vcy, out.delta_ideal, out.direction, out.align
     c, s = math.cos(psi), math.sin(psi)
     vx, vy = c * xd + s * yd, -s * xd + c * yd
     # Body-frame derivative of the reference body velocity (for the look-ahead).

@@ -106,10 +106,12 @@ class DynamicInverse:
         previous = self.delta_ideal_prev if self.delta_ideal_prev is not None else np.zeros(4)
         vcx, vcy, delta_ideal, direction, align = (np.empty(4) for _ in range(5))
         _kernels.reference_kinematics(
-            float(ref_pose[2]), float(ref_velocity[0]), float(ref_velocity[1]), float(ref_velocity[2]),
-            float(ref_acceleration[0]), float(ref_acceleration[1]), float(ref_acceleration[2]), m.x_w, m.y_w,
-            previous, self.backwards, st.low_speed, st.lookahead, self.travel_limit, vcx, vcy, delta_ideal,
-            direction, align)
+            _kernels.ReferenceMotion(float(ref_pose[2]), float(ref_velocity[0]), float(ref_velocity[1]),
+                                     float(ref_velocity[2]), float(ref_acceleration[0]),
+                                     float(ref_acceleration[1]), float(ref_acceleration[2])),
+            m.x_w, m.y_w, _kernels.SteerRules(float(st.low_speed), float(st.lookahead), float(self.travel_limit)),
+            previous, self.backwards,
+            _kernels.ReferenceOut(vcx, vcy, delta_ideal, direction, align))
         self.delta_ideal_prev = delta_ideal
         return ReferenceKinematics(psi=float(ref_pose[2]), vcx=vcx, vcy=vcy, delta_ideal=delta_ideal,
                                    direction=direction, align=align,

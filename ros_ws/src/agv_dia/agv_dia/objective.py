@@ -31,17 +31,10 @@ from agv_vehicle import VehicleModel
 
 from . import _kernels
 
-N_Z = 8
-N_R = 25
-SL_MODEL = slice(0, 3)
-SL_G_KAPPA = slice(3, 6)
-SL_G_ALPHA = slice(6, 9)
-SL_EFFORT_KAPPA = slice(9, 13)
-SL_EFFORT_ALPHA = slice(13, 17)
-SL_RATE_KAPPA = slice(17, 21)
-SL_RATE_STEER = slice(21, 25)
-KAPPA = slice(0, 4)
-DELTA = slice(4, 8)
+from ._kernels import N_R, N_Z, Z_DELTA, Z_KAPPA
+
+KAPPA = slice(Z_KAPPA, Z_KAPPA + 4)
+DELTA = slice(Z_DELTA, Z_DELTA + 4)
 
 
 @dataclass(frozen=True)
@@ -117,28 +110,26 @@ class DiaObjective:
             np.full(4, sq(w.q9) / sample_time)])
         self.inv_mass = 1.0 / model.mass
         self.inv_iz = 1.0 / model.yaw_inertia
+        self.kernel_model = _kernels.DiaModel(model.allocation_model, self.inv_mass, self.inv_iz, self.sqrt_w,
+                                              bool(weights.rate_on_alpha))
         self.evaluations = 0
-        self._force = np.empty(3)
-        self._jf = np.empty((3, 8))
-        self._fx = np.empty(4)
-        self._fy = np.empty(4)
-        self._fade = np.empty(4)
+        self.scratch = _kernels.dia_scratch()
+
+    @staticmethod
+    def kernel_sample(ctx: SampleContext) -> _kernels.DiaSample:
+        """The sample's inputs as the kernels take them."""
+        c, s = math.cos(ctx.path_minus_yaw), math.sin(ctx.path_minus_yaw)
+        return _kernels.DiaSample(ctx.vcx, ctx.vcy, ctx.fz, ctx.mu, ctx.command, c, s, ctx.z_prev, ctx.alpha_prev,
+                                  ctx.delta_ideal, ctx.align_weight, ctx.direction)
 
     def evaluate(self, z: np.ndarray, ctx: SampleContext, jacobian: bool = True) -> Evaluation:
         self.evaluations += 1
-        z = np.array(z, dtype=float)       # its own copy: the solver's kernel updates it in place
-        r = np.empty(N_R)
-        jac = np.empty((N_R, N_Z))
-        model_error, alpha, dalpha, vwx = np.empty(3), np.empty(4), np.empty(4), np.empty(4)
-        c, s = math.cos(ctx.path_minus_yaw), math.sin(ctx.path_minus_yaw)
-        h = _kernels.evaluate(z, ctx.vcx, ctx.vcy, ctx.fz, ctx.mu, self.model.x_w, self.model.y_w,
-                              self.model.v_floor, self.model.tyre.coeffs, ctx.command, c, s,
-                              self.inv_mass, self.inv_iz, ctx.z_prev, ctx.alpha_prev, ctx.delta_ideal,
-                              ctx.align_weight, ctx.direction, self.sqrt_w, self.weights.rate_on_alpha, jacobian,
-                              r, jac, model_error, alpha, dalpha, vwx, self._force, self._jf, self._fx,
-                              self._fy, self._fade)
+        p = _kernels.dia_point()
+        p.z[:] = z                         # its own copy: the solver's kernel updates it in place
+        h = _kernels.evaluate(p, self.kernel_sample(ctx), self.kernel_model, jacobian, self.scratch)
+        z = p.z
         if not math.isfinite(h):
             # Name the offending input (ValueError), as the shared model does.
             self.model.allocation_forces(z[KAPPA], z[DELTA], ctx.vcx, ctx.vcy, ctx.fz, ctx.mu)
             raise ValueError(f"DIA objective is not finite at z = {z.tolist()}")
-        return Evaluation(z, r, h, jac if jacobian else None, model_error, alpha, dalpha, vwx)
+        return Evaluation(z, p.r, h, p.jac if jacobian else None, p.model_error, p.alpha, p.dalpha, p.vwx)

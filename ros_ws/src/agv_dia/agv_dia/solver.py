@@ -22,7 +22,7 @@ import osqp
 import scipy.sparse as sp
 
 from . import _kernels
-from .objective import N_R, N_Z, DiaObjective, Evaluation, SampleContext
+from .objective import N_Z, DiaObjective, Evaluation, SampleContext
 
 
 @dataclass(frozen=True)
@@ -117,9 +117,15 @@ class DiaSolver:
         self._hess, self._chol = np.empty((N_Z, N_Z)), np.zeros((N_Z, N_Z))
         self._lo, self._hi = np.empty(N_Z), np.empty(N_Z)
         self._h_steps = np.empty(settings.max_iterations)
-        # Trial evaluation and scratch buffers of the compiled iterations.
-        self._trial = (np.empty(N_Z), np.empty(N_R), np.empty((N_R, N_Z)), np.empty(3), np.empty(4), np.empty(4),
-                       np.empty(4), np.empty(3), np.empty((3, 8)), np.empty(4), np.empty(4), np.empty(4))
+        # Workspace, trial evaluation and scratch buffers of the compiled iterations.
+        self._work = _kernels.NewtonWork(self._grad, self._hess, self._chol, self._step, self._lo, self._hi,
+                                         self._h_steps)
+        self._trial = _kernels.dia_point()
+        self._scratch = _kernels.dia_scratch()
+        self._rules = _kernels.StepRules(
+            int(settings.max_iterations), float(settings.kappa_max), float(settings.alpha_max),
+            float(settings.steer_rate * objective.ts), float(settings.trust_kappa), float(settings.trust_delta),
+            float(settings.armijo), float(settings.tolerance), self.scale)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -150,18 +156,13 @@ class DiaSolver:
         taken, one OSQP step with the Armijo line search here, then the kernel again."""
         st = self.settings
         obj = self.objective
-        m = obj.model
-        c, s = math.cos(ctx.path_minus_yaw), math.sin(ctx.path_minus_yaw)
-        grad, hess, chol, step, lo, hi = self._grad, self._hess, self._chol, self._step, self._lo, self._hi
+        sample = obj.kernel_sample(ctx)
+        grad, hess, lo, hi = self._grad, self._hess, self._lo, self._hi
         it = 0
         while it < st.max_iterations:
-            outcome, it, h, steps = _kernels.newton_phase(
-                it, st.max_iterations, ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx, ev.h,
-                ctx.vcx, ctx.vcy, ctx.fz, ctx.mu, m.x_w, m.y_w, m.v_floor, m.tyre.coeffs, ctx.command, c, s,
-                obj.inv_mass, obj.inv_iz, ctx.z_prev, ctx.alpha_prev, ctx.delta_ideal, ctx.align_weight,
-                ctx.direction, obj.sqrt_w, obj.weights.rate_on_alpha, st.kappa_max, st.alpha_max,
-                st.steer_rate * obj.ts, st.trust_kappa, st.trust_delta, st.armijo, st.tolerance, self.scale,
-                grad, hess, chol, step, lo, hi, self._h_steps, *self._trial)
+            point = _kernels.DiaPoint(ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx)
+            outcome, it, h, steps = _kernels.newton_phase(it, point, ev.h, sample, obj.kernel_model, self._rules,
+                                                          self._work, self._trial, self._scratch)
             ev.h = h
             result.iterations = it
             result.newton_steps += steps

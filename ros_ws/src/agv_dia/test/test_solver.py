@@ -17,8 +17,7 @@ def oracle(solver: DiaSolver, z0, ctx):
         step = np.linalg.solve(2.0 * ev.jac.T @ ev.jac, -grad)
         lo, hi = np.empty(N_Z), np.empty(N_Z)
         from agv_dia import _kernels
-        _kernels.step_box(ev.z, ctx.z_prev, ev.alpha, ev.dalpha, st.kappa_max, st.alpha_max,
-                          st.steer_rate * obj.ts, st.trust_kappa, st.trust_delta, lo, hi)
+        _kernels.step_box(ev.z, ctx.z_prev, ev.alpha, ev.dalpha, solver._rules, lo, hi)
         slope = float(grad @ step)
         assert slope < 0.0 and np.all(step >= lo - 1e-12) and np.all(step <= hi + 1e-12), "not a Newton sample"
         trial = obj.evaluate(ev.z + step, ctx)

@@ -10,36 +10,50 @@ import numpy as np
 
 from agv_vehicle._kernels import _tyre, corner_velocity, to_wheel_plane
 
-# State vector layout.
+# State vector layout: scalars, then per-wheel blocks of four (wheel order [1L, 1R, 2L, 2R]) that
+# start at the *0 offsets; the kernel reads s[OMEGA0 + i] (numba folds the module constants).
 X, Y, PSI, VX, VY, R = range(6)
-OMEGA = slice(6, 10)
-WHEEL_ANGLE = slice(10, 14)
-DRIVE_TORQUE = slice(14, 18)
-DELTA = slice(18, 22)
-DELTA_RATE = slice(22, 26)
-STEER_TORQUE = slice(26, 30)
-KAPPA = slice(30, 34)
-ALPHA = slice(34, 38)
-LOAD_FILTER = slice(38, 42)   # ax_f, ax_f', ay_f, ay_f'
+OMEGA0 = 6                 # wheel spin rate [rad/s]
+WHEEL_ANGLE0 = 10          # wheel rotation angle [rad]
+DRIVE_TORQUE0 = 14         # drive torque at the wheel after the motor lag [N m]
+DELTA0 = 18                # steer angle [rad]
+DELTA_RATE0 = 22           # steer rate [rad/s]
+STEER_TORQUE0 = 26         # steer torque at the steer axis after the motor lag [N m]
+KAPPA0 = 30                # transient longitudinal slip [-]
+ALPHA0 = 34                # transient lateral slip [-]
+AX_F, AX_F_RATE, AY_F, AY_F_RATE = 38, 39, 40, 41   # load-transfer filter states [m/s^2, m/s^3]
 TIME = 42
 N_STATE = 43
+
+
+def _wheels(first: int) -> slice:
+    return slice(first, first + 4)
+
+
+OMEGA, WHEEL_ANGLE, DRIVE_TORQUE = _wheels(OMEGA0), _wheels(WHEEL_ANGLE0), _wheels(DRIVE_TORQUE0)
+DELTA, DELTA_RATE, STEER_TORQUE = _wheels(DELTA0), _wheels(DELTA_RATE0), _wheels(STEER_TORQUE0)
+KAPPA, ALPHA = _wheels(KAPPA0), _wheels(ALPHA0)
+LOAD_FILTER = slice(AX_F, AY_F_RATE + 1)
 # Output vector layout.
-OUT_FX = slice(0, 4)
-OUT_FY = slice(4, 8)
-OUT_FZ = slice(8, 12)
-OUT_ACCEL = slice(12, 15)     # ax, ay (inertial, body axes), r_dot
-OUT_DRIVE_SAT = slice(15, 19)
-OUT_STEER_SAT = slice(19, 23)
+OUT_FX0, OUT_FY0, OUT_FZ0 = 0, 4, 8                 # tyre forces in the wheel plane, loads [N]
+OUT_AX, OUT_AY, OUT_R_DOT = 12, 13, 14              # inertial ax, ay (body axes), yaw acceleration
+OUT_DRIVE_SAT0, OUT_STEER_SAT0 = 15, 19             # 1.0 where the command hit a limit
 N_OUT = 23
+OUT_FX, OUT_FY, OUT_FZ = _wheels(OUT_FX0), _wheels(OUT_FY0), _wheels(OUT_FZ0)
+OUT_ACCEL = slice(OUT_AX, OUT_R_DOT + 1)
+OUT_DRIVE_SAT, OUT_STEER_SAT = _wheels(OUT_DRIVE_SAT0), _wheels(OUT_STEER_SAT0)
 # Parameter vector layout.
 (P_RE, P_JW, P_BW, P_FR, P_ID, P_TLIM, P_PLIM, P_IST, P_SLIM, P_JS, P_BS, P_TRAVEL, P_TRAIL,
  P_ALIGN, P_SIGMA, P_MASS, P_IZ, P_DECAY_D, P_DECAY_S, P_RR_EPS, P_H) = range(21)
-P_FZ_STATIC = 21
-P_DFZ_DAX = 25
-P_DFZ_DAY = 29
-P_XW = 33
-P_YW = 37
-P_LT = 41            # load filter: ax block a11 a12 a21 a22 b1 b2, then ay block
+P_FZ_STATIC = 21     # four static loads [N]
+P_DFZ_DAX = 25       # four load transfers per unit ax [N s^2/m]
+P_DFZ_DAY = 29       # ... per unit ay
+P_XW = 33            # four wheel positions x [m]
+P_YW = 37            # ... y
+# Load filters: the exact ZOH update [f, f'] <- A [f, f'] + B u of the ax block, then of the ay block.
+P_LT_AX = 41
+P_LT_AY = 47
+LT_A11, LT_A12, LT_A21, LT_A22, LT_B1, LT_B2 = range(6)
 N_PARAMS = 53
 
 
@@ -59,36 +73,36 @@ def advance(s, u_d, u_s, substeps, p, coeffs, mu, out):
     for _ in range(substeps):
         vx, vy, r = s[VX], s[VY], s[R]
         # Loads from the filtered accelerations (state before this substep).
-        ax_f, ay_f = s[38], s[40]
+        ax_f, ay_f = s[AX_F], s[AY_F]
         fx_tot = 0.0
         fy_tot = 0.0
         mz = 0.0
         for i in range(4):
             # Actuators: command at the wheel, torque and power limits, first-order motor lag.
-            omega = s[6 + i]
+            omega = s[OMEGA0 + i]
             t_cmd = min(max(p[P_ID] * u_d[i], -p[P_TLIM]), p[P_TLIM])
             p_lim = p[P_PLIM] / max(abs(omega), 1e-3)
-            out[15 + i] = 1.0 if abs(t_cmd) >= min(p[P_TLIM], p_lim) - 1e-9 else 0.0
+            out[OUT_DRIVE_SAT0 + i] = 1.0 if abs(t_cmd) >= min(p[P_TLIM], p_lim) - 1e-9 else 0.0
             t_cmd = min(max(t_cmd, -p_lim), p_lim)
-            s[14 + i] = t_cmd + (s[14 + i] - t_cmd) * p[P_DECAY_D]
+            s[DRIVE_TORQUE0 + i] = t_cmd + (s[DRIVE_TORQUE0 + i] - t_cmd) * p[P_DECAY_D]
             st_cmd = min(max(p[P_IST] * u_s[i], -p[P_SLIM]), p[P_SLIM])
-            out[19 + i] = 1.0 if abs(st_cmd) >= p[P_SLIM] - 1e-9 else 0.0
-            s[26 + i] = st_cmd + (s[26 + i] - st_cmd) * p[P_DECAY_S]
+            out[OUT_STEER_SAT0 + i] = 1.0 if abs(st_cmd) >= p[P_SLIM] - 1e-9 else 0.0
+            s[STEER_TORQUE0 + i] = st_cmd + (s[STEER_TORQUE0 + i] - st_cmd) * p[P_DECAY_S]
             # Contact-point kinematics in the wheel plane.
             xw, yw = p[P_XW + i], p[P_YW + i]
-            cd, sd = math.cos(s[18 + i]), math.sin(s[18 + i])
+            cd, sd = math.cos(s[DELTA0 + i]), math.sin(s[DELTA0 + i])
             vcx, vcy = corner_velocity(vx, vy, r, xw, yw)
             vwx, vwy = to_wheel_plane(vcx, vcy, cd, sd)
             # Transient slips: sigma x' + |v_wx| x = (omega Re - v_wx) resp. (-v_wy).
             rate = abs(vwx) / p[P_SIGMA]
-            s[30 + i] = _relax(s[30 + i], (omega * re - vwx) / p[P_SIGMA], rate, h)
-            s[34 + i] = _relax(s[34 + i], -vwy / p[P_SIGMA], rate, h)
+            s[KAPPA0 + i] = _relax(s[KAPPA0 + i], (omega * re - vwx) / p[P_SIGMA], rate, h)
+            s[ALPHA0 + i] = _relax(s[ALPHA0 + i], -vwy / p[P_SIGMA], rate, h)
             fz = max(p[P_FZ_STATIC + i] + p[P_DFZ_DAX + i] * ax_f + p[P_DFZ_DAY + i] * ay_f, 0.0)
-            f = _tyre(s[30 + i], s[34 + i], fz, mu[i], coeffs)
+            f = _tyre(s[KAPPA0 + i], s[ALPHA0 + i], fz, mu[i], coeffs)
             fx, fy = f[0], f[1]
-            out[i] = fx
-            out[4 + i] = fy
-            out[8 + i] = fz
+            out[OUT_FX0 + i] = fx
+            out[OUT_FY0 + i] = fy
+            out[OUT_FZ0 + i] = fz
             fxb = cd * fx - sd * fy
             fyb = sd * fx + cd * fy
             fx_tot += fxb
@@ -96,15 +110,15 @@ def advance(s, u_d, u_s, substeps, p, coeffs, mu, out):
             mz += xw * fyb - yw * fxb
             # Wheel spin, semi-implicit in the viscous term; rolling resistance with a smooth sign.
             rolling = p[P_FR] * fz * re * math.tanh(omega / p[P_RR_EPS])
-            s[6 + i] = (omega * p[P_JW] + h * (s[14 + i] - re * fx - rolling)) / (p[P_JW] + h * p[P_BW])
-            s[10 + i] += h * s[6 + i]
+            s[OMEGA0 + i] = (omega * p[P_JW] + h * (s[DRIVE_TORQUE0 + i] - re * fx - rolling)) / (p[P_JW] + h * p[P_BW])
+            s[WHEEL_ANGLE0 + i] += h * s[OMEGA0 + i]
             # Steering: Js delta'' = Ts - Bs delta' - aligning moment; end stops at the travel limit.
             align = p[P_TRAIL] * fy if p[P_ALIGN] > 0.5 else 0.0
-            s[22 + i] = (s[22 + i] * p[P_JS] + h * (s[26 + i] - align)) / (p[P_JS] + h * p[P_BS])
-            s[18 + i] += h * s[22 + i]
-            if abs(s[18 + i]) > p[P_TRAVEL]:
-                s[18 + i] = p[P_TRAVEL] if s[18 + i] > 0.0 else -p[P_TRAVEL]
-                s[22 + i] = 0.0
+            s[DELTA_RATE0 + i] = (s[DELTA_RATE0 + i] * p[P_JS] + h * (s[STEER_TORQUE0 + i] - align)) / (p[P_JS] + h * p[P_BS])
+            s[DELTA0 + i] += h * s[DELTA_RATE0 + i]
+            if abs(s[DELTA0 + i]) > p[P_TRAVEL]:
+                s[DELTA0 + i] = p[P_TRAVEL] if s[DELTA0 + i] > 0.0 else -p[P_TRAVEL]
+                s[DELTA_RATE0 + i] = 0.0
         # Body: two-track equations, semi-implicit Euler.
         ax_in = fx_tot / p[P_MASS]
         ay_in = fy_tot / p[P_MASS]
@@ -119,15 +133,15 @@ def advance(s, u_d, u_s, substeps, p, coeffs, mu, out):
         s[PSI] += h * r_new
         s[TIME] += h
         # Load-transfer filters (exact ZOH discretisation, precomputed).
-        a0, a1 = s[38], s[39]
-        s[38] = p[P_LT] * a0 + p[P_LT + 1] * a1 + p[P_LT + 4] * ax_in
-        s[39] = p[P_LT + 2] * a0 + p[P_LT + 3] * a1 + p[P_LT + 5] * ax_in
-        b0, b1 = s[40], s[41]
-        s[40] = p[P_LT + 6] * b0 + p[P_LT + 7] * b1 + p[P_LT + 10] * ay_in
-        s[41] = p[P_LT + 8] * b0 + p[P_LT + 9] * b1 + p[P_LT + 11] * ay_in
-        out[12] = ax_in
-        out[13] = ay_in
-        out[14] = r_dot
+        a0, a1 = s[AX_F], s[AX_F_RATE]
+        s[AX_F] = p[P_LT_AX + LT_A11] * a0 + p[P_LT_AX + LT_A12] * a1 + p[P_LT_AX + LT_B1] * ax_in
+        s[AX_F_RATE] = p[P_LT_AX + LT_A21] * a0 + p[P_LT_AX + LT_A22] * a1 + p[P_LT_AX + LT_B2] * ax_in
+        b0, b1 = s[AY_F], s[AY_F_RATE]
+        s[AY_F] = p[P_LT_AY + LT_A11] * b0 + p[P_LT_AY + LT_A12] * b1 + p[P_LT_AY + LT_B1] * ay_in
+        s[AY_F_RATE] = p[P_LT_AY + LT_A21] * b0 + p[P_LT_AY + LT_A22] * b1 + p[P_LT_AY + LT_B2] * ay_in
+        out[OUT_AX] = ax_in
+        out[OUT_AY] = ay_in
+        out[OUT_R_DOT] = r_dot
 
 
 def warm_up(p, coeffs) -> None:

@@ -106,8 +106,8 @@ class Plant:
         pv[K.P_DFZ_DAX:K.P_DFZ_DAX + 4] = m.dfz_dax
         pv[K.P_DFZ_DAY:K.P_DFZ_DAY + 4] = m.dfz_day
         pv[K.P_XW:K.P_XW + 4], pv[K.P_YW:K.P_YW + 4] = m.x_w, m.y_w
-        pv[K.P_LT:K.P_LT + 6] = np.concatenate([lt.ax_a.ravel(), lt.ax_b])
-        pv[K.P_LT + 6:K.P_LT + 12] = np.concatenate([lt.ay_a.ravel(), lt.ay_b])
+        pv[K.P_LT_AX:K.P_LT_AX + 6] = np.concatenate([lt.ax_a.ravel(), lt.ax_b])   # A11 A12 A21 A22 B1 B2
+        pv[K.P_LT_AY:K.P_LT_AY + 6] = np.concatenate([lt.ay_a.ravel(), lt.ay_b])
         self._p = pv
         self._out = np.zeros(K.N_OUT)
         K.warm_up(pv, m.tyre.coeffs)

@@ -7,6 +7,7 @@ loop over wheels anywhere. Formulas: see tyre.py.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 import numpy as np
@@ -83,20 +84,29 @@ def tyre_forces(kappa, alpha, fz, mu, coeffs, out):
             out[j, i] = f[j]
 
 
+# The allocation's decision layout (the DIA's z) and its generalised force rows.
+Z_KAPPA, Z_DELTA, N_Z = 0, 4, 8          # z = [kappa (4), delta (4)], wheel order [1L, 1R, 2L, 2R]
+FX_B, FY_B, M_Z = 0, 1, 2                # sum Fx_B [N], sum Fy_B [N], Mz [N m]
+# What the allocation kernel needs of the vehicle, and the arrays it fills.
+AllocationModel = namedtuple("AllocationModel", "x_w y_w v_floor coeffs")
+AllocationOut = namedtuple("AllocationOut", "force jac alpha dalpha fx fy vwx")
+
+
 @numba.njit(cache=True)
-def allocation(kappa, delta, vcx, vcy, fz, mu, alpha_scale, x_w, y_w, v_floor, coeffs,
-               force, jac, alpha_out, dalpha_out, fx_out, fy_out, vwx_out):
-    """Generalised force (sum Fx_B, sum Fy_B, Mz) of the allocation (kappa, delta) of the four
-    wheels and its Jacobian (3, 8) with respect to (kappa, delta);
+def allocation(kappa, delta, vcx, vcy, fz, mu, alpha_scale, model, out):
+    """Generalised force ``out.force`` (FX_B, FY_B, M_Z) of the allocation (kappa, delta) of the
+    four wheels and its Jacobian ``out.jac`` (3, 8) with respect to z = (kappa, delta);
     alpha = alpha_scale * (-v_wy / max(|v_wx|, v_min)) (alpha_scale = 1 is the tyre's steady-state
     slip; the DIA fades it in from standstill). Returns False (outputs undefined) when an input is not finite."""
     for i in range(4):
         if not (math.isfinite(kappa[i]) and math.isfinite(delta[i]) and math.isfinite(vcx[i])
                 and math.isfinite(vcy[i]) and math.isfinite(fz[i]) and math.isfinite(mu[i])):
             return False
-    force[0] = 0.0
-    force[1] = 0.0
-    force[2] = 0.0
+    x_w, y_w, v_floor, coeffs = model.x_w, model.y_w, model.v_floor, model.coeffs
+    force, jac = out.force, out.jac
+    force[FX_B] = 0.0
+    force[FY_B] = 0.0
+    force[M_Z] = 0.0
     for i in range(4):
         cd = math.cos(delta[i])
         sd = math.sin(delta[i])
@@ -113,20 +123,20 @@ def allocation(kappa, delta, vcx, vcy, fz, mu, alpha_scale, x_w, y_w, v_floor, c
         dfyb_dk = sd * dfx_dk + cd * dfy_dk
         dfxb_dd = -fyb + (cd * dfx_da - sd * dfy_da) * dalpha
         dfyb_dd = fxb + (sd * dfx_da + cd * dfy_da) * dalpha
-        force[0] += fxb
-        force[1] += fyb
-        force[2] += x_w[i] * fyb - y_w[i] * fxb
-        jac[0, i] = dfxb_dk
-        jac[1, i] = dfyb_dk
-        jac[2, i] = x_w[i] * dfyb_dk - y_w[i] * dfxb_dk
-        jac[0, 4 + i] = dfxb_dd
-        jac[1, 4 + i] = dfyb_dd
-        jac[2, 4 + i] = x_w[i] * dfyb_dd - y_w[i] * dfxb_dd
-        alpha_out[i] = alpha
-        dalpha_out[i] = dalpha
-        fx_out[i] = fx
-        fy_out[i] = fy
-        vwx_out[i] = vwx
+        force[FX_B] += fxb
+        force[FY_B] += fyb
+        force[M_Z] += x_w[i] * fyb - y_w[i] * fxb
+        jac[FX_B, Z_KAPPA + i] = dfxb_dk
+        jac[FY_B, Z_KAPPA + i] = dfyb_dk
+        jac[M_Z, Z_KAPPA + i] = x_w[i] * dfyb_dk - y_w[i] * dfxb_dk
+        jac[FX_B, Z_DELTA + i] = dfxb_dd
+        jac[FY_B, Z_DELTA + i] = dfyb_dd
+        jac[M_Z, Z_DELTA + i] = x_w[i] * dfyb_dd - y_w[i] * dfxb_dd
+        out.alpha[i] = alpha
+        out.dalpha[i] = dalpha
+        out.fx[i] = fx
+        out.fy[i] = fy
+        out.vwx[i] = vwx
     return True
 
 
@@ -183,6 +193,11 @@ def warm_up(coeffs: np.ndarray) -> None:
     ideal_steer_angles(z, z, z, z, z, 0.5, 0.1, 1e-3, np.empty(4), np.empty(4, np.bool_))
     out = np.empty((8, 4))
     tyre_forces(z, z, np.full(4, 1000.0), np.ones(4), coeffs, out)
-    allocation(z, z, np.ones(4), z, np.full(4, 1000.0), np.ones(4), np.ones(4), z, z, 0.5, coeffs,
-               np.empty(3),
-               np.empty((3, 8)), np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4))
+    allocation(z, z, np.ones(4), z, np.full(4, 1000.0), np.ones(4), np.ones(4), AllocationModel(z, z, 0.5, coeffs),
+               allocation_out())
+
+
+def allocation_out() -> AllocationOut:
+    """Fresh output arrays of :func:`allocation`."""
+    return AllocationOut(np.empty(3), np.empty((3, N_Z)), np.empty(4), np.empty(4), np.empty(4), np.empty(4),
+                         np.empty(4))

@@ -62,6 +62,8 @@ class VehicleModel:
         self.v_floor = params.kinematics.slip_speed_floor
         self.wheel_radius = params.wheel.effective_radius
         self._ones4 = np.ones(4)
+        self.allocation_model = _kernels.AllocationModel(self.x_w, self.y_w, float(self.v_floor),
+                                                         self.tyre.coeffs)
         wheelbase = c.cog_to_front_axle + c.cog_to_rear_axle
         # Static loads: axle loads by the lever rule, split evenly left/right.
         front = c.mass * c.gravity * c.cog_to_rear_axle / wheelbase / 2.0
@@ -109,17 +111,15 @@ class VehicleModel:
         compiled kernel, named here).
         """
         mu = np.broadcast_to(np.asarray(mu_scale, float), (4,))
-        force, jac = np.empty(3), np.empty((3, 8))
-        alpha, dalpha, fx, fy, vwx = np.empty(4), np.empty(4), np.empty(4), np.empty(4), np.empty(4)
+        out = _kernels.allocation_out()
         finite = _kernels.allocation(np.asarray(kappa, float), np.asarray(delta, float),
                                      np.asarray(vcx, float), np.asarray(vcy, float),
                                      np.asarray(fz, float), np.ascontiguousarray(mu), self._ones4,
-                                     self.x_w, self.y_w, self.v_floor, self.tyre.coeffs,
-                                     force, jac, alpha, dalpha, fx, fy, vwx)
+                                     self.allocation_model, out)
         if not finite:  # name the offending quantity (the kernel checked them all at once)
             require_all_finite({"kappa": kappa, "delta": delta, "corner velocity x": vcx,
                                 "corner velocity y": vcy, "fz": fz, "mu_scale": mu})
-        return AllocationForces(force, jac, alpha, dalpha, fx, fy, vwx)
+        return AllocationForces(out.force, out.jac, out.alpha, out.dalpha, out.fx, out.fy, out.vwx)
 
     # --- equations of motion ---------------------------------------------------------------------
     def body_accelerations(self, vx, vy, r, fx_total, fy_total, mz):
