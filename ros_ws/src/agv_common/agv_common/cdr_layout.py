@@ -97,6 +97,15 @@ class FixedLayout:
         self.size = len(self._template)
         self._self_check()
 
+    def float_index(self, path: str) -> int:
+        """Index in the ``floats`` vector of the float64 leaf at ``path`` (the first element of an
+        array leaf), e.g. ``float_index('twist.twist.linear.x')``: encoders resolve their offsets
+        once with it instead of counting leaves by hand."""
+        kind, i = self.index.get(path, (None, None))
+        if kind != _FLOAT:
+            raise LayoutError(f"{self.type_name} has no float64 field {path}")
+        return i.start if isinstance(i, slice) else i
+
     # --- layout -----------------------------------------------------------------------------------
     def _align(self, size: int) -> None:
         self._payload += b"\x00" * ((-len(self._payload)) % size)

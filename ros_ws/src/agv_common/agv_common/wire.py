@@ -214,8 +214,10 @@ def header(ns: int, frame_id: str = ""):
     return message_type("std_msgs/msg/Header")(stamp=stamp(ns), frame_id=frame_id)
 
 
-# Row-major positions of the (x, y, yaw) rows and columns in a 6x6 ROS covariance.
+# Row-major positions of the (x, y, yaw) rows and columns in a 6x6 ROS covariance, and of the
+# diagonal entries of a 3x3 one.
 _PLANAR_IN_6X6 = np.array([6 * i + j for i in (0, 1, 5) for j in (0, 1, 5)])
+_XX_IN_3X3, _YY_IN_3X3, _ZZ_IN_3X3 = 0, 4, 8
 
 
 # The hot messages of the standard types, laid out once per publisher (frame ids, joint names):
@@ -228,13 +230,17 @@ class OdometryEncoder:
     def __init__(self, frame_id: str, child_frame_id: str):
         self.layout = FixedLayout(typestore(), "nav_msgs/msg/Odometry",
                                   {"header.frame_id": frame_id, "child_frame_id": child_frame_id})
-        self._floats = np.zeros(self.layout.n_floats)   # pose (7), cov (36), twist (6), cov (36)
+        self._floats = np.zeros(self.layout.n_floats)
+        at = self.layout.float_index
+        self._pose = PoseOffsets.of(self.layout, "pose.")
+        self._twist = [at("twist.twist.linear.x"), at("twist.twist.linear.y"), at("twist.twist.angular.z")]
+        self._twist_cov = at("twist.covariance")
 
     def encode(self, ns: int, planar_pose, body_twist, pose_cov=None, twist_cov=None) -> bytes:
         f = self._floats
-        _put_pose_with_covariance(f, planar_pose, pose_cov)
-        f[43], f[44], f[48] = body_twist[0], body_twist[1], body_twist[2]
-        _put_covariance(f, 49, twist_cov)
+        self._pose.put(f, planar_pose, pose_cov)
+        f[self._twist] = body_twist[:3]
+        _put_covariance(f, self._twist_cov, twist_cov)
         return self.layout.encode(ns, f)
 
 
@@ -244,10 +250,11 @@ class PoseWithCovarianceEncoder:
     def __init__(self, frame_id: str):
         self.layout = FixedLayout(typestore(), "geometry_msgs/msg/PoseWithCovarianceStamped",
                                   {"header.frame_id": frame_id})
-        self._floats = np.zeros(self.layout.n_floats)   # pose (7), cov (36)
+        self._floats = np.zeros(self.layout.n_floats)
+        self._pose = PoseOffsets.of(self.layout, "pose.")
 
     def encode(self, ns: int, planar_pose, cov) -> bytes:
-        _put_pose_with_covariance(self._floats, planar_pose, cov)
+        self._pose.put(self._floats, planar_pose, cov)
         return self.layout.encode(ns, self._floats)
 
 
@@ -260,11 +267,16 @@ class JointStateEncoder:
             raise LayoutError(f"JointStateEncoder: eight joint names expected, got {len(names)}")
         self.layout = FixedLayout(typestore(), "sensor_msgs/msg/JointState", None,
                                   {"name": list(names), "position": 8, "velocity": 8, "effort": 0})
-        self._floats = np.zeros(16)
+        self._floats = np.zeros(self.layout.n_floats)
+        # position: the four wheel angles then the four steer angles; velocity: the same rates.
+        position, velocity = self.layout.float_index("position"), self.layout.float_index("velocity")
+        self._slices = (slice(position, position + 4), slice(position + 4, position + 8),
+                        slice(velocity, velocity + 4), slice(velocity + 4, velocity + 8))
 
     def encode(self, ns: int, wheel_angle, omega, delta, delta_rate) -> bytes:
         f = self._floats
-        f[0:4], f[4:8], f[8:12], f[12:16] = wheel_angle, delta, omega, delta_rate
+        wheel_angles, steer_angles, wheel_rates, steer_rates = self._slices
+        f[wheel_angles], f[steer_angles], f[wheel_rates], f[steer_rates] = wheel_angle, delta, omega, delta_rate
         return self.layout.encode(ns, f)
 
 
@@ -273,15 +285,21 @@ class ImuEncoder:
 
     def __init__(self, frame_id: str):
         self.layout = FixedLayout(typestore(), "sensor_msgs/msg/Imu", {"header.frame_id": frame_id})
-        f = np.zeros(self.layout.n_floats)    # quaternion (4), cov (9), gyro (3), cov (9), accel (3), cov (9)
-        f[3], f[4] = 1.0, -1.0
+        at = self.layout.float_index
+        f = np.zeros(self.layout.n_floats)
+        f[at("orientation.w")] = 1.0
+        f[at("orientation_covariance")] = -1.0          # no orientation (REP 145)
         self._floats = f
+        gyro_cov, accel_cov = at("angular_velocity_covariance"), at("linear_acceleration_covariance")
+        self._gyro = [at("angular_velocity.z"), gyro_cov + _ZZ_IN_3X3]
+        self._accel = [at("linear_acceleration.x"), at("linear_acceleration.y"), accel_cov + _XX_IN_3X3,
+                       accel_cov + _YY_IN_3X3]
 
     def encode(self, ns: int, gyro_z: float, accel_x: float, accel_y: float, gyro_var: float,
                accel_var: float) -> bytes:
         f = self._floats
-        f[15], f[24] = gyro_z, gyro_var
-        f[25], f[26], f[28], f[32] = accel_x, accel_y, accel_var, accel_var
+        f[self._gyro] = gyro_z, gyro_var
+        f[self._accel] = accel_x, accel_y, accel_var, accel_var
         return self.layout.encode(ns, f)
 
 
@@ -293,12 +311,25 @@ class ClockEncoder:
         return self.layout.encode(ns, EMPTY)
 
 
-def _put_pose_with_covariance(floats: np.ndarray, planar_pose, cov) -> None:
-    """geometry_msgs/PoseWithCovariance leaves (position 0-2, orientation 3-6, covariance 7-42) of
-    a planar pose [x, y, psi] and its 3x3 covariance (None: zeros)."""
-    floats[0], floats[1] = planar_pose[0], planar_pose[1]
-    floats[3:7] = yaw_to_quaternion(planar_pose[2])
-    _put_covariance(floats, 7, cov)
+class PoseOffsets:
+    """Where a geometry_msgs/PoseWithCovariance (under ``prefix``) lands in a layout's floats."""
+
+    def __init__(self, position_x: int, position_y: int, orientation: int, covariance: int):
+        self.position = [position_x, position_y]
+        self.orientation = slice(orientation, orientation + 4)     # x, y, z, w
+        self.covariance = covariance
+
+    @classmethod
+    def of(cls, layout: FixedLayout, prefix: str) -> "PoseOffsets":
+        at = layout.float_index
+        return cls(at(prefix + "pose.position.x"), at(prefix + "pose.position.y"),
+                   at(prefix + "pose.orientation.x"), at(prefix + "covariance"))
+
+    def put(self, floats: np.ndarray, planar_pose, cov) -> None:
+        """A planar pose [x, y, psi] and its 3x3 covariance (None: zeros)."""
+        floats[self.position] = planar_pose[0], planar_pose[1]
+        floats[self.orientation] = yaw_to_quaternion(planar_pose[2])
+        _put_covariance(floats, self.covariance, cov)
 
 
 def _put_covariance(floats: np.ndarray, start: int, cov) -> None:

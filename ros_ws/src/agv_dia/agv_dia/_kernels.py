@@ -24,6 +24,7 @@ ROW_RATE_KAPPA = 17       # 4
 ROW_RATE_STEER = 21       # 4
 N_R = 25
 E_P1, E_P2, E_YAW = 0, 1, 2   # model-error components (and of the command U)
+W0 = 0                        # wheel 1L: the equal-slip rows compare wheels W0 + 1 + i (1R, 2L, 2R) with it
 
 # The kernels' inputs, grouped (numba takes them as typed tuples; every field is an array or a number).
 DiaModel = namedtuple("DiaModel", "allocation inv_m inv_iz sqrt_w rate_on_alpha")
@@ -75,8 +76,9 @@ def evaluate(point, sample, model, want_jac, scratch):
     z_prev, rate_on_alpha = sample.z_prev, model.rate_on_alpha
     for i in range(3):
         r[ROW_MODEL + i] = model_error[i]
-        r[ROW_EQUAL_KAPPA + i] = direction[1 + i] * kappa[1 + i] - direction[0] * kappa[0]
-        r[ROW_EQUAL_ALPHA + i] = direction[1 + i] * alpha[1 + i] - direction[0] * alpha[0]
+        j = W0 + 1 + i
+        r[ROW_EQUAL_KAPPA + i] = direction[j] * kappa[j] - direction[W0] * kappa[W0]
+        r[ROW_EQUAL_ALPHA + i] = direction[j] * alpha[j] - direction[W0] * alpha[W0]
     for i in range(4):
         r[ROW_EFFORT_KAPPA + i] = kappa[i]
         r[ROW_EFFORT_ALPHA + i] = alpha[i] + align[i] * (delta[i] - sample.delta_ideal[i])
@@ -94,10 +96,11 @@ def evaluate(point, sample, model, want_jac, scratch):
             jac[ROW_MODEL + E_P2, j] = (-s_pt * jf[FX_B, j] + c_pt * jf[FY_B, j]) * inv_m
             jac[ROW_MODEL + E_YAW, j] = jf[M_Z, j] * model.inv_iz
         for i in range(3):
-            jac[ROW_EQUAL_KAPPA + i, Z_KAPPA] = -direction[0]
-            jac[ROW_EQUAL_KAPPA + i, Z_KAPPA + 1 + i] = direction[1 + i]
-            jac[ROW_EQUAL_ALPHA + i, Z_DELTA] = -direction[0] * dalpha[0]
-            jac[ROW_EQUAL_ALPHA + i, Z_DELTA + 1 + i] = direction[1 + i] * dalpha[1 + i]
+            j = W0 + 1 + i
+            jac[ROW_EQUAL_KAPPA + i, Z_KAPPA + W0] = -direction[W0]
+            jac[ROW_EQUAL_KAPPA + i, Z_KAPPA + j] = direction[j]
+            jac[ROW_EQUAL_ALPHA + i, Z_DELTA + W0] = -direction[W0] * dalpha[W0]
+            jac[ROW_EQUAL_ALPHA + i, Z_DELTA + j] = direction[j] * dalpha[j]
         for i in range(4):
             jac[ROW_EFFORT_KAPPA + i, Z_KAPPA + i] = 1.0
             jac[ROW_EFFORT_ALPHA + i, Z_DELTA + i] = dalpha[i] + align[i]

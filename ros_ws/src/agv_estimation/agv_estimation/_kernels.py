@@ -7,6 +7,7 @@ encoder update with its gating. ``ekf.PlanarEkf`` owns the model; these own the 
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 import numpy as np
@@ -15,6 +16,17 @@ from agv_vehicle._kernels import cholesky, corner_velocity, to_wheel_plane
 
 N = 7
 X, Y, PSI, VX, VY, R, BG = range(N)
+# Rows of the encoder measurement: four longitudinal (omega Re), then four lateral (zero side speed).
+ROW_LONG0, ROW_LAT0, N_ENCODER_ROWS = 0, 4, 8
+
+# The encoder kernels' inputs, grouped (numba takes them as typed tuples).
+EncoderGeometry = namedtuple("EncoderGeometry", "x_w y_w wheel_radius")
+EncoderRows = namedtuple("EncoderRows", "kappa_e alpha_e var_long var_lat")    # filled by encoder_model
+EncoderGate = namedtuple("EncoderGate", "correlation wheel_gate")
+SlipCurves = namedtuple("SlipCurves", "kappa fx alpha fy")    # inverse pure-slip curves; length 1: none
+MeasuredMotion = namedtuple("MeasuredMotion", "ax ay yaw_share a_over_g")
+EncoderNoise = namedtuple("EncoderNoise", "base_long slip_per_g base_lat lateral_per_g transient_long "
+                                          "transient_lat")
 
 
 @numba.njit(cache=True)
@@ -81,16 +93,19 @@ def kalman_update(x, p, innovation, h, r_cov, gate, mask):
 
 
 @numba.njit(cache=True)
-def encoder_update(x, p, omega, delta, x_w, y_w, re, kappa_e, alpha_e, var_long, var_lat,
-                   correlation, wheel_gate, mask):
+def encoder_update(x, p, omega, delta, geometry, model, gate, mask):
     """Wheel encoders: omega_i Re = v_wx,i + kappa_e |v_wx,i| and 0 = v_wy,i + alpha_e |v_wx,i|
-    (contact-point velocity in each wheel plane), per-row gating against ``wheel_gate``; returns the
-    number of gated rows. ``var_long`` / ``var_lat`` are the rows' variances before ``correlation``."""
+    (contact-point velocity in each wheel plane; ``model`` from encoder_model), per-row gating
+    against ``gate.wheel_gate``; returns the number of gated rows. The rows' variances are
+    inflated by ``gate.correlation``."""
     vx, vy, r = x[VX], x[VY], x[R]
-    rows = np.zeros((8, N))
-    innovation = np.zeros(8)
-    r_diag = np.zeros(8)
+    x_w, y_w, re = geometry.x_w, geometry.y_w, geometry.wheel_radius
+    kappa_e, alpha_e = model.kappa_e, model.alpha_e
+    rows = np.zeros((N_ENCODER_ROWS, N))
+    innovation = np.zeros(N_ENCODER_ROWS)
+    r_diag = np.zeros(N_ENCODER_ROWS)
     for i in range(4):
+        lon, lat_row = ROW_LONG0 + i, ROW_LAT0 + i
         c, s = math.cos(delta[i]), math.sin(delta[i])
         vcx, vcy = corner_velocity(vx, vy, r, x_w[i], y_w[i])
         vwx, vwy = to_wheel_plane(vcx, vcy, c, s)
@@ -99,21 +114,21 @@ def encoder_update(x, p, omega, delta, x_w, y_w, re, kappa_e, alpha_e, var_long,
         # d|v_wx|/dx = sign(v_wx) dv_wx/dx: the slip terms add to the measurement Jacobian.
         hx_vx, hx_vy, hx_r = c, s, -c * y_w[i] + s * x_w[i]
         gain = 1.0 + kappa_e[i] * sgn
-        rows[i, VX], rows[i, VY], rows[i, R] = hx_vx * gain, hx_vy * gain, hx_r * gain
+        rows[lon, VX], rows[lon, VY], rows[lon, R] = hx_vx * gain, hx_vy * gain, hx_r * gain
         lat = alpha_e[i] * sgn
-        rows[4 + i, VX] = -s + lat * hx_vx
-        rows[4 + i, VY] = c + lat * hx_vy
-        rows[4 + i, R] = s * y_w[i] + c * x_w[i] + lat * hx_r
-        innovation[i] = omega[i] * re - vwx - kappa_e[i] * speed
-        innovation[4 + i] = -vwy - alpha_e[i] * speed
-        r_diag[i] = correlation * var_long[i]
-        r_diag[4 + i] = correlation * var_lat[i]
-    ok = np.zeros(8, dtype=np.bool_)
+        rows[lat_row, VX] = -s + lat * hx_vx
+        rows[lat_row, VY] = c + lat * hx_vy
+        rows[lat_row, R] = s * y_w[i] + c * x_w[i] + lat * hx_r
+        innovation[lon] = omega[i] * re - vwx - kappa_e[i] * speed
+        innovation[lat_row] = -vwy - alpha_e[i] * speed
+        r_diag[lon] = gate.correlation * model.var_long[i]
+        r_diag[lat_row] = gate.correlation * model.var_lat[i]
+    ok = np.zeros(N_ENCODER_ROWS, dtype=np.bool_)
     n_ok = 0
-    for i in range(8):
+    for i in range(N_ENCODER_ROWS):
         hp = rows[i] @ p
         s_ii = hp @ rows[i] + r_diag[i]
-        if innovation[i] * innovation[i] / s_ii < wheel_gate:
+        if innovation[i] * innovation[i] / s_ii < gate.wheel_gate:
             ok[i] = True
             n_ok += 1
     if n_ok > 0:
@@ -121,25 +136,28 @@ def encoder_update(x, p, omega, delta, x_w, y_w, re, kappa_e, alpha_e, var_long,
         innov = np.zeros(n_ok)
         r_cov = np.zeros((n_ok, n_ok))
         j = 0
-        for i in range(8):
+        for i in range(N_ENCODER_ROWS):
             if ok[i]:
                 h[j] = rows[i]
                 innov[j] = innovation[i]
                 r_cov[j, j] = r_diag[i]
                 j += 1
         kalman_update(x, p, innov, h, r_cov, -1.0, mask)
-    return 8 - n_ok
+    return N_ENCODER_ROWS - n_ok
 
 
 @numba.njit(cache=True)
-def encoder_model(delta, fz, ax, ay, share, mass, x_w, y_w, kx, fx, ky, fy, vx, vy, r, a_tot,
-                  base_long, slip_noise_per_g, base_lat, lateral_noise_per_g, transient_long, transient_lat,
-                  kappa_e, alpha_e, var_long, var_lat):
-    """The slip-aware encoder model of each wheel: the slips (kappa_e, alpha_e) its tyre needs for
-    the measured acceleration (a quarter of m a plus the wheel's ``share`` of the yaw moment over
-    its load ``fz``, resolved in the wheel plane and passed through the inverse pure-slip curves
-    (kx, fx) and (ky, fy); no curves: zero) and the variances of the two encoder rows: a base
-    (speed noise, lateral noise), a part growing with |a| |v_wx| and the transient-slip part."""
+def encoder_model(delta, fz, motion, mass, x_w, y_w, curves, x, noise, out):
+    """The slip-aware encoder model of each wheel (into ``out``, EncoderRows): the slips
+    (kappa_e, alpha_e) its tyre needs for the measured acceleration (a quarter of m a plus the
+    wheel's ``motion.yaw_share`` of the yaw moment over its load ``fz``, resolved in the wheel plane
+    and passed through the inverse pure-slip ``curves``; no curves: zero) and the variances of the
+    two encoder rows: a base (speed noise, lateral noise), a part growing with |a| |v_wx| and the
+    transient-slip part. ``x`` is the filter state (its body velocity)."""
+    ax, ay, share, a_tot = motion.ax, motion.ay, motion.yaw_share, motion.a_over_g
+    kx, fx, ky, fy = curves.kappa, curves.fx, curves.alpha, curves.fy
+    vx, vy, r = x[VX], x[VY], x[R]
+    kappa_e, alpha_e, var_long, var_lat = out.kappa_e, out.alpha_e, out.var_long, out.var_lat
     use_curves = kx.shape[0] > 1
     for i in range(4):
         c, s = math.cos(delta[i]), math.sin(delta[i])
@@ -155,10 +173,10 @@ def encoder_model(delta, fz, ax, ay, share, mass, x_w, y_w, kx, fx, ky, fy, vx, 
             alpha_e[i] = 0.0
         vcx, vcy = corner_velocity(vx, vy, r, x_w[i], y_w[i])
         speed = abs(c * vcx + s * vcy)
-        grow_long = slip_noise_per_g * a_tot * speed
-        grow_lat = lateral_noise_per_g * a_tot * speed
-        var_long[i] = base_long + grow_long * grow_long + transient_long
-        var_lat[i] = base_lat + grow_lat * grow_lat + transient_lat
+        grow_long = noise.slip_per_g * a_tot * speed
+        grow_lat = noise.lateral_per_g * a_tot * speed
+        var_long[i] = noise.base_long + grow_long * grow_long + noise.transient_long
+        var_lat[i] = noise.base_lat + grow_lat * grow_lat + noise.transient_lat
 
 
 def warm_up() -> None:
@@ -166,8 +184,9 @@ def warm_up() -> None:
     x, p, z4 = np.zeros(N), np.eye(N), np.zeros(4)
     predict_covariance(p, 0.0025, 0.0, 0.0, 0.0, 0.0, np.zeros(N))
     kalman_update(x, p, np.zeros(1), np.ones((1, N)), np.eye(1), -1.0, np.ones(N, np.bool_))
-    encoder_update(x, p, z4, z4, z4, z4, 0.3, z4, z4, np.ones(4), np.ones(4), 1.0, 25.0, np.ones(N, np.bool_))
+    rows = EncoderRows(z4.copy(), z4.copy(), np.ones(4), np.ones(4))
+    encoder_update(x, p, z4, z4, EncoderGeometry(z4, z4, 0.3), rows, EncoderGate(1.0, 25.0), np.ones(N, np.bool_))
     curve = np.linspace(0.0, 1.0, 3)
     for table in (curve, np.zeros(1)):
-        encoder_model(z4, np.ones(4), 0.0, 0.0, 0.0, 1.0, z4, z4, table, table, table, table, 0.0, 0.0, 0.0,
-                      0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, z4.copy(), z4.copy(), z4.copy(), z4.copy())
+        encoder_model(z4, np.ones(4), MeasuredMotion(0.0, 0.0, 0.0, 0.0), 1.0, z4, z4,
+                      SlipCurves(table, table, table, table), x, EncoderNoise(1.0, 0.0, 1.0, 0.0, 0.0, 0.0), rows)

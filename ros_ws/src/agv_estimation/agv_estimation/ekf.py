@@ -98,7 +98,9 @@ class PlanarEkf:
         self._q_cache = None
         self._all_states = np.ones(N, bool)
         self._velocity_states = self._mask((VX, VY, R))
-        self._encoder_work = tuple(np.zeros(4) for _ in range(4))   # kappa_e, alpha_e, var_long, var_lat
+        self._encoder_rows = _kernels.EncoderRows(*(np.zeros(4) for _ in range(4)))
+        self._encoder_geometry = _kernels.EncoderGeometry(self.x_w, self.y_w, float(self.re))
+        self._encoder_gate = _kernels.EncoderGate(float(settings.correlation), float(settings.wheel_gate))
         self._no_curve, self._no_loads = np.zeros(1), np.ones(4)
         self._gyro_h = np.zeros((1, N))
         self._gyro_h[0, R] = self._gyro_h[0, BG] = 1.0
@@ -202,18 +204,20 @@ class PlanarEkf:
         # i.e. a contact-point velocity error ~ (jerk / (g c)) * sigma, c the slip stiffness.
         transient = st.transient_gain * (self.jerk / self.g + self.r_dot_rate * self._arm / self.g) \
             * st.relaxation_length
-        w = self._encoder_work
+        rows = self._encoder_rows
         _kernels.encoder_model(
-            np.asarray(delta, float), fz, ax, ay, m.yaw_inertia * self.r_dot / self._lever2, m.mass, self.x_w,
-            self.y_w, kx, fx, ky, fy, self.x[VX], self.x[VY], self.x[R], math.hypot(ax, ay) / self.g,
-            (st.wheel_speed_noise * self.re) ** 2, st.slip_noise_per_g, st.lateral_noise ** 2,
-            st.lateral_noise_per_g, (transient / self._c_long) ** 2, (transient / self._c_lat) ** 2, *w)
+            np.asarray(delta, float), fz,
+            _kernels.MeasuredMotion(ax, ay, m.yaw_inertia * self.r_dot / self._lever2, math.hypot(ax, ay) / self.g),
+            m.mass, self.x_w, self.y_w, _kernels.SlipCurves(kx, fx, ky, fy), self.x,
+            _kernels.EncoderNoise((st.wheel_speed_noise * self.re) ** 2, st.slip_noise_per_g, st.lateral_noise ** 2,
+                                  st.lateral_noise_per_g, (transient / self._c_long) ** 2,
+                                  (transient / self._c_lat) ** 2), rows)
         # Per-wheel gating (a wheel spinning or locking is an outlier for this model); the encoders
         # inform the velocities only: their slip-model errors are coloured, and through the
         # cross-covariances they would otherwise drag position and heading.
         self.counters.wheel_gated += int(_kernels.encoder_update(
-            self.x, self.P, np.asarray(omega, float), np.asarray(delta, float), self.x_w, self.y_w,
-            self.re, w[0], w[1], w[2], w[3], st.correlation, st.wheel_gate, self._velocity_states))
+            self.x, self.P, np.asarray(omega, float), np.asarray(delta, float), self._encoder_geometry, rows,
+            self._encoder_gate, self._velocity_states))
 
     def update_magnet(self, t: float, fix) -> str:
         """Fix (x, y, psi) stamped ``t``; returns 'used', 'gated', 'late' (used) or 'too old'."""

@@ -98,8 +98,7 @@ def advance(s, u_d, u_s, substeps, p, coeffs, mu, out):
             s[KAPPA0 + i] = _relax(s[KAPPA0 + i], (omega * re - vwx) / p[P_SIGMA], rate, h)
             s[ALPHA0 + i] = _relax(s[ALPHA0 + i], -vwy / p[P_SIGMA], rate, h)
             fz = max(p[P_FZ_STATIC + i] + p[P_DFZ_DAX + i] * ax_f + p[P_DFZ_DAY + i] * ay_f, 0.0)
-            f = _tyre(s[KAPPA0 + i], s[ALPHA0 + i], fz, mu[i], coeffs)
-            fx, fy = f[0], f[1]
+            fx, fy, _, _, _, _, _, _ = _tyre(s[KAPPA0 + i], s[ALPHA0 + i], fz, mu[i], coeffs)
             out[OUT_FX0 + i] = fx
             out[OUT_FY0 + i] = fy
             out[OUT_FZ0 + i] = fz

@@ -7,6 +7,7 @@ numpy expressions cost more in call overhead than in arithmetic at 400 Hz).
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 import numba
 import numpy as np
@@ -35,14 +36,33 @@ def nearest_reachable(delta_ref, delta, travel):
     return out
 
 
+# Feedforward tyre force models (ServoSettings.feedforward / feedforward_tyre).
+FF_OFF, FF_LINEAR, FF_MAGIC_FORMULA = 0, 1, 2
+# Layout of the constants vector of servo_sample (ServoBank builds it once).
+(KP, KI, K_DELTA, K_RATE, K_TORQUE, K_INT, TS, DRIVE_LIMIT, POWER_LIMIT, I_D, INT_LIMIT, RATE_LIMIT, TRAVEL,
+ STEER_LIMIT, I_S, LAG_S, INERTIA, VISCOUS, RE, SLIP_STIFFNESS) = range(20)
+N_CONSTANTS = 20
+
+
+# The servo kernels' inputs, grouped (numba takes them as typed tuples of four-wheel arrays).
+WheelReferences = namedtuple("WheelReferences", "omega omega_dot kappa alpha fz delta")
+Joints = namedtuple("Joints", "omega delta delta_rate")
+# Loop state, updated in place: drive integrators, steer integrators, the steer torque the motor lag
+# model expects from the commands sent, and the rate-limited steer reference.
+ServoState = namedtuple("ServoState", "integral xi steer_torque_model delta_ref_filtered")
+
+
 @numba.njit(cache=True)
-def servo_step(omega_ref, omega, feedforward, delta_ref, delta, delta_rate,
-               integral, xi, steer_torque_model, delta_ref_filtered,
-               kp, ki, k_delta, k_rate, k_torque, k_int, ts, drive_limit, power_limit, i_d, int_limit,
-               rate_limit, travel, steer_limit, i_s, lag_s):
-    """One sample; updates ``integral``, ``xi``, ``steer_torque_model`` and ``delta_ref_filtered``
-    in place and returns (drive, steer, omega_error, delta_error, feedback, drive_saturated,
-    steer_saturated)."""
+def servo_step(omega_ref, feedforward, delta_ref, joints, state, k):
+    """One sample with the constants vector ``k``; updates ``state`` in place and returns (drive,
+    steer, omega_error, delta_error, feedback, drive_saturated, steer_saturated)."""
+    omega, delta, delta_rate = joints.omega, joints.delta, joints.delta_rate
+    integral, xi, steer_torque_model, delta_ref_filtered = (state.integral, state.xi, state.steer_torque_model,
+                                                            state.delta_ref_filtered)
+    kp, ki, ts, int_limit = k[KP], k[KI], k[TS], k[INT_LIMIT]
+    drive_limit, power_limit, i_d = k[DRIVE_LIMIT], k[POWER_LIMIT], k[I_D]
+    k_delta, k_rate, k_torque, k_int = k[K_DELTA], k[K_RATE], k[K_TORQUE], k[K_INT]
+    steer_limit, i_s, lag_s = k[STEER_LIMIT], k[I_S], k[LAG_S]
     n = omega.shape[0]
     drive = np.empty(n)
     steer = np.empty(n)
@@ -51,8 +71,8 @@ def servo_step(omega_ref, omega, feedforward, delta_ref, delta, delta_rate,
     feedback = np.empty(n)
     drive_sat = np.zeros(n, dtype=np.bool_)
     steer_sat = np.zeros(n, dtype=np.bool_)
-    target = nearest_reachable(delta_ref, delta, travel)
-    max_step = rate_limit * ts
+    target = nearest_reachable(delta_ref, delta, k[TRAVEL])
+    max_step = k[RATE_LIMIT] * ts
     for i in range(n):
         # --- drive: PI + feedforward, torque and power limits, anti-windup ---
         e = omega_ref[i] - omega[i]
@@ -81,14 +101,6 @@ def servo_step(omega_ref, omega, feedforward, delta_ref, delta, delta_rate,
     return drive, steer, e_omega, e_delta, feedback, drive_sat, steer_sat
 
 
-# Feedforward tyre force models (ServoSettings.feedforward / feedforward_tyre).
-FF_OFF, FF_LINEAR, FF_MAGIC_FORMULA = 0, 1, 2
-# Layout of the constants vector of servo_sample (ServoBank builds it once).
-(KP, KI, K_DELTA, K_RATE, K_TORQUE, K_INT, TS, DRIVE_LIMIT, POWER_LIMIT, I_D, INT_LIMIT, RATE_LIMIT, TRAVEL,
- STEER_LIMIT, I_S, LAG_S, INERTIA, VISCOUS, RE, SLIP_STIFFNESS) = range(20)
-N_CONSTANTS = 20
-
-
 @numba.njit(cache=True)
 def drive_feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, mode, k, coeffs, out):
     """u_ff = (J w_dot_ref + B w_ref + Re F_x,ref) / i_d per wheel, F_x,ref from the linear slip
@@ -106,25 +118,20 @@ def drive_feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, mode, 
 
 
 @numba.njit(cache=True)
-def servo_sample(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, delta_ref, omega, delta, delta_rate,
-                 integral, xi, steer_torque_model, delta_ref_filtered, k, ff_mode, coeffs):
+def servo_sample(refs, joints, state, k, ff_mode, coeffs):
     """Feedforward and one servo_step with the constants vector ``k``: (drive, steer, omega_error,
     delta_error, feedback, drive_saturated, steer_saturated, feedforward)."""
-    ff = np.empty(omega_ref.shape[0])
-    drive_feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, ff_mode, k, coeffs, ff)
-    drive, steer, e, e_delta, fb, sat, steer_sat = servo_step(
-        omega_ref, omega, ff, delta_ref, delta, delta_rate, integral, xi, steer_torque_model, delta_ref_filtered,
-        k[KP], k[KI], k[K_DELTA], k[K_RATE], k[K_TORQUE], k[K_INT], k[TS], k[DRIVE_LIMIT], k[POWER_LIMIT], k[I_D],
-        k[INT_LIMIT], k[RATE_LIMIT], k[TRAVEL], k[STEER_LIMIT], k[I_S], k[LAG_S])
+    ff = np.empty(refs.omega.shape[0])
+    drive_feedforward(refs.omega, refs.omega_dot, refs.kappa, refs.alpha, refs.fz, ff_mode, k, coeffs, ff)
+    drive, steer, e, e_delta, fb, sat, steer_sat = servo_step(refs.omega, ff, refs.delta, joints, state, k)
     return drive, steer, e, e_delta, fb, sat, steer_sat, ff
 
 
 def warm_up() -> None:
     """Compile (or load from the numba cache) now, not on the first control sample."""
     z = np.zeros(4)
-    servo_step(z, z, z, z, z, z, z.copy(), z.copy(), z.copy(), z.copy(),
-               1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.0025, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 0.5)
     k = np.ones(N_CONSTANTS)
+    k[TS] = 0.0025
     for mode in (FF_OFF, FF_LINEAR, FF_MAGIC_FORMULA):
-        servo_sample(z, z, z, z, np.full(4, 1000.0), z, z, z, z, z.copy(), z.copy(), z.copy(), z.copy(), k, mode,
-                     np.ones(12))
+        servo_sample(WheelReferences(z, z, z, z, np.full(4, 1000.0), z), Joints(z, z, z),
+                     ServoState(z.copy(), z.copy(), z.copy(), z.copy()), k, mode, np.ones(12))

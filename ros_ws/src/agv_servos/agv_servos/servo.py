@@ -102,9 +102,11 @@ class ServoBank:
         if self.delta_ref_filtered is None:
             self.delta_ref_filtered = np.array(delta, float)
         drive, steer, e, e_delta, fb, saturated, steer_sat, ff = _kernels.servo_sample(
-            as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref), as_array(alpha_ref), as_array(fz),
-            as_array(delta_ref), as_array(omega), delta, as_array(delta_rate), self.integral, self.xi,
-            self.steer_torque_model, self.delta_ref_filtered, self.constants, self.ff_mode, self.model.tyre.coeffs)
+            _kernels.WheelReferences(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
+                                     as_array(alpha_ref), as_array(fz), as_array(delta_ref)),
+            _kernels.Joints(as_array(omega), delta, as_array(delta_rate)),
+            _kernels.ServoState(self.integral, self.xi, self.steer_torque_model, self.delta_ref_filtered),
+            self.constants, self.ff_mode, self.model.tyre.coeffs)
         return ServoOutput(drive, steer, e, e_delta, ff, fb, saturated, steer_sat)
 
     def hold(self, omega, delta, delta_rate, decel: float = 3.0) -> ServoOutput:
