@@ -16,6 +16,7 @@ import timeit
 
 import numpy as np
 
+from agv_common import testing
 from agv_common import wire
 from agv_common.testing import fill_random, message_class
 
@@ -83,7 +84,7 @@ def ping_pong(mode: str) -> None:
         node = rclpy.create_node("bench_wire_ping", context=ctx)
         pub = node.create_publisher(Odometry, "/bench_wire/in", qos.CONTROL)
         codec = wire.WireType(Odometry)
-        est = wire.odometry(0, "world", "base_link", [1.0, 2.0, 0.3], [4.0, 0.1, 0.2], np.eye(3), np.eye(3))
+        est = testing.odometry(0, "world", "base_link", [1.0, 2.0, 0.3], [4.0, 0.1, 0.2], np.eye(3), np.eye(3))
         done, count = Future(), [0]
 
         def on_message(msg):

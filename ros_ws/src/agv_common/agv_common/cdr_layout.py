@@ -20,6 +20,7 @@ out, or any difference, raises :class:`LayoutError`); the tests also round-trip 
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 
 import numpy as np
 from rosbags.interfaces import Nodetype
@@ -35,6 +36,53 @@ STAMP_PATHS = ("header.stamp", "clock")  # the stamp of a message (std_msgs/Head
 
 class LayoutError(ValueError):
     """The message type (or the given shape) cannot be laid out as a fixed CDR buffer."""
+
+
+# Kinds of the fields :func:`fields` yields, and the count of a sequence.
+MESSAGE, STAMP, STRING, STRINGS, NUMERIC = "message", "stamp", "string", "strings", "numeric"
+SEQUENCE = -1
+_TIME = "builtin_interfaces/msg/Time"
+
+
+@dataclass(frozen=True)
+class Field:
+    """One field of a message definition, by dotted path: a nested MESSAGE (``type`` is its type
+    name; its fields follow), the message's STAMP (header.stamp, or a Clock's clock), a STRING, a
+    string sequence (STRINGS) or a NUMERIC leaf of primitive ``type`` with ``count`` None (a
+    scalar), n (a fixed array) or SEQUENCE (a sequence: its length belongs to the shape)."""
+
+    path: str
+    kind: str
+    type: str
+    count: int | None = None
+
+
+def fields(store, type_name: str, prefix: str = ""):
+    """The fields of ``type_name`` in declaration (= CDR) order, depth first: the one walk over a
+    type store's definitions that the layouts, the probe and the flattening share. Raises
+    LayoutError on what no fixed layout can hold (arrays of strings, sequences of messages)."""
+    for name, (kind, desc) in store.get_msgdef(type_name).fields:
+        path = prefix + name
+        if kind == Nodetype.NAME:
+            if path in STAMP_PATHS and desc == _TIME:
+                yield Field(path, STAMP, desc)
+            else:
+                yield Field(path, MESSAGE, desc)
+                yield from fields(store, desc, path + ".")
+        elif kind == Nodetype.BASE:
+            yield Field(path, STRING if desc[0] == "string" else NUMERIC, desc[0])
+        elif kind == Nodetype.ARRAY:
+            (sub_kind, sub), count = desc
+            if sub_kind != Nodetype.BASE or sub[0] == "string":
+                raise LayoutError(f"{type_name}.{name}: arrays of {sub} are not laid out")
+            yield Field(path, NUMERIC, sub[0], count)
+        elif kind == Nodetype.SEQUENCE:
+            (sub_kind, sub), _ = desc
+            if sub_kind != Nodetype.BASE:
+                raise LayoutError(f"{type_name}.{name}: sequences of {sub} are not laid out")
+            yield Field(path, STRINGS if sub[0] == "string" else NUMERIC, sub[0], SEQUENCE)
+        else:
+            raise LayoutError(f"{type_name}.{name}: field kind {kind} is not laid out")
 
 
 class Decoded:
@@ -86,7 +134,7 @@ class FixedLayout:
         self._stamp_offset = None
         self._used: set[str] = set()
         self.n_floats = 0
-        self._walk(type_name, "")
+        self._walk(type_name)
         unused = (set(self._strings) | set(self._sequences)) - self._used
         if unused:
             raise LayoutError(f"{type_name} has no string/sequence field {sorted(unused)}")
@@ -137,50 +185,36 @@ class FixedLayout:
             self._others.append((offset, struct.Struct("<" + fmt * count), 0 if scalar else count))
         self._payload += b"\x00" * (size * count)
 
-    def _walk(self, type_name: str, prefix: str) -> None:
-        for name, (kind, desc) in self._store.get_msgdef(type_name).fields:
-            path = prefix + name
-            if kind == Nodetype.NAME and path in STAMP_PATHS and desc == "builtin_interfaces/msg/Time":
+    def _walk(self, type_name: str) -> None:
+        for f in fields(self._store, type_name):
+            path = f.path
+            if f.kind == MESSAGE:
+                continue
+            if f.kind == STAMP:
                 self._align(4)
                 self._stamp_offset = len(self._payload)
                 self._payload += b"\x00" * 8
-            elif kind == Nodetype.NAME:
-                self._walk(desc, path + ".")
-            elif kind == Nodetype.BASE:
-                if desc[0] == "string":
-                    self._used.add(path)
-                    self.index[path] = (_STRING, None)
-                    self._string(self._strings.get(path, ""))
-                else:
-                    self._numeric(path, desc[0], 1, scalar=True)
-            elif kind == Nodetype.ARRAY:
-                (sub_kind, sub), count = desc
-                if sub_kind != Nodetype.BASE or sub[0] == "string":
-                    raise LayoutError(f"{self.type_name}.{path}: arrays of {sub} are not laid out")
-                self._numeric(path, sub[0], count, scalar=False)
-            elif kind == Nodetype.SEQUENCE:
-                (sub_kind, sub), _ = desc
-                if sub_kind != Nodetype.BASE:
-                    raise LayoutError(f"{self.type_name}.{path}: sequences of {sub} are not laid out")
+            elif f.kind == STRING:
+                self._used.add(path)
+                self.index[path] = (_STRING, None)
+                self._string(self._strings.get(path, ""))
+            elif f.count != SEQUENCE:
+                self._numeric(path, f.type, 1 if f.count is None else f.count, scalar=f.count is None)
+            else:
                 if path not in self._sequences:
                     raise LayoutError(f"{self.type_name}.{path}: give the sequence's length or content")
                 self._used.add(path)
                 value = self._sequences[path]
                 self._align(4)
-                if sub[0] == "string":
-                    count = struct.pack("<I", len(value))
-                    self._checks.append((4 + len(self._payload), count))
-                    self._payload += count
+                length = struct.pack("<I", len(value) if f.kind == STRINGS else int(value))
+                self._checks.append((4 + len(self._payload), length))
+                self._payload += length
+                if f.kind == STRINGS:
                     self.index[path] = (_STRING, None)
-                    for s in value:
-                        self._string(str(s))
+                    for text in value:
+                        self._string(str(text))
                 else:
-                    count = struct.pack("<I", int(value))
-                    self._checks.append((4 + len(self._payload), count))
-                    self._payload += count
-                    self._numeric(path, sub[0], int(value), scalar=False)
-            else:
-                raise LayoutError(f"{self.type_name}.{path}: field kind {kind} is not laid out")
+                    self._numeric(path, f.type, int(value), scalar=False)
 
     def _float_runs(self):
         """Contiguous runs of float64 leaves: (payload offset, index of the first float, count)."""
@@ -254,8 +288,7 @@ class FixedLayout:
             others.append(vals if array else vals[0])
         stamp = 1_234_567_890_123
         mine = self.encode(stamp, floats, others)
-        msg = _probe(self._store, self.type_name, "", self._strings, self._sequences, floats, others,
-                     stamp, [0], [0])
+        msg = _probe(self._store, self.type_name, self._strings, self._sequences, floats, others, stamp)
         theirs = bytes(self._store.serialize_cdr(msg, self.type_name))
         back = self.decode(mine)
         if mine != theirs or back is None or not np.array_equal(back.floats, floats) or (
@@ -263,34 +296,41 @@ class FixedLayout:
             raise LayoutError(f"{self.type_name}: the compiled layout differs from the type store's CDR")
 
 
-def _probe(store, type_name, prefix, strings, sequences, floats, others, stamp, fi, oi):
+def _probe(store, type_name, strings, sequences, floats, others, stamp):
     """The type store's message with the probe values (to check a layout against)."""
-    cls = store.types[type_name]
-    kwargs = {}
-    for name, (kind, desc) in store.get_msgdef(type_name).fields:
-        path = prefix + name
-        if kind == Nodetype.NAME:
-            if path in STAMP_PATHS and desc == "builtin_interfaces/msg/Time":
-                kwargs[name] = store.types[desc](sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
-            else:
-                kwargs[name] = _probe(store, desc, path + ".", strings, sequences, floats, others, stamp, fi, oi)
-        elif kind == Nodetype.BASE and desc[0] == "string":
-            kwargs[name] = strings.get(path, "")
-        elif kind == Nodetype.SEQUENCE and desc[0][1][0] == "string":
-            kwargs[name] = list(sequences[path])
+    values: dict = {}
+    message_types = {"": type_name}
+    float_values, other_values = iter(floats), iter(others)
+    for f in fields(store, type_name):
+        if f.kind == MESSAGE:
+            message_types[f.path] = f.type
+        elif f.kind == STAMP:
+            values[f.path] = store.types[_TIME](sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000)
+        elif f.kind == STRING:
+            values[f.path] = strings.get(f.path, "")
+        elif f.kind == STRINGS:
+            values[f.path] = list(sequences[f.path])
         else:
-            typ = desc[0] if kind == Nodetype.BASE else desc[0][1][0]
-            count = 1 if kind == Nodetype.BASE else (desc[1] if kind == Nodetype.ARRAY else int(sequences[path]))
-            if typ == "float64":
-                vals = floats[fi[0]:fi[0] + count]
-                fi[0] += count
-                kwargs[name] = float(vals[0]) if kind == Nodetype.BASE else np.array(vals)
+            count = 1 if f.count is None else (int(sequences[f.path]) if f.count == SEQUENCE else f.count)
+            if f.type == "float64":
+                vals = [next(float_values) for _ in range(count)]
+                values[f.path] = float(vals[0]) if f.count is None else np.array(vals, dtype=float)
             else:
-                val = others[oi[0]]
-                oi[0] += 1
-                kwargs[name] = val if kind == Nodetype.BASE else np.array(
-                    val, dtype=bool if typ == "bool" else np.dtype({"byte": "uint8", "char": "uint8"}.get(typ, typ)))
-    return cls(**kwargs)
+                val = next(other_values)
+                dtype = bool if f.type == "bool" else np.dtype({"byte": "uint8", "char": "uint8"}.get(f.type, f.type))
+                values[f.path] = val if f.count is None else np.array(val, dtype=dtype)
+    return _assemble(store, message_types, values)
+
+
+def _assemble(store, message_types: dict, values: dict):
+    """Build the nested type-store messages bottom up from leaf ``values`` by dotted path;
+    ``message_types`` maps each message's path ('' the root) to its type."""
+    for path in sorted(message_types, key=lambda p: -(p.count(".") + 1 if p else 0)):
+        prefix = path + "." if path else ""
+        kwargs = {k[len(prefix):]: v for k, v in values.items()
+                  if k.startswith(prefix) and k != path and "." not in k[len(prefix):]}
+        values[path] = store.types[message_types[path]](**kwargs)
+    return values[""]
 
 
 def flatten_with_shape(store, type_name: str, msg):
@@ -302,40 +342,34 @@ def flatten_with_shape(store, type_name: str, msg):
     strings: dict = {}
     sequences: dict = {}
     index: dict = {}
-    stamp = [0]
-
-    def walk(tn, m, prefix):
-        for name, (kind, desc) in store.get_msgdef(tn).fields:
-            path = prefix + name
-            v = getattr(m, name)
-            if kind == Nodetype.NAME and path in STAMP_PATHS and desc == "builtin_interfaces/msg/Time":
-                stamp[0] = int(v.sec) * 1_000_000_000 + int(v.nanosec)
-            elif kind == Nodetype.NAME:
-                walk(desc, v, path + ".")
-            elif kind == Nodetype.BASE and desc[0] == "string":
-                index[path], strings[path] = (_STRING, None), v
-            elif kind == Nodetype.SEQUENCE and desc[0][1][0] == "string":
-                index[path], strings[path] = (_STRING, None), list(v)
-                sequences[path] = list(v)
-            elif kind == Nodetype.BASE or (kind in (Nodetype.ARRAY, Nodetype.SEQUENCE)
-                                           and desc[0][0] == Nodetype.BASE):
-                typ = desc[0] if kind == Nodetype.BASE else desc[0][1][0]
-                if kind == Nodetype.SEQUENCE:
-                    sequences[path] = len(v)
-                if typ == "float64":
-                    if kind == Nodetype.BASE:
-                        index[path] = (_FLOAT, len(floats))
-                        floats.append(float(v))
-                    else:
-                        arr = np.asarray(v, dtype=float).ravel()
-                        index[path] = (_FLOAT, slice(len(floats), len(floats) + arr.size))
-                        floats.extend(arr.tolist())
+    stamp = 0
+    objects = {"": msg}
+    for f in fields(store, type_name):
+        parent, _, name = f.path.rpartition(".")
+        v = getattr(objects[parent], name)
+        path = f.path
+        if f.kind == MESSAGE:
+            objects[path] = v
+        elif f.kind == STAMP:
+            stamp = int(v.sec) * 1_000_000_000 + int(v.nanosec)
+        elif f.kind == STRING:
+            index[path], strings[path] = (_STRING, None), v
+        elif f.kind == STRINGS:
+            index[path], strings[path] = (_STRING, None), list(v)
+            sequences[path] = list(v)
+        else:
+            if f.count == SEQUENCE:
+                sequences[path] = len(v)
+            if f.type == "float64":
+                if f.count is None:
+                    index[path] = (_FLOAT, len(floats))
+                    floats.append(float(v))
                 else:
-                    index[path] = (_OTHER, len(others))
-                    others.append(v if kind == Nodetype.BASE else tuple(np.asarray(v).tolist()))
+                    arr = np.asarray(v, dtype=float).ravel()
+                    index[path] = (_FLOAT, slice(len(floats), len(floats) + arr.size))
+                    floats.extend(arr.tolist())
             else:
-                raise LayoutError(f"{type_name}.{path}: not flattened")
-
-    walk(type_name, msg, "")
-    decoded = Decoded(stamp[0], np.array(floats, dtype=float), others, strings, index)
+                index[path] = (_OTHER, len(others))
+                others.append(v if f.count is None else tuple(np.asarray(v).tolist()))
+    decoded = Decoded(stamp, np.array(floats, dtype=float), others, strings, index)
     return decoded, {p: v for p, v in strings.items() if p not in sequences}, sequences

@@ -1,10 +1,14 @@
-"""Helpers for tests over real DDS: random message filling and field-by-field comparison."""
+"""Helpers for tests over real DDS: random message filling, field-by-field comparison, and the
+wire messages the nodes publish built from their encoders (to feed a node in a test)."""
 
 from __future__ import annotations
 
+import functools
 import importlib
 
 import numpy as np
+
+from . import wire
 
 _SCALARS = {
     "double": lambda r: float(r.normal() * 100.0),
@@ -96,3 +100,48 @@ def check_config(config_path, specs) -> None:
                                    f"missing {sorted(declared - set(data))}")
     for spec in specs:
         assert type(data[spec.name]) is type(spec.default), f"{config_path}: {spec.name} has the wrong type"
+
+
+# --- the nodes' wire messages, built from their encoders ------------------------------------
+@functools.lru_cache(maxsize=32)
+def _encoder(cls, *args):
+    return cls(*args)
+
+
+def _decoded(type_name_: str, data: bytes):
+    return _wire_type(type_name_).decode(data)
+
+
+@functools.lru_cache(maxsize=32)
+def _wire_type(type_name_: str):
+    return wire.WireType(type_name_)
+
+
+def odometry(ns: int, frame_id: str, child_frame_id: str, planar_pose, body_twist,
+             pose_cov=None, twist_cov=None):
+    """The wire message of :class:`OdometryEncoder`."""
+    return _decoded("nav_msgs/msg/Odometry", _encoder(wire.OdometryEncoder, frame_id, child_frame_id).encode(
+        ns, planar_pose, body_twist, pose_cov, twist_cov))
+
+
+def pose_with_covariance_stamped(ns: int, frame_id: str, planar_pose, cov):
+    """The wire message of :class:`PoseWithCovarianceEncoder`."""
+    return _decoded("geometry_msgs/msg/PoseWithCovarianceStamped",
+                    _encoder(wire.PoseWithCovarianceEncoder, frame_id).encode(ns, planar_pose, cov))
+
+
+def joint_state(ns: int, names, wheel_angle, omega, delta, delta_rate):
+    """The wire message of :class:`JointStateEncoder`."""
+    return _decoded("sensor_msgs/msg/JointState", _encoder(wire.JointStateEncoder, tuple(names)).encode(
+        ns, wheel_angle, omega, delta, delta_rate))
+
+
+def clock(ns: int):
+    return _decoded("rosgraph_msgs/msg/Clock", _encoder(wire.ClockEncoder).encode(ns))
+
+
+def imu(ns: int, frame_id: str, gyro_z: float, accel_x: float, accel_y: float,
+        gyro_var: float, accel_var: float):
+    """The wire message of :class:`ImuEncoder`."""
+    return _decoded("sensor_msgs/msg/Imu", _encoder(wire.ImuEncoder, frame_id).encode(
+        ns, gyro_z, accel_x, accel_y, gyro_var, accel_var))

@@ -203,17 +203,6 @@ def _raw_subscription(node, ros_cls, topic, decode, callback, qos_profile, on_er
     return node.create_subscription(ros_cls, topic, take, qos_profile, raw=True)
 
 
-# --- builders of the messages the nodes publish ------------------------------------------------
-def stamp(ns: int):
-    """A wire builtin_interfaces/Time of ``ns`` nanoseconds."""
-    return message_type("builtin_interfaces/msg/Time")(sec=int(ns // 1_000_000_000),
-                                                       nanosec=int(ns % 1_000_000_000))
-
-
-def header(ns: int, frame_id: str = ""):
-    return message_type("std_msgs/msg/Header")(stamp=stamp(ns), frame_id=frame_id)
-
-
 # Row-major positions of the (x, y, yaw) rows and columns in a 6x6 ROS covariance, and of the
 # diagonal entries of a 3x3 one.
 _PLANAR_IN_6X6 = np.array([6 * i + j for i in (0, 1, 5) for j in (0, 1, 5)])
@@ -336,47 +325,3 @@ def _put_covariance(floats: np.ndarray, start: int, cov) -> None:
     """The 3x3 (x, y, yaw) block ``cov`` (None: zeros) into the row-major 6x6 ROS covariance at
     ``start`` (its other entries stay zero)."""
     floats[start + _PLANAR_IN_6X6] = 0.0 if cov is None else np.asarray(cov, dtype=float).ravel()
-
-
-@functools.lru_cache(maxsize=32)
-def _encoder(cls, *args):
-    return cls(*args)
-
-
-def _decoded(type_name_: str, data: bytes):
-    return _wire_type(type_name_).decode(data)
-
-
-@functools.lru_cache(maxsize=32)
-def _wire_type(type_name_: str) -> WireType:
-    return WireType(type_name_)
-
-
-def odometry(ns: int, frame_id: str, child_frame_id: str, planar_pose, body_twist,
-             pose_cov=None, twist_cov=None):
-    """The wire message of :class:`OdometryEncoder`."""
-    return _decoded("nav_msgs/msg/Odometry", _encoder(OdometryEncoder, frame_id, child_frame_id).encode(
-        ns, planar_pose, body_twist, pose_cov, twist_cov))
-
-
-def pose_with_covariance_stamped(ns: int, frame_id: str, planar_pose, cov):
-    """The wire message of :class:`PoseWithCovarianceEncoder`."""
-    return _decoded("geometry_msgs/msg/PoseWithCovarianceStamped",
-                    _encoder(PoseWithCovarianceEncoder, frame_id).encode(ns, planar_pose, cov))
-
-
-def joint_state(ns: int, names, wheel_angle, omega, delta, delta_rate):
-    """The wire message of :class:`JointStateEncoder`."""
-    return _decoded("sensor_msgs/msg/JointState", _encoder(JointStateEncoder, tuple(names)).encode(
-        ns, wheel_angle, omega, delta, delta_rate))
-
-
-def clock(ns: int):
-    return _decoded("rosgraph_msgs/msg/Clock", _encoder(ClockEncoder).encode(ns))
-
-
-def imu(ns: int, frame_id: str, gyro_z: float, accel_x: float, accel_y: float,
-        gyro_var: float, accel_var: float):
-    """The wire message of :class:`ImuEncoder`."""
-    return _decoded("sensor_msgs/msg/Imu", _encoder(ImuEncoder, frame_id).encode(
-        ns, gyro_z, accel_x, accel_y, gyro_var, accel_var))

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
+from agv_common import testing
 from agv_common import wire
 from agv_common.conversions import MessageError, odometry_to_arrays, quaternion_to_yaw
 from agv_common.testing import fill_random, message_class, message_fields
@@ -37,7 +38,7 @@ def test_odometry_builder_matches_the_typed_message():
     pose, twist = np.array([1.5, -2.0, 2.9]), np.array([3.0, -0.4, 0.7])
     pose_cov = np.arange(9.0).reshape(3, 3) + 1.0
     twist_cov = -np.arange(9.0).reshape(3, 3)
-    msg = wire.odometry(12_345_678_901, "world", "base_link", pose, twist, pose_cov, twist_cov)
+    msg = testing.odometry(12_345_678_901, "world", "base_link", pose, twist, pose_cov, twist_cov)
     typed = deserialize_message(wire.WireType(message_class("nav_msgs/msg/Odometry")).encode(msg),
                                 message_class("nav_msgs/msg/Odometry"))
     assert (typed.header.stamp.sec, typed.header.stamp.nanosec) == (12, 345_678_901)
@@ -57,18 +58,18 @@ def test_sensor_builders_match_the_typed_messages():
     js_cls, imu_cls = message_class("sensor_msgs/msg/JointState"), message_class("sensor_msgs/msg/Imu")
     names = [f"j{i}" for i in range(8)]
     js = deserialize_message(wire.WireType(js_cls).encode(
-        wire.joint_state(5, names, np.arange(4.0), np.arange(4.0) + 10, -np.arange(4.0), np.ones(4))), js_cls)
+        testing.joint_state(5, names, np.arange(4.0), np.arange(4.0) + 10, -np.arange(4.0), np.ones(4))), js_cls)
     assert list(js.name) == names and js.header.stamp.nanosec == 5
     assert list(js.position) == [0, 1, 2, 3, 0, -1, -2, -3]
     assert list(js.velocity) == [10, 11, 12, 13, 1, 1, 1, 1] and len(js.effort) == 0
     imu = deserialize_message(wire.WireType(imu_cls).encode(
-        wire.imu(7, "base_link", 0.25, 1.5, -2.5, 1e-4, 4e-3)), imu_cls)
+        testing.imu(7, "base_link", 0.25, 1.5, -2.5, 1e-4, 4e-3)), imu_cls)
     assert imu.angular_velocity.z == 0.25 and imu.linear_acceleration.x == 1.5
     assert imu.linear_acceleration.y == -2.5 and imu.orientation_covariance[0] == -1.0
     assert imu.angular_velocity_covariance[8] == 1e-4 and imu.linear_acceleration_covariance[4] == 4e-3
     fix_cls = message_class("geometry_msgs/msg/PoseWithCovarianceStamped")
     fix = deserialize_message(wire.WireType(fix_cls).encode(
-        wire.pose_with_covariance_stamped(9, "world", [1.0, 2.0, -3.0], np.diag([1.0, 2.0, 3.0]))), fix_cls)
+        testing.pose_with_covariance_stamped(9, "world", [1.0, 2.0, -3.0], np.diag([1.0, 2.0, 3.0]))), fix_cls)
     assert math.isclose(quaternion_to_yaw(fix.pose.pose.orientation), -3.0, abs_tol=1e-12)
     assert [fix.pose.covariance[i] for i in (0, 7, 35)] == [1.0, 2.0, 3.0]
 

@@ -11,6 +11,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 
+from agv_common import testing
 from agv_common import qos, topics
 from agv_common.testing import check_config
 from agv_common import wire
@@ -56,7 +57,7 @@ def send(ex, pubs, got, k, x, speed=5.0, accel=(1.0, 0.5, 0.0)):
     ref = ReferenceState()
     ref.header.stamp = stamp
     ref.pose, ref.velocity, ref.acceleration = [x, 0.0, 0.0], [speed, 0.0, 0.0], list(accel)
-    est = typed(wire.odometry(k * 2_500_000, "world", "base_link", [x - 0.01, 0.0, 0.0], [speed, 0.0, 0.0]),
+    est = typed(testing.odometry(k * 2_500_000, "world", "base_link", [x - 0.01, 0.0, 0.0], [speed, 0.0, 0.0]),
                 Odometry)
     n = len(got["wheel"])
     pubs[1].publish(est)

@@ -11,6 +11,7 @@ from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import Imu, JointState
 
+from agv_common import testing
 from agv_common import qos, topics
 from agv_common.testing import check_config
 from agv_common import wire
@@ -46,7 +47,7 @@ def test_estimates_follow_the_sensor_stamps_and_reject_nan():
             ex.spin_once(timeout_sec=0.01)
         for k in range(40):
             stamp = ns_to_stamp(k * 2_500_000)
-            js = typed(wire.joint_state(k * 2_500_000, JOINT_NAMES, *[np.zeros(4)] * 4), JointState)
+            js = typed(testing.joint_state(k * 2_500_000, JOINT_NAMES, *[np.zeros(4)] * 4), JointState)
             imu = Imu()
             imu.header.stamp = stamp
             imu.angular_velocity.z = float("nan") if k == 20 else 0.0

@@ -12,6 +12,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
+from agv_common import testing
 from agv_common import qos, topics
 from agv_common.testing import check_config
 from agv_common import wire
@@ -55,7 +56,7 @@ def graph():
 
 
 def joint_state(k, omega=10.0):
-    return typed(wire.joint_state(k * 2_500_000, JOINT_NAMES, np.zeros(4), np.full(4, omega), np.zeros(4),
+    return typed(testing.joint_state(k * 2_500_000, JOINT_NAMES, np.zeros(4), np.full(4, omega), np.zeros(4),
                                   np.zeros(4)), JointState)
 
 
