@@ -92,7 +92,7 @@ def realtime_runs(tmp: Path) -> int:
         ok = holds == 0
         clean += ok
         print(f"realtime run {k:2d}/{REALTIME_REPEATS}: safe holds {holds}, plant stop "
-              f"{'none' if stop is None else f'at t = {stop:.4f} s'}, {missing} samples missing in the bag "
+              f"{'none' if stop is None else f'at t = {stop[0]:.4f} s'}, {missing} samples missing in the bag "
               f"(plant: {plant.get('overruns', 0):.0f} overruns, {plant.get('late', 0):.0f} late commands), "
               f"path error {err:.3f} m: {'no safe hold' if ok else 'SAFE HOLDS'}", flush=True)
         stops += stop is not None

@@ -126,6 +126,15 @@ class Injector:
         from rosgraph_msgs.msg import Clock
 
         from agv_common import qos
+
+        from .scheduling import CHAIN_PRIORITY
+        # Above the SCHED_FIFO chain when the run has one (else this changes nothing): at normal
+        # priority this thread gets only what RT throttling leaves in lockstep and followed /clock
+        # seconds late, so a fault meant for t = 2 s landed at the end of the run.
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CHAIN_PRIORITY + 1))
+        except (OSError, AttributeError):
+            pass
         os.environ["ROS_DOMAIN_ID"] = self.domain_id
         ctx = rclpy.Context()
         rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
@@ -259,9 +268,9 @@ def diagnostics_counters(bag) -> dict:
     return out
 
 
-def plant_stop_sample(run_dir: Path, after_s: float) -> float | None:
-    """Sim time of the plant's first controlled stop after losing commands at or after
-    ``after_s``, from its log."""
+def plant_stop_sample(run_dir: Path, after_s: float) -> tuple[float, float | None] | None:
+    """(sim time, stamp of the last valid command) of the plant's first controlled stop after
+    losing commands at or after ``after_s``, from its log; None without such a stop."""
     log = Path(run_dir) / "plant_sim_node.log"
     if not log.exists():
         return None
@@ -269,24 +278,13 @@ def plant_stop_sample(run_dir: Path, after_s: float) -> float | None:
         if "controlled stop at t = " in line and "no valid command" in line:
             try:
                 t = float(line.split("controlled stop at t = ")[1].split(" s")[0])
+                last = float(line.split("last valid command for t = ")[1].split(" s")[0]) \
+                    if "last valid command for t = " in line else None
             except (IndexError, ValueError):
                 continue
             if t >= after_s:
-                return t
+                return t, last
     return None
-
-
-def last_command_before(bag, t_s: float) -> float | None:
-    """Stamp [s] of the newest /agv/actuator_command stamped at or before ``t_s``: the command the
-    plant ran on when it stopped (the contract's timeout counts from it, not from the moment of
-    the injection, which the injector only knows through its own, lagging, /clock)."""
-    from .bag import read_bag
-    last = None
-    for _, _, _, msg in read_bag(bag, topics={"/agv/actuator_command"}):
-        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        if t <= t_s + 1e-9 and (last is None or t > last):
-            last = t
-    return last
 
 
 def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
@@ -330,16 +328,22 @@ def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
     except Exception as exc:       # an unreadable bag is a result of the table, not a crash of it
         out.notes.append(f"bag: {type(exc).__name__}: {exc}")
     if case.mode == "realtime" and inj.fired_ns is not None:
+        # Counted from the last valid command the plant had (the contract's timeout runs from it),
+        # not from the injection: the injector only knows the time through its own /clock.
         stop = plant_stop_sample(work / f"{case.name}_run", inj.fired_ns * 1e-9)
-        last = last_command_before(bag, stop) if stop is not None and out.bag_readable else None
-        if last is not None:
-            out.stop_samples = (stop - last) / (SAMPLE_NS * 1e-9)
+        if stop is not None and stop[1] is not None:
+            out.stop_samples = (stop[0] - stop[1]) / (SAMPLE_NS * 1e-9)
     out.outcome = failure or "completed"
     if case.expect_failure:
         out.passed = case.expect_failure in failure and out.bad_commands == 0 and out.bag_readable
     else:
         out.passed = (not failure and out.bad_commands == 0 and out.safe_holds == 0 and out.missing == 0
                       and out.bag_readable and out.max_position_error_m < 0.05)
+    late_ns = None if inj.fired_ns is None else inj.fired_ns - inj.at_ns
+    if late_ns is None or late_ns > 200 * SAMPLE_NS:       # the fault did not land where the case says
+        out.passed = False
+        out.notes.append("never injected" if late_ns is None else
+                         f"injected late, at t = {inj.fired_ns * 1e-9:.2f} s")
     if case.mode == "realtime" and case.expect_failure and not (out.stop_samples <= 6):
         out.passed = False
         out.notes.append("no controlled stop within 6 samples")

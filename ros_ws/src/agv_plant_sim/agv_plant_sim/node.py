@@ -251,7 +251,9 @@ class PlantSimNode(Node):
                     self.get_logger().info("no command yet: wheels braked, steer held until the first one")
                 else:
                     self.counts["stops"] += 1
-                    self.get_logger().warn(f"controlled stop at t = {self.k * self.dt_ns * 1e-9:.4f} s: {reason}")
+                    last = "" if self.last_valid_stamp is None else \
+                        f" (last valid command for t = {self.last_valid_stamp * 1e-9:.4f} s)"
+                    self.get_logger().warn(f"controlled stop at t = {self.k * self.dt_ns * 1e-9:.4f} s: {reason}{last}")
                     announce = True
                 self.stop_reason = reason
             self.stopping = True
