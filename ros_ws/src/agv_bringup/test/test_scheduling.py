@@ -8,7 +8,7 @@ import subprocess
 import sys
 import time
 
-from agv_bringup.graph import GRAPH
+from agv_bringup.spec import GRAPH
 from agv_bringup.procstat import machine_cpu_times, steal_share
 from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY, chain_cpus, pin_to_cpu,
                                     promote_to_realtime)

@@ -1,0 +1,127 @@
+"""The graph's node processes: launched as the installed executables (as ``ros2 run`` would, with
+``--ros-args --params-file``), their logs, SCHED_FIFO and CPU pinning once they are up, death
+detection, CPU accounting and the bounded shutdown (SIGINT, wait, kill)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import yaml
+
+from agv_common.paths import node_executable
+
+from .procstat import process_cpu_seconds
+from .run_params import RunError
+from .scheduling import chain_cpus, pin_to_cpu, promote_to_realtime
+from .spec import STOP_GRACE_S
+
+
+class NodeProcesses:
+    """The processes of one run; ``say`` prints progress lines."""
+
+    def __init__(self, run_dir: Path, env: dict, say):
+        self.run_dir = run_dir
+        self.env = env
+        self.say = say
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.logs: dict[str, Path] = {}
+        self.exit_codes: dict[str, int | None] = {}
+
+    def start(self, specs, params: dict, composed: bool) -> None:
+        """Write each node's parameter file and start it (or all in one composed process)."""
+        (self.run_dir / "params").mkdir(parents=True, exist_ok=True)
+        pfiles = []
+        for spec in specs:
+            pfile = self.run_dir / "params" / f"{spec.name}.yaml"
+            pfile.write_text(yaml.safe_dump({spec.name: {"ros__parameters": params[spec.name]}}))
+            pfiles.append(pfile)
+            if not composed:
+                self.launch(spec.name, [node_executable(spec.package, spec.executable), "--ros-args",
+                                        "--params-file", str(pfile)])
+        if composed:
+            args = [node_executable("agv_bringup", "composed_graph"), "--nodes",
+                    ",".join(n.name for n in specs), "--ros-args"]
+            for f in pfiles:
+                args += ["--params-file", str(f)]
+            self.launch("composed_graph", args)
+        self.say(f"started {len(self.procs)} node processes (ROS_DOMAIN_ID {self.env['ROS_DOMAIN_ID']}); "
+                 f"logs in {self.run_dir}")
+
+    def launch(self, name: str, args: list) -> None:
+        log = self.run_dir / f"{name}.log"
+        self.logs[name] = log
+        with open(log, "w") as fh:        # the child keeps its own copy of the descriptor
+            self.procs[name] = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
+                                                start_new_session=True)
+
+    def schedule(self, specs, scheduling: str, composed: bool) -> bool:
+        """Once every node is up (imports, compilation and discovery ran at normal priority), put
+        the nodes under SCHED_FIFO at their priorities and pin the critical path to the CPUs in
+        turn, as a real-time deployment would (agv_bringup.scheduling). True when it did."""
+        if scheduling == "default" or composed:
+            return False
+        chain = [n for n in specs if n.priority > 0]
+        realtime = all(promote_to_realtime(self.procs[n.name].pid, n.priority) for n in chain)
+        if realtime:
+            self.say("SCHED_FIFO priorities: " + ", ".join(f"{n.name} {n.priority}" for n in chain))
+            cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+            pinned = []
+            for n in chain:
+                cpu = None if n.path_position is None else chain_cpus(n.path_position, cpus)
+                if cpu is not None and pin_to_cpu(self.procs[n.name].pid, cpu):
+                    pinned.append(f"{n.name} CPU {cpu}")
+            if pinned:
+                self.say("critical path pinned: " + ", ".join(pinned))
+        elif scheduling == "realtime":
+            raise RunError("real-time scheduling (SCHED_FIFO) is not permitted here: it needs root or "
+                           "CAP_SYS_NICE (use --scheduling default)")
+        else:
+            self.say("real-time scheduling not permitted (needs root or CAP_SYS_NICE): every node at the "
+                     "default priority (the real-time factor is lower)")
+        return realtime
+
+    def check_alive(self) -> None:
+        """RunError naming the first node that died, with the tail of its log."""
+        for name, proc in self.procs.items():
+            code = proc.poll()
+            if code is not None:
+                tail = self.logs[name].read_text().splitlines()[-5:]
+                raise RunError(f"node '{name}' died (exit code {code}); log: {self.logs[name]}\n    "
+                               + "\n    ".join(tail))
+
+    def cpu_seconds(self) -> dict:
+        return {name: process_cpu_seconds(proc.pid) for name, proc in self.procs.items()}
+
+    def shutdown(self, at_once: bool = False) -> None:
+        """SIGINT to every node at once (the recorder last, after the others have stopped, so it
+        gets everything they published), bounded wait, then kill. At once: a node stopped late would
+        see its inputs end and answer them as missing. After a failure or an interrupt the recorder
+        stops with the others (the whole run is down within 2 s)."""
+        if at_once:
+            self._stop(list(self.procs), STOP_GRACE_S)
+            return
+        self._stop([n for n in self.procs if n != "recorder_node"], STOP_GRACE_S)
+        if "recorder_node" in self.procs:
+            self._stop(["recorder_node"], STOP_GRACE_S)
+
+    def _stop(self, names: list, grace: float) -> None:
+        for name in names:
+            if self.procs[name].poll() is None:
+                self.procs[name].send_signal(signal.SIGINT)
+        deadline = time.monotonic() + grace
+        for name in names:
+            proc = self.procs[name]
+            try:
+                proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                self.say(f"{name} did not stop within {grace:.1f} s: killed")
+            self.exit_codes[name] = proc.returncode
+        bad = {n: c for n, c in self.exit_codes.items() if c not in (0, -signal.SIGINT)}
+        self.say("exit status: " + ", ".join(f"{n} {c}" for n, c in self.exit_codes.items())
+                 + ("" if not bad else f"  (non-zero: {bad})"))

@@ -1,0 +1,95 @@
+"""What a run is: the node graph (which nodes, their scheduling, the order a sample passes them, the
+links the first sample needs) and the options of one run, validated when they are made."""
+
+from __future__ import annotations
+
+import signal
+from dataclasses import dataclass, field
+
+from .run_params import RunError
+from .scheduling import AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY
+
+__all__ = ["CHAIN", "GRAPH", "NodeSpec", "REQUIRED_MATCHES", "RunError", "RunInterrupted", "RunOptions",
+           "STOP_GRACE_S"]
+
+
+class RunInterrupted(RunError):
+    """SIGINT or SIGTERM stopped the run; ``signum`` says which (exit status 128 + signum)."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"interrupted by {signal.Signals(signum).name}: every node stopped")
+        self.signum = signum
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str
+    package: str
+    executable: str
+    params_module: str                  # the module whose PARAMS the node declares
+    status_name: str                    # the name of its DiagnosticStatus
+    priority: int = 0                   # its SCHED_FIFO priority (0: normal scheduling)
+    path_position: int | None = None    # place on the sample's critical path (CPU pinning)
+
+
+GRAPH = (
+    NodeSpec("recorder_node", "agv_bringup", "recorder_node", "agv_bringup.recorder", "agv_recorder",
+             RECORDER_PRIORITY),
+    NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", "agv_plant_sim.node", "agv_plant_sim",
+             CHAIN_PRIORITY, 0),
+    NodeSpec("estimator_node", "agv_estimation", "estimator_node", "agv_estimation.node", "agv_estimation",
+             CHAIN_PRIORITY, 1),
+    NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", "agv_trajectory.node", "agv_trajectory",
+             AHEAD_PRIORITY),
+    NodeSpec("dia_node", "agv_dia", "dia_node", "agv_dia.node", "agv_dia", CHAIN_PRIORITY, 2),
+    NodeSpec("servo_node", "agv_servos", "servo_node", "agv_servos.node", "agv_servos", CHAIN_PRIORITY, 3),
+)
+# The order a sample passes the nodes (the liveness check names the first that holds it up).
+CHAIN = ("plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node")
+
+# (topic, publishers, subscribers) that must be matched before the start.
+REQUIRED_MATCHES = (
+    ("/clock", 1, 1), ("/agv/reference", 1, 1), ("/agv/state_estimate", 1, 1),
+    ("/agv/wheel_references", 1, 1), ("/agv/actuator_command", 1, 1), ("/agv/joint_states", 1, 2),
+    ("/agv/imu", 1, 1), ("/agv/magnet_grid", 1, 1),
+)
+STOP_GRACE_S = 1.5       # a node gets this long after SIGINT before it is killed
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    manoeuvre: str = "j_turn"
+    csv_path: str = ""
+    mode: str = "lockstep"
+    closed_loop: bool = True
+    slip_compensation: bool = True
+    plant_mu: float = 1.0
+    params_file: str = ""
+    bag: str = ""
+    record: bool = True
+    force: bool = False
+    settle: float = 1.0
+    run_dir: str = ""
+    quiet: bool = False
+    composed: bool = False        # all nodes in one process (one executor) instead of one each
+    scheduling: str = "auto"      # control chain under SCHED_FIFO: auto (when allowed) | realtime | default
+    duration: float = 0.0         # > 0: stop at this simulated time instead of the manoeuvre's end
+    startup_timeout: float = 60.0
+    stall_timeout: float = 1.5    # lockstep: no progress for this long (wall) fails the run
+    overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests and tools
+
+    def __post_init__(self) -> None:
+        checks = (
+            (self.mode in ("lockstep", "realtime"), f"mode '{self.mode}' is not lockstep or realtime"),
+            (self.scheduling in ("auto", "realtime", "default"),
+             f"scheduling '{self.scheduling}' is not one of auto, realtime, default"),
+            (0.05 <= self.plant_mu <= 3.0, f"plant mu {self.plant_mu} must be within [0.05, 3]"),
+            (0.0 <= self.settle <= 60.0, f"settle {self.settle} s must be within [0, 60] s"),
+            (0.0 <= self.duration <= 3600.0, f"duration {self.duration} s must be within [0, 3600] s"),
+            (1.0 <= self.startup_timeout <= 600.0, f"startup timeout {self.startup_timeout} s must be within [1, 600] s"),
+            (0.2 <= self.stall_timeout <= 60.0, f"stall timeout {self.stall_timeout} s must be within [0.2, 60] s"),
+            (bool(self.manoeuvre) or bool(self.csv_path), "a manoeuvre or a CSV file is needed"),
+        )
+        for ok, message in checks:
+            if not ok:
+                raise RunError(message)
