@@ -16,7 +16,17 @@ from agv_bringup.graph import RunError  # noqa: E402
 def test_unknown_command_prints_usage_and_exits_2():
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "agv"), "fly"], capture_output=True, text=True)
     assert proc.returncode == 2
-    assert "unknown command 'fly'" in proc.stderr and "usage: scripts/agv" in proc.stderr
+    assert "invalid choice: 'fly'" in proc.stderr and "usage: scripts/agv" in proc.stderr
+
+
+def test_help_lists_every_command_and_setup_refuses_unknown_options():
+    agv = str(ROOT / "scripts" / "agv")
+    out = subprocess.run([sys.executable, agv, "--help"], capture_output=True, text=True)
+    assert out.returncode == 0
+    for command in ("setup", "exec", "test", "bench", "demo", "run", "inspect", "evaluate", "faults"):
+        assert f"    {command} " in out.stdout, command
+    bad = subprocess.run([sys.executable, agv, "setup", "--fast"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "unrecognized arguments for setup: --fast" in bad.stderr
 
 
 def test_unknown_manoeuvre_lists_the_known_ones():
