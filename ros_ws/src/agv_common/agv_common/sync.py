@@ -81,6 +81,20 @@ class StampSynchronizer:
                 del queue[old]
                 self.drops[name].unmatched += 1
 
+    def take(self, name: str, stamp_ns: int):
+        """Remove and return the message of input ``name`` waiting with ``stamp_ns`` (None if none)."""
+        return self._queues[name].pop(stamp_ns, None)
+
+    def skip(self, stamp_ns: int) -> None:
+        """Give up on ``stamp_ns``: the node answered it without a full set (a safe hold). It and
+        every older stamp are stale from now on; what waits for them is dropped as unmatched."""
+        if self.last_matched_ns is None or stamp_ns > self.last_matched_ns:
+            self.last_matched_ns = stamp_ns
+        for name, queue in self._queues.items():
+            for old in [s for s in queue if s <= stamp_ns]:
+                del queue[old]
+                self.drops[name].unmatched += 1
+
     def pending(self) -> dict:
         """Number of messages waiting per input."""
         return {n: len(q) for n, q in self._queues.items()}

@@ -69,3 +69,21 @@ def test_bad_configuration_and_unknown_input():
     sync, _ = make()
     with pytest.raises(KeyError, match="unknown synchroniser input"):
         sync.add("imu", 1, None)
+
+
+def test_skip_makes_a_stamp_and_older_ones_stale_and_take_removes_a_waiting_message():
+    """A node that answers a stamp without its full set (a safe hold) skips it: a late partner for
+    it, or for anything older, must not produce a second answer."""
+    got = []
+    sync = StampSynchronizer(("joints", "references"), lambda stamp, msgs: got.append(stamp))
+    sync.add("joints", 10, "j10")
+    sync.add("joints", 20, "j20")
+    assert sync.take("joints", 10) == "j10" and sync.take("joints", 10) is None
+    sync.skip(10)
+    assert not sync.add("references", 10, "r10") and sync.drops["references"].stale == 1
+    sync.skip(5)                                   # never moves back
+    assert sync.last_matched_ns == 10
+    assert sync.add("references", 20, "r20") and got == [20]
+    sync.add("joints", 30, "j30")
+    sync.skip(30)
+    assert sync.pending() == {"joints": 0, "references": 0} and sync.drops["joints"].unmatched == 1

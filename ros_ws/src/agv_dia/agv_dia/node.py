@@ -183,8 +183,8 @@ class DiaNode(Node):
             elif stamp != stamps[-1] and now - arrived > self.p["input_timeout"]:
                 del self.waiting[stamp]
                 self.stale += 1
-                # A late estimate for this stamp must not produce a second answer: mark it matched.
-                self.sync.last_matched_ns = max(stamp, answered)
+                # A late estimate for this stamp must not produce a second answer.
+                self.sync.skip(stamp)
                 self.get_logger().error(f"no state estimate for t = {stamp * 1e-9:.4f} s within "
                                         f"{self.p['input_timeout']} s: safe hold", throttle_duration_sec=1.0)
                 self.diag.error("safe hold: state estimate missing or stale", stale=self.stale)

@@ -18,6 +18,7 @@ from sensor_msgs.msg import JointState
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays
+from agv_common.sync import StampSynchronizer
 from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
@@ -71,9 +72,11 @@ class ServoNode(Node):
                                lambda exc: self.reject("references", "wheel references", exc))
         wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
                                lambda exc: self.reject("joint_states", "joint states", exc))
-        self.references: dict[int, dict] = {}   # stamp -> validated arrays
-        self.pending: dict[int, tuple] = {}     # stamp -> (arrival wall time, joint arrays)
-        self.answered_ns = -1
+        # Joint states and wheel references paired by stamp; a joint state whose references do
+        # not come within reference_timeout (wall clock) is answered with the safe hold.
+        self.sync = StampSynchronizer(("joints", "references"), self.on_pair, queue_size=160,
+                                      max_age_ns=400_000_000)
+        self.joints_arrived: dict[int, float] = {}   # stamp -> wall time its joint state came
         self.last_ref_ns = None
         self.counts = dict(commands=0, holds=0, rejected_references=0, rejected_joint_states=0)
         self.create_timer(0.01, self.on_timer)
@@ -117,13 +120,8 @@ class ServoNode(Node):
         except MessageError as exc:
             self.reject("references", "wheel references", exc)
             return
-        self.references[stamp] = refs
         self.last_ref_ns = stamp
-        if stamp in self.pending:
-            self.answer(stamp, self.pending.pop(stamp)[1], refs)
-        if len(self.references) > 16:          # references never answered (their joint state was lost)
-            for old in [s for s in self.references if s < stamp - 400_000_000]:
-                del self.references[old]
+        self.sync.add("references", stamp, refs)
 
     def on_joint_state(self, msg) -> None:
         stamp = msg.stamp_ns
@@ -138,27 +136,27 @@ class ServoNode(Node):
         if bad:
             self.reject("joint_states", "joint states", bad)
             return
-        if stamp <= self.answered_ns:
+        answered = self.sync.last_matched_ns
+        if answered is not None and stamp <= answered:
             return   # already answered (a re-offered sample)
-        refs = self.references.pop(stamp, None)
-        if refs is not None:
-            self.answer(stamp, joints, refs)
-        else:
-            self.pending[stamp] = (time.monotonic(), joints)
+        self.joints_arrived[stamp] = time.monotonic()
+        self.sync.add("joints", stamp, joints)
+
+    def on_pair(self, stamp: int, msgs: dict) -> None:
+        self.answer(stamp, msgs["joints"], msgs["references"])
 
     def on_timer(self) -> None:
         now = time.monotonic()
-        for stamp in sorted(self.pending):
-            arrived, joints = self.pending[stamp]
-            if now - arrived > self.p["reference_timeout"]:
-                del self.pending[stamp]
-                self.answer(stamp, joints, None)
+        for stamp in sorted(self.joints_arrived):
+            if now - self.joints_arrived[stamp] > self.p["reference_timeout"]:
+                joints = self.sync.take("joints", stamp)
+                if joints is not None:
+                    self.sync.skip(stamp)          # late references for it are stale now
+                    self.answer(stamp, joints, None)
         self.diag.values.update(self.counts)
         self.diag.publish()
 
     def answer(self, stamp: int, joints: dict, refs: dict | None) -> None:
-        if stamp <= self.answered_ns:
-            return
         hold = refs is None
         if hold:
             out = self.bank.hold(joints["omega"], joints["delta"], joints["delta_rate"])
@@ -186,11 +184,10 @@ class ServoNode(Node):
             drive_feedforward=out.drive_feedforward, drive_feedback=out.drive_feedback,
             drive_saturated=out.drive_saturated, steer_saturated=out.steer_saturated, safe_hold=bool(hold),
             reference_age=float(age))
-        self.answered_ns = stamp
         self.diag.progress_ns = stamp
         self.counts["commands"] += 1
-        for old in [s for s in self.pending if s < stamp]:
-            del self.pending[old]
+        for old in [s for s in self.joints_arrived if s <= stamp]:
+            del self.joints_arrived[old]
         self.diag.values["safe_holds"] = self.counts["holds"]
         self.diag.publish()
 
