@@ -89,6 +89,37 @@ def spin_until(executor, condition, timeout: float = 10.0) -> bool:
     return condition()
 
 
+class NodeHarness:
+    """The fixture of a node test over real DDS: the node under test (``make_node(context)``) on a
+    context of its own, a probe node publishing its ``inputs`` and recording its ``outputs``
+    ({key: (message class, topic, QoS)}; received messages in ``got[key]``), one executor spinning
+    both, and a wait until every link is matched (a message sent before would be lost).
+    :meth:`close` destroys both nodes and shuts the context down."""
+
+    def __init__(self, make_node, outputs: dict, inputs: dict, match_timeout: float = 10.0):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx)
+        self.node = make_node(self.ctx)
+        self.probe = rclpy.create_node("probe", context=self.ctx)
+        self.got = {key: [] for key in outputs}
+        subs = [self.probe.create_subscription(cls, topic, self.got[key].append, qos)
+                for key, (cls, topic, qos) in outputs.items()]
+        self.pubs = {key: self.probe.create_publisher(cls, topic, qos) for key, (cls, topic, qos) in inputs.items()}
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.ex.add_node(self.probe)
+        spin_until(self.ex, lambda: all(p.get_subscription_count() for p in self.pubs.values())
+                   and all(s.get_publisher_count() for s in subs), match_timeout)
+
+    def close(self) -> None:
+        import rclpy
+        self.node.destroy_node()
+        self.probe.destroy_node()
+        rclpy.try_shutdown(context=self.ctx)
+
+
 def check_config(config_path, specs) -> None:
     """Assert that a node's config YAML sets exactly the declared parameters, with their types."""
     from pathlib import Path

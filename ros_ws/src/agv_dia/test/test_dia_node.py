@@ -6,17 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy.executors import SingleThreadedExecutor
 
 from agv_common import testing
+from agv_common.testing import NodeHarness, check_config, typed
 from agv_common import qos, topics
-from agv_common.testing import check_config
-from agv_common import wire
 from agv_common.conversions import ns_to_stamp
-from agv_common.testing import typed
 from agv_dia.node import PARAMS, DiaNode
 from agv_msgs.msg import DiaStatus, ReferenceState, WheelReferences
 
@@ -29,27 +25,14 @@ def test_config_keys_match_declared_parameters():
 
 @pytest.fixture
 def graph():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = DiaNode(context=ctx)
-    probe = rclpy.create_node("probe", context=ctx)
-    got = {"wheel": [], "status": [], "diag": []}
-    probe.create_subscription(WheelReferences, topics.WHEEL_REFERENCES, got["wheel"].append, qos.CONTROL)
-    probe.create_subscription(DiaStatus, topics.DIA_STATUS, got["status"].append, qos.CONTROL)
-    probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, got["diag"].append, qos.DIAGNOSTICS)
-    pubs = (probe.create_publisher(ReferenceState, topics.REFERENCE, qos.CONTROL),
-            probe.create_publisher(Odometry, topics.STATE_ESTIMATE, qos.CONTROL))
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    ex.add_node(probe)
-    end = time.monotonic() + 10
-    while time.monotonic() < end and not (all(p.get_subscription_count() for p in pubs)
-                                          and node.pub_ref.get_subscription_count()):
-        ex.spin_once(timeout_sec=0.01)
-    yield node, pubs, got, ex
-    node.destroy_node()
-    probe.destroy_node()
-    rclpy.try_shutdown(context=ctx)
+    h = NodeHarness(lambda ctx: DiaNode(context=ctx),
+                    outputs={"wheel": (WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL),
+                             "status": (DiaStatus, topics.DIA_STATUS, qos.CONTROL),
+                             "diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)},
+                    inputs={"ref": (ReferenceState, topics.REFERENCE, qos.CONTROL),
+                            "est": (Odometry, topics.STATE_ESTIMATE, qos.CONTROL)})
+    yield h.node, (h.pubs["ref"], h.pubs["est"]), h.got, h.ex
+    h.close()
 
 
 def send(ex, pubs, got, k, x, speed=5.0, accel=(1.0, 0.5, 0.0)):

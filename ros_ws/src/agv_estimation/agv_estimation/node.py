@@ -132,7 +132,8 @@ class EstimatorNode(Node):
         ekf.update_wheels(joints["omega"], joints["delta"])
         reason = ekf.check_health()
         if reason:
-            self.get_logger().error(f"estimator reset: {reason}")
+            if self.guard.throttle.due("reset"):
+                self.get_logger().error(f"estimator reset: {reason} ({ekf.counters.resets} so far)")
             self.diag.error(f"estimator reset: {reason}", resets=ekf.counters.resets)
             self.diag.publish(force=True)
         self.pub.publish_bytes(self.encoder.encode(stamp_ns, ekf.x[:3], ekf.x[3:6], ekf.pose_covariance,

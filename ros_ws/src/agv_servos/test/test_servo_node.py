@@ -6,18 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from agv_common import testing
 from agv_common import qos, topics
-from agv_common.testing import check_config
-from agv_common import wire
+from agv_common.testing import NodeHarness, check_config, typed
 from agv_common.conversions import ns_to_stamp
-from agv_common.testing import typed
 from agv_common.wheels import JOINT_NAMES
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
 from agv_servos.node import PARAMS, ServoNode
@@ -31,28 +27,14 @@ def test_config_keys_match_declared_parameters():
 
 @pytest.fixture
 def graph():
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = ServoNode(context=ctx, parameter_overrides=[Parameter("reference_timeout", value=0.1)])
-    probe = rclpy.create_node("probe", context=ctx)
-    got = {"cmd": [], "status": [], "diag": []}
-    probe.create_subscription(ActuatorCommand, topics.ACTUATOR_COMMAND, got["cmd"].append, qos.CONTROL)
-    probe.create_subscription(ServoStatus, topics.SERVO_STATUS, got["status"].append, qos.CONTROL)
-    probe.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, got["diag"].append, qos.DIAGNOSTICS)
-    pubs = {"ref": probe.create_publisher(WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL),
-            "js": probe.create_publisher(JointState, topics.JOINT_STATES, qos.CONTROL)}
-    ex = SingleThreadedExecutor(context=ctx)
-    ex.add_node(node)
-    ex.add_node(probe)
-    end = time.monotonic() + 10
-    while time.monotonic() < end and not (all(p.get_subscription_count() for p in pubs.values())
-                                          and node.pub_cmd.get_subscription_count()
-                                          and node.diag._pub.get_subscription_count()):
-        ex.spin_once(timeout_sec=0.01)
-    yield node, pubs, got, ex
-    node.destroy_node()
-    probe.destroy_node()
-    rclpy.try_shutdown(context=ctx)
+    h = NodeHarness(lambda ctx: ServoNode(context=ctx, parameter_overrides=[Parameter("reference_timeout", value=0.1)]),
+                    outputs={"cmd": (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL),
+                             "status": (ServoStatus, topics.SERVO_STATUS, qos.CONTROL),
+                             "diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)},
+                    inputs={"ref": (WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL),
+                            "js": (JointState, topics.JOINT_STATES, qos.CONTROL)})
+    yield h.node, h.pubs, h.got, h.ex
+    h.close()
 
 
 def joint_state(k, omega=10.0):
