@@ -125,7 +125,7 @@ class Plant:
         if delta is None:
             delta = np.where(np.hypot(vcx, vcy) > 1e-6, np.arctan2(vcy, vcx), 0.0)
         v[K.DELTA] = delta
-        vwx = np.cos(v[K.DELTA]) * vcx + np.sin(v[K.DELTA]) * vcy
+        vwx, _ = kinematics.wheel_plane_velocities(vcx, vcy, v[K.DELTA])
         v[K.OMEGA] = vwx / self.model.wheel_radius
         self.state = PlantState(v)
         self._out[:] = 0.0
