@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -107,13 +108,39 @@ def open_loop_figures(out: Path) -> dict:
                         tr.t, tr.pose, tr.velocity, tr.acceleration)
     ref = np.abs(run.accel_reference).max(axis=0)
     err = np.abs(run.model_error).max(axis=0)
-    res["lane_change_model_error_pct"] = [float(100 * err[0] / ref[1]), float(100 * err[1] / ref[1]),
+    # Each error relative to its own reference (p1 to the p1 reference, and so on).
+    res["lane_change_model_error_pct"] = [float(100 * err[0] / ref[0]), float(100 * err[1] / ref[1]),
                                           float(100 * err[2] / ref[2])]
+    res["lane_change_reference_peaks"] = [float(v) for v in ref]
     res["lane_change_solve_us"] = [float(np.median(run.solve_time_us)), float(np.percentile(run.solve_time_us, 99))]
     return res
 
 
-def write_results(root: Path, progress=print, workers: int = 2) -> Path:
+@dataclass(frozen=True)
+class Target:
+    """One row of a comparison table: the figure, what this stack got, the report's value or our
+    target, and whether it is met (None: reported only, no target)."""
+
+    figure: str
+    value: str
+    target: str
+    met: bool | None
+
+    def row(self) -> str:
+        mark = "" if self.met is None else (" (met)" if self.met else " (**not met**)")
+        return f"| {self.figure} | {self.value} | {self.target}{mark} |"
+
+
+def regressions(targets: list, previous: dict) -> list:
+    """Figures whose target was met in ``previous`` ({figure: met}) and is missed now."""
+    return [t.figure for t in targets if previous.get(t.figure) is True and t.met is False]
+
+
+def write_results(root: Path, progress=print, workers: int = 2):
+    """Run the evaluation, write docs/results.md (and docs/results.json: which targets are met)
+    and return (path, targets not met, regressions against the previous results.json)."""
+    import json
+
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -121,10 +148,15 @@ def write_results(root: Path, progress=print, workers: int = 2) -> Path:
     docs = root / "docs"
     figs = docs / "figures"
     figs.mkdir(parents=True, exist_ok=True)
-    cases = [(m, c, s, mu, True) for m in MATRIX for c in (True, False) for s in (True, False)
-             for mu in (0.7, 1.0, 1.3)]
-    cases += [(m, True, s, 1.0, True) for m in NOMINAL_ONLY for s in (True, False)]
+    # Without slip compensation the allocation is kinematic (delta = delta_ideal, kappa = 0, from
+    # the reference alone): the tracking command U has no path to the outputs, so closed and open
+    # loop are the same run. It runs once, open loop, and one closed-loop run checks the identity.
+    cases = [(m, c, True, mu, True) for m in MATRIX for c in (True, False) for mu in (0.7, 1.0, 1.3)]
+    cases += [(m, False, False, mu, True) for m in MATRIX for mu in (0.7, 1.0, 1.3)]
+    cases += [(m, True, True, 1.0, True) for m in NOMINAL_ONLY] + [(m, False, False, 1.0, True) for m in NOMINAL_ONLY]
     cases += [("j_turn", True, True, 1.0, False)]          # lateral compensation off
+    identity_case = ("lane_change", True, False, 1.0, True)
+    cases += [identity_case]
     results, paths = {}, {}
     t0 = time.perf_counter()
     with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -135,68 +167,100 @@ def write_results(root: Path, progress=print, workers: int = 2) -> Path:
             progress(f"[{i + 1}/{len(cases)}] {case[0]:24s} {'closed' if case[1] else 'open  '} "
                      f"slip {'on ' if case[2] else 'off'} mu {case[3]:.1f}: max position error "
                      f"{s['max_position_error_m']:.3f} m ({time.perf_counter() - t0:.0f} s)")
+    kinematic_identical = all(results[identity_case][k] == results[("lane_change", False, False, 1.0, True)][k]
+                              for k in ("max_position_error_m", "rms_position_error_m", "max_yaw_error_deg"))
     dia = open_loop_figures(figs)
     for m in MATRIX:
         fig, ax = plt.subplots(figsize=(6, 5))
-        for slip, style in ((True, "-"), (False, "--")):
-            key = (m, True, slip, 1.0, True)
-            if key in paths:
-                if slip:
-                    ax.plot(paths[key]["ref_pose"][:, 0], paths[key]["ref_pose"][:, 1], "k:", label="reference")
-                ax.plot(paths[key]["truth_pose"][:, 0], paths[key]["truth_pose"][:, 1], style,
-                        label=f"slip compensation {'on' if slip else 'off'}")
+        on, off = paths.get((m, True, True, 1.0, True)), paths.get((m, False, False, 1.0, True))
+        if on is not None:
+            ax.plot(on["ref_pose"][:, 0], on["ref_pose"][:, 1], "k:", label="reference")
+            ax.plot(on["truth_pose"][:, 0], on["truth_pose"][:, 1], "-", label="closed loop, slip compensation on")
+        if off is not None:
+            ax.plot(off["truth_pose"][:, 0], off["truth_pose"][:, 1], "--", label="kinematic allocation (no compensation)")
         ax.set_aspect("equal")
         ax.legend()
-        ax.set_title(f"{m}: closed loop, nominal friction")
+        ax.set_title(f"{m}: nominal friction")
         fig.tight_layout()
         fig.savefig(figs / f"closed_loop_{m}.png", dpi=110)
         plt.close(fig)
     jt_on = results[("j_turn", True, True, 1.0, True)]["lateral_response_s"]
     jt_off = results[("j_turn", True, True, 1.0, False)]["lateral_response_s"]
-    lines = ["# Results against the report", "",
-             "Written by `scripts/agv evaluate` (in-process runner: the same cores as the node graph, which",
-             "agrees with it within 1 mm over whole trajectories, see `agv_bringup/test/test_graph.py`).",
-             "Plant noise on, lockstep, default parameters unless a column says otherwise.", "",
-             "## DIA alone (open loop, report section 5.4)", "",
-             "| figure | this stack | report / target |", "|---|---|---|"]
+    dia_targets = []
     for mu in (0.5, 1.0, 1.5):
         d = dia[f"sweep_mu{mu}"]
-        lines.append(f"| longitudinal sweep, mu x {mu}: achievable a_p1 / saturated kappa | {d['limit_accel']:.2f} m/s^2 / "
-                     f"{d['kappa_sat']:.4f} | about {13.0 * mu:.1f} m/s^2 / about 0.06 (fig. 5.2) |")
-    lines += [f"| steady cornering R = 5 m: alpha_ref approaches | {dia['cornering_alpha_max_deg']:.2f} deg | about 7 deg |",
-              "| lane change model errors p1 / p2 / yaw (% of reference) | " + " / ".join(
-                  f"{v:.2f}" for v in dia["lane_change_model_error_pct"]) + " | < 5 / 5 / 10 % |",
-              f"| solve time median / p99 (lane change) | {dia['lane_change_solve_us'][0]:.0f} / "
-              f"{dia['lane_change_solve_us'][1]:.0f} us | report: linear tyre model needed for 400 Hz |", "",
-              "![sweep](figures/dia_accel_sweep.png) ![cornering](figures/dia_cornering.png)", "",
-              "## Closed and open loop on the plant", "",
-              "| manoeuvre | loop | slip comp. | plant mu | max / RMS position error [m] | max yaw error [deg] | max beta [deg] |",
-              "|---|---|---|---|---|---|---|"]
-    for case, s in results.items():
-        m, closed, slip, mu, lateral = case
-        if not lateral:
-            continue
-        lines.append(f"| {m} | {'closed' if closed else 'open'} | {'on' if slip else 'off'} | {mu:.1f} | "
-                     f"{s['max_position_error_m']:.3f} / {s['rms_position_error_m']:.3f} | "
-                     f"{s['max_yaw_error_deg']:.2f} | {s['max_side_slip_deg']:.2f} |")
+        dia_targets.append(Target(
+            f"longitudinal sweep, mu x {mu}: achievable a_p1 / saturated kappa",
+            f"{d['limit_accel']:.2f} m/s^2 / {d['kappa_sat']:.4f}",
+            f"about {13.0 * mu:.1f} m/s^2 / about 0.06 (fig. 5.2; within 5 % / 0.055-0.065)",
+            abs(d["limit_accel"] - 13.0 * mu) <= 0.05 * 13.0 * mu and 0.055 <= d["kappa_sat"] <= 0.065))
+    alpha = dia["cornering_alpha_max_deg"]
+    e1, e2, e3 = dia["lane_change_model_error_pct"]
+    dia_targets += [
+        Target("steady cornering R = 5 m: alpha_ref approaches", f"{alpha:.2f} deg", "about 7 deg (6.5-7.5)",
+               6.5 <= alpha <= 7.5),
+        Target("lane change model errors p1 / p2 / yaw (% of each reference's peak)", f"{e1:.2f} / {e2:.2f} / {e3:.2f}",
+               "< 5 / 5 / 10 %", e1 < 5.0 and e2 < 5.0 and e3 < 10.0),
+        Target("solve time median / p99 (lane change)",
+               f"{dia['lane_change_solve_us'][0]:.0f} / {dia['lane_change_solve_us'][1]:.0f} us",
+               "report: linear tyre model needed for 400 Hz", None)]
     jt = results[("j_turn", True, True, 1.0, True)]
     e8 = results[("eight_track", True, True, 1.0, True)]
     e25 = results[("eight_track_25", True, True, 1.0, True)]
-    e25n = results[("eight_track_25", True, False, 1.0, True)]
+    e25n = results[("eight_track_25", False, False, 1.0, True)]
     gain = 100 * (jt_off - jt_on) / jt_off if jt_off and not math.isnan(jt_off) else float("nan")
-    lines += ["", "## Headline comparisons", "", "| figure | this stack | report / target |", "|---|---|---|",
-              f"| J-turn closed loop: max position / yaw error | {jt['max_position_error_m']:.3f} m / "
-              f"{jt['max_yaw_error_deg']:.2f} deg | < 0.20 m / < 3 deg |",
-              f"| eight-track 16 km/h: max position / yaw error | {e8['max_position_error_m']:.3f} m / "
-              f"{e8['max_yaw_error_deg']:.2f} deg | < 0.20 m / < 3 deg |",
-              f"| J-turn side slip beta | {jt['max_side_slip_deg']:.2f} deg | about 3 deg (report), < 1 deg desirable |",
-              f"| eight-track 25 km/h RMS position error, slip comp. on / off | {e25['rms_position_error_m']:.3f} / "
-              f"{e25n['rms_position_error_m']:.3f} m | compensation lower |",
-              f"| J-turn lateral response (to 90 % of 10 m/s^2), lateral comp. on / off | {jt_on:.3f} / {jt_off:.3f} s "
-              f"({gain:.0f} % faster) | about 25 % faster with lateral slip compensation |", ""]
+    headline = [
+        Target("J-turn closed loop: max position / yaw error",
+               f"{jt['max_position_error_m']:.3f} m / {jt['max_yaw_error_deg']:.2f} deg", "< 0.20 m / < 3 deg",
+               jt["max_position_error_m"] < 0.20 and jt["max_yaw_error_deg"] < 3.0),
+        Target("eight-track 16 km/h: max position / yaw error",
+               f"{e8['max_position_error_m']:.3f} m / {e8['max_yaw_error_deg']:.2f} deg", "< 0.20 m / < 3 deg",
+               e8["max_position_error_m"] < 0.20 and e8["max_yaw_error_deg"] < 3.0),
+        Target("J-turn side slip beta", f"{jt['max_side_slip_deg']:.2f} deg",
+               "< 1 deg desirable (the report's car: about 3 deg)", jt["max_side_slip_deg"] < 1.0),
+        Target("eight-track 25 km/h RMS position error, slip compensation on / kinematic",
+               f"{e25['rms_position_error_m']:.3f} / {e25n['rms_position_error_m']:.3f} m", "compensation lower",
+               e25["rms_position_error_m"] < e25n["rms_position_error_m"]),
+        Target("J-turn lateral response (to 90 % of 10 m/s^2), lateral compensation on / off",
+               f"{jt_on:.3f} / {jt_off:.3f} s ({gain:.0f} % faster)",
+               "about 25 % faster with lateral slip compensation (at least 15 %)",
+               bool(gain >= 15.0) if not math.isnan(gain) else False),
+        Target("closed and open loop without slip compensation are the same run",
+               "identical" if kinematic_identical else "DIFFERENT",
+               "identical (U has no path through the kinematic allocation)", kinematic_identical)]
+    lines = ["# Results against the report", "",
+             "Written by `scripts/agv evaluate` (in-process runner: the same cores as the node graph, which",
+             "agrees with it within 1 mm over whole trajectories, see `agv_bringup/test/test_graph.py`).",
+             "Plant noise on, lockstep, default parameters unless a column says otherwise. Every target",
+             "is checked; the run lists those not met and fails when one that was met before is missed.", "",
+             "## DIA alone (open loop, report section 5.4)", "",
+             "| figure | this stack | report / target |", "|---|---|---|"]
+    lines += [t.row() for t in dia_targets]
+    lines += ["", "![sweep](figures/dia_accel_sweep.png) ![cornering](figures/dia_cornering.png)", "",
+              "## Closed and open loop on the plant", "",
+              "Without slip compensation the allocation is kinematic (delta = delta_ideal, kappa = 0, from",
+              "the reference alone), so the tracking command has no path to the wheels: closed and open loop",
+              "are the same run there, shown once as \"kinematic\".", "",
+              "| manoeuvre | loop | slip comp. | plant mu | max / RMS position error [m] | max yaw error [deg] | max beta [deg] |",
+              "|---|---|---|---|---|---|---|"]
+    for case, r in results.items():
+        m, closed, slip, mu, lateral = case
+        if not lateral or case == identity_case:
+            continue
+        loop = ("closed" if closed else "open") if slip else "kinematic"
+        lines.append(f"| {m} | {loop} | {'on' if slip else 'off'} | {mu:.1f} | "
+                     f"{r['max_position_error_m']:.3f} / {r['rms_position_error_m']:.3f} | "
+                     f"{r['max_yaw_error_deg']:.2f} | {r['max_side_slip_deg']:.2f} |")
+    lines += ["", "## Headline comparisons", "", "| figure | this stack | report / target |", "|---|---|---|"]
+    lines += [t.row() for t in headline] + [""]
     for m in MATRIX:
         lines.append(f"![{m}](figures/closed_loop_{m}.png)")
     lines.append("")
     out = docs / "results.md"
     out.write_text("\n".join(lines) + "\n")
-    return out
+    targets = dia_targets + headline
+    status = docs / "results.json"
+    previous = json.loads(status.read_text()) if status.exists() else {}
+    regressed = regressions(targets, previous)
+    status.write_text(json.dumps({t.figure: t.met for t in targets if t.met is not None}, indent=1) + "\n")
+    return out, [t.figure for t in targets if t.met is False], regressed

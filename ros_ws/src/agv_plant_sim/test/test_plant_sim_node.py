@@ -134,18 +134,23 @@ def test_realtime_mode_hold_brings_the_vehicle_to_a_controlled_stop():
         rclpy.try_shutdown(context=ctx)
 
 
-def test_realtime_mode_keeps_wall_time_on_late_ticks():
-    """A late timer tick steps the samples the wall clock asks for (catch-up, zero-order hold);
-    beyond MAX_CATCH_UP the rest are counted as overruns and the clock is re-anchored."""
+def realtime_sim(ctx, command_timeout: float):
+    """A realtime simulator with ideal sensors, stepped by hand (its timer is not spun)."""
     from rclpy.parameter import Parameter
 
     from agv_plant_sim.node import PlantSimNode
+    return PlantSimNode(context=ctx, parameter_overrides=[
+        Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False),
+        Parameter("command_timeout", value=command_timeout)])
+
+
+def test_realtime_mode_keeps_wall_time_on_late_ticks():
+    """A late timer tick steps the samples the wall clock asks for (catch-up, zero-order hold);
+    beyond MAX_CATCH_UP the rest are counted as overruns and the clock is re-anchored."""
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
-        sim = PlantSimNode(context=ctx, parameter_overrides=[
-            Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False),
-            Parameter("command_timeout", value=0.02)])
+        sim = realtime_sim(ctx, command_timeout=0.02)
         dt = sim.dt_ns * 1e-9
         sim.on_realtime_tick()                      # sample 0 offered; the clock waits for its answer
         assert sim.k == 0 and not sim.started
@@ -176,18 +181,13 @@ def test_realtime_mode_keeps_wall_time_on_late_ticks():
 def test_realtime_clock_starts_when_sample_0_is_answered():
     """Realtime start: the simulator offers sample 0 and does not step until a command answers
     it, so the chain's first pass is not paced by the wall clock (no stale first commands)."""
-    from rclpy.parameter import Parameter
-
     from rclpy.serialization import serialize_message
 
     from agv_common import wire
-    from agv_plant_sim.node import PlantSimNode
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
-        sim = PlantSimNode(context=ctx, parameter_overrides=[
-            Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False),
-            Parameter("command_timeout", value=5.0)])
+        sim = realtime_sim(ctx, command_timeout=5.0)
         for _ in range(5):                          # 5 ticks, 25 ms: still waiting, nothing stepped
             sim.on_realtime_tick()
             time.sleep(0.005)
