@@ -1,5 +1,7 @@
 """Write config/<node>.yaml from a node's PARAMS spec (one-off helper)."""
-import importlib, sys
+import importlib
+import sys
+from pathlib import Path
 mod, out = sys.argv[1], sys.argv[2]
 PARAMS = importlib.import_module(mod).PARAMS
 lines = ["/**:", "  ros__parameters:"]
@@ -12,4 +14,4 @@ for s in PARAMS:
     else: txt = str(v)
     unit = f" [{s.unit}]" if s.unit else ""
     lines.append(f"    {s.name}: {txt}".ljust(40) + f"# {s.description}{unit}")
-open(out, "w").write("\n".join(lines) + "\n")
+Path(out).write_text("\n".join(lines) + "\n")

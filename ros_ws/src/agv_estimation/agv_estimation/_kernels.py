@@ -16,6 +16,7 @@ from agv_vehicle._kernels import cholesky, corner_velocity, to_wheel_plane
 
 N = 7
 X, Y, PSI, VX, VY, R, BG = range(N)
+POSE, BODY_TWIST = slice(X, PSI + 1), slice(VX, R + 1)     # [x, y, psi], [vx, vy, r]
 # Rows of the encoder measurement: four longitudinal (omega Re), then four lateral (zero side speed).
 ROW_LONG0, ROW_LAT0, N_ENCODER_ROWS = 0, 4, 8
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels
-from ._kernels import BG, N, PSI, R, VX, VY, X, Y
+from ._kernels import BG, N, POSE, PSI, R, VX, VY, X, Y
 CHI2_3DOF_999 = 16.27   # 99.9 % gate for a 3-dof innovation
 CHI2_1DOF_999 = 10.83
 
@@ -152,7 +152,7 @@ class PlanarEkf:
         xn[VY] += dt * (ay - r * vx)
         self.x = xn
         self.P = _kernels.predict_covariance(self.P, dt, psi, vx, vy, r, self._process_noise(dt))
-        self.history[t] = self.x[:3].copy()
+        self.history[t] = self.x[POSE].copy()
         while len(self.history) > self.s.history:
             self.history.popitem(last=False)
 
@@ -223,7 +223,7 @@ class PlanarEkf:
         """Fix (x, y, psi) stamped ``t``; returns 'used', 'gated', 'late' (used) or 'too old'."""
         fix = np.asarray(fix, float)
         status = "used"
-        ref = self.x[:3]
+        ref = self.x[POSE]
         if self.time is not None and t < self.time - 1e-9:
             stored = self.history.get(t)
             if stored is None:

@@ -22,6 +22,7 @@ from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, 
 from agv_common.sync import StampSynchronizer
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
 
+from ._kernels import BG, BODY_TWIST, POSE, X, Y
 from .ekf import EkfSettings, PlanarEkf
 
 PARAMS = (
@@ -136,7 +137,7 @@ class EstimatorNode(Node):
                 self.get_logger().error(f"estimator reset: {reason} ({ekf.counters.resets} so far)")
             self.diag.error(f"estimator reset: {reason}", resets=ekf.counters.resets)
             self.diag.publish(force=True)
-        self.pub.publish_bytes(self.encoder.encode(stamp_ns, ekf.x[:3], ekf.x[3:6], ekf.pose_covariance,
+        self.pub.publish_bytes(self.encoder.encode(stamp_ns, ekf.x[POSE], ekf.x[BODY_TWIST], ekf.pose_covariance,
                                                    ekf.twist_covariance))
         self.published += 1
         self.published_ns = stamp_ns
@@ -152,7 +153,7 @@ class EstimatorNode(Node):
         values = dict(magnet_used=c.magnet_used, magnet_gated=c.magnet_gated, magnet_late=c.magnet_late,
                       magnet_too_old=c.magnet_too_old, wheel_gated=c.wheel_gated, resets=c.resets,
                       rejected=self.rejected, position_std_m=round(float(np.sqrt(ekf.P[0, 0])), 4),
-                      gyro_bias=round(float(ekf.x[6]), 5), dropped=self.sync.total_dropped())
+                      gyro_bias=round(float(ekf.x[BG]), 5), dropped=self.sync.total_dropped())
         if outage > self.p["outage_warning"]:
             self.diag.warn(f"no magnet fix for {outage:.2f} s: dead reckoning", **values)
         elif not reason:
@@ -168,7 +169,7 @@ class EstimatorNode(Node):
         except MessageError as exc:
             self.reject("magnet fix", exc)
             return
-        jump = float(np.hypot(fix[0] - self.ekf.x[0], fix[1] - self.ekf.x[1]))
+        jump = float(np.hypot(fix[X] - self.ekf.x[X], fix[Y] - self.ekf.x[Y]))
         # beyond any plausible error of the estimate (a bound that grows with its uncertainty)
         bound = self.limits.position_jump + 6.0 * float(np.sqrt(self.ekf.P[0, 0] + self.ekf.P[1, 1]))
         bad = self.limits.beyond("distance of the fix from the estimate", jump, bound, "m")

@@ -12,6 +12,9 @@ from collections import namedtuple
 import numba
 import numpy as np
 
+# Rows of tyre_forces' output (the order of _tyre's results and of tyre.TyreForces' fields).
+(TYRE_FX, TYRE_FY, TYRE_DFX_DKAPPA, TYRE_DFX_DALPHA, TYRE_DFX_DFZ, TYRE_DFY_DKAPPA, TYRE_DFY_DALPHA,
+ TYRE_DFY_DFZ) = range(8)
 # Indices into the coefficient vector built by TyreModel.
 BX, CX, DX, BY, CY, DY, RX1, RX2, RY1, RY2, FZ0, EZ = range(12)
 N_COEFFS = 12

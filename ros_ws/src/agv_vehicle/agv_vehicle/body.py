@@ -154,15 +154,20 @@ class LoadTransferFilter:
         (self.ax_a, self.ax_b), (self.ay_a, self.ay_b) = blocks
         self.state = np.zeros(4)
 
+    # State layout: the pitch block [ax_f, ax_f'], then the roll block [ay_f, ay_f'].
+    AX_F, AY_F = 0, 2
+    PITCH, ROLL = slice(0, 2), slice(2, 4)
+
     def reset(self, ax: float = 0.0, ay: float = 0.0) -> None:
-        self.state = np.array([ax, 0.0, ay, 0.0])
+        self.state = np.zeros(4)
+        self.state[self.AX_F], self.state[self.AY_F] = ax, ay
 
     def step(self, ax: float, ay: float) -> np.ndarray:
         """Advance by dt with inputs (ax, ay) [m/s^2]; returns the filtered loads [N]."""
         s = self.state
-        s[:2] = self.ax_a @ s[:2] + self.ax_b * ax
-        s[2:] = self.ay_a @ s[2:] + self.ay_b * ay
+        s[self.PITCH] = self.ax_a @ s[self.PITCH] + self.ax_b * ax
+        s[self.ROLL] = self.ay_a @ s[self.ROLL] + self.ay_b * ay
         return self.loads()
 
     def loads(self) -> np.ndarray:
-        return self.model.quasi_static_loads(self.state[0], self.state[2])
+        return self.model.quasi_static_loads(self.state[self.AX_F], self.state[self.AY_F])

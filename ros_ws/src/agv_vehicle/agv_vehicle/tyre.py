@@ -95,5 +95,5 @@ class TyreModel:
                              self.coeffs, out)
         out = out.reshape((8,) + shape)
         if not derivatives:
-            return TyreForces(out[0], out[1])
-        return TyreForces(out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7])
+            return TyreForces(out[_kernels.TYRE_FX], out[_kernels.TYRE_FY])
+        return TyreForces(*out)          # the kernel's rows are TyreForces' fields, in order
