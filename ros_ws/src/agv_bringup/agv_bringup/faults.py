@@ -188,6 +188,17 @@ def send_signal(node: str, sig: int):
     return lambda inj: inj.signal(node, sig)
 
 
+def pause(node: str, seconds: float):
+    """SIGSTOP, then SIGCONT after ``seconds``: a node that hangs for a moment (shorter than the
+    runner's stall check). In lockstep the simulator offers the sample again after 0.5 s; every
+    node must answer each stamp once, so the run goes on as if nothing happened."""
+    def action(inj: Injector) -> None:
+        inj.signal(node, signal.SIGSTOP)
+        time.sleep(seconds)
+        inj.signal(node, signal.SIGCONT)
+    return action
+
+
 @dataclass
 class FaultCase:
     name: str
@@ -367,6 +378,7 @@ def standard_cases() -> list:
         FaultCase("absurd_values_all_topics", action=send_hostile("absurd", repeat=20, interval_s=0.01)),
         FaultCase("flood_10000_joint_states", action=flood_joint_states(10000)),
         FaultCase("kill_recorder", action=send_signal("recorder_node", K), expect_failure="node 'recorder_node' died"),
+        FaultCase("pause_estimator_0.8s", action=pause("estimator_node", 0.8)),
     ]
 
 

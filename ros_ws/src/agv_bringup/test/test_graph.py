@@ -32,13 +32,22 @@ def test_graph_bag_is_complete_and_consistent(lane_change_run):
     assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
     bag = Path(result["bag"])
     assert (bag / "metadata.yaml").exists() and (bag / f"{bag.name}.mcap").exists()
-    counts, clock, references = {}, [], []
+    counts, clock, references, republished = {}, [], [], 0
     for topic, _, t, msg in read_bag(bag):
         counts[topic] = counts.get(topic, 0) + 1
         if topic == "/clock":
             clock.append(msg.clock.sec * 10**9 + msg.clock.nanosec)
         elif topic == "/agv/reference":
             references.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+        elif topic == "/diagnostics":
+            for st in msg.status:
+                if st.name == "agv_plant_sim":
+                    values = {kv.key: kv.value for kv in st.values}
+                    republished = max(republished, int(values.get("republished", 0)))
+    # The simulator offers a sample again when its command is late (0.5 s: a first sample that
+    # compiles something); /clock and the sensors then come twice for that stamp, the answers not.
+    assert len(clock) - len(set(clock)) == republished
+    clock = sorted(set(clock))
     for topic in ("/clock", "/agv/reference", "/agv/wheel_references", "/agv/dia/status", "/agv/actuator_command",
                   "/agv/joint_states", "/agv/imu", "/agv/magnet_grid", "/agv/state_estimate",
                   "/agv/sim/ground_truth", "/agv/sim/plant_state", "/agv/servos/status", "/diagnostics"):
@@ -46,9 +55,9 @@ def test_graph_bag_is_complete_and_consistent(lane_change_run):
     n = int(round(3.0 * 400))
     assert np.array_equal(np.diff(clock), np.full(len(clock) - 1, 2_500_000))     # no gap in /clock
     assert len(clock) == n
-    for topic in ("/agv/state_estimate", "/agv/wheel_references", "/agv/actuator_command",
-                  "/agv/joint_states"):
+    for topic in ("/agv/state_estimate", "/agv/wheel_references", "/agv/actuator_command"):
         assert counts[topic] == n, (topic, counts[topic])
+    assert counts["/agv/joint_states"] == n + republished
     # The trajectory publishes one sample ahead (lookahead_samples = 1): every stamp once, in order.
     assert references == clock + [clock[-1] + 2_500_000]
     assert abs(counts["/agv/magnet_grid"] - n / 4) <= 1

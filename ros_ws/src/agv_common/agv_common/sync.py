@@ -81,6 +81,10 @@ class StampSynchronizer:
                 del queue[old]
                 self.drops[name].unmatched += 1
 
+    def waiting(self, name: str, stamp_ns: int):
+        """The message of input ``name`` waiting with ``stamp_ns`` (None if none); it stays."""
+        return self._queues[name].get(stamp_ns)
+
     def take(self, name: str, stamp_ns: int):
         """Remove and return the message of input ``name`` waiting with ``stamp_ns`` (None if none)."""
         return self._queues[name].pop(stamp_ns, None)

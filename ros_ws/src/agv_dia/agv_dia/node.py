@@ -164,6 +164,12 @@ class DiaNode(Node):
             prepared = (pose, vel, acc, self.dia.prepare(pose, vel, acc), self.frame.update(pose[2], vel, acc))
         except (MessageError, ValueError, FloatingPointError) as exc:
             prepared = exc
+            waiting = self.sync.waiting("reference", stamp)
+            if waiting is not None and not isinstance(waiting, Exception):
+                # A bad message never replaces the valid reference of its stamp (a hostile or broken
+                # second sender): it is rejected and counted, the real sample goes on.
+                self.guard.reject(topics.REFERENCE, str(exc))
+                return
         if not self.sync.add("reference", stamp, prepared) and self.p["closed_loop"]:
             self.waiting[stamp] = time.monotonic()
 

@@ -112,3 +112,26 @@ def test_missing_estimate_gives_safe_hold_within_the_timeout(graph):
     while time.monotonic() - t1 < 0.5:
         ex.spin_once(timeout_sec=0.005)
     assert len(got["wheel"]) == 4 and node.stale == 1
+
+def test_a_bad_second_reference_does_not_replace_the_valid_one(graph):
+    """A hostile or broken second sender on /agv/reference: its absurd message with the stamp of a
+    valid reference that waits for its estimate is rejected; the sample is answered normally."""
+    node, pubs, got, ex = graph
+    for k in range(3):
+        send(ex, pubs, got, k, 5.0 * k * 0.0025)
+
+    def reference(accel):
+        ref = ReferenceState()
+        ref.header.stamp = ns_to_stamp(3 * 2_500_000)
+        ref.pose, ref.velocity, ref.acceleration = [0.0375, 0.0, 0.0], [5.0, 0.0, 0.0], [accel, 0.0, 0.0]
+        return ref
+
+    pubs[0].publish(reference(1.0))
+    assert testing.spin_until(ex, lambda: node.sync.waiting("reference", 3 * 2_500_000) is not None, 3.0)
+    pubs[0].publish(reference(1e30))
+    assert testing.spin_until(ex, lambda: node.guard.implausible == 1, 3.0)
+    pubs[1].publish(typed(testing.odometry(3 * 2_500_000, "world", "base_link", [0.0275, 0.0, 0.0],
+                                           [5.0, 0.0, 0.0]), Odometry))
+    assert testing.spin_until(ex, lambda: len(got["status"]) >= 4, 3.0)
+    assert not got["status"][-1].safe_hold and node.holds == 0
+    assert got["wheel"][-1].header.stamp == reference(1.0).header.stamp

@@ -73,6 +73,8 @@ class EstimatorNode(Node):
         self.rejected = 0
         self.published = 0
         self.pending_fixes: dict[int, np.ndarray] = {}   # fixes stamped ahead of the filter
+        self.applied_fixes: dict[int, None] = {}         # stamps of the fixes used (recent ones)
+        self.duplicate_fixes = 0
         self.last_reset = ""
         self.predicted_ns = -1           # stamp of the last IMU sample predicted with
         self.published_ns = -1           # stamp of the last estimate published
@@ -153,7 +155,8 @@ class EstimatorNode(Node):
         values = dict(magnet_used=c.magnet_used, magnet_gated=c.magnet_gated, magnet_late=c.magnet_late,
                       magnet_too_old=c.magnet_too_old, wheel_gated=c.wheel_gated, resets=c.resets,
                       rejected=self.rejected, position_std_m=round(float(np.sqrt(ekf.P[0, 0])), 4),
-                      gyro_bias=round(float(ekf.x[BG]), 5), dropped=self.sync.total_dropped())
+                      gyro_bias=round(float(ekf.x[BG]), 5), dropped=self.sync.total_dropped(),
+                      duplicate_fixes=self.duplicate_fixes)
         if outage > self.p["outage_warning"]:
             self.diag.warn(f"no magnet fix for {outage:.2f} s: dead reckoning", **values)
         elif not reason:
@@ -176,6 +179,9 @@ class EstimatorNode(Node):
         if bad:
             self.reject("magnet fix", bad)
             return
+        if stamp in self.applied_fixes or stamp in self.pending_fixes:
+            self.duplicate_fixes += 1           # a sample offered again: one fix, one update
+            return
         if stamp > self.published_ns:
             self.pending_fixes[stamp] = fix     # ahead of the estimate: wait for its sensor sample
             for old in [s for s in self.pending_fixes if s < stamp - 1_000_000_000]:
@@ -184,6 +190,9 @@ class EstimatorNode(Node):
         self.apply_fix(stamp, fix)
 
     def apply_fix(self, stamp: int, fix) -> None:
+        self.applied_fixes[stamp] = None
+        if len(self.applied_fixes) > 200:
+            del self.applied_fixes[next(iter(self.applied_fixes))]
         status = self.ekf.update_magnet(stamp * 1e-9, fix)
         if status == "gated":
             self.get_logger().warn(f"magnet fix {fix[:2].round(3).tolist()} gated out as an outlier",

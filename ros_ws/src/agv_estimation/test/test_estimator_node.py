@@ -54,5 +54,13 @@ def test_estimates_follow_the_sensor_stamps_and_reject_nan():
         for m in got:
             assert np.isfinite(m.pose.pose.position.x) and np.all(np.isfinite(m.pose.covariance))
         assert got[-1].pose.covariance[0] > 0.0 and node.ekf.counters.magnet_used >= 9
+        # A sample offered again (the lockstep simulator re-offers a late one): its fix is used once.
+        used, x = node.ekf.counters.magnet_used, node.ekf.x.copy()
+        h.pubs["magnet"].publish(fix)
+        end = time.monotonic() + 1
+        while time.monotonic() < end and node.duplicate_fixes == 0:
+            ex.spin_once(timeout_sec=0.005)
+        assert node.duplicate_fixes == 1 and node.ekf.counters.magnet_used == used
+        assert np.array_equal(node.ekf.x, x)
     finally:
         h.close()
