@@ -5,8 +5,9 @@ lockstep (default): publish /clock = t_k and the sensor samples stamped t_k, wai
 ``command_timeout`` (wall clock) is logged and diagnosed and the sim holds (it never steps on an
 unanswered sample). realtime: step on the wall clock with zero-order hold on the latest command,
 counting late and missing commands; the wall clock starts only once the first sample is answered
-(the chain's first pass, with its one-off costs, is not paced). MODE_HOLD, or no valid command for longer than the timeout,
-brings the vehicle to a controlled stop (wheels braked to rest, steer held) and says so.
+(the chain's first pass, with its one-off costs, is not paced). MODE_HOLD, or no valid command for
+longer than the timeout, brings the vehicle to a controlled stop (wheels braked to rest, steer
+held) and says so.
 """
 
 from __future__ import annotations
@@ -349,8 +350,8 @@ class PlantSimNode(Node):
         and the run does not begin with stale commands. After ``command_timeout`` the clock starts
         anyway, with the wheels braked until a command comes."""
         if self.last_valid is not None:
-            self.get_logger().info(f"realtime stepping started: sample 0 answered after "
-                                   f"{1e3 * (now - self.first_offer):.0f} ms")
+            waited = 0.0 if self.first_offer is None else now - self.first_offer
+            self.get_logger().info(f"realtime stepping started: sample 0 answered after {1e3 * waited:.0f} ms")
             return True
         if self.first_offer is not None and now - self.first_offer > self.p["command_timeout"]:
             self.get_logger().error(f"no answer to sample 0 within {self.p['command_timeout']} s: realtime "

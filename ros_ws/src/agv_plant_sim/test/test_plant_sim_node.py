@@ -201,3 +201,23 @@ def test_realtime_clock_starts_when_sample_0_is_answered():
         sim.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_realtime_start_with_a_command_before_any_offer():
+    """A command stamped 0 that comes before the simulator offered sample 0 (a controller already
+    running) starts the clock at the first tick instead of failing."""
+    from rclpy.serialization import serialize_message
+
+    from agv_common import wire
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        sim = realtime_sim(ctx, command_timeout=5.0)
+        answer = ActuatorCommand(mode=ActuatorCommand.MODE_RUN)
+        answer.drive_torque, answer.steer_torque = [0.0] * 4, [0.0] * 4
+        sim.on_command(wire.LayoutDecoder(ActuatorCommand).decode(serialize_message(answer)))
+        sim.on_realtime_tick()
+        assert sim.started and sim.k == 1
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
