@@ -127,14 +127,12 @@ class Injector:
 
         from agv_common import qos
 
-        from .scheduling import CHAIN_PRIORITY
-        # Above the SCHED_FIFO chain when the run has one (else this changes nothing): at normal
-        # priority this thread gets only what RT throttling leaves in lockstep and followed /clock
-        # seconds late, so a fault meant for t = 2 s landed at the end of the run.
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CHAIN_PRIORITY + 1))
-        except (OSError, AttributeError):
-            pass
+        from .scheduling import watch_from_above
+        # Above the SCHED_FIFO chain when permitted: at normal priority this thread gets only what
+        # RT throttling leaves in lockstep and followed /clock seconds late, so a fault meant for
+        # t = 2 s landed at the end of the run. (The runner's monitor, which shares the
+        # interpreter lock with it, is raised too.)
+        watch_from_above()
         os.environ["ROS_DOMAIN_ID"] = self.domain_id
         ctx = rclpy.Context()
         rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)

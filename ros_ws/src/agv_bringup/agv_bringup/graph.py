@@ -24,6 +24,7 @@ from .liveness import LivenessMonitor, links_missing, parse_links
 from .processes import NodeProcesses
 from .procstat import machine_cpu_times, steal_share
 from .run_params import RunError, build_trajectory, node_parameters
+from .scheduling import watch_from_above
 from .spec import CHAIN, GRAPH, REQUIRED_MATCHES, NodeSpec, RunInterrupted, RunOptions
 
 __all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
@@ -117,6 +118,7 @@ class GraphRun:
         self.liveness = live = LivenessMonitor(list(CHAIN), names, self.opts.mode == "lockstep",
                                                self.trajectory.dt, stall_s=self.opts.stall_timeout)
         links: dict[str, dict] = {}
+        restore_scheduling = lambda: None  # noqa: E731
         state = {"err": 0.0}
         failure = None
         try:
@@ -139,6 +141,11 @@ class GraphRun:
             start_client = mon.create_client(Trigger, topics.START_SIM)
             self.wait_for_graph(ex, mon, start_client, links)
             self.realtime = self.processes.schedule(self.nodes(), self.opts.scheduling, self.opts.composed)
+            if self.realtime:
+                # The monitor above the chain it watches: at normal priority, RT throttling leaves
+                # it (and a fault injector sharing its interpreter lock) a few percent of a CPU in
+                # lockstep, and liveness verdicts come late. It sleeps between diagnostics.
+                restore_scheduling = watch_from_above()
             future = start_client.call_async(Trigger.Request())
             while not future.done():
                 self.check_alive()
@@ -174,6 +181,7 @@ class GraphRun:
         except KeyboardInterrupt:
             failure = RunInterrupted(signal.SIGINT)
         finally:
+            restore_scheduling()
             rclpy.try_shutdown(context=ctx)
             self.cpu = self.processes.cpu_seconds()
             self.machine_end = machine_cpu_times()

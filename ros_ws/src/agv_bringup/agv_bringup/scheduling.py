@@ -44,3 +44,20 @@ def chain_cpus(path_position: int, cpus: list) -> int | None:
     """The CPU of the node at ``path_position`` on the critical path: the CPUs in turn (None with a
     single CPU: nothing to alternate)."""
     return None if len(cpus) < 2 else cpus[path_position % len(cpus)]
+
+
+def watch_from_above():
+    """The calling thread under SCHED_FIFO one above the chain (the runner's monitor); returns a
+    function that restores its previous scheduling (a no-op when not permitted)."""
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CHAIN_PRIORITY + 1))
+    except (OSError, AttributeError):
+        return lambda: None
+
+    def restore() -> None:
+        try:
+            os.sched_setscheduler(0, policy, param)
+        except OSError:
+            pass
+    return restore

@@ -34,12 +34,15 @@ class ParamSpec:
     lo: float | None = None
     hi: float | None = None
     choices: tuple = ()
+    live: bool = False          # may change at runtime (ros2 param set); else read-only
 
     def descriptor(self) -> ParameterDescriptor:
         text = f"{self.description}" + (f" [{self.unit}]" if self.unit else "")
         if self.choices:
             text += f" (one of: {', '.join(map(str, self.choices))})"
-        d = ParameterDescriptor(description=text)
+        if not self.live:
+            text += " (read-only at runtime)"
+        d = ParameterDescriptor(description=text, read_only=not self.live)
         if self.lo is not None and isinstance(self.default, float):
             d.floating_point_range = [FloatingPointRange(from_value=float(self.lo), to_value=float(self.hi),
                                                          step=0.0)]
@@ -61,6 +64,59 @@ def declare_params(node, specs: Sequence[ParamSpec]) -> dict:
             raise ParameterValueError(f"parameter '{spec.name}' = {value!r} is not one of {spec.choices}")
         values[spec.name] = value
     return values
+
+
+class LiveParameters:
+    """Runtime changes of a node's ``live`` parameters (``ros2 param set``, SetParameters).
+
+    rclpy checks each value against its declared type, range and read-only flag first; then
+    ``build(values)`` makes the node's new core objects from the full set of values (derived
+    quantities recomputed here, in the parameter service's callback, not in a sample) and raises
+    ValueError to refuse the change with its reason: then nothing changes. An accepted change is
+    staged; the node calls :meth:`take` at a sample boundary and swaps the objects in whole, so a
+    sample never sees half a change. Every change is logged and counted in the diagnostics."""
+
+    def __init__(self, node, specs: Sequence[ParamSpec], values: dict, build, diag):
+        self._node = node
+        self._specs = {s.name: s for s in specs}
+        self.values = values
+        self._build = build
+        self._diag = diag
+        self._pending = None
+        self.changes = 0
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def _on_set(self, params):
+        from rcl_interfaces.msg import SetParametersResult
+        new = dict(self.values)
+        for param in params:
+            spec = self._specs.get(param.name)
+            if spec is None or not spec.live:
+                return SetParametersResult(successful=False, reason=f"{param.name} cannot change at runtime")
+            if spec.choices and param.value not in spec.choices:
+                return SetParametersResult(successful=False,
+                                           reason=f"{param.name} = {param.value!r} is not one of {spec.choices}")
+            new[param.name] = param.value
+        try:
+            built = self._build(new)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        changed = {p.name: p.value for p in params}
+        self._pending = (new, built, changed)
+        return SetParametersResult(successful=True)
+
+    def take(self):
+        """The objects built for a staged change (None when there is none); call it between samples."""
+        if self._pending is None:
+            return None
+        new, built, changed = self._pending
+        self._pending = None
+        self.values.update(new)
+        self.changes += 1
+        self._node.get_logger().info(f"parameters changed: {changed}")
+        self._diag.values["parameter_changes"] = self.changes
+        self._diag.values["last_parameter_change"] = ", ".join(f"{k}={v}" for k, v in changed.items())
+        return built
 
 
 class Throttle:

@@ -67,12 +67,14 @@ def test_a_supervised_grandchild_dies_within_a_second_of_its_supervisor_being_ki
         node = subprocess.Popen([sys.executable, "-c",
             "from agv_common.supervision import StopFlag, follow_supervisor\\n"
             "import time\\nfollow_supervisor(); stop = StopFlag()\\n"
-            "while not stop(): time.sleep(0.01)\\n"], env=env)
+            "print('supervised', flush=True)\\n"
+            "while not stop(): time.sleep(0.01)\\n"], env=env, stdout=subprocess.PIPE, text=True)
         print(node.pid, flush=True)
+        print(node.stdout.readline().strip(), flush=True)
         time.sleep(60)
     """)
     node_pid = int(sup.stdout.readline())
-    time.sleep(1.0)                       # the node is up and has set its parent-death signal
+    assert sup.stdout.readline().strip() == "supervised"   # its parent-death signal is set
     os.kill(sup.pid, signal.SIGKILL)
     sup.wait()
     deadline = time.monotonic() + 2.0

@@ -81,6 +81,15 @@ class DynamicInverse:
         self.travel_limit = model.params.steer.travel_limit
         self.reset()
 
+    def objective_for(self, weights: ObjectiveWeights) -> DiaObjective:
+        """A new objective with ``weights`` (for :meth:`use_objective`; nothing changes yet)."""
+        return DiaObjective(self.model, weights, self.ts)
+
+    def use_objective(self, objective: DiaObjective) -> None:
+        """Solve with ``objective`` from the next sample on (the warm start carries over)."""
+        self.objective = objective
+        self.solver.objective = objective
+
     def reset(self) -> None:
         self.z_prev: np.ndarray | None = None
         self.delta_ideal_prev: np.ndarray | None = None

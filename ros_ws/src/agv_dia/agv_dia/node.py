@@ -18,7 +18,7 @@ from rclpy.node import Node
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, odometry_to_arrays
-from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
 from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
@@ -32,15 +32,15 @@ WHEEL_FIELDS = ("omega", "delta", "kappa", "alpha", "delta_ideal", "omega_dot", 
 
 PARAMS = (
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
-    ParamSpec("q1", 1.0, "weight of the p1 model error", "", 1e-6, 1e6),
-    ParamSpec("q2", 1.0, "weight of the p2 model error", "", 1e-6, 1e6),
-    ParamSpec("q3", 2.0, "weight of the yaw model error", "", 1e-6, 1e6),
-    ParamSpec("q4", 1000.0, "weight of the longitudinal weight-transfer criteria", "", 0.0, 1e8),
-    ParamSpec("q5", 100.0, "weight of the lateral weight-transfer criteria", "", 0.0, 1e8),
-    ParamSpec("q6", 0.1, "weight of the longitudinal slip effort", "", 0.0, 1e6),
-    ParamSpec("q7", 0.1, "weight of the lateral slip effort", "", 0.0, 1e6),
-    ParamSpec("q8", 0.01, "weight of the longitudinal slip rate", "", 0.0, 1e6),
-    ParamSpec("q9", 0.005, "weight of the steer (or lateral slip) rate", "", 0.0, 1e6),
+    ParamSpec("q1", 1.0, "weight of the p1 model error", "", 1e-6, 1e6, live=True),
+    ParamSpec("q2", 1.0, "weight of the p2 model error", "", 1e-6, 1e6, live=True),
+    ParamSpec("q3", 2.0, "weight of the yaw model error", "", 1e-6, 1e6, live=True),
+    ParamSpec("q4", 1000.0, "weight of the longitudinal weight-transfer criteria", "", 0.0, 1e8, live=True),
+    ParamSpec("q5", 100.0, "weight of the lateral weight-transfer criteria", "", 0.0, 1e8, live=True),
+    ParamSpec("q6", 0.1, "weight of the longitudinal slip effort", "", 0.0, 1e6, live=True),
+    ParamSpec("q7", 0.1, "weight of the lateral slip effort", "", 0.0, 1e6, live=True),
+    ParamSpec("q8", 0.01, "weight of the longitudinal slip rate", "", 0.0, 1e6, live=True),
+    ParamSpec("q9", 0.005, "weight of the steer (or lateral slip) rate", "", 0.0, 1e6, live=True),
     ParamSpec("rate_on_alpha", True, "penalise the rate of alpha instead of delta"),
     ParamSpec("max_iterations", 3, "iterations per sample", "", 1, 50),
     ParamSpec("tolerance", 1e-3, "scaled step tolerance", "", 1e-9, 1.0),
@@ -53,12 +53,12 @@ PARAMS = (
     ParamSpec("mu_scale", 1.0, "controller's friction scale", "", 0.05, 3.0),
     ParamSpec("use_friction_estimate", False, "scale mu by /agv/friction_estimate"),
     ParamSpec("closed_loop", True, "tracking feedback on the state estimate (false: DIA feedforward)"),
-    ParamSpec("bandwidth_translation", 2.0, "tracking bandwidth p1, p2", "Hz", 0.01, 50.0),
-    ParamSpec("bandwidth_yaw", 1.0, "tracking bandwidth yaw", "Hz", 0.01, 50.0),
-    ParamSpec("damping", 1.0, "tracking damping ratio", "", 0.05, 5.0),
-    ParamSpec("velocity_feedback", True, "tracking velocity (derivative) term"),
-    ParamSpec("integral_bandwidth", 0.0, "tracking integral term (0 = off)", "Hz", 0.0, 10.0),
-    ParamSpec("saturation", 1.2, "command limit as a multiple of the achievable acceleration", "", 0.1, 5.0),
+    ParamSpec("bandwidth_translation", 2.0, "tracking bandwidth p1, p2", "Hz", 0.01, 50.0, live=True),
+    ParamSpec("bandwidth_yaw", 1.0, "tracking bandwidth yaw", "Hz", 0.01, 50.0, live=True),
+    ParamSpec("damping", 1.0, "tracking damping ratio", "", 0.05, 5.0, live=True),
+    ParamSpec("velocity_feedback", True, "tracking velocity (derivative) term", live=True),
+    ParamSpec("integral_bandwidth", 0.0, "tracking integral term (0 = off)", "Hz", 0.0, 10.0, live=True),
+    ParamSpec("saturation", 1.2, "command limit as a multiple of the achievable acceleration", "", 0.1, 5.0, live=True),
     ParamSpec("hold_decay", 0.98, "per-sample decay of the wheel-speed references in safe hold", "", 0.0, 1.0),
     ParamSpec("sync_max_age", 0.1, "drop unmatched inputs older than this", "s", 0.001, 10.0),
     ParamSpec("input_timeout", 0.25, "a reference whose estimate has not come within this (wall time) "
@@ -75,20 +75,18 @@ class DiaNode(Node):
         self.model = VehicleModel(params)
         ts = params.control.sample_time
         self.ts = ts
-        weights = ObjectiveWeights(*(p[f"q{i}"] for i in range(1, 10)), rate_on_alpha=p["rate_on_alpha"])
+        weights = self.weights_from(p)
         solver = SolverSettings(max_iterations=p["max_iterations"], tolerance=p["tolerance"],
                                 kappa_max=p["kappa_max"], alpha_max=p["alpha_max"],
                                 steer_rate=params.steer.rate_limit, fallback=p["fallback"])
         self.settings = AllocationSettings(p["slip_compensation"], p["lateral_compensation"],
                                            p["load_estimate"], mu_scale=p["mu_scale"])
         self.dia = DynamicInverse(self.model, weights, solver, self.settings, ts)
-        self.tracking = TrackingController(
-            TrackingSettings(p["bandwidth_translation"], p["bandwidth_yaw"], p["damping"],
-                             p["velocity_feedback"], p["integral_bandwidth"],
-                             saturation=p["saturation"], closed_loop=p["closed_loop"]),
-            achievable_accelerations(params), ts)
+        self.accel_limits = achievable_accelerations(params)
+        self.tracking = TrackingController(self.tracking_from(p), self.accel_limits, ts)
         self.frame = PathFrame()
         self.diag = Diagnostics(self, "agv_dia")
+        self.live = LiveParameters(self, PARAMS, p, self.build_live, self.diag)
         self.limits = PlausibilityLimits.from_params(params)
         self.guard = InputGuard(self, self.diag, int(round(ts * 1e9)))
         self.last_reference_pose = None     # pose of the last plausible reference
@@ -117,6 +115,32 @@ class DiaNode(Node):
             f"DIA ready: {'closed' if p['closed_loop'] else 'open'} loop, slip compensation "
             f"{'on' if p['slip_compensation'] else 'off'}, Kp = {self.tracking.kp.round(2).tolist()}, "
             f"Kd = {self.tracking.kd.round(2).tolist()}")
+
+    @staticmethod
+    def weights_from(p: dict) -> ObjectiveWeights:
+        return ObjectiveWeights(*(p[f"q{i}"] for i in range(1, 10)), rate_on_alpha=p["rate_on_alpha"])
+
+    @staticmethod
+    def tracking_from(p: dict) -> TrackingSettings:
+        return TrackingSettings(p["bandwidth_translation"], p["bandwidth_yaw"], p["damping"], p["velocity_feedback"],
+                                p["integral_bandwidth"], saturation=p["saturation"], closed_loop=p["closed_loop"])
+
+    def build_live(self, p: dict):
+        """The tracking controller and the objective for new live parameter values (ValueError
+        refuses them): built here, swapped in between two samples by apply_live()."""
+        tracking = TrackingController(self.tracking_from(p), self.accel_limits, self.ts)
+        objective = self.dia.objective_for(self.weights_from(p))
+        return tracking, objective
+
+    def apply_live(self) -> None:
+        built = self.live.take()
+        if built is None:
+            return
+        tracking, objective = built
+        tracking.integral[:] = self.tracking.integral      # the integral state carries over
+        self.tracking = tracking
+        self.dia.use_objective(objective)
+        self.diag.publish(force=True)
 
     def on_malformed(self, what: str, exc) -> None:
         self.failures += 1
@@ -202,6 +226,7 @@ class DiaNode(Node):
             self.dia.settings = dataclasses.replace(self.settings, mu_scale=mu)
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
+        self.apply_live()                  # a parameter change takes effect at a sample boundary
         prepared = msgs["reference"]
         try:
             if isinstance(prepared, Exception):
