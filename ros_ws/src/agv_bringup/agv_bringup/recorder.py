@@ -59,20 +59,27 @@ class TopicStats:
         self.received = 0
         self.first = None
         self.last = None
-        self.gaps = 0        # missing samples inferred from the stamps
+        self.missing: set[int] = set()   # sample indices skipped by a jump and not filled since
         self.out_of_order = 0
+
+    @property
+    def gaps(self) -> int:
+        """Samples missing between the first and the newest stamp: skipped and never filled (a
+        second sender's message stamped ahead makes a jump the real samples then fill)."""
+        return len(self.missing)
 
     def add(self, stamp: int | None) -> None:
         self.received += 1
         if stamp is None or not self.period_ns:
             return
+        k = int(round(stamp / self.period_ns))
         if self.last is not None:
-            if stamp < self.last:
+            last = int(round(self.last / self.period_ns))
+            if k < last:
                 self.out_of_order += 1
+                self.missing.discard(k)
                 return
-            step = stamp - self.last
-            if step > 1.5 * self.period_ns:
-                self.gaps += int(round(step / self.period_ns)) - 1
+            self.missing.update(range(last + 1, k))
         if self.first is None:
             self.first = stamp
         self.last = stamp

@@ -182,3 +182,18 @@ def test_the_independent_validator_flags_messages_out_of_log_time_order(tmp_path
     assert not ok and "1 messages out of log-time order" in line
     write_bag(tmp_path / "bag", n=50)
     assert validate_independently(tmp_path / "bag" / "bag.mcap", root)[0]
+
+
+def test_recorder_counts_a_sample_missing_only_when_it_never_came():
+    """A second sender's message stamped ahead makes the stamps jump; the real samples that come
+    after it fill the jump and are not missing. A sample that never comes is."""
+    from agv_bringup.recorder import TopicStats
+    period = 2_500_000
+    filled = TopicStats(400.0)
+    for k in (0, 1, 3, 2, 3, 4):                 # 3 ahead (hostile), then 2 and the real 3
+        filled.add(k * period)
+    assert filled.gaps == 0 and filled.out_of_order == 1 and filled.expected() == 5
+    lost = TopicStats(400.0)
+    for k in (0, 1, 3, 4, 7):
+        lost.add(k * period)
+    assert lost.gaps == 3                        # 2, 5 and 6
