@@ -339,7 +339,9 @@ def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
     if case.mode == "realtime" and inj.fired_ns is not None:
         # Counted from the last valid command the plant had (the contract's timeout runs from it),
         # not from the injection: the injector only knows the time through its own /clock.
-        stop = plant_stop_sample(work / f"{case.name}_run", inj.fired_ns * 1e-9)
+        # (from 20 samples before the injection: a stop the machine's jitter began just before it
+        # and the fault then prolonged is logged once, at its start)
+        stop = plant_stop_sample(work / f"{case.name}_run", inj.fired_ns * 1e-9 - 20 * SAMPLE_NS * 1e-9)
         if stop is not None and stop[1] is not None:
             out.stop_samples = (stop[0] - stop[1]) / (SAMPLE_NS * 1e-9)
     out.outcome = failure or "completed"
