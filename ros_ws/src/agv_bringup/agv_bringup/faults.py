@@ -22,7 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-SAMPLE_NS = 2_500_000
+from agv_vehicle import load_vehicle_params
+
+# The loop's sample period, from the vehicle parameters (the one place it is set).
+SAMPLE_NS = round(1e9 / load_vehicle_params().control.sample_rate)
 FAR_FUTURE_NS = 2_000_000_000 * 1_000_000_000      # sec = 2e9
 REJECTION_KEYS = ("past_stamps", "future_stamps", "implausible", "rejected", "rejected_references",
                   "rejected_joint_states", "past", "future", "bad_stamps")
@@ -229,8 +232,6 @@ class FaultOutcome:
 def command_faults(bag) -> tuple[int, int]:
     """(commands, bad commands) on /agv/actuator_command in a bag: bad = non-finite or beyond the
     motor torque limits (the injector's own are in the bag too; the caller subtracts them)."""
-    from agv_vehicle import load_vehicle_params
-
     from .bag import read_bag
     p = load_vehicle_params()
     drive_max = p.drive.wheel_torque_limit / p.drive.gear_ratio * (1 + 1e-9)

@@ -139,14 +139,12 @@ def test_a_bad_second_reference_does_not_replace_the_valid_one(graph):
 
 def set_parameter(ex, node, name, value):
     """ros2 param set, the ROS way: the node's SetParameters service, from another node."""
-    from rcl_interfaces.msg import Parameter as ParameterMsg
     from rcl_interfaces.srv import SetParameters
     from rclpy.parameter import Parameter
     probe = ex.get_nodes()[1]
     client = probe.create_client(SetParameters, f"/{node.get_name()}/set_parameters")
     assert testing.spin_until(ex, client.service_is_ready, 5.0)
     request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-    assert isinstance(request.parameters[0], ParameterMsg)
     future = client.call_async(request)
     assert testing.spin_until(ex, future.done, 5.0)
     probe.destroy_client(client)
