@@ -151,7 +151,10 @@ class LivenessMonitor:
             h = self.nodes[name]
             if h.level >= WARN:
                 return f"{name}: {h.message}"
-        return "no node reports a fault (the simulator waits for a command)"
+        sim = self.nodes[self.simulator].values
+        seen = ", ".join(f"{k} {sim[k]}" for k in ("republished", "past", "future", "rejected") if k in sim)
+        return ("no node reports a fault (the simulator waits for a command"
+                + (f"; simulator counts: {seen})" if seen else ")"))
 
     def check(self) -> str | None:
         """Why the run has to stop now (None while it may go on)."""

@@ -16,7 +16,7 @@ from agv_common.paths import node_executable
 
 from .procstat import process_cpu_seconds
 from .run_params import RunError
-from .scheduling import chain_cpus, pin_to_cpu, promote_to_realtime
+from .scheduling import chain_cpus, demote_to_default, pin_to_cpu, promote_to_realtime
 from .spec import STOP_GRACE_S
 
 
@@ -109,6 +109,9 @@ class NodeProcesses:
             self._stop(["recorder_node"], STOP_GRACE_S)
 
     def _stop(self, names: list, grace: float) -> None:
+        for name in names:
+            if self.procs[name].poll() is None:
+                demote_to_default(self.procs[name].pid)
         for name in names:
             if self.procs[name].poll() is None:
                 self.procs[name].send_signal(signal.SIGINT)

@@ -35,6 +35,19 @@ def promote_to_realtime(pid: int, priority: int = CHAIN_PRIORITY) -> bool:
     return _each_thread(pid, lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
 
 
+def demote_to_default(pid: int) -> bool:
+    """Every thread of process ``pid`` back under normal scheduling on every CPU (the stop of a run
+    is no real-time phase: at SCHED_FIFO the nodes tearing down starve the one below them past its
+    grace period). False when that fails (the process is gone, not Linux)."""
+    cpus = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+
+    def apply(tid: int) -> None:
+        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        if cpus:
+            os.sched_setaffinity(tid, cpus)
+    return _each_thread(pid, apply)
+
+
 def pin_to_cpu(pid: int, cpu: int) -> bool:
     """Every thread of process ``pid`` on CPU ``cpu`` only; False when that fails (or not Linux)."""
     return _each_thread(pid, lambda tid: os.sched_setaffinity(tid, {cpu}))

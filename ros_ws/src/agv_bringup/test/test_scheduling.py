@@ -10,8 +10,8 @@ import time
 
 from agv_bringup.spec import GRAPH
 from agv_bringup.procstat import machine_cpu_times, steal_share
-from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY, chain_cpus, pin_to_cpu,
-                                    promote_to_realtime)
+from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY, chain_cpus,
+                                    demote_to_default, pin_to_cpu, promote_to_realtime)
 
 
 def _policies(pid: int) -> set:
@@ -45,6 +45,19 @@ def test_promotion_moves_every_thread_or_reports_not_permitted():
         else:      # not permitted here: the policy of every thread is what it was
             assert _policies(child.pid) == before
     assert promote_to_realtime(child.pid) is False      # a process that is gone: False, no exception
+
+
+def test_a_stopping_node_is_demoted_to_normal_scheduling_on_every_cpu():
+    """Before the SIGINT that ends a run every node goes back to SCHED_OTHER, unpinned: teardown at
+    SCHED_FIFO starved the node below the chain past its grace period."""
+    with threaded_child(2) as child:
+        promote_to_realtime(child.pid, CHAIN_PRIORITY)         # where permitted; demotion holds either way
+        pin_to_cpu(child.pid, sorted(os.sched_getaffinity(0))[0])
+        assert demote_to_default(child.pid)
+        assert _policies(child.pid) == {os.SCHED_OTHER}
+        assert {frozenset(os.sched_getaffinity(int(t))) for t in os.listdir(f"/proc/{child.pid}/task")} \
+            == {frozenset(os.sched_getaffinity(0))}
+    assert demote_to_default(child.pid) is False        # a process that is gone
 
 
 def test_critical_path_above_the_trajectory_above_the_recorder():

@@ -78,7 +78,8 @@ class ServoNode(Node):
                                       max_age_ns=400_000_000)
         self.joints_arrived: dict[int, float] = {}   # stamp -> wall time its joint state came
         self.last_ref_ns = None
-        self.counts = dict(commands=0, holds=0, rejected_references=0, rejected_joint_states=0)
+        self.last_command = None            # (stamp, fields) of the newest command sent
+        self.counts = dict(commands=0, holds=0, resent=0, rejected_references=0, rejected_joint_states=0)
         self.create_timer(0.01, self.on_timer)
 
     REFERENCE_FIELDS = ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")
@@ -138,9 +139,22 @@ class ServoNode(Node):
             return
         answered = self.sync.last_matched_ns
         if answered is not None and stamp <= answered:
-            return   # already answered (a re-offered sample)
+            self.answer_again(stamp)
+            return
         self.joints_arrived[stamp] = time.monotonic()
         self.sync.add("joints", stamp, joints)
+
+    def answer_again(self, stamp: int) -> None:
+        """A sample offered again that this node has answered: the simulator offers a sample again
+        when no command reached it, so the command may be what was lost. The same command goes out
+        once more (not a new servo update: the loops' integrators step once per sample)."""
+        if self.last_command is None or self.last_command[0] != stamp:
+            return   # an older sample: the simulator has moved past it
+        self.counts["resent"] += 1
+        if self.guard.throttle.due("resent"):
+            self.get_logger().warn(f"joint states for t = {stamp * 1e-9:.4f} s offered again: the command "
+                                   f"sent again ({self.counts['resent']} so far)")
+        self.pub_cmd.send(stamp, **self.last_command[1])
 
     def on_pair(self, stamp: int, msgs: dict) -> None:
         self.answer(stamp, msgs["joints"], msgs["references"])
@@ -176,8 +190,9 @@ class ServoNode(Node):
             drive, steer = np.zeros(4), np.zeros(4)
         else:
             drive, steer = out.drive_torque, out.steer_torque
-        self.pub_cmd.send(stamp, drive_torque=drive, steer_torque=steer,
-                          mode=ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN)
+        self.last_command = (stamp, dict(drive_torque=drive, steer_torque=steer,
+                                         mode=ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN))
+        self.pub_cmd.send(stamp, **self.last_command[1])
         age = 0.0 if not hold or self.last_ref_ns is None else (stamp - self.last_ref_ns) * 1e-9
         self.pub_status.send(
             stamp, omega_error=out.omega_error, delta_error=out.delta_error,

@@ -69,6 +69,29 @@ def test_answers_pairs_with_the_joint_state_stamp(graph):
     assert np.all(np.asarray(c.steer_torque) > 0)                                          # steering left
 
 
+def test_a_sample_offered_again_gets_the_same_command_again(graph):
+    """The simulator offers a sample again when no command reached it: the lost command goes out
+    once more, unchanged, and the loops do not step a second time on it."""
+    node, pubs, got, ex = graph
+    for k in range(3):
+        pubs["js"].publish(joint_state(k))
+        pubs["ref"].publish(references(k))
+        spin_for(ex, 0.02)
+    assert len(got["cmd"]) == 3
+    pubs["js"].publish(joint_state(2))       # offered again
+    pubs["js"].publish(joint_state(1))       # an older sample: the simulator is past it
+    spin_for(ex, 0.05)
+    assert len(got["cmd"]) == 4 and node.counts["resent"] == 1 and node.counts["commands"] == 3
+    first, again = got["cmd"][2], got["cmd"][3]
+    assert again.header.stamp == first.header.stamp and again.mode == first.mode
+    assert list(again.drive_torque) == list(first.drive_torque)
+    assert list(again.steer_torque) == list(first.steer_torque)
+    pubs["js"].publish(joint_state(3))       # the next sample continues from the loops' state
+    pubs["ref"].publish(references(3))
+    spin_for(ex, 0.02)
+    assert len(got["cmd"]) == 5 and node.counts["commands"] == 4
+
+
 def test_stale_references_trigger_a_hold_within_one_timeout(graph):
     node, pubs, got, ex = graph
     pubs["js"].publish(joint_state(0))
