@@ -9,7 +9,8 @@ for s in PARAMS:
     v = s.default
     if isinstance(v, bool): txt = "true" if v else "false"
     elif isinstance(v, str): txt = f'"{v}"'
-    elif isinstance(v, float): txt = repr(v)
+    elif isinstance(v, float): txt = repr(v) if "e" not in repr(v) or "." in repr(v) else repr(v).replace("e", ".0e")
+    elif isinstance(v, list) and all(isinstance(x, str) for x in v): txt = "[" + ", ".join(f'"{x}"' for x in v) + "]"
     elif isinstance(v, list): txt = "[" + ", ".join(repr(float(x)) for x in v) + "]"
     else: txt = str(v)
     unit = f" [{s.unit}]" if s.unit else ""

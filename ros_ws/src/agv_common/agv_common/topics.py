@@ -19,6 +19,8 @@ DIAGNOSTICS = "/diagnostics"
 START_MANOEUVRE = "/agv/trajectory/start"
 RESET_PLANT = "/agv/sim/reset"
 START_SIM = "/agv/sim/start"
+START_BRIDGE = "/agv/bridge/start"
+RESET_BRIDGE = "/agv/bridge/reset"
 
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"

@@ -30,7 +30,7 @@ from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
 from agv_msgs.srv import ResetPlant
 from agv_vehicle import load_vehicle_params
 
-from .plant import Plant, PlantSettings
+from .plant import Plant, PlantSettings, controlled_stop_motor_torque, controlled_stop_torques
 from .sensors import SensorSettings, Sensors
 
 PARAMS = (
@@ -90,11 +90,7 @@ class PlantSimNode(Node):
         self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)
         self.motor_limits = (params.drive.wheel_torque_limit / params.drive.gear_ratio,
                              params.steer.torque_limit / params.steer.gear_ratio)
-        # Controlled stop: the wheel torque that decelerates a quarter of the mass and the wheel's
-        # own inertia at stop_deceleration, tapered to zero over the last 0.5 rad/s of wheel speed.
-        radius, a_stop = params.wheel.effective_radius, p["stop_deceleration"]
-        wheel_torque = (params.chassis.mass / 4.0 * a_stop * radius + params.wheel.inertia * a_stop / radius)
-        self.stop_motor_torque = min(wheel_torque / params.drive.gear_ratio, self.motor_limits[0])
+        self.stop_motor_torque = controlled_stop_motor_torque(params, p["stop_deceleration"])
         self.throttle = Throttle(1.0)
         self.diag = Diagnostics(self, "agv_plant_sim")
         self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.PUBLISH)
@@ -226,10 +222,7 @@ class PlantSimNode(Node):
         """Controlled stop: each wheel braked towards rest at ``stop_deceleration`` (not at the
         torque limit: the tyres stay far inside their envelope), the steer angles held."""
         st = self.plant.state
-        t_stop = self.stop_motor_torque
-        drive = np.clip(-(t_stop / 0.5) * st.omega, -t_stop, t_stop)      # motor torque, N m
-        steer = np.clip(-2.0 * st.delta_rate, -5.0, 5.0)
-        return drive, steer
+        return controlled_stop_torques(st.omega, st.delta_rate, self.stop_motor_torque)
 
     def command_stale(self) -> bool:
         """No valid command, or (realtime) the newest answers a sample more than

@@ -149,3 +149,26 @@ class Plant:
         K.advance(self.state.vector, u_d, u_s, self.settings.substeps, self._p, self.model.tyre.coeffs,
                   self.mu, self._out)
         return self.outputs
+
+
+def controlled_stop_motor_torque(params: VehicleParams, deceleration: float) -> float:
+    """The drive motor torque [N m] of a controlled stop: it decelerates a quarter of the mass and
+    the wheel's own inertia at ``deceleration`` [m/s^2], within the motor limit."""
+    radius = params.wheel.effective_radius
+    wheel_torque = params.chassis.mass / 4.0 * deceleration * radius + params.wheel.inertia * deceleration / radius
+    return min(wheel_torque / params.drive.gear_ratio, params.drive.wheel_torque_limit / params.drive.gear_ratio)
+
+
+STOP_TAPER_OMEGA = 0.5        # [rad/s] the stop torque tapers to zero over the last of the wheel speed
+STOP_STEER_DAMPING = 2.0      # [N m s/rad] motor torque per steer rate while the steer is held
+STOP_STEER_TORQUE = 5.0       # [N m] motor torque bound of that hold
+
+
+def controlled_stop_torques(omega, delta_rate, stop_motor_torque: float):
+    """Motor torques of a controlled stop (what the simulator does without a valid command, and what
+    an emulated CiA 402 drive does in quick stop): each wheel braked towards rest at the stop
+    torque, tapered to zero over the last STOP_TAPER_OMEGA, the steer angles held by damping."""
+    drive = np.clip(-(stop_motor_torque / STOP_TAPER_OMEGA) * np.asarray(omega, float),
+                    -stop_motor_torque, stop_motor_torque)
+    steer = np.clip(-STOP_STEER_DAMPING * np.asarray(delta_rate, float), -STOP_STEER_TORQUE, STOP_STEER_TORQUE)
+    return drive, steer

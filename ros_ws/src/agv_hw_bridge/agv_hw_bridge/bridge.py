@@ -1,0 +1,482 @@
+"""The hardware bridge's core (no ROS): the CANopen master of the vehicle's eight CiA 402 drives and
+the reader of its sensor frames, with the safety behaviour of a vehicle stack.
+
+Start-up (``bring_up``): every drive is checked (device type, rated torque against the
+configuration), its PDOs are mapped by SDO (unless the configuration says pre-mapped), it is put
+in cyclic synchronous torque mode with its heartbeat on, started (NMT) and taken through the CiA
+402 state machine to OPERATION ENABLED; a drive that does not come up is named in the error.
+
+Each sample: ``begin_sample`` sends the SYNC on every bus; the drives answer with their TPDOs
+(position, velocity, statusword) and the sensor units with their frames; ``collect`` waits for
+them and returns the sample (a missing answer is counted and stands in with the previous value for
+at most ``PAPER_SAMPLES`` samples, then the joint state is withheld); ``command`` takes the control
+chain's answer and writes the RPDOs (controlword + target torque).
+
+What bad input and faults get:
+- a command that is stale (none for more than ``stale_samples``), non-finite, of the wrong length,
+  outside the motor limits or of an unknown mode: not written; quick stop; an error naming it;
+- a drive in fault (EMCY or statusword), a heartbeat missed for 3 periods, a bus error (error
+  frame, bus-off, failed send): every drive to quick stop in the same sample, and the stop is
+  **latched**: MODE_RUN commands do not release it, ``reset`` does once the cause has cleared.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import can
+import canopen
+import cantools
+import numpy as np
+
+from . import cia402
+from .can_config import CanVehicleConfig, DriveConfig
+
+log = logging.getLogger("agv_hw_bridge")
+
+PAPER_SAMPLES = 2                 # a missing drive answer stands in with the previous value this long
+HEARTBEAT_PERIODS = 3             # heartbeats missed before the stop is latched
+MODE_RUN, MODE_HOLD = 0, 1        # agv_msgs/ActuatorCommand modes
+SYNC_COUNTER_MAX = 240            # CiA 301 SYNC counter 1..240
+
+
+class BringUpError(RuntimeError):
+    """A drive did not come up; the message names it."""
+
+
+@dataclass
+class DriveLink:
+    """The bridge's view of one drive."""
+
+    cfg: DriveConfig
+    node: canopen.RemoteNode
+    position_counts: int | None = None
+    velocity_counts: int | None = None
+    statusword: int | None = None
+    got_tpdo1: bool = False
+    got_tpdo2: bool = False
+    missing_run: int = 0                  # consecutive samples without its answer
+    missing_total: int = 0
+    last_heartbeat_sample: int | None = None
+    emcy: list = field(default_factory=list)
+    unwrapped_counts: float | None = None  # the position counter unwrapped across INT32 roll-over
+
+
+@dataclass(frozen=True)
+class JointSample:
+    stamp_ns: int
+    wheel_angle: np.ndarray
+    omega: np.ndarray
+    delta: np.ndarray
+    delta_rate: np.ndarray
+    papered: tuple                        # the drives whose value stands in from an earlier sample
+
+
+@dataclass(frozen=True)
+class SensorFrames:
+    imu: tuple | None                     # (yaw rate, ax, ay)
+    magnet: tuple | None                  # (x, y, psi)
+
+
+class _ErrorFrames(can.Listener):
+    def __init__(self, bridge: "HardwareBridge", bus: str):
+        self.bridge, self.bus = bridge, bus
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.bridge.on_bus_error(self.bus, "bus-off" if msg.arbitration_id & 0x40 else "error frame")
+
+    def stop(self) -> None:
+        pass
+
+
+class HardwareBridge:
+    def __init__(self, cfg: CanVehicleConfig, buses: dict, sample_time: float, stale_samples: int = 4):
+        self.cfg = cfg
+        self.dt_ns = int(round(sample_time * 1e9))
+        self.stale_samples = stale_samples
+        self.db = cantools.database.load_file(str(cfg.dbc_path))
+        self.msg_imu = self.db.get_message_by_name("Imu")
+        self.msg_pos = self.db.get_message_by_name("MagnetGridPosition")
+        self.msg_heading = self.db.get_message_by_name("MagnetGridHeading")
+        self.cond = threading.Condition()
+        self.networks = {}
+        for name, bus in buses.items():
+            net = canopen.Network(bus)
+            net.listeners.append(_ErrorFrames(self, name))
+            self.networks[name] = net
+        self.links = []
+        for d in cfg.drives:
+            node = canopen.RemoteNode(d.node_id, str(cfg.eds_path))
+            node.sdo.RESPONSE_TIMEOUT = cfg.sdo_timeout
+            self.networks[d.bus].add_node(node)
+            self.links.append(DriveLink(d, node))
+        self.heartbeat_samples = max(1, int(round(cfg.heartbeat_period / sample_time)))
+        self.k = -1                               # the current sample
+        self.imu = None
+        self.magnet_position = None
+        self.magnet = None
+        self.latched: str | None = None           # the cause of a latched stop
+        self.latched_at_ns: int | None = None
+        self.bus_errors: dict = {}                # bus -> (sample, what) of its last error
+        self.stop_reason: str | None = None       # an unlatched quick stop (bad or missing commands)
+        self.last_command_k: int | None = None
+        self.enabling: list = []                  # controlwords still to send after a reset
+        self.counts = dict(samples=0, commands=0, rejected=0, stale=0, missing_answers=0, withheld=0,
+                           quick_stops=0, latches=0, bus_errors=0, emcy=0)
+        self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
+        self.subscribe_sensors()
+
+    # --- start-up -------------------------------------------------------------------------------
+    def connect(self) -> None:
+        for net in self.networks.values():
+            net.connect()
+
+    def disconnect(self) -> None:
+        """Stop receiving and close the buses."""
+        for net in self.networks.values():
+            net.disconnect()
+
+    def bring_up(self) -> list:
+        """Configure and enable every drive; returns the lines said. BringUpError names a drive that
+        does not answer, is not a CiA 402 drive, is scaled differently, or does not reach a state."""
+        said = []
+        for net in self.networks.values():
+            net.nmt.state = "PRE-OPERATIONAL"      # broadcast: configuration is by SDO
+        for link in self.links:
+            said.append(self.configure(link))
+        for net in self.networks.values():
+            net.nmt.state = "OPERATIONAL"          # broadcast: PDOs on
+        for link in self.links:
+            self.enable(link)
+        said.append(f"{len(self.links)} drives in OPERATION ENABLED (cyclic synchronous torque)")
+        return said
+
+    def _sdo(self, link: DriveLink, what: str, action):
+        try:
+            return action()
+        except canopen.SdoCommunicationError as exc:
+            raise BringUpError(f"{self.where(link)} does not answer SDO ({what}): {exc}") from exc
+        except canopen.SdoAbortedError as exc:
+            raise BringUpError(f"{self.where(link)} refused {what}: {exc}") from exc
+
+    def where(self, link: DriveLink) -> str:
+        return f"{link.cfg.name} (node {link.cfg.node_id} on bus {link.cfg.bus})"
+
+    def configure(self, link: DriveLink) -> str:
+        sdo, cfg, pdo = link.node.sdo, link.cfg, self.cfg.pdo
+        device = self._sdo(link, "device type 0x1000", lambda: sdo[0x1000].raw)
+        if device & 0xFFFF != 402:
+            raise BringUpError(f"{self.where(link)} is not a CiA 402 drive (device type 0x{device:08X})")
+        rated = self._sdo(link, "motor rated torque 0x6076", lambda: sdo[0x6076].raw) / 1000.0
+        if not math.isclose(rated, cfg.scaling.rated_torque, rel_tol=1e-6):
+            raise BringUpError(f"{self.where(link)} has a rated torque of {rated} N m, the configuration says "
+                               f"{cfg.scaling.rated_torque} N m (the torque scaling would be wrong)")
+        node = link.node
+        if self.cfg.pre_mapped:
+            node.tpdo.read(from_od=True)
+            node.rpdo.read(from_od=True)
+            node.tpdo[1].cob_id, node.tpdo[2].cob_id = pdo.tpdo1_cob_base + cfg.node_id, pdo.tpdo2_cob_base + cfg.node_id
+            node.rpdo[1].cob_id = pdo.rpdo1_cob_base + cfg.node_id
+            for p in (node.tpdo[1], node.tpdo[2]):
+                p.subscribe()
+        else:
+            def save_mapping():
+                node.tpdo.read(from_od=True)
+                node.rpdo.read(from_od=True)
+                for pdo_map, cob, objects in ((node.tpdo[1], pdo.tpdo1_cob_base, (0x6064, 0x606C)),
+                                              (node.tpdo[2], pdo.tpdo2_cob_base, (0x6041, 0x6077)),
+                                              (node.rpdo[1], pdo.rpdo1_cob_base, (0x6040, 0x6071))):
+                    pdo_map.clear()
+                    for index in objects:
+                        pdo_map.add_variable(index)
+                    pdo_map.cob_id, pdo_map.trans_type, pdo_map.enabled = cob + cfg.node_id, 1, True
+                    pdo_map.save()
+            self._sdo(link, "the PDO mapping", save_mapping)
+        node.tpdo[1].add_callback(lambda m, link=link: self.on_tpdo1(link, m))
+        node.tpdo[2].add_callback(lambda m, link=link: self.on_tpdo2(link, m))
+        node.emcy.add_callback(lambda entry, link=link: self.on_emcy(link, entry))
+        node.nmt.add_heartbeat_callback(lambda state, link=link: self.on_heartbeat(link))
+        self._sdo(link, "modes of operation 0x6060", lambda: setattr(sdo[0x6060], "raw", cia402.MODE_CYCLIC_SYNC_TORQUE))
+        self._sdo(link, "heartbeat time 0x1017",
+                  lambda: setattr(sdo[0x1017], "raw", int(round(self.cfg.heartbeat_period * 1000))))
+        return f"{self.where(link)}: CiA 402, rated torque {rated} N m, PDOs " + \
+            ("pre-mapped" if self.cfg.pre_mapped else "mapped by SDO")
+
+    def enable(self, link: DriveLink) -> None:
+        """Fault reset, shutdown, switch on, enable operation (by SDO), each within state_timeout."""
+        sdo = link.node.sdo
+        state = cia402.state_of(self._sdo(link, "statusword 0x6041", lambda: sdo[0x6041].raw))
+        if state == cia402.State.FAULT:
+            self._sdo(link, "fault reset", lambda: setattr(sdo[0x6040], "raw", 0))
+            self._sdo(link, "fault reset", lambda: setattr(sdo[0x6040], "raw", cia402.FAULT_RESET))
+        for word, want in cia402.BRING_UP:
+            self._sdo(link, f"controlword 0x{word:04X}", lambda: setattr(sdo[0x6040], "raw", word))
+            deadline = time.monotonic() + self.cfg.state_timeout
+            while True:
+                state = cia402.state_of(self._sdo(link, "statusword 0x6041", lambda: sdo[0x6041].raw))
+                if state == want:
+                    break
+                if time.monotonic() > deadline:
+                    raise BringUpError(f"{self.where(link)} did not reach {want.value} within "
+                                       f"{self.cfg.state_timeout} s (it is in {state.value if state else 'no state'})")
+                time.sleep(0.005)
+
+    # --- receiving (the buses' notifier threads) -------------------------------------------------
+    def on_tpdo1(self, link: DriveLink, pdo_map) -> None:
+        with self.cond:
+            link.position_counts = pdo_map["Position actual value"].raw
+            link.velocity_counts = pdo_map["Velocity actual value"].raw
+            link.got_tpdo1 = True
+            self.cond.notify_all()
+
+    def on_tpdo2(self, link: DriveLink, pdo_map) -> None:
+        with self.cond:
+            link.statusword = pdo_map["Statusword"].raw
+            link.got_tpdo2 = True
+            self.cond.notify_all()
+
+    def on_emcy(self, link: DriveLink, entry) -> None:
+        with self.cond:
+            self.counts["emcy"] += 1
+            if entry.code != 0:                     # 0x0000: error reset / no error
+                link.emcy.append(entry.code)
+
+    def on_heartbeat(self, link: DriveLink) -> None:
+        with self.cond:
+            link.last_heartbeat_sample = self.k
+
+    def on_bus_error(self, bus: str, what: str) -> None:
+        with self.cond:
+            self.counts["bus_errors"] += 1
+            self.bus_errors[bus] = (self.k, what)
+
+    def on_sensor(self, cob_id: int, data: bytes, timestamp: float = 0.0) -> None:
+        with self.cond:
+            if cob_id == self.msg_imu.frame_id:
+                s = self.msg_imu.decode(data)
+                self.imu = (float(s["YawRate"]), float(s["AccelX"]), float(s["AccelY"]))
+            elif cob_id == self.msg_pos.frame_id:
+                s = self.msg_pos.decode(data)
+                self.magnet_position = (float(s["PositionX"]), float(s["PositionY"]))
+            elif cob_id == self.msg_heading.frame_id and self.magnet_position is not None:
+                s = self.msg_heading.decode(data)
+                self.magnet = (*self.magnet_position, float(s["Heading"]))
+                self.magnet_position = None
+
+    def subscribe_sensors(self) -> None:
+        for sensor, messages in (("imu", (self.msg_imu,)), ("magnet_grid", (self.msg_pos, self.msg_heading))):
+            for m in messages:
+                self.networks[self.cfg.sensor_bus[sensor]].subscribe(m.frame_id, self.on_sensor)
+
+    # --- one sample -----------------------------------------------------------------------------
+    @property
+    def stamp_ns(self) -> int:
+        return self.k * self.dt_ns
+
+    def begin_sample(self) -> None:
+        """The next sample: SYNC on every bus (the drives sample and answer)."""
+        with self.cond:
+            self.k += 1
+            self.counts["samples"] += 1
+            for link in self.links:
+                if link.last_heartbeat_sample is None:
+                    link.last_heartbeat_sample = self.k    # heartbeats are due from the first sample on
+            for link in self.links:
+                link.got_tpdo1 = link.got_tpdo2 = False
+            self.imu = None
+            self.magnet = None
+        counter = self.k % SYNC_COUNTER_MAX + 1
+        for name, net in self.networks.items():
+            self.send(name, self.cfg.sync_cob_id, bytes([counter]))
+
+    def send(self, bus: str, cob_id: int, data: bytes) -> bool:
+        try:
+            self.networks[bus].send_message(cob_id, data)
+            return True
+        except (can.CanError, OSError) as exc:
+            self.on_bus_error(bus, f"send failed: {exc}")
+            return False
+
+    def answers_complete(self) -> bool:
+        return all(link.got_tpdo1 and link.got_tpdo2 for link in self.links)
+
+    def wait_for_answers(self, timeout: float) -> bool:
+        with self.cond:
+            return self.cond.wait_for(self.answers_complete, timeout)
+
+    def collect(self) -> tuple:
+        """(JointSample or None when withheld, SensorFrames) of the current sample, after the fault
+        checks (a new latch writes the quick stop at once)."""
+        with self.cond:
+            papered, withheld = [], False
+            for link in self.links:
+                if link.got_tpdo1 and link.got_tpdo2:
+                    link.missing_run = 0
+                    continue
+                link.missing_run += 1
+                link.missing_total += 1
+                self.counts["missing_answers"] += 1
+                if link.missing_run > PAPER_SAMPLES or link.position_counts is None or link.statusword is None:
+                    withheld = True
+                else:
+                    papered.append(link.cfg.name)
+            sensors = SensorFrames(self.imu, self.magnet)
+            joints = None if withheld else self.joint_sample(tuple(papered))
+        if withheld:
+            self.counts["withheld"] += 1
+        self.check_faults()                       # a new latch writes the quick stop at once
+        return joints, sensors
+
+    def joint_sample(self, papered: tuple) -> JointSample:
+        arrays = {k: np.zeros(4) for k in ("wheel_angle", "omega", "delta", "delta_rate")}
+        for link in self.links:
+            s, w = link.cfg.scaling, link.cfg.wheel
+            counts = self.unwrap(link)
+            angle = s.joint_angle(counts)
+            rate = s.joint_rate(link.velocity_counts)
+            if link.cfg.kind == "drive":
+                arrays["wheel_angle"][w], arrays["omega"][w] = angle, rate
+            else:
+                arrays["delta"][w], arrays["delta_rate"][w] = angle, rate
+        return JointSample(self.stamp_ns, papered=papered, **arrays)
+
+    @staticmethod
+    def unwrap(link: DriveLink) -> float:
+        """The position counter unwrapped across its INT32 roll-over (a wheel turns without end)."""
+        raw = link.position_counts
+        if link.unwrapped_counts is None:
+            link.unwrapped_counts = float(raw)
+        else:
+            previous = (int(link.unwrapped_counts) + 2**31) % 2**32 - 2**31
+            step = (raw - previous + 2**31) % 2**32 - 2**31
+            link.unwrapped_counts += step
+        return link.unwrapped_counts
+
+    # --- faults ---------------------------------------------------------------------------------
+    def check_faults(self) -> None:
+        """Latch a stop on a drive fault, a heartbeat lost for 3 periods or a bus error."""
+        cause = None
+        with self.cond:
+            for link in self.links:
+                state = cia402.state_of(link.statusword) if link.statusword is not None else None
+                if link.emcy:
+                    cause = f"{link.cfg.name}: EMCY 0x{link.emcy[-1]:04X} (drive fault)"
+                elif state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE) and link.got_tpdo2:
+                    cause = f"{link.cfg.name}: drive in {state.value}"
+                elif link.last_heartbeat_sample is not None and \
+                        self.k - link.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples:
+                    cause = (f"{link.cfg.name}: heartbeat lost (none for {self.k - link.last_heartbeat_sample} "
+                             f"samples, {HEARTBEAT_PERIODS} periods allowed)")
+                if cause:
+                    break
+            if cause is None and self.bus_errors:
+                bus, (k, what) = next(iter(self.bus_errors.items()))
+                cause = f"bus {bus}: {what}"
+        if cause and not self.latched:
+            self.latch(cause)
+
+    def latch(self, cause: str) -> None:
+        self.latched = cause
+        self.latched_at_ns = self.stamp_ns
+        self.enabling = []
+        self.counts["latches"] += 1
+        log.error("latched stop at t = %.4f s: %s (every drive in quick stop; call /agv/bridge/reset once the "
+                  "cause has cleared)", self.stamp_ns * 1e-9, cause)
+        self.write_quick_stop()
+
+    def reset(self) -> tuple:
+        """(done, message): release the latch when the cause has cleared; the drives are fault-reset
+        and taken back to OPERATION ENABLED over the next samples."""
+        with self.cond:
+            if not self.latched:
+                return True, "nothing latched"
+            for link in self.links:
+                link.emcy.clear()
+            stale = [lk.cfg.name for lk in self.links if lk.last_heartbeat_sample is None or
+                     self.k - lk.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples]
+            recent_bus = [b for b, (k, _) in self.bus_errors.items() if self.k - k < 2 * self.heartbeat_samples]
+            if stale or recent_bus:
+                return False, (f"cause not cleared: heartbeat missing from {stale}" if stale else
+                               f"cause not cleared: bus errors on {recent_bus}")
+            self.bus_errors.clear()
+            cause, self.latched = self.latched, None
+            self.enabling = [word for word, _ in cia402.BRING_UP]
+        for link in self.links:                       # at once: the next sample shows the reset
+            self.write(link, cia402.FAULT_RESET_IN_QUICK_STOP, 0)
+        log.warning("latch released at t = %.4f s (was: %s): drives being re-enabled", self.stamp_ns * 1e-9, cause)
+        return True, f"released (was: {cause})"
+
+    # --- writing --------------------------------------------------------------------------------
+    def write(self, link: DriveLink, controlword: int, permille: int) -> None:
+        rpdo = link.node.rpdo[1]
+        rpdo["Controlword"].raw = controlword
+        rpdo["Target torque"].raw = permille
+        if self.rpdo_log is not None:
+            self.rpdo_log.append((self.k, link.cfg.name, controlword, permille))
+        self.send(link.cfg.bus, rpdo.cob_id, bytes(rpdo.data))
+
+    def write_quick_stop(self) -> None:
+        self.counts["quick_stops"] += 1
+        for link in self.links:
+            self.write(link, cia402.QUICK_STOP, 0)
+
+    def validate(self, stamp_ns: int, drive, steer, mode) -> str | None:
+        """Why a command must not reach the drives (None: it may)."""
+        if stamp_ns != self.stamp_ns:
+            return f"stamp {stamp_ns * 1e-9:.4f} s is not the current sample {self.stamp_ns * 1e-9:.4f} s"
+        if mode not in (MODE_RUN, MODE_HOLD):
+            return f"unknown mode {mode}"
+        for what, values, kind in (("drive", drive, "drive"), ("steer", steer, "steer")):
+            v = np.asarray(values, float)
+            if v.shape != (4,):
+                return f"{what} torque has {v.size} values, not 4"
+            if not np.all(np.isfinite(v)):
+                return f"{what} torque is not finite: {v.tolist()}"
+            limit = next(lk.cfg.scaling.torque_limit for lk in self.links if lk.cfg.kind == kind)
+            peak = float(np.abs(v).max())
+            if peak > limit * (1.0 + 1e-9):
+                return f"{what} torque {peak:.4g} N m beyond the motor limit {limit:.4g} N m"
+        return None
+
+    def command(self, stamp_ns: int, drive, steer, mode: int) -> str | None:
+        """Write the control chain's command for the current sample; returns why it was refused (None:
+        written, or the latch or a quick stop answered it)."""
+        problem = self.validate(stamp_ns, drive, steer, mode)
+        if problem is not None and stamp_ns < self.stamp_ns:
+            return f"late: {problem}"              # an old sample: dropped, the current one stands
+        if problem is not None:
+            self.counts["rejected"] += 1
+            self.stop_reason = f"command rejected: {problem}"
+            self.write_quick_stop()
+            return problem
+        self.counts["commands"] += 1
+        self.last_command_k = self.k
+        if self.latched:
+            self.write_quick_stop()
+            return None
+        if mode == MODE_HOLD:
+            self.stop_reason = "MODE_HOLD"
+            self.write_quick_stop()
+            return None
+        self.stop_reason = None
+        word = self.enabling.pop(0) if self.enabling else cia402.ENABLE_OPERATION
+        drive, steer = np.asarray(drive, float), np.asarray(steer, float)
+        for link in self.links:
+            torque = (drive if link.cfg.kind == "drive" else steer)[link.cfg.wheel]
+            self.write(link, word, link.cfg.scaling.torque_permille(torque) if word == cia402.ENABLE_OPERATION else 0)
+        return None
+
+    def check_stale(self) -> str | None:
+        """Realtime: no command for more than ``stale_samples``: quick stop (said by the caller)."""
+        if self.last_command_k is None or self.k - self.last_command_k > self.stale_samples:
+            self.counts["stale"] += 1
+            self.stop_reason = ("no command yet" if self.last_command_k is None else
+                                f"stale command: none for {self.k - self.last_command_k} samples")
+            self.write_quick_stop()
+            return self.stop_reason
+        return None

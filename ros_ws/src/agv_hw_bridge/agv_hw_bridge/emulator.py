@@ -1,0 +1,363 @@
+"""The vehicle emulator (no ROS): the simulator's plant (agv_plant_sim, the same physics and sensor
+models) behind eight emulated CiA 402 drives and the sensor units on the vehicle's CAN buses, with
+the object dictionary of config/agv_drive.eds. What the bridge sees on the bus is what a real
+vehicle would put there; faults are injected on demand.
+
+Each drive is a canopen LocalNode: its SDO server answers the bridge's configuration, its RPDO
+(controlword + target torque) is latched, and on SYNC it answers with its TPDOs (the mapping the
+bridge wrote by SDO). The physics steps once per sample: when the SYNC of a new sample has come on
+every bus that is up (each bus's SYNC follows that bus's RPDOs, so every command of the sample is
+in), the drives' torques are applied for one step and every bus is answered. The first SYNC
+reports the initial state. Heartbeats go out on the SYNC clock (every heartbeat period's worth of
+samples), so lockstep runs stay deterministic.
+
+Faults (``inject``): ``drive_fault`` (EMCY + the drive in FAULT until cleared and reset),
+``heartbeat_loss`` (the drive's heartbeat stops), ``frame_loss`` (each frame the vehicle sends is
+lost with a probability), ``bus_off`` (an error frame, then the bus is silent for a while),
+``sensor_freeze`` (a sensor repeats its last frame).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass
+
+import can
+import canopen
+import cantools
+import numpy as np
+
+from agv_plant_sim.plant import Plant, PlantSettings, controlled_stop_motor_torque, controlled_stop_torques
+from agv_plant_sim.sensors import SensorSettings, Sensors
+from agv_vehicle import VehicleParams
+
+from . import cia402
+from .can_config import CanVehicleConfig, DriveConfig
+
+log = logging.getLogger("agv_hw_bridge.emulator")
+
+EMCY_OVERCURRENT = 0x2310          # CiA 301 error code of an injected drive fault
+ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
+CAN_ERR_BUSOFF = 0x00000040        # Linux CAN error class of a bus-off (error frame identifier)
+FAULTS = ("drive_fault", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
+
+
+@dataclass(frozen=True)
+class EmulatorSettings:
+    substeps: int = 16
+    mu_scale: tuple = (1.0, 1.0, 1.0, 1.0)
+    initial_pose: tuple = (0.0, 0.0, 0.0)
+    initial_velocity: tuple = (0.0, 0.0, 0.0)
+    quick_stop_deceleration: float = 5.0    # [m/s^2] the drives' own quick-stop ramp
+    seed: int = 1                            # frame-loss draws
+
+
+class _DriveNode(canopen.LocalNode):
+    """A LocalNode whose heartbeat the emulator sends on the SYNC clock: the library's own would run
+    on a wall-clock timer thread, so a lockstep run's heartbeats would depend on the host's load."""
+
+    def __init__(self, node_id: int, od):
+        super().__init__(node_id, od)
+        self._write_callbacks.remove(self.nmt.on_write)
+
+
+class EmulatedDrive:
+    """One CiA 402 drive in cyclic synchronous torque mode."""
+
+    def __init__(self, cfg: DriveConfig, od_path: str, network: canopen.Network):
+        self.cfg = cfg
+        self.scaling = cfg.scaling
+        self.node = _DriveNode(cfg.node_id, od_path)
+        network.add_node(self.node)
+        self.node.data_store.setdefault(0x6076, {})[0] = self.node.object_dictionary[0x6076].encode_raw(
+            int(round(self.scaling.rated_torque * 1000.0)))                     # mN m
+        self.node.add_write_callback(self.on_write)
+        self.node.add_read_callback(self.on_read)
+        self.state = cia402.State.SWITCH_ON_DISABLED
+        self.controlword = 0
+        self.target_permille = 0
+        self.mode = 0
+        self.fault_active = False          # the cause of an injected fault is present
+        self.error_code = 0
+        self.heartbeat_alive = True
+        self.pdo_loaded = False
+        self.position_counts = 0
+        self.velocity_counts = 0
+        self.torque_permille = 0
+        self.rpdos_received = 0
+
+    # --- the object dictionary ------------------------------------------------------------------
+    def on_read(self, index, subindex, od):
+        values = {0x6041: self.statusword, 0x6061: self.mode, 0x6064: self.position_counts,
+                  0x606C: self.velocity_counts, 0x6077: self.torque_permille, 0x603F: self.error_code,
+                  0x1001: ERROR_REGISTER_CURRENT if self.state == cia402.State.FAULT else 0}
+        return values.get(index)
+
+    def on_write(self, index, subindex, od, data):
+        if index == 0x6040:
+            self.apply_controlword(od.decode_raw(data))
+        elif index == 0x6060:
+            self.mode = od.decode_raw(data)
+        elif index == 0x6071:
+            self.target_permille = od.decode_raw(data)
+
+    @property
+    def statusword(self) -> int:
+        return cia402.statusword_of(self.state)
+
+    def apply_controlword(self, word: int) -> None:
+        previous, self.controlword = self.controlword, word
+        if self.state == cia402.State.FAULT and self.fault_active:
+            return                         # the cause is still there: a reset does not clear it
+        self.state = cia402.next_state(self.state, word, previous)
+        if self.state == cia402.State.SWITCH_ON_DISABLED and previous & cia402.FAULT_RESET:
+            self.error_code = 0
+
+    def on_rpdo(self, pdo_map) -> None:
+        self.rpdos_received += 1
+        self.target_permille = pdo_map["Target torque"].raw
+        self.apply_controlword(pdo_map["Controlword"].raw)
+
+    def load_pdo_mapping(self) -> None:
+        """Read the PDO mapping the bridge wrote (or the EDS defaults) from the drive's own dictionary."""
+        self.node.tpdo.read()
+        self.node.rpdo.read()
+        for pdo in self.node.rpdo.map.values():
+            if pdo.enabled:
+                pdo.add_callback(self.on_rpdo)
+        self.pdo_loaded = True
+
+    # --- faults ---------------------------------------------------------------------------------
+    def fault(self) -> None:
+        self.fault_active = True
+        self.state = cia402.State.FAULT
+        self.error_code = EMCY_OVERCURRENT
+        self.node.emcy.send(EMCY_OVERCURRENT, ERROR_REGISTER_CURRENT)
+
+    def clear_fault(self) -> None:
+        self.fault_active = False
+
+    # --- one sample -----------------------------------------------------------------------------
+    def motor_torque(self, stop_torque: float) -> float:
+        """The motor torque the drive applies this sample (joint sense) [N m]."""
+        if self.state == cia402.State.OPERATION_ENABLED and self.mode == cia402.MODE_CYCLIC_SYNC_TORQUE:
+            torque = self.scaling.motor_torque(self.target_permille)
+            limit = self.scaling.torque_limit
+            return float(min(max(torque, -limit), limit))
+        if self.state == cia402.State.QUICK_STOP_ACTIVE:
+            return stop_torque
+        return 0.0                         # FAULT, disabled, not in torque mode: the motor is free
+
+    def report(self, joint_angle: float, joint_rate: float, motor_torque: float) -> None:
+        self.position_counts = self.scaling.position_counts(joint_angle)
+        self.velocity_counts = self.scaling.velocity_counts(joint_rate)
+        self.torque_permille = self.scaling.torque_permille(motor_torque)
+
+    def transmit(self, send) -> None:
+        """The TPDOs of this sample, through ``send(cob_id, data)`` (which may lose them)."""
+        if not self.pdo_loaded or self.node.nmt.state != "OPERATIONAL":
+            return
+        values = {0x6064: self.position_counts, 0x606C: self.velocity_counts, 0x6041: self.statusword,
+                  0x6077: self.torque_permille}
+        for pdo in self.node.tpdo.map.values():
+            if not pdo.enabled:
+                continue
+            for var in pdo.map:
+                if var.index in values:
+                    var.raw = values[var.index]
+            send(pdo.cob_id, bytes(pdo.data))
+
+
+class VehicleEmulator:
+    """The vehicle on its buses: ``buses`` maps each configured bus name to an open python-can bus."""
+
+    def __init__(self, vehicle: VehicleParams, cfg: CanVehicleConfig, buses: dict,
+                 settings: EmulatorSettings = EmulatorSettings(), sensors: SensorSettings = SensorSettings()):
+        self.cfg = cfg
+        self.vehicle = vehicle
+        self.settings = settings
+        self.plant = Plant(vehicle, PlantSettings(substeps=settings.substeps, mu_scale=tuple(settings.mu_scale)))
+        self.plant.reset(settings.initial_pose, settings.initial_velocity)
+        self.sensors = Sensors(sensors, vehicle.control.sample_rate)
+        self.stop_torque = controlled_stop_motor_torque(vehicle, settings.quick_stop_deceleration)
+        self.db = cantools.database.load_file(str(cfg.dbc_path))
+        self.lock = threading.RLock()
+        self.rng = np.random.default_rng(settings.seed)
+        self.networks = {}
+        self.drives = []
+        for name, bus in buses.items():
+            net = canopen.Network(bus)
+            self.networks[name] = net
+        for d in cfg.drives:
+            self.drives.append(EmulatedDrive(d, str(cfg.eds_path), self.networks[d.bus]))
+        for name, net in self.networks.items():
+            net.subscribe(cfg.sync_cob_id, lambda cob, data, ts, bus=name: self.on_sync(bus, data))
+        self.heartbeat_every = max(1, int(round(cfg.heartbeat_period * vehicle.control.sample_rate)))
+        self.sync_seen = {name: None for name in buses}       # the last SYNC counter per bus
+        self.stepped_for = None                               # the counter the physics last stepped for
+        self.samples = 0                                      # samples reported (SYNCs of new counters)
+        self.frame_loss = 0.0
+        self.frames_lost = 0
+        self.bus_off_until = {}                               # bus -> sample index it comes back at
+        self.frozen = {}                                      # sensor -> the frames it repeats
+        self.last_sensor_frames = {}
+        self.sample = None
+        self.motor_torques = (np.zeros(4), np.zeros(4))
+        self.on_sample = None                                 # called after each step with the emulator
+        self._nmt_code = {name: code for code, name in canopen.nmt.NMT_STATES.items()}
+
+    def start(self) -> None:
+        """Start receiving (one notifier thread per bus, as on a vehicle each bus has its controller)."""
+        for net in self.networks.values():
+            net.connect()
+
+    def stop(self) -> None:
+        """Stop receiving and close the buses."""
+        for net in self.networks.values():
+            net.disconnect()
+
+    # --- faults ---------------------------------------------------------------------------------
+    def inject(self, fault: str, arg: str = "") -> str:
+        """Inject ``fault`` (one of FAULTS) with its argument; returns what was done."""
+        with self.lock:
+            if fault == "drive_fault":
+                self.drive(arg).fault()
+                return f"{arg}: fault (EMCY 0x{EMCY_OVERCURRENT:04X})"
+            if fault == "heartbeat_loss":
+                self.drive(arg).heartbeat_alive = False
+                return f"{arg}: heartbeat stopped"
+            if fault == "frame_loss":
+                p = float(arg)
+                if not 0.0 <= p <= 1.0:
+                    raise ValueError(f"frame loss probability {p} must be within [0, 1]")
+                self.frame_loss = p
+                return f"frame loss {p:g}"
+            if fault == "bus_off":
+                seconds, _, bus = arg.partition(":")
+                bus = bus or next(iter(self.networks))
+                if bus not in self.networks:
+                    raise ValueError(f"no bus '{bus}' (buses: {', '.join(self.networks)})")
+                samples = int(math.ceil(float(seconds) * self.vehicle.control.sample_rate))
+                self.networks[bus].bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
+                                                        is_extended_id=False, dlc=8, data=bytes(8)))
+                self.bus_off_until[bus] = self.samples + samples
+                return f"bus {bus} off for {samples} samples"
+            if fault == "sensor_freeze":
+                if arg not in ("imu", "magnet_grid"):
+                    raise ValueError(f"sensor_freeze takes imu or magnet_grid, not '{arg}'")
+                self.frozen[arg] = self.last_sensor_frames.get(arg, [])
+                return f"{arg} frozen"
+            raise ValueError(f"unknown fault '{fault}' (faults: {', '.join(FAULTS)})")
+
+    def clear(self, fault: str, arg: str = "") -> None:
+        with self.lock:
+            if fault == "drive_fault":
+                self.drive(arg).clear_fault()
+            elif fault == "heartbeat_loss":
+                self.drive(arg).heartbeat_alive = True
+            elif fault == "frame_loss":
+                self.frame_loss = 0.0
+            elif fault == "sensor_freeze":
+                self.frozen.pop(arg, None)
+
+    def drive(self, name: str) -> EmulatedDrive:
+        for d in self.drives:
+            if d.cfg.name == name:
+                return d
+        raise ValueError(f"no drive '{name}' (drives: {', '.join(d.cfg.name for d in self.drives)})")
+
+    # --- the bus --------------------------------------------------------------------------------
+    def bus_up(self, bus: str) -> bool:
+        return self.samples >= self.bus_off_until.get(bus, 0)
+
+    def send(self, bus: str, cob_id: int, data: bytes) -> None:
+        if not self.bus_up(bus):
+            return
+        if self.frame_loss > 0.0 and self.rng.random() < self.frame_loss:
+            self.frames_lost += 1
+            return
+        try:
+            self.networks[bus].send_message(cob_id, data)
+        except can.CanError as exc:
+            log.warning("bus %s: send of 0x%03X failed: %s", bus, cob_id, exc)
+
+    def on_sync(self, bus: str, data: bytes) -> None:
+        with self.lock:
+            if not self.bus_up(bus):
+                return
+            counter = data[0] if data else None
+            self.sync_seen[bus] = counter
+            live = [b for b in self.networks if self.bus_up(b)]
+            if any(self.sync_seen[b] != counter for b in live) or counter == self.stepped_for and counter is not None:
+                return                     # wait for the SYNC of the sample on every bus that is up
+            self.stepped_for = counter
+            self.advance()
+            if self.on_sample is not None:
+                self.on_sample(self)
+            for b in live:
+                self.answer(b)
+
+    def advance(self) -> None:
+        """One sample: the drives' torques for one step (not before the first report), sensors."""
+        for d in self.drives:
+            if d.node.nmt.state == "OPERATIONAL" and not d.pdo_loaded:
+                d.load_pdo_mapping()
+            elif d.node.nmt.state != "OPERATIONAL":
+                d.pdo_loaded = False
+        st = self.plant.state
+        if self.samples > 0:
+            stop_drive, stop_steer = controlled_stop_torques(st.omega, st.delta_rate, self.stop_torque)
+            drive, steer = np.zeros(4), np.zeros(4)
+            for d in self.drives:
+                w = d.cfg.wheel
+                if d.cfg.kind == "drive":
+                    drive[w] = d.motor_torque(stop_drive[w])
+                else:
+                    steer[w] = d.motor_torque(stop_steer[w])
+            self.motor_torques = (drive, steer)
+            self.plant.step(drive, steer)
+        self.sample = self.sensors.sample(self.plant.state, self.plant.outputs)
+        s = self.sample
+        for d in self.drives:
+            w = d.cfg.wheel
+            k = 0 if d.cfg.kind == "drive" else 1
+            if d.cfg.kind == "drive":
+                d.report(s.wheel_angle[w], s.omega[w], self.motor_torques[k][w])
+            else:
+                d.report(s.delta[w], s.delta_rate[w], self.motor_torques[k][w])
+        self.samples += 1
+
+    def sensor_frames(self) -> dict:
+        """{sensor: [(cob_id, data)]} of this sample (a frozen sensor repeats its last frames)."""
+        s = self.sample
+        frames = {"imu": [self.encode("Imu", YawRate=s.gyro_z, AccelX=s.accel[0], AccelY=s.accel[1])],
+                  "magnet_grid": []}
+        if s.magnet is not None:
+            counter = (self.samples - 1) % 256
+            frames["magnet_grid"] = [self.encode("MagnetGridPosition", PositionX=s.magnet[0], PositionY=s.magnet[1]),
+                                     self.encode("MagnetGridHeading", Heading=s.magnet[2], FixCounter=counter)]
+        for sensor in list(frames):
+            if sensor in self.frozen:
+                frames[sensor] = self.frozen[sensor]
+            elif frames[sensor]:
+                self.last_sensor_frames[sensor] = frames[sensor]
+        return frames
+
+    def encode(self, message: str, **signals) -> tuple:
+        m = self.db.get_message_by_name(message)
+        return m.frame_id, m.encode(signals, strict=False)
+
+    def answer(self, bus: str) -> None:
+        for d in self.drives:
+            if d.cfg.bus == bus:
+                d.transmit(lambda cob, data, b=bus: self.send(b, cob, data))
+        for sensor, frames in self.sensor_frames().items():
+            if self.cfg.sensor_bus[sensor] == bus:
+                for cob, data in frames:
+                    self.send(bus, cob, data)
+        if (self.samples - 1) % self.heartbeat_every == 0:
+            for d in self.drives:
+                if d.cfg.bus == bus and d.heartbeat_alive and d.node.nmt.state != "INITIALISING":
+                    self.send(bus, 0x700 + d.cfg.node_id, bytes([self._nmt_code[d.node.nmt.state]]))

@@ -1,0 +1,123 @@
+"""vehicle_emulator: the ATS/AGV on its CAN buses for tests and for users without a vehicle (rclpy
+shell over agv_hw_bridge.emulator: the parameters, the fault schedule, and, for tests only, the
+simulator's ground-truth topics so the same bag checks work with and without the bridge).
+
+Faults are scheduled with ``inject``: "FAULT[:ARG]@T" at the vehicle's sample time T, e.g.
+"drive_fault:drive_2R@3.0", "heartbeat_loss:steer_1L@2.0", "frame_loss:0.01@0.0",
+"bus_off:0.2@4.0" (optionally ":BUS" after the seconds), "sensor_freeze:imu@1.0".
+"""
+
+from __future__ import annotations
+
+from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: F401  (message types load with rclpy)
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+
+from agv_common import qos, topics, wire
+from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_msgs.msg import PlantState as PlantStateMsg
+from agv_plant_sim.node import PARAMS as SIM_PARAMS
+from agv_plant_sim.sensors import SensorSettings
+from agv_vehicle import load_vehicle_params
+
+from .buses import INTERFACES, channels_from, open_buses
+from .can_config import load_can_config
+from .emulator import FAULTS, EmulatorSettings, VehicleEmulator
+
+_SHARED = ("vehicle_params_file", "mu_scale", "substeps", "initial_pose", "initial_velocity", "sensor_noise", "seed",
+           "wheel_speed_noise", "steer_angle_noise", "steer_rate_noise", "gyro_noise", "gyro_bias", "accel_noise",
+           "accel_bias", "magnet_rate", "magnet_noise", "magnet_yaw_noise")
+PARAMS = tuple(s for s in SIM_PARAMS if s.name in _SHARED) + (
+    ParamSpec("can_interface", "udp_multicast", "python-can interface", choices=INTERFACES),
+    ParamSpec("can_channels", [""], "BUS=CHANNEL per bus ([''] = the CAN configuration's channels)"),
+    ParamSpec("bridge_params_file", "", "the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)"),
+    ParamSpec("quick_stop_deceleration", 5.0, "the drives' own quick-stop ramp", "m/s^2", 0.1, 10.0),
+    ParamSpec("inject", [""], "faults to inject: FAULT[:ARG]@T (see the module doc)"),
+    ParamSpec("publish_ground_truth", False, "tests only: publish /agv/sim/ground_truth and /agv/sim/plant_state"),
+)
+
+
+def parse_faults(entries) -> list:
+    """[(sample time, fault, argument)] sorted by time; ValueError names a malformed entry."""
+    out = []
+    for entry in entries:
+        if not entry:
+            continue
+        what, sep, at = entry.rpartition("@")
+        fault, _, arg = what.partition(":")
+        if not sep or fault not in FAULTS:
+            raise ValueError(f"fault '{entry}' must be FAULT[:ARG]@T with FAULT one of {', '.join(FAULTS)}")
+        out.append((float(at), fault, arg))
+    return sorted(out)
+
+
+class VehicleEmulatorNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("vehicle_emulator", **kwargs)
+        p = declare_params(self, PARAMS)
+        vehicle = load_vehicle_params(p["vehicle_params_file"] or None)
+        cfg = load_can_config(p["bridge_params_file"] or None, vehicle)
+        cfg = cfg.with_channels(channels_from(p["can_channels"], cfg))
+        self.faults = parse_faults(p["inject"])
+        sensors = SensorSettings(
+            seed=p["seed"], noise=p["sensor_noise"], wheel_speed_noise=p["wheel_speed_noise"],
+            steer_angle_noise=p["steer_angle_noise"], steer_rate_noise=p["steer_rate_noise"],
+            gyro_noise=p["gyro_noise"], gyro_bias=p["gyro_bias"], accel_noise=p["accel_noise"],
+            accel_bias=p["accel_bias"], magnet_rate=p["magnet_rate"], magnet_noise=p["magnet_noise"],
+            magnet_yaw_noise=p["magnet_yaw_noise"])
+        settings = EmulatorSettings(substeps=p["substeps"], mu_scale=tuple(p["mu_scale"]),
+                                    initial_pose=tuple(p["initial_pose"]), initial_velocity=tuple(p["initial_velocity"]),
+                                    quick_stop_deceleration=p["quick_stop_deceleration"], seed=p["seed"])
+        self.emulator = VehicleEmulator(vehicle, cfg, open_buses(cfg, p["can_interface"]), settings, sensors)
+        self.dt_ns = int(round(vehicle.control.sample_time * 1e9))
+        self.diag = Diagnostics(self, "agv_vehicle_emulator")
+        self.truth = None
+        if p["publish_ground_truth"]:
+            self.truth = (wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, qos.PUBLISH),
+                          wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, qos.PUBLISH),
+                          wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME))
+        self.emulator.on_sample = self.on_sample
+        self.emulator.start()
+        self.create_timer(0.25, self.on_timer)
+        self.get_logger().info(f"vehicle emulator on {p['can_interface']} "
+                               + ", ".join(f"{b.name}={b.channel}" for b in cfg.buses.values())
+                               + (f"; faults {p['inject']}" if self.faults else ""))
+
+    def on_sample(self, emulator: VehicleEmulator) -> None:
+        """After each step (the emulator's receive thread): the fault schedule, the ground truth."""
+        t_ns = (emulator.samples - 1) * self.dt_ns
+        while self.faults and self.faults[0][0] * 1e9 <= t_ns + 1:
+            _, fault, arg = self.faults.pop(0)
+            self.get_logger().warn(f"t = {t_ns * 1e-9:.4f} s: injecting {emulator.inject(fault, arg)}")
+        if self.truth is not None:
+            truth, state_pub, enc = self.truth
+            st, out = emulator.plant.state, emulator.plant.outputs
+            truth.publish_bytes(enc.encode(t_ns, st.pose, st.body_velocity))
+            state_pub.send(t_ns, kappa=st.kappa, alpha=st.alpha, fx=out.fx, fy=out.fy, fz=out.fz, omega=st.omega,
+                           delta=st.delta, drive_torque=st.drive_torque, steer_torque=st.steer_torque,
+                           body_velocity=st.body_velocity, body_acceleration=out.body_acceleration,
+                           mu_scale=emulator.plant.mu)
+
+    def on_timer(self) -> None:
+        e = self.emulator
+        states = {d.cfg.name: d.state.value for d in e.drives}
+        values = dict(sim_time=max(e.samples - 1, 0) * self.dt_ns * 1e-9, samples=e.samples,
+                      frames_lost=e.frames_lost, faults_pending=len(self.faults))
+        faulted = [n for n, s in states.items() if s == "FAULT"]
+        if faulted:
+            self.diag.warn(f"drives in FAULT: {', '.join(faulted)}", **values)
+        else:
+            self.diag.ok("running", **values)
+        self.diag.publish()
+
+    def destroy_node(self):
+        self.emulator.stop()
+        return super().destroy_node()
+
+
+def main(args=None):
+    return run_node(VehicleEmulatorNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

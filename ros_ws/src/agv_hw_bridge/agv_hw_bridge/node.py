@@ -1,0 +1,243 @@
+"""hw_bridge_node: the real ATS/AGV behind the simulator's topics (rclpy shell over agv_hw_bridge.bridge).
+
+Subscribes /agv/actuator_command; publishes /agv/joint_states, /agv/imu, /agv/magnet_grid, /clock
+(the vehicle's sample time) and /diagnostics. Towards the vehicle: CANopen over python-can, the
+bridge the SYNC producer. lockstep: the next SYNC goes out once the command of the sample is
+written (a sample whose command does not come within ``command_timeout`` is offered again);
+realtime: SYNC on a timer at the control rate, a command older than ``stale_samples`` stops the
+drives. /agv/bridge/reset (std_srvs/Trigger) releases a latched stop once its cause has cleared.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
+from std_srvs.srv import Trigger
+
+from agv_common import qos, topics, wire
+from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
+from agv_common.wheels import JOINT_NAMES
+from agv_msgs.msg import ActuatorCommand
+from agv_vehicle import load_vehicle_params
+
+from .bridge import BringUpError, HardwareBridge
+from .bus_budget import check_budget
+from .buses import INTERFACES, channels_from, open_buses
+from .can_config import load_can_config
+
+PARAMS = (
+    ParamSpec("time_mode", "lockstep", "lockstep: SYNC once the command is written; realtime: SYNC on a timer",
+              choices=("lockstep", "realtime")),
+    ParamSpec("can_interface", "socketcan", "python-can interface", choices=INTERFACES),
+    ParamSpec("can_channels", [""], "BUS=CHANNEL per bus ([''] = the CAN configuration's channels)"),
+    ParamSpec("bridge_params_file", "", "the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)"),
+    ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
+    ParamSpec("answer_timeout", 0.2, "lockstep: wall time to wait for the drives' answers to a SYNC "
+              "(realtime: 0.4 of the sample period)", "s", 0.0005, 10.0),
+    ParamSpec("command_timeout", 0.5, "lockstep: wall time to wait for a command before the sample is "
+              "offered again", "s", 0.001, 3600.0),
+    ParamSpec("stale_samples", 4, "realtime: no command for more than this many samples stops the drives", "",
+              1, 1000),
+    ParamSpec("magnet_rate", 100.0, "magnet-grid fix rate (for the bus budget)", "Hz", 0.1, 1000.0),
+    ParamSpec("gyro_variance", 2.5e-5, "yaw-rate variance published with the IMU", "rad^2/s^2", 0.0, 1.0),
+    ParamSpec("accel_variance", 2.5e-3, "acceleration variance published with the IMU", "m^2/s^4", 0.0, 100.0),
+    ParamSpec("magnet_position_variance", 2.5e-5, "magnet-grid position variance", "m^2", 0.0, 1.0),
+    ParamSpec("magnet_yaw_variance", 4e-6, "magnet-grid heading variance", "rad^2", 0.0, 1.0),
+    ParamSpec("autostart", True, "start cycling by itself (false: wait for /agv/bridge/start)"),
+    ParamSpec("end_time", 0.0, "stop cycling at this sample time (0 = never)", "s", 0.0, 1e6),
+)
+
+
+class HwBridgeNode(Node):
+    def __init__(self, **kwargs):
+        super().__init__("hw_bridge_node", **kwargs)
+        p = declare_params(self, PARAMS)
+        self.p = p
+        vehicle = load_vehicle_params(p["vehicle_params_file"] or None)
+        cfg = load_can_config(p["bridge_params_file"] or None, vehicle)
+        cfg = cfg.with_channels(channels_from(p["can_channels"], cfg))
+        self.log = self.get_logger()
+        for load in check_budget(cfg, vehicle.control.sample_rate, p["magnet_rate"]):
+            self.log.info(load.line())
+        self.lockstep = p["time_mode"] == "lockstep"
+        self.dt = vehicle.control.sample_time
+        self.answer_timeout = p["answer_timeout"] if self.lockstep else 0.4 * self.dt
+        self.bridge = HardwareBridge(cfg, open_buses(cfg, p["can_interface"]), self.dt, p["stale_samples"])
+        self.bridge.connect()
+        self.diag = Diagnostics(self, "agv_hw_bridge")
+        try:
+            for line in self.bridge.bring_up():
+                self.log.info(line)
+        except BringUpError as exc:
+            self.diag.error(f"bring-up failed: {exc}")
+            self.diag.publish(force=True)
+            self.bridge.disconnect()
+            raise
+        self.throttle = Throttle(1.0)
+        self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.PUBLISH)
+        self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.PUBLISH)
+        self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, qos.PUBLISH)
+        self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.PUBLISH)
+        self.encoders = dict(imu=wire.ImuEncoder(topics.BODY_FRAME), joint=wire.JointStateEncoder(JOINT_NAMES),
+                             magnet=wire.PoseWithCovarianceEncoder(topics.WORLD_FRAME), clock=wire.ClockEncoder())
+        pv, yv = p["magnet_position_variance"], p["magnet_yaw_variance"]
+        self.magnet_cov = np.diag([pv, pv, yv])
+        wire.subscribe_decoded(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL,
+                               self.on_bad_message)
+        self.create_service(Trigger, topics.RESET_BRIDGE, self.on_reset)
+        self.create_service(Trigger, topics.START_BRIDGE, self.on_start)
+        self.start_requested = p["autostart"]
+        self.started = False
+        self.done = False
+        self.waiting_since = None
+        self.offered = None                       # the encoded messages of the current sample
+        self.counts = dict(republished=0, dropped=0, bad_messages=0)
+        self.create_timer(0.05, self.on_watchdog)
+        if not self.lockstep:
+            self.create_timer(self.dt, self.on_tick)
+
+    # --- samples --------------------------------------------------------------------------------
+    def sample(self) -> None:
+        """SYNC, the drives' answers, the fault checks, then the sample's messages."""
+        b = self.bridge
+        b.begin_sample()
+        b.wait_for_answers(self.answer_timeout)
+        was_latched = b.latched
+        joints, sensors = b.collect()
+        if b.latched and not was_latched:
+            self.log.error(f"latched stop at t = {b.stamp_ns * 1e-9:.4f} s: {b.latched}; every drive in quick stop "
+                           "until /agv/bridge/reset")
+        if joints is not None and joints.papered and self.throttle.due("papered"):
+            self.log.warn(f"no answer from {', '.join(joints.papered)} at t = {b.stamp_ns * 1e-9:.4f} s: previous "
+                          f"value ({b.counts['missing_answers']} missing so far)")
+        if joints is None and self.throttle.due("withheld"):
+            self.log.error(f"joint state of t = {b.stamp_ns * 1e-9:.4f} s withheld: a drive missed more than 2 "
+                           "samples in a row")
+        self.offered = self.encode(joints, sensors)
+        self.publish_offered()
+        self.say_state()
+
+    def encode(self, joints, sensors) -> list:
+        t_ns, enc, out = self.bridge.stamp_ns, self.encoders, []
+        if sensors.imu is not None:
+            yaw_rate, ax, ay = sensors.imu
+            out.append((self.pub_imu, enc["imu"].encode(t_ns, yaw_rate, ax, ay, self.p["gyro_variance"],
+                                                         self.p["accel_variance"])))
+        if joints is not None:
+            out.append((self.pub_joint, enc["joint"].encode(t_ns, joints.wheel_angle, joints.omega, joints.delta,
+                                                             joints.delta_rate)))
+        if sensors.magnet is not None:
+            out.append((self.pub_magnet, enc["magnet"].encode(t_ns, np.asarray(sensors.magnet), self.magnet_cov)))
+        out.append((self.pub_clock, enc["clock"].encode(t_ns)))
+        return out
+
+    def publish_offered(self) -> None:
+        for pub, data in self.offered:
+            pub.publish_bytes(data)
+        self.waiting_since = time.monotonic()
+
+    def say_state(self, force: bool = False) -> None:
+        b = self.bridge
+        values = dict(sim_time=b.stamp_ns * 1e-9, **b.counts, **self.counts)
+        self.diag.progress_ns = b.stamp_ns
+        if b.latched:
+            self.diag.error(f"latched stop: {b.latched}", latched_at=b.latched_at_ns * 1e-9, **values)
+        elif b.stop_reason and b.stop_reason != "no command yet":
+            self.diag.warn(f"quick stop: {b.stop_reason}", **values)
+        elif self.done:
+            self.diag.ok("finished", **values)
+        else:
+            self.diag.ok("running", **values)
+        self.diag.publish(force=force or bool(b.latched))
+
+    def finished(self) -> bool:
+        end = self.p["end_time"]
+        if end > 0.0 and self.bridge.stamp_ns >= end * 1e9 and not self.done:
+            self.done = True
+            self.waiting_since = None
+            self.log.info(f"end_time {end:.3f} s reached: bridge finished")
+            self.say_state(force=True)
+        return self.done
+
+    # --- commands -------------------------------------------------------------------------------
+    def on_bad_message(self, exc) -> None:
+        self.counts["bad_messages"] += 1
+        if self.throttle.due("bad"):
+            self.log.error(f"actuator command not decodable: {exc}")
+
+    def on_command(self, msg) -> None:
+        if not self.started or self.done:
+            return
+        b = self.bridge
+        if msg.stamp_ns != b.stamp_ns:
+            self.counts["dropped"] += 1
+            if self.throttle.due("dropped"):
+                self.log.warn(f"command stamped {msg.stamp_ns * 1e-9:.4f} s dropped (current sample "
+                              f"{b.stamp_ns * 1e-9:.4f} s; {self.counts['dropped']} so far)")
+            return
+        if self.lockstep and self.waiting_since is None:
+            return                                 # already answered (a command sent again)
+        refused = b.command(msg.stamp_ns, msg["drive_torque"], msg["steer_torque"], int(msg["mode"]))
+        if refused is not None and self.throttle.due("refused"):
+            self.log.error(f"command for t = {msg.stamp_ns * 1e-9:.4f} s not written: {refused}; quick stop")
+        self.waiting_since = None
+        if self.lockstep and not self.finished():
+            self.sample()
+
+    # --- timers and services --------------------------------------------------------------------
+    def on_watchdog(self) -> None:
+        if not self.started:
+            if self.start_requested and self.count_subscribers(topics.JOINT_STATES) >= 1 and \
+                    self.count_publishers(topics.ACTUATOR_COMMAND) >= 1:
+                self.started = True
+                self.log.info(f"cycling started ({self.p['time_mode']})")
+                if self.lockstep:
+                    self.sample()
+            return
+        self.say_state()
+        if self.lockstep and self.waiting_since is not None and not self.done and \
+                time.monotonic() - self.waiting_since > self.p["command_timeout"]:
+            self.counts["republished"] += 1
+            if self.throttle.due("timeout"):
+                self.log.error(f"no command for t = {self.bridge.stamp_ns * 1e-9:.4f} s within "
+                               f"{self.p['command_timeout']} s: sample offered again (drives keep their last RPDO)")
+            self.publish_offered()
+
+    def on_tick(self) -> None:
+        if not self.started or self.finished():
+            return
+        stale = self.bridge.check_stale() if self.bridge.k >= 0 else None
+        if stale and self.throttle.due("stale"):
+            self.log.error(f"t = {self.bridge.stamp_ns * 1e-9:.4f} s: {stale}: quick stop")
+        self.sample()
+
+    def on_start(self, request, response):
+        self.start_requested = True
+        response.success, response.message = True, "cycling starts once the control chain is matched"
+        return response
+
+    def on_reset(self, request, response):
+        response.success, response.message = self.bridge.reset()
+        (self.log.info if response.success else self.log.warn)(f"reset: {response.message}")
+        self.say_state(force=True)
+        return response
+
+    def destroy_node(self):
+        try:
+            self.bridge.write_quick_stop()         # leaving: the drives stop, they are not left running
+        finally:
+            self.bridge.disconnect()
+        return super().destroy_node()
+
+
+def main(args=None):
+    return run_node(HwBridgeNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,17 @@
+/**:
+  ros__parameters:
+    time_mode: "lockstep"               # lockstep: SYNC once the command is written; realtime: SYNC on a timer
+    can_interface: "socketcan"          # python-can interface
+    can_channels: [""]                  # BUS=CHANNEL per bus ([''] = the CAN configuration's channels)
+    bridge_params_file: ""              # the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)
+    vehicle_params_file: ""             # vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)
+    answer_timeout: 0.2                 # lockstep: wall time to wait for the drives' answers to a SYNC (realtime: 0.4 of the sample period) [s]
+    command_timeout: 0.5                # lockstep: wall time to wait for a command before the sample is offered again [s]
+    stale_samples: 4                    # realtime: no command for more than this many samples stops the drives
+    magnet_rate: 100.0                  # magnet-grid fix rate (for the bus budget) [Hz]
+    gyro_variance: 2.5e-05              # yaw-rate variance published with the IMU [rad^2/s^2]
+    accel_variance: 0.0025              # acceleration variance published with the IMU [m^2/s^4]
+    magnet_position_variance: 2.5e-05   # magnet-grid position variance [m^2]
+    magnet_yaw_variance: 4.0e-06        # magnet-grid heading variance [rad^2]
+    autostart: true                     # start cycling by itself (false: wait for /agv/bridge/start)
+    end_time: 0.0                       # stop cycling at this sample time (0 = never) [s]

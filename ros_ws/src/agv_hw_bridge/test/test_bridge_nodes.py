@@ -1,0 +1,119 @@
+"""hw_bridge_node and vehicle_emulator over DDS and a virtual CAN bus: the bridge cycles in lockstep
+with whoever answers its joint states, publishes the simulator's topics with consecutive stamps,
+and a drive fault injected on the vehicle ends in a latched stop said on /diagnostics that a MODE_RUN
+command does not release; the config files match the declared parameters."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import Imu, JointState
+from std_srvs.srv import Trigger
+
+from agv_common import qos, topics
+from agv_common.conversions import ns_to_stamp
+from agv_common.testing import NodeHarness, check_config
+from agv_hw_bridge import cia402
+from agv_hw_bridge.emulator_node import PARAMS as EMULATOR_PARAMS, VehicleEmulatorNode, parse_faults
+from agv_hw_bridge.node import PARAMS as BRIDGE_PARAMS, HwBridgeNode
+from agv_msgs.msg import ActuatorCommand
+
+CONFIG = Path(__file__).resolve().parent.parent / "config"
+_runs = itertools.count()
+
+
+def test_config_keys_match_declared_parameters():
+    check_config(CONFIG / "hw_bridge_node.yaml", BRIDGE_PARAMS)
+    check_config(CONFIG / "vehicle_emulator.yaml", EMULATOR_PARAMS)
+
+
+def test_fault_schedule_is_parsed_and_bad_entries_are_named():
+    assert parse_faults(["", "frame_loss:0.01@0.0", "drive_fault:drive_2R@3.0", "bus_off:0.2:steer@1.5"]) == [
+        (0.0, "frame_loss", "0.01"), (1.5, "bus_off", "0.2:steer"), (3.0, "drive_fault", "drive_2R")]
+    with pytest.raises(ValueError, match="melt_down@1.0"):
+        parse_faults(["melt_down@1.0"])
+
+
+@pytest.fixture
+def graph():
+    n = next(_runs)
+    channels = [f"traction=agv_node_test_{n}_t", f"steer=agv_node_test_{n}_s"]
+    holder = {}
+
+    def make(ctx):
+        holder["emulator"] = VehicleEmulatorNode(context=ctx, parameter_overrides=[
+            Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
+            Parameter("initial_velocity", value=[2.0, 0.0, 0.0]),
+            Parameter("inject", value=["drive_fault:drive_2R@0.2"])])
+        return HwBridgeNode(context=ctx, parameter_overrides=[
+            Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels)])
+    h = NodeHarness(make, outputs={"js": (JointState, topics.JOINT_STATES, qos.CONTROL),
+                                   "imu": (Imu, topics.IMU, qos.CONTROL),
+                                   "clock": (Clock, topics.CLOCK, qos.CONTROL),
+                                   "diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)},
+                    inputs={"cmd": (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)})
+    yield h, holder["emulator"]
+    h.close()
+    holder["emulator"].destroy_node()
+
+
+def answer_until(h, samples, torque=1.0, timeout=30.0):
+    answered = set()
+    end = time.monotonic() + timeout
+    while len(answered) < samples and time.monotonic() < end:
+        h.ex.spin_once(timeout_sec=0.01)
+        for js in h.got["js"]:
+            stamp = js.header.stamp.sec * 10**9 + js.header.stamp.nanosec
+            if stamp not in answered:
+                answered.add(stamp)
+                c = ActuatorCommand()
+                c.header.stamp = ns_to_stamp(stamp)
+                c.drive_torque, c.steer_torque = [torque] * 4, [0.0] * 4
+                c.mode = ActuatorCommand.MODE_RUN
+                h.pubs["cmd"].publish(c)
+    return sorted(answered)
+
+
+def test_lockstep_cycles_with_the_chain_and_latches_a_drive_fault(graph):
+    h, emulator = graph
+    stamps = answer_until(h, 160)
+    assert stamps[:160] == [k * 2_500_000 for k in range(160)]          # every sample, in order
+    clock = [c.clock.sec * 10**9 + c.clock.nanosec for c in h.got["clock"]]
+    assert clock[:150] == stamps[:150] and len(h.got["imu"]) >= 150
+    by_stamp = {js.header.stamp.sec * 10**9 + js.header.stamp.nanosec: js for js in h.got["js"]}
+    omega_at = lambda k: float(np.mean(by_stamp[k * 2_500_000].velocity[:3]))     # noqa: E731  (2R is free)
+    assert omega_at(79) == pytest.approx(2.0 / 0.26, rel=0.05)           # 2 m/s on 0.26 m wheels before the fault
+    # After the latch the drives' own quick stop (5 m/s^2 on three wheels, the faulted one free).
+    deceleration = (omega_at(100) - omega_at(159)) * 0.26 / (59 * 0.0025)
+    assert 2.5 < deceleration < 5.5
+    bridge = h.node
+    assert bridge.bridge.latched and "drive_2R" in bridge.bridge.latched
+    assert bridge.bridge.latched_at_ns == 80 * 2_500_000                 # the sample the fault came in
+
+    def latched_said():
+        return any(st.name == "agv_hw_bridge" and st.level == DiagnosticStatus.ERROR and "drive_2R" in st.message
+                   for d in h.got["diag"] for st in d.status)
+    end = time.monotonic() + 3.0
+    while not latched_said() and time.monotonic() < end:
+        h.ex.spin_once(timeout_sec=0.05)
+    assert latched_said()
+    # MODE_RUN commands after the latch: every drive stays in quick stop (or in FAULT).
+    assert all(d.state in (cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT) for d in emulator.emulator.drives)
+    client = h.probe.create_client(Trigger, topics.RESET_BRIDGE)
+    assert client.wait_for_service(timeout_sec=5.0)
+    emulator.emulator.clear("drive_fault", "drive_2R")
+    future = client.call_async(Trigger.Request())
+    end = time.monotonic() + 5.0
+    while not future.done() and time.monotonic() < end:
+        h.ex.spin_once(timeout_sec=0.01)
+    assert future.result().success
+    answer_until(h, 175)
+    assert bridge.bridge.latched is None
+    assert all(d.state == cia402.State.OPERATION_ENABLED for d in emulator.emulator.drives)

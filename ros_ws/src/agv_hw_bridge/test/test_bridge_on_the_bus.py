@@ -1,0 +1,201 @@
+"""The bridge against the emulated vehicle on python-can's virtual bus (one process, no ROS): the
+drives come up through CiA 402, the joint states are the plant's, and every fault path ends in what
+must reach the drives: the RPDO frames on the bus."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import can
+import numpy as np
+import pytest
+
+from agv_hw_bridge import cia402
+from agv_hw_bridge.bridge import MODE_HOLD, MODE_RUN, BringUpError, HardwareBridge
+from agv_hw_bridge.can_config import load_can_config
+from agv_hw_bridge.emulator import EmulatorSettings, VehicleEmulator
+from agv_plant_sim.sensors import SensorSettings
+from agv_vehicle import load_vehicle_params
+
+VEHICLE = load_vehicle_params(None)
+CONFIG = load_can_config(None, VEHICLE)
+_channels = itertools.count()
+
+
+class Rig:
+    """Bridge and emulator on their own virtual buses; ``frames`` sees every frame (a bus monitor)."""
+
+    def __init__(self, settings=EmulatorSettings(), sensors=SensorSettings(noise=False), skip_drive=None):
+        n = next(_channels)
+        channels = {name: f"agv_test_{n}_{name}" for name in CONFIG.buses}
+        emulator_cfg = CONFIG
+        self.emulator = VehicleEmulator(VEHICLE, emulator_cfg, {b: can.Bus(interface="virtual", channel=c)
+                                                                for b, c in channels.items()}, settings, sensors)
+        if skip_drive:                 # a drive that is not on the bus: remove its node from the emulator
+            d = self.emulator.drive(skip_drive)
+            del self.emulator.networks[d.cfg.bus][d.cfg.node_id]
+        self.bridge = HardwareBridge(CONFIG, {b: can.Bus(interface="virtual", channel=c) for b, c in channels.items()},
+                                     VEHICLE.control.sample_time)
+        self.monitor = {b: can.Bus(interface="virtual", channel=c) for b, c in channels.items()}
+        self.bridge.rpdo_log = []
+        self.emulator.start()
+        self.bridge.connect()
+
+    def close(self):
+        self.bridge.disconnect()
+        self.emulator.stop()
+        for m in self.monitor.values():
+            m.shutdown()
+
+    def drain_rpdos(self) -> list:
+        """(bus, node id, controlword, target torque) of every RPDO the monitor saw since last time."""
+        out = []
+        for bus, m in self.monitor.items():
+            while (msg := m.recv(timeout=0.0)) is not None:
+                if 0x201 <= msg.arbitration_id <= 0x27F:
+                    cw = int.from_bytes(msg.data[0:2], "little")
+                    tq = int.from_bytes(msg.data[2:4], "little", signed=True)
+                    out.append((bus, msg.arbitration_id - 0x200, cw, tq))
+        return out
+
+    def step(self, drive=np.zeros(4), steer=np.zeros(4), mode=MODE_RUN):
+        b = self.bridge
+        b.begin_sample()
+        b.wait_for_answers(0.2)
+        joints, sensors = b.collect()
+        refused = b.command(b.stamp_ns, drive, steer, mode)
+        return joints, sensors, refused
+
+
+@pytest.fixture
+def rig():
+    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)))
+    r.bridge.bring_up()
+    yield r
+    r.close()
+
+
+def test_bring_up_enables_every_drive_in_cyclic_synchronous_torque(rig):
+    for d in rig.emulator.drives:
+        assert d.state == cia402.State.OPERATION_ENABLED and d.mode == cia402.MODE_CYCLIC_SYNC_TORQUE
+        assert d.node.nmt.state == "OPERATIONAL"
+
+
+def test_a_drive_that_is_not_on_the_bus_is_named():
+    r = Rig(skip_drive="steer_2L")
+    try:
+        with pytest.raises(BringUpError, match=r"steer_2L \(node 7 on bus steer\) does not answer SDO"):
+            r.bridge.bring_up()
+    finally:
+        r.close()
+
+
+def test_joint_states_are_the_plants_through_the_scaling_and_signs(rig):
+    for _ in range(40):
+        joints, sensors, refused = rig.step(drive=np.array([2.0, 2.0, 2.0, 2.0]), steer=np.array([0.3, 0.3, 0.3, 0.3]))
+        assert refused is None
+    st = rig.emulator.plant.state
+    counts_per_rad = 65536 * VEHICLE.drive.gear_ratio / (2 * math.pi)
+    assert np.allclose(joints.omega, st.omega, atol=1.0 / counts_per_rad)
+    assert np.allclose(joints.wheel_angle, st.wheel_angle, atol=1.0 / counts_per_rad)
+    assert np.allclose(joints.delta, st.delta, atol=1e-5) and np.all(st.delta > 0.0)   # steered left, every wheel
+    # The right traction motors are mirrored: equal wheel torque means opposite target torques on the bus.
+    last = {(bus, node): tq for bus, node, cw, tq in rig.drain_rpdos()}
+    assert last[("traction", 1)] == -last[("traction", 2)] == round(2.0 / 30.0 * 1000)
+    assert np.all(rig.emulator.motor_torques[0] == pytest.approx(2.0, abs=0.03 / 2))   # 1/1000 of 30 N m
+    assert sensors.imu is not None
+
+
+def test_a_drive_fault_quick_stops_every_drive_in_the_same_sample_and_latches(rig):
+    for _ in range(20):
+        rig.step(drive=np.full(4, 3.0))
+    rig.drain_rpdos()
+    rig.emulator.inject("drive_fault", "drive_2R")
+    joints, _, _ = rig.step(drive=np.full(4, 3.0))
+    k_fault = rig.bridge.k
+    assert rig.bridge.latched and "drive_2R" in rig.bridge.latched
+    frames = rig.drain_rpdos()
+    # Every drive got a quick stop with zero torque in the sample the fault was seen, and nothing
+    # else afterwards: MODE_RUN commands do not release the latch.
+    assert {(bus, node) for bus, node, cw, tq in frames if cw == cia402.QUICK_STOP and tq == 0} == \
+        {(d.bus, d.node_id) for d in CONFIG.drives}
+    speeds = []
+    for _ in range(800):                               # 2 s
+        rig.step(drive=np.full(4, 3.0))
+        speeds.append(np.hypot(*rig.emulator.plant.state.body_velocity[:2]))
+    after = rig.drain_rpdos()
+    assert after and all(tq == 0 for *_, tq in after) and all(cw == cia402.QUICK_STOP for _, _, cw, _ in after)
+    assert all(tq == 0 for k, _, _, tq in rig.bridge.rpdo_log if k >= k_fault)
+    assert speeds[-1] < 0.05                           # at rest within 2 s from 3 m/s
+    faulted = rig.emulator.drive("drive_2R")
+    assert faulted.state == cia402.State.FAULT
+    assert all(d.state == cia402.State.QUICK_STOP_ACTIVE for d in rig.emulator.drives if d is not faulted)
+    # A reset while the cause is still there leaves the drive in FAULT and the bridge latched.
+    assert rig.bridge.reset()[0]
+    for _ in range(8):
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched                          # the drive reported FAULT again: latched again
+    rig.emulator.clear("drive_fault", "drive_2R")
+    assert rig.bridge.reset()[0]
+    for _ in range(8):
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched is None
+    assert all(d.state == cia402.State.OPERATION_ENABLED for d in rig.emulator.drives)
+    assert any(tq != 0 for *_, tq in rig.drain_rpdos())
+
+
+def test_a_lost_heartbeat_latches_after_three_periods(rig):
+    rig.step()
+    rig.emulator.inject("heartbeat_loss", "steer_1R")
+    k0 = rig.bridge.k
+    while rig.bridge.latched is None and rig.bridge.k < k0 + 40:
+        rig.step(drive=np.full(4, 1.0))
+    period = rig.bridge.heartbeat_samples
+    assert rig.bridge.latched and "steer_1R: heartbeat lost" in rig.bridge.latched
+    assert 3 * period < rig.bridge.k - k0 <= 4 * period + 1
+    rig.drain_rpdos()
+    rig.step(drive=np.full(4, 1.0))
+    assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())
+    ok, message = rig.bridge.reset()
+    assert not ok and "steer_1R" in message             # the heartbeat is still missing
+
+
+def test_bus_off_latches_and_frame_loss_is_counted_without_a_stop(rig):
+    rig.emulator.inject("frame_loss", "0.01")
+    for _ in range(400):
+        joints, _, _ = rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched is None
+    assert rig.emulator.frames_lost > 0 and rig.bridge.counts["missing_answers"] > 0
+    rig.emulator.clear("frame_loss")
+    rig.emulator.inject("bus_off", "0.1")
+    rig.step()
+    rig.step()
+    assert rig.bridge.latched and "bus traction: bus-off" in rig.bridge.latched
+
+
+def test_bad_and_missing_commands_stop_the_drives_without_latching(rig):
+    rig.step()
+    b = rig.bridge
+    for bad, why in (((np.full(4, np.nan), np.zeros(4), MODE_RUN), "not finite"),
+                     ((np.full(4, 1e3), np.zeros(4), MODE_RUN), "beyond the motor limit"),
+                     ((np.zeros(3), np.zeros(4), MODE_RUN), "3 values"),
+                     ((np.zeros(4), np.zeros(4), 7), "unknown mode")):
+        b.begin_sample()
+        b.wait_for_answers(0.2)
+        b.collect()
+        rig.drain_rpdos()
+        assert why in b.command(b.stamp_ns, *bad)
+        assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())
+    assert b.latched is None
+    _, _, refused = rig.step(drive=np.full(4, 1.0))
+    assert refused is None and b.stop_reason is None
+    assert all(cw == cia402.ENABLE_OPERATION for *_, cw, _ in rig.drain_rpdos())
+    rig.step(mode=MODE_HOLD)
+    assert all(cw == cia402.QUICK_STOP for *_, cw, _ in rig.drain_rpdos())
+    for _ in range(5):                                  # realtime: no command for more than 4 samples
+        b.begin_sample()
+        b.wait_for_answers(0.2)
+        b.collect()
+    assert "stale command" in b.check_stale()
+    assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())

@@ -1,0 +1,104 @@
+"""The CAN configuration, its scaling and the bus budget: first principles (frame lengths, loads),
+round trips through the CiA 402 units, and a clear error for each inconsistency."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import yaml
+
+from agv_hw_bridge import cia402
+from agv_hw_bridge.bus_budget import BusBudgetError, bus_loads, check_budget, frame_bits
+from agv_hw_bridge.can_config import DRIVE_NAMES, CanConfigError, load_can_config
+from agv_vehicle import load_vehicle_params
+
+VEHICLE = load_vehicle_params(None)
+DEFAULT = Path(__file__).resolve().parent.parent / "config" / "ats_agv_can.yaml"
+
+
+def edited(tmp_path, edit):
+    raw = yaml.safe_load(DEFAULT.read_text())
+    edit(raw)
+    for name in ("agv_drive.eds", "agv_sensors.dbc"):
+        (tmp_path / name).write_bytes((DEFAULT.parent / name).read_bytes())
+    path = tmp_path / "can.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def test_frame_lengths_with_worst_case_stuffing():
+    assert frame_bits(8) == 135 and frame_bits(0) == 55 and frame_bits(4) == 95
+    with pytest.raises(ValueError):
+        frame_bits(9)
+
+
+def test_the_default_configuration_fits_its_two_buses():
+    cfg = load_can_config(DEFAULT, VEHICLE)
+    loads = {b.bus: b for b in check_budget(cfg, VEHICLE.control.sample_rate, 100.0)}
+    # traction: SYNC (1 B), per drive TPDO1 (8 B) + TPDO2 (4 B) + RPDO1 (4 B) + a heartbeat every
+    # 4 samples (1 B), and the IMU (8 B), at 400 samples/s on 1 Mbit/s.
+    traction = 65 + 4 * (135 + 95 + 95 + 65 / 4) + 135
+    assert loads["traction"].bits_per_sample == pytest.approx(traction)
+    assert loads["traction"].load == pytest.approx(traction * 400 / 1e6)
+    assert max(b.load for b in loads.values()) < 0.70
+
+
+def test_one_bus_for_all_eight_drives_is_refused(tmp_path):
+    def one_bus(raw):
+        for d in raw["drives"].values():
+            d["bus"] = "traction"
+        raw["drives"]["steer_1L"]["node_id"] = 11
+        for i, name in enumerate(("steer_1R", "steer_2L", "steer_2R")):
+            raw["drives"][name]["node_id"] = 12 + i
+        raw["sensors"]["magnet_grid"] = "traction"
+    cfg = load_can_config(edited(tmp_path, one_bus), VEHICLE)
+    assert max(b.load for b in bus_loads(cfg, 400.0, 100.0)) > 1.0
+    with pytest.raises(BusBudgetError, match="bus traction: .* above the 70 % budget"):
+        check_budget(cfg, 400.0, 100.0)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda r: r["drives"]["steer_1R"].update(node_id=5), "node id 5 on bus 'steer' is taken by steer_1L"),
+    (lambda r: r["drives"]["drive_1L"].update(direction=2), "direction must be 1 or -1"),
+    (lambda r: r["drives"]["drive_1L"].update(bus="can7"), "bus 'can7' is not one of"),
+    (lambda r: r["drives"].pop("steer_2R"), "missing \\['steer_2R'\\]"),
+    (lambda r: r["drive_classes"]["steer"].update(rated_torque=0.001), "beyond the target torque range"),
+    (lambda r: r.update(heartbeat_period=0.0105), "whole milliseconds"),
+    (lambda r: r.update(dbc="nowhere.dbc"), "'dbc': .*nowhere.dbc does not exist"),
+])
+def test_inconsistent_configurations_are_named(tmp_path, edit, message):
+    with pytest.raises(CanConfigError, match=message):
+        load_can_config(edited(tmp_path, edit), VEHICLE)
+
+
+def test_scaling_round_trips_and_wraps_like_a_drive_counter():
+    cfg = load_can_config(DEFAULT, VEHICLE)
+    right = cfg.drive("drive_1R").scaling
+    assert right.direction == -1 and right.gear_ratio == VEHICLE.drive.gear_ratio
+    counts = right.position_counts(12.5)
+    assert right.joint_angle(counts) == pytest.approx(12.5, abs=2 * math.pi / (65536 * 10))
+    assert right.joint_rate(right.velocity_counts(-40.0)) == pytest.approx(-40.0, abs=1e-4)
+    assert right.motor_torque(right.torque_permille(-7.5)) == pytest.approx(-7.5, abs=0.015)
+    assert right.torque_permille(7.5) == -250           # mirrored motor, 1/1000 of 30 N m
+    far = 2**31 * 2 * math.pi / (65536 * 10) + 1.0       # past the INT32 range of the counter
+    assert -2**31 <= right.position_counts(far) < 2**31
+    assert [d.name for d in cfg.drives] == list(DRIVE_NAMES)
+
+
+def test_cia402_bring_up_sequence_and_fault_reset():
+    S = cia402.State
+    state = S.SWITCH_ON_DISABLED
+    for word, want in cia402.BRING_UP:
+        state = cia402.next_state(state, word)
+        assert state == want and cia402.state_of(cia402.statusword_of(state)) == want
+    assert cia402.next_state(state, cia402.QUICK_STOP) == S.QUICK_STOP_ACTIVE
+    assert cia402.next_state(S.QUICK_STOP_ACTIVE, cia402.SHUTDOWN) == S.QUICK_STOP_ACTIVE
+    assert cia402.next_state(S.QUICK_STOP_ACTIVE, cia402.ENABLE_OPERATION) == S.OPERATION_ENABLED
+    assert cia402.next_state(S.QUICK_STOP_ACTIVE, cia402.FAULT_RESET_IN_QUICK_STOP) == S.QUICK_STOP_ACTIVE
+    # FAULT leaves only on the rising edge of bit 7, whatever else is sent.
+    assert cia402.next_state(S.FAULT, cia402.ENABLE_OPERATION) == S.FAULT
+    assert cia402.next_state(S.FAULT, cia402.FAULT_RESET, previous_controlword=cia402.FAULT_RESET) == S.FAULT
+    assert cia402.next_state(S.FAULT, cia402.FAULT_RESET_IN_QUICK_STOP, cia402.QUICK_STOP) == S.SWITCH_ON_DISABLED
+    assert cia402.state_of(0x0008) == S.FAULT and cia402.state_of(0x0237) == S.OPERATION_ENABLED
