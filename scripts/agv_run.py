@@ -22,6 +22,13 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--force", action="store_true", help="overwrite an existing bag directory")
     ap.add_argument("--settle", type=float, default=1.0, help="seconds after the manoeuvre's end")
+    ap.add_argument("--plant", choices=("sim", "bridge"), default="sim",
+                    help="sim: the simulator node; bridge: the CANopen hardware bridge with the vehicle "
+                         "emulator behind it on a CAN bus (udp_multicast)")
+    ap.add_argument("--inject", action="append", default=[], metavar="FAULT@T",
+                    help="--plant bridge: a fault the emulator injects at sample time T: drive_fault:WHEEL, "
+                         "heartbeat_loss:WHEEL, frame_loss:P, bus_off:SECONDS, sensor_freeze:imu|magnet_grid "
+                         "(WHEEL a drive such as drive_2R or steer_1L); repeatable")
     ap.add_argument("--composed", action="store_true",
                     help="all nodes in one process on one executor (faster; separate processes are the default)")
     ap.add_argument("--scheduling", choices=("auto", "realtime", "default"), default="auto",
@@ -52,7 +59,7 @@ def options_from_args(args):
                       closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
                       plant_mu=args.plant_mu, params_file=args.params, bag=args.bag, record=not args.no_record,
                       force=args.force, settle=args.settle, composed=args.composed,
-                      scheduling=args.scheduling)
+                      scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject))
 
 
 def run_and_report(opts, title="run"):

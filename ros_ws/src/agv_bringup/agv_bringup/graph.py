@@ -25,7 +25,7 @@ from .processes import NodeProcesses
 from .procstat import machine_cpu_times, steal_share
 from .run_params import RunError, build_trajectory, node_parameters
 from .scheduling import watch_from_above
-from .spec import CHAIN, GRAPH, REQUIRED_MATCHES, NodeSpec, RunInterrupted, RunOptions
+from .spec import GRAPH, REQUIRED_MATCHES, NodeSpec, RunInterrupted, RunOptions, chain_of, graph_of
 
 __all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
 
@@ -65,7 +65,7 @@ class GraphRun:
             print(f"[agv run] {text}", flush=True)
 
     def nodes(self):
-        return [n for n in GRAPH if self.opts.record or n.name != "recorder_node"]
+        return [n for n in graph_of(self.opts.plant) if self.opts.record or n.name != "recorder_node"]
 
     @property
     def procs(self) -> dict:
@@ -115,7 +115,7 @@ class GraphRun:
         ctx = rclpy.Context()
         rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         names = {n.status_name: n.name for n in self.nodes()}
-        self.liveness = live = LivenessMonitor(list(CHAIN), names, self.opts.mode == "lockstep",
+        self.liveness = live = LivenessMonitor(list(chain_of(self.opts.plant)), names, self.opts.mode == "lockstep",
                                                self.trajectory.dt, stall_s=self.opts.stall_timeout)
         links: dict[str, dict] = {}
         restore_scheduling = lambda: None  # noqa: E731
@@ -138,7 +138,8 @@ class GraphRun:
                         state["err"] = float(values["tracking_error_m"])
 
             mon.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
-            start_client = mon.create_client(Trigger, topics.START_SIM)
+            start_client = mon.create_client(Trigger, topics.START_SIM if self.opts.plant == "sim"
+                                             else topics.START_BRIDGE)
             self.wait_for_graph(ex, mon, start_client, links)
             self.realtime = self.processes.schedule(self.nodes(), self.opts.scheduling, self.opts.composed)
             if self.realtime:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import random
 from pathlib import Path
 
 import yaml
@@ -88,6 +89,9 @@ def checked_value(node: str, spec, value):
     elif isinstance(default, str):
         if not isinstance(value, str):
             raise RunError(f"{where} must be a string, got {value!r}")
+    elif isinstance(default, list) and default and all(isinstance(v, str) for v in default):
+        if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
+            raise RunError(f"{where} must be a non-empty list of strings, got {value!r}")
     elif isinstance(default, list):
         if not isinstance(value, list) or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
             raise RunError(f"{where} must be a list of numbers, got {value!r}")
@@ -156,10 +160,22 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
         traj["source"], traj["csv_path"] = "csv", str(Path(opts.csv_path).resolve())
     else:
         traj["source"], traj["manoeuvre"] = "library", opts.manoeuvre
-    sim = params["plant_sim_node"]
-    sim.update(time_mode=opts.mode, initial_pose=pose0, initial_velocity=vel0, autostart=False,
-               mu_scale=[float(opts.plant_mu)] * 4,
-               end_time=float(opts.duration if opts.duration > 0 else trajectory.duration + opts.settle))
+    end_time = float(opts.duration if opts.duration > 0 else trajectory.duration + opts.settle)
+    if opts.plant == "sim":
+        sim = params["plant_sim_node"]
+        sim.update(time_mode=opts.mode, initial_pose=pose0, initial_velocity=vel0, autostart=False,
+                   mu_scale=[float(opts.plant_mu)] * 4, end_time=end_time)
+    else:
+        # The vehicle on a CAN bus of the run's own (udp_multicast between the two processes, a
+        # multicast port per bus and run, so runs on one host do not hear each other).
+        port = random.randint(20000, 60000)
+        channels = [f"traction=239.74.163.2:{port}", f"steer=239.74.163.2:{port + 1}"]
+        params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0, can_interface="udp_multicast",
+                                          can_channels=channels, mu_scale=[float(opts.plant_mu)] * 4,
+                                          publish_ground_truth=True, inject=list(opts.inject) or [""])
+        sim = params["hw_bridge_node"]
+        sim.update(time_mode=opts.mode, can_interface="udp_multicast", can_channels=channels, autostart=False,
+                   end_time=end_time)
     params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
     params["dia_node"].update(closed_loop=opts.closed_loop, slip_compensation=opts.slip_compensation)
     if opts.mode == "lockstep":

@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 from .run_params import RunError
 from .scheduling import AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY
 
-__all__ = ["CHAIN", "GRAPH", "NodeSpec", "REQUIRED_MATCHES", "RunError", "RunInterrupted", "RunOptions",
-           "STOP_GRACE_S"]
+__all__ = ["BRIDGE_PLANT", "CHAIN", "GRAPH", "NodeSpec", "REQUIRED_MATCHES", "RunError", "RunInterrupted",
+           "RunOptions", "STOP_GRACE_S", "chain_of", "graph_of"]
 
 
 class RunInterrupted(RunError):
@@ -46,6 +46,25 @@ GRAPH = (
 )
 # The order a sample passes the nodes (the liveness check names the first that holds it up).
 CHAIN = ("plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node")
+# --plant bridge: the hardware bridge in the simulator's place, the vehicle emulator behind it on
+# the CAN bus (outside the chain: it answers the bridge's SYNC, not a topic).
+BRIDGE_PLANT = (
+    NodeSpec("vehicle_emulator", "agv_hw_bridge", "vehicle_emulator", "agv_hw_bridge.emulator_node",
+             "agv_vehicle_emulator"),
+    NodeSpec("hw_bridge_node", "agv_hw_bridge", "hw_bridge_node", "agv_hw_bridge.node", "agv_hw_bridge",
+             CHAIN_PRIORITY, 0),
+)
+
+
+def graph_of(plant: str) -> tuple:
+    """The run's nodes: GRAPH, or with the bridge and the emulator in the simulator's place."""
+    if plant == "sim":
+        return GRAPH
+    return tuple(n for n in GRAPH if n.name != "plant_sim_node") + BRIDGE_PLANT
+
+
+def chain_of(plant: str) -> tuple:
+    return CHAIN if plant == "sim" else ("hw_bridge_node",) + CHAIN[1:]
 
 # (topic, publishers, subscribers) that must be matched before the start.
 REQUIRED_MATCHES = (
@@ -64,6 +83,8 @@ class RunOptions:
     closed_loop: bool = True
     slip_compensation: bool = True
     plant_mu: float = 1.0
+    plant: str = "sim"            # sim: plant_sim_node; bridge: hw_bridge_node + vehicle_emulator over CAN
+    inject: tuple = ()            # --plant bridge: faults for the emulator, "FAULT[:ARG]@T"
     params_file: str = ""
     bag: str = ""
     record: bool = True
@@ -81,6 +102,9 @@ class RunOptions:
     def __post_init__(self) -> None:
         checks = (
             (self.mode in ("lockstep", "realtime"), f"mode '{self.mode}' is not lockstep or realtime"),
+            (self.plant in ("sim", "bridge"), f"plant '{self.plant}' is not sim or bridge"),
+            (self.plant == "bridge" or not self.inject, "faults are injected by the vehicle emulator: --plant bridge"),
+            (self.plant == "sim" or not self.composed, "--composed runs the simulator, not the bridge"),
             (self.scheduling in ("auto", "realtime", "default"),
              f"scheduling '{self.scheduling}' is not one of auto, realtime, default"),
             (0.05 <= self.plant_mu <= 3.0, f"plant mu {self.plant_mu} must be within [0.05, 3]"),

@@ -58,3 +58,16 @@ def test_the_command_line_refuses_a_negative_settle():
     import agv_run
     with pytest.raises(RunError, match=r"--settle -5.0 must be within"):
         agv_run.options_from_args(agv_run.parser().parse_args(["lane_change", "--settle", "-5"]))
+
+
+def test_the_bridge_takes_the_simulators_place_on_a_bus_of_the_runs_own(tmp_path):
+    run = GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), plant="bridge",
+                              inject=("drive_fault:drive_2R@3.0",)), ROOT)
+    names = [n.name for n in run.nodes()]
+    assert "plant_sim_node" not in names and {"hw_bridge_node", "vehicle_emulator"} <= set(names)
+    bridge, emulator = run.params["hw_bridge_node"], run.params["vehicle_emulator"]
+    assert bridge["can_channels"] == emulator["can_channels"] and bridge["can_interface"] == "udp_multicast"
+    assert emulator["inject"] == ["drive_fault:drive_2R@3.0"] and emulator["publish_ground_truth"]
+    assert bridge["end_time"] == pytest.approx(run.end_time) and bridge["command_timeout"] == 0.5
+    with pytest.raises(RunError, match="--plant bridge"):
+        RunOptions(manoeuvre="lane_change", inject=("frame_loss:0.01@0",))

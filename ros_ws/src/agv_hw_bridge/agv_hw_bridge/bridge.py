@@ -42,6 +42,7 @@ PAPER_SAMPLES = 2                 # a missing drive answer stands in with the pr
 HEARTBEAT_PERIODS = 3             # heartbeats missed before the stop is latched
 MODE_RUN, MODE_HOLD = 0, 1        # agv_msgs/ActuatorCommand modes
 SYNC_COUNTER_MAX = 240            # CiA 301 SYNC counter 1..240
+NOTIFIER_CYCLE_S = 0.1            # a bus's receive thread looks up this often: it stops within it
 
 
 class BringUpError(RuntimeError):
@@ -107,6 +108,7 @@ class HardwareBridge:
         self.networks = {}
         for name, bus in buses.items():
             net = canopen.Network(bus)
+            net.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
             net.listeners.append(_ErrorFrames(self, name))
             self.networks[name] = net
         self.links = []

@@ -34,6 +34,7 @@ from agv_plant_sim.sensors import SensorSettings, Sensors
 from agv_vehicle import VehicleParams
 
 from . import cia402
+from .bridge import NOTIFIER_CYCLE_S
 from .can_config import CanVehicleConfig, DriveConfig
 
 log = logging.getLogger("agv_hw_bridge.emulator")
@@ -189,6 +190,7 @@ class VehicleEmulator:
         self.drives = []
         for name, bus in buses.items():
             net = canopen.Network(bus)
+            net.NOTIFIER_CYCLE = NOTIFIER_CYCLE_S
             self.networks[name] = net
         for d in cfg.drives:
             self.drives.append(EmulatedDrive(d, str(cfg.eds_path), self.networks[d.bus]))
@@ -350,13 +352,16 @@ class VehicleEmulator:
         return m.frame_id, m.encode(signals, strict=False)
 
     def answer(self, bus: str) -> None:
-        for d in self.drives:
-            if d.cfg.bus == bus:
-                d.transmit(lambda cob, data, b=bus: self.send(b, cob, data))
+        """The sample's frames on ``bus``: the sensor units first (they answer the SYNC at once; a
+        bus keeps its order, so the bridge has them when the last drive has answered), the drives'
+        TPDOs, the heartbeats that are due."""
         for sensor, frames in self.sensor_frames().items():
             if self.cfg.sensor_bus[sensor] == bus:
                 for cob, data in frames:
                     self.send(bus, cob, data)
+        for d in self.drives:
+            if d.cfg.bus == bus:
+                d.transmit(lambda cob, data, b=bus: self.send(b, cob, data))
         if (self.samples - 1) % self.heartbeat_every == 0:
             for d in self.drives:
                 if d.cfg.bus == bus and d.heartbeat_alive and d.node.nmt.state != "INITIALISING":

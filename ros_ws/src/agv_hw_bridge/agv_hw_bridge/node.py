@@ -48,6 +48,8 @@ PARAMS = (
     ParamSpec("accel_variance", 2.5e-3, "acceleration variance published with the IMU", "m^2/s^4", 0.0, 100.0),
     ParamSpec("magnet_position_variance", 2.5e-5, "magnet-grid position variance", "m^2", 0.0, 1.0),
     ParamSpec("magnet_yaw_variance", 4e-6, "magnet-grid heading variance", "rad^2", 0.0, 1.0),
+    ParamSpec("bring_up_timeout", 30.0, "how long to ask drives that do not answer yet (they may still boot)",
+              "s", 0.0, 600.0),
     ParamSpec("autostart", True, "start cycling by itself (false: wait for /agv/bridge/start)"),
     ParamSpec("end_time", 0.0, "stop cycling at this sample time (0 = never)", "s", 0.0, 1e6),
 )
@@ -70,14 +72,20 @@ class HwBridgeNode(Node):
         self.bridge = HardwareBridge(cfg, open_buses(cfg, p["can_interface"]), self.dt, p["stale_samples"])
         self.bridge.connect()
         self.diag = Diagnostics(self, "agv_hw_bridge")
-        try:
-            for line in self.bridge.bring_up():
-                self.log.info(line)
-        except BringUpError as exc:
-            self.diag.error(f"bring-up failed: {exc}")
-            self.diag.publish(force=True)
-            self.bridge.disconnect()
-            raise
+        deadline = time.monotonic() + p["bring_up_timeout"]
+        while True:
+            try:
+                for line in self.bridge.bring_up():
+                    self.log.info(line)
+                break
+            except BringUpError as exc:
+                if "does not answer" in str(exc) and time.monotonic() < deadline:
+                    self.log.info(f"waiting for the vehicle: {exc}", throttle_duration_sec=5.0)
+                    continue                        # drives still booting: ask again
+                self.diag.error(f"bring-up failed: {exc}")
+                self.diag.publish(force=True)
+                self.bridge.disconnect()
+                raise
         self.throttle = Throttle(1.0)
         self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.PUBLISH)
         self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.PUBLISH)

@@ -13,5 +13,6 @@
     accel_variance: 0.0025              # acceleration variance published with the IMU [m^2/s^4]
     magnet_position_variance: 2.5e-05   # magnet-grid position variance [m^2]
     magnet_yaw_variance: 4.0e-06        # magnet-grid heading variance [rad^2]
+    bring_up_timeout: 30.0              # how long to ask drives that do not answer yet (they may still boot) [s]
     autostart: true                     # start cycling by itself (false: wait for /agv/bridge/start)
     end_time: 0.0                       # stop cycling at this sample time (0 = never) [s]
