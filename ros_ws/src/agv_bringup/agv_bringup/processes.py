@@ -121,9 +121,15 @@ class NodeProcesses:
             try:
                 proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
             except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGUSR1)        # its threads' stacks into its log first
+                try:
+                    proc.wait(timeout=0.2)
+                except subprocess.TimeoutExpired:
+                    pass
                 proc.kill()
                 proc.wait()
-                self.say(f"{name} did not stop within {grace:.1f} s: killed")
+                self.say(f"{name} did not stop within {grace:.1f} s: killed (its threads' stacks are in "
+                         f"{self.logs[name]})")
             self.exit_codes[name] = proc.returncode
         bad = {n: c for n, c in self.exit_codes.items() if c not in (0, -signal.SIGINT)}
         self.say("exit status: " + ", ".join(f"{n} {c}" for n, c in self.exit_codes.items())

@@ -1,6 +1,7 @@
 """The real node graph (one process per node) in lockstep: the bag, the tracking, agreement with
 the in-process runner, and a node killed mid-run."""
 
+import signal
 import threading
 import time
 from pathlib import Path
@@ -29,7 +30,12 @@ def lane_change_run(tmp_path_factory):
 
 def test_graph_bag_is_complete_and_consistent(lane_change_run):
     run, result = lane_change_run
-    assert all(code == 0 for code in result["exit_codes"].values()), result["exit_codes"]
+    # Every node left by itself: the recorder cleanly (it closes the bag); a control node may also
+    # have been ended by its own lock-free backstop when its DDS teardown hung (SIGALRM, see
+    # agv_common.supervision), but none was killed by the runner.
+    codes = result["exit_codes"]
+    assert codes.pop("recorder_node") == 0, result["exit_codes"]
+    assert all(code in (0, -signal.SIGALRM) for code in codes.values()), result["exit_codes"]
     bag = Path(result["bag"])
     assert (bag / "metadata.yaml").exists() and (bag / f"{bag.name}.mcap").exists()
     counts, clock, references, republished = {}, [], [], 0

@@ -20,7 +20,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from . import qos, topics
 from .stamps import StampWindow
-from .supervision import StopFlag, follow_supervisor
+from .supervision import StopFlag, dump_stacks_on_request, follow_supervisor
 
 
 @dataclass(frozen=True)
@@ -291,6 +291,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
     (agv_common.supervision); it leaves within ``supervision.STOP_GRACE_S`` of SIGTERM, cleanly or
     by the watchdog."""
     follow_supervisor()
+    dump_stacks_on_request()
     stop = StopFlag()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []

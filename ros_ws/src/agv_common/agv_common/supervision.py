@@ -10,12 +10,19 @@ What a node process does so that nothing it belongs to is left behind:
   between callbacks, so a node leaves cleanly (the recorder closes its bag). If the process has
   not left within ``grace_s`` of the first signal (a callback that does not return, an executor that
   does not wake up), a watchdog thread ends it with ``os._exit``: a node never ignores SIGTERM.
-  A second signal ends it at once.
+  A second signal ends it at once. That thread needs the interpreter lock, which a call into the
+  DDS library may hold while it blocks (seen: a node still there 1.5 s after SIGINT, once in about
+  ten clean-clone CI runs), so two lock-free backstops are armed with it: faulthandler writes every
+  thread's stack to the node's log at ``grace_s``, and the kernel ends the process with SIGALRM
+  (``BACKSTOP_S`` after the signal) if it is still there. A hung node tells where it hung.
+- **Asked where it is.** SIGUSR1 writes every thread's stack to stderr (the node's log), without the
+  interpreter lock: the runner sends it to a node it is about to kill.
 """
 
 from __future__ import annotations
 
 import ctypes
+import faulthandler
 import os
 import signal
 import sys
@@ -24,6 +31,16 @@ import threading
 SUPERVISOR_ENV = "AGV_SUPERVISOR_PID"
 PR_SET_PDEATHSIG = 1
 STOP_GRACE_S = 0.8          # a node exits within this of SIGTERM (the contract says 1 s)
+BACKSTOP_S = 1.1            # the kernel ends a node still there this long after the signal (SIGALRM)
+
+
+def dump_stacks_on_request(sig: int = signal.SIGUSR1) -> bool:
+    """``sig`` writes every thread's Python stack to stderr (no interpreter lock needed)."""
+    try:
+        faulthandler.register(sig, file=sys.stderr, all_threads=True)
+        return True
+    except (AttributeError, ValueError, RuntimeError, OSError):
+        return False
 
 
 def set_parent_death_signal(sig: int = signal.SIGTERM) -> bool:
@@ -76,11 +93,16 @@ class StopFlag:
         self._watchdog = threading.Timer(self.grace_s, os._exit, args=(128 + signum,))
         self._watchdog.daemon = True
         self._watchdog.start()
+        faulthandler.dump_traceback_later(self.grace_s, exit=False, file=sys.stderr)
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)          # the kernel's action: end the process
+        signal.setitimer(signal.ITIMER_REAL, max(BACKSTOP_S, self.grace_s + 0.1))
 
     def disarm(self) -> None:
-        """The process has finished its clean-up: the watchdog is no longer needed."""
+        """The process has finished its clean-up: the watchdog and its backstops are no longer needed."""
         if self._watchdog is not None:
             self._watchdog.cancel()
+            faulthandler.cancel_dump_traceback_later()
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
 
     def __call__(self) -> bool:
         return self.stop

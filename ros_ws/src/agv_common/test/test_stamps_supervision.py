@@ -53,9 +53,9 @@ def test_window_refuses_bad_settings():
         StampWindow(0)
 
 
-def _child(code: str, env=None):
+def _child(code: str, env=None, stderr=subprocess.STDOUT):
     return subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                            stdout=subprocess.PIPE, stderr=stderr, text=True)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux only")
@@ -105,6 +105,35 @@ def test_stop_flag_watchdog_ends_a_process_that_does_not_leave():
     code = child.wait(timeout=5)
     assert code == 128 + signal.SIGTERM
     assert time.monotonic() - t0 < 1.0
+
+
+def test_a_process_blocked_holding_the_interpreter_lock_is_ended_by_the_kernel_and_says_where():
+    """A call into a library that blocks with the interpreter lock held (as a DDS teardown can)
+    stops the watchdog thread; the lock-free backstops still act: the stacks go to stderr at the
+    grace time and SIGALRM ends the process, well inside the runner's 1.5 s."""
+    from agv_common.supervision import BACKSTOP_S
+    child = _child("""
+        import ctypes, signal
+        from agv_common.supervision import StopFlag
+        stop = StopFlag(grace_s=0.3)
+        print("ready", flush=True)
+        while not stop():
+            ctypes.CDLL(None).usleep(1000)
+        ctypes.PyDLL(None).sleep(30)  # blocks in C with the interpreter lock held (PyDLL keeps it)
+    """, stderr=subprocess.PIPE)
+    assert child.stdout.readline().strip() == "ready"
+    t0 = time.monotonic()
+    child.send_signal(signal.SIGINT)
+    try:
+        code = child.wait(timeout=5)
+    finally:
+        if child.poll() is None:     # the backstop failed: do not leave it behind
+            child.kill()
+            child.wait()
+    took = time.monotonic() - t0
+    assert code == -signal.SIGALRM and took < BACKSTOP_S + 0.3
+    stacks = child.stderr.read()
+    assert "Thread" in stacks and "<string>" in stacks          # where it hung, in its log
 
 
 def test_an_unsent_error_is_not_hidden_by_a_later_ok():

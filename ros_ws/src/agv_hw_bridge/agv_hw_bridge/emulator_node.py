@@ -17,7 +17,7 @@ from agv_common import qos, topics, wire
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_msgs.msg import PlantState as PlantStateMsg
 from agv_plant_sim.node import PARAMS as SIM_PARAMS
-from agv_plant_sim.sensors import SensorSettings
+from agv_plant_sim.sensors import sensor_settings_from
 from agv_vehicle import load_vehicle_params
 
 from .buses import INTERFACES, channels_from, open_buses
@@ -59,12 +59,7 @@ class VehicleEmulatorNode(Node):
         cfg = load_can_config(p["bridge_params_file"] or None, vehicle)
         cfg = cfg.with_channels(channels_from(p["can_channels"], cfg))
         self.faults = parse_faults(p["inject"])
-        sensors = SensorSettings(
-            seed=p["seed"], noise=p["sensor_noise"], wheel_speed_noise=p["wheel_speed_noise"],
-            steer_angle_noise=p["steer_angle_noise"], steer_rate_noise=p["steer_rate_noise"],
-            gyro_noise=p["gyro_noise"], gyro_bias=p["gyro_bias"], accel_noise=p["accel_noise"],
-            accel_bias=p["accel_bias"], magnet_rate=p["magnet_rate"], magnet_noise=p["magnet_noise"],
-            magnet_yaw_noise=p["magnet_yaw_noise"])
+        sensors = sensor_settings_from(p)
         settings = EmulatorSettings(substeps=p["substeps"], mu_scale=tuple(p["mu_scale"]),
                                     initial_pose=tuple(p["initial_pose"]), initial_velocity=tuple(p["initial_velocity"]),
                                     quick_stop_deceleration=p["quick_stop_deceleration"], seed=p["seed"])

@@ -31,7 +31,7 @@ from agv_msgs.srv import ResetPlant
 from agv_vehicle import load_vehicle_params
 
 from .plant import Plant, PlantSettings, controlled_stop_motor_torque, controlled_stop_torques
-from .sensors import SensorSettings, Sensors
+from .sensors import Sensors, sensor_settings_from
 
 PARAMS = (
     ParamSpec("time_mode", "lockstep", "how simulated time advances", choices=("lockstep", "realtime")),
@@ -80,12 +80,7 @@ class PlantSimNode(Node):
                                                        mu_scale=tuple(p["mu_scale"]),
                                                        self_aligning=p["self_aligning"]))
         self.dt_ns = int(round(params.control.sample_time * 1e9))
-        self.sensors = Sensors(SensorSettings(
-            seed=p["seed"], noise=p["sensor_noise"], wheel_speed_noise=p["wheel_speed_noise"],
-            steer_angle_noise=p["steer_angle_noise"], steer_rate_noise=p["steer_rate_noise"],
-            gyro_noise=p["gyro_noise"], gyro_bias=p["gyro_bias"], accel_noise=p["accel_noise"],
-            accel_bias=p["accel_bias"], magnet_rate=p["magnet_rate"], magnet_noise=p["magnet_noise"],
-            magnet_yaw_noise=p["magnet_yaw_noise"]), params.control.sample_rate)
+        self.sensors = Sensors(sensor_settings_from(p), params.control.sample_rate)
         self.plant.reset(p["initial_pose"], p["initial_velocity"])
         self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)
         self.motor_limits = (params.drive.wheel_torque_limit / params.drive.gear_ratio,

@@ -42,6 +42,12 @@ class SensorSettings:
             raise ValueError("magnet_rate must be > 0")
 
 
+def sensor_settings_from(values: dict) -> SensorSettings:
+    """The settings of a node's parameters named as the fields (the simulator's and the emulator's)."""
+    return SensorSettings(**{name: values[name] for name in SensorSettings.__dataclass_fields__ if name in values}
+                          | {"noise": values.get("sensor_noise", True)})
+
+
 @dataclass(frozen=True)
 class SensorSample:
     wheel_angle: np.ndarray
