@@ -4,7 +4,8 @@
 Runs the lane change in lockstep (one process per node, real DDS, recording) N times (20 by
 default, AGV_BENCH_REPEATS=N to change it) and compares what each bag holds on
 /agv/actuator_command: the serialized bytes of every command, in stamp order. A run passes when
-its commands start at t = 0, have every sample up to the end (no gap, no duplicate) and are
+its commands start at t = 0, have every sample up to the end (no gap, no two different commands
+for one stamp; a command resent unchanged for a sample offered again counts once) and are
 byte-for-byte the commands of the first run.
 
 Realtime runs cannot be bit-identical (the wall clock paces them), so the same lane change is then
@@ -43,7 +44,9 @@ def commands(bag: Path) -> dict[int, bytes]:
         conns = [c for c in reader.connections if c.topic == TOPIC]
         for _, _, raw in reader.messages(connections=conns):
             stamp = header_stamp_ns(bytes(raw))
-            out[stamp] = None if stamp in out else bytes(raw)
+            # A sample the simulator offered again gets the same command again (the servos resend
+            # it): the same bytes twice are one command; different bytes for one stamp are a fault.
+            out[stamp] = bytes(raw) if stamp not in out or out[stamp] == bytes(raw) else None
     return out
 
 
@@ -56,7 +59,7 @@ def coverage(cmds: dict, sample_ns: int) -> str:
         return f"first command at t = {stamps[0] * 1e-9:.4f} s, not 0"
     dup = [s for s, v in cmds.items() if v is None]
     if dup:
-        return f"{len(dup)} stamps recorded twice (first t = {min(dup) * 1e-9:.4f} s)"
+        return f"{len(dup)} stamps with two different commands (first t = {min(dup) * 1e-9:.4f} s)"
     expected = stamps[-1] // sample_ns + 1
     if len(stamps) != expected or any(s % sample_ns for s in stamps):
         return f"{expected - len(stamps)} samples missing between 0 and {stamps[-1] * 1e-9:.4f} s"

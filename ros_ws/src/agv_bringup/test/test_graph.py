@@ -38,7 +38,7 @@ def test_graph_bag_is_complete_and_consistent(lane_change_run):
     assert all(code in (0, -signal.SIGALRM) for code in codes.values()), result["exit_codes"]
     bag = Path(result["bag"])
     assert (bag / "metadata.yaml").exists() and (bag / f"{bag.name}.mcap").exists()
-    counts, clock, references, republished = {}, [], [], 0
+    counts, clock, references, republished, resent = {}, [], [], 0, 0
     for topic, _, t, msg in read_bag(bag):
         counts[topic] = counts.get(topic, 0) + 1
         if topic == "/clock":
@@ -47,12 +47,16 @@ def test_graph_bag_is_complete_and_consistent(lane_change_run):
             references.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
         elif topic == "/diagnostics":
             for st in msg.status:
+                values = {kv.key: kv.value for kv in st.values}
                 if st.name == "agv_plant_sim":
-                    values = {kv.key: kv.value for kv in st.values}
                     republished = max(republished, int(values.get("republished", 0)))
+                elif st.name == "agv_servos":
+                    resent = max(resent, int(values.get("resent", 0)))
     # The simulator offers a sample again when its command is late (0.5 s: a first sample that
-    # compiles something); /clock and the sensors then come twice for that stamp, the answers not.
+    # compiles something); /clock and the sensors then come twice for that stamp, and the servos
+    # send the command they answered it with again (it may be what was lost); nothing else twice.
     assert len(clock) - len(set(clock)) == republished
+    assert resent <= republished
     clock = sorted(set(clock))
     for topic in ("/clock", "/agv/reference", "/agv/wheel_references", "/agv/dia/status", "/agv/actuator_command",
                   "/agv/joint_states", "/agv/imu", "/agv/magnet_grid", "/agv/state_estimate",
@@ -61,8 +65,8 @@ def test_graph_bag_is_complete_and_consistent(lane_change_run):
     n = int(round(3.0 * 400))
     assert np.array_equal(np.diff(clock), np.full(len(clock) - 1, 2_500_000))     # no gap in /clock
     assert len(clock) == n
-    for topic in ("/agv/state_estimate", "/agv/wheel_references", "/agv/actuator_command"):
-        assert counts[topic] == n, (topic, counts[topic])
+    for topic, extra in (("/agv/state_estimate", 0), ("/agv/wheel_references", 0), ("/agv/actuator_command", resent)):
+        assert counts[topic] == n + extra, (topic, counts[topic], extra)
     assert counts["/agv/joint_states"] == n + republished
     # The trajectory publishes one sample ahead (lookahead_samples = 1): every stamp once, in order.
     assert references == clock + [clock[-1] + 2_500_000]
