@@ -29,6 +29,13 @@ def parser(prog="scripts/agv run"):
                     help="--plant bridge: a fault the emulator injects at sample time T: drive_fault:WHEEL, "
                          "heartbeat_loss:WHEEL, frame_loss:P, bus_off:SECONDS, sensor_freeze:imu|magnet_grid "
                          "(WHEEL a drive such as drive_2R or steer_1L); repeatable")
+    ap.add_argument("--no-emulator", action="store_true",
+                    help="--plant bridge: a real vehicle is on the bus (no emulator, no ground truth)")
+    ap.add_argument("--can-interface", choices=("udp_multicast", "socketcan"), default="udp_multicast",
+                    help="--plant bridge: python-can interface (socketcan on a vehicle)")
+    ap.add_argument("--can-channel", action="append", default=[], metavar="BUS=CHANNEL",
+                    help="--plant bridge: the channel of a bus, e.g. traction=can0 (repeatable; default: a "
+                         "udp_multicast pair of the run's own, or the CAN configuration's with --no-emulator)")
     ap.add_argument("--composed", action="store_true",
                     help="all nodes in one process on one executor (faster; separate processes are the default)")
     ap.add_argument("--scheduling", choices=("auto", "realtime", "default"), default="auto",
@@ -59,7 +66,9 @@ def options_from_args(args):
                       closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
                       plant_mu=args.plant_mu, params_file=args.params, bag=args.bag, record=not args.no_record,
                       force=args.force, settle=args.settle, composed=args.composed,
-                      scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject))
+                      scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject),
+                      emulator=not args.no_emulator, can_interface=args.can_interface,
+                      can_channels=tuple(args.can_channel))
 
 
 def run_and_report(opts, title="run"):
@@ -72,6 +81,8 @@ def run_and_report(opts, title="run"):
     problems = []
     if result["safe_holds"]:
         problems.append("safe holds: " + ", ".join(f"{n} {k}" for n, k in result["safe_holds"].items()))
+    if result.get("plant_latched"):
+        problems.append(result["plant_latched"])
     rows = [("manoeuvre", run.trajectory.name),
             ("mode", opts.mode + (", composed (one process)" if opts.composed else ", one process per node")
              + (", SCHED_FIFO, critical path pinned" if run.realtime else "")),

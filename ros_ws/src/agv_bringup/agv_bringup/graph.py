@@ -65,7 +65,7 @@ class GraphRun:
             print(f"[agv run] {text}", flush=True)
 
     def nodes(self):
-        return [n for n in graph_of(self.opts.plant) if self.opts.record or n.name != "recorder_node"]
+        return [n for n in graph_of(self.opts.plant, self.opts.emulator) if self.opts.record or n.name != "recorder_node"]
 
     @property
     def procs(self) -> dict:
@@ -78,9 +78,10 @@ class GraphRun:
         need = {t: (p, s) for t, p, s in REQUIRED_MATCHES}
         if self.opts.record:
             from .recorder import KNOWN_TOPICS
+            simulated = self.opts.plant == "sim" or self.opts.emulator
             for topic in KNOWN_TOPICS:
-                if topic == "/diagnostics":
-                    continue
+                if topic == "/diagnostics" or (topic.startswith("/agv/sim/") and not simulated):
+                    continue                     # a real vehicle has no ground truth
                 p, s = need.get(topic, (1, 0))
                 need[topic] = (p, s + 1)
         return [(t, p, s) for t, (p, s) in need.items()]
@@ -192,6 +193,7 @@ class GraphRun:
         return {"wall": self.wall, "sim_time": self.sim_time, "rtf": self.sim_time / max(self.wall, 1e-9),
                 "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
                 "exit_codes": dict(self.processes.exit_codes), "safe_holds": live.holds(),
+                "plant_latched": live.latched_stop(),
                 "steal": steal_share(self.machine_start, self.machine_end),
                 "cpu_share": {n: (c - self.cpu_start.get(n, 0.0)) / max(self.wall, 1e-9)
                               for n, c in self.cpu.items()}}

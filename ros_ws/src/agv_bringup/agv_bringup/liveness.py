@@ -180,6 +180,15 @@ class LivenessMonitor:
                 return f"lost control at t = {self.sim_time:.4f} s ({sim.message}): " + self.culprit(now)
         return None
 
+    def latched_stop(self) -> str | None:
+        """The latched stop the vehicle's node (the hardware bridge) reported, with the sample time
+        it was detected at (None: none)."""
+        values = self.nodes[self.simulator].values
+        cause = values.get("latched", "")
+        if not cause:
+            return None
+        return f"latched stop: {cause} (detected at t = {float(values.get('latched_at', -1.0)):.4f} s)"
+
     def holds(self) -> dict:
         """{node: safe holds} of the nodes that made any."""
         return {n: h.holds for n, h in self.nodes.items() if h.holds}

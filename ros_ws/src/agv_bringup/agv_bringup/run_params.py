@@ -169,12 +169,16 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
         # The vehicle on a CAN bus of the run's own (udp_multicast between the two processes, a
         # multicast port per bus and run, so runs on one host do not hear each other).
         port = random.randint(20000, 60000)
-        channels = [f"traction=239.74.163.2:{port}", f"steer=239.74.163.2:{port + 1}"]
-        params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0, can_interface="udp_multicast",
-                                          can_channels=channels, mu_scale=[float(opts.plant_mu)] * 4,
-                                          publish_ground_truth=True, inject=list(opts.inject) or [""])
+        channels = list(opts.can_channels) or [f"traction=239.74.163.2:{port}", f"steer=239.74.163.2:{port + 1}"]
+        if "vehicle_emulator" in params:
+            params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0,
+                                              can_interface=opts.can_interface, can_channels=channels,
+                                              mu_scale=[float(opts.plant_mu)] * 4, publish_ground_truth=True,
+                                              inject=list(opts.inject) or [""])
+        elif not opts.can_channels:
+            channels = [""]                  # a real vehicle: the channels of its CAN configuration
         sim = params["hw_bridge_node"]
-        sim.update(time_mode=opts.mode, can_interface="udp_multicast", can_channels=channels, autostart=False,
+        sim.update(time_mode=opts.mode, can_interface=opts.can_interface, can_channels=channels, autostart=False,
                    end_time=end_time)
     params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
     params["dia_node"].update(closed_loop=opts.closed_loop, slip_compensation=opts.slip_compensation)

@@ -56,11 +56,13 @@ BRIDGE_PLANT = (
 )
 
 
-def graph_of(plant: str) -> tuple:
-    """The run's nodes: GRAPH, or with the bridge and the emulator in the simulator's place."""
+def graph_of(plant: str, emulator: bool = True) -> tuple:
+    """The run's nodes: GRAPH, or with the bridge (and the emulator, unless a real vehicle is on the
+    bus) in the simulator's place."""
     if plant == "sim":
         return GRAPH
-    return tuple(n for n in GRAPH if n.name != "plant_sim_node") + BRIDGE_PLANT
+    return tuple(n for n in GRAPH if n.name != "plant_sim_node") + tuple(
+        n for n in BRIDGE_PLANT if emulator or n.name != "vehicle_emulator")
 
 
 def chain_of(plant: str) -> tuple:
@@ -85,6 +87,9 @@ class RunOptions:
     plant_mu: float = 1.0
     plant: str = "sim"            # sim: plant_sim_node; bridge: hw_bridge_node + vehicle_emulator over CAN
     inject: tuple = ()            # --plant bridge: faults for the emulator, "FAULT[:ARG]@T"
+    emulator: bool = True         # --plant bridge: the vehicle emulator on the bus (False: a real vehicle)
+    can_interface: str = "udp_multicast"   # --plant bridge: python-can interface
+    can_channels: tuple = ()      # --plant bridge: "BUS=CHANNEL" ((): a bus pair of the run's own)
     params_file: str = ""
     bag: str = ""
     record: bool = True
@@ -105,6 +110,11 @@ class RunOptions:
             (self.plant in ("sim", "bridge"), f"plant '{self.plant}' is not sim or bridge"),
             (self.plant == "bridge" or not self.inject, "faults are injected by the vehicle emulator: --plant bridge"),
             (self.plant == "sim" or not self.composed, "--composed runs the simulator, not the bridge"),
+            (self.emulator or not self.inject, "faults are injected by the vehicle emulator (not with --no-emulator)"),
+            (self.can_interface in ("udp_multicast", "socketcan", "virtual"),
+             f"CAN interface '{self.can_interface}' is not udp_multicast, socketcan or virtual"),
+            (self.can_interface != "virtual" or not self.emulator,
+             "the virtual CAN interface stays within one process: the bridge and the emulator are two"),
             (self.scheduling in ("auto", "realtime", "default"),
              f"scheduling '{self.scheduling}' is not one of auto, realtime, default"),
             (0.05 <= self.plant_mu <= 3.0, f"plant mu {self.plant_mu} must be within [0.05, 3]"),

@@ -88,6 +88,8 @@ class EmulatedDrive:
         self.velocity_counts = 0
         self.torque_permille = 0
         self.rpdos_received = 0
+        self.sample_index = -1             # the emulator's current sample
+        self.last_torque_sample = None     # the sample of the last RPDO with a non-zero target torque
 
     # --- the object dictionary ------------------------------------------------------------------
     def on_read(self, index, subindex, od):
@@ -119,6 +121,8 @@ class EmulatedDrive:
     def on_rpdo(self, pdo_map) -> None:
         self.rpdos_received += 1
         self.target_permille = pdo_map["Target torque"].raw
+        if self.target_permille != 0:
+            self.last_torque_sample = self.sample_index
         self.apply_controlword(pdo_map["Controlword"].raw)
 
     def load_pdo_mapping(self) -> None:
@@ -323,6 +327,7 @@ class VehicleEmulator:
         self.sample = self.sensors.sample(self.plant.state, self.plant.outputs)
         s = self.sample
         for d in self.drives:
+            d.sample_index = self.samples
             w = d.cfg.wheel
             k = 0 if d.cfg.kind == "drive" else 1
             if d.cfg.kind == "drive":

@@ -96,8 +96,10 @@ class VehicleEmulatorNode(Node):
     def on_timer(self) -> None:
         e = self.emulator
         states = {d.cfg.name: d.state.value for d in e.drives}
+        last = [d.last_torque_sample for d in e.drives if d.last_torque_sample is not None]
         values = dict(sim_time=max(e.samples - 1, 0) * self.dt_ns * 1e-9, samples=e.samples,
-                      frames_lost=e.frames_lost, faults_pending=len(self.faults))
+                      frames_lost=e.frames_lost, faults_pending=len(self.faults),
+                      last_torque_t=max(last) * self.dt_ns * 1e-9 if last else -1.0)
         faulted = [n for n, s in states.items() if s == "FAULT"]
         if faulted:
             self.diag.warn(f"drives in FAULT: {', '.join(faulted)}", **values)

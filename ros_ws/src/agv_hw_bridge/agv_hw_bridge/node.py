@@ -151,14 +151,15 @@ class HwBridgeNode(Node):
 
     def say_state(self, force: bool = False) -> None:
         b = self.bridge
-        values = dict(sim_time=b.stamp_ns * 1e-9, **b.counts, **self.counts)
+        values = dict(sim_time=b.stamp_ns * 1e-9, latched=b.latched or "",
+                      latched_at=b.latched_at_ns * 1e-9 if b.latched else -1.0, **b.counts, **self.counts)
         self.diag.progress_ns = b.stamp_ns
-        if b.latched:
-            self.diag.error(f"latched stop: {b.latched}", latched_at=b.latched_at_ns * 1e-9, **values)
+        if self.done:                        # said to the runner even when latched (the values say it)
+            (self.diag.error if b.latched else self.diag.ok)("finished", **values)
+        elif b.latched:
+            self.diag.error(f"latched stop: {b.latched}", **values)
         elif b.stop_reason and b.stop_reason != "no command yet":
             self.diag.warn(f"quick stop: {b.stop_reason}", **values)
-        elif self.done:
-            self.diag.ok("finished", **values)
         else:
             self.diag.ok("running", **values)
         self.diag.publish(force=force or bool(b.latched))

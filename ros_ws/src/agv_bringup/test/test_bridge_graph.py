@@ -1,0 +1,69 @@
+"""The node graph with the hardware bridge in the simulator's place, the vehicle emulator behind it
+on a udp_multicast CAN bus pair: the same physics gives the same path as the simulator, and a drive
+fault injected on the vehicle ends in a latched stop that the run reports, with the vehicle at rest
+and no torque on the bus after it."""
+
+from __future__ import annotations
+
+import math
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agv_bringup.bag import read_bag
+from agv_bringup.graph import GraphRun, RunOptions
+
+ROOT = Path(__file__).resolve().parents[4]
+
+
+def truth(bag) -> dict:
+    out = {}
+    for _, _, _, msg in read_bag(bag, topics={"/agv/sim/ground_truth"}):
+        t = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        out[t] = (msg.pose.pose.position.x, msg.pose.pose.position.y,
+                  math.hypot(msg.twist.twist.linear.x, msg.twist.twist.linear.y))
+    return out
+
+
+def run(tmp, name, **kw):
+    opts = RunOptions(manoeuvre="lane_change", bag=str(tmp / f"{name}_bag"), run_dir=str(tmp / f"{name}_run"),
+                      quiet=True, **kw)
+    return GraphRun(opts, ROOT).run()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("bridge")
+    return {"sim": run(tmp, "sim", duration=3.0), "bridge": run(tmp, "bridge", duration=3.0, plant="bridge"),
+            "fault": run(tmp, "fault", duration=3.5, plant="bridge", inject=("drive_fault:drive_2R@1.0",))}
+
+
+def test_the_bridge_and_the_simulator_drive_the_same_path(runs):
+    sim, bridge = truth(runs["sim"]["bag"]), truth(runs["bridge"]["bag"])
+    common = sorted(set(sim) & set(bridge))
+    assert len(common) >= 1200
+    gap = max(math.hypot(sim[t][0] - bridge[t][0], sim[t][1] - bridge[t][1]) for t in common)
+    assert gap < 0.005                     # the same physics and sensors; the bus only quantises
+    assert runs["bridge"]["plant_latched"] is None and not runs["bridge"]["safe_holds"]
+    assert set(runs["bridge"]["exit_codes"]) >= {"hw_bridge_node", "vehicle_emulator"}
+    assert all(c in (0, -signal.SIGALRM) for c in runs["bridge"]["exit_codes"].values())
+
+
+def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_rest(runs):
+    result = runs["fault"]
+    assert result["plant_latched"] and "drive_2R" in result["plant_latched"]
+    assert "detected at t = 1.0000 s" in result["plant_latched"]
+    speeds = truth(result["bag"])
+    at = lambda s: speeds[int(round(s * 400)) * 2_500_000][2]      # noqa: E731
+    assert at(0.99) > 5.0                                            # 22 km/h when the drive fails
+    assert at(3.0) < 0.05                                            # at rest within 2 s of the fault
+    # What reached the drives: the emulator's last RPDO with a non-zero target torque answered a
+    # sample before the one the fault was detected in.
+    last = None
+    for _, _, _, msg in read_bag(result["bag"], topics={"/diagnostics"}):
+        for st in msg.status:
+            if st.name == "agv_vehicle_emulator":
+                last = float({kv.key: kv.value for kv in st.values}["last_torque_t"])
+    assert last is not None and 0.9 < last < 1.0
