@@ -113,6 +113,10 @@ def run_and_report(opts, title="run"):
                  ("recorded messages (missing)", f"{received} ({missing})"),
                  ("bag", result["bag"])]
     rows.append(("run folder (logs, params)", result["run_dir"]))
+    if opts.plant == "bridge":
+        c = result.get("plant_counts", {})
+        rows.append(("CAN: answers missing / withheld", f"{c.get('missing_answers', '?')} drive answers, "
+                     f"{c.get('missing_imu', '?')} IMU frames / {c.get('withheld', '?')} joint states"))
     rows.append(("verdict", "; ".join(problems) if problems else "clean: no safe hold, no sample missing"))
     metrics.print_table(title, rows)
     return result, figures, problems

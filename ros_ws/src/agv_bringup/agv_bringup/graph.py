@@ -194,6 +194,7 @@ class GraphRun:
                 "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
                 "exit_codes": dict(self.processes.exit_codes), "safe_holds": live.holds(),
                 "plant_latched": live.latched_stop(),
+                "plant_counts": dict(live.nodes[live.simulator].values),
                 "steal": steal_share(self.machine_start, self.machine_end),
                 "cpu_share": {n: (c - self.cpu_start.get(n, 0.0)) / max(self.wall, 1e-9)
                               for n, c in self.cpu.items()}}

@@ -129,7 +129,9 @@ class HardwareBridge:
         self.last_command_k: int | None = None
         self.enabling: list = []                  # controlwords still to send after a reset
         self.counts = dict(samples=0, commands=0, rejected=0, stale=0, missing_answers=0, withheld=0,
-                           quick_stops=0, latches=0, bus_errors=0, emcy=0)
+                           missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0)
+        self.last_imu = None
+        self.imu_missing_run = 0
         self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
         self.subscribe_sensors()
 
@@ -304,12 +306,19 @@ class HardwareBridge:
             self.on_bus_error(bus, f"send failed: {exc}")
             return False
 
-    def answers_complete(self) -> bool:
-        return all(link.got_tpdo1 and link.got_tpdo2 for link in self.links)
+    def answers_complete(self, links=None) -> bool:
+        return all(link.got_tpdo1 and link.got_tpdo2 for link in (self.links if links is None else links))
 
-    def wait_for_answers(self, timeout: float) -> bool:
+    def wait_for_answers(self, timeout: float, straggler_s: float = 0.005) -> bool:
+        """Wait up to ``timeout`` for the drives that answered the last sample, then at most
+        ``straggler_s`` more for those that did not (a drive that has gone silent, or a bus that is
+        off, does not cost the full timeout every sample). True when every drive has answered."""
         with self.cond:
-            return self.cond.wait_for(self.answers_complete, timeout)
+            expected = [link for link in self.links if link.missing_run == 0]
+            t0 = time.monotonic()
+            self.cond.wait_for(lambda: self.answers_complete(expected), timeout)
+            rest = max(0.0, min(straggler_s, timeout - (time.monotonic() - t0)))
+            return self.cond.wait_for(self.answers_complete, rest)
 
     def collect(self) -> tuple:
         """(JointSample or None when withheld, SensorFrames) of the current sample, after the fault
@@ -327,6 +336,13 @@ class HardwareBridge:
                     withheld = True
                 else:
                     papered.append(link.cfg.name)
+            if self.imu is not None:
+                self.imu_missing_run, self.last_imu = 0, self.imu
+            else:
+                self.counts["missing_imu"] += 1
+                self.imu_missing_run += 1
+                if self.imu_missing_run <= PAPER_SAMPLES and self.last_imu is not None:
+                    self.imu = self.last_imu          # stands in, as a drive's answer does
             sensors = SensorFrames(self.imu, self.magnet)
             joints = None if withheld else self.joint_sample(tuple(papered))
         if withheld:

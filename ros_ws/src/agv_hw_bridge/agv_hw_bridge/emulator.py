@@ -89,6 +89,7 @@ class EmulatedDrive:
         self.torque_permille = 0
         self.rpdos_received = 0
         self.sample_index = -1             # the emulator's current sample
+        self.on_bus = True                 # False while its bus is off
         self.last_torque_sample = None     # the sample of the last RPDO with a non-zero target torque
 
     # --- the object dictionary ------------------------------------------------------------------
@@ -119,6 +120,8 @@ class EmulatedDrive:
             self.error_code = 0
 
     def on_rpdo(self, pdo_map) -> None:
+        if not self.on_bus:
+            return                         # its bus is off: nothing reaches it
         self.rpdos_received += 1
         self.target_permille = pdo_map["Target torque"].raw
         if self.target_permille != 0:
@@ -249,7 +252,12 @@ class VehicleEmulator:
                 self.networks[bus].bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
                                                         is_extended_id=False, dlc=8, data=bytes(8)))
                 self.bus_off_until[bus] = self.samples + samples
-                return f"bus {bus} off for {samples} samples"
+                for d in self.drives:          # the drives lose the bus: abort connection (0x6007 = 3)
+                    if d.cfg.bus == bus:
+                        d.on_bus = False
+                        if d.state == cia402.State.OPERATION_ENABLED:
+                            d.state = cia402.State.QUICK_STOP_ACTIVE
+                return f"bus {bus} off for {samples} samples (its drives in quick stop)"
             if fault == "sensor_freeze":
                 if arg not in ("imu", "magnet_grid"):
                     raise ValueError(f"sensor_freeze takes imu or magnet_grid, not '{arg}'")
@@ -308,6 +316,7 @@ class VehicleEmulator:
     def advance(self) -> None:
         """One sample: the drives' torques for one step (not before the first report), sensors."""
         for d in self.drives:
+            d.on_bus = self.bus_up(d.cfg.bus)
             if d.node.nmt.state == "OPERATIONAL" and not d.pdo_loaded:
                 d.load_pdo_mapping()
             elif d.node.nmt.state != "OPERATIONAL":

@@ -110,8 +110,16 @@ class HwBridgeNode(Node):
             self.create_timer(self.dt, self.on_tick)
 
     # --- samples --------------------------------------------------------------------------------
-    def sample(self) -> None:
-        """SYNC, the drives' answers, the fault checks, then the sample's messages."""
+    def cycle(self) -> None:
+        """Lockstep: samples until one the control chain can answer (its joint state and IMU out);
+        a sample it cannot answer passes at once, the drives keeping their last RPDO, as on a bus
+        that does not wait."""
+        while not self.sample() and not self.finished():
+            pass
+
+    def sample(self) -> bool:
+        """SYNC, the drives' answers, the fault checks, then the sample's messages; True when the
+        control chain can answer it."""
         b = self.bridge
         b.begin_sample()
         b.wait_for_answers(self.answer_timeout)
@@ -129,6 +137,10 @@ class HwBridgeNode(Node):
         self.offered = self.encode(joints, sensors)
         self.publish_offered()
         self.say_state()
+        answerable = joints is not None and sensors.imu is not None
+        if not answerable:
+            self.waiting_since = None
+        return answerable
 
     def encode(self, joints, sensors) -> list:
         t_ns, enc, out = self.bridge.stamp_ns, self.encoders, []
@@ -196,7 +208,7 @@ class HwBridgeNode(Node):
             self.log.error(f"command for t = {msg.stamp_ns * 1e-9:.4f} s not written: {refused}; quick stop")
         self.waiting_since = None
         if self.lockstep and not self.finished():
-            self.sample()
+            self.cycle()
 
     # --- timers and services --------------------------------------------------------------------
     def on_watchdog(self) -> None:
@@ -206,7 +218,7 @@ class HwBridgeNode(Node):
                 self.started = True
                 self.log.info(f"cycling started ({self.p['time_mode']})")
                 if self.lockstep:
-                    self.sample()
+                    self.cycle()
             return
         self.say_state()
         if self.lockstep and self.waiting_since is not None and not self.done and \

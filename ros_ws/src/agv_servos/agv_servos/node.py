@@ -79,6 +79,7 @@ class ServoNode(Node):
         self.joints_arrived: dict[int, float] = {}   # stamp -> wall time its joint state came
         self.last_ref_ns = None
         self.last_command = None            # (stamp, fields) of the newest command sent
+        self.rejected_stamps: set = set()   # stamps whose references were rejected before their joints came
         self.counts = dict(commands=0, holds=0, resent=0, rejected_references=0, rejected_joint_states=0)
         self.create_timer(0.01, self.on_timer)
 
@@ -120,6 +121,7 @@ class ServoNode(Node):
             refs = self.validate_references(msg)
         except MessageError as exc:
             self.reject("references", "wheel references", exc)
+            self.hold_rejected(stamp)
             return
         self.last_ref_ns = stamp
         self.sync.add("references", stamp, refs)
@@ -141,8 +143,27 @@ class ServoNode(Node):
         if answered is not None and stamp <= answered:
             self.answer_again(stamp)
             return
+        if stamp in self.rejected_stamps:
+            self.rejected_stamps.discard(stamp)
+            self.sync.skip(stamp)
+            self.answer(stamp, joints, None)
+            return
         self.joints_arrived[stamp] = time.monotonic()
         self.sync.add("joints", stamp, joints)
+
+    def hold_rejected(self, stamp: int) -> None:
+        """References for ``stamp`` were rejected: no valid ones are coming for it, so its joint
+        state is answered with the safe hold now (waiting for the timeout would only stall a
+        lockstep run); joints that come later for it are answered so when they arrive."""
+        answered = self.sync.last_matched_ns
+        if answered is not None and stamp <= answered:
+            return
+        joints = self.sync.take("joints", stamp)
+        if joints is None:
+            self.rejected_stamps.add(stamp)
+            return
+        self.sync.skip(stamp)
+        self.answer(stamp, joints, None)
 
     def answer_again(self, stamp: int) -> None:
         """A sample offered again that this node has answered: the simulator offers a sample again
@@ -203,6 +224,7 @@ class ServoNode(Node):
         self.counts["commands"] += 1
         for old in [s for s in self.joints_arrived if s <= stamp]:
             del self.joints_arrived[old]
+        self.rejected_stamps = {s for s in self.rejected_stamps if s > stamp}
         self.diag.values["safe_holds"] = self.counts["holds"]
         self.diag.publish()
 

@@ -111,6 +111,25 @@ def test_stale_references_trigger_a_hold_within_one_timeout(graph):
     assert got["status"][-1].safe_hold
 
 
+def test_rejected_references_are_answered_with_a_hold_at_once(graph):
+    """No valid references will come for a stamp whose references were rejected: its joint state
+    gets the safe hold now, not after the reference timeout (in lockstep that timeout is 5 s and
+    the run would stall), whichever of the two came first."""
+    node, pubs, got, ex = graph
+    bad = references(0, omega=float("nan"))
+    for k, first in ((0, "ref"), (1, "js")):
+        bad.header.stamp = ns_to_stamp(k * 2_500_000)
+        t0 = time.monotonic()
+        for what in ((first, "js" if first == "ref" else "ref")):
+            pubs[what].publish(bad if what == "ref" else joint_state(k))
+            spin_for(ex, 0.01)
+        while time.monotonic() < t0 + 1.0 and len(got["cmd"]) < k + 1:
+            ex.spin_once(timeout_sec=0.002)
+        assert len(got["cmd"]) == k + 1 and time.monotonic() - t0 < 0.08     # well inside the 0.1 s timeout
+        assert got["cmd"][-1].mode == ActuatorCommand.MODE_HOLD
+    assert node.counts["rejected_references"] == 2 and node.counts["holds"] == 2
+
+
 def test_nan_references_never_reach_the_command(graph):
     node, pubs, got, ex = graph
     bad = references(0)
