@@ -166,7 +166,8 @@ class GraphRun:
                     ex.spin_once(timeout_sec=0.0)
                 reason = live.check()
                 if reason is not None:
-                    raise RunError(f"{reason}; logs in {self.run_dir}")
+                    latched = live.latched_stop()     # the vehicle's own stop comes first: it is the cause
+                    raise RunError(f"{latched + '; then: ' if latched else ''}{reason}; logs in {self.run_dir}")
                 now = time.monotonic()
                 if now - last_print > 1.0:
                     last_print = now

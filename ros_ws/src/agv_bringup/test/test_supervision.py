@@ -77,13 +77,14 @@ def test_the_runner_stopped_by_a_signal_leaves_no_process_behind(tmp_path, sig):
 
 def test_a_node_that_rejects_every_input_fails_a_lockstep_run_within_two_seconds(tmp_path):
     """The servos get a wheel-speed limit of 1 rad/s, so once the wheels pass it they reject every
-    wheel reference; the run fails with their name and their reason instead of crawling forward one
-    sample per input timeout (5 s in lockstep)."""
+    wheel reference and answer each sample with the safe hold; the run fails with their name and
+    their reason within the stall time instead of braking to the end of the manoeuvre."""
     from agv_bringup.graph import GraphRun, RunError, RunOptions
     opts = RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path / "run"), quiet=True,
                       overrides={"servo_node": {"max_omega_reference": 1.0}})
     run = GraphRun(opts, ROOT)
-    with pytest.raises(RunError, match=r"servo_node makes no progress.*wheel references rejected: omega reference"):
+    with pytest.raises(RunError, match=r"servo_node has been in its safe hold for 1\.[5-9] s .*wheel references "
+                                        r"rejected: omega reference"):
         run.run()
     # it stopped at the first refused sample (not one sample per 5 s timeout later)
     assert run.liveness.sim_time < 6.0 and run.failed_at is not None

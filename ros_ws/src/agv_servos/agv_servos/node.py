@@ -38,6 +38,8 @@ PARAMS = (
               choices=("magic_formula", "linear")),
     ParamSpec("integrator_limit", 0.3, "drive integrator clamp as a fraction of nominal torque", "", 0.0, 1.0),
     ParamSpec("reference_timeout", 0.1, "wait for references before a safe hold", "s", 0.001, 10.0),
+    ParamSpec("rejected_reference_grace", 0.02, "after a rejected reference, wait this long for a valid one "
+              "of the same stamp before the safe hold", "s", 0.001, 10.0),
     ParamSpec("max_omega_reference", 150.0, "wheel-speed references beyond this are rejected", "rad/s", 1.0, 1000.0),
 )
 
@@ -121,8 +123,11 @@ class ServoNode(Node):
             refs = self.validate_references(msg)
         except MessageError as exc:
             self.reject("references", "wheel references", exc)
-            self.hold_rejected(stamp)
+            answered = self.sync.last_matched_ns
+            if answered is None or stamp > answered:
+                self.rejected_stamps.add(stamp)
             return
+        self.rejected_stamps.discard(stamp)       # a valid one came: it wins
         self.last_ref_ns = stamp
         self.sync.add("references", stamp, refs)
 
@@ -143,27 +148,8 @@ class ServoNode(Node):
         if answered is not None and stamp <= answered:
             self.answer_again(stamp)
             return
-        if stamp in self.rejected_stamps:
-            self.rejected_stamps.discard(stamp)
-            self.sync.skip(stamp)
-            self.answer(stamp, joints, None)
-            return
         self.joints_arrived[stamp] = time.monotonic()
         self.sync.add("joints", stamp, joints)
-
-    def hold_rejected(self, stamp: int) -> None:
-        """References for ``stamp`` were rejected: no valid ones are coming for it, so its joint
-        state is answered with the safe hold now (waiting for the timeout would only stall a
-        lockstep run); joints that come later for it are answered so when they arrive."""
-        answered = self.sync.last_matched_ns
-        if answered is not None and stamp <= answered:
-            return
-        joints = self.sync.take("joints", stamp)
-        if joints is None:
-            self.rejected_stamps.add(stamp)
-            return
-        self.sync.skip(stamp)
-        self.answer(stamp, joints, None)
 
     def answer_again(self, stamp: int) -> None:
         """A sample offered again that this node has answered: the simulator offers a sample again
@@ -183,7 +169,12 @@ class ServoNode(Node):
     def on_timer(self) -> None:
         now = time.monotonic()
         for stamp in sorted(self.joints_arrived):
-            if now - self.joints_arrived[stamp] > self.p["reference_timeout"]:
+            # References that were rejected for this stamp: a valid one, if any, comes at once (the
+            # rejected one came from another sender); waiting the whole timeout for it would only
+            # stall a lockstep run (5 s there).
+            timeout = min(self.p["reference_timeout"], self.p["rejected_reference_grace"]) \
+                if stamp in self.rejected_stamps else self.p["reference_timeout"]
+            if now - self.joints_arrived[stamp] > timeout:
                 joints = self.sync.take("joints", stamp)
                 if joints is not None:
                     self.sync.skip(stamp)          # late references for it are stale now

@@ -111,10 +111,11 @@ def test_stale_references_trigger_a_hold_within_one_timeout(graph):
     assert got["status"][-1].safe_hold
 
 
-def test_rejected_references_are_answered_with_a_hold_at_once(graph):
-    """No valid references will come for a stamp whose references were rejected: its joint state
-    gets the safe hold now, not after the reference timeout (in lockstep that timeout is 5 s and
-    the run would stall), whichever of the two came first."""
+def test_rejected_references_are_answered_with_a_hold_after_a_short_grace(graph):
+    """A stamp whose references were rejected gets the safe hold after the short grace for a valid
+    one (another sender may have sent the bad one), not after the whole reference timeout (in
+    lockstep that timeout is 5 s and the run would stall), whichever of the two came first; a
+    valid one within the grace is used."""
     node, pubs, got, ex = graph
     bad = references(0, omega=float("nan"))
     for k, first in ((0, "ref"), (1, "js")):
@@ -128,6 +129,12 @@ def test_rejected_references_are_answered_with_a_hold_at_once(graph):
         assert len(got["cmd"]) == k + 1 and time.monotonic() - t0 < 0.08     # well inside the 0.1 s timeout
         assert got["cmd"][-1].mode == ActuatorCommand.MODE_HOLD
     assert node.counts["rejected_references"] == 2 and node.counts["holds"] == 2
+    bad.header.stamp = ns_to_stamp(2 * 2_500_000)
+    pubs["ref"].publish(bad)                 # a bad one, then the valid one of the same stamp
+    pubs["js"].publish(joint_state(2))
+    pubs["ref"].publish(references(2))
+    spin_for(ex, 0.06)
+    assert len(got["cmd"]) == 3 and got["cmd"][-1].mode == ActuatorCommand.MODE_RUN and node.counts["holds"] == 2
 
 
 def test_nan_references_never_reach_the_command(graph):
