@@ -117,6 +117,8 @@ def run_and_report(opts, title="run"):
         c = result.get("plant_counts", {})
         rows.append(("CAN: answers missing / withheld", f"{c.get('missing_answers', '?')} drive answers, "
                      f"{c.get('missing_imu', '?')} IMU frames / {c.get('withheld', '?')} joint states"))
+        rows.append(("SYNC to command p50 / p99", f"{c.get('sync_to_command_p50_us', '?')} / "
+                     f"{c.get('sync_to_command_p99_us', '?')} us"))
     rows.append(("verdict", "; ".join(problems) if problems else "clean: no safe hold, no sample missing"))
     metrics.print_table(title, rows)
     return result, figures, problems

@@ -26,6 +26,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import can
@@ -132,6 +133,8 @@ class HardwareBridge:
                            missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0)
         self.last_imu = None
         self.imu_missing_run = 0
+        self.sync_sent_at: float | None = None
+        self.latency = deque(maxlen=100_000)      # SYNC to the command of its sample written [s]
         self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
         self.subscribe_sensors()
 
@@ -295,6 +298,7 @@ class HardwareBridge:
             self.imu = None
             self.magnet = None
         counter = self.k % SYNC_COUNTER_MAX + 1
+        self.sync_sent_at = time.monotonic()
         for name, net in self.networks.items():
             self.send(name, self.cfg.sync_cob_id, bytes([counter]))
 
@@ -474,6 +478,8 @@ class HardwareBridge:
             return problem
         self.counts["commands"] += 1
         self.last_command_k = self.k
+        if self.sync_sent_at is not None:
+            self.latency.append(time.monotonic() - self.sync_sent_at)
         if self.latched:
             self.write_quick_stop()
             return None
@@ -488,6 +494,13 @@ class HardwareBridge:
             torque = (drive if link.cfg.kind == "drive" else steer)[link.cfg.wheel]
             self.write(link, word, link.cfg.scaling.torque_permille(torque) if word == cia402.ENABLE_OPERATION else 0)
         return None
+
+    def latency_us(self) -> tuple:
+        """(p50, p99) of the SYNC-to-command latency [us] over the last samples ((-1, -1): none yet)."""
+        if not self.latency:
+            return -1.0, -1.0
+        p50, p99 = np.percentile(np.fromiter(self.latency, float), (50, 99))
+        return round(1e6 * p50), round(1e6 * p99)
 
     def check_stale(self) -> str | None:
         """Realtime: no command for more than ``stale_samples``: quick stop (said by the caller)."""

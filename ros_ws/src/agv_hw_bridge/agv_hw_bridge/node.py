@@ -125,7 +125,8 @@ class HwBridgeNode(Node):
         b.wait_for_answers(self.answer_timeout)
         was_latched = b.latched
         joints, sensors = b.collect()
-        if b.latched and not was_latched:
+        newly_latched = b.latched and not was_latched
+        if newly_latched:
             self.log.error(f"latched stop at t = {b.stamp_ns * 1e-9:.4f} s: {b.latched}; every drive in quick stop "
                            "until /agv/bridge/reset")
         if joints is not None and joints.papered and self.throttle.due("papered"):
@@ -136,7 +137,7 @@ class HwBridgeNode(Node):
                            "samples in a row")
         self.offered = self.encode(joints, sensors)
         self.publish_offered()
-        self.say_state()
+        self.say_state(force=bool(newly_latched))
         answerable = joints is not None and sensors.imu is not None
         if not answerable:
             self.waiting_since = None
@@ -163,7 +164,11 @@ class HwBridgeNode(Node):
 
     def say_state(self, force: bool = False) -> None:
         b = self.bridge
-        values = dict(sim_time=b.stamp_ns * 1e-9, latched=b.latched or "",
+        if not (force or self.diag.due()):
+            return
+        p50, p99 = b.latency_us()
+        values = dict(sim_time=b.stamp_ns * 1e-9, latched=b.latched or "", sync_to_command_p50_us=p50,
+                      sync_to_command_p99_us=p99,
                       latched_at=b.latched_at_ns * 1e-9 if b.latched else -1.0, **b.counts, **self.counts)
         self.diag.progress_ns = b.stamp_ns
         if self.done:                        # said to the runner even when latched (the values say it)
@@ -174,7 +179,7 @@ class HwBridgeNode(Node):
             self.diag.warn(f"quick stop: {b.stop_reason}", **values)
         else:
             self.diag.ok("running", **values)
-        self.diag.publish(force=force or bool(b.latched))
+        self.diag.publish(force=force)
 
     def finished(self) -> bool:
         end = self.p["end_time"]
