@@ -134,6 +134,7 @@ class HardwareBridge:
         self.last_imu = None
         self.imu_missing_run = 0
         self.sync_sent_at: float | None = None
+        self.last_command_stamp_ns: int | None = None
         self.latency = deque(maxlen=100_000)      # SYNC to the command of its sample written [s]
         self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
         self.subscribe_sensors()
@@ -447,9 +448,10 @@ class HardwareBridge:
         for link in self.links:
             self.write(link, cia402.QUICK_STOP, 0)
 
-    def validate(self, stamp_ns: int, drive, steer, mode) -> str | None:
-        """Why a command must not reach the drives (None: it may)."""
-        if stamp_ns != self.stamp_ns:
+    def validate(self, stamp_ns: int, drive, steer, mode, window_ns: int = 0) -> str | None:
+        """Why a command must not reach the drives (None: it may); ``window_ns``: how far back a
+        command may answer (realtime: a late command still holds, zero-order)."""
+        if not self.stamp_ns - window_ns <= stamp_ns <= self.stamp_ns:
             return f"stamp {stamp_ns * 1e-9:.4f} s is not the current sample {self.stamp_ns * 1e-9:.4f} s"
         if mode not in (MODE_RUN, MODE_HOLD):
             return f"unknown mode {mode}"
@@ -465,11 +467,12 @@ class HardwareBridge:
                 return f"{what} torque {peak:.4g} N m beyond the motor limit {limit:.4g} N m"
         return None
 
-    def command(self, stamp_ns: int, drive, steer, mode: int) -> str | None:
-        """Write the control chain's command for the current sample; returns why it was refused (None:
-        written, or the latch or a quick stop answered it)."""
-        problem = self.validate(stamp_ns, drive, steer, mode)
-        if problem is not None and stamp_ns < self.stamp_ns:
+    def command(self, stamp_ns: int, drive, steer, mode: int, window_ns: int = 0) -> str | None:
+        """Write the control chain's command for the current sample (or, within ``window_ns``, a
+        late one); returns why it was refused (None: written, or the latch or a quick stop
+        answered it)."""
+        problem = self.validate(stamp_ns, drive, steer, mode, window_ns)
+        if problem is not None and stamp_ns < self.stamp_ns - window_ns:
             return f"late: {problem}"              # an old sample: dropped, the current one stands
         if problem is not None:
             self.counts["rejected"] += 1
@@ -477,7 +480,8 @@ class HardwareBridge:
             self.write_quick_stop()
             return problem
         self.counts["commands"] += 1
-        self.last_command_k = self.k
+        self.last_command_k = stamp_ns // self.dt_ns      # the sample it answers: staleness counts from there
+        self.last_command_stamp_ns = stamp_ns
         if self.sync_sent_at is not None:
             self.latency.append(time.monotonic() - self.sync_sent_at)
         if self.latched:

@@ -175,8 +175,10 @@ class HwBridgeNode(Node):
             (self.diag.error if b.latched else self.diag.ok)("finished", **values)
         elif b.latched:
             self.diag.error(f"latched stop: {b.latched}", **values)
-        elif b.stop_reason and b.stop_reason != "no command yet":
-            self.diag.warn(f"quick stop: {b.stop_reason}", **values)
+        elif b.stop_reason == "MODE_HOLD":
+            self.diag.warn("controlled stop: MODE_HOLD (drives in quick stop)", **values)
+        elif b.stop_reason and b.stop_reason != "no command yet":     # as the simulator says it
+            self.diag.error(f"controlled stop: {b.stop_reason} (drives in quick stop)", **values)
         else:
             self.diag.ok("running", **values)
         self.diag.publish(force=force)
@@ -200,7 +202,9 @@ class HwBridgeNode(Node):
         if not self.started or self.done:
             return
         b = self.bridge
-        if msg.stamp_ns != b.stamp_ns:
+        window = 0 if self.lockstep else self.p["stale_samples"] * b.dt_ns   # realtime: a late answer still holds
+        answered = b.last_command_stamp_ns
+        if not b.stamp_ns - window <= msg.stamp_ns <= b.stamp_ns or (answered is not None and msg.stamp_ns <= answered):
             self.counts["dropped"] += 1
             if self.throttle.due("dropped"):
                 self.log.warn(f"command stamped {msg.stamp_ns * 1e-9:.4f} s dropped (current sample "
@@ -208,7 +212,7 @@ class HwBridgeNode(Node):
             return
         if self.lockstep and self.waiting_since is None:
             return                                 # already answered (a command sent again)
-        refused = b.command(msg.stamp_ns, msg["drive_torque"], msg["steer_torque"], int(msg["mode"]))
+        refused = b.command(msg.stamp_ns, msg["drive_torque"], msg["steer_torque"], int(msg["mode"]), window)
         if refused is not None and self.throttle.due("refused"):
             self.log.error(f"command for t = {msg.stamp_ns * 1e-9:.4f} s not written: {refused}; quick stop")
         self.waiting_since = None
