@@ -17,4 +17,8 @@ export RMW_IMPLEMENTATION="${RMW_IMPLEMENTATION:-rmw_fastrtps_cpp}"
 export AGV_ROOT="$_agv_root"
 # shellcheck disable=SC1091
 source "$_agv_root/ros_ws/install/setup.bash"
+# The project's ros2 command (agv_ros2cli) where no ros2cli is installed: a real one on PATH wins.
+if ! command -v ros2 >/dev/null 2>&1; then
+  export PATH="$PATH:$_agv_root/ros_ws/install/agv_ros2cli/lib/agv_ros2cli"
+fi
 unset _agv_root
