@@ -176,3 +176,18 @@ def imu(ns: int, frame_id: str, gyro_z: float, accel_x: float, accel_y: float,
     """The wire message of :class:`ImuEncoder`."""
     return _decoded("sensor_msgs/msg/Imu", _encoder(wire.ImuEncoder, frame_id).encode(
         ns, gyro_z, accel_x, accel_y, gyro_var, accel_var))
+
+
+def set_parameter(ex, node, name, value):
+    """``ros2 param set``, the ROS way: the node's SetParameters service called from the executor's
+    other node (the probe); returns the SetParametersResult."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    probe = ex.get_nodes()[1]
+    client = probe.create_client(SetParameters, f"/{node.get_name()}/set_parameters")
+    assert spin_until(ex, client.service_is_ready, 5.0)
+    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+    future = client.call_async(request)
+    assert spin_until(ex, future.done, 5.0)
+    probe.destroy_client(client)
+    return future.result().results[0]

@@ -137,20 +137,6 @@ def test_a_bad_second_reference_does_not_replace_the_valid_one(graph):
     assert got["wheel"][-1].header.stamp == reference(1.0).header.stamp
 
 
-def set_parameter(ex, node, name, value):
-    """ros2 param set, the ROS way: the node's SetParameters service, from another node."""
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-    probe = ex.get_nodes()[1]
-    client = probe.create_client(SetParameters, f"/{node.get_name()}/set_parameters")
-    assert testing.spin_until(ex, client.service_is_ready, 5.0)
-    request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
-    future = client.call_async(request)
-    assert testing.spin_until(ex, future.done, 5.0)
-    probe.destroy_client(client)
-    return future.result().results[0]
-
-
 def test_live_bandwidth_is_range_checked_and_changes_the_next_samples(graph):
     node, pubs, got, ex = graph
 
@@ -160,13 +146,13 @@ def test_live_bandwidth_is_range_checked_and_changes_the_next_samples(graph):
         return got["status"][k].accel_command[0]
 
     before = [command(k) for k in range(3)][-1]
-    refused = set_parameter(ex, node, "bandwidth_translation", 1e9)
+    refused = testing.set_parameter(ex, node, "bandwidth_translation", 1e9)
     assert not refused.successful and "range" in refused.reason.lower(), refused.reason
     assert node.live._pending is None                   # refused before anything was staged
     assert command(3) == pytest.approx(before, abs=1e-9)                          # nothing changed
-    read_only = set_parameter(ex, node, "max_iterations", 5)
+    read_only = testing.set_parameter(ex, node, "max_iterations", 5)
     assert not read_only.successful and "read" in read_only.reason.lower()
-    accepted = set_parameter(ex, node, "bandwidth_translation", 4.0)
+    accepted = testing.set_parameter(ex, node, "bandwidth_translation", 4.0)
     assert accepted.successful
     # The position error is 0.01 m in every sample: Kp goes from (2 pi 2)^2 to (2 pi 4)^2.
     gain = ((2 * np.pi * 4.0) ** 2 - (2 * np.pi * 2.0) ** 2) * 0.01

@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays
 from agv_common.sync import StampSynchronizer
-from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
 
@@ -28,15 +28,15 @@ from .servo import ServoBank, ServoSettings
 
 PARAMS = (
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
-    ParamSpec("drive_bandwidth", 15.0, "drive servo closed-loop bandwidth target", "Hz", 0.5, 100.0),
-    ParamSpec("steer_bandwidth", 5.0, "steer servo closed-loop bandwidth target", "Hz", 0.5, 50.0),
-    ParamSpec("drive_integral_ratio", 0.15, "PI zero as a fraction of the drive bandwidth", "", 0.01, 1.0),
-    ParamSpec("steer_q_rate", 0.001, "LQR weight on the steer rate (relative to the angle)", "", 0.0, 100.0),
-    ParamSpec("steer_q_integral", 0.1, "LQR weight on the integral state (relative to the angle)", "", 1e-6, 1e4),
-    ParamSpec("feedforward", True, "drive feedforward (inertia, friction, tyre force)"),
+    ParamSpec("drive_bandwidth", 15.0, "drive servo closed-loop bandwidth target", "Hz", 0.5, 100.0, live=True),
+    ParamSpec("steer_bandwidth", 5.0, "steer servo closed-loop bandwidth target", "Hz", 0.5, 50.0, live=True),
+    ParamSpec("drive_integral_ratio", 0.15, "PI zero as a fraction of the drive bandwidth", "", 0.01, 1.0, live=True),
+    ParamSpec("steer_q_rate", 0.001, "LQR weight on the steer rate (relative to the angle)", "", 0.0, 100.0, live=True),
+    ParamSpec("steer_q_integral", 0.1, "LQR weight on the integral state (relative to the angle)", "", 1e-6, 1e4, live=True),
+    ParamSpec("feedforward", True, "drive feedforward (inertia, friction, tyre force)", live=True),
     ParamSpec("feedforward_tyre", "magic_formula", "tyre force estimate in the feedforward",
               choices=("magic_formula", "linear")),
-    ParamSpec("integrator_limit", 0.3, "drive integrator clamp as a fraction of nominal torque", "", 0.0, 1.0),
+    ParamSpec("integrator_limit", 0.3, "drive integrator clamp as a fraction of nominal torque", "", 0.0, 1.0, live=True),
     ParamSpec("reference_timeout", 0.1, "wait for references before a safe hold", "s", 0.001, 10.0),
     ParamSpec("rejected_reference_grace", 0.02, "after a rejected reference, wait this long for a valid one "
               "of the same stamp before the safe hold", "s", 0.001, 10.0),
@@ -51,23 +51,15 @@ class ServoNode(Node):
         self.p = p
         params = load_vehicle_params(p["vehicle_params_file"] or None)
         ts = params.control.sample_time
+        self.vehicle = params
         self.travel = params.steer.travel_limit
-        drive = design_drive(params, ts, p["drive_bandwidth"], p["drive_integral_ratio"])
-        steer = design_steer(params, ts, p["steer_bandwidth"], p["steer_q_rate"], p["steer_q_integral"])
-        self.bank = ServoBank(VehicleModel(params), drive, steer,
-                              ServoSettings(p["feedforward"], p["feedforward_tyre"], p["integrator_limit"]), ts)
-        self.get_logger().info(
-            f"drive PI: Kp {drive.kp:.3f} N m s/rad, Ki {drive.ki:.2f} N m/rad, bandwidth {drive.bandwidth:.2f} Hz, "
-            f"GM {drive.gain_margin_db:.1f} dB, PM {drive.phase_margin_deg:.1f} deg")
-        self.get_logger().info(
-            f"steer LQR: K {np.round(steer.k, 4).tolist()}, K_int {steer.k_int:.3f}, bandwidth "
-            f"{steer.bandwidth:.2f} Hz, GM {steer.gain_margin_db:.1f} dB, PM {steer.phase_margin_deg:.1f} deg, "
-            f"overshoot {100 * steer.overshoot:.2f} %")
+        self.bank = self.build_bank(p)
         self.diag = Diagnostics(self, "agv_servos")
+        self.live = LiveParameters(self, PARAMS, p, self.build_bank, self.diag)
         self.limits = PlausibilityLimits.from_params(params)
         self.guard = InputGuard(self, self.diag, int(round(ts * 1e9)))
-        self.diag.ok("ready", drive_bandwidth_hz=round(drive.bandwidth, 2),
-                     steer_bandwidth_hz=round(steer.bandwidth, 2))
+        self.diag.ok("ready", drive_bandwidth_hz=round(self.bank.drive_gains.bandwidth, 2),
+                     steer_bandwidth_hz=round(self.bank.steer_gains.bandwidth, 2))
         self.pub_cmd = wire.WirePublisher(self, ActuatorCommand, topics.ACTUATOR_COMMAND, qos.PUBLISH)
         self.pub_status = wire.WirePublisher(self, ServoStatus, topics.SERVO_STATUS, qos.PUBLISH)
         wire.subscribe_decoded(self, WheelReferences, topics.WHEEL_REFERENCES, self.on_references, qos.CONTROL,
@@ -151,6 +143,24 @@ class ServoNode(Node):
         self.joints_arrived[stamp] = time.monotonic()
         self.sync.add("joints", stamp, joints)
 
+    def build_bank(self, p: dict) -> ServoBank:
+        """The servo loops of parameters ``p``: the designs (and their margins) recomputed here, in
+        the parameter service's callback for a live change, never in a sample; a design that fails
+        refuses the change (ValueError)."""
+        params, ts = self.vehicle, self.vehicle.control.sample_time
+        drive = design_drive(params, ts, p["drive_bandwidth"], p["drive_integral_ratio"])
+        steer = design_steer(params, ts, p["steer_bandwidth"], p["steer_q_rate"], p["steer_q_integral"])
+        bank = ServoBank(VehicleModel(params), drive, steer,
+                         ServoSettings(p["feedforward"], p["feedforward_tyre"], p["integrator_limit"]), ts)
+        self.get_logger().info(
+            f"drive PI: Kp {drive.kp:.3f} N m s/rad, Ki {drive.ki:.2f} N m/rad, bandwidth {drive.bandwidth:.2f} Hz, "
+            f"GM {drive.gain_margin_db:.1f} dB, PM {drive.phase_margin_deg:.1f} deg")
+        self.get_logger().info(
+            f"steer LQR: K {np.round(steer.k, 4).tolist()}, K_int {steer.k_int:.3f}, bandwidth "
+            f"{steer.bandwidth:.2f} Hz, GM {steer.gain_margin_db:.1f} dB, PM {steer.phase_margin_deg:.1f} deg, "
+            f"overshoot {100 * steer.overshoot:.2f} %")
+        return bank
+
     def answer_again(self, stamp: int) -> None:
         """A sample offered again that this node has answered: the simulator offers a sample again
         when no command reached it, so the command may be what was lost. The same command goes out
@@ -183,6 +193,9 @@ class ServoNode(Node):
         self.diag.publish()
 
     def answer(self, stamp: int, joints: dict, refs: dict | None) -> None:
+        retuned = self.live.take()          # a parameter change takes effect at a sample boundary
+        if retuned is not None:
+            self.bank = retuned.continue_from(self.bank)
         hold = refs is None
         if hold:
             out = self.bank.hold(joints["omega"], joints["delta"], joints["delta_rate"])

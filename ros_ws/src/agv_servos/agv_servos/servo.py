@@ -59,6 +59,7 @@ class ServoBank:
                  settings: ServoSettings, sample_time: float):
         p = model.params
         self.model = model
+        self.drive_gains, self.steer_gains = drive, steer
         self.settings = settings
         self.ts = sample_time
         K = _kernels
@@ -79,6 +80,15 @@ class ServoBank:
                         K.FF_LINEAR if settings.feedforward_tyre == "linear" else K.FF_MAGIC_FORMULA)
         _kernels.warm_up()
         self.reset()
+
+    def continue_from(self, other: "ServoBank") -> "ServoBank":
+        """This bank (new gains) carrying on with ``other``'s loop state: a retune at runtime moves
+        no integrator, filter or torque model (no bump)."""
+        self.integral = other.integral.copy()
+        self.xi = other.xi.copy()
+        self.steer_torque_model = other.steer_torque_model.copy()
+        self.delta_ref_filtered = None if other.delta_ref_filtered is None else other.delta_ref_filtered.copy()
+        return self
 
     def reset(self, delta=None) -> None:
         self.integral = np.zeros(4)

@@ -12,7 +12,7 @@ from sensor_msgs.msg import JointState
 
 from agv_common import testing
 from agv_common import qos, topics
-from agv_common.testing import NodeHarness, check_config, typed
+from agv_common.testing import NodeHarness, check_config, set_parameter, typed
 from agv_common.conversions import ns_to_stamp
 from agv_common.wheels import JOINT_NAMES
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
@@ -162,3 +162,46 @@ def test_unknown_joint_names_are_rejected(graph):
     pubs["js"].publish(js)
     spin_for(ex, 0.1)
     assert node.counts["rejected_joint_states"] == 1 and not got["cmd"]
+
+
+def test_a_live_bandwidth_is_range_checked_and_retunes_without_a_bump(graph):
+    """ros2 param set drive_bandwidth: 1e9 is refused by its range and changes nothing; 30 Hz
+    retunes the next sample, carrying the loops' state over: the command equals that of banks
+    designed offline for 15 Hz and then 30 Hz, continued from the same state."""
+    from agv_servos.design import design_drive, design_steer
+    from agv_servos.servo import ServoBank, ServoSettings
+    from agv_vehicle import VehicleModel, load_vehicle_params
+    node, pubs, got, ex = graph
+    params = load_vehicle_params(None)
+    ts = params.control.sample_time
+
+    def bank(hz):
+        return ServoBank(VehicleModel(params), design_drive(params, ts, hz, 0.15),
+                         design_steer(params, ts, 5.0, 0.001, 0.1), ServoSettings(True, "magic_formula", 0.3), ts)
+
+    offline = bank(15.0)
+
+    def step(k):
+        pubs["js"].publish(joint_state(k))
+        pubs["ref"].publish(references(k))
+        spin_for(ex, 0.03)
+        assert len(got["cmd"]) == k + 1
+        return np.asarray(got["cmd"][k].drive_torque)
+
+    def expected(b):
+        return b.update(np.full(4, 11.0), np.zeros(4), np.zeros(4), np.zeros(4), np.full(4, 1200.0), np.full(4, 0.05),
+                        np.full(4, 10.0), np.zeros(4), np.zeros(4)).drive_torque
+
+    for k in range(3):
+        assert np.allclose(step(k), expected(offline), atol=1e-9)
+    refused = set_parameter(ex, node, "drive_bandwidth", 1e9)
+    assert not refused.successful and node.live._pending is None
+    assert np.allclose(step(3), expected(offline), atol=1e-9)             # nothing changed
+    read_only = set_parameter(ex, node, "reference_timeout", 1.0)
+    assert not read_only.successful and "read" in read_only.reason.lower()
+    assert set_parameter(ex, node, "drive_bandwidth", 30.0).successful
+    retuned = bank(30.0).continue_from(offline)
+    after = step(4)
+    assert np.allclose(after, expected(retuned), atol=1e-9)
+    assert np.all(after > np.asarray(got["cmd"][3].drive_torque))         # a stiffer loop on the same error
+    assert node.live.changes == 1 and node.bank.drive_gains.bandwidth == pytest.approx(30.0, rel=0.05)
