@@ -9,6 +9,8 @@ Faults are scheduled with ``inject``: "FAULT[:ARG]@T" at the vehicle's sample ti
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: F401  (message types load with rclpy)
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -27,7 +29,8 @@ from .emulator import FAULTS, EmulatorSettings, VehicleEmulator
 _SHARED = ("vehicle_params_file", "mu_scale", "substeps", "initial_pose", "initial_velocity", "sensor_noise", "seed",
            "wheel_speed_noise", "steer_angle_noise", "steer_rate_noise", "gyro_noise", "gyro_bias", "accel_noise",
            "accel_bias", "magnet_rate", "magnet_noise", "magnet_yaw_noise")
-PARAMS = tuple(s for s in SIM_PARAMS if s.name in _SHARED) + (
+# The simulator's own parameter specs, read-only here: the emulator has no live parameters.
+PARAMS = tuple(replace(s, live=False) for s in SIM_PARAMS if s.name in _SHARED) + (
     ParamSpec("can_interface", "udp_multicast", "python-can interface", choices=INTERFACES),
     ParamSpec("can_channels", [""], "BUS=CHANNEL per bus ([''] = the CAN configuration's channels)"),
     ParamSpec("bridge_params_file", "", "the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)"),

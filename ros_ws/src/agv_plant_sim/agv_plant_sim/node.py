@@ -25,7 +25,7 @@ from std_srvs.srv import Trigger
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array
 from agv_common.wheels import JOINT_NAMES
-from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
+from agv_common.node import Diagnostics, LiveParameters, ParamSpec, Throttle, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
 from agv_msgs.srv import ResetPlant
 from agv_vehicle import load_vehicle_params
@@ -37,7 +37,8 @@ PARAMS = (
     ParamSpec("time_mode", "lockstep", "how simulated time advances", choices=("lockstep", "realtime")),
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
     ParamSpec("plant_params_file", "", "a different vehicle/tyre YAML for the plant ('' = the same)"),
-    ParamSpec("mu_scale", [1.0, 1.0, 1.0, 1.0], "plant friction per wheel relative to the tyre model"),
+    ParamSpec("mu_scale", [1.0, 1.0, 1.0, 1.0], "plant friction per wheel relative to the tyre model "
+              "(each in (0, 3]; live: a wet patch or a dusty floor mid-run)", live=True),
     ParamSpec("substeps", 16, "integration substeps per control step", "", 1, 1000),
     ParamSpec("self_aligning", False, "add the self-aligning moment (pneumatic trail)"),
     ParamSpec("initial_pose", [0.0, 0.0, 0.0], "initial world pose", "m, m, rad"),
@@ -88,6 +89,7 @@ class PlantSimNode(Node):
         self.stop_motor_torque = controlled_stop_motor_torque(params, p["stop_deceleration"])
         self.throttle = Throttle(1.0)
         self.diag = Diagnostics(self, "agv_plant_sim")
+        self.live = LiveParameters(self, PARAMS, p, self.build_friction, self.diag)
         self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.PUBLISH)
         self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.PUBLISH)
         self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, qos.PUBLISH)
@@ -228,7 +230,15 @@ class PlantSimNode(Node):
             return False
         return self.k * self.dt_ns - self.last_valid_stamp > self.p["command_timeout_samples"] * self.dt_ns
 
+    @staticmethod
+    def build_friction(p: dict) -> np.ndarray:
+        """The plant's friction of a (live) mu_scale; ValueError refuses it."""
+        return np.asarray(PlantSettings(mu_scale=tuple(p["mu_scale"])).mu_scale, float)
+
     def advance(self) -> None:
+        mu = self.live.take()               # a parameter change takes effect at a sample boundary
+        if mu is not None:
+            self.plant.mu[:] = mu
         stale = self.command_stale()
         announce = False
         if self.hold_mode or stale:

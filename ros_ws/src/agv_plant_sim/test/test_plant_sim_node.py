@@ -221,3 +221,40 @@ def test_realtime_start_with_a_command_before_any_offer():
         sim.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_live_friction_takes_the_floor_away_at_a_sample_boundary():
+    """ros2 param set mu_scale mid-run: out of (0, 3] refused; 0.3 on every wheel caps the body's
+    acceleration under full drive torque at mu D g = 0.3 * 1.325 * 9.81 = 3.9 m/s^2 from the next
+    sample on (at mu 1 the same torque gives more than 5 m/s^2)."""
+    from rclpy.parameter import Parameter
+    from agv_common.testing import NodeHarness, set_parameter, spin_until
+    from agv_msgs.msg import PlantState
+    from agv_plant_sim.node import PlantSimNode
+    h = NodeHarness(lambda ctx: PlantSimNode(context=ctx, parameter_overrides=[
+                        Parameter("initial_velocity", value=[3.0, 0.0, 0.0]), Parameter("sensor_noise", value=False)]),
+                    outputs={"js": (JointState, topics.JOINT_STATES, qos.CONTROL),
+                             "state": (PlantState, topics.PLANT_STATE, qos.CONTROL),
+                             "clock": (Clock, topics.CLOCK, qos.CONTROL)},
+                    inputs={"cmd": (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)})
+    try:
+        def run(samples):
+            start = len(h.got["js"])
+            for k in range(samples):
+                assert spin_until(h.ex, lambda: len(h.got["js"]) > start + k, 5.0)
+                cmd = ActuatorCommand()
+                cmd.header.stamp = h.got["js"][start + k].header.stamp
+                cmd.drive_torque, cmd.steer_torque = [45.0] * 4, [0.0] * 4       # the motor limit
+                h.pubs["cmd"].publish(cmd)
+            spin_until(h.ex, lambda: len(h.got["state"]) >= len(h.got["js"]), 2.0)
+            return [s.body_acceleration[0] for s in h.got["state"][-samples // 2:]]
+
+        assert min(run(120)) > 5.0            # the tyres grip (the power limit caps it from above)
+        refused = set_parameter(h.ex, h.node, "mu_scale", [0.0, 1.0, 1.0, 1.0])
+        assert not refused.successful and "(0, 3]" in refused.reason
+        assert set_parameter(h.ex, h.node, "mu_scale", [0.3] * 4).successful
+        slippery = run(120)
+        assert max(slippery) < 0.3 * 1.325 * 9.81 + 0.05
+        assert h.node.live.changes == 1 and list(h.node.plant.mu) == [0.3] * 4
+    finally:
+        h.close()
