@@ -53,17 +53,18 @@ def test_the_bridge_and_the_simulator_drive_the_same_path(runs):
 
 def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_rest(runs):
     result = runs["fault"]
-    assert result["plant_latched"] and "drive_2R" in result["plant_latched"]
-    assert "detected at t = 1.0000 s" in result["plant_latched"]
+    assert result["plant_latched"] and "drive_2R" in result["plant_latched"], result
+    assert "detected at t = 1.0000 s" in result["plant_latched"], result["plant_latched"]
     speeds = truth(result["bag"])
     at = lambda s: speeds[int(round(s * 400)) * 2_500_000][2]      # noqa: E731
-    assert at(0.99) > 5.0                                            # 22 km/h when the drive fails
-    assert at(3.0) < 0.05                                            # at rest within 2 s of the fault
+    assert at(0.99) > 5.0, at(0.99)                                  # 22 km/h when the drive fails
+    assert at(3.0) < 0.05, at(3.0)                                   # at rest within 2 s of the fault
     # What reached the drives: the emulator's last RPDO with a non-zero target torque answered a
     # sample before the one the fault was detected in.
     last = None
     for _, _, _, msg in read_bag(result["bag"], topics={"/diagnostics"}):
         for st in msg.status:
-            if st.name == "agv_vehicle_emulator":
-                last = float({kv.key: kv.value for kv in st.values}["last_torque_t"])
-    assert last is not None and 0.9 < last < 1.0
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:     # not in its first heartbeats
+                last = float(values["last_torque_t"])
+    assert last is not None and 0.9 < last < 1.0, last
