@@ -91,6 +91,22 @@ def test_a_drive_that_is_not_on_the_bus_is_named():
         r.close()
 
 
+@pytest.mark.parametrize("index, value, message", [
+    (0x1000, 0x00020191, r"drive_1R \(node 2 on bus traction\) is not a CiA 402 drive \(device type 0x00020191\)"),
+    (0x6076, 25000, r"drive_1R .* has a rated torque of 25.0 N m, the configuration says 30.0 N m"),
+])
+def test_a_drive_of_another_kind_or_scaling_is_refused_by_name(index, value, message):
+    r = Rig()
+    d = r.emulator.drive("drive_1R")
+    d.node.data_store.setdefault(index, {})[0] = d.node.object_dictionary[index].encode_raw(value)
+    try:
+        with pytest.raises(BringUpError, match=message):
+            r.bridge.bring_up()
+        assert d.state == cia402.State.SWITCH_ON_DISABLED       # never enabled
+    finally:
+        r.close()
+
+
 def test_joint_states_are_the_plants_through_the_scaling_and_signs(rig):
     for _ in range(40):
         joints, sensors, refused = rig.step(drive=np.array([2.0, 2.0, 2.0, 2.0]), steer=np.array([0.3, 0.3, 0.3, 0.3]))
