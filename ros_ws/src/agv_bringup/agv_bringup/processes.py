@@ -20,6 +20,13 @@ from .scheduling import chain_cpus, demote_to_default, pin_to_cpu, promote_to_re
 from .spec import STOP_GRACE_S
 
 
+# The exit status of a node that left by itself after its SIGINT: cleanly, by its own watchdog
+# (128 + SIGINT: its teardown outlasted the grace time) or by its lock-free backstop (SIGALRM: a
+# call into the DDS library held the interpreter lock); agv_common.supervision. A node the runner
+# had to kill (-SIGKILL) did not.
+LEFT_BY_ITSELF = (0, -signal.SIGINT, 128 + signal.SIGINT, -signal.SIGALRM)
+
+
 class NodeProcesses:
     """The processes of one run; ``say`` prints progress lines."""
 

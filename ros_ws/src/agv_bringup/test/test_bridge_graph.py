@@ -6,13 +6,13 @@ and no torque on the bus after it."""
 from __future__ import annotations
 
 import math
-import signal
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from agv_bringup.bag import read_bag
+from agv_bringup.processes import LEFT_BY_ITSELF
 from agv_bringup.graph import GraphRun, RunOptions
 
 ROOT = Path(__file__).resolve().parents[4]
@@ -48,7 +48,7 @@ def test_the_bridge_and_the_simulator_drive_the_same_path(runs):
     assert gap < 0.005                     # the same physics and sensors; the bus only quantises
     assert runs["bridge"]["plant_latched"] is None and not runs["bridge"]["safe_holds"]
     assert set(runs["bridge"]["exit_codes"]) >= {"hw_bridge_node", "vehicle_emulator"}
-    assert all(c in (0, -signal.SIGALRM) for c in runs["bridge"]["exit_codes"].values())
+    assert all(c in LEFT_BY_ITSELF for c in runs["bridge"]["exit_codes"].values()), runs["bridge"]["exit_codes"]
 
 
 def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_rest(runs):

@@ -1,7 +1,6 @@
 """The real node graph (one process per node) in lockstep: the bag, the tracking, agreement with
 the in-process runner, and a node killed mid-run."""
 
-import signal
 import threading
 import time
 from pathlib import Path
@@ -12,6 +11,7 @@ import pytest
 from agv_bringup import metrics
 from agv_bringup.bag import read_bag, validate_independently
 from agv_bringup.closed_loop import ClosedLoop
+from agv_bringup.processes import LEFT_BY_ITSELF
 from agv_bringup.graph import GraphRun, RunError, RunOptions
 from agv_trajectory.manoeuvres import generate
 
@@ -31,11 +31,11 @@ def lane_change_run(tmp_path_factory):
 def test_graph_bag_is_complete_and_consistent(lane_change_run):
     run, result = lane_change_run
     # Every node left by itself: the recorder cleanly (it closes the bag); a control node may also
-    # have been ended by its own lock-free backstop when its DDS teardown hung (SIGALRM, see
-    # agv_common.supervision), but none was killed by the runner.
+    # have been ended by its own watchdog or lock-free backstop when its teardown was slow or hung
+    # (agv_bringup.processes.LEFT_BY_ITSELF), but none was killed by the runner.
     codes = result["exit_codes"]
     assert codes.pop("recorder_node") == 0, result["exit_codes"]
-    assert all(code in (0, -signal.SIGALRM) for code in codes.values()), result["exit_codes"]
+    assert all(code in LEFT_BY_ITSELF for code in codes.values()), result["exit_codes"]
     bag = Path(result["bag"])
     assert (bag / "metadata.yaml").exists() and (bag / f"{bag.name}.mcap").exists()
     counts, clock, references, republished, resent = {}, [], [], 0, 0
