@@ -234,8 +234,8 @@ def command_faults(bag) -> tuple[int, int]:
     motor torque limits (the injector's own are in the bag too; the caller subtracts them)."""
     from .bag import read_bag
     p = load_vehicle_params()
-    drive_max = p.drive.wheel_torque_limit / p.drive.gear_ratio * (1 + 1e-9)
-    steer_max = p.steer.torque_limit / p.steer.gear_ratio * (1 + 1e-9)
+    drive_max = p.drive.motor_torque_limit * (1 + 1e-9)
+    steer_max = p.steer.motor_torque_limit * (1 + 1e-9)
     n = bad = 0
     for _, _, _, msg in read_bag(bag, topics={"/agv/actuator_command"}):
         n += 1

@@ -119,6 +119,7 @@ class HardwareBridge:
             self.networks[d.bus].add_node(node)
             self.links.append(DriveLink(d, node))
         self.heartbeat_samples = max(1, int(round(cfg.heartbeat_period / sample_time)))
+        self.torque_limits = {link.cfg.kind: link.cfg.scaling.torque_limit for link in self.links}   # motor [N m]
         self.k = -1                               # the current sample
         self.imu = None
         self.magnet_position = None
@@ -461,7 +462,7 @@ class HardwareBridge:
                 return f"{what} torque has {v.size} values, not 4"
             if not np.all(np.isfinite(v)):
                 return f"{what} torque is not finite: {v.tolist()}"
-            limit = next(lk.cfg.scaling.torque_limit for lk in self.links if lk.cfg.kind == kind)
+            limit = self.torque_limits[kind]
             peak = float(np.abs(v).max())
             if peak > limit * (1.0 + 1e-9):
                 return f"{what} torque {peak:.4g} N m beyond the motor limit {limit:.4g} N m"

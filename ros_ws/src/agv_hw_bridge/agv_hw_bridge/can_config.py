@@ -162,8 +162,7 @@ def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehic
         buses[name] = BusConfig(str(name), str(b["channel"]), int(_number(b, "bitrate", f"bus '{name}'", 10_000,
                                                                           1_000_000, True)))
     gear = {"drive": vehicle.drive.gear_ratio, "steer": vehicle.steer.gear_ratio}
-    limit = {"drive": vehicle.drive.wheel_torque_limit / vehicle.drive.gear_ratio,
-             "steer": vehicle.steer.torque_limit / vehicle.steer.gear_ratio}
+    limit = {"drive": vehicle.drive.motor_torque_limit, "steer": vehicle.steer.motor_torque_limit}
     classes = {}
     for kind, key in CLASS_KEYS.items():
         c = raw["drive_classes"].get(key)

@@ -310,8 +310,9 @@ class VehicleEmulator:
             self.advance()
             if self.on_sample is not None:
                 self.on_sample(self)
+            frames = self.sensor_frames()
             for b in live:
-                self.answer(b)
+                self.answer(b, frames)
 
     def advance(self) -> None:
         """One sample: the drives' torques for one step (not before the first report), sensors."""
@@ -365,11 +366,11 @@ class VehicleEmulator:
         m = self.db.get_message_by_name(message)
         return m.frame_id, m.encode(signals, strict=False)
 
-    def answer(self, bus: str) -> None:
+    def answer(self, bus: str, sensor_frames: dict) -> None:
         """The sample's frames on ``bus``: the sensor units first (they answer the SYNC at once; a
         bus keeps its order, so the bridge has them when the last drive has answered), the drives'
         TPDOs, the heartbeats that are due."""
-        for sensor, frames in self.sensor_frames().items():
+        for sensor, frames in sensor_frames.items():
             if self.cfg.sensor_bus[sensor] == bus:
                 for cob, data in frames:
                     self.send(bus, cob, data)

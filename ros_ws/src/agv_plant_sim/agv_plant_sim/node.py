@@ -84,8 +84,7 @@ class PlantSimNode(Node):
         self.sensors = Sensors(sensor_settings_from(p), params.control.sample_rate)
         self.plant.reset(p["initial_pose"], p["initial_velocity"])
         self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)
-        self.motor_limits = (params.drive.wheel_torque_limit / params.drive.gear_ratio,
-                             params.steer.torque_limit / params.steer.gear_ratio)
+        self.motor_limits = (params.drive.motor_torque_limit, params.steer.motor_torque_limit)
         self.stop_motor_torque = controlled_stop_motor_torque(params, p["stop_deceleration"])
         self.throttle = Throttle(1.0)
         self.diag = Diagnostics(self, "agv_plant_sim")

@@ -156,7 +156,7 @@ def controlled_stop_motor_torque(params: VehicleParams, deceleration: float) -> 
     the wheel's own inertia at ``deceleration`` [m/s^2], within the motor limit."""
     radius = params.wheel.effective_radius
     wheel_torque = params.chassis.mass / 4.0 * deceleration * radius + params.wheel.inertia * deceleration / radius
-    return min(wheel_torque / params.drive.gear_ratio, params.drive.wheel_torque_limit / params.drive.gear_ratio)
+    return min(wheel_torque / params.drive.gear_ratio, params.drive.motor_torque_limit)
 
 
 STOP_TAPER_OMEGA = 0.5        # [rad/s] the stop torque tapers to zero over the last of the wheel speed

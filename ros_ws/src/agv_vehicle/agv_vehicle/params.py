@@ -76,6 +76,11 @@ class DriveParams(_Validated):
     wheel_torque_limit: float = _p(0.0, 1.0e5, "N m", "drive torque limit at the wheel")
     power_limit: float = _p(0.0, 1.0e6, "W", "drive power limit per wheel")
 
+    @property
+    def motor_torque_limit(self) -> float:
+        """The drive motor's torque limit [N m]: the wheel's over the gear ratio."""
+        return self.wheel_torque_limit / self.gear_ratio
+
 
 @dataclass(frozen=True)
 class SteerParams(_Validated):
@@ -87,6 +92,11 @@ class SteerParams(_Validated):
     travel_limit: float = _p(0.1, 20.0, "rad", "steer travel limit (+-)")
     rate_limit: float = _p(0.01, 100.0, "rad/s", "steer rate limit")
     pneumatic_trail: float = _p(0.0, 0.2, "m", "self-aligning moment arm (plant only)")
+
+    @property
+    def motor_torque_limit(self) -> float:
+        """The steer motor's torque limit [N m]: the steer axis' over the gear ratio."""
+        return self.torque_limit / self.gear_ratio
 
 
 @dataclass(frozen=True)
