@@ -56,6 +56,7 @@ class GraphRun:
         self.cpu_start: dict[str, float] = {}
         self.wall = 0.0
         self.sim_time = 0.0
+        self.recorder_behind: str | None = None   # the recorder had not caught up at the end
         self.liveness: LivenessMonitor | None = None
         self.interrupted: int | None = None
         self.failed_at: float | None = None   # wall time the run was found failed
@@ -120,7 +121,7 @@ class GraphRun:
                                                self.trajectory.dt, stall_s=self.opts.stall_timeout)
         links: dict[str, dict] = {}
         restore_scheduling = lambda: None  # noqa: E731
-        state = {"err": 0.0}
+        state = {"err": 0.0, "recorder": []}
         failure = None
         try:
             mon = rclpy.create_node("agv_run_monitor", context=ctx)
@@ -135,6 +136,8 @@ class GraphRun:
                         links[node] = parse_links(values["links"])
                     level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
                     live.on_status(st.name, level, st.message, values)
+                    if st.name == "agv_recorder" and "stamped" in values:
+                        state["recorder"].append(values)
                     if st.name == "agv_dia" and "tracking_error_m" in values:
                         state["err"] = float(values["tracking_error_m"])
 
@@ -176,7 +179,8 @@ class GraphRun:
                              f"tracking error {state['err'] * 100:6.2f} cm")
             self.wall = time.monotonic() - t0
             self.sim_time = live.sim_time
-            time.sleep(0.3)   # let the last messages reach the recorder
+            if self.bag_path:
+                self.wait_for_recorder(ex, state["recorder"])
             mon.destroy_node()
         except RunError as exc:
             failure = exc
@@ -194,11 +198,32 @@ class GraphRun:
         return {"wall": self.wall, "sim_time": self.sim_time, "rtf": self.sim_time / max(self.wall, 1e-9),
                 "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
                 "exit_codes": dict(self.processes.exit_codes), "safe_holds": live.holds(),
-                "plant_latched": live.latched_stop(),
+                "plant_latched": live.latched_stop(), "recorder_behind": self.recorder_behind,
                 "plant_counts": dict(live.nodes[live.simulator].values),
                 "steal": steal_share(self.machine_start, self.machine_end),
                 "cpu_share": {n: (c - self.cpu_start.get(n, 0.0)) / max(self.wall, 1e-9)
                               for n, c in self.cpu.items()}}
+
+    def wait_for_recorder(self, ex, reports: list, timeout_s: float = 10.0) -> None:
+        """Until the recorder has every message published before the end: its newest stamp at
+        the end of the run and its count of stamped messages the same in two reports in a row.
+        Below the real-time chain in lockstep it can be seconds behind when the chain stops; a
+        fixed pause lost the last samples of a run now and then."""
+        end_s = self.sim_time - 0.5 * self.trajectory.dt
+        deadline = time.monotonic() + timeout_s
+        seen = len(reports)
+        while time.monotonic() < deadline:
+            self.check_alive()
+            ex.spin_once(timeout_sec=0.05)
+            fresh = reports[seen:]
+            if len(fresh) >= 2 and fresh[-1]["stamped"] == fresh[-2]["stamped"] and \
+                    float(fresh[-1].get("progress_s", "0")) >= end_s:
+                return
+        last = reports[-1] if reports else {}
+        self.recorder_behind = (f"newest stamp {last.get('progress_s', '?')} s of {self.sim_time:.3f} s, "
+                                f"{last.get('stamped', '?')} stamped messages")
+        self.say(f"warning: the recorder did not catch up within {timeout_s:.0f} s of the end (newest stamp "
+                 f"{last.get('progress_s', '?')} s of {self.sim_time:.3f} s): the bag may miss the last samples")
 
     def wait_for_graph(self, ex, mon, start_client, links: dict) -> None:
         """Every node up, every required topic in the graph, and every node's own endpoints

@@ -47,7 +47,10 @@ PARAMS = (
     ParamSpec("bag_path", "", "bag directory to create (required)"),
     ParamSpec("force", False, "overwrite an existing bag directory"),
     ParamSpec("metadata_period", 2.0, "rewrite metadata.yaml this often", "s", 0.1, 3600.0),
-    ParamSpec("discover", True, "also record /agv topics that are not in the contract"),
+    ParamSpec("status_period", 0.25, "publish the recording progress (diagnostics) this often", "s", 0.05, 10.0),
+    ParamSpec("topics", [""], "record only these topics ([''] = every topic of the contract)"),
+    ParamSpec("discover", True, "also record /agv topics that are not in the contract (and, with topics, "
+              "the listed ones of other types once they appear)"),
     ParamSpec("flush_period", 0.5, "hand a chunk to the file at least this often", "s", 0.05, 10.0),
     ParamSpec("sample_rate", 400.0, "the loop's sample rate (the stamp window's unit)", "Hz", 1.0, 10000.0),
 )
@@ -104,11 +107,14 @@ class RecorderNode(Node):
         self.bad_stamps = 0
         self.throttle = Throttle(1.0)
         self.diag = Diagnostics(self, "agv_recorder")
+        self.only = [t for t in p["topics"] if t]       # ros2 bag record TOPICS...
         for topic, (msgtype, rate) in KNOWN_TOPICS.items():
-            self.subscribe(topic, msgtype, rate)
-        self.create_timer(p["metadata_period"], self.on_timer)
+            if not self.only or topic in self.only:
+                self.subscribe(topic, msgtype, rate)
+        self.create_timer(p["metadata_period"], self.bag.write_metadata)
+        self.create_timer(p["status_period"], self.on_status)
         self.create_timer(p["flush_period"], self.bag.flush)
-        if p["discover"]:
+        if p["discover"] or any(t not in self.stats for t in self.only):
             self.create_timer(1.0, self.discover)
         self.get_logger().info(f"recording {len(self.stats)} topics to {self.bag.path}")
 
@@ -123,7 +129,8 @@ class RecorderNode(Node):
 
     def discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic.startswith("/agv/") and topic not in self.stats and len(types) == 1:
+            wanted = topic in self.only if self.only else self.p["discover"] and topic.startswith("/agv/")
+            if wanted and topic not in self.stats and len(types) == 1:
                 try:
                     self.subscribe(topic, types[0], 0.0)
                     self.get_logger().info(f"recording discovered topic {topic} ({types[0]})")
@@ -146,16 +153,20 @@ class RecorderNode(Node):
         # is logged at the newest stamp seen so far (0 before the first).
         self.bag.write(topic, stamp if stamp is not None else self.newest_ns, data)
 
-    def on_timer(self) -> None:
-        self.bag.write_metadata()
+    def on_status(self) -> None:
+        """The recording's progress: ``stamped`` (messages received on every topic but
+        /diagnostics) and the newest stamp recorded, from which the runner tells when the bag
+        has everything published before the end of a run."""
         lost = sum(s.gaps for s in self.stats.values())
-        values = dict(messages=sum(s.received for s in self.stats.values()), missing=lost,
-                      bad_stamps=self.bad_stamps, written_late=self.bag.late)
+        values = dict(messages=sum(s.received for s in self.stats.values()),
+                      stamped=sum(s.received for t, s in self.stats.items() if t != topics.DIAGNOSTICS),
+                      missing=lost, bad_stamps=self.bad_stamps, written_late=self.bag.late)
+        self.diag.progress_ns = self.newest_ns
         if lost:
             self.diag.warn(f"{lost} samples missing", **values)
         else:
             self.diag.ok("recording", **values)
-        self.diag.publish()
+        self.diag.publish(force=True)
 
     def report(self) -> dict:
         out = {}

@@ -3,6 +3,8 @@
     bag_path: ""                        # bag directory to create (required)
     force: false                        # overwrite an existing bag directory
     metadata_period: 2.0                # rewrite metadata.yaml this often [s]
-    discover: true                      # also record /agv topics that are not in the contract
+    status_period: 0.25                 # publish the recording progress (diagnostics) this often [s]
+    topics: [""]                        # record only these topics ([''] = every topic of the contract)
+    discover: true                      # also record /agv topics that are not in the contract (and, with topics, the listed ones of other types once they appear)
     flush_period: 0.5                   # hand a chunk to the file at least this often [s]
     sample_rate: 400.0                  # the loop's sample rate (the stamp window's unit) [Hz]

@@ -43,7 +43,8 @@ def runs(tmp_path_factory):
 def test_the_bridge_and_the_simulator_drive_the_same_path(runs):
     sim, bridge = truth(runs["sim"]["bag"]), truth(runs["bridge"]["bag"])
     common = sorted(set(sim) & set(bridge))
-    assert len(common) >= 1200
+    assert len(common) >= 1200, (len(sim), len(bridge), sorted(set(range(0, 3_000_000_001, 2_500_000)) - set(common))[:20],
+                                 runs["sim"]["recorder_behind"], runs["bridge"]["recorder_behind"])
     gap = max(math.hypot(sim[t][0] - bridge[t][0], sim[t][1] - bridge[t][1]) for t in common)
     assert gap < 0.005                     # the same physics and sensors; the bus only quantises
     assert runs["bridge"]["plant_latched"] is None and not runs["bridge"]["safe_holds"]
