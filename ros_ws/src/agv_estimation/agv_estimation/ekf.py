@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -53,6 +54,13 @@ class EkfSettings:
         for name, v in self.__dict__.items():
             if isinstance(v, float) and not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"EKF setting {name} = {v} must be finite and >= 0")
+
+
+class EkfTuning(NamedTuple):
+    settings: EkfSettings
+    encoder_gate: object          # _kernels.EncoderGate
+    gyro_r: np.ndarray
+    q_cache: tuple                # (sample time, diagonal of Q)
 
 
 @dataclass
@@ -100,15 +108,27 @@ class PlanarEkf:
         self._velocity_states = self._mask((VX, VY, R))
         self._encoder_rows = _kernels.EncoderRows(*(np.zeros(4) for _ in range(4)))
         self._encoder_geometry = _kernels.EncoderGeometry(self.x_w, self.y_w, float(self.re))
-        self._encoder_gate = _kernels.EncoderGate(float(settings.correlation), float(settings.wheel_gate))
         self._no_curve, self._no_loads = np.zeros(1), np.ones(4)
         self._gyro_h = np.zeros((1, N))
         self._gyro_h[0, R] = self._gyro_h[0, BG] = 1.0
-        self._gyro_r = np.array([[settings.gyro_noise ** 2]])
+        self.tune(self.derive(settings, sample_time))
         _kernels.warm_up()
         self.last_fix_time: float | None = None
         self.time: float | None = None
         self.reset(np.zeros(N))
+
+    @staticmethod
+    def derive(settings: EkfSettings, sample_time: float) -> EkfTuning:
+        """What the filter computes from its settings, made ahead (a live change builds it in the
+        parameter callback; :meth:`tune` then only swaps references between samples)."""
+        return EkfTuning(settings, _kernels.EncoderGate(float(settings.correlation), float(settings.wheel_gate)),
+                         np.array([[settings.gyro_noise ** 2]]),
+                         (sample_time, PlanarEkf.process_noise(settings, sample_time)))
+
+    def tune(self, tuning: EkfTuning) -> None:
+        """New noises and gates from the next sample on; the state, its covariance and the
+        history of late fixes carry over."""
+        self.s, self._encoder_gate, self._gyro_r, self._q_cache = tuning
 
     def reset(self, x0, p0=None) -> None:
         self.x = np.array(x0, float)
@@ -159,15 +179,19 @@ class PlanarEkf:
     def _process_noise(self, dt: float) -> np.ndarray:
         """Diagonal of Q over ``dt`` (cached: the sample time is constant in the loop)."""
         if self._q_cache is None or self._q_cache[0] != dt:
-            q = np.zeros(N)
-            # Accelerometer white noise per sample, plus a density for what the planar model misses.
-            q[VX] = q[VY] = (self.s.accel_noise * dt) ** 2 + self.s.accel_model_noise ** 2 * dt
-            q[R] = self.s.yaw_accel_noise ** 2 * dt
-            q[BG] = self.s.gyro_bias_walk ** 2 * dt
-            q[X] = q[Y] = 1e-10
-            q[PSI] = (self.s.gyro_noise * dt) ** 2
-            self._q_cache = (dt, q)
+            self._q_cache = (dt, self.process_noise(self.s, dt))
         return self._q_cache[1]
+
+    @staticmethod
+    def process_noise(s: EkfSettings, dt: float) -> np.ndarray:
+        q = np.zeros(N)
+        # Accelerometer white noise per sample, plus a density for what the planar model misses.
+        q[VX] = q[VY] = (s.accel_noise * dt) ** 2 + s.accel_model_noise ** 2 * dt
+        q[R] = s.yaw_accel_noise ** 2 * dt
+        q[BG] = s.gyro_bias_walk ** 2 * dt
+        q[X] = q[Y] = 1e-10
+        q[PSI] = (s.gyro_noise * dt) ** 2
+        return q
 
     # --- updates ---------------------------------------------------------------------------------
     def _update(self, innovation, h, r_cov, gate=None, states=None) -> bool:

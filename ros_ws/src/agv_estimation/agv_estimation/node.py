@@ -18,7 +18,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, planar_pose_of
-from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
+from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
 
@@ -30,15 +30,16 @@ PARAMS = (
     ParamSpec("initial_pose", [0.0, 0.0, 0.0], "initial world pose", "m, m, rad"),
     ParamSpec("initial_velocity", [0.0, 0.0, 0.0], "initial body velocity", "m/s, m/s, rad/s"),
     ParamSpec("slip_aware", True, "interpret the encoders through the tyre's slip curves"),
-    ParamSpec("accel_noise", 0.05, "accelerometer noise per sample", "m/s^2", 0.0, 10.0),
-    ParamSpec("accel_model_noise", 0.015, "planar-model error density on the velocity", "m/s^2/sqrt(Hz)", 0.0, 10.0),
-    ParamSpec("gyro_noise", 0.005, "gyro noise", "rad/s", 1e-6, 1.0),
-    ParamSpec("gyro_bias_walk", 1e-4, "gyro bias random walk", "rad/s/sqrt(s)", 0.0, 1.0),
-    ParamSpec("wheel_speed_noise", 0.05, "wheel encoder noise", "rad/s", 1e-6, 10.0),
-    ParamSpec("magnet_noise", 0.005, "magnet-grid position noise", "m", 1e-6, 1.0),
-    ParamSpec("magnet_yaw_noise", 0.002, "magnet-grid heading noise", "rad", 1e-6, 1.0),
-    ParamSpec("gate", 16.27, "Mahalanobis gate of the magnet fixes (chi^2, 3 dof)", "", 1.0, 1000.0),
-    ParamSpec("outage_warning", 0.5, "diagnose when no fix was used for this long", "s", 0.01, 100.0),
+    ParamSpec("accel_noise", 0.05, "accelerometer noise per sample", "m/s^2", 0.0, 10.0, live=True),
+    ParamSpec("accel_model_noise", 0.015, "planar-model error density on the velocity", "m/s^2/sqrt(Hz)", 0.0, 10.0,
+              live=True),
+    ParamSpec("gyro_noise", 0.005, "gyro noise", "rad/s", 1e-6, 1.0, live=True),
+    ParamSpec("gyro_bias_walk", 1e-4, "gyro bias random walk", "rad/s/sqrt(s)", 0.0, 1.0, live=True),
+    ParamSpec("wheel_speed_noise", 0.05, "wheel encoder noise", "rad/s", 1e-6, 10.0, live=True),
+    ParamSpec("magnet_noise", 0.005, "magnet-grid position noise", "m", 1e-6, 1.0, live=True),
+    ParamSpec("magnet_yaw_noise", 0.002, "magnet-grid heading noise", "rad", 1e-6, 1.0, live=True),
+    ParamSpec("gate", 16.27, "Mahalanobis gate of the magnet fixes (chi^2, 3 dof)", "", 1.0, 1000.0, live=True),
+    ParamSpec("outage_warning", 0.5, "diagnose when no fix was used for this long", "s", 0.01, 100.0, live=True),
 )
 
 
@@ -49,17 +50,14 @@ class EstimatorNode(Node):
         self.p = p
         params = load_vehicle_params(p["vehicle_params_file"] or None)
         model = VehicleModel(params)
-        settings = EkfSettings(accel_noise=p["accel_noise"], accel_model_noise=p["accel_model_noise"],
-                               gyro_noise=p["gyro_noise"], gyro_bias_walk=p["gyro_bias_walk"],
-                               wheel_speed_noise=p["wheel_speed_noise"], magnet_noise=p["magnet_noise"],
-                               magnet_yaw_noise=p["magnet_yaw_noise"], gate=p["gate"],
-                               outage_warning=p["outage_warning"],
-                               relaxation_length=params.tyre.relaxation_length)
-        self.ekf = PlanarEkf(settings, model, params.control.sample_time, p["slip_aware"])
+        self.relaxation_length = params.tyre.relaxation_length
+        self.sample_time = params.control.sample_time
+        self.ekf = PlanarEkf(self.settings_of(p), model, self.sample_time, p["slip_aware"])
         x0 = np.zeros(7)
         x0[:3], x0[3:6] = p["initial_pose"], p["initial_velocity"]
         self.ekf.reset(x0)
         self.diag = Diagnostics(self, "agv_estimation")
+        self.live = LiveParameters(self, PARAMS, p, self.build_tuning, self.diag)
         self.limits = PlausibilityLimits.from_params(params)
         self.guard = InputGuard(self, self.diag, int(round(params.control.sample_time * 1e9)))
         self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.PUBLISH)
@@ -78,6 +76,17 @@ class EstimatorNode(Node):
         self.last_reset = ""
         self.predicted_ns = -1           # stamp of the last IMU sample predicted with
         self.published_ns = -1           # stamp of the last estimate published
+
+    def settings_of(self, p: dict) -> EkfSettings:
+        return EkfSettings(accel_noise=p["accel_noise"], accel_model_noise=p["accel_model_noise"],
+                           gyro_noise=p["gyro_noise"], gyro_bias_walk=p["gyro_bias_walk"],
+                           wheel_speed_noise=p["wheel_speed_noise"], magnet_noise=p["magnet_noise"],
+                           magnet_yaw_noise=p["magnet_yaw_noise"], gate=p["gate"], outage_warning=p["outage_warning"],
+                           relaxation_length=self.relaxation_length)
+
+    def build_tuning(self, p: dict):
+        """The filter's tuning of a (live) set of noises and gates; ValueError refuses it."""
+        return PlanarEkf.derive(self.settings_of(p), self.sample_time)
 
     def reject(self, what: str, exc) -> None:
         """Malformed, non-finite or implausible input: dropped, logged (throttled), counted."""
@@ -123,6 +132,9 @@ class EstimatorNode(Node):
         self.sync.add("joints", msg.stamp_ns, joints)
 
     def predict(self, stamp_ns: int, gyro: float, accel) -> None:
+        tuning = self.live.take()            # a parameter change takes effect at a sample boundary
+        if tuning is not None:
+            self.ekf.tune(tuning)
         self.ekf.predict(stamp_ns * 1e-9, gyro, accel)
         self.ekf.update_gyro(gyro)
         self.predicted_ns = stamp_ns

@@ -64,3 +64,56 @@ def test_estimates_follow_the_sensor_stamps_and_reject_nan():
         assert np.array_equal(node.ekf.x, x)
     finally:
         h.close()
+
+
+def test_live_magnet_noise_changes_the_gain_of_the_next_fix():
+    """ros2 param set on a noise: out of range refused with the range, nothing changes; a valid
+    one is used from the next sample on. At standstill a fix offset by d moves the estimate by
+    the Kalman gain K d, K = P / (P + R) with P the published variance before the fix and R the
+    fix's noise squared: checked before and after the grid's noise goes from 5 mm to 50 mm."""
+    from agv_common.testing import set_parameter, spin_until
+    h = NodeHarness(lambda ctx: EstimatorNode(context=ctx),
+                    outputs={"est": (Odometry, topics.STATE_ESTIMATE, qos.CONTROL)},
+                    inputs={"joints": (JointState, topics.JOINT_STATES, qos.CONTROL),
+                            "imu": (Imu, topics.IMU, qos.CONTROL),
+                            "magnet": (PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)})
+    try:
+        got = h.got["est"]
+
+        def feed(first, count, offset=0.0):
+            """Samples first.. at standstill, a fix every 4th; the last one offset by ``offset`` in x."""
+            for k in range(first, first + count):
+                t = k * 2_500_000
+                imu = Imu()
+                imu.header.stamp = ns_to_stamp(t)
+                if k % 4 == 0:
+                    fix = PoseWithCovarianceStamped()
+                    fix.header.stamp = ns_to_stamp(t)
+                    fix.pose.pose.orientation.w = 1.0
+                    fix.pose.pose.position.x = offset if k == first + count - 4 else 0.0
+                    h.pubs["magnet"].publish(fix)
+                h.pubs["imu"].publish(imu)
+                h.pubs["joints"].publish(typed(testing.joint_state(t, JOINT_NAMES, *[np.zeros(4)] * 4), JointState))
+                assert spin_until(h.ex, lambda: len(got) > k, 2.0), k
+
+        def gain_of_offset_fix(first, d, noise):
+            feed(first, 400, offset=d)
+            at_fix, after = got[first + 396], got[first + 397]
+            prior = at_fix.pose.covariance[0]
+            gain = (after.pose.pose.position.x - at_fix.pose.pose.position.x) / (d - at_fix.pose.pose.position.x)
+            return gain, prior / (prior + noise ** 2)
+
+        gain, expected = gain_of_offset_fix(0, 0.005, 0.005)
+        assert abs(gain - expected) < 0.02 * expected, (gain, expected)
+        refused = set_parameter(h.ex, h.node, "magnet_noise", 5.0)
+        assert not refused.successful and "1.0" in refused.reason, refused.reason
+        assert h.node.ekf.s.magnet_noise == 0.005 and h.node.live.changes == 0
+        assert set_parameter(h.ex, h.node, "magnet_noise", 0.05).successful
+        assert h.node.ekf.s.magnet_noise == 0.005          # staged: the filter changes at the next sample
+        gain_after, expected_after = gain_of_offset_fix(400, 0.005, 0.05)
+        assert h.node.ekf.s.magnet_noise == 0.05 and h.node.live.changes == 1
+        assert abs(gain_after - expected_after) < 0.02 * expected_after, (gain_after, expected_after)
+        assert gain_after < 0.2 * gain, (gain, gain_after)
+        assert h.node.diag.values["last_parameter_change"] == "magnet_noise=0.05"
+    finally:
+        h.close()

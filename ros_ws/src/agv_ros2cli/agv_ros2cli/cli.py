@@ -90,38 +90,20 @@ def cmd_interface(args) -> int:
 
 
 def cmd_bag(args) -> int:
-    if args.verb != "info":
-        print(f"ros2 bag {args.verb}: not supported here; supported: info (record: scripts/agv run records; "
-              "play: not yet)", file=sys.stderr)
-        return 2
-    from rosbags.rosbag2 import Reader
+    from . import bag
     try:
-        reader = Reader(args.bag)
-        reader.open()
-    except Exception as exc:          # rosbags raises its own errors for unreadable bags
-        print(f"cannot read bag {args.bag}: {exc}", file=sys.stderr)
+        if args.verb == "info":
+            return bag.info(args.bag)
+        if args.verb == "play":
+            opts = bag.PlayOptions(rate=args.rate, topics=tuple(args.topics or ()), exclude=args.exclude or "",
+                                   loop=args.loop, clock_hz=args.clock or 0.0, delay_s=args.delay,
+                                   start_offset_s=args.start_offset, duration_s=args.playback_duration,
+                                   wait_for_subscribers_s=args.wait_for_subscribers)
+            return bag.play(args.bag, opts)
+        return bag.record(args.output, args.topics or [], args.all)
+    except bag.BagCommandError as exc:
+        print(f"ros2 bag {args.verb}: {exc}", file=sys.stderr)
         return 1
-    try:
-        files = [Path(args.bag) / p for p in getattr(reader, "paths", [])] or list(Path(args.bag).glob("*.mcap"))
-        size = sum(f.stat().st_size for f in files if f.exists())
-        start, end = reader.start_time, reader.end_time - 1      # rosbags' end is one past the last message
-        print(f"\nFiles:             {', '.join(f.name for f in files)}")
-        print(f"Bag size:          {size / 1024 / 1024:.1f} MiB")
-        print(f"Storage id:        {files[0].suffix.lstrip('.') if files else 'mcap'}")
-        print(f"Duration:          {(end - start) * 1e-9:.9f}s")
-        print(f"Start:             {time.strftime('%b %d %Y %H:%M:%S', time.localtime(start * 1e-9))}.{start % 10**9:09d} "
-              f"({start * 1e-9:.9f})")
-        print(f"End:               {time.strftime('%b %d %Y %H:%M:%S', time.localtime(end * 1e-9))}.{end % 10**9:09d} "
-              f"({end * 1e-9:.9f})")
-        print(f"Messages:          {reader.message_count}")
-        first = True
-        for c in sorted(reader.connections, key=lambda c: c.topic):
-            label = "Topic information: " if first else "                   "
-            first = False
-            print(f"{label}Topic: {c.topic} | Type: {c.msgtype} | Count: {c.msgcount} | Serialization Format: cdr")
-    finally:
-        reader.close()
-    return 0
 
 
 # --- the graph (a node of our own) -----------------------------------------------------------------
@@ -393,13 +375,18 @@ def _param_value(pv):
 def _to_parameter_value(text: str):
     """A rcl_interfaces ParameterValue from a command-line value (YAML, as ros2 param set reads it)."""
     import yaml
-    from rcl_interfaces.msg import ParameterType, ParameterValue
     value = yaml.safe_load(text)
     if isinstance(value, str):
         try:
             value = float(value)           # YAML 1.1 reads 1e9 (no dot) as a string; a user means a number
         except ValueError:
             pass
+    return _parameter_value(value)
+
+
+def _parameter_value(value):
+    """A rcl_interfaces ParameterValue of a Python value (from YAML)."""
+    from rcl_interfaces.msg import ParameterType, ParameterValue
     pv = ParameterValue()
     if isinstance(value, bool):
         pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
@@ -416,7 +403,7 @@ def _to_parameter_value(text: str):
     elif isinstance(value, list):
         pv.type, pv.string_array_value = ParameterType.PARAMETER_STRING_ARRAY, [str(v) for v in value]
     else:
-        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(text)
+        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
     return pv
 
 
@@ -429,6 +416,22 @@ def _call(g: Graph, srv_cls, name: str, request):
     if not future.done():
         raise SystemExit(f"no answer from {name} within 10 s")
     return future.result()
+
+
+def _params_of_file(path: str, node_name: str) -> dict:
+    """{name: value} for ``node_name`` from a parameter file: its own section
+    (with or without the leading slash) over the wildcard '/**' one, as rcl reads them."""
+    import yaml
+    if not path:
+        raise ValueError("param load: give the parameter file")
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    out = {}
+    for key in ("/**", node_name.lstrip("/"), node_name):
+        section = (data.get(key) or {}).get("ros__parameters") or {}
+        out.update(section)
+    if not out:
+        raise ValueError(f"param load: {path} has no parameters for {node_name} (nor for /**)")
+    return out
 
 
 def cmd_param(args) -> int:
@@ -468,6 +471,15 @@ def cmd_param(args) -> int:
                 return 0
             print(f"Setting parameter failed: {result.reason}")
             return 1
+        if args.verb == "load":
+            params = _params_of_file(args.name, node_name)
+            req = SetParameters.Request(parameters=[Parameter(name=n, value=_parameter_value(v))
+                                                    for n, v in params.items()])
+            results = _call(g, SetParameters, f"{node_name}/set_parameters", req).results
+            for n, result in zip(params, results):
+                print(f"Set parameter {n} successful" if result.successful
+                      else f"Set parameter {n} failed: {result.reason}")
+            return 0 if all(r.successful for r in results) else 1
         if args.verb == "dump":
             import yaml
             names = sorted(_call(g, ListParameters, f"{node_name}/list_parameters", ListParameters.Request()).result.names)
@@ -515,7 +527,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("values", nargs="?", default="")
     p.add_argument("-t", "--show-types", action="store_true")
     p = sub.add_parser("param", help="parameters")
-    p.add_argument("verb", choices=("list", "get", "set", "dump", "describe"))
+    p.add_argument("verb", choices=("list", "get", "set", "dump", "load", "describe"))
     p.add_argument("node")
     p.add_argument("name", nargs="?")
     p.add_argument("value", nargs="?")
@@ -523,8 +535,27 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("verb", choices=("list", "show"))
     p.add_argument("type", nargs="?")
     p = sub.add_parser("bag", help="bags")
-    p.add_argument("verb")
-    p.add_argument("bag", nargs="?")
+    verbs = p.add_subparsers(dest="verb", metavar="VERB", required=True)
+    v = verbs.add_parser("info", help="what a bag holds")
+    v.add_argument("bag")
+    v = verbs.add_parser("play", help="publish a bag's messages, paced by their log times")
+    v.add_argument("bag")
+    v.add_argument("-r", "--rate", type=float, default=1.0, help="playback speed (> 0)")
+    v.add_argument("--topics", nargs="+", help="play only these topics")
+    v.add_argument("-x", "--exclude", default="", help="regular expression of topics not to play")
+    v.add_argument("-l", "--loop", action="store_true", help="start again at the end, until Ctrl-C")
+    v.add_argument("--clock", type=float, nargs="?", const=40.0, default=0.0,
+                   help="publish /clock at the playback time at this rate (default 40 Hz)")
+    v.add_argument("-d", "--delay", type=float, default=0.0, help="seconds to wait before playing")
+    v.add_argument("--start-offset", type=float, default=0.0, help="skip this many seconds of the bag")
+    v.add_argument("--playback-duration", type=float, default=0.0, help="play at most this many seconds")
+    v.add_argument("--wait-for-subscribers", type=float, default=0.0, metavar="TIMEOUT",
+                   help="(not in ros2cli) first wait up to TIMEOUT s until every played topic has a reader")
+    v = verbs.add_parser("record", help="record topics with the stack's recorder (MCAP)")
+    v.add_argument("topics", nargs="*")
+    v.add_argument("-o", "--output", required=True, help="bag directory to create")
+    v.add_argument("-a", "--all", action="store_true", help="every topic of the stack's contract")
+    v.add_argument("-s", "--storage", default="mcap", choices=("mcap",))
     return ap
 
 
