@@ -38,6 +38,12 @@ def parser(prog="scripts/agv run"):
                          "udp_multicast pair of the run's own, or the CAN configuration's with --no-emulator)")
     ap.add_argument("--composed", action="store_true",
                     help="all nodes in one process on one executor (faster; separate processes are the default)")
+    ap.add_argument("--split", action="store_true",
+                    help="two hosts: the vehicle computer (plant, estimator, servos) and the desk computer "
+                         "(trajectory, DIA, recorder) in two network namespaces joined by a veth pair, with "
+                         "DDS discovery on that subnet; reports the per-hop latency across the link (needs root)")
+    ap.add_argument("--measure-hops", action="store_true",
+                    help="report the per-hop DDS latency of every subscription (on with --split)")
     ap.add_argument("--scheduling", choices=("auto", "realtime", "default"), default="auto",
                     help="nodes under SCHED_FIFO (plant, estimator, DIA, servos; the trajectory and then the "
                          "recorder below them), the critical path pinned to the CPUs in turn: auto = when "
@@ -68,7 +74,7 @@ def options_from_args(args):
                       force=args.force, settle=args.settle, composed=args.composed,
                       scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject),
                       emulator=not args.no_emulator, can_interface=args.can_interface,
-                      can_channels=tuple(args.can_channel))
+                      can_channels=tuple(args.can_channel), split=args.split, measure_hops=args.measure_hops)
 
 
 def run_and_report(opts, title="run"):
@@ -119,6 +125,13 @@ def run_and_report(opts, title="run"):
                      f"{c.get('missing_imu', '?')} IMU frames / {c.get('withheld', '?')} joint states"))
         rows.append(("SYNC to command p50 / p99", f"{c.get('sync_to_command_p50_us', '?')} / "
                      f"{c.get('sync_to_command_p99_us', '?')} us"))
+    if result.get("split"):
+        rows.append(("hosts (network namespaces)", ", ".join(f"{h} {dev} {addr}" for h, (dev, addr)
+                                                             in result["split"].items())))
+    for hop in result.get("hops", []):
+        rows.append((f"hop {hop.topic} -> {hop.subscriber.replace('_node', '')}",
+                     f"p50 {hop.p50_us:.0f} / p99 {hop.p99_us:.0f} / max {hop.max_us:.0f} us"
+                     + (" (across the link)" if hop.crosses_link else "")))
     rows.append(("verdict", "; ".join(problems) if problems else "clean: no safe hold, no sample missing"))
     metrics.print_table(title, rows)
     return result, figures, problems

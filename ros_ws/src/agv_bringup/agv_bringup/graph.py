@@ -12,13 +12,19 @@ ends the run with a :class:`RunError` naming it and the cause (agv_bringup.liven
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 import random
 import signal
 import time
 from pathlib import Path
 
+from agv_common import hops
 from agv_common.supervision import SUPERVISOR_ENV
+
+from . import netns
+from .hop_report import format_rows, hop_rows
 
 from .liveness import LivenessMonitor, links_missing, parse_links
 from .processes import NodeProcesses
@@ -30,9 +36,32 @@ from .spec import GRAPH, REQUIRED_MATCHES, NodeSpec, RunInterrupted, RunOptions,
 __all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
 
 
+# --split: discovery on the link's subnet (not localhost), over UDP only: shared memory reaches
+# across network namespaces on one machine and would bypass the link.
+SPLIT_ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+
+
+@contextlib.contextmanager
+def _environ(values: dict, drop=()):
+    """``os.environ`` with ``values`` set and ``drop`` removed, restored afterwards."""
+    saved = {k: os.environ.get(k) for k in (*values, *drop)}
+    os.environ.update(values)
+    for k in drop:
+        os.environ.pop(k, None)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 class GraphRun:
-    def __init__(self, opts: RunOptions, root: Path):
+    def __init__(self, opts: RunOptions, root: Path, in_split_process: bool = False):
         self.opts = opts
+        self.in_split_process = in_split_process    # the process agv_bringup.split_run started
         self.root = root
         self.trajectory, _ = build_trajectory(opts)
         name = Path(opts.csv_path).stem if opts.csv_path else opts.manoeuvre
@@ -49,6 +78,18 @@ class GraphRun:
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
         self.env[SUPERVISOR_ENV] = str(os.getpid())
+        if opts.split:
+            reason = netns.unavailable_reason()
+            if reason is not None:
+                raise RunError(f"--split needs two network namespaces joined by a veth pair: {reason}")
+            self.env.update(SPLIT_ENV)
+            for key in ("ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY"):
+                self.env.pop(key, None)
+        if opts.split or opts.measure_hops:
+            self.env[hops.ENV] = "1"
+        self.hosts: netns.SplitHosts | None = None
+        self.host_of = {n.name: (n.host if opts.split else "host") for n in self.nodes()}
+        self.hops: list = []        # hop_report.Hop rows, when measured
         self.processes = NodeProcesses(self.run_dir, self.env, self.say)
         self.realtime = False      # the nodes run under SCHED_FIFO (set at the start)
         self.machine_start = self.machine_end = None   # /proc/stat around the stepping phase
@@ -105,6 +146,69 @@ class GraphRun:
                 signal.signal(s, handler)
 
     def _run(self) -> dict:
+        """On one host, or (--split) on two: the namespaces made, the environment of the two-host
+        discovery set for this process too, and the runner's own node on the desk host."""
+        if not self.opts.split:
+            return self._run_graph()
+        if not self.in_split_process:
+            return self._run_in_split_process()
+        with netns.SplitHosts() as self.hosts, _environ(SPLIT_ENV, drop=("ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")):
+            link = self.hosts.link()
+            self.say("two hosts: " + ", ".join(f"{h} {dev} {addr}" for h, (dev, addr) in link.items())
+                     + f" (network namespaces {', '.join(self.hosts.names.values())}); discovery SUBNET, "
+                     f"ROS_DOMAIN_ID {self.env['ROS_DOMAIN_ID']}")
+            leave_desk = self.hosts.enter("desk")
+            try:
+                return self._run_graph()
+            finally:
+                leave_desk()
+
+    def _run_in_split_process(self) -> dict:
+        """The split run in a process of its own (agv_bringup.split_run: a DDS participant keeps
+        the network it was made in for the life of its process); SIGINT/SIGTERM forwarded to it."""
+        import pickle
+        import subprocess
+        import sys
+        opts = dataclasses.replace(self.opts, run_dir=str(self.run_dir),
+                                   bag=str(self.bag_path) if self.bag_path else "")
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        request, answer = self.run_dir / "split_request.pickle", self.run_dir / "split_answer.pickle"
+        request.write_bytes(pickle.dumps((opts, self.root)))
+        answer.unlink(missing_ok=True)
+        env = dict(os.environ)
+        env[SUPERVISOR_ENV] = str(os.getpid())          # it dies with this process
+        proc = subprocess.Popen([sys.executable, "-m", "agv_bringup.split_run", str(request), str(answer)], env=env)
+        forwarded_at = None
+        try:
+            while proc.poll() is None:
+                if self.interrupted is not None and forwarded_at is None:
+                    proc.send_signal(self.interrupted)
+                    forwarded_at = time.monotonic()
+                if forwarded_at is not None and time.monotonic() - forwarded_at > 10.0:
+                    proc.kill()                          # its own shutdown is bounded well below this
+                time.sleep(0.05)
+        finally:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(timeout=10.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+        if not answer.exists():
+            if self.interrupted is not None:
+                raise RunInterrupted(self.interrupted)
+            raise RunError(f"the split run's process ended (exit code {proc.returncode}) without a result; "
+                           f"logs in {self.run_dir}")
+        kind, value, extra = pickle.loads(answer.read_bytes())
+        if kind == "ok":
+            self.realtime = extra
+            return value
+        if kind == "interrupted":
+            raise RunInterrupted(value)
+        raise RunError(value)
+
+    def _run_graph(self) -> dict:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from diagnostic_msgs.msg import DiagnosticArray
@@ -113,7 +217,8 @@ class GraphRun:
         from agv_common import qos, topics
 
         os.environ["ROS_DOMAIN_ID"] = self.env["ROS_DOMAIN_ID"]
-        self.processes.start(self.nodes(), self.params, self.opts.composed)
+        prefix_of = (lambda spec: self.hosts.prefix(spec.host)) if self.hosts is not None else None
+        self.processes.start(self.nodes(), self.params, self.opts.composed, prefix_of)
         ctx = rclpy.Context()
         rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         names = {n.status_name: n.name for n in self.nodes()}
@@ -121,7 +226,7 @@ class GraphRun:
                                                self.trajectory.dt, stall_s=self.opts.stall_timeout)
         links: dict[str, dict] = {}
         restore_scheduling = lambda: None  # noqa: E731
-        state = {"err": 0.0, "recorder": []}
+        state = {"err": 0.0, "recorder": [], "hops": {}}
         failure = None
         try:
             mon = rclpy.create_node("agv_run_monitor", context=ctx)
@@ -136,6 +241,8 @@ class GraphRun:
                         links[node] = parse_links(values["links"])
                     level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
                     live.on_status(st.name, level, st.message, values)
+                    if node is not None and "hops" in values:
+                        state["hops"][node] = values["hops"]
                     if st.name == "agv_recorder" and "stamped" in values:
                         state["recorder"].append(values)
                     if st.name == "agv_dia" and "tracking_error_m" in values:
@@ -145,7 +252,20 @@ class GraphRun:
             start_client = mon.create_client(Trigger, topics.START_SIM if self.opts.plant == "sim"
                                              else topics.START_BRIDGE)
             self.wait_for_graph(ex, mon, start_client, links)
-            self.realtime = self.processes.schedule(self.nodes(), self.opts.scheduling, self.opts.composed)
+            scheduling = self.opts.scheduling
+            if self.hosts is not None and scheduling == "auto":
+                # The two hosts share this machine's CPUs: the vehicle chain under SCHED_FIFO would
+                # starve the desk's recorder, whose UDP socket buffers then overflow (measured: 6751
+                # samples lost of a lane change). Each computer of a real deployment has its own.
+                scheduling = "default"
+                self.say("--split on one machine: every node at the default priority (the two hosts share its CPUs)")
+            elif self.opts.measure_hops and scheduling == "auto":
+                # The same conditions as a split run, for the one-host column of the hop table; and
+                # the SingleThreadedExecutor under SCHED_FIFO stalled a lockstep run once in the
+                # test suite (the simulator without a heartbeat for 1.5 s; cause not found).
+                scheduling = "default"
+                self.say("--measure-hops: every node at the default priority (as in a --split run)")
+            self.realtime = self.processes.schedule(self.nodes(), scheduling, self.opts.composed)
             if self.realtime:
                 # The monitor above the chain it watches: at normal priority, RT throttling leaves
                 # it (and a fault injector sharing its interpreter lock) a few percent of a CPU in
@@ -181,6 +301,10 @@ class GraphRun:
             self.sim_time = live.sim_time
             if self.bag_path:
                 self.wait_for_recorder(ex, state["recorder"])
+            if state["hops"]:
+                self.hops = hop_rows(state["hops"], links, self.host_of)
+                for line in format_rows(self.hops, self.host_of):
+                    self.say("hop latency " + line)
             mon.destroy_node()
         except RunError as exc:
             failure = exc
@@ -198,7 +322,8 @@ class GraphRun:
         return {"wall": self.wall, "sim_time": self.sim_time, "rtf": self.sim_time / max(self.wall, 1e-9),
                 "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
                 "exit_codes": dict(self.processes.exit_codes), "safe_holds": live.holds(),
-                "plant_latched": live.latched_stop(), "recorder_behind": self.recorder_behind,
+                "plant_latched": live.latched_stop(), "recorder_behind": self.recorder_behind, "hops": self.hops,
+                "split": self.hosts.link() if self.hosts is not None else None,
                 "plant_counts": dict(live.nodes[live.simulator].values),
                 "steal": steal_share(self.machine_start, self.machine_end),
                 "cpu_share": {n: (c - self.cpu_start.get(n, 0.0)) / max(self.wall, 1e-9)

@@ -17,9 +17,17 @@ def wrap(a):
 
 
 def series_from_bag(path) -> dict:
-    """Arrays by stamp [ns] from a bag: reference, ground truth, estimate, plant state, DIA status."""
+    """Arrays by stamp [ns] from a bag: reference, ground truth, estimate, plant state, DIA status.
+    Keyed by each message's header stamp, not its log time: the two are the same unless the
+    recorder fell behind by more than its reordering window (``written_late``), and then only the
+    stamp still says which sample a message belongs to."""
     out = {k: {} for k in ("ref", "truth", "est", "plant", "dia", "clock", "wheel")}
     for topic, _, t, msg in read_bag(path):
+        header = getattr(msg, "header", None)
+        if header is not None:
+            t = header.stamp.sec * 10**9 + header.stamp.nanosec
+        elif topic == "/clock":
+            t = msg.clock.sec * 10**9 + msg.clock.nanosec
         if topic == "/agv/reference":
             out["ref"][t] = (np.array(msg.pose), np.array(msg.velocity), np.array(msg.acceleration))
         elif topic in ("/agv/sim/ground_truth", "/agv/state_estimate"):

@@ -38,8 +38,9 @@ class NodeProcesses:
         self.logs: dict[str, Path] = {}
         self.exit_codes: dict[str, int | None] = {}
 
-    def start(self, specs, params: dict, composed: bool) -> None:
-        """Write each node's parameter file and start it (or all in one composed process)."""
+    def start(self, specs, params: dict, composed: bool, prefix_of=None) -> None:
+        """Write each node's parameter file and start it (or all in one composed process);
+        ``prefix_of(spec)`` is the command that starts it on its host (--split)."""
         (self.run_dir / "params").mkdir(parents=True, exist_ok=True)
         pfiles = []
         for spec in specs:
@@ -47,7 +48,8 @@ class NodeProcesses:
             pfile.write_text(yaml.safe_dump({spec.name: {"ros__parameters": params[spec.name]}}))
             pfiles.append(pfile)
             if not composed:
-                self.launch(spec.name, [node_executable(spec.package, spec.executable), "--ros-args",
+                prefix = prefix_of(spec) if prefix_of is not None else []
+                self.launch(spec.name, [*prefix, node_executable(spec.package, spec.executable), "--ros-args",
                                         "--params-file", str(pfile)])
         if composed:
             args = [node_executable("agv_bringup", "composed_graph"), "--nodes",

@@ -30,18 +30,19 @@ class NodeSpec:
     status_name: str                    # the name of its DiagnosticStatus
     priority: int = 0                   # its SCHED_FIFO priority (0: normal scheduling)
     path_position: int | None = None    # place on the sample's critical path (CPU pinning)
+    host: str = "vehicle"               # --split: the computer it runs on (vehicle or desk)
 
 
 GRAPH = (
     NodeSpec("recorder_node", "agv_bringup", "recorder_node", "agv_bringup.recorder", "agv_recorder",
-             RECORDER_PRIORITY),
+             RECORDER_PRIORITY, host="desk"),
     NodeSpec("plant_sim_node", "agv_plant_sim", "plant_sim_node", "agv_plant_sim.node", "agv_plant_sim",
              CHAIN_PRIORITY, 0),
     NodeSpec("estimator_node", "agv_estimation", "estimator_node", "agv_estimation.node", "agv_estimation",
              CHAIN_PRIORITY, 1),
     NodeSpec("trajectory_node", "agv_trajectory", "trajectory_node", "agv_trajectory.node", "agv_trajectory",
-             AHEAD_PRIORITY),
-    NodeSpec("dia_node", "agv_dia", "dia_node", "agv_dia.node", "agv_dia", CHAIN_PRIORITY, 2),
+             AHEAD_PRIORITY, host="desk"),
+    NodeSpec("dia_node", "agv_dia", "dia_node", "agv_dia.node", "agv_dia", CHAIN_PRIORITY, 2, host="desk"),
     NodeSpec("servo_node", "agv_servos", "servo_node", "agv_servos.node", "agv_servos", CHAIN_PRIORITY, 3),
 )
 # The order a sample passes the nodes (the liveness check names the first that holds it up).
@@ -98,6 +99,8 @@ class RunOptions:
     run_dir: str = ""
     quiet: bool = False
     composed: bool = False        # all nodes in one process (one executor) instead of one each
+    split: bool = False           # vehicle and desk nodes on two hosts (network namespaces) joined by a link
+    measure_hops: bool = False    # report the per-hop DDS latency of every subscription (on with split)
     scheduling: str = "auto"      # control chain under SCHED_FIFO: auto (when allowed) | realtime | default
     duration: float = 0.0         # > 0: stop at this simulated time instead of the manoeuvre's end
     startup_timeout: float = 60.0
@@ -110,6 +113,7 @@ class RunOptions:
             (self.plant in ("sim", "bridge"), f"plant '{self.plant}' is not sim or bridge"),
             (self.plant == "bridge" or not self.inject, "faults are injected by the vehicle emulator: --plant bridge"),
             (self.plant == "sim" or not self.composed, "--composed runs the simulator, not the bridge"),
+            (not (self.split and self.composed), "--split puts the nodes on two hosts; --composed in one process"),
             (self.emulator or not self.inject, "faults are injected by the vehicle emulator (not with --no-emulator)"),
             (self.can_interface in ("udp_multicast", "socketcan", "virtual"),
              f"CAN interface '{self.can_interface}' is not udp_multicast, socketcan or virtual"),

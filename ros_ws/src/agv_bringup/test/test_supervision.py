@@ -41,18 +41,26 @@ def _node_pids(runner_pid):
     return out
 
 
+def start_runner_until_ready(cwd, *args, timeout: float = 90.0) -> subprocess.Popen:
+    """``scripts/agv run`` ARGS in ``cwd``, returned once it says the graph is ready."""
+    runner = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "agv_run.py"), *args],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd)
+    deadline = time.monotonic() + timeout
+    for line in runner.stdout:
+        if "graph ready" in line:
+            return runner
+        if time.monotonic() > deadline:
+            break
+    runner.kill()
+    runner.wait()
+    raise AssertionError("graph did not come up")
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_the_runner_stopped_by_a_signal_leaves_no_process_behind(tmp_path, sig):
-    runner = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "agv_run.py"), "eight_track", "--no-record",
-                               "--force"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                              cwd=tmp_path)
+    runner = start_runner_until_ready(tmp_path, "eight_track", "--no-record", "--force")
     nodes = []
     try:
-        deadline = time.monotonic() + 90
-        for line in runner.stdout:
-            if "graph ready" in line:
-                break
-            assert time.monotonic() < deadline, "graph did not come up"
         time.sleep(1.0)
         nodes = _node_pids(runner.pid)
         assert len(nodes) == 5, nodes

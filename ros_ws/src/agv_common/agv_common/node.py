@@ -18,7 +18,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
-from . import qos, topics
+from . import hops, qos, topics
 from .stamps import StampWindow
 from .supervision import StopFlag, dump_stacks_on_request, follow_supervisor
 
@@ -186,6 +186,9 @@ class Diagnostics:
         """The heartbeat: publish unless something was published within the last period (it does
         not move the node's own 1 Hz schedule, so values built when ``due()`` stay fresh)."""
         self.values["links"] = self.links()
+        meter = getattr(self._node, "_agv_hop_meter", None)       # agv_common.hops, when measured
+        if meter is not None:
+            self.values["hops"] = meter.summary()
         if self._last_any_ns is None or not 0 <= time.monotonic_ns() - self._last_any_ns < self._heartbeat_ns:
             self._send()
 
@@ -258,8 +261,9 @@ class InputGuard:
 
 def make_executor(context=None):
     """The executor the nodes spin on: rclpy's EventsExecutor (about 3x cheaper in CPU here) unless
-    AGV_EXECUTOR=single asks for the SingleThreadedExecutor."""
-    if os.environ.get("AGV_EXECUTOR", "events") == "single":
+    AGV_EXECUTOR=single asks for the SingleThreadedExecutor, or the per-hop latency is measured
+    (agv_common.hops: Jazzy's EventsExecutor cannot pass a callback the message info)."""
+    if os.environ.get("AGV_EXECUTOR", "events") == "single" or hops.enabled():
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor(context=context)
     from rclpy.experimental import EventsExecutor

@@ -30,6 +30,7 @@ import numpy as np
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from . import hops
 from .cdr_layout import Decoded, FixedLayout, LayoutError, flatten_with_shape
 from .conversions import MessageError, yaw_to_quaternion
 from .paths import find_installed
@@ -200,6 +201,13 @@ def _raw_subscription(node, ros_cls, topic, decode, callback, qos_profile, on_er
             return
         callback(msg)
 
+    if hops.enabled():                 # the DDS stamps of each message, for the per-hop latency
+        meter = hops.meter_of(node)
+
+        def take_with_info(data: bytes, info: dict) -> None:
+            meter.add(topic, info["source_timestamp"], info["received_timestamp"])
+            take(data)
+        return node.create_subscription(ros_cls, topic, take_with_info, qos_profile, raw=True)
     return node.create_subscription(ros_cls, topic, take, qos_profile, raw=True)
 
 

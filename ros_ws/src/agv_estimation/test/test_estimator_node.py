@@ -19,16 +19,21 @@ from agv_estimation.node import PARAMS, EstimatorNode
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "estimator_node.yaml"
 
 
+def estimator_harness() -> NodeHarness:
+    """An estimator node with publishers of its three sensor topics and a reader of its estimate."""
+    return NodeHarness(lambda ctx: EstimatorNode(context=ctx),
+                       outputs={"est": (Odometry, topics.STATE_ESTIMATE, qos.CONTROL)},
+                       inputs={"joints": (JointState, topics.JOINT_STATES, qos.CONTROL),
+                               "imu": (Imu, topics.IMU, qos.CONTROL),
+                               "magnet": (PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)})
+
+
 def test_config_keys_match_declared_parameters():
     check_config(CONFIG, PARAMS)
 
 
 def test_estimates_follow_the_sensor_stamps_and_reject_nan():
-    h = NodeHarness(lambda ctx: EstimatorNode(context=ctx),
-                    outputs={"est": (Odometry, topics.STATE_ESTIMATE, qos.CONTROL)},
-                    inputs={"joints": (JointState, topics.JOINT_STATES, qos.CONTROL),
-                            "imu": (Imu, topics.IMU, qos.CONTROL),
-                            "magnet": (PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)})
+    h = estimator_harness()
     try:
         node, got, ex = h.node, h.got["est"], h.ex
         for k in range(40):
@@ -72,11 +77,7 @@ def test_live_magnet_noise_changes_the_gain_of_the_next_fix():
     the Kalman gain K d, K = P / (P + R) with P the published variance before the fix and R the
     fix's noise squared: checked before and after the grid's noise goes from 5 mm to 50 mm."""
     from agv_common.testing import set_parameter, spin_until
-    h = NodeHarness(lambda ctx: EstimatorNode(context=ctx),
-                    outputs={"est": (Odometry, topics.STATE_ESTIMATE, qos.CONTROL)},
-                    inputs={"joints": (JointState, topics.JOINT_STATES, qos.CONTROL),
-                            "imu": (Imu, topics.IMU, qos.CONTROL),
-                            "magnet": (PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.CONTROL)})
+    h = estimator_harness()
     try:
         got = h.got["est"]
 
