@@ -81,14 +81,16 @@ class DynamicInverse:
         self.travel_limit = model.params.steer.travel_limit
         self.reset()
 
-    def objective_for(self, weights: ObjectiveWeights) -> DiaObjective:
-        """A new objective with ``weights`` (for :meth:`use_objective`; nothing changes yet)."""
-        return DiaObjective(self.model, weights, self.ts)
+    def tuned(self, weights: ObjectiveWeights, solver: SolverSettings) -> tuple:
+        """A new objective with ``weights`` and its solver with ``solver`` (for :meth:`use`;
+        nothing changes yet). ValueError when a setting is out of its range."""
+        objective = DiaObjective(self.model, weights, self.ts)
+        return objective, DiaSolver(objective, solver)
 
-    def use_objective(self, objective: DiaObjective) -> None:
-        """Solve with ``objective`` from the next sample on (the warm start carries over)."""
-        self.objective = objective
-        self.solver.objective = objective
+    def use(self, tuned: tuple) -> None:
+        """Solve with the objective and solver of :meth:`tuned` from the next sample on (the warm
+        start, the steer branches and the rolling directions carry over)."""
+        self.objective, self.solver = tuned
 
     def reset(self) -> None:
         self.z_prev: np.ndarray | None = None

@@ -41,12 +41,12 @@ PARAMS = (
     ParamSpec("q7", 0.1, "weight of the lateral slip effort", "", 0.0, 1e6, live=True),
     ParamSpec("q8", 0.01, "weight of the longitudinal slip rate", "", 0.0, 1e6, live=True),
     ParamSpec("q9", 0.005, "weight of the steer (or lateral slip) rate", "", 0.0, 1e6, live=True),
-    ParamSpec("rate_on_alpha", True, "penalise the rate of alpha instead of delta"),
-    ParamSpec("max_iterations", 3, "iterations per sample", "", 1, 50),
-    ParamSpec("tolerance", 1e-3, "scaled step tolerance", "", 1e-9, 1.0),
-    ParamSpec("kappa_max", 0.08, "bound on |kappa|", "", 0.01, 1.0),
-    ParamSpec("alpha_max", 0.16, "bound on |alpha|", "", 0.01, 1.0),
-    ParamSpec("fallback", True, "OSQP fallback and line search (false: pure Newton)"),
+    ParamSpec("rate_on_alpha", True, "penalise the rate of alpha instead of delta", live=True),
+    ParamSpec("max_iterations", 3, "iterations per sample", "", 1, 50, live=True),
+    ParamSpec("tolerance", 1e-3, "scaled step tolerance", "", 1e-9, 1.0, live=True),
+    ParamSpec("kappa_max", 0.08, "bound on |kappa|", "", 0.01, 1.0, live=True),
+    ParamSpec("alpha_max", 0.16, "bound on |alpha|", "", 0.01, 1.0, live=True),
+    ParamSpec("fallback", True, "OSQP fallback and line search (false: pure Newton)", live=True),
     ParamSpec("slip_compensation", True, "output slip-compensated references"),
     ParamSpec("lateral_compensation", True, "compensate lateral slip (delta_ref = z_delta)"),
     ParamSpec("load_estimate", "reference", "vertical load estimate", choices=("reference", "static")),
@@ -76,9 +76,8 @@ class DiaNode(Node):
         ts = params.control.sample_time
         self.ts = ts
         weights = self.weights_from(p)
-        solver = SolverSettings(max_iterations=p["max_iterations"], tolerance=p["tolerance"],
-                                kappa_max=p["kappa_max"], alpha_max=p["alpha_max"],
-                                steer_rate=params.steer.rate_limit, fallback=p["fallback"])
+        self.steer_rate = params.steer.rate_limit
+        solver = self.solver_from(p)
         self.settings = AllocationSettings(p["slip_compensation"], p["lateral_compensation"],
                                            p["load_estimate"], mu_scale=p["mu_scale"])
         self.dia = DynamicInverse(self.model, weights, solver, self.settings, ts)
@@ -120,26 +119,31 @@ class DiaNode(Node):
     def weights_from(p: dict) -> ObjectiveWeights:
         return ObjectiveWeights(*(p[f"q{i}"] for i in range(1, 10)), rate_on_alpha=p["rate_on_alpha"])
 
+    def solver_from(self, p: dict) -> SolverSettings:
+        return SolverSettings(max_iterations=p["max_iterations"], tolerance=p["tolerance"], kappa_max=p["kappa_max"],
+                              alpha_max=p["alpha_max"], steer_rate=self.steer_rate, fallback=p["fallback"])
+
     @staticmethod
     def tracking_from(p: dict) -> TrackingSettings:
         return TrackingSettings(p["bandwidth_translation"], p["bandwidth_yaw"], p["damping"], p["velocity_feedback"],
                                 p["integral_bandwidth"], saturation=p["saturation"], closed_loop=p["closed_loop"])
 
     def build_live(self, p: dict):
-        """The tracking controller and the objective for new live parameter values (ValueError
-        refuses them): built here, swapped in between two samples by apply_live()."""
+        """The tracking controller, the objective and its solver (OSQP set up) for new live
+        parameter values (ValueError refuses them): built here, swapped in between two samples by
+        apply_live()."""
         tracking = TrackingController(self.tracking_from(p), self.accel_limits, self.ts)
-        objective = self.dia.objective_for(self.weights_from(p))
-        return tracking, objective
+        tuned = self.dia.tuned(self.weights_from(p), self.solver_from(p))
+        return tracking, tuned
 
     def apply_live(self) -> None:
         built = self.live.take()
         if built is None:
             return
-        tracking, objective = built
+        tracking, tuned = built
         tracking.integral[:] = self.tracking.integral      # the integral state carries over
         self.tracking = tracking
-        self.dia.use_objective(objective)
+        self.dia.use(tuned)
         self.diag.publish(force=True)
 
     def on_malformed(self, what: str, exc) -> None:

@@ -150,7 +150,7 @@ def test_live_bandwidth_is_range_checked_and_changes_the_next_samples(graph):
     assert not refused.successful and "range" in refused.reason.lower(), refused.reason
     assert node.live._pending is None                   # refused before anything was staged
     assert command(3) == pytest.approx(before, abs=1e-9)                          # nothing changed
-    read_only = testing.set_parameter(ex, node, "max_iterations", 5)
+    read_only = testing.set_parameter(ex, node, "vehicle_params_file", "other.yaml")
     assert not read_only.successful and "read" in read_only.reason.lower()
     accepted = testing.set_parameter(ex, node, "bandwidth_translation", 4.0)
     assert accepted.successful
@@ -158,3 +158,24 @@ def test_live_bandwidth_is_range_checked_and_changes_the_next_samples(graph):
     gain = ((2 * np.pi * 4.0) ** 2 - (2 * np.pi * 2.0) ** 2) * 0.01
     assert command(4) - before == pytest.approx(gain, rel=1e-6)
     assert node.live.changes == 1 and node.p["bandwidth_translation"] == 4.0
+
+
+def test_live_solver_settings_are_range_checked_and_bound_the_next_samples(graph):
+    """max_iterations live: 0 refused with its range; 1 caps the iterations of every next sample
+    (the default, 3, lets the first samples of a manoeuvre take more than one)."""
+    node, pubs, got, ex = graph
+
+    def iterations(k):
+        send(ex, pubs, got, k, 5.0 * k * 0.0025)
+        assert testing.spin_until(ex, lambda: len(got["status"]) >= k + 1, 3.0)
+        return got["status"][k].iterations
+
+    before = [iterations(k) for k in range(4)]
+    assert max(before) > 1, before
+    refused = testing.set_parameter(ex, node, "max_iterations", 0)
+    assert not refused.successful and "range" in refused.reason.lower(), refused.reason
+    assert testing.set_parameter(ex, node, "max_iterations", 1).successful
+    assert node.dia.solver.settings.max_iterations == 3          # staged until the next sample
+    after = [iterations(k) for k in range(4, 12)]
+    assert max(after) == 1 and node.dia.solver.settings.max_iterations == 1, after
+    assert node.diag.values["last_parameter_change"] == "max_iterations=1"

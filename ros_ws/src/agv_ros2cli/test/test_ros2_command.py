@@ -57,7 +57,7 @@ def test_param_get_set_refuses_out_of_range_and_applies_a_valid_value(dia):
     assert refused.returncode == 1 and "Setting parameter failed" in refused.stdout and "50.0" in refused.stdout
     assert ros2("param", "set", "/dia_node", "bandwidth_yaw", "2.5").stdout.strip() == "Set parameter successful"
     assert ros2("param", "get", "/dia_node", "bandwidth_yaw").stdout.strip() == "Double value is: 2.5"
-    read_only = ros2("param", "set", "/dia_node", "max_iterations", "3")
+    read_only = ros2("param", "set", "/dia_node", "vehicle_params_file", "other.yaml")
     assert read_only.returncode == 1 and "read-only" in read_only.stdout.lower()
     assert "bandwidth_yaw" in ros2("param", "list", "/dia_node").stdout
     assert "Max value: 50.0" in ros2("param", "describe", "/dia_node", "bandwidth_yaw").stdout
