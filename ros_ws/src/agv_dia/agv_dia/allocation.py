@@ -24,6 +24,9 @@ from .objective import DELTA, KAPPA, DiaObjective, ObjectiveWeights, SampleConte
 from .solver import DiaSolver, SolveResult, SolverSettings
 
 
+FLIP_LEAD = 0.1     # a wheel's flip is planned this long before its ideal angle reaches the limit [s]
+
+
 @dataclass(frozen=True)
 class AllocationSettings:
     slip_compensation: bool = True
@@ -50,6 +53,7 @@ class ReferenceKinematics:
     direction: np.ndarray       # +1 rolling forwards, -1 backwards
     align: np.ndarray           # low-speed weight of the steer-alignment term [0, 1]
     elapsed_us: float           # time prepare() took (counted in the sample's solve time)
+    flip: np.ndarray            # the branch change of each wheel this sample: 0 or +-pi [rad]
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,16 @@ class DynamicInverse:
         self.solver = DiaSolver(self.objective, solver)
         self.accel_limit = model.params.tyre.longitudinal.mu_peak * model.gravity
         self.travel_limit = model.params.steer.travel_limit
+        # The steer flip (plan_flip): the transit runs at this share of the steer rate bound; a
+        # flip is planned when the ideal angle would reach the travel less the slip correction's
+        # room (alpha_max, and a degree) within FLIP_LEAD; the kernel's own flip, at the travel
+        # less that room, is the last resort. The transit itself turns towards the centre, so it
+        # needs no room beyond that.
+        self.transit_rate = 0.9 * solver.steer_rate
+        self.slip_room = math.atan(solver.alpha_max) + math.radians(1.0)
+        self.flips = 0                       # flips planned so far
+        self.clipped = 0                     # outputs clipped to the travel (the last guard; at rest the
+        #                                      solver may steer a wheel to aim its force and meets it)
         self.reset()
 
     def tuned(self, weights: ObjectiveWeights, solver: SolverSettings) -> tuple:
@@ -98,6 +112,8 @@ class DynamicInverse:
         self.backwards = np.zeros(4, bool)
         self.alpha_prev = np.zeros(4)
         self.omega_prev: np.ndarray | None = None
+        self.transit = np.zeros(4, bool)     # wheels turning to their new branch
+        self.steer_out: np.ndarray | None = None   # the steer references last output
 
     def allocate(self, ref_pose, ref_velocity, ref_acceleration, command, theta: float
                  ) -> WheelReferenceOutput:
@@ -120,13 +136,66 @@ class DynamicInverse:
             _kernels.ReferenceMotion(float(ref_pose[2]), float(ref_velocity[0]), float(ref_velocity[1]),
                                      float(ref_velocity[2]), float(ref_acceleration[0]),
                                      float(ref_acceleration[1]), float(ref_acceleration[2])),
-            m.x_w, m.y_w, _kernels.SteerRules(float(st.low_speed), float(st.lookahead), float(self.travel_limit)),
+            m.x_w, m.y_w, _kernels.SteerRules(float(st.low_speed), float(st.lookahead),
+                                              float(self.travel_limit - self.slip_room)),
             previous, self.backwards,
             _kernels.ReferenceOut(vcx, vcy, delta_ideal, direction, align))
+        flip = self.plan_flip(delta_ideal, direction, previous, first=self.delta_ideal_prev is None)
         self.delta_ideal_prev = delta_ideal
         return ReferenceKinematics(psi=float(ref_pose[2]), vcx=vcx, vcy=vcy, delta_ideal=delta_ideal,
                                    direction=direction, align=align,
-                                   elapsed_us=(time.perf_counter() - t0) * 1e6)
+                                   elapsed_us=(time.perf_counter() - t0) * 1e6, flip=flip)
+
+    def plan_flip(self, delta_ideal, direction, previous, first: bool) -> np.ndarray:
+        """The 180 deg steer flip (steer by pi, rolling direction reversed), decided for the four
+        wheels together: a wheel whose ideal angle moves outwards and would reach the travel less
+        the slip correction's room within FLIP_LEAD is flipped now, the one nearest its limit
+        first, and only while no other wheel is turning (the others carry the load meanwhile;
+        the kernel still flips a wheel that reaches that limit while another turns). ``delta_ideal`` and ``direction`` are changed in place; returns each
+        wheel's branch change (0 or +-pi; the kernel's last-resort flips included)."""
+        flip = np.zeros(4)
+        if first:
+            return flip
+        change = delta_ideal - previous
+        forced = np.abs(change) > 0.5 * math.pi            # the kernel flipped it at its limit
+        flip[forced] = np.round(change[forced] / math.pi) * math.pi
+        if forced.any() or self.transit.any():
+            return flip
+        # (the steer cannot follow an ideal angle that swings faster than it turns, near rest)
+        rate = np.clip(change / self.ts, -self.transit_rate, self.transit_rate)
+        room = self.travel_limit - self.slip_room - np.abs(rate) * FLIP_LEAD - np.abs(delta_ideal)
+        due = (np.sign(delta_ideal) * rate > 0.0) & (room < 0.0)
+        if due.any():
+            i = int(np.argmin(np.where(due, room, np.inf)))
+            flip[i] = -math.copysign(math.pi, delta_ideal[i])
+            delta_ideal[i] += flip[i]
+            self.backwards[i] = not self.backwards[i]
+            direction[i] = -direction[i]
+        return flip
+
+    def turn(self, delta_ref, kappa_ref) -> tuple:
+        """The transiting wheels: their steer reference moves from the last output towards the
+        new branch at the transit rate, free rolling (kappa 0) until it arrives."""
+        delta_ref, kappa_ref = delta_ref.copy(), kappa_ref.copy()
+        step = self.transit_rate * self.ts
+        last = self.steer_out if self.steer_out is not None else delta_ref
+        for i in np.flatnonzero(self.transit):
+            gap = delta_ref[i] - last[i]
+            if abs(gap) <= step:
+                self.transit[i] = False          # arrived: the solver's angle from now on
+                continue
+            delta_ref[i] = last[i] + math.copysign(step, gap)
+            kappa_ref[i] = 0.0
+        return delta_ref, kappa_ref
+
+    def within_travel(self, delta_ref) -> np.ndarray:
+        """No steer reference beyond the travel leaves the DIA (the flip planning keeps them
+        inside; this is the last guard, counted)."""
+        over = np.abs(delta_ref) > self.travel_limit
+        if over.any():
+            self.clipped += int(over.sum())
+            delta_ref = np.clip(delta_ref, -self.travel_limit, self.travel_limit)
+        return delta_ref
 
     def solve(self, kin: ReferenceKinematics, command, theta: float) -> WheelReferenceOutput:
         """The rest of the sample: loads from the command U, the solve, the wheel references."""
@@ -141,6 +210,13 @@ class DynamicInverse:
             fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit)
         else:
             fz = m.fz_static.copy()
+        flipped = kin.flip != 0.0
+        if flipped.any():
+            self.flips += int(flipped.sum())
+            self.transit |= flipped
+            if self.z_prev is not None:          # the warm start on the new branch, the wheel unloaded
+                self.z_prev[DELTA][flipped] += kin.flip[flipped]
+                self.z_prev[KAPPA][flipped] = 0.0
         first = self.z_prev is None
         if first:
             z0 = np.concatenate([np.zeros(4), delta_ideal])
@@ -148,7 +224,9 @@ class DynamicInverse:
         else:
             z0 = self.z_prev.copy()
             z_prev = self.z_prev
-        ctx = SampleContext(vcx, vcy, fz, np.asarray(command, float), theta - psi, z_prev,
+        # A wheel turning to its new branch carries no load in the allocation: the others do.
+        fz_alloc = np.where(self.transit, 0.0, fz) if self.transit.any() else fz
+        ctx = SampleContext(vcx, vcy, fz_alloc, np.asarray(command, float), theta - psi, z_prev,
                             self.alpha_prev, delta_ideal, kin.align, direction, st.mu_scale)
         result = self.solver.solve(z0, ctx)
         ev = result.evaluation
@@ -161,6 +239,14 @@ class DynamicInverse:
         elif not st.lateral_compensation:
             delta_ref = delta_ideal.copy()
             alpha_ref[:] = 0.0
+        if self.transit.any():
+            delta_ref, kappa_ref = self.turn(delta_ref, kappa_ref)
+            z[KAPPA][self.transit] = 0.0
+        delta_ref = self.within_travel(delta_ref)
+        self.steer_out = delta_ref.copy()
+        # The warm start stays inside the travel too (at rest the solver may steer a wheel to aim
+        # its longitudinal force, and would otherwise walk past the travel sample by sample).
+        np.clip(z[DELTA], -self.travel_limit, self.travel_limit, out=z[DELTA])
         vwx, _ = kinematics.wheel_plane_velocities(vcx, vcy, delta_ref)
         omega = (vwx + kappa_ref * kinematics.slip_denominator(vwx, m.v_floor)) / m.wheel_radius
         omega_dot = np.zeros(4) if self.omega_prev is None else (omega - self.omega_prev) / self.ts

@@ -276,6 +276,7 @@ class DiaNode(Node):
         else:
             self.diag.ok("allocating", samples=self.samples, fallbacks=self.fallbacks,
                          failures=self.failures, dropped=self.sync.total_dropped(),
+                         steer_flips=self.dia.flips, steer_clipped_to_travel=self.dia.clipped,
                          tracking_error_m=round(math.hypot(track.error[0], track.error[1]), 4))
         self.diag.publish()
 

@@ -236,48 +236,75 @@ def crab(dt: float, speed: float = 2.0, heading: float = np.pi / 2, distance: fl
 def spin(dt: float, yaw_rate: float = 1.5, turns: float = 1.0, yaw_accel: float = 3.0,
          yaw_jerk: float = 30.0) -> Trajectory:
     """Spin on the spot: position fixed, yaw rate up to ``yaw_rate``, ``turns`` full turns."""
-    rate = StepSum()
-    lead = 0.25
-    t = speed_change_steps(rate, lead, yaw_rate, yaw_accel, yaw_jerk)
-    # ``rate`` holds the yaw acceleration steps; the yaw rate is their integral.
-    ramp_angle = yaw_rate * (t - lead)
-    t += max(2.0 * np.pi * turns - ramp_angle, 0.0) / yaw_rate
-    t = speed_change_steps(rate, t, -yaw_rate, yaw_accel, yaw_jerk)
+    rate = StepSum()          # the yaw acceleration steps; the yaw rate is their integral
+    _, t = _turns(rate, 0.25, yaw_rate, turns, yaw_accel, yaw_jerk)
 
-    def yaw(tt):
-        acc, _, _, r = rate.value(tt)
-        # psi = integral of r: integrate the analytic yaw rate with Simpson on the sample grid.
-        fine = np.linspace(0.0, tt[-1], 4 * (len(tt) - 1) + 1)
-        _, _, _, rf = rate.value(fine)
-        psi = cumulative_simpson(rf, x=fine, initial=0.0)[::4]
-        return psi, r, acc
-
-    p = PathProfile(yaw_function=yaw)
+    p = PathProfile(yaw_function=_yaw_of(rate))
     return _path("spin", p, t, dt, yaw_rate=yaw_rate, turns=turns)
 
 
+def _yaw_of(rate: StepSum, yaw0: float = 0.0):
+    """A PathProfile.yaw_function of a step sum of yaw acceleration: psi = yaw0 + the integral of
+    the analytic yaw rate (Simpson on a grid four times finer than the samples), r, r_dot."""
+    def yaw(tt):
+        acc, _, _, r = rate.value(tt)
+        fine = np.linspace(0.0, tt[-1], 4 * (len(tt) - 1) + 1)
+        _, _, _, rf = rate.value(fine)
+        return yaw0 + cumulative_simpson(rf, x=fine, initial=0.0)[::4], r, acc
+    return yaw
+
+
+def _turns(rate: StepSum, t0: float, yaw_rate: float, turns: float, yaw_accel: float, yaw_jerk: float) -> tuple:
+    """Add to ``rate`` a spin of ``turns`` full turns from ``t0`` at up to ``yaw_rate`` (negative:
+    clockwise); returns (the time the yaw rate starts to fall, the time it is at rest again)."""
+    t = speed_change_steps(rate, t0, yaw_rate, yaw_accel, yaw_jerk)
+    t += max(2.0 * np.pi * turns - abs(yaw_rate) * (t - t0), 0.0) / abs(yaw_rate)
+    return t, speed_change_steps(rate, t, -yaw_rate, yaw_accel, yaw_jerk)
+
+
+def spin_then_translate(dt: float, turns: float = 3.0, yaw_rate: float = 1.5, speed: float = 2.0,
+                        distance: float = 6.0, heading: float = math.pi / 2, accel: float = 2.0,
+                        jerk: float = 20.0) -> Trajectory:
+    """``turns`` full turns on the spot, then a straight translation in world direction ``heading``
+    (sideways to the body, whose heading is back at 0) with the heading held."""
+    rate = StepSum()
+    _, t_rest = _turns(rate, 0.25, yaw_rate, turns, 3.0, 30.0)
+    p = PathProfile(heading0=heading, yaw_function=_yaw_of(rate))
+    t_go = t_rest + 0.25
+    t = speed_change_steps(p.accel, t_go, speed, accel, jerk)
+    t += max(distance - speed * (t - t_go), 0.0) / speed
+    return _path("spin_then_translate", p, _stop(p, t, speed, accel, jerk), dt, turns=turns, speed=speed)
+
+
+def circle_backwards_spinning(dt: float, radius: float = 4.0, speed: float = 2.0, laps: float = 1.0,
+                              yaw_rate: float = -1.0, accel: float = 1.5, jerk: float = 15.0) -> Trajectory:
+    """A circle of ``radius`` (counter-clockwise, ``laps`` times) started facing backwards (the
+    body's heading opposite to the path's) while the body spins at ``yaw_rate`` the other way."""
+    p = PathProfile(curvature=StepSum(f0=1.0 / radius))
+    t_end_acc = speed_change_steps(p.accel, 0.25, speed, accel, jerk)
+    length = 2.0 * np.pi * radius * laps
+    t = t_end_acc + max(length - speed * (t_end_acc - 0.25) - speed * speed / (2.0 * accel), 0.0) / speed
+    t_stop = _stop(p, t, speed, accel, jerk)
+    rate = StepSum()
+    turns = abs(yaw_rate) * (t_stop - t_end_acc) / (2.0 * np.pi)
+    _, t_rest = _turns(rate, 0.25, yaw_rate, turns, 2.0, 20.0)
+    p.yaw_function = _yaw_of(rate, yaw0=np.pi)
+    return _path("circle_backwards_spinning", p, max(t_stop, t_rest), dt, radius=radius, speed=speed,
+                 yaw_rate=yaw_rate)
+
+
 def translate_and_yaw(dt: float, speed: float = 3.0, yaw_rate: float = 1.0, distance: float = 12.0,
-                      accel: float = 2.0, jerk: float = 20.0) -> Trajectory:
-    """Straight translation along world x while the body yaws independently (one full turn at up to
-    ``yaw_rate``): the path direction and the heading are decoupled."""
+                      accel: float = 2.0, jerk: float = 20.0, turns: float = 1.0) -> Trajectory:
+    """Straight translation along world x while the body yaws independently (``turns`` full turns
+    at up to ``yaw_rate``): the path direction and the heading are decoupled."""
     p = PathProfile()
     t_end_acc = speed_change_steps(p.accel, 0.25, speed, accel, jerk)
     t = t_end_acc + max(distance - speed * (t_end_acc - 0.25), 0.0) / speed
     t_stop = _stop(p, t, speed, accel, jerk)
     spin_profile = StepSum()
-    ts = speed_change_steps(spin_profile, t_end_acc, yaw_rate, 2.0, 20.0)
-    ts += max(2.0 * np.pi - yaw_rate * (ts - t_end_acc), 0.0) / yaw_rate
-    speed_change_steps(spin_profile, ts, -yaw_rate, 2.0, 20.0)
-
-    def yaw(tt):
-        from scipy.integrate import cumulative_simpson
-        acc, _, _, r = spin_profile.value(tt)
-        fine = np.linspace(0.0, tt[-1], 4 * (len(tt) - 1) + 1)
-        _, _, _, rf = spin_profile.value(fine)
-        return cumulative_simpson(rf, x=fine, initial=0.0)[::4], r, acc
-
-    p.yaw_function = yaw
-    return _path("translate_and_yaw", p, max(t_stop, ts + 1.5), dt, speed=speed, yaw_rate=yaw_rate)
+    ts, _ = _turns(spin_profile, t_end_acc, yaw_rate, turns, 2.0, 20.0)
+    p.yaw_function = _yaw_of(spin_profile)
+    return _path("translate_and_yaw", p, max(t_stop, ts + 1.5), dt, speed=speed, yaw_rate=yaw_rate, turns=turns)
 
 
 @dataclass(frozen=True)
@@ -306,6 +333,14 @@ MANOEUVRES: dict[str, ManoeuvreSpec] = {
     "spin": ManoeuvreSpec(spin, "spin on the spot, one turn at up to 1.5 rad/s"),
     "translate_and_yaw": ManoeuvreSpec(translate_and_yaw,
                                        "straight translation with one independent full yaw turn"),
+    "translate_four_turns": ManoeuvreSpec(translate_and_yaw,
+                                          "translation at 2 m/s while the body turns four revolutions in 10 s",
+                                          dict(speed=2.0, distance=20.0, turns=4.0, yaw_rate=2.6)),
+    "spin_then_translate": ManoeuvreSpec(spin_then_translate,
+                                         "three revolutions on the spot, then a sideways translation"),
+    "circle_backwards_spinning": ManoeuvreSpec(circle_backwards_spinning,
+                                               "R = 4 m circle started facing backwards, the body spinning "
+                                               "the other way"),
 }
 
 
