@@ -8,7 +8,7 @@ import math
 import numba
 import numpy as np
 
-from agv_vehicle._kernels import _tyre, corner_velocity, to_wheel_plane
+from agv_vehicle._kernels import _tyre, corner_velocity, relax as _relax, to_wheel_plane
 
 # State vector layout: scalars, then per-wheel blocks of four (wheel order [1L, 1R, 2L, 2R]) that
 # start at the *0 offsets; the kernel reads s[OMEGA0 + i] (numba folds the module constants).
@@ -55,14 +55,6 @@ P_LT_AX = 41
 P_LT_AY = 47
 LT_A11, LT_A12, LT_A21, LT_A22, LT_B1, LT_B2 = range(6)
 N_PARAMS = 53
-
-
-@numba.njit(cache=True, inline="always")
-def _relax(x, u, rate, h):
-    """Exact update of x' = u - rate * x over h (constant u, rate); finite for rate -> 0."""
-    if rate * h > 1e-9:
-        return x * math.exp(-rate * h) - u * math.expm1(-rate * h) / rate
-    return x + u * h
 
 
 @numba.njit(cache=True)

@@ -69,6 +69,26 @@ def corner_velocity(vx, vy, r, x, y):
     return vx - r * y, vy + r * x
 
 
+@numba.njit(cache=True, inline="always")
+def relax(x, u, rate, h):
+    """Exact update of x' = u - rate * x over h (constant u, rate); finite for rate -> 0. The
+    transient slip of a tyre (relaxation length sigma): sigma x' + |v_wx| x = s, so u = s / sigma
+    and rate = |v_wx| / sigma (the simulator's substeps, the estimator's samples)."""
+    if rate * h > 1e-9:
+        return x * math.exp(-rate * h) - u * math.expm1(-rate * h) / rate
+    return x + u * h
+
+
+@numba.njit(cache=True)
+def transient_slips(kappa, alpha, omega, vwx, vwy, wheel_radius, sigma, h):
+    """Advance the transient slips ``kappa``, ``alpha`` (4,) in place over ``h`` by the
+    relaxation-length law of the simulator."""
+    for i in range(kappa.size):
+        rate = abs(vwx[i]) / sigma
+        kappa[i] = relax(kappa[i], (omega[i] * wheel_radius - vwx[i]) / sigma, rate, h)
+        alpha[i] = relax(alpha[i], -vwy[i] / sigma, rate, h)
+
+
 @numba.njit(cache=True)
 def to_wheel_plane(vcx, vcy, c, s):
     """A body-frame vector resolved in the plane of a wheel steered by (cos, sin) = (c, s): (along

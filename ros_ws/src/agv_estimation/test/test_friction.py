@@ -1,0 +1,109 @@
+"""The friction-scale estimator against first principles and the closed loop.
+
+- At slips near the tyres' peak, with the IMU measuring what a floor of scale 0.7 gives, the filter
+  finds 0.7; the measured acceleration is the model's s * a_1 exactly, so the estimate is exact.
+- At gentle slips it holds its prior (no update, growing variance).
+- On the simulator (transient tyres, load transfer, sensor noise), a circle driven past the
+  adhesion of a 0.7 floor: within 10 % of 0.7 within 1 s of the tyres working above 60 %;
+  a lane change on the nominal floor: never below 0.9 of the prior.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agv_estimation.friction import FrictionEstimator, FrictionSettings
+from agv_vehicle import VehicleModel, load_vehicle_params
+
+MODEL = VehicleModel(load_vehicle_params())
+DT = 0.0025
+
+
+def straight_with_steer(alpha: float, mu_true: float):
+    """6 m/s straight ahead, every wheel steered by atan(alpha) (lateral slip alpha), rolling
+    freely: the slips, and the acceleration a floor of scale ``mu_true`` gives at them."""
+    v = np.array([6.0, 0.0, 0.0])
+    delta = np.full(4, math.atan(alpha))
+    vwx = 6.0 * np.cos(delta)
+    omega = vwx / MODEL.wheel_radius
+    # the loads of the resulting acceleration: iterate the quasi-static loads to a fixed point
+    accel = np.zeros(2)
+    for _ in range(50):
+        fz = MODEL.quasi_static_loads(accel[0], accel[1])
+        f = MODEL.tyre.forces(np.zeros(4), np.full(4, alpha), fz, mu_true)
+        fxb, fyb = MODEL.body_forces(f.fx, f.fy, delta)
+        accel = np.array([fxb.sum(), fyb.sum()]) / MODEL.mass
+    return v, omega, delta, accel
+
+
+def test_near_the_peak_the_filter_finds_the_floor():
+    est = FrictionEstimator(MODEL, FrictionSettings(), DT)
+    v, omega, delta, accel = straight_with_steer(0.12, 0.7)     # alpha at the peak (tan 7 deg)
+    states = [est.update(v, omega, delta, accel) for _ in range(80)]   # 0.2 s
+    assert states[-1].utilisation > 0.9 and states[-1].excited
+    assert states[-1].mu == pytest.approx(0.7, abs=0.01), states[-1]
+    # the first 0.05 s make the excitation sustained; every sample after it updates
+    assert states[-1].std < 0.05 and est.updates >= 60 and est.gated == 0, (est.updates, est.gated)
+
+
+def test_at_gentle_slips_it_holds_its_prior_and_says_so():
+    est = FrictionEstimator(MODEL, FrictionSettings(), DT)
+    v, omega, delta, accel = straight_with_steer(0.01, 0.7)      # a 0.7 floor, but barely used
+    states = [est.update(v, omega, delta, accel) for _ in range(400)]
+    assert states[-1].utilisation < 0.2
+    assert est.updates == 0 and states[-1].mu == 1.0 and not states[-1].excited
+    assert states[-1].std > FrictionSettings().prior_std       # less sure with time
+
+
+def test_bad_settings_are_refused():
+    with pytest.raises(ValueError, match="accel_noise"):
+        FrictionSettings(accel_noise=0.0)
+    with pytest.raises(ValueError, match="prior"):
+        FrictionSettings(prior=5.0)
+
+
+def closed_loop_estimates(manoeuvre: str, plant_mu: float):
+    """The estimator run over a closed-loop simulation (the controller told nothing) on the
+    quantities the estimator node has: the state estimate's body velocity, the measured wheel
+    speeds and steer angles, the body acceleration (the IMU's, noise-free here)."""
+    from agv_bringup.closed_loop import ClosedLoop, LoopConfig
+    from agv_plant_sim.plant import PlantSettings
+    from agv_trajectory.manoeuvres import generate
+    loop = ClosedLoop(generate(manoeuvre), LoopConfig(plant=PlantSettings(mu_scale=(plant_mu,) * 4)))
+    log = loop.run()
+    twist = log["truth_twist"]
+    vdot = np.gradient(twist, DT, axis=0)
+    accel = np.column_stack([vdot[:, 0] - twist[:, 2] * twist[:, 1], vdot[:, 1] + twist[:, 2] * twist[:, 0]])
+    est = FrictionEstimator(MODEL, FrictionSettings(), DT)
+    states = [est.update(log["est_twist"][k], log["omega"][k], log["delta"][k], accel[k]) for k in range(len(accel))]
+    return log["t"], states
+
+
+def test_on_the_simulator_past_the_adhesion_of_a_slippery_floor():
+    t, states = closed_loop_estimates("steady_cornering", 0.7)
+    mu = np.array([s.mu for s in states])
+    hard = np.array([s.utilisation > 0.6 for s in states])
+    # the start of the first stretch of 0.25 s above 60 % of the adhesion
+    run = np.convolve(hard, np.ones(100), "valid")
+    start = int(np.flatnonzero(run == 100)[0])
+    within = start + int(round(1.0 / DT))
+    assert mu.min() > 0.63                                        # never a drop below the real floor
+    assert np.all(np.abs(mu[within:] - 0.7) < 0.07), (t[within], mu[within:].min(), mu[within:].max())
+
+
+def test_on_a_gentle_manoeuvre_on_the_nominal_floor_it_never_drops():
+    _, states = closed_loop_estimates("lane_change", 1.0)
+    assert min(s.mu for s in states) >= 0.9, min(s.mu for s in states)
+
+
+def test_a_j_turn_on_the_nominal_floor_finds_it_nominal():
+    """The J-turn works the tyres at 80 % of their peak for 3 s: the estimate stays within 10 % of
+    the nominal floor, also through the exit transient (the relaxation length and the load
+    transfer lag are modelled as the simulator has them)."""
+    _, states = closed_loop_estimates("j_turn", 1.0)
+    mu = np.array([s.mu for s in states])
+    assert np.abs(mu - 1.0).max() < 0.1, (mu.min(), mu.max())
+    assert sum(s.excited for s in states) > 800
