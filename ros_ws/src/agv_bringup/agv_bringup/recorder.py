@@ -38,6 +38,7 @@ KNOWN_TOPICS = {
     topics.IMU: ("sensor_msgs/msg/Imu", 400.0),
     topics.MAGNET_GRID: ("geometry_msgs/msg/PoseWithCovarianceStamped", 100.0),
     topics.STATE_ESTIMATE: ("nav_msgs/msg/Odometry", 400.0),
+    topics.FRICTION_ESTIMATE: ("agv_msgs/msg/FrictionEstimate", 400.0),
     topics.GROUND_TRUTH: ("nav_msgs/msg/Odometry", 400.0),
     topics.PLANT_STATE: ("agv_msgs/msg/PlantState", 400.0),
     topics.DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", 0.0),

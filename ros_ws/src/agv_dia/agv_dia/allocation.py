@@ -207,7 +207,7 @@ class DynamicInverse:
         if st.load_estimate == "reference":
             cb, sb = math.cos(theta - psi), math.sin(theta - psi)
             a_bx, a_by = cb * command[0] - sb * command[1], sb * command[0] + cb * command[1]
-            fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit)
+            fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit * st.mu_scale)
         else:
             fz = m.fz_static.copy()
         flipped = kin.flip != 0.0

@@ -8,6 +8,7 @@ a safe hold (wheel speed references decay, steer held, slips zero) and a diagnos
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import time
@@ -98,6 +99,8 @@ class DiaNode(Node):
         if p["closed_loop"]:
             wire.subscribe_decoded(self, Odometry, topics.STATE_ESTIMATE, self.on_estimate, qos.CONTROL,
                                    lambda exc: self.on_malformed("state estimate", exc))
+        self.friction_estimates: collections.deque = collections.deque(maxlen=400)
+        self.friction_scale = 1.0               # the estimate in use (relative to mu_scale)
         if p["use_friction_estimate"]:
             self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction,
                                      qos.CONTROL)
@@ -142,6 +145,7 @@ class DiaNode(Node):
             return
         tracking, tuned = built
         tracking.integral[:] = self.tracking.integral      # the integral state carries over
+        tracking.limits[:] = self.tracking.limits          # and the friction scale of its limits
         self.tracking = tracking
         self.dia.use(tuned)
         self.diag.publish(force=True)
@@ -225,12 +229,33 @@ class DiaNode(Node):
                 self.publish_hold(stamp)
 
     def on_friction(self, msg: FrictionEstimate) -> None:
-        if math.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0:
-            mu = min(max(self.p["mu_scale"] * msg.mu_scale, 0.05), 3.0)
-            self.dia.settings = dataclasses.replace(self.settings, mu_scale=mu)
+        """An estimate of the floor's friction scale: kept by stamp, used from the next sample on
+        (apply_friction). Out of range or not finite: rejected and counted."""
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        if not (math.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0):
+            self.guard.reject(topics.FRICTION_ESTIMATE, f"friction scale {msg.mu_scale} outside [0.05, 3]")
+            return
+        self.friction_estimates.append((stamp, msg.mu_scale))
+
+    def apply_friction(self, stamp_ns: int) -> None:
+        """The newest friction estimate stamped before this sample scales, as one value, the DIA's
+        tyre model, its load clip and the tracking controller's achievable accelerations (an
+        estimate of the same stamp may still be on its way: the older one keeps lockstep runs
+        deterministic)."""
+        newest = None
+        while self.friction_estimates and self.friction_estimates[0][0] < stamp_ns:
+            newest = self.friction_estimates.popleft()[1]
+        if newest is None or newest == self.friction_scale:
+            return
+        self.friction_scale = newest
+        mu = min(max(self.p["mu_scale"] * newest, 0.05), 3.0)
+        self.dia.settings = dataclasses.replace(self.settings, mu_scale=mu)
+        self.tracking.scale_limits(mu)
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
         self.apply_live()                  # a parameter change takes effect at a sample boundary
+        if self.p["use_friction_estimate"]:
+            self.apply_friction(stamp_ns)
         prepared = msgs["reference"]
         try:
             if isinstance(prepared, Exception):

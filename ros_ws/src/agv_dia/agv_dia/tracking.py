@@ -82,9 +82,15 @@ def rotate_to_path(theta: float, vec_xy) -> np.ndarray:
 
 
 class TrackingController:
+    def scale_limits(self, friction_scale: float) -> None:
+        """The achievable accelerations of a floor of ``friction_scale`` (the tyres' forces scale
+        with it)."""
+        self.limits = self.nominal_limits * friction_scale
+
     def __init__(self, settings: TrackingSettings, accel_limits, sample_time: float):
         self.settings = settings
-        self.limits = settings.saturation * np.asarray(accel_limits, float)
+        self.nominal_limits = settings.saturation * np.asarray(accel_limits, float)
+        self.limits = self.nominal_limits.copy()
         self.ts = sample_time
         wn = 2.0 * math.pi * np.array([settings.bandwidth_translation, settings.bandwidth_translation,
                                        settings.bandwidth_yaw])

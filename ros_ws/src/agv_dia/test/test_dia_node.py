@@ -179,3 +179,31 @@ def test_live_solver_settings_are_range_checked_and_bound_the_next_samples(graph
     after = [iterations(k) for k in range(4, 12)]
     assert max(after) == 1 and node.dia.solver.settings.max_iterations == 1, after
     assert node.diag.values["last_parameter_change"] == "max_iterations=1"
+
+
+def test_one_friction_estimate_scales_the_tyre_model_the_load_clip_and_the_tracking_limits(graph):
+    """The newest estimate stamped before the sample is used (the one of the same stamp may still
+    be on its way); one value reaches the DIA's tyre model and load clip and the tracking
+    controller's achievable accelerations; an estimate out of range is rejected."""
+    from agv_msgs.msg import FrictionEstimate
+    node = graph[0]
+    nominal = node.tracking.nominal_limits.copy()
+
+    def estimate(stamp_ns, mu):
+        msg = FrictionEstimate()
+        msg.header.stamp = ns_to_stamp(stamp_ns)
+        msg.mu_scale, msg.mu_scale_std, msg.excited = mu, 0.02, True
+        node.on_friction(msg)
+
+    estimate(0, 0.9)
+    estimate(2_500_000, 0.7)
+    node.apply_friction(2_500_000)
+    assert node.dia.settings.mu_scale == pytest.approx(0.9)
+    assert node.tracking.limits == pytest.approx(0.9 * nominal)
+    node.apply_friction(5_000_000)
+    assert node.dia.settings.mu_scale == pytest.approx(0.7) and node.friction_scale == 0.7
+    assert node.tracking.limits == pytest.approx(0.7 * nominal)
+    before = node.guard.implausible
+    estimate(7_500_000, float("nan"))
+    estimate(7_500_000, 5.0)
+    assert node.guard.implausible == before + 2 and not node.friction_estimates

@@ -74,6 +74,13 @@ class FrictionEstimator:
         self.slip_peak = np.array([tp.longitudinal.slip_peak, tp.lateral.slip_peak])
         self.slip_ratio = 0.0           # the largest combined slip of the last sample, in peak slips
         self.relaxation_length = tp.relaxation_length
+        # the simulator's load-transfer filter on the measured accelerations (its discretisation,
+        # scipy's expm, made here: nothing in a sample calls LAPACK, whose threads a real-time
+        # node must not wake)
+        self.load_filter = LoadTransferFilter(model, sample_time)
+        # compile (or load) the transient-slip kernel now, not in the first sample
+        kinematics.advance_transient_slips(np.zeros(4), np.zeros(4), np.zeros(4), np.ones(4), np.zeros(4),
+                                           1.0, 1.0, sample_time)
         self.reset()
 
     def reset(self) -> None:
@@ -82,7 +89,7 @@ class FrictionEstimator:
         self.since_update = math.inf
         self.excited_for = 0.0          # how long the tyres have been working hard [s]
         self.kappa_t = self.alpha_t = None   # the transient slips (relaxation length) [-]
-        self.load_filter = None              # the simulator's load-transfer filter, on the measured accelerations
+        self.load_filter_started = False     # the load-transfer filter starts at the first measurement
         self.updates = 0
         self.gated = 0
 
@@ -101,9 +108,9 @@ class FrictionEstimator:
             kinematics.advance_transient_slips(self.kappa_t, self.alpha_t, omega, vwx, vwy, m.wheel_radius,
                                                self.relaxation_length, self.dt)
         kappa, alpha = self.kappa_t, self.alpha_t
-        if self.load_filter is None:
-            self.load_filter = LoadTransferFilter(m, self.dt)
+        if not self.load_filter_started:
             self.load_filter.reset(float(accel[0]), float(accel[1]))
+            self.load_filter_started = True
         fz = self.load_filter.step(float(accel[0]), float(accel[1]))    # the body's pitch and roll lag
         f = m.tyre.forces(kappa, alpha, fz, 1.0)
         fxb, fyb = m.body_forces(f.fx, f.fy, np.asarray(delta, float))
@@ -124,8 +131,10 @@ class FrictionEstimator:
         self.excited_for = self.excited_for + self.dt if hard else 0.0
         if self.excited_for >= self.s.sustained and self.slip_ratio <= self.s.max_slip_ratio:
             innovation = accel - self.mu * a1
-            s_cov = self.var * np.outer(a1, a1) + self.s.accel_noise ** 2 * np.eye(2)
-            s_inv = np.linalg.inv(s_cov)
+            r2 = self.s.accel_noise ** 2            # S = var a1 a1^T + r2 I, inverted in closed form
+            s00, s01, s11 = self.var * a1[0] * a1[0] + r2, self.var * a1[0] * a1[1], self.var * a1[1] * a1[1] + r2
+            det = s00 * s11 - s01 * s01
+            s_inv = np.array([[s11, -s01], [-s01, s00]]) / det
             if float(innovation @ s_inv @ innovation) <= self.s.gate:
                 gain = self.var * a1 @ s_inv
                 self.mu = float(np.clip(self.mu + gain @ innovation, *MU_BOUNDS))

@@ -10,6 +10,8 @@ with a diagnostic instead of publishing garbage. Runs unchanged behind the simul
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
@@ -20,10 +22,12 @@ from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, planar_pose_of
 from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
 from agv_common.sync import StampSynchronizer
+from agv_msgs.msg import FrictionEstimate
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
 
 from ._kernels import BG, BODY_TWIST, POSE, X, Y
 from .ekf import EkfSettings, PlanarEkf
+from .friction import FrictionEstimator, FrictionSettings
 
 PARAMS = (
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
@@ -39,6 +43,13 @@ PARAMS = (
     ParamSpec("magnet_noise", 0.005, "magnet-grid position noise", "m", 1e-6, 1.0, live=True),
     ParamSpec("magnet_yaw_noise", 0.002, "magnet-grid heading noise", "rad", 1e-6, 1.0, live=True),
     ParamSpec("gate", 16.27, "Mahalanobis gate of the magnet fixes (chi^2, 3 dof)", "", 1.0, 1000.0, live=True),
+    ParamSpec("friction_estimate", True, "estimate the floor's friction scale -> /agv/friction_estimate"),
+    ParamSpec("friction_prior", 1.0, "friction scale before any evidence", "", 0.05, 3.0),
+    ParamSpec("friction_prior_std", 0.3, "its standard deviation", "", 0.001, 3.0),
+    ParamSpec("friction_drift", 0.1, "random walk of the friction scale", "1/sqrt(s)", 1e-4, 10.0),
+    ParamSpec("friction_accel_noise", 0.5, "IMU noise and model error of the predicted acceleration", "m/s^2",
+              0.01, 10.0),
+    ParamSpec("friction_excitation", 0.6, "update above this share of the nominal tyre's peak force", "", 0.05, 1.0),
     ParamSpec("outage_warning", 0.5, "diagnose when no fix was used for this long", "s", 0.01, 100.0, live=True),
 )
 
@@ -53,6 +64,11 @@ class EstimatorNode(Node):
         self.relaxation_length = params.tyre.relaxation_length
         self.sample_time = params.control.sample_time
         self.ekf = PlanarEkf(self.settings_of(p), model, self.sample_time, p["slip_aware"])
+        self.friction = None
+        if p["friction_estimate"]:
+            self.friction = FrictionEstimator(model, FrictionSettings(
+                prior=p["friction_prior"], prior_std=p["friction_prior_std"], drift=p["friction_drift"],
+                accel_noise=p["friction_accel_noise"], excitation=p["friction_excitation"]), self.sample_time)
         x0 = np.zeros(7)
         x0[:3], x0[3:6] = p["initial_pose"], p["initial_velocity"]
         self.ekf.reset(x0)
@@ -61,6 +77,8 @@ class EstimatorNode(Node):
         self.limits = PlausibilityLimits.from_params(params)
         self.guard = InputGuard(self, self.diag, int(round(params.control.sample_time * 1e9)))
         self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.PUBLISH)
+        if self.friction is not None:
+            self.pub_friction = wire.WirePublisher(self, FrictionEstimate, topics.FRICTION_ESTIMATE, qos.PUBLISH)
         self.encoder = wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME)
         self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
         wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
@@ -155,6 +173,9 @@ class EstimatorNode(Node):
                                                    ekf.twist_covariance))
         self.published += 1
         self.published_ns = stamp_ns
+        if self.friction is not None:
+            fr = self.friction.update(ekf.x[BODY_TWIST], joints["omega"], joints["delta"], msgs["imu"][1])
+            self.pub_friction.send(stamp_ns, mu_scale=fr.mu, mu_scale_std=fr.std, excited=fr.excited)
         self.diag.progress_ns = stamp_ns
         # A fix stamped t_k is applied after the estimate of t_k is out, whatever order the topics
         # arrived in (the filter's result then does not depend on DDS delivery order).
@@ -169,6 +190,9 @@ class EstimatorNode(Node):
                       rejected=self.rejected, position_std_m=round(float(np.sqrt(ekf.P[0, 0])), 4),
                       gyro_bias=round(float(ekf.x[BG]), 5), dropped=self.sync.total_dropped(),
                       duplicate_fixes=self.duplicate_fixes)
+        if self.friction is not None:
+            values.update(friction_scale=round(self.friction.mu, 4), friction_std=round(math.sqrt(self.friction.var), 4),
+                          friction_updates=self.friction.updates)
         if outage > self.p["outage_warning"]:
             self.diag.warn(f"no magnet fix for {outage:.2f} s: dead reckoning", **values)
         elif not reason:

@@ -12,4 +12,10 @@
     magnet_noise: 0.005                 # magnet-grid position noise [m]
     magnet_yaw_noise: 0.002             # magnet-grid heading noise [rad]
     gate: 16.27                         # Mahalanobis gate of the magnet fixes (chi^2, 3 dof)
+    friction_estimate: true             # estimate the floor's friction scale -> /agv/friction_estimate
+    friction_prior: 1.0                 # friction scale before any evidence
+    friction_prior_std: 0.3             # its standard deviation
+    friction_drift: 0.1                 # random walk of the friction scale [1/sqrt(s)]
+    friction_accel_noise: 0.5           # IMU noise and model error of the predicted acceleration [m/s^2]
+    friction_excitation: 0.6            # update above this share of the nominal tyre's peak force
     outage_warning: 0.5                 # diagnose when no fix was used for this long [s]

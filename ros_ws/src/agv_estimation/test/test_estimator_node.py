@@ -118,3 +118,28 @@ def test_live_magnet_noise_changes_the_gain_of_the_next_fix():
         assert h.node.diag.values["last_parameter_change"] == "magnet_noise=0.05"
     finally:
         h.close()
+
+
+def test_the_friction_estimate_is_published_each_sample_and_holds_its_prior_at_rest():
+    """At rest the tyres give nothing: /agv/friction_estimate carries the prior, not excited, with
+    the stamp of each sensor sample."""
+    from agv_msgs.msg import FrictionEstimate
+    from agv_common.testing import spin_until
+    h = NodeHarness(lambda ctx: EstimatorNode(context=ctx),
+                    outputs={"friction": (FrictionEstimate, topics.FRICTION_ESTIMATE, qos.CONTROL)},
+                    inputs={"joints": (JointState, topics.JOINT_STATES, qos.CONTROL),
+                            "imu": (Imu, topics.IMU, qos.CONTROL)})
+    try:
+        got = h.got["friction"]
+        for k in range(20):
+            imu = Imu()
+            imu.header.stamp = ns_to_stamp(k * 2_500_000)
+            h.pubs["imu"].publish(imu)
+            h.pubs["joints"].publish(typed(testing.joint_state(k * 2_500_000, JOINT_NAMES, *[np.zeros(4)] * 4),
+                                           JointState))
+            assert spin_until(h.ex, lambda: len(got) > k, 2.0), k
+        assert [m.header.stamp.nanosec + m.header.stamp.sec * 10**9 for m in got] == [k * 2_500_000 for k in range(20)]
+        assert all(m.mu_scale == 1.0 and not m.excited for m in got)
+        assert got[-1].mu_scale_std > got[0].mu_scale_std >= 0.3
+    finally:
+        h.close()
