@@ -12,8 +12,6 @@ ends the run with a :class:`RunError` naming it and the cause (agv_bringup.liven
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
 import os
 import random
 import signal
@@ -23,10 +21,10 @@ from pathlib import Path
 from agv_common import hops
 from agv_common.supervision import SUPERVISOR_ENV
 
-from . import netns
+from . import monitor, split_run
 from .hop_report import format_rows, hop_rows
 
-from .liveness import LivenessMonitor, links_missing, parse_links
+from .liveness import LivenessMonitor, parse_links
 from .processes import NodeProcesses
 from .procstat import machine_cpu_times, steal_share
 from .run_params import RunError, build_trajectory, node_parameters
@@ -34,28 +32,6 @@ from .scheduling import watch_from_above
 from .spec import GRAPH, REQUIRED_MATCHES, NodeSpec, RunInterrupted, RunOptions, chain_of, graph_of
 
 __all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
-
-
-# --split: discovery on the link's subnet (not localhost), over UDP only: shared memory reaches
-# across network namespaces on one machine and would bypass the link.
-SPLIT_ENV = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
-
-
-@contextlib.contextmanager
-def _environ(values: dict, drop=()):
-    """``os.environ`` with ``values`` set and ``drop`` removed, restored afterwards."""
-    saved = {k: os.environ.get(k) for k in (*values, *drop)}
-    os.environ.update(values)
-    for k in drop:
-        os.environ.pop(k, None)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
 
 
 class GraphRun:
@@ -79,15 +55,10 @@ class GraphRun:
         self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
         self.env[SUPERVISOR_ENV] = str(os.getpid())
         if opts.split:
-            reason = netns.unavailable_reason()
-            if reason is not None:
-                raise RunError(f"--split needs two network namespaces joined by a veth pair: {reason}")
-            self.env.update(SPLIT_ENV)
-            for key in ("ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY"):
-                self.env.pop(key, None)
+            split_run.prepare_environment(self.env)
         if opts.split or opts.measure_hops:
             self.env[hops.ENV] = "1"
-        self.hosts: netns.SplitHosts | None = None
+        self.hosts = None            # netns.SplitHosts of a split run, in its own process
         self.host_of = {n.name: (n.host if opts.split else "host") for n in self.nodes()}
         self.hops: list = []        # hop_report.Hop rows, when measured
         self.processes = NodeProcesses(self.run_dir, self.env, self.say)
@@ -146,67 +117,13 @@ class GraphRun:
                 signal.signal(s, handler)
 
     def _run(self) -> dict:
-        """On one host, or (--split) on two: the namespaces made, the environment of the two-host
-        discovery set for this process too, and the runner's own node on the desk host."""
+        """On one host, or (--split) on two (agv_bringup.split_run: in a process of its own, the
+        namespaces made, the runner's node on the desk host)."""
         if not self.opts.split:
             return self._run_graph()
         if not self.in_split_process:
-            return self._run_in_split_process()
-        with netns.SplitHosts() as self.hosts, _environ(SPLIT_ENV, drop=("ROS_STATIC_PEERS", "ROS_LOCALHOST_ONLY")):
-            link = self.hosts.link()
-            self.say("two hosts: " + ", ".join(f"{h} {dev} {addr}" for h, (dev, addr) in link.items())
-                     + f" (network namespaces {', '.join(self.hosts.names.values())}); discovery SUBNET, "
-                     f"ROS_DOMAIN_ID {self.env['ROS_DOMAIN_ID']}")
-            leave_desk = self.hosts.enter("desk")
-            try:
-                return self._run_graph()
-            finally:
-                leave_desk()
-
-    def _run_in_split_process(self) -> dict:
-        """The split run in a process of its own (agv_bringup.split_run: a DDS participant keeps
-        the network it was made in for the life of its process); SIGINT/SIGTERM forwarded to it."""
-        import pickle
-        import subprocess
-        import sys
-        opts = dataclasses.replace(self.opts, run_dir=str(self.run_dir),
-                                   bag=str(self.bag_path) if self.bag_path else "")
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        request, answer = self.run_dir / "split_request.pickle", self.run_dir / "split_answer.pickle"
-        request.write_bytes(pickle.dumps((opts, self.root)))
-        answer.unlink(missing_ok=True)
-        env = dict(os.environ)
-        env[SUPERVISOR_ENV] = str(os.getpid())          # it dies with this process
-        proc = subprocess.Popen([sys.executable, "-m", "agv_bringup.split_run", str(request), str(answer)], env=env)
-        forwarded_at = None
-        try:
-            while proc.poll() is None:
-                if self.interrupted is not None and forwarded_at is None:
-                    proc.send_signal(self.interrupted)
-                    forwarded_at = time.monotonic()
-                if forwarded_at is not None and time.monotonic() - forwarded_at > 10.0:
-                    proc.kill()                          # its own shutdown is bounded well below this
-                time.sleep(0.05)
-        finally:
-            if proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(timeout=10.0)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
-        if not answer.exists():
-            if self.interrupted is not None:
-                raise RunInterrupted(self.interrupted)
-            raise RunError(f"the split run's process ended (exit code {proc.returncode}) without a result; "
-                           f"logs in {self.run_dir}")
-        kind, value, extra = pickle.loads(answer.read_bytes())
-        if kind == "ok":
-            self.realtime = extra
-            return value
-        if kind == "interrupted":
-            raise RunInterrupted(value)
-        raise RunError(value)
+            return split_run.run_in_own_process(self)
+        return split_run.run_on_two_hosts(self)
 
     def _run_graph(self) -> dict:
         import rclpy
@@ -251,7 +168,7 @@ class GraphRun:
             mon.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
             start_client = mon.create_client(Trigger, topics.START_SIM if self.opts.plant == "sim"
                                              else topics.START_BRIDGE)
-            self.wait_for_graph(ex, mon, start_client, links)
+            monitor.wait_for_graph(self, ex, mon, start_client, links)
             scheduling = self.opts.scheduling
             if self.hosts is not None and scheduling == "auto":
                 # The two hosts share this machine's CPUs: the vehicle chain under SCHED_FIFO would
@@ -300,7 +217,7 @@ class GraphRun:
             self.wall = time.monotonic() - t0
             self.sim_time = live.sim_time
             if self.bag_path:
-                self.wait_for_recorder(ex, state["recorder"])
+                self.recorder_behind = monitor.wait_for_recorder(self, ex, state["recorder"])
             if state["hops"]:
                 self.hops = hop_rows(state["hops"], links, self.host_of)
                 for line in format_rows(self.hops, self.host_of):
@@ -328,44 +245,3 @@ class GraphRun:
                 "steal": steal_share(self.machine_start, self.machine_end),
                 "cpu_share": {n: (c - self.cpu_start.get(n, 0.0)) / max(self.wall, 1e-9)
                               for n, c in self.cpu.items()}}
-
-    def wait_for_recorder(self, ex, reports: list, timeout_s: float = 10.0) -> None:
-        """Until the recorder has every message published before the end: its newest stamp at
-        the end of the run and its count of stamped messages the same in two reports in a row.
-        Below the real-time chain in lockstep it can be seconds behind when the chain stops; a
-        fixed pause lost the last samples of a run now and then."""
-        end_s = self.sim_time - 0.5 * self.trajectory.dt
-        deadline = time.monotonic() + timeout_s
-        seen = len(reports)
-        while time.monotonic() < deadline:
-            self.check_alive()
-            ex.spin_once(timeout_sec=0.05)
-            fresh = reports[seen:]
-            if len(fresh) >= 2 and fresh[-1]["stamped"] == fresh[-2]["stamped"] and \
-                    float(fresh[-1].get("progress_s", "0")) >= end_s:
-                return
-        last = reports[-1] if reports else {}
-        self.recorder_behind = (f"newest stamp {last.get('progress_s', '?')} s of {self.sim_time:.3f} s, "
-                                f"{last.get('stamped', '?')} stamped messages")
-        self.say(f"warning: the recorder did not catch up within {timeout_s:.0f} s of the end (newest stamp "
-                 f"{last.get('progress_s', '?')} s of {self.sim_time:.3f} s): the bag may miss the last samples")
-
-    def wait_for_graph(self, ex, mon, start_client, links: dict) -> None:
-        """Every node up, every required topic in the graph, and every node's own endpoints
-        matched (from its heartbeat: a topic seen in the graph is not yet a matched link, and a
-        sample published before its reader matched is lost)."""
-        deadline = time.monotonic() + self.opts.startup_timeout
-        wanted = {n.name for n in self.nodes()}
-        required = self.required_matches()
-        while True:
-            self.check_alive()
-            ex.spin_once(timeout_sec=0.05)
-            up = set(mon.get_node_names())
-            in_graph = all(mon.count_publishers(t) >= p and mon.count_subscribers(t) >= s for t, p, s in required)
-            unmatched = links_missing(links, required)
-            if wanted <= up and in_graph and set(links) >= wanted and not unmatched and start_client.service_is_ready():
-                return
-            if time.monotonic() > deadline:
-                raise RunError(f"graph not ready after {self.opts.startup_timeout:.0f} s: nodes up "
-                               f"{sorted(up & wanted)}, missing {sorted(wanted - up)}, links not matched "
-                               f"{unmatched[:4]}; see the logs in {self.run_dir}")

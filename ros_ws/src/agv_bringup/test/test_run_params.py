@@ -71,3 +71,11 @@ def test_the_bridge_takes_the_simulators_place_on_a_bus_of_the_runs_own(tmp_path
     assert bridge["end_time"] == pytest.approx(run.end_time) and bridge["command_timeout"] == 0.5
     with pytest.raises(RunError, match="--plant bridge"):
         RunOptions(manoeuvre="lane_change", inject=("frame_loss:0.01@0",))
+
+
+def test_the_runner_module_keeps_to_one_concern():
+    """graph.py orchestrates the run; what it waits for (monitor), the split run (split_run), the
+    namespaces (netns) and the processes (processes) live in modules of their own."""
+    from pathlib import Path
+    import agv_bringup.graph as graph
+    assert len(Path(graph.__file__).read_text().splitlines()) <= 250

@@ -1,0 +1,54 @@
+"""What the graph runner waits for, on its monitor node: every node up and every link the first
+sample needs matched before the start, and the recorder caught up before the end."""
+
+from __future__ import annotations
+
+import time
+
+from .liveness import links_missing
+from .run_params import RunError
+
+
+def wait_for_graph(run, ex, mon, start_client, links: dict) -> None:
+    """Every node of ``run`` up, every required topic in the graph, and every node's own endpoints
+    matched (from its heartbeat: a topic seen in the graph is not yet a matched link, and a sample
+    published before its reader matched is lost)."""
+    deadline = time.monotonic() + run.opts.startup_timeout
+    wanted = {n.name for n in run.nodes()}
+    required = run.required_matches()
+    while True:
+        run.check_alive()
+        ex.spin_once(timeout_sec=0.05)
+        up = set(mon.get_node_names())
+        in_graph = all(mon.count_publishers(t) >= p and mon.count_subscribers(t) >= s for t, p, s in required)
+        unmatched = links_missing(links, required)
+        if wanted <= up and in_graph and set(links) >= wanted and not unmatched and start_client.service_is_ready():
+            return
+        if time.monotonic() > deadline:
+            raise RunError(f"graph not ready after {run.opts.startup_timeout:.0f} s: nodes up "
+                           f"{sorted(up & wanted)}, missing {sorted(wanted - up)}, links not matched "
+                           f"{unmatched[:4]}; see the logs in {run.run_dir}")
+
+
+def wait_for_recorder(run, ex, reports: list, timeout_s: float = 10.0) -> str | None:
+    """Until the recorder has every message published before the end: its newest stamp at the
+    end of the run and its count of stamped messages the same in two reports in a row (``reports``
+    the recorder's diagnostics values, appended as they come). Below the real-time chain in
+    lockstep it can be seconds behind when the chain stops; a fixed pause lost the last samples of
+    a run now and then. None when it caught up, else what it had."""
+    end_s = run.sim_time - 0.5 * run.trajectory.dt
+    deadline = time.monotonic() + timeout_s
+    seen = len(reports)
+    while time.monotonic() < deadline:
+        run.check_alive()
+        ex.spin_once(timeout_sec=0.05)
+        fresh = reports[seen:]
+        if len(fresh) >= 2 and fresh[-1]["stamped"] == fresh[-2]["stamped"] and \
+                float(fresh[-1].get("progress_s", "0")) >= end_s:
+            return None
+    last = reports[-1] if reports else {}
+    behind = (f"newest stamp {last.get('progress_s', '?')} s of {run.sim_time:.3f} s, "
+              f"{last.get('stamped', '?')} stamped messages")
+    run.say(f"warning: the recorder did not catch up within {timeout_s:.0f} s of the end ({behind}): "
+            "the bag may miss the last samples")
+    return behind
