@@ -52,7 +52,8 @@ class FrictionSettings:
         for name, v in self.__dict__.items():
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"friction setting {name} = {v} must be finite and > 0")
-        if not MU_BOUNDS[0] <= self.prior <= MU_BOUNDS[1]:
+        lo, hi = MU_BOUNDS
+        if not lo <= self.prior <= hi:
             raise ValueError(f"friction prior {self.prior} must be within {MU_BOUNDS}")
 
 
@@ -99,6 +100,7 @@ class FrictionEstimator:
         of the measured ``accel`` (ax, ay); and the share of the peak force it uses."""
         m = self.model
         vx, vy, r = (float(v) for v in body_velocity)
+        ax, ay = (float(a) for a in accel)
         vcx, vcy = kinematics.corner_velocities(vx, vy, r, m.x_w, m.y_w)
         vwx, vwy = kinematics.wheel_plane_velocities(vcx, vcy, np.asarray(delta, float))
         if self.kappa_t is None:              # start from the steady state
@@ -109,15 +111,16 @@ class FrictionEstimator:
                                                self.relaxation_length, self.dt)
         kappa, alpha = self.kappa_t, self.alpha_t
         if not self.load_filter_started:
-            self.load_filter.reset(float(accel[0]), float(accel[1]))
+            self.load_filter.reset(ax, ay)
             self.load_filter_started = True
-        fz = self.load_filter.step(float(accel[0]), float(accel[1]))    # the body's pitch and roll lag
+        fz = self.load_filter.step(ax, ay)           # the body's pitch and roll lag
         f = m.tyre.forces(kappa, alpha, fz, 1.0)
         fxb, fyb = m.body_forces(f.fx, f.fy, np.asarray(delta, float))
         a1 = np.array([np.sum(fxb), np.sum(fyb)]) / m.mass
         capacity = float(np.sum(fz)) * float(np.max(self.peak))
         utilisation = float(np.sum(np.hypot(f.fx, f.fy))) / capacity if capacity > 0.0 else 0.0
-        self.slip_ratio = float(np.max(np.hypot(kappa / self.slip_peak[0], alpha / self.slip_peak[1])))
+        kappa_peak, alpha_peak = self.slip_peak
+        self.slip_ratio = float(np.max(np.hypot(kappa / kappa_peak, alpha / alpha_peak)))
         return a1, utilisation
 
     def update(self, body_velocity, omega, delta, accel) -> FrictionState:
@@ -126,13 +129,15 @@ class FrictionEstimator:
         self.since_update += self.dt
         accel = np.asarray(accel, float)
         a1, utilisation = self.nominal_acceleration(body_velocity, omega, delta, accel)
-        speed = math.hypot(float(body_velocity[0]), float(body_velocity[1]))
+        vx, vy, _ = (float(v) for v in body_velocity)
+        speed = math.hypot(vx, vy)
         hard = utilisation > self.s.excitation and speed > self.s.min_speed and np.all(np.isfinite(a1))
         self.excited_for = self.excited_for + self.dt if hard else 0.0
         if self.excited_for >= self.s.sustained and self.slip_ratio <= self.s.max_slip_ratio:
             innovation = accel - self.mu * a1
             r2 = self.s.accel_noise ** 2            # S = var a1 a1^T + r2 I, inverted in closed form
-            s00, s01, s11 = self.var * a1[0] * a1[0] + r2, self.var * a1[0] * a1[1], self.var * a1[1] * a1[1] + r2
+            a1x, a1y = a1
+            s00, s01, s11 = self.var * a1x * a1x + r2, self.var * a1x * a1y, self.var * a1y * a1y + r2
             det = s00 * s11 - s01 * s01
             s_inv = np.array([[s11, -s01], [-s01, s00]]) / det
             if float(innovation @ s_inv @ innovation) <= self.s.gate:
