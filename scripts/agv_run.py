@@ -16,7 +16,10 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep")
     ap.add_argument("--open-loop", action="store_true", help="DIA as pure feedforward (no tracking feedback)")
     ap.add_argument("--no-slip-compensation", action="store_true")
-    ap.add_argument("--plant-mu", type=float, default=1.0, help="plant friction relative to the tyre model")
+    ap.add_argument("--plant-mu", default="1.0", metavar="SPEC",
+                    help="plant friction relative to the tyre model: MU, or MU;PATCH;... with each PATCH "
+                         "X0,X1,Y0,Y1=MU[@T0,T1] a floor rectangle (world frame, m) of its own friction, "
+                         "optionally from T0 to T1 (sim time, s); e.g. '1.0;10,16,-3,6=0.6'")
     ap.add_argument("--params", default="", help="ROS 2 params file keyed by node name (or /**)")
     ap.add_argument("--bag", default="", help="bag directory (default bags/<time>_<manoeuvre>)")
     ap.add_argument("--no-record", action="store_true")
@@ -62,15 +65,21 @@ def options_from_args(args):
         csv = target
     elif target not in MANOEUVRES:
         raise RunError(f"unknown manoeuvre '{target}'; known manoeuvres: {', '.join(sorted(MANOEUVRES))}")
-    if not 0.05 <= args.plant_mu <= 3.0:
-        raise RunError(f"--plant-mu {args.plant_mu} must be within [0.05, 3]")
+    base, *patches = args.plant_mu.split(";")
+    try:
+        plant_mu = float(base)
+    except ValueError:
+        raise RunError(f"--plant-mu '{args.plant_mu}': the first item must be a number (MU;PATCH;...)") from None
+    if not 0.05 <= plant_mu <= 3.0:
+        raise RunError(f"--plant-mu {plant_mu} must be within [0.05, 3]")
     if not 0.0 <= args.settle <= 60.0:
         raise RunError(f"--settle {args.settle} must be within [0, 60] s")
     if args.params and not Path(args.params).is_file():
         raise RunError(f"--params {args.params}: no such file")
     return RunOptions(manoeuvre=target if not csv else "", csv_path=csv, mode=args.mode,
                       closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
-                      plant_mu=args.plant_mu, params_file=args.params, bag=args.bag, record=not args.no_record,
+                      plant_mu=plant_mu, floor_patches=tuple(p for p in patches if p), params_file=args.params,
+                      bag=args.bag, record=not args.no_record,
                       force=args.force, settle=args.settle, composed=args.composed,
                       scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject),
                       emulator=not args.no_emulator, can_interface=args.can_interface,

@@ -164,7 +164,8 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
     if opts.plant == "sim":
         sim = params["plant_sim_node"]
         sim.update(time_mode=opts.mode, initial_pose=pose0, initial_velocity=vel0, autostart=False,
-                   mu_scale=[float(opts.plant_mu)] * 4, end_time=end_time)
+                   mu_scale=[float(opts.plant_mu)] * 4, floor_patches=list(opts.floor_patches) or [""],
+                   end_time=end_time)
     else:
         # The vehicle on a CAN bus of the run's own (udp_multicast between the two processes, a
         # multicast port per bus and run, so runs on one host do not hear each other).
@@ -174,6 +175,7 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
             params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0,
                                               can_interface=opts.can_interface, can_channels=channels,
                                               mu_scale=[float(opts.plant_mu)] * 4, publish_ground_truth=True,
+                                              floor_patches=list(opts.floor_patches) or [""],
                                               inject=list(opts.inject) or [""])
         elif not opts.can_channels:
             channels = [""]                  # a real vehicle: the channels of its CAN configuration

@@ -86,6 +86,7 @@ class RunOptions:
     closed_loop: bool = True
     slip_compensation: bool = True
     plant_mu: float = 1.0
+    floor_patches: tuple = ()     # "X0,X1,Y0,Y1=MU[@T0,T1]" (agv_plant_sim.plant.FloorPatch) over plant_mu
     plant: str = "sim"            # sim: plant_sim_node; bridge: hw_bridge_node + vehicle_emulator over CAN
     inject: tuple = ()            # --plant bridge: faults for the emulator, "FAULT[:ARG]@T"
     emulator: bool = True         # --plant bridge: the vehicle emulator on the bus (False: a real vehicle)
@@ -108,6 +109,11 @@ class RunOptions:
     overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests and tools
 
     def __post_init__(self) -> None:
+        from agv_plant_sim.plant import floor_patches_from
+        try:
+            floor_patches_from(self.floor_patches)
+        except ValueError as exc:
+            raise RunError(str(exc)) from None
         checks = (
             (self.mode in ("lockstep", "realtime"), f"mode '{self.mode}' is not lockstep or realtime"),
             (self.plant in ("sim", "bridge"), f"plant '{self.plant}' is not sim or bridge"),

@@ -49,6 +49,7 @@ FAULTS = ("drive_fault", "heartbeat_loss", "frame_loss", "bus_off", "sensor_free
 class EmulatorSettings:
     substeps: int = 16
     mu_scale: tuple = (1.0, 1.0, 1.0, 1.0)
+    floor_patches: tuple = ()               # agv_plant_sim.plant.FloorPatch
     initial_pose: tuple = (0.0, 0.0, 0.0)
     initial_velocity: tuple = (0.0, 0.0, 0.0)
     quick_stop_deceleration: float = 5.0    # [m/s^2] the drives' own quick-stop ramp
@@ -186,7 +187,8 @@ class VehicleEmulator:
         self.cfg = cfg
         self.vehicle = vehicle
         self.settings = settings
-        self.plant = Plant(vehicle, PlantSettings(substeps=settings.substeps, mu_scale=tuple(settings.mu_scale)))
+        self.plant = Plant(vehicle, PlantSettings(substeps=settings.substeps, mu_scale=tuple(settings.mu_scale),
+                                                  floor_patches=tuple(settings.floor_patches)))
         self.plant.reset(settings.initial_pose, settings.initial_velocity)
         self.sensors = Sensors(sensors, vehicle.control.sample_rate)
         self.stop_torque = controlled_stop_motor_torque(vehicle, settings.quick_stop_deceleration)

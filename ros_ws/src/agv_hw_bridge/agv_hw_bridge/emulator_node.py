@@ -19,6 +19,7 @@ from agv_common import qos, topics, wire
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
 from agv_msgs.msg import PlantState as PlantStateMsg
 from agv_plant_sim.node import PARAMS as SIM_PARAMS
+from agv_plant_sim.plant import floor_patches_from
 from agv_plant_sim.sensors import sensor_settings_from
 from agv_vehicle import load_vehicle_params
 
@@ -26,7 +27,7 @@ from .buses import INTERFACES, channels_from, open_buses
 from .can_config import load_can_config
 from .emulator import FAULTS, EmulatorSettings, VehicleEmulator
 
-_SHARED = ("vehicle_params_file", "mu_scale", "substeps", "initial_pose", "initial_velocity", "sensor_noise", "seed",
+_SHARED = ("vehicle_params_file", "mu_scale", "floor_patches", "substeps", "initial_pose", "initial_velocity", "sensor_noise", "seed",
            "wheel_speed_noise", "steer_angle_noise", "steer_rate_noise", "gyro_noise", "gyro_bias", "accel_noise",
            "accel_bias", "magnet_rate", "magnet_noise", "magnet_yaw_noise")
 # The simulator's own parameter specs, read-only here: the emulator has no live parameters.
@@ -64,6 +65,7 @@ class VehicleEmulatorNode(Node):
         self.faults = parse_faults(p["inject"])
         sensors = sensor_settings_from(p)
         settings = EmulatorSettings(substeps=p["substeps"], mu_scale=tuple(p["mu_scale"]),
+                                    floor_patches=floor_patches_from(p["floor_patches"]),
                                     initial_pose=tuple(p["initial_pose"]), initial_velocity=tuple(p["initial_velocity"]),
                                     quick_stop_deceleration=p["quick_stop_deceleration"], seed=p["seed"])
         self.emulator = VehicleEmulator(vehicle, cfg, open_buses(cfg, p["can_interface"]), settings, sensors)

@@ -30,7 +30,8 @@ from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
 from agv_msgs.srv import ResetPlant
 from agv_vehicle import load_vehicle_params
 
-from .plant import Plant, PlantSettings, controlled_stop_motor_torque, controlled_stop_torques
+from .plant import (PATCH_FORMAT, Plant, PlantSettings, controlled_stop_motor_torque,
+                    controlled_stop_torques, floor_patches_from)
 from .sensors import Sensors, sensor_settings_from
 
 PARAMS = (
@@ -39,6 +40,8 @@ PARAMS = (
     ParamSpec("plant_params_file", "", "a different vehicle/tyre YAML for the plant ('' = the same)"),
     ParamSpec("mu_scale", [1.0, 1.0, 1.0, 1.0], "plant friction per wheel relative to the tyre model "
               "(each in (0, 3]; live: a wet patch or a dusty floor mid-run)", live=True),
+    ParamSpec("floor_patches", [""], "floor patches of their own friction, each " + PATCH_FORMAT
+              + " ([''] = none)"),
     ParamSpec("substeps", 16, "integration substeps per control step", "", 1, 1000),
     ParamSpec("self_aligning", False, "add the self-aligning moment (pneumatic trail)"),
     ParamSpec("initial_pose", [0.0, 0.0, 0.0], "initial world pose", "m, m, rad"),
@@ -79,7 +82,8 @@ class PlantSimNode(Node):
         plant_params = load_vehicle_params(p["plant_params_file"]) if p["plant_params_file"] else params
         self.plant = Plant(plant_params, PlantSettings(substeps=p["substeps"],
                                                        mu_scale=tuple(p["mu_scale"]),
-                                                       self_aligning=p["self_aligning"]))
+                                                       self_aligning=p["self_aligning"],
+                                                       floor_patches=floor_patches_from(p["floor_patches"])))
         self.dt_ns = int(round(params.control.sample_time * 1e9))
         self.sensors = Sensors(sensor_settings_from(p), params.control.sample_rate)
         self.plant.reset(p["initial_pose"], p["initial_velocity"])
@@ -237,7 +241,7 @@ class PlantSimNode(Node):
     def advance(self) -> None:
         mu = self.live.take()               # a parameter change takes effect at a sample boundary
         if mu is not None:
-            self.plant.mu[:] = mu
+            self.plant.set_friction(mu)
         stale = self.command_stale()
         announce = False
         if self.hold_mode or stale:

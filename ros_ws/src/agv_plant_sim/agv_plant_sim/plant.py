@@ -28,18 +28,66 @@ class PlantInputError(ValueError):
     """A torque command is malformed (wrong shape or non-finite)."""
 
 
+PATCH_FORMAT = "X0,X1,Y0,Y1=MU or X0,X1,Y0,Y1=MU@T0,T1 (world frame [m], friction scale in (0, 3], sim time [s])"
+
+
+@dataclass(frozen=True)
+class FloorPatch:
+    """A rectangle of the floor (world frame) with a friction scale of its own, optionally only
+    from t0 to t1 (simulated time): a wet patch, a dusty lane. A wheel whose contact point is on it
+    has its friction; elsewhere a wheel has the plant's own (``mu_scale``)."""
+
+    x0: float
+    x1: float
+    y0: float
+    y1: float
+    mu: float
+    t0: float = 0.0
+    t1: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not (self.x0 < self.x1 and self.y0 < self.y1 and self.t0 < self.t1):
+            raise ValueError(f"floor patch {self}: needs x0 < x1, y0 < y1 and t0 < t1")
+        if not (math.isfinite(self.mu) and 0.0 < self.mu <= 3.0):
+            raise ValueError(f"floor patch friction {self.mu} must be in (0, 3]")
+
+    @classmethod
+    def parse(cls, text: str) -> "FloorPatch":
+        """From ``X0,X1,Y0,Y1=MU[@T0,T1]``; ValueError naming the format."""
+        try:
+            box, _, rest = text.partition("=")
+            mu, _, window = rest.partition("@")
+            x0, x1, y0, y1 = (float(v) for v in box.split(","))
+            t0, t1 = (float(v) for v in window.split(",")) if window else (0.0, math.inf)
+            return cls(x0, x1, y0, y1, float(mu), t0, t1)
+        except ValueError as exc:
+            raise ValueError(f"floor patch '{text}': {exc} (format: {PATCH_FORMAT})") from None
+
+    def covers(self, x, y, t: float):
+        """Which of the points (x, y) are on the patch at time t."""
+        return (self.x0 <= x) & (x <= self.x1) & (self.y0 <= y) & (y <= self.y1) & (self.t0 <= t < self.t1)
+
+
+def floor_patches_from(texts) -> tuple:
+    """FloorPatch objects of parameter strings (empty strings skipped)."""
+    return tuple(FloorPatch.parse(t) for t in texts if t)
+
+
 @dataclass(frozen=True)
 class PlantSettings:
     substeps: int = 16               # 0.156 ms at 400 Hz: halving it moves a 5 s run < 1 mm
     mu_scale: tuple = (1.0, 1.0, 1.0, 1.0)   # plant friction per wheel relative to the tyre model
     rolling_speed_eps: float = 0.5           # [rad/s] smoothing of the rolling-resistance sign
     self_aligning: bool = False              # add the pneumatic-trail aligning moment
+    floor_patches: tuple = ()                # FloorPatch, a later one over an earlier one
 
     def __post_init__(self) -> None:
         if self.substeps < 1:
             raise ValueError("substeps must be >= 1")
         if len(self.mu_scale) != 4 or not all(math.isfinite(m) and 0.0 < m <= 3.0 for m in self.mu_scale):
             raise ValueError(f"mu_scale must be four values in (0, 3], got {self.mu_scale}")
+        if not all(isinstance(p, FloorPatch) for p in self.floor_patches):
+            raise ValueError("floor_patches must be FloorPatch objects")
 
 
 class PlantState:
@@ -86,7 +134,9 @@ class Plant:
         self.model = VehicleModel(model_params)
         self.dt = params.control.sample_time
         self.h = self.dt / settings.substeps
-        self.mu = np.asarray(settings.mu_scale, float)
+        self.base_mu = np.array(settings.mu_scale, float)    # the plant's own friction per wheel
+        self.mu = self.base_mu.copy()                         # what each wheel has now (floor patches)
+        self.time = 0.0                                       # simulated time of the state [s]
         m = self.model
         d, st, w, c = params.drive, params.steer, params.wheel, params.chassis
         lt = LoadTransferFilter(m, self.h)
@@ -146,9 +196,29 @@ class Plant:
                 raise PlantInputError(f"{name} must have 4 elements, got shape {u.shape}")
             if not np.all(np.isfinite(u)):
                 raise PlantInputError(f"{name} is not finite: {u.tolist()}")
+        if self.settings.floor_patches:
+            self.mu[:] = self.floor_friction()
         K.advance(self.state.vector, u_d, u_s, self.settings.substeps, self._p, self.model.tyre.coeffs,
                   self.mu, self._out)
+        self.time += self.dt
         return self.outputs
+
+    def set_friction(self, mu_scale) -> None:
+        """The plant's own friction per wheel from now on (a live parameter; patches stay on top)."""
+        self.base_mu[:] = mu_scale
+        self.mu[:] = self.floor_friction() if self.settings.floor_patches else self.base_mu
+
+    def floor_friction(self) -> np.ndarray:
+        """Each wheel's friction where its contact point is now: the patch it is on (the last
+        listed one that covers it), else the plant's own."""
+        x, y, psi = self.state.pose
+        c, s = math.cos(psi), math.sin(psi)
+        m = self.model
+        px, py = x + c * m.x_w - s * m.y_w, y + s * m.x_w + c * m.y_w
+        mu = self.base_mu.copy()
+        for patch in self.settings.floor_patches:
+            mu[patch.covers(px, py, self.time)] = patch.mu
+        return mu
 
 
 def controlled_stop_motor_torque(params: VehicleParams, deceleration: float) -> float:

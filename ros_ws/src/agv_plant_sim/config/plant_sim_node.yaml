@@ -3,12 +3,13 @@
     time_mode: "lockstep"               # how simulated time advances
     vehicle_params_file: ""             # vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)
     plant_params_file: ""               # a different vehicle/tyre YAML for the plant ('' = the same)
-    mu_scale: [1.0, 1.0, 1.0, 1.0]      # plant friction per wheel relative to the tyre model
+    mu_scale: [1.0, 1.0, 1.0, 1.0]      # plant friction per wheel relative to the tyre model (each in (0, 3]; live: a wet patch or a dusty floor mid-run)
+    floor_patches: [""]                 # floor patches of their own friction, each X0,X1,Y0,Y1=MU or X0,X1,Y0,Y1=MU@T0,T1 (world frame [m], friction scale in (0, 3], sim time [s]) ([''] = none)
     substeps: 16                        # integration substeps per control step
     self_aligning: false                # add the self-aligning moment (pneumatic trail)
     initial_pose: [0.0, 0.0, 0.0]       # initial world pose [m, m, rad]
     initial_velocity: [0.0, 0.0, 0.0]   # initial body velocity [m/s, m/s, rad/s]
-    command_timeout: 1.0                # lockstep: wall time to wait for a command before the sample is offered again [s]
+    command_timeout: 1.0                # lockstep: wall time to wait for a command before the sample is offered again; realtime: the longest wait for the answer to the first sample before the wall clock starts anyway (wheels braked) [s]
     command_timeout_samples: 4          # realtime: a command answering a sample older than this many samples is stale: controlled stop
     stop_deceleration: 3.0              # deceleration of the controlled stop (within the tyres' envelope down to mu 0.3) [m/s^2]
     command_window_samples: 40          # realtime: commands stamped further back than this are refused

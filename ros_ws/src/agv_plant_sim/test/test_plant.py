@@ -171,3 +171,45 @@ def test_sensors_are_seeded_and_can_be_ideal(params):
     assert s.gyro_z == plant.state.body_velocity[2]
     assert s.magnet is not None
     assert ideal.sample(plant.state, out).magnet is None   # 100 Hz: one fix every fourth sample
+
+
+def test_a_floor_patch_takes_the_wheels_that_roll_onto_it_and_caps_their_force():
+    """A wet rectangle from x = 2 m on (mu 0.3): rolling along x at 3 m/s, the front wheels reach it
+    first, the rear ones one wheelbase later; on it, full
+    drive torque accelerates the body by at most mu D g = 0.3 * 1.325 * 9.81 = 3.9 m/s^2. A second
+    patch active only from t = 2 s on lies over the first."""
+    from agv_plant_sim.plant import FloorPatch, Plant, PlantSettings
+    params = load_vehicle_params()
+    wet = FloorPatch(2.0, 100.0, -5.0, 5.0, 0.3)
+    later = FloorPatch.parse("2,100,-5,5=0.5@2.0,1e9")
+    plant = Plant(params, PlantSettings(floor_patches=(wet, later)))
+    plant.reset(body_velocity=(3.0, 0.0, 0.0))
+    seen = []
+    while plant.state.pose[0] < 4.0:
+        plant.step(np.zeros(4), np.zeros(4))
+        seen.append((plant.state.pose[0], tuple(plant.mu)))
+    front, rear = plant.model.x_w[0], -plant.model.x_w[2]      # axle distances from the CoG
+    for x, mu in seen:                                        # (a step moves the CoG by 7.5 mm)
+        if 2.0 - front + 0.01 < x < 2.0 + rear - 0.01:
+            assert mu == (0.3, 0.3, 1.0, 1.0), (x, mu)
+        elif x < 2.0 - front - 0.01:
+            assert mu == (1.0,) * 4, (x, mu)
+    assert seen[-1][1] == (0.3,) * 4 and any(m == (0.3, 0.3, 1.0, 1.0) for _, m in seen)
+    accel = []
+    for _ in range(200):                                   # full torque on the wet floor
+        out = plant.step(np.full(4, params.drive.motor_torque_limit), np.zeros(4))
+        accel.append(out.body_acceleration[0])
+    assert plant.time < 2.0 and max(accel[100:]) < 0.3 * 1.325 * 9.81 + 0.05, max(accel[100:])
+    while plant.time < 2.0:
+        plant.step(np.zeros(4), np.zeros(4))
+    plant.step(np.zeros(4), np.zeros(4))
+    assert tuple(plant.mu) == (0.5,) * 4                   # the later patch, from t = 2 s
+    plant.set_friction([0.8] * 4)                           # a live base change: the patch stays on top
+    assert tuple(plant.mu) == (0.5,) * 4 and tuple(plant.base_mu) == (0.8,) * 4
+
+
+def test_floor_patches_are_validated_with_the_format():
+    from agv_plant_sim.plant import FloorPatch
+    for bad in ("1,0,0,1=0.5", "0,1,0,1=5", "0,1,0=0.5", "0,1,0,1=x", "0,1,0,1=0.5@3,1"):
+        with pytest.raises(ValueError, match="floor patch"):
+            FloorPatch.parse(bad)
