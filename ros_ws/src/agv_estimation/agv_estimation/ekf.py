@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -129,6 +130,24 @@ class PlanarEkf:
         """New noises and gates from the next sample on; the state, its covariance and the
         history of late fixes carry over."""
         self.s, self._encoder_gate, self._gyro_r, self._q_cache = tuning
+
+    # The filter's state between samples (what snapshot() copies and restore() puts back).
+    _STATE = ("x", "P", "history", "last_accel", "_r_prev", "_gyro_prev", "time", "r_dot", "r_dot_rate",
+              "jerk", "gated_in_a_row", "last_fix_time", "reset_reason", "counters")
+
+    def snapshot(self) -> dict:
+        """A copy of the filter's state (to go back to it: :meth:`restore`)."""
+        out = {}
+        for name in self._STATE:
+            v = getattr(self, name)
+            out[name] = v.copy() if isinstance(v, (np.ndarray, OrderedDict)) else \
+                dataclasses.replace(v) if dataclasses.is_dataclass(v) else v
+        return out
+
+    def restore(self, snap: dict) -> None:
+        for name, v in snap.items():
+            setattr(self, name, v.copy() if isinstance(v, (np.ndarray, OrderedDict)) else
+                    dataclasses.replace(v) if dataclasses.is_dataclass(v) else v)
 
     def reset(self, x0, p0=None) -> None:
         self.x = np.array(x0, float)

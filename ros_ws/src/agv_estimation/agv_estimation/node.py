@@ -93,6 +93,9 @@ class EstimatorNode(Node):
         self.duplicate_fixes = 0
         self.last_reset = ""
         self.predicted_ns = -1           # stamp of the last IMU sample predicted with
+        self.predicted_inputs = (0.0, np.zeros(2))   # its gyro and accelerometer readings
+        self.after_published: dict | None = None     # the filter's state after the last estimate
+        self.rewinds = 0                 # late fixes taken by going back one sample
         self.published_ns = -1           # stamp of the last estimate published
 
     def settings_of(self, p: dict) -> EkfSettings:
@@ -156,6 +159,19 @@ class EstimatorNode(Node):
         self.ekf.predict(stamp_ns * 1e-9, gyro, accel)
         self.ekf.update_gyro(gyro)
         self.predicted_ns = stamp_ns
+        self.predicted_inputs = (gyro, accel)
+
+    def rewind_for_fix(self, stamp: int, fix) -> None:
+        """A fix for the estimate just published that comes after the next sample was predicted
+        (delivered late: a resent UDP datagram, another host): back to the state after that
+        estimate, the fix, the prediction again. The filter then does what it does when the fix
+        comes in time, bit for bit, whatever order the topics arrived in."""
+        self.ekf.restore(self.after_published)
+        self.apply_fix(stamp, fix)
+        gyro, accel = self.predicted_inputs
+        self.ekf.predict(self.predicted_ns * 1e-9, gyro, accel)
+        self.ekf.update_gyro(gyro)
+        self.rewinds += 1
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
         joints = msgs["joints"]
@@ -181,6 +197,7 @@ class EstimatorNode(Node):
         # arrived in (the filter's result then does not depend on DDS delivery order).
         for stamp in sorted(s for s in self.pending_fixes if s <= stamp_ns):
             self.apply_fix(stamp, self.pending_fixes.pop(stamp))
+        self.after_published = self.ekf.snapshot()      # for a fix of this stamp that comes late
         if not self.diag.due():
             return
         outage = ekf.fix_outage()
@@ -189,7 +206,7 @@ class EstimatorNode(Node):
                       magnet_too_old=c.magnet_too_old, wheel_gated=c.wheel_gated, resets=c.resets,
                       rejected=self.rejected, position_std_m=round(float(np.sqrt(ekf.P[0, 0])), 4),
                       gyro_bias=round(float(ekf.x[BG]), 5), dropped=self.sync.total_dropped(),
-                      duplicate_fixes=self.duplicate_fixes)
+                      duplicate_fixes=self.duplicate_fixes, fixes_rewound=self.rewinds)
         if self.friction is not None:
             values.update(friction_scale=round(self.friction.mu, 4), friction_std=round(math.sqrt(self.friction.var), 4),
                           friction_updates=self.friction.updates)
@@ -217,6 +234,9 @@ class EstimatorNode(Node):
             return
         if stamp in self.applied_fixes or stamp in self.pending_fixes:
             self.duplicate_fixes += 1           # a sample offered again: one fix, one update
+            return
+        if stamp == self.published_ns and self.predicted_ns > self.published_ns and self.after_published:
+            self.rewind_for_fix(stamp, fix)
             return
         if stamp > self.published_ns:
             self.pending_fixes[stamp] = fix     # ahead of the estimate: wait for its sensor sample

@@ -143,3 +143,47 @@ def test_the_friction_estimate_is_published_each_sample_and_holds_its_prior_at_r
         assert got[-1].mu_scale_std > got[0].mu_scale_std >= 0.3
     finally:
         h.close()
+
+
+def test_a_fix_that_comes_after_the_next_sample_gives_the_same_estimates():
+    """The magnet fix of sample 8 delivered after the IMU of sample 9 was predicted (late on a lossy
+    link) is taken by going back to the state after estimate 8: the estimates are bit-identical to
+    those of the fix arriving in time."""
+    from agv_common.testing import spin_until
+
+    def fix(k):
+        msg = PoseWithCovarianceStamped()
+        msg.header.stamp = ns_to_stamp(k * 2_500_000)
+        msg.pose.pose.position.x = 0.003
+        msg.pose.pose.orientation.w = 1.0
+        return msg
+
+    def run(late: bool):
+        h = estimator_harness()
+        got, node = h.got["est"], h.node
+        try:
+            for k in range(12):
+                imu = Imu()
+                imu.header.stamp = ns_to_stamp(k * 2_500_000)
+                imu.angular_velocity.z, imu.linear_acceleration.x = 0.01 * k, 0.2
+                h.pubs["imu"].publish(imu)
+                if late and k == 9:
+                    assert spin_until(h.ex, lambda: node.predicted_ns == 9 * 2_500_000, 2.0)
+                    h.pubs["magnet"].publish(fix(8))
+                    assert spin_until(h.ex, lambda: node.rewinds == 1, 2.0)
+                h.pubs["joints"].publish(typed(testing.joint_state(k * 2_500_000, JOINT_NAMES, np.zeros(4),
+                                                                   np.full(4, 0.1 * k), np.zeros(4), np.zeros(4)),
+                                               JointState))
+                assert spin_until(h.ex, lambda: len(got) > k, 2.0), k
+                if k % 4 == 0 and not (late and k == 8):
+                    h.pubs["magnet"].publish(fix(k))
+                    assert spin_until(h.ex, lambda: k * 2_500_000 in node.applied_fixes, 2.0), k
+            return [np.asarray([m.pose.pose.position.x, m.twist.twist.linear.x, *m.pose.covariance]).tobytes()
+                    for m in got], node.rewinds
+        finally:
+            h.close()
+
+    in_time, rewinds = run(late=False)
+    assert len(in_time) == 12 and rewinds == 0
+    late, rewinds = run(late=True)
+    assert rewinds == 1 and late == in_time
