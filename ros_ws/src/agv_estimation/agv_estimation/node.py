@@ -2,10 +2,14 @@
 
 Event-driven: an IMU sample is predicted with (and its gyro used) when it arrives; on the matched
 /agv/joint_states of the same stamp the encoders update the filter and the node publishes
-/agv/state_estimate (nav_msgs/Odometry with covariance) stamped with that sensor stamp. Magnet-grid fixes update the filter when they arrive (late fixes against the state of
-their stamp; Mahalanobis-gated). Malformed or non-finite messages are rejected and counted; a
-magnet outage is dead-reckoned with growing covariance and diagnosed; a diverging filter resets
-with a diagnostic instead of publishing garbage. Runs unchanged behind the simulator or a bridge.
+/agv/state_estimate (nav_msgs/Odometry with covariance) stamped with that sensor stamp, then
+/agv/friction_estimate (agv_estimation.friction). A magnet-grid fix of sample k is applied after
+estimate k: when it comes ahead, it waits; when it comes after the next sample was predicted, the
+filter goes back to its state after estimate k (the result does not depend on delivery order);
+later still, it is taken against the state stored for its stamp. Fixes are Mahalanobis-gated.
+Malformed or non-finite messages are rejected and counted; a magnet outage is dead-reckoned with
+growing covariance and diagnosed; a diverging filter resets with a diagnostic instead of
+publishing garbage. Runs unchanged behind the simulator or a bridge.
 """
 
 from __future__ import annotations
