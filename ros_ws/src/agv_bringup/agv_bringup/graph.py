@@ -92,9 +92,12 @@ class GraphRun:
         if self.opts.record:
             from .recorder import KNOWN_TOPICS
             simulated = self.opts.plant == "sim" or self.opts.emulator
+            friction = self.params.get("estimator_node", {}).get("friction_estimate", True)
             for topic in KNOWN_TOPICS:
                 if topic == "/diagnostics" or (topic.startswith("/agv/sim/") and not simulated):
                     continue                     # a real vehicle has no ground truth
+                if topic == "/agv/friction_estimate" and not friction:
+                    continue                     # the estimator was told not to estimate it
                 p, s = need.get(topic, (1, 0))
                 need[topic] = (p, s + 1)
         return [(t, p, s) for t, (p, s) in need.items()]

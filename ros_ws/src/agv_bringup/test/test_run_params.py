@@ -79,3 +79,18 @@ def test_the_runner_module_keeps_to_one_concern():
     from pathlib import Path
     import agv_bringup.graph as graph
     assert len(Path(graph.__file__).read_text().splitlines()) <= 250
+
+
+def test_the_recorder_waits_for_the_friction_estimate_only_when_it_is_estimated(tmp_path):
+    """A graph with the estimator's friction estimate switched off must not wait for its writer
+    (it came up never: 'links not matched ... /agv/friction_estimate writers 0/1')."""
+    from pathlib import Path
+    from agv_bringup.graph import GraphRun, RunOptions
+    root = Path(__file__).resolve().parents[4]
+
+    def needs_friction(**kw):
+        run = GraphRun(RunOptions(manoeuvre="spin", bag=str(tmp_path / f"bag{len(kw)}"), quiet=True, **kw), root)
+        return any(t == "/agv/friction_estimate" for t, _, _ in run.required_matches())
+
+    assert needs_friction()
+    assert not needs_friction(overrides={"estimator_node": {"friction_estimate": False}})
