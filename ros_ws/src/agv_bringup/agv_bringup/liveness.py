@@ -122,8 +122,11 @@ class LivenessMonitor:
             h.holds_since = None
         h.holds = holds
         if node == self.simulator:
-            if "sim_time" in values:
-                self.sim_time = float(values["sim_time"])
+            # sim_time comes with the simulator's status (1 Hz); progress_s with every heartbeat
+            # (4 Hz): the newer of the two, so a busy first second is not taken for a stall.
+            times = [float(values[k]) for k in ("sim_time", "progress_s") if k in values]
+            if times:
+                self.sim_time = max(self.sim_time, *times) if "progress_s" in values else times[0]
             self.finished |= message == "finished"
             if not self.lockstep and level == ERROR and message.startswith("controlled stop"):
                 self.lost_control_at = self.lost_control_at or now

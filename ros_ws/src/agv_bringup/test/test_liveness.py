@@ -125,3 +125,17 @@ def test_links_are_parsed_and_unmatched_ones_found():
     required = [("/agv/imu", 1, 2), ("/agv/state_estimate", 1, 2), ("/agv/actuator_command", 1, 1)]
     assert links_missing(links, required) == [("estimator_node", "/agv/state_estimate", "readers 0/2")]
     assert WARN == 1
+
+
+def test_progress_on_the_heartbeats_counts_while_the_status_lags():
+    """The simulator's status (sim_time) comes at 1 Hz and may lag when it is busy; its heartbeats
+    carry progress_s at 4 Hz. A run whose status says t = 0.0025 s for 2 s while the heartbeats
+    advance is making progress (a fresh clone's first run was failed so)."""
+    m, clock = monitor()
+    for i in range(1, 9):                   # 2 s of heartbeats, 0.25 s apart
+        clock.t += 0.25
+        m.on_status("agv_plant_sim", OK, "running", {"sim_time": "0.0025", "progress_s": str(0.1 * i)})
+        for node in CHAIN[1:]:
+            m.on_status(STATUS[node], OK, "ok", {"progress_s": str(0.1 * i)})
+        assert m.check() is None, (clock.t, m.check())
+    assert abs(m.sim_time - 0.8) < 1e-9
