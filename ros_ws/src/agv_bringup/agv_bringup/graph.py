@@ -23,7 +23,6 @@ from agv_common.supervision import SUPERVISOR_ENV
 
 from . import monitor, split_run
 from .hop_report import format_rows, hop_rows
-
 from .liveness import LivenessMonitor, parse_links
 from .processes import NodeProcesses
 from .procstat import machine_cpu_times, steal_share
