@@ -207,6 +207,13 @@ def cmd_node(args) -> int:
         g.close()
 
 
+def _print_names(names_and_types, show_types: bool) -> int:
+    """`topic list` / `service list`: each name, with its types in brackets for -t."""
+    for name, types in sorted(names_and_types):
+        print(f"{name} [{', '.join(types)}]" if show_types else name)
+    return 0
+
+
 def _best_effort(depth: int = 100):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT,
@@ -219,9 +226,7 @@ def cmd_topic(args) -> int:
     try:
         node = g.node
         if args.verb == "list":
-            for name, types in sorted(node.get_topic_names_and_types()):
-                print(f"{name} [{', '.join(types)}]" if args.show_types else name)
-            return 0
+            return _print_names(node.get_topic_names_and_types(), args.show_types)
         if args.verb == "pub":
             cls = messages.type_class(args.type)
             msg = messages.from_yaml(cls, args.values)
@@ -332,9 +337,7 @@ def cmd_service(args) -> int:
     try:
         node = g.node
         if args.verb == "list":
-            for name, types in sorted(node.get_service_names_and_types()):
-                print(f"{name} [{', '.join(types)}]" if args.show_types else name)
-            return 0
+            return _print_names(node.get_service_names_and_types(), args.show_types)
         if args.verb == "type":
             typ = g.service_type(args.service)
             print(typ or f"Unknown service '{args.service}'")
