@@ -3,7 +3,9 @@ order per sample as lockstep runs them.
 
 Per sample k: sensors sample the plant at t_k; the estimator predicts with the IMU and updates with
 gyro and encoders (the magnet fix of t_k arrives after the estimate is published, so it is applied
-after); the reference for t_k; tracking + DIA on (reference, estimate); servos on (wheel references,
+after) and the friction estimate; the reference for t_k (the governor replanned with the friction
+estimate of t_(k-2), which the trajectory node has when it publishes t_k one sample ahead); tracking
++ DIA on (reference, estimate), with the friction estimate of t_(k-1); servos on (wheel references,
 joint states); the plant steps with the commands.
 """
 
@@ -17,15 +19,17 @@ import numpy as np
 from agv_dia.allocation import AllocationSettings, DynamicInverse
 from agv_dia.objective import ObjectiveWeights
 from agv_dia.solver import SolverSettings
-from agv_dia.tracking import PathFrame, TrackingController, TrackingSettings, achievable_accelerations
+from agv_dia.tracking import PathFrame, TrackingController, TrackingSettings
 from agv_estimation.ekf import EkfSettings, PlanarEkf
+from agv_estimation.friction import FrictionEstimator, FrictionSettings
 from agv_plant_sim.plant import Plant, PlantSettings
 from agv_plant_sim.sensors import SensorSettings, Sensors
 from agv_servos.design import design_drive, design_steer
 from agv_servos.servo import ServoBank, ServoSettings
 from agv_trajectory.manoeuvres import Trajectory
-from agv_trajectory.player import ReferencePlayer
+from agv_trajectory.governor import GovernedPlayer, GovernorSettings
 from agv_vehicle import VehicleModel, VehicleParams, load_vehicle_params
+from agv_vehicle.envelope import ForceEnvelope
 
 
 @dataclass
@@ -45,6 +49,9 @@ class LoopConfig:
     magnet_outage: tuple | None = None   # (t_start, t_end) [s]: no magnet fixes in between
     magnet_outlier_every: int = 0        # every n-th fix jumps by magnet_outlier (0 = none)
     magnet_outlier: float = 1.0          # [m]
+    friction: FrictionSettings | None = field(default_factory=FrictionSettings)   # None: no estimate
+    use_friction_estimate: bool = True   # the DIA and the governor use it (as the nodes' defaults)
+    governor: GovernorSettings = field(default_factory=GovernorSettings)
 
 
 def estimator_initial_state(pose, body_velocity) -> np.ndarray:
@@ -70,12 +77,16 @@ class ClosedLoop:
         self.sensors = Sensors(cfg.sensors, p.control.sample_rate)
         self.ekf = PlanarEkf(cfg.ekf, model, ts)
         self.ekf.reset(estimator_initial_state(trajectory.pose[0], v0))
-        self.tracking = TrackingController(cfg.tracking, achievable_accelerations(p), ts)
+        self.tracking = TrackingController(cfg.tracking, ForceEnvelope(model), ts)
+        self.tracking.scale_limits(cfg.allocation.mu_scale)
         self.frame = PathFrame()
         self.dia = DynamicInverse(model, cfg.weights, cfg.solver, cfg.allocation, ts)
         self.servos = ServoBank(model, design_drive(p, ts, cfg.drive_bandwidth),
                                 design_steer(p, ts, cfg.steer_bandwidth), cfg.servo, ts)
-        self.player = ReferencePlayer(trajectory)
+        envelope = ForceEnvelope(model)
+        self.player = GovernedPlayer(trajectory, envelope, cfg.governor, cfg.allocation.mu_scale)
+        self.friction = FrictionEstimator(model, cfg.friction, ts) if cfg.friction is not None else None
+        self.friction_history: list = []    # the estimate of each sample
         self.fixes = 0
         self.outliers = 0
 
@@ -93,6 +104,10 @@ class ClosedLoop:
         log["solve_us"] = np.zeros(n)
         log["fallback"] = np.zeros(n, bool)
         log["saturated"] = np.zeros(n, bool)
+        log["achieved"] = np.ones((n, 3))
+        log["friction_estimate"] = np.full(n, np.nan)
+        log["reference_lag"] = np.zeros(n)
+        log["plant_mu"] = np.zeros((n, 4))
         for k in range(n):
             t = k * self.ts
             st, out = self.plant.state, self.plant.outputs
@@ -104,6 +119,10 @@ class ClosedLoop:
             self.ekf.check_health()
             est = self.ekf.x.copy()
             p6 = self.ekf.P[:6, :6].copy()
+            if self.friction is not None:
+                fr = self.friction.update(est[3:6], s.omega, s.delta, s.accel)
+                self.friction_history.append(fr.mu)
+                log["friction_estimate"][k] = fr.mu
             fix = s.magnet
             if fix is not None and self.cfg.magnet_outage and self.cfg.magnet_outage[0] <= t < self.cfg.magnet_outage[1]:
                 fix = None
@@ -118,14 +137,22 @@ class ClosedLoop:
             err[2] = math.remainder(err[2], 2 * math.pi)
             log["nees"][k] = float(err @ np.linalg.solve(p6, err))
             log["est_std"][k] = np.sqrt(np.diag(p6))
+            use_friction = self.friction is not None and self.cfg.use_friction_estimate
+            base_mu = self.cfg.allocation.mu_scale
+            if use_friction and k >= 2:          # what the trajectory node has one sample ahead
+                self.player.set_friction(base_mu * self.friction_history[k - 2])
             ref = self.player.sample(t)
+            if use_friction and k >= 1:          # the newest estimate stamped before the sample
+                self.dia.use_friction(base_mu * self.friction_history[k - 1])
+                self.tracking.scale_limits(self.dia.settings.mu_scale)
             if self.cfg.use_estimate:
                 pose_e, tw = est[:3], est[3:6]
             else:
                 pose_e, tw = truth_pose, truth_twist
             world_vel = np.array([*self.model.world_velocity(pose_e[2], tw[0], tw[1]), tw[2]])
             theta = self.frame.update(ref.pose[2], ref.velocity, ref.acceleration)
-            track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration, pose_e, world_vel)
+            track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration, pose_e, world_vel,
+                                          self.dia.loads)
             w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta)
             cmd = self.servos.update(w.omega, w.omega_dot, w.kappa, w.alpha, w.fz, w.delta, s.omega, s.delta,
                                      s.delta_rate)
@@ -143,6 +170,9 @@ class ClosedLoop:
             log["drive_torque"][k], log["steer_torque"][k] = cmd.drive_torque, cmd.steer_torque
             log["solve_us"][k], log["fallback"][k] = w.solve_time_us, w.result.fallback_used
             log["saturated"][k] = track.saturated
+            log["achieved"][k] = track.achieved
+            log["reference_lag"][k] = ref.lag
+            log["plant_mu"][k] = self.plant.mu
             if progress is not None and k % 400 == 0:
                 progress(k, n, log)
         return log

@@ -11,6 +11,7 @@ kappa_ref = 0; with lateral compensation off only delta_ref = delta_ideal.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -106,6 +107,10 @@ class DynamicInverse:
         start, the steer branches and the rolling directions carry over)."""
         self.objective, self.solver = tuned
 
+    def use_friction(self, mu_scale: float) -> None:
+        """The controller's friction scale from the next sample on (tyre model and load clip)."""
+        self.settings = dataclasses.replace(self.settings, mu_scale=min(max(mu_scale, 0.05), 3.0))
+
     def reset(self) -> None:
         self.z_prev: np.ndarray | None = None
         self.delta_ideal_prev: np.ndarray | None = None
@@ -114,6 +119,7 @@ class DynamicInverse:
         self.omega_prev: np.ndarray | None = None
         self.transit = np.zeros(4, bool)     # wheels turning to their new branch
         self.steer_out: np.ndarray | None = None   # the steer references last output
+        self.loads = self.model.fz_static.copy()    # the vertical loads of the last sample [N]
 
     def allocate(self, ref_pose, ref_velocity, ref_acceleration, command, theta: float
                  ) -> WheelReferenceOutput:
@@ -210,6 +216,7 @@ class DynamicInverse:
             fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit * st.mu_scale)
         else:
             fz = m.fz_static.copy()
+        self.loads = fz
         flipped = kin.flip != 0.0
         if flipped.any():
             self.flips += int(flipped.sum())

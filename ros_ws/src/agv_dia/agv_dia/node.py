@@ -9,7 +9,6 @@ a safe hold (wheel speed references decay, steer held, slips zero) and a diagnos
 from __future__ import annotations
 
 import collections
-import dataclasses
 import math
 import time
 
@@ -23,11 +22,12 @@ from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, 
 from agv_common.sync import StampSynchronizer
 from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
+from agv_vehicle.envelope import ForceEnvelope
 
 from .allocation import AllocationSettings, DynamicInverse
 from .objective import ObjectiveWeights
 from .solver import SolverSettings
-from .tracking import PathFrame, TrackingController, TrackingSettings, achievable_accelerations
+from .tracking import PathFrame, TrackingController, TrackingSettings
 
 WHEEL_FIELDS = ("omega", "delta", "kappa", "alpha", "delta_ideal", "omega_dot", "fz")
 
@@ -52,14 +52,15 @@ PARAMS = (
     ParamSpec("lateral_compensation", True, "compensate lateral slip (delta_ref = z_delta)"),
     ParamSpec("load_estimate", "reference", "vertical load estimate", choices=("reference", "static")),
     ParamSpec("mu_scale", 1.0, "controller's friction scale", "", 0.05, 3.0),
-    ParamSpec("use_friction_estimate", False, "scale mu by /agv/friction_estimate"),
+    ParamSpec("use_friction_estimate", True, "scale mu by /agv/friction_estimate"),
     ParamSpec("closed_loop", True, "tracking feedback on the state estimate (false: DIA feedforward)"),
     ParamSpec("bandwidth_translation", 2.0, "tracking bandwidth p1, p2", "Hz", 0.01, 50.0, live=True),
     ParamSpec("bandwidth_yaw", 1.0, "tracking bandwidth yaw", "Hz", 0.01, 50.0, live=True),
     ParamSpec("damping", 1.0, "tracking damping ratio", "", 0.05, 5.0, live=True),
     ParamSpec("velocity_feedback", True, "tracking velocity (derivative) term", live=True),
     ParamSpec("integral_bandwidth", 0.0, "tracking integral term (0 = off)", "Hz", 0.0, 10.0, live=True),
-    ParamSpec("saturation", 1.2, "command limit as a multiple of the achievable acceleration", "", 0.1, 5.0, live=True),
+    ParamSpec("envelope_utilisation", 1.0, "share of the tyres' combined force and moment envelope the "
+              "command may use (yaw first, then cross-track, then along-track)", "", 0.1, 1.5, live=True),
     ParamSpec("hold_decay", 0.98, "per-sample decay of the wheel-speed references in safe hold", "", 0.0, 1.0),
     ParamSpec("sync_max_age", 0.1, "drop unmatched inputs older than this", "s", 0.001, 10.0),
     ParamSpec("input_timeout", 0.25, "a reference whose estimate has not come within this (wall time) "
@@ -82,8 +83,9 @@ class DiaNode(Node):
         self.settings = AllocationSettings(p["slip_compensation"], p["lateral_compensation"],
                                            p["load_estimate"], mu_scale=p["mu_scale"])
         self.dia = DynamicInverse(self.model, weights, solver, self.settings, ts)
-        self.accel_limits = achievable_accelerations(params)
-        self.tracking = TrackingController(self.tracking_from(p), self.accel_limits, ts)
+        self.envelope = ForceEnvelope(self.model)
+        self.tracking = TrackingController(self.tracking_from(p), self.envelope, ts)
+        self.tracking.scale_limits(p["mu_scale"])
         self.frame = PathFrame()
         self.diag = Diagnostics(self, "agv_dia")
         self.live = LiveParameters(self, PARAMS, p, self.build_live, self.diag)
@@ -129,13 +131,13 @@ class DiaNode(Node):
     @staticmethod
     def tracking_from(p: dict) -> TrackingSettings:
         return TrackingSettings(p["bandwidth_translation"], p["bandwidth_yaw"], p["damping"], p["velocity_feedback"],
-                                p["integral_bandwidth"], saturation=p["saturation"], closed_loop=p["closed_loop"])
+                                p["integral_bandwidth"], envelope_utilisation=p["envelope_utilisation"], closed_loop=p["closed_loop"])
 
     def build_live(self, p: dict):
         """The tracking controller, the objective and its solver (OSQP set up) for new live
         parameter values (ValueError refuses them): built here, swapped in between two samples by
         apply_live()."""
-        tracking = TrackingController(self.tracking_from(p), self.accel_limits, self.ts)
+        tracking = TrackingController(self.tracking_from(p), self.envelope, self.ts)
         tuned = self.dia.tuned(self.weights_from(p), self.solver_from(p))
         return tracking, tuned
 
@@ -145,7 +147,7 @@ class DiaNode(Node):
             return
         tracking, tuned = built
         tracking.integral[:] = self.tracking.integral      # the integral state carries over
-        tracking.limits[:] = self.tracking.limits          # and the friction scale of its limits
+        tracking.friction_scale = self.tracking.friction_scale   # and the friction scale of its envelope
         self.tracking = tracking
         self.dia.use(tuned)
         self.diag.publish(force=True)
@@ -248,9 +250,8 @@ class DiaNode(Node):
         if newest is None or newest == self.friction_scale:
             return
         self.friction_scale = newest
-        mu = min(max(self.p["mu_scale"] * newest, 0.05), 3.0)
-        self.dia.settings = dataclasses.replace(self.settings, mu_scale=mu)
-        self.tracking.scale_limits(mu)
+        self.dia.use_friction(self.p["mu_scale"] * newest)
+        self.tracking.scale_limits(self.dia.settings.mu_scale)
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
         self.apply_live()                  # a parameter change takes effect at a sample boundary
@@ -268,7 +269,7 @@ class DiaNode(Node):
                 est_pose = est["pose"]
             else:
                 est_pose, est_world_vel = pose, vel
-            track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel)
+            track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel, self.dia.loads)
             out = self.dia.solve(kinematics, track.command, theta)
             wheel = {name: np.asarray(getattr(out, name), dtype=float) for name in WHEEL_FIELDS}
             if not np.isfinite(np.concatenate(list(wheel.values()))).all():
@@ -291,7 +292,7 @@ class DiaNode(Node):
             stamp_ns, accel_reference=track.accel_reference, accel_command=track.command,
             tracking_error=track.error, model_error=out.model_error, objective=float(res.h),
             iterations=int(res.iterations), converged=bool(res.converged),
-            fallback_used=bool(res.fallback_used), saturated=bool(track.saturated), safe_hold=False,
+            fallback_used=bool(res.fallback_used), saturated=bool(track.saturated), achieved_fraction=track.achieved, safe_hold=False,
             solve_time_us=float(out.solve_time_us))
         self.last_valid = wheel
         if not self.diag.due():
@@ -325,7 +326,7 @@ class DiaNode(Node):
         self.pub_status.send(
             stamp_ns, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,
             objective=0.0, iterations=0, converged=False, fallback_used=False, saturated=False,
-            safe_hold=True, solve_time_us=0.0)
+            achieved_fraction=np.zeros(3), safe_hold=True, solve_time_us=0.0)
         self.diag.publish()
 
 

@@ -1,9 +1,12 @@
 """Tracking controller in operational space (report section 6.2; docs/model.md, section 7).
 
 e = R(theta)^T [x_ref - x, y_ref - y], e3 = psi_ref - psi (wrapped), from the state estimate;
-U = a_ref + Kp e + Kd e_dot + Ki integral(e), each axis saturated at +-limit (120 % of the achievable
-acceleration by default). Gains follow from a closed-loop bandwidth per axis: the error dynamics
-e_ddot + Kd e_dot + Kp e = 0 get natural frequency 2 pi f and damping zeta. Open loop: U = a_ref.
+U = a_ref + Kp e + Kd e_dot + Ki integral(e), projected onto what the tyres and drives can give
+together (agv_vehicle.envelope: the combined force and moment envelope at the current loads, steer
+frame and friction estimate, and the drives' torque and power at the current speed) with the
+priorities yaw, cross-track, along-track. Gains follow from a closed-loop bandwidth per axis: the
+error dynamics e_ddot + Kd e_dot + Kp e = 0 get natural frequency 2 pi f and damping zeta. Open
+loop: U = a_ref, projected the same way.
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from agv_vehicle.envelope import ForceEnvelope
 
 
 @dataclass(frozen=True)
@@ -22,11 +27,11 @@ class TrackingSettings:
     velocity_feedback: bool = True       # Kd term (without it the loop is a bare double integrator)
     integral_bandwidth: float = 0.0      # [Hz]; 0 disables the integral term
     integral_limit: float = 0.5          # |integral of e| clamp [m s, m s, rad s]
-    saturation: float = 1.2              # limit = saturation * achievable acceleration
+    envelope_utilisation: float = 1.0    # share of the tyres' envelope the command may use [-]
     closed_loop: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("bandwidth_translation", "bandwidth_yaw", "damping", "saturation"):
+        for name in ("bandwidth_translation", "bandwidth_yaw", "damping", "envelope_utilisation"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"tracking setting {name} = {v} must be finite and > 0")
@@ -36,10 +41,11 @@ class TrackingSettings:
 
 @dataclass(frozen=True)
 class TrackingOutput:
-    command: np.ndarray        # U after saturation [m/s^2, m/s^2, rad/s^2]
+    command: np.ndarray        # U within the envelope [m/s^2, m/s^2, rad/s^2]
     accel_reference: np.ndarray  # a_ref in operational space
     error: np.ndarray          # [e_p1, e_p2, e_psi] [m, m, rad]
-    saturated: bool
+    saturated: bool            # the request was outside the envelope and was limited
+    achieved: np.ndarray       # (3,) share of the request per axis that the command keeps [-]
 
 
 class PathFrame:
@@ -67,30 +73,16 @@ class PathFrame:
         return self.theta
 
 
-def achievable_accelerations(params) -> tuple:
-    """(a_p1, a_p2, psi_ddot) the tyres can give at most: mu g in translation, and the yaw
-    acceleration of all four peak forces acting tangentially at the contact points [m/s^2, rad/s^2]."""
-    c = params.chassis
-    mu_g = params.tyre.longitudinal.mu_peak * c.gravity
-    arm = math.hypot(c.cog_to_front_axle, c.half_track_front)
-    return mu_g, mu_g, mu_g * c.mass * arm / c.yaw_inertia
-
-
 def rotate_to_path(theta: float, vec_xy) -> np.ndarray:
     c, s = math.cos(theta), math.sin(theta)
     return np.array([c * vec_xy[0] + s * vec_xy[1], -s * vec_xy[0] + c * vec_xy[1]])
 
 
 class TrackingController:
-    def scale_limits(self, friction_scale: float) -> None:
-        """The achievable accelerations of a floor of ``friction_scale`` (the tyres' forces scale
-        with it)."""
-        self.limits = self.nominal_limits * friction_scale
-
-    def __init__(self, settings: TrackingSettings, accel_limits, sample_time: float):
+    def __init__(self, settings: TrackingSettings, envelope: ForceEnvelope, sample_time: float):
         self.settings = settings
-        self.nominal_limits = settings.saturation * np.asarray(accel_limits, float)
-        self.limits = self.nominal_limits.copy()
+        self.envelope = envelope
+        self.friction_scale = 1.0
         self.ts = sample_time
         wn = 2.0 * math.pi * np.array([settings.bandwidth_translation, settings.bandwidth_translation,
                                        settings.bandwidth_yaw])
@@ -99,12 +91,17 @@ class TrackingController:
         self.ki = (2.0 * math.pi * settings.integral_bandwidth) * self.kp
         self.integral = np.zeros(3)
 
+    def scale_limits(self, friction_scale: float) -> None:
+        """The envelope of a floor of ``friction_scale`` (the tyres' forces scale with it)."""
+        self.friction_scale = friction_scale
+
     def reset(self) -> None:
         self.integral[:] = 0.0
 
     def command(self, theta: float, ref_pose, ref_velocity, ref_acceleration, est_pose,
-                est_world_velocity) -> TrackingOutput:
-        """U for the sample. ``est_world_velocity`` = (x_dot, y_dot, r) of the estimate in world."""
+                est_world_velocity, loads) -> TrackingOutput:
+        """U for the sample. ``est_world_velocity`` = (x_dot, y_dot, r) of the estimate in world;
+        ``loads`` the wheels' vertical loads [N] for the envelope (the DIA's latest estimate)."""
         a_ref = np.empty(3)
         a_ref[:2] = rotate_to_path(theta, ref_acceleration[:2])
         a_ref[2] = ref_acceleration[2]
@@ -122,5 +119,7 @@ class TrackingController:
                 lim = self.settings.integral_limit
                 self.integral = np.clip(self.integral + err * self.ts, -lim, lim)
             u = a_ref + self.kp * err + self.kd * derr + self.ki * self.integral
-        clipped = np.minimum(np.maximum(u, -self.limits), self.limits)
-        return TrackingOutput(clipped, a_ref, err, bool((clipped != u).any()))
+        speed = math.hypot(est_world_velocity[0], est_world_velocity[1])
+        lim = self.envelope.limit(u, theta - est_pose[2], speed, loads, self.friction_scale,
+                                  self.settings.envelope_utilisation)
+        return TrackingOutput(lim.command, a_ref, err, lim.limited, lim.achieved)

@@ -20,14 +20,14 @@
     lateral_compensation: true          # compensate lateral slip (delta_ref = z_delta)
     load_estimate: "reference"          # vertical load estimate
     mu_scale: 1.0                       # controller's friction scale
-    use_friction_estimate: false        # scale mu by /agv/friction_estimate
+    use_friction_estimate: true         # scale mu by /agv/friction_estimate
     closed_loop: true                   # tracking feedback on the state estimate (false: DIA feedforward)
     bandwidth_translation: 2.0          # tracking bandwidth p1, p2 [Hz]
     bandwidth_yaw: 1.0                  # tracking bandwidth yaw [Hz]
     damping: 1.0                        # tracking damping ratio
     velocity_feedback: true             # tracking velocity (derivative) term
     integral_bandwidth: 0.0             # tracking integral term (0 = off) [Hz]
-    saturation: 1.2                     # command limit as a multiple of the achievable acceleration
+    envelope_utilisation: 0.9           # share of the tyres' combined force and moment envelope the command may use (yaw first, then cross-track, then along-track)
     hold_decay: 0.98                    # per-sample decay of the wheel-speed references in safe hold
     sync_max_age: 0.1                   # drop unmatched inputs older than this [s]
     input_timeout: 0.25                 # a reference whose estimate has not come within this (wall time) is answered with the safe hold [s]

@@ -184,10 +184,9 @@ def test_live_solver_settings_are_range_checked_and_bound_the_next_samples(graph
 def test_one_friction_estimate_scales_the_tyre_model_the_load_clip_and_the_tracking_limits(graph):
     """The newest estimate stamped before the sample is used (the one of the same stamp may still
     be on its way); one value reaches the DIA's tyre model and load clip and the tracking
-    controller's achievable accelerations; an estimate out of range is rejected."""
+    controller's envelope; an estimate out of range is rejected."""
     from agv_msgs.msg import FrictionEstimate
     node = graph[0]
-    nominal = node.tracking.nominal_limits.copy()
 
     def estimate(stamp_ns, mu):
         msg = FrictionEstimate()
@@ -199,10 +198,10 @@ def test_one_friction_estimate_scales_the_tyre_model_the_load_clip_and_the_track
     estimate(2_500_000, 0.7)
     node.apply_friction(2_500_000)
     assert node.dia.settings.mu_scale == pytest.approx(0.9)
-    assert node.tracking.limits == pytest.approx(0.9 * nominal)
+    assert node.tracking.friction_scale == pytest.approx(0.9)
     node.apply_friction(5_000_000)
     assert node.dia.settings.mu_scale == pytest.approx(0.7) and node.friction_scale == 0.7
-    assert node.tracking.limits == pytest.approx(0.7 * nominal)
+    assert node.tracking.friction_scale == pytest.approx(0.7)
     before = node.guard.implausible
     estimate(7_500_000, float("nan"))
     estimate(7_500_000, 5.0)

@@ -1,5 +1,5 @@
-"""Tracking controller: gains from bandwidth, error in the path frame, saturation, open loop, and
-convergence of the closed loop on a double-integrator plant."""
+"""Tracking controller: gains from bandwidth, error in the path frame, the envelope's priorities,
+open loop, and convergence of the closed loop on a double-integrator plant."""
 
 import math
 
@@ -7,39 +7,54 @@ import numpy as np
 import pytest
 
 from agv_dia.tracking import PathFrame, TrackingController, TrackingSettings
+from agv_vehicle import VehicleModel, load_vehicle_params
+from agv_vehicle.envelope import ForceEnvelope
+
+MODEL = VehicleModel(load_vehicle_params())
+ENVELOPE = ForceEnvelope(MODEL)
+LOADS = MODEL.fz_static
 
 
 def test_gains_follow_the_bandwidth():
-    c = TrackingController(TrackingSettings(bandwidth_translation=2.0, bandwidth_yaw=0.5), (13, 13, 20), 1 / 400)
+    c = TrackingController(TrackingSettings(bandwidth_translation=2.0, bandwidth_yaw=0.5), ENVELOPE, 1 / 400)
     wn = 2 * math.pi * np.array([2.0, 2.0, 0.5])
     np.testing.assert_allclose(c.kp, wn ** 2)
     np.testing.assert_allclose(c.kd, 2 * wn)
 
 
 def test_error_in_path_frame_and_yaw_wrap():
-    c = TrackingController(TrackingSettings(), (13, 13, 20), 1 / 400)
+    c = TrackingController(TrackingSettings(), ENVELOPE, 1 / 400)
     out = c.command(math.pi / 2, [0.0, 1.0, math.pi - 0.01], [0, 1, 0], [0, 0, 0], [0.0, 0.0, -math.pi + 0.01],
-                    [0, 1, 0])
+                    [0, 1, 0], LOADS)
     np.testing.assert_allclose(out.error[:2], [1.0, 0.0], atol=1e-12)   # 1 m ahead along the path
     assert out.error[2] == pytest.approx(-0.02)                           # wrapped, not 2 pi - 0.02
 
 
-def test_saturation_and_open_loop():
-    c = TrackingController(TrackingSettings(saturation=1.2), (13, 13, 20), 1 / 400)
-    out = c.command(0.0, [10.0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0])
-    assert out.saturated and out.command[0] == pytest.approx(1.2 * 13)
-    ol = TrackingController(TrackingSettings(closed_loop=False), (13, 13, 20), 1 / 400)
-    out = ol.command(0.0, [10.0, 0, 0], [0, 0, 0], [1.0, 2.0, 3.0], [0, 0, 0], [0, 0, 0])
+def test_envelope_limits_the_command_and_open_loop_passes_the_reference():
+    """A 10 m error along the path asks 1580 m/s^2: the command is the tyres' mu g at the
+    utilisation (at rest the drives allow their torque, more than the tyres); on a floor of half the
+    friction, half of it. Open loop passes the reference acceleration when it fits."""
+    c = TrackingController(TrackingSettings(envelope_utilisation=1.0), ENVELOPE, 1 / 400)
+    a_max = MODEL.params.tyre.longitudinal.mu_peak * MODEL.gravity
+    out = c.command(0.0, [10.0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], LOADS)
+    assert out.saturated and out.command[0] == pytest.approx(a_max)
+    assert out.achieved[0] == pytest.approx(a_max / (c.kp[0] * 10.0)) and out.achieved[1:].tolist() == [1, 1]
+    c.scale_limits(0.5)
+    out = c.command(0.0, [10.0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], LOADS)
+    assert out.command[0] == pytest.approx(0.5 * a_max)
+    ol = TrackingController(TrackingSettings(closed_loop=False), ENVELOPE, 1 / 400)
+    out = ol.command(0.0, [10.0, 0, 0], [0, 0, 0], [1.0, 2.0, 3.0], [0, 0, 0], [0, 0, 0], LOADS)
     np.testing.assert_allclose(out.command, [1.0, 2.0, 3.0])
+    assert not out.saturated
 
 
 def test_closed_loop_settles_an_initial_error_at_the_bandwidth():
     """Double integrator x'' = U from a 0.2 m offset: critically damped at 2 Hz, settled in ~0.5 s."""
     ts = 1 / 400
-    c = TrackingController(TrackingSettings(), (13, 13, 20), ts)
+    c = TrackingController(TrackingSettings(), ENVELOPE, ts)
     x, v = np.array([0.2, -0.1, 0.05]), np.zeros(3)
     for _ in range(int(1.0 / ts)):
-        u = c.command(0.0, [0, 0, 0], [0, 0, 0], [0, 0, 0], x, v).command
+        u = c.command(0.0, [0, 0, 0], [0, 0, 0], [0, 0, 0], x, v, LOADS).command
         v = v + u * ts
         x = x + v * ts
     assert np.all(np.abs(x[:2]) < 0.2 * 0.01)   # within 1 % after 1 s at 2 Hz

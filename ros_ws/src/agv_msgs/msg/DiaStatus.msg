@@ -28,8 +28,12 @@ bool converged
 # True when at least one OSQP fallback step was taken in this sample.
 bool fallback_used
 
-# True when the acceleration command was clipped to the achievable limit.
+# True when the request U was outside the tyres' and drives' combined envelope and was limited
+# (priorities: yaw, then cross-track, then along-track).
 bool saturated
+
+# Share of the request kept per axis [a_p1, a_p2, psi_ddot] (1 = all of it; 0 in a safe hold) [-].
+float64[3] achieved_fraction
 
 # True when the published references are a safe-hold output (failed solve or invalid input).
 bool safe_hold

@@ -18,3 +18,10 @@ float64[3] acceleration
 
 # True on the final sample of the manoeuvre; afterwards the node holds the final pose at zero velocity.
 bool last_sample
+
+# Reference governor (agv_trajectory.governor): the rate the manoeuvre is played at, d tau / dt
+# (1 = its own timing, < 1 where the floor or the drives cannot give what its timing asks) [-].
+float64 progress_rate
+
+# How far the reference trails the manoeuvre's own timing, t - tau [s].
+float64 time_lag

@@ -3,10 +3,15 @@
 With ``clock_ticks`` (default; lockstep and the simulator's realtime mode) it publishes the sample
 for t_k on each /clock message t_k; otherwise on a wall-clock timer at sample_rate. Sources: the manoeuvre library, a CSV file, or a relayed
 stream on /agv/reference_input (validated sample by sample). The service /agv/trajectory/start
-starts a new manoeuvre at the next tick.
+starts a new manoeuvre at the next tick. A library or CSV manoeuvre is played through the reference
+governor (agv_trajectory.governor): along its own path, slower where the friction estimate on
+/agv/friction_estimate or the drives cannot give what its timing asks; each sample carries the
+governed rate and the time lag.
 """
 
 from __future__ import annotations
+
+import collections
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -16,11 +21,14 @@ from rosgraph_msgs.msg import Clock
 from agv_common import qos, topics, wire
 from agv_common.conversions import stamp_to_ns
 from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
-from agv_msgs.msg import ReferenceState
+from agv_msgs.msg import FrictionEstimate, ReferenceState
 from agv_msgs.srv import StartManoeuvre
 
+from agv_vehicle import VehicleModel, load_vehicle_params
+from agv_vehicle.envelope import ForceEnvelope
+
+from .governor import GovernedPlayer, GovernorSettings
 from .manoeuvres import MANOEUVRES, UnknownManoeuvreError, generate
-from .player import ReferencePlayer
 from .user_input import StreamValidator, TrajectoryInputError, load_csv
 
 PARAMS = (
@@ -37,6 +45,16 @@ PARAMS = (
     ParamSpec("lookahead_samples", 1, "on the tick of t publish the reference of t + this many samples "
               "(the controller then has it before the state estimate of its sample)", "", 0, 40),
     ParamSpec("clock_ticks", True, "publish on each /clock message (sim time); false: a wall-clock timer"),
+    ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
+    ParamSpec("governor", True, "play the manoeuvre slower where the friction estimate or the drives "
+              "cannot give what its timing asks (the path is kept)"),
+    ParamSpec("governor_utilisation", 0.9, "share of the tyres' envelope the governed feedforward may take",
+              "", 0.1, 1.5),
+    ParamSpec("governor_slow_down_share", 0.25, "share of the tyres' acceleration the planned slow-down may "
+              "ask", "", 0.01, 1.0),
+    ParamSpec("governor_emergency_share", 0.5, "the same after a drop of the friction estimate", "", 0.01, 1.0),
+    ParamSpec("friction_delay_samples", 2, "use the friction estimate stamped this many samples before the "
+              "reference (it has arrived then in lockstep: deterministic)", "", 1, 400),
 )
 
 
@@ -76,13 +94,22 @@ class TrajectoryNode(Node):
         self.encoders: dict[str, wire.FieldsEncoder] = {}   # per manoeuvre name (a string of the message)
         self.next_ns: int | None = None     # the next stamp to publish (ticks publish ahead)
         self.published = 0
+        p = self.p
+        self.envelope = ForceEnvelope(VehicleModel(load_vehicle_params(p["vehicle_params_file"] or None)))
+        self.governor = GovernorSettings(enabled=p["governor"], utilisation=p["governor_utilisation"],
+                                         slow_down_share=p["governor_slow_down_share"],
+                                         emergency_share=p["governor_emergency_share"])
+        self.friction_estimates: collections.deque = collections.deque(maxlen=4000)
+        self.friction_scale = 1.0
+        if p["governor"]:
+            self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL)
         if self.p["source"] == "stream":
             self.stream = StreamValidator(self.p["accel_limit"])
             wire.subscribe(self, ReferenceState, topics.REFERENCE_INPUT, self.on_stream, qos.CONTROL,
                            self.on_malformed)
         else:
             warnings: list = []
-            self.player = ReferencePlayer(build_trajectory(self.p, warnings=warnings))
+            self.player = self.governed(build_trajectory(self.p, warnings=warnings))
             for w in warnings:
                 self.get_logger().warn(w)
             self.get_logger().info(
@@ -94,6 +121,27 @@ class TrajectoryNode(Node):
                                    lambda exc: self.guard.reject(topics.CLOCK, str(exc)))
         else:
             self.create_timer(1.0 / self.p["sample_rate"], self.on_timer)
+
+    def governed(self, trajectory) -> GovernedPlayer:
+        return GovernedPlayer(trajectory, self.envelope, self.governor, self.friction_scale)
+
+    def on_friction(self, msg: FrictionEstimate) -> None:
+        """Kept by stamp; the governor takes it when the reference ``friction_delay_samples`` later
+        is published. Out of range or not finite: rejected and counted."""
+        stamp = stamp_to_ns(msg.header.stamp)
+        if not (np.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0):
+            self.guard.reject(topics.FRICTION_ESTIMATE, f"friction scale {msg.mu_scale} outside [0.05, 3]")
+            return
+        self.friction_estimates.append((stamp, float(msg.mu_scale)))
+
+    def apply_friction(self, stamp_ns: int, dt_ns: int) -> None:
+        newest = None
+        due = stamp_ns - self.p["friction_delay_samples"] * dt_ns
+        while self.friction_estimates and self.friction_estimates[0][0] <= due:
+            newest = self.friction_estimates.popleft()[1]
+        if newest is not None:
+            self.friction_scale = newest
+            self.player.set_friction(newest)
 
     # --- ticks -----------------------------------------------------------------------------------
     def on_clock(self, msg) -> None:
@@ -113,25 +161,30 @@ class TrajectoryNode(Node):
             else:
                 first = self.next_ns
             for stamp in range(first, t_ns + ahead + 1, dt_ns):
+                self.apply_friction(stamp, dt_ns)
                 s = self.player.sample(stamp * 1e-9)
                 self.publish(stamp, self.player.trajectory.name, s.pose, s.velocity, s.acceleration,
-                             s.last_sample)
+                             s.last_sample, s.rate, s.lag)
             self.next_ns = t_ns + ahead + dt_ns
             self.diag.progress_ns = t_ns
             if self.diag.due():      # (a repeated tick publishes nothing: ask the player for t)
                 finished = self.player.sample(t_ns * 1e-9).finished
                 self.diag.ok("finished, holding the final pose" if finished else "playing",
-                             manoeuvre=self.player.trajectory.name, published=self.published)
+                             manoeuvre=self.player.trajectory.name, published=self.published,
+                             governed_rate=round(self.player.rate, 4), time_lag_s=round(self.player.lag(), 4),
+                             friction_scale=round(self.friction_scale, 4), replans=self.player.replans)
         self.diag.publish()
 
-    def publish(self, stamp_ns: int, manoeuvre: str, pose, velocity, acceleration, last_sample: bool) -> None:
+    def publish(self, stamp_ns: int, manoeuvre: str, pose, velocity, acceleration, last_sample: bool,
+                rate: float = 1.0, lag: float = 0.0) -> None:
         """One /agv/reference sample (world frame), encoded by the layout of its manoeuvre name."""
         encoder = self.encoders.get(manoeuvre)
         if encoder is None:
             encoder = self.encoders[manoeuvre] = wire.FieldsEncoder(
                 ReferenceState, {"header.frame_id": topics.WORLD_FRAME, "manoeuvre": manoeuvre})
         self.pub.publish_bytes(encoder.encode(stamp_ns, pose=pose, velocity=velocity, acceleration=acceleration,
-                                              last_sample=bool(last_sample)))
+                                              last_sample=bool(last_sample), progress_rate=float(rate),
+                                              time_lag=float(lag)))
         self.last_pose = np.array(pose, dtype=float)
         self.published += 1
 
@@ -171,7 +224,7 @@ class TrajectoryNode(Node):
             self.get_logger().error(str(exc))
             self.diag.set(DiagnosticStatus.WARN, f"start refused: {exc}")
             return response
-        self.player = ReferencePlayer(traj)
+        self.player = self.governed(traj)
         self.next_ns = None       # the new manoeuvre starts at the next tick
         response.success = True
         response.message = f"started '{traj.name}' ({traj.duration:.2f} s) at the next tick"

@@ -12,3 +12,9 @@
     non_smooth_yaw: true                # lane change with the report's non-smooth yaw profile
     lookahead_samples: 1                # on the tick of t publish the reference of t + this many samples (the controller then has it before the state estimate of its sample)
     clock_ticks: true                   # publish on each /clock message (sim time); false: a wall-clock timer
+    vehicle_params_file: ""             # vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)
+    governor: true                      # play the manoeuvre slower where the friction estimate or the drives cannot give what its timing asks (the path is kept)
+    governor_utilisation: 0.9           # share of the tyres' envelope the governed feedforward may take
+    governor_slow_down_share: 0.25      # share of the tyres' acceleration the planned slow-down may ask
+    governor_emergency_share: 0.5       # the same after a drop of the friction estimate
+    friction_delay_samples: 2           # use the friction estimate stamped this many samples before the reference (it has arrived then in lockstep: deterministic)
