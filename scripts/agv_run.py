@@ -118,6 +118,8 @@ def run_and_report(opts, title="run"):
                                               f"{figures['rms_position_error_m']:.3f} m"),
                  ("max / RMS yaw error", f"{figures['max_yaw_error_deg']:.2f} / {figures['rms_yaw_error_deg']:.2f} deg"),
                  ("max |side slip beta|", f"{figures['max_side_slip_deg']:.2f} deg"),
+                 ("max cross-track error (to the path)", f"{figures['max_cross_track_error_m']:.3f} m"),
+                 ("time lost to the governor", f"{figures.get('reference_lag_s', 0.0):.2f} s"),
                  ("peak |kappa| (tyre peak)", f"{figures.get('max_kappa', 0):.4f} ({figures.get('kappa_peak', 0.06):.2f})"),
                  ("peak |alpha| (tyre peak)", f"{figures.get('max_alpha_deg', 0):.2f} deg ({figures.get('alpha_peak_deg', 7):.1f} deg)"),
                  ("DIA model error p1/p2/yaw", " / ".join(f"{v:.2f}" for v in figures.get("dia_model_error_pct", [])) + " % of the reference"),

@@ -155,7 +155,7 @@ class ClosedLoop:
                                           self.dia.loads)
             w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta)
             cmd = self.servos.update(w.omega, w.omega_dot, w.kappa, w.alpha, w.fz, w.delta, s.omega, s.delta,
-                                     s.delta_rate)
+                                     s.delta_rate, self.dia.settings.mu_scale)
             self.plant.step(cmd.drive_torque, cmd.steer_torque)
             log["ref_pose"][k], log["ref_vel"][k] = ref.pose, ref.velocity
             log["truth_pose"][k], log["truth_twist"][k] = truth_pose, truth_twist

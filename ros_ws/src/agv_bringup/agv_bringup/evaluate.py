@@ -35,6 +35,41 @@ def run_case(case):
     return case, s, {k: log[k] for k in ("t", "ref_pose", "truth_pose")} if closed and mu == 1.0 else None
 
 
+ADHESION = (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6"),
+            ("double_lane_change_45", "1.0"), ("j_turn", "1.0"))
+
+
+def lane_change_patch():
+    """A mu 0.6 floor patch across the lane change's sideways move (its middle 60 % in x)."""
+    from agv_plant_sim.plant import FloorPatch
+    from agv_trajectory.manoeuvres import generate
+    x = generate("lane_change").pose[:, 0]
+    span = x.max() - x.min()
+    return FloorPatch(x.min() + 0.2 * span, x.min() + 0.8 * span, -50.0, 50.0, 0.6)
+
+
+def run_adhesion_case(case):
+    """(manoeuvre, floor, protected): the controller told nothing about the floor; ``protected``
+    runs the friction estimate and the reference governor (the defaults), otherwise both are off."""
+    import dataclasses
+
+    from agv_bringup.closed_loop import ClosedLoop, LoopConfig
+    from agv_bringup.metrics import summary
+    from agv_plant_sim.plant import PlantSettings
+    from agv_trajectory.governor import GovernorSettings
+    from agv_trajectory.manoeuvres import generate
+    name, floor, protected = case
+    plant = (PlantSettings(floor_patches=(lane_change_patch(),)) if floor.startswith("patch")
+             else PlantSettings(mu_scale=(float(floor),) * 4))
+    cfg = LoopConfig(plant=plant, use_friction_estimate=protected,
+                     governor=dataclasses.replace(GovernorSettings(), enabled=protected))
+    log = ClosedLoop(generate(name), cfg).run()
+    s = summary(log)
+    s["max_kappa_abs"] = float(np.abs(log["kappa"]).max())
+    trace = {k: log[k] for k in ("t", "friction_estimate", "plant_mu", "reference_lag")}
+    return case, s, trace
+
+
 def lateral_response(log) -> float:
     """Time from the start of the reference's lateral acceleration to 90 % of its peak reached by
     the vehicle (centripetal acceleration speed * yaw-rate-of-path from ground truth)."""
@@ -131,6 +166,58 @@ class Target:
         return f"| {self.figure} | {self.value} | {self.target}{mark} |"
 
 
+def adhesion_section(adhesion: dict, traces: dict, lines: list, figs: Path, plt) -> list:
+    """The rows at and past the adhesion limit (protected beside unprotected), the friction
+    estimate's plot, and their targets."""
+    lines += ["", "## At and past the adhesion limit", "",
+              "The controller is told nothing about the floor. \"estimate + governor\" is the default: the",
+              "friction estimate scales the DIA's tyre model and envelope and the reference governor plays",
+              "the manoeuvre slower along its path; \"unprotected\" turns both off. Cross-track error is the",
+              "distance to the reference path; position and yaw errors are to the governed reference.", "",
+              "| manoeuvre | floor | stack | cross-track [m] | position [m] | yaw [deg] | max beta [deg] | "
+              "max kappa | time lost [s] | friction estimate min / final |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for (m, floor, on), r in adhesion.items():
+        fr = (f"{r['friction_estimate_min']:.3f} / {r['friction_estimate_final']:.3f}"
+              if "friction_estimate_min" in r else "-")
+        lines.append(f"| {m} | {floor} | {'estimate + governor' if on else 'unprotected'} | "
+                     f"{r['max_cross_track_error_m']:.3f} | {r['max_position_error_m']:.3f} | "
+                     f"{r['max_yaw_error_deg']:.2f} | {r['max_side_slip_deg']:.2f} | {r['max_kappa_abs']:.3f} | "
+                     f"{r.get('reference_lag_s', 0.0):.2f} | {fr} |")
+    targets = []
+    for m, floor in (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6")):
+        r = adhesion[(m, floor, True)]
+        targets.append(Target(f"{m} on floor {floor}, controller told nothing: cross-track / yaw / beta",
+                              f"{r['max_cross_track_error_m']:.3f} m / {r['max_yaw_error_deg']:.2f} deg / "
+                              f"{r['max_side_slip_deg']:.2f} deg", "< 0.5 m / < 5 deg / < 6 deg",
+                              r["max_cross_track_error_m"] < 0.5 and r["max_yaw_error_deg"] < 5.0
+                              and r["max_side_slip_deg"] < 6.0))
+    r = adhesion[("double_lane_change_45", "1.0", True)]
+    targets.append(Target("double lane change 45 km/h from rest, beyond the drives' power: cross-track / "
+                          "|kappa| / time lost", f"{r['max_cross_track_error_m']:.3f} m / {r['max_kappa_abs']:.3f} / "
+                          f"{r.get('reference_lag_s', 0.0):.2f} s", "< 0.5 m / < 0.12 (2x peak slip) / reported",
+                          r["max_cross_track_error_m"] < 0.5 and r["max_kappa_abs"] < 0.12))
+    gentle = adhesion[("lane_change", "patch 0.6", True)]
+    targets.append(Target("friction estimate on the lane change (gentle where it is dry): never below",
+                          f"{gentle['friction_estimate_min']:.3f}", "0.9 of the prior off the patch; "
+                          "reported here over the whole run, patch included", None))
+    lines += ["", "| figure | this stack | target |", "|---|---|---|"] + [t.row() for t in targets]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    for ax, (m, floor) in zip(axes, (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6"))):
+        tr = traces[(m, floor, True)]
+        ax.plot(tr["t"], tr["plant_mu"].mean(axis=1), "k:", label="plant mu (mean of the wheels)")
+        ax.plot(tr["t"], tr["friction_estimate"], "-", label="estimate")
+        ax.set_title(f"{m}, floor {floor}")
+        ax.set_xlabel("t [s]")
+        ax.set_ylim(0.3, 1.2)
+    axes[0].legend(loc="lower left")
+    fig.tight_layout()
+    fig.savefig(figs / "friction_estimate.png", dpi=110)
+    plt.close(fig)
+    lines += ["", "![friction estimate](figures/friction_estimate.png)", ""]
+    return targets
+
+
 def regressions(targets: list, previous: dict) -> list:
     """Figures whose target was met in ``previous`` ({figure: met}) and is missed now."""
     return [t.figure for t in targets if previous.get(t.figure) is True and t.met is False]
@@ -159,7 +246,14 @@ def write_results(root: Path, progress=print, workers: int = 2):
     cases += [identity_case]
     results, paths = {}, {}
     t0 = time.perf_counter()
+    adhesion, traces = {}, {}
+    adhesion_cases = [(m, f, on) for m, f in ADHESION for on in (True, False)]
     with ProcessPoolExecutor(max_workers=workers) as pool:
+        for i, (case, s, trace) in enumerate(pool.map(run_adhesion_case, adhesion_cases)):
+            adhesion[case], traces[case] = s, trace
+            progress(f"[adhesion {i + 1}/{len(adhesion_cases)}] {case[0]:24s} floor {case[1]:10s} "
+                     f"{'estimate + governor' if case[2] else 'unprotected'}: cross-track "
+                     f"{s['max_cross_track_error_m']:.3f} m ({time.perf_counter() - t0:.0f} s)")
         for i, (case, s, path) in enumerate(pool.map(run_case, cases)):
             results[case] = s
             if path is not None:
@@ -256,9 +350,10 @@ def write_results(root: Path, progress=print, workers: int = 2):
     for m in MATRIX:
         lines.append(f"![{m}](figures/closed_loop_{m}.png)")
     lines.append("")
+    adhesion_targets = adhesion_section(adhesion, traces, lines, figs, plt)
     out = docs / "results.md"
     out.write_text("\n".join(lines) + "\n")
-    targets = dia_targets + headline
+    targets = dia_targets + headline + adhesion_targets
     status = docs / "results.json"
     previous = json.loads(status.read_text()) if status.exists() else {}
     regressed = regressions(targets, previous)

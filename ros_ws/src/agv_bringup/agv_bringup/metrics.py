@@ -29,7 +29,8 @@ def series_from_bag(path) -> dict:
         elif topic == "/clock":
             t = msg.clock.sec * 10**9 + msg.clock.nanosec
         if topic == "/agv/reference":
-            out["ref"][t] = (np.array(msg.pose), np.array(msg.velocity), np.array(msg.acceleration))
+            out["ref"][t] = (np.array(msg.pose), np.array(msg.velocity), np.array(msg.acceleration),
+                             float(getattr(msg, "time_lag", 0.0)))
         elif topic in ("/agv/sim/ground_truth", "/agv/state_estimate"):
             p, tw = msg.pose.pose, msg.twist.twist
             q = p.orientation
@@ -55,6 +56,7 @@ def aligned(series: dict):
     log["ref_pose"] = np.array([series["ref"][s][0] for s in stamps])
     log["truth_pose"] = np.array([series["truth"][s][0] for s in stamps])
     log["truth_twist"] = np.array([series["truth"][s][1] for s in stamps])
+    log["reference_lag"] = np.array([series["ref"][s][3] for s in stamps])
     if series["est"]:
         st = [s for s in stamps if s in series["est"]]
         log["est_pose"] = np.array([series["est"][s][0] for s in st])
@@ -72,6 +74,26 @@ def aligned(series: dict):
     return log
 
 
+def cross_track_errors(path_xy, points_xy) -> np.ndarray:
+    """Distance of each point to the polyline ``path_xy`` (the reference path, whatever its timing)
+    [m]: the nearest vertex by a k-d tree, then the two segments beside it."""
+    from scipy.spatial import cKDTree
+    path = np.asarray(path_xy, float)
+    pts = np.asarray(points_xy, float)
+    keep = np.concatenate([[True], np.hypot(*np.diff(path, axis=0).T) > 1e-9])
+    path = path[keep]
+    if len(path) < 2:
+        return np.hypot(*(pts - path[0]).T)
+    _, idx = cKDTree(path).query(pts)
+    best = np.full(len(pts), np.inf)
+    for lo in (np.clip(idx - 1, 0, len(path) - 2), np.clip(idx, 0, len(path) - 2)):
+        a, b = path[lo], path[lo + 1]
+        ab = b - a
+        u = np.clip(np.einsum("ij,ij->i", pts - a, ab) / np.einsum("ij,ij->i", ab, ab), 0.0, 1.0)
+        best = np.minimum(best, np.hypot(*(pts - a - u[:, None] * ab).T))
+    return best
+
+
 def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict:
     """Tracking, side slip, slips, DIA model error and solve time of a run."""
     pos = np.hypot(*(log["ref_pose"][:, :2] - log["truth_pose"][:, :2]).T)
@@ -83,7 +105,13 @@ def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict
         "max_position_error_m": float(pos.max()), "rms_position_error_m": float(np.sqrt(np.mean(pos ** 2))),
         "max_yaw_error_deg": float(yaw.max()), "rms_yaw_error_deg": float(np.sqrt(np.mean(yaw ** 2))),
         "max_side_slip_deg": float(np.abs(beta).max()),
+        "max_cross_track_error_m": float(cross_track_errors(log["ref_pose"][:, :2], log["truth_pose"][:, :2]).max()),
     }
+    if "reference_lag" in log and len(log["reference_lag"]):
+        out["reference_lag_s"] = float(np.max(log["reference_lag"]))
+    if "friction_estimate" in log and np.isfinite(log["friction_estimate"]).any():
+        fe = log["friction_estimate"][np.isfinite(log["friction_estimate"])]
+        out["friction_estimate_min"], out["friction_estimate_final"] = float(fe.min()), float(fe[-1])
     if len(log.get("kappa", [])):
         out["max_kappa"] = float(np.abs(log["kappa"]).max())
         out["max_alpha_deg"] = float(np.degrees(np.arctan(np.abs(log["alpha"]).max())))

@@ -104,8 +104,8 @@ class DiaNode(Node):
         self.friction_estimates: collections.deque = collections.deque(maxlen=400)
         self.friction_scale = 1.0               # the estimate in use (relative to mu_scale)
         if p["use_friction_estimate"]:
-            self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction,
-                                     qos.CONTROL)
+            wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL,
+                           lambda exc: self.guard.reject(topics.FRICTION_ESTIMATE, str(exc)))
         self.last_valid: dict | None = None     # wheel reference arrays last published
         self.waiting: dict[int, float] = {}   # reference stamp -> arrival wall time
         self.stale = 0
@@ -230,7 +230,7 @@ class DiaNode(Node):
                 self.diag.error("safe hold: state estimate missing or stale", stale=self.stale)
                 self.publish_hold(stamp)
 
-    def on_friction(self, msg: FrictionEstimate) -> None:
+    def on_friction(self, msg) -> None:
         """An estimate of the floor's friction scale: kept by stamp, used from the next sample on
         (apply_friction). Out of range or not finite: rejected and counted."""
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
@@ -287,7 +287,8 @@ class DiaNode(Node):
         self.samples += 1
         self.diag.progress_ns = stamp_ns
         self.fallbacks += int(res.fallback_used)
-        self.pub_ref.send(stamp_ns, slip_compensation=bool(out.slip_compensation), **wheel)
+        self.pub_ref.send(stamp_ns, slip_compensation=bool(out.slip_compensation),
+                          friction_scale=float(self.dia.settings.mu_scale), **wheel)
         self.pub_status.send(
             stamp_ns, accel_reference=track.accel_reference, accel_command=track.command,
             tracking_error=track.error, model_error=out.model_error, objective=float(res.h),
@@ -322,7 +323,8 @@ class DiaNode(Node):
         self.diag.values["safe_holds"] = self.holds
         self.diag.progress_ns = stamp_ns
         z3 = np.zeros(3)
-        self.pub_ref.send(stamp_ns, slip_compensation=False, **hold)
+        self.pub_ref.send(stamp_ns, slip_compensation=False, friction_scale=float(self.dia.settings.mu_scale),
+                          **hold)
         self.pub_status.send(
             stamp_ns, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,
             objective=0.0, iterations=0, converged=False, fallback_used=False, saturated=False,

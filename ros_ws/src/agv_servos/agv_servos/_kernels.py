@@ -45,7 +45,7 @@ N_CONSTANTS = 20
 
 
 # The servo kernels' inputs, grouped (numba takes them as typed tuples of four-wheel arrays).
-WheelReferences = namedtuple("WheelReferences", "omega omega_dot kappa alpha fz delta")
+WheelReferences = namedtuple("WheelReferences", "omega omega_dot kappa alpha fz delta mu")
 Joints = namedtuple("Joints", "omega delta delta_rate")
 # Loop state, updated in place: drive integrators, steer integrators, the steer torque the motor lag
 # model expects from the commands sent, and the rate-limited steer reference.
@@ -102,18 +102,18 @@ def servo_step(omega_ref, feedforward, delta_ref, joints, state, k):
 
 
 @numba.njit(cache=True)
-def drive_feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, mode, k, coeffs, out):
+def drive_feedforward(omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, mu, mode, k, coeffs, out):
     """u_ff = (J w_dot_ref + B w_ref + Re F_x,ref) / i_d per wheel, F_x,ref from the linear slip
     stiffness (c_kappa Fz kappa_ref, report eq. 6.3) or the shared Magic Formula at the reference
-    slips; zero with FF_OFF."""
+    slips, both scaled by the friction scale ``mu`` the DIA allocated with; zero with FF_OFF."""
     for i in range(omega_ref.shape[0]):
         if mode == FF_OFF:
             out[i] = 0.0
             continue
         if mode == FF_LINEAR:
-            fx = k[SLIP_STIFFNESS] * fz[i] * kappa_ref[i]
+            fx = mu[i] * k[SLIP_STIFFNESS] * fz[i] * kappa_ref[i]
         else:
-            fx = _tyre(kappa_ref[i], alpha_ref[i], max(fz[i], 0.0), 1.0, coeffs)[0]
+            fx = _tyre(kappa_ref[i], alpha_ref[i], max(fz[i], 0.0), mu[i], coeffs)[0]
         out[i] = (k[INERTIA] * omega_dot_ref[i] + k[VISCOUS] * omega_ref[i] + k[RE] * fx) / k[I_D]
 
 
@@ -122,7 +122,7 @@ def servo_sample(refs, joints, state, k, ff_mode, coeffs):
     """Feedforward and one servo_step with the constants vector ``k``: (drive, steer, omega_error,
     delta_error, feedback, drive_saturated, steer_saturated, feedforward)."""
     ff = np.empty(refs.omega.shape[0])
-    drive_feedforward(refs.omega, refs.omega_dot, refs.kappa, refs.alpha, refs.fz, ff_mode, k, coeffs, ff)
+    drive_feedforward(refs.omega, refs.omega_dot, refs.kappa, refs.alpha, refs.fz, refs.mu, ff_mode, k, coeffs, ff)
     drive, steer, e, e_delta, fb, sat, steer_sat = servo_step(refs.omega, ff, refs.delta, joints, state, k)
     return drive, steer, e, e_delta, fb, sat, steer_sat, ff
 
@@ -133,5 +133,5 @@ def warm_up() -> None:
     k = np.ones(N_CONSTANTS)
     k[TS] = 0.0025
     for mode in (FF_OFF, FF_LINEAR, FF_MAGIC_FORMULA):
-        servo_sample(WheelReferences(z, z, z, z, np.full(4, 1000.0), z), Joints(z, z, z),
+        servo_sample(WheelReferences(z, z, z, z, np.full(4, 1000.0), z, np.ones(4)), Joints(z, z, z),
                      ServoState(z.copy(), z.copy(), z.copy(), z.copy()), k, mode, np.ones(12))

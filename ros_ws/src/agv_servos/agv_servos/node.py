@@ -100,6 +100,10 @@ class ServoNode(Node):
                                   ("vertical load reference", out["fz"], lim.vertical_load, "N")))
         if bad:
             raise MessageError(bad)
+        scale = float(msg["friction_scale"])
+        if not 0.05 <= scale <= 3.0:          # (NaN fails too)
+            raise MessageError(f"friction scale {scale} outside [0.05, 3]")
+        out["friction_scale"] = scale
         return out
 
     def reject(self, counter: str, what: str, exc) -> None:
@@ -206,7 +210,8 @@ class ServoNode(Node):
             self.diag.warn("safe hold: references stale", **self.counts)
         else:
             out = self.bank.update(refs["omega"], refs["omega_dot"], refs["kappa"], refs["alpha"], refs["fz"],
-                                   refs["delta"], joints["omega"], joints["delta"], joints["delta_rate"])
+                                   refs["delta"], joints["omega"], joints["delta"], joints["delta_rate"],
+                                   refs["friction_scale"])
             if self.diag.due():
                 self.diag.ok("tracking", **self.counts)
         if not (np.all(np.isfinite(out.drive_torque)) and np.all(np.isfinite(out.steer_torque))):

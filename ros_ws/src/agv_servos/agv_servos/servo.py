@@ -96,24 +96,29 @@ class ServoBank:
         self.steer_torque_model = np.zeros(4)      # at the steer axis, from the commands sent
         self.delta_ref_filtered = None if delta is None else np.array(delta, float)
 
-    def feedforward(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz) -> np.ndarray:
+    def feedforward(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, friction_scale: float = 1.0
+                    ) -> np.ndarray:
         """The drive feedforward torques u_ff [N m at the motor] (``_kernels.drive_feedforward``)."""
         out = np.empty(4)
         as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
         _kernels.drive_feedforward(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
-                                   as_array(alpha_ref), as_array(fz), self.ff_mode, self.constants,
+                                   as_array(alpha_ref), as_array(fz), np.full(4, float(friction_scale)),
+                                   self.ff_mode, self.constants,
                                    self.model.tyre.coeffs, out)
         return out
 
     def update(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, delta_ref, omega, delta,
-               delta_rate) -> ServoOutput:
+               delta_rate, friction_scale: float = 1.0) -> ServoOutput:
+        """One sample; ``friction_scale`` is the one the DIA allocated with (the tyre-force
+        feedforward uses it)."""
         as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
         delta = as_array(delta)
         if self.delta_ref_filtered is None:
             self.delta_ref_filtered = np.array(delta, float)
         drive, steer, e, e_delta, fb, saturated, steer_sat, ff = _kernels.servo_sample(
             _kernels.WheelReferences(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
-                                     as_array(alpha_ref), as_array(fz), as_array(delta_ref)),
+                                     as_array(alpha_ref), as_array(fz), as_array(delta_ref),
+                                     np.full(4, float(friction_scale))),
             _kernels.Joints(as_array(omega), delta, as_array(delta_rate)),
             _kernels.ServoState(self.integral, self.xi, self.steer_torque_model, self.delta_ref_filtered),
             self.constants, self.ff_mode, self.model.tyre.coeffs)

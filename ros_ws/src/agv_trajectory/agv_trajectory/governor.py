@@ -117,10 +117,14 @@ class GovernedPlayer:
         step = st.slow_down_share * a_max * self.dt / self.v_eff[j0:]
         cum = np.concatenate([[0.0], np.cumsum(step[:-1])])
         backward = np.minimum.accumulate((cap + cum)[::-1])[::-1] - cum
-        plan = np.minimum(backward, self.rate + cum)                 # forward: from the current rate
+        # Forward: from the current rate, no faster speed-up than the same share allows.
+        start = backward.copy()
+        start[0] = min(start[0], self.rate)
+        plan = np.minimum.accumulate(start - cum) + cum
         if emergency:
             fast = np.concatenate([[0.0], np.cumsum((st.emergency_share / st.slow_down_share * step)[:-1])])
             plan = np.maximum(plan, self.rate - fast)                 # the fastest slow-down allowed
+        plan[plan > 1.0 - 1e-9] = 1.0          # (the passes' sums round: a free stretch plays at 1 exactly)
         self.plan[j0:] = np.clip(plan, st.min_rate, 1.0)
         self.replans += 1
 

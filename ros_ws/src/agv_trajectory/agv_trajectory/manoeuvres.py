@@ -213,6 +213,24 @@ def eight_track(dt: float, speed: float = 16.0 * KMH, radius: float = 4.0, accel
                  circles=((t1, t2), (t2, t3)))
 
 
+def double_lane_change_from_rest(dt: float, speed: float = 45.0 * KMH, accel: float = 6.0,
+                                 lateral_accel: float = 4.0, pulse: float = 0.8, gap: float = 1.0,
+                                 jerk: float = 50.0, transition: float = 0.3, straight: float = 1.0) -> Trajectory:
+    """From rest to ``speed`` at ``accel``, a lane change out and one back (curvature pulses of
+    ``lateral_accel`` / v^2, ``pulse`` long, ``gap`` apart), braking to rest at ``accel``. At 45 km/h
+    and 6 m/s^2 the launch and the braking ask 36.5 kW, beyond the four 7.5 kW drives."""
+    p = PathProfile()
+    t = speed_change_steps(p.accel, 0.25, speed, accel, jerk) + straight
+    c = lateral_accel / speed ** 2
+    for sign in (1.0, -1.0):
+        p.curvature.add(t, sign * c, transition)
+        p.curvature.add(t + pulse, -2.0 * sign * c, transition)
+        p.curvature.add(t + 2.0 * pulse, sign * c, transition)
+        t += 2.0 * pulse + transition + gap
+    t = _stop(p, t, speed, accel, jerk)
+    return _path("double_lane_change_45", p, t, dt, speed=speed, lateral_accel=lateral_accel)
+
+
 def straight(dt: float, speed: float = 16.0 * KMH, accel: float = 5.0, jerk: float = 50.0,
              cruise: float = 2.0) -> Trajectory:
     """Straight acceleration at ``accel`` (peak jerk ``jerk``) to ``speed``, cruise, stop."""
@@ -328,6 +346,9 @@ MANOEUVRES: dict[str, ManoeuvreSpec] = {
                                     dict(speed=25.0 * KMH, transition=1.0)),
     "eight_track_experiment": ManoeuvreSpec(eight_track, "experiment variant at 16.1 km/h",
                                             dict(speed=16.1 * KMH)),
+    "double_lane_change_45": ManoeuvreSpec(double_lane_change_from_rest,
+                                           "double lane change at 45 km/h from rest to rest, launch and "
+                                           "braking at 6 m/s^2 (36.5 kW, beyond the drives)"),
     "straight": ManoeuvreSpec(straight, "5 m/s^2 (peak jerk 50 m/s^3) to 16 km/h, cruise, stop"),
     "crab": ManoeuvreSpec(crab, "pure lateral translation at constant heading"),
     "spin": ManoeuvreSpec(spin, "spin on the spot, one turn at up to 1.5 rad/s"),

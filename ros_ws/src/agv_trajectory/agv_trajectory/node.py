@@ -102,7 +102,8 @@ class TrajectoryNode(Node):
         self.friction_estimates: collections.deque = collections.deque(maxlen=4000)
         self.friction_scale = 1.0
         if p["governor"]:
-            self.create_subscription(FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL)
+            wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL,
+                           lambda exc: self.guard.reject(topics.FRICTION_ESTIMATE, str(exc)))
         if self.p["source"] == "stream":
             self.stream = StreamValidator(self.p["accel_limit"])
             wire.subscribe(self, ReferenceState, topics.REFERENCE_INPUT, self.on_stream, qos.CONTROL,
@@ -125,7 +126,7 @@ class TrajectoryNode(Node):
     def governed(self, trajectory) -> GovernedPlayer:
         return GovernedPlayer(trajectory, self.envelope, self.governor, self.friction_scale)
 
-    def on_friction(self, msg: FrictionEstimate) -> None:
+    def on_friction(self, msg) -> None:
         """Kept by stamp; the governor takes it when the reference ``friction_delay_samples`` later
         is published. Out of range or not finite: rejected and counted."""
         stamp = stamp_to_ns(msg.header.stamp)
