@@ -106,6 +106,7 @@ class ClosedLoop:
         log["saturated"] = np.zeros(n, bool)
         log["achieved"] = np.ones((n, 3))
         log["friction_estimate"] = np.full(n, np.nan)
+        log["friction_utilisation"] = np.zeros(n)
         log["reference_lag"] = np.zeros(n)
         log["plant_mu"] = np.zeros((n, 4))
         for k in range(n):
@@ -123,6 +124,7 @@ class ClosedLoop:
                 fr = self.friction.update(est[3:6], s.omega, s.delta, s.accel)
                 self.friction_history.append(fr.mu)
                 log["friction_estimate"][k] = fr.mu
+                log["friction_utilisation"][k] = fr.utilisation
             fix = s.magnet
             if fix is not None and self.cfg.magnet_outage and self.cfg.magnet_outage[0] <= t < self.cfg.magnet_outage[1]:
                 fix = None
@@ -153,7 +155,8 @@ class ClosedLoop:
             theta = self.frame.update(ref.pose[2], ref.velocity, ref.acceleration)
             track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration, pose_e, world_vel,
                                           self.dia.loads)
-            w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta)
+            w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta,
+                                  tw if self.cfg.tracking.closed_loop else None)
             cmd = self.servos.update(w.omega, w.omega_dot, w.kappa, w.alpha, w.fz, w.delta, s.omega, s.delta,
                                      s.delta_rate, self.dia.settings.mu_scale)
             self.plant.step(cmd.drive_torque, cmd.steer_torque)

@@ -18,7 +18,7 @@ NOMINAL_ONLY = ("straight", "crab", "spin", "translate_and_yaw", "j_turn_experim
 
 def run_case(case):
     from agv_bringup.closed_loop import ClosedLoop, LoopConfig
-    from agv_bringup.metrics import summary
+    from agv_bringup.metrics import allocation_error_in, summary
     from agv_dia.allocation import AllocationSettings
     from agv_dia.tracking import TrackingSettings
     from agv_plant_sim.plant import PlantSettings
@@ -28,8 +28,12 @@ def run_case(case):
                      allocation=AllocationSettings(slip_compensation=slip, lateral_compensation=lateral),
                      tracking=TrackingSettings(closed_loop=closed))
     t0 = time.perf_counter()
-    log = ClosedLoop(generate(name), cfg).run()
+    trajectory = generate(name)
+    log = ClosedLoop(trajectory, cfg).run()
     s = summary(log)
+    if "turn_start" in trajectory.info:        # the turn-in: 0.1 s before it to 0.5 s after
+        start = trajectory.info["turn_start"]
+        s["turn_in_allocation_error_pct"] = allocation_error_in(log, start - 0.1, start + 0.5)
     s["wall_s"] = time.perf_counter() - t0
     s["lateral_response_s"] = lateral_response(log)
     return case, s, {k: log[k] for k in ("t", "ref_pose", "truth_pose")} if closed and mu == 1.0 else None
@@ -54,7 +58,7 @@ def run_adhesion_case(case):
     import dataclasses
 
     from agv_bringup.closed_loop import ClosedLoop, LoopConfig
-    from agv_bringup.metrics import summary
+    from agv_bringup.metrics import friction_settling, summary
     from agv_plant_sim.plant import PlantSettings
     from agv_trajectory.governor import GovernorSettings
     from agv_trajectory.manoeuvres import generate
@@ -66,6 +70,8 @@ def run_adhesion_case(case):
     log = ClosedLoop(generate(name), cfg).run()
     s = summary(log)
     s["max_kappa_abs"] = float(np.abs(log["kappa"]).max())
+    if not floor.startswith("patch"):
+        s.update(friction_settling(log))
     trace = {k: log[k] for k in ("t", "friction_estimate", "plant_mu", "reference_lag")}
     return case, s, trace
 
@@ -166,7 +172,7 @@ class Target:
         return f"| {self.figure} | {self.value} | {self.target}{mark} |"
 
 
-def adhesion_section(adhesion: dict, traces: dict, lines: list, figs: Path, plt) -> list:
+def adhesion_section(adhesion: dict, traces: dict, lines: list, figs: Path, plt, nominal: list) -> list:
     """The rows at and past the adhesion limit (protected beside unprotected), the friction
     estimate's plot, and their targets."""
     lines += ["", "## At and past the adhesion limit", "",
@@ -197,10 +203,16 @@ def adhesion_section(adhesion: dict, traces: dict, lines: list, figs: Path, plt)
                           "|kappa| / time lost", f"{r['max_cross_track_error_m']:.3f} m / {r['max_kappa_abs']:.3f} / "
                           f"{r.get('reference_lag_s', 0.0):.2f} s", "< 0.5 m / < 0.12 (2x peak slip) / reported",
                           r["max_cross_track_error_m"] < 0.5 and r["max_kappa_abs"] < 0.12))
-    gentle = adhesion[("lane_change", "patch 0.6", True)]
-    targets.append(Target("friction estimate on the lane change (gentle where it is dry): never below",
-                          f"{gentle['friction_estimate_min']:.3f}", "0.9 of the prior off the patch; "
-                          "reported here over the whole run, patch included", None))
+    for m in ("j_turn", "eight_track_25"):
+        r = adhesion[(m, "0.7", True)]
+        targets.append(Target(f"friction estimate, {m} on a 0.7 floor: within 10 % after the tyres first "
+                              "work above 60 % / largest error from then on",
+                              f"{r['friction_settle_s']:.2f} s / {100 * r['friction_error_after']:.1f} %",
+                              "< 1 s / < 10 %", r["friction_settle_s"] < 1.0 and r["friction_error_after"] < 0.1))
+    patch = adhesion[("lane_change", "patch 0.6", True)]
+    targets.append(Target("friction estimate on the 0.6 patch across the lane change: lowest",
+                          f"{patch['friction_estimate_min']:.3f}", "reported (the patch is 0.6)", None))
+    targets += nominal
     lines += ["", "| figure | this stack | target |", "|---|---|---|"] + [t.row() for t in targets]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
     for ax, (m, floor) in zip(axes, (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6"))):
@@ -350,7 +362,15 @@ def write_results(root: Path, progress=print, workers: int = 2):
     for m in MATRIX:
         lines.append(f"![{m}](figures/closed_loop_{m}.png)")
     lines.append("")
-    adhesion_targets = adhesion_section(adhesion, traces, lines, figs, plt)
+    gentle = results[("lane_change", True, True, 1.0, True)]["friction_estimate_min"]
+    turn_in = results[("j_turn", True, True, 1.0, True)]["turn_in_allocation_error_pct"]
+    nominal = [
+        Target("friction estimate on the gentle lane change (mu 1.0): lowest", f"{gentle:.3f}",
+               ">= 0.9 of the prior (1.0)", gentle >= 0.9),
+        Target("J-turn turn-in (mu 1.0), where U is inside the envelope: allocation error p1 / p2 / yaw "
+               "(% of the largest translational / yaw |U| there)", " / ".join(f"{v:.1f}" for v in turn_in), "< 10 %",
+               max(turn_in) < 10.0)]
+    adhesion_targets = adhesion_section(adhesion, traces, lines, figs, plt, nominal)
     out = docs / "results.md"
     out.write_text("\n".join(lines) + "\n")
     targets = dia_targets + headline + adhesion_targets

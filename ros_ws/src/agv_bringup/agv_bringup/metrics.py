@@ -94,6 +94,44 @@ def cross_track_errors(path_xy, points_xy) -> np.ndarray:
     return best
 
 
+def friction_settling(log: dict, excitation: float = 0.6, tolerance: float = 0.1, min_speed: float = 1.0,
+                      sustained: float = 0.05) -> dict:
+    """How fast the friction estimate finds a uniform floor: the time from the first moment the
+    tyres have worked above ``excitation`` of the adhesion for ``sustained`` seconds while driving
+    (above ``min_speed``) to the first sample where the estimate is within ``tolerance`` of the
+    plant's mu, and the largest relative error after that [s, -]."""
+    speed = np.hypot(log["truth_twist"][:, 0], log["truth_twist"][:, 1])
+    hard = (log["friction_utilisation"] > excitation) & (speed > min_speed)
+    need = max(int(round(sustained / (log["t"][1] - log["t"][0]))), 1)
+    run = np.convolve(hard.astype(int), np.ones(need, int), "full")[:len(hard)]
+    started = np.flatnonzero(run >= need)
+    if not len(started):
+        return {}
+    mu = log["plant_mu"].mean(axis=1)
+    err = np.abs(log["friction_estimate"] - mu) / mu
+    k0 = int(started[0]) - need + 1        # the start of that stretch
+    within = np.flatnonzero(err[k0:] <= tolerance)
+    if not len(within):
+        return {"friction_settle_s": float("inf"), "friction_error_after": float(err[k0:].max())}
+    k1 = k0 + int(within[0])
+    return {"friction_settle_s": float(log["t"][k1] - log["t"][k0]),
+            "friction_error_after": float(err[k1:].max())}
+
+
+def allocation_error_in(log: dict, t0: float, t1: float) -> list:
+    """The DIA's allocation error where the command is inside the envelope, between t0 and t1:
+    max |model error| of p1 and p2 in % of the largest translational |U| there, and of the yaw
+    in % of the largest |U_yaw| there."""
+    window = (log["t"] >= t0) & (log["t"] <= t1) & ~log["saturated"]
+    if not window.any():
+        return [float("nan")] * 3
+    u = log["accel_command"][window]
+    e = np.abs(log["model_error"][window]).max(axis=0)
+    translation = max(float(np.hypot(u[:, 0], u[:, 1]).max()), 1e-9)
+    yaw = max(float(np.abs(u[:, 2]).max()), 1e-9)
+    return [float(100 * e[0] / translation), float(100 * e[1] / translation), float(100 * e[2] / yaw)]
+
+
 def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict:
     """Tracking, side slip, slips, DIA model error and solve time of a run."""
     pos = np.hypot(*(log["ref_pose"][:, :2] - log["truth_pose"][:, :2]).T)

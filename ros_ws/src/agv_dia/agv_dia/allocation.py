@@ -25,6 +25,7 @@ from .objective import DELTA, KAPPA, DiaObjective, ObjectiveWeights, SampleConte
 from .solver import DiaSolver, SolveResult, SolverSettings
 
 
+SLIP_GUARD = 1.5    # the wheel speeds never imply more than this many peak slips on the ground [-]
 FLIP_LEAD = 0.1     # a wheel's flip is planned this long before its ideal angle reaches the limit [s]
 
 
@@ -92,6 +93,8 @@ class DynamicInverse:
         self.transit_rate = 0.9 * solver.steer_rate
         self.slip_room = math.atan(solver.alpha_max) + math.radians(1.0)
         self.flips = 0                       # flips planned so far
+        self.slip_guard = SLIP_GUARD * model.params.tyre.longitudinal.slip_peak
+        self.slip_guarded = 0                # wheel speeds held to the slip guard (guard_slip)
         self.clipped = 0                     # outputs clipped to the travel (the last guard; at rest the
         #                                      solver may steer a wheel to aim its force and meets it)
         self.reset()
@@ -121,11 +124,13 @@ class DynamicInverse:
         self.steer_out: np.ndarray | None = None   # the steer references last output
         self.loads = self.model.fz_static.copy()    # the vertical loads of the last sample [N]
 
-    def allocate(self, ref_pose, ref_velocity, ref_acceleration, command, theta: float
-                 ) -> WheelReferenceOutput:
+    def allocate(self, ref_pose, ref_velocity, ref_acceleration, command, theta: float,
+                 ground_velocity=None) -> WheelReferenceOutput:
         """Wheel references for world-frame reference (pose, velocity, acceleration), the
-        operational-space command U (3,) and the path angle theta [rad]."""
-        return self.solve(self.prepare(ref_pose, ref_velocity, ref_acceleration), command, theta)
+        operational-space command U (3,), the path angle theta [rad] and the estimated body
+        velocity (vx, vy, r) for the slip guard (None: no guard, open loop)."""
+        return self.solve(self.prepare(ref_pose, ref_velocity, ref_acceleration), command, theta,
+                          ground_velocity)
 
     def prepare(self, ref_pose, ref_velocity, ref_acceleration) -> ReferenceKinematics:
         """The part of a sample that needs the reference alone (a node runs it when the reference
@@ -194,6 +199,25 @@ class DynamicInverse:
             kappa_ref[i] = 0.0
         return delta_ref, kappa_ref
 
+    def guard_slip(self, omega, delta_ref, ground_velocity) -> np.ndarray:
+        """The wheel speeds come from the reference's corner velocities; a vehicle that lags its
+        reference would have its wheels spun (or locked) by the difference. So the slip each
+        wheel speed implies on the *estimated* ground speed along the wheel heading is kept within
+        +-SLIP_GUARD peak slips (counted in ``slip_guarded``); inside that the reference's speeds
+        are untouched."""
+        m = self.model
+        gcx, gcy = kinematics.corner_velocities(float(ground_velocity[0]), float(ground_velocity[1]),
+                                                float(ground_velocity[2]), m.x_w, m.y_w)
+        vwx, _ = kinematics.wheel_plane_velocities(gcx, gcy, delta_ref)
+        denominator = kinematics.slip_denominator(vwx, m.v_floor)
+        implied = (omega * m.wheel_radius - vwx) / denominator
+        bound = self.slip_guard
+        over = np.abs(implied) > bound
+        if not over.any():
+            return omega
+        self.slip_guarded += int(over.sum())
+        return np.where(over, (vwx + np.clip(implied, -bound, bound) * denominator) / m.wheel_radius, omega)
+
     def within_travel(self, delta_ref) -> np.ndarray:
         """No steer reference beyond the travel leaves the DIA (the flip planning keeps them
         inside; this is the last guard, counted)."""
@@ -203,8 +227,11 @@ class DynamicInverse:
             delta_ref = np.clip(delta_ref, -self.travel_limit, self.travel_limit)
         return delta_ref
 
-    def solve(self, kin: ReferenceKinematics, command, theta: float) -> WheelReferenceOutput:
-        """The rest of the sample: loads from the command U, the solve, the wheel references."""
+    def solve(self, kin: ReferenceKinematics, command, theta: float, ground_velocity=None
+              ) -> WheelReferenceOutput:
+        """The rest of the sample: loads from the command U, the solve, the wheel references.
+        With ``ground_velocity`` (the estimated body velocity vx, vy, r) the wheel speeds are
+        guarded: see :meth:`guard_slip`."""
         t0 = time.perf_counter()
         m = self.model
         st = self.settings
@@ -256,6 +283,8 @@ class DynamicInverse:
         np.clip(z[DELTA], -self.travel_limit, self.travel_limit, out=z[DELTA])
         vwx, _ = kinematics.wheel_plane_velocities(vcx, vcy, delta_ref)
         omega = (vwx + kappa_ref * kinematics.slip_denominator(vwx, m.v_floor)) / m.wheel_radius
+        if ground_velocity is not None and st.slip_compensation:
+            omega = self.guard_slip(omega, delta_ref, ground_velocity)
         omega_dot = np.zeros(4) if self.omega_prev is None else (omega - self.omega_prev) / self.ts
         self.z_prev = z.copy()
         self.alpha_prev = ev.alpha.copy()

@@ -267,10 +267,11 @@ class DiaNode(Node):
                 tw = est["twist"]
                 est_world_vel = np.array([*self.model.world_velocity(est["pose"][2], tw[0], tw[1]), tw[2]])
                 est_pose = est["pose"]
+                ground = tw
             else:
-                est_pose, est_world_vel = pose, vel
+                est_pose, est_world_vel, ground = pose, vel, None
             track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel, self.dia.loads)
-            out = self.dia.solve(kinematics, track.command, theta)
+            out = self.dia.solve(kinematics, track.command, theta, ground)
             wheel = {name: np.asarray(getattr(out, name), dtype=float) for name in WHEEL_FIELDS}
             if not np.isfinite(np.concatenate(list(wheel.values()))).all():
                 bad = [name for name, value in wheel.items() if not np.isfinite(value).all()]
@@ -304,6 +305,7 @@ class DiaNode(Node):
             self.diag.ok("allocating", samples=self.samples, fallbacks=self.fallbacks,
                          failures=self.failures, dropped=self.sync.total_dropped(),
                          steer_flips=self.dia.flips, steer_clipped_to_travel=self.dia.clipped,
+                         slip_guarded=self.dia.slip_guarded,
                          tracking_error_m=round(math.hypot(track.error[0], track.error[1]), 4))
         self.diag.publish()
 

@@ -43,12 +43,19 @@ def test_drives_bound_the_along_track_acceleration_by_torque_and_power():
 
 def test_priorities_yaw_then_cross_track_then_along_track():
     a_max, y_max = ENV.capacities(LOADS, 1.0)
-    # all three beyond: yaw gets its share, cross-track the rest, along-track nothing
-    out = ENV.limit([20.0, 20.0, 0.5 * y_max], 0.0, 1.0, LOADS, 1.0)
+    # all three beyond: yaw gets its share, cross-track the rest, along-track only its reserve
+    out = ENV.limit([20.0, 20.0, 0.5 * y_max], 0.0, 1.0, LOADS, 1.0, reserve=0.0)
     assert out.command[2] == pytest.approx(0.5 * y_max)
     assert out.command[1] == pytest.approx(math.sqrt(1 - 0.25) * a_max)
     assert out.command[0] == pytest.approx(0.0, abs=1e-5)
     assert out.achieved[2] == 1.0 and out.limited
+    out = ENV.limit([20.0, 20.0, 0.5 * y_max], 0.0, 1.0, LOADS, 1.0, reserve=0.3)
+    assert out.command[2] == pytest.approx(0.5 * y_max)
+    assert out.command[0] == pytest.approx(0.3 * a_max)          # the brakes are never all gone
+    assert out.command[1] == pytest.approx(math.sqrt(1 - 0.25 - 0.09) * a_max)
+    # a cross-track request alone far beyond: the yaw keeps what the reserve leaves
+    out = ENV.limit([0.0, 200.0, 2 * y_max], 0.0, 1.0, LOADS, 1.0, reserve=0.3)
+    assert out.command[1] == pytest.approx(0.3 * a_max) and out.command[2] == pytest.approx(math.sqrt(0.91) * y_max)
     # a yaw request beyond the tyres is cut to them first
     out = ENV.limit([0.0, 0.0, -3 * y_max], 0.0, 1.0, LOADS, 1.0)
     assert out.command[2] == pytest.approx(-y_max) and out.achieved[2] == pytest.approx(1 / 3)

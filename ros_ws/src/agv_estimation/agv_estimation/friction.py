@@ -46,7 +46,7 @@ class FrictionSettings:
     fresh: float = 0.25           # 'excited' while updated within this [s]
     sustained: float = 0.05       # the excitation must have lasted this long [s]
     min_speed: float = 1.0        # no update below this speed (slips are ill-defined near rest) [m/s]
-    max_slip_ratio: float = 2.0   # no update while a wheel slides beyond this multiple of its peak slip [-]
+    max_slip_ratio: float = 1.5   # no update while a wheel slides beyond this multiple of its peak slip [-]
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():

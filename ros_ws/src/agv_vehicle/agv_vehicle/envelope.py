@@ -22,7 +22,9 @@ power at the current speed).
 
 Priorities when a request is outside (``limit``): the yaw acceleration first (yaw stability), then
 the cross-track acceleration a_p2, then the along-track a_p1 (speed): each gets what the wheels
-have left after the ones before it. The result reports the share of each axis achieved.
+have left after the ones before it, except that each translation axis keeps up to ``reserve``
+(30 %) of the envelope when it asks for it (a saturated cross-track correction must not take the
+brakes away). The result reports the share of each axis achieved.
 """
 
 from __future__ import annotations
@@ -102,10 +104,12 @@ class ForceEnvelope:
         return max(0.0, -b + math.sqrt(max(b * b - q, 0.0)))
 
     def limit(self, request, path_to_body: float, speed: float, loads, friction_scale: float,
-              utilisation: float = 1.0) -> EnvelopeLimit:
+              utilisation: float = 1.0, reserve: float = 0.3) -> EnvelopeLimit:
         """Project ``request`` = [a_p1, a_p2, psi_ddot] (path axes; ``path_to_body`` = theta - psi
         rotates them into body axes) onto the envelope with the priorities yaw, cross-track,
-        along-track. ``speed`` is the vehicle's speed for the drives' power bound."""
+        along-track. ``speed`` is the vehicle's speed for the drives' power bound. ``reserve`` is
+        the share of the envelope a lower priority keeps when it asks for it: a large cross-track
+        error never leaves the vehicle without brakes, nor a yaw error without path keeping."""
         a1, a2, yaw = float(request[0]), float(request[1]), float(request[2])
         eta = utilisation
         a_max, y_max = self.capacities(loads, friction_scale)
@@ -113,19 +117,26 @@ class ForceEnvelope:
         # Path axes p1, p2 in body axes.
         e1x, e1y = c, s
         e2x, e2y = -s, c
+        d1, d2 = math.copysign(1.0, a1), math.copysign(1.0, a2)
+        u1_kept = min(abs(a1) / a_max, reserve * eta, self.drive_accel_limit(speed) / a_max)
+        u2_kept = min(abs(a2) / a_max, reserve * eta)
         sign_yaw = math.copysign(1.0, yaw)
-        u_y = min(abs(yaw) / y_max, eta)
-        yaw_out = sign_yaw * u_y * y_max
         mean = self.mean_tangent(loads, sign_yaw)
-        # Cross-track next: its room along +-p2 beside the yaw share.
-        d2 = math.copysign(1.0, a2)
-        room2 = self._room(0.0, 0.0, d2 * e2x, d2 * e2y, u_y, mean, eta)
-        u2 = min(abs(a2) / a_max, room2)
+        # Yaw first, beside what the two translations keep (T): u^2 = |T|^2 + u_y^2 + 2 u_y T.t_mean.
+        tx = d1 * u1_kept * e1x + d2 * u2_kept * e2x
+        ty = d1 * u1_kept * e1y + d2 * u2_kept * e2y
+        tb = tx * mean[0] + ty * mean[1]
+        yaw_room = -tb + math.sqrt(max(tb * tb - tx * tx - ty * ty + eta * eta, 0.0))
+        u_y = min(abs(yaw) / y_max, max(yaw_room, 0.0))
+        yaw_out = sign_yaw * u_y * y_max
+        # Cross-track next: its room along +-p2 beside the yaw and what the along-track keeps.
+        kx, ky = d1 * u1_kept * e1x, d1 * u1_kept * e1y
+        room2 = self._room(kx, ky, d2 * e2x, d2 * e2y, u_y, mean, eta)
+        u2 = min(abs(a2) / a_max, max(room2, u2_kept))
         bx, by = d2 * u2 * e2x, d2 * u2 * e2y
         # Along-track last: the tyres' room along +-p1 beside the two, and the drives' bound.
-        d1 = math.copysign(1.0, a1)
         room1 = self._room(bx, by, d1 * e1x, d1 * e1y, u_y, mean, eta)
-        u1 = min(abs(a1) / a_max, room1, self.drive_accel_limit(speed) / a_max)
+        u1 = min(abs(a1) / a_max, max(room1, u1_kept), self.drive_accel_limit(speed) / a_max)
         command = np.array([d1 * u1 * a_max, d2 * u2 * a_max, yaw_out])
         req = np.array([a1, a2, yaw])
         achieved = np.ones(3)
