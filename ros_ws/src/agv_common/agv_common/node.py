@@ -8,6 +8,7 @@ description, range), so ranges are enforced by rclpy at declaration and the pack
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -294,7 +295,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
     parameter outside its range). Started by the graph runner, the process dies with it
     (agv_common.supervision); it leaves within ``supervision.STOP_GRACE_S`` of SIGTERM, cleanly or
     by the watchdog."""
-    follow_supervisor()
+    supervisor = follow_supervisor()
     dump_stacks_on_request()
     stop = StopFlag()
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
@@ -317,6 +318,13 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
         for node in reversed(nodes):
             close_node(node)
         rclpy.try_shutdown()
+        if supervisor is not None:
+            # Everything the nodes hold is released: leave now. The interpreter's own teardown
+            # (module and thread finalisation) took over 1.5 s on a loaded machine, the runner
+            # then killed a node that had stopped cleanly (exit -SIGUSR1).
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(code)
         stop.disarm()
     return code
 
