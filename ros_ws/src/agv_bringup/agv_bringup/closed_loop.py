@@ -52,6 +52,7 @@ class LoopConfig:
     friction: FrictionSettings | None = field(default_factory=FrictionSettings)   # None: no estimate
     use_friction_estimate: bool = True   # the DIA and the governor use it (as the nodes' defaults)
     governor: GovernorSettings = field(default_factory=GovernorSettings)
+    feedforward_preview: float = 0.06    # [s] (the trajectory node's feedforward_preview)
 
 
 def estimator_initial_state(pose, body_velocity) -> np.ndarray:
@@ -84,7 +85,8 @@ class ClosedLoop:
         self.servos = ServoBank(model, design_drive(p, ts, cfg.drive_bandwidth),
                                 design_steer(p, ts, cfg.steer_bandwidth), cfg.servo, ts)
         envelope = ForceEnvelope(model)
-        self.player = GovernedPlayer(trajectory, envelope, cfg.governor, cfg.allocation.mu_scale)
+        self.player = GovernedPlayer(trajectory, envelope, cfg.governor, cfg.allocation.mu_scale,
+                                     cfg.feedforward_preview)
         self.friction = FrictionEstimator(model, cfg.friction, ts) if cfg.friction is not None else None
         self.friction_history: list = []    # the estimate of each sample
         self.fixes = 0
@@ -153,7 +155,7 @@ class ClosedLoop:
                 pose_e, tw = truth_pose, truth_twist
             world_vel = np.array([*self.model.world_velocity(pose_e[2], tw[0], tw[1]), tw[2]])
             theta = self.frame.update(ref.pose[2], ref.velocity, ref.acceleration)
-            track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration, pose_e, world_vel,
+            track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration_preview, pose_e, world_vel,
                                           self.dia.loads)
             w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta,
                                   tw if self.cfg.tracking.closed_loop else None)

@@ -1,6 +1,7 @@
 """At and past the adhesion limit, in process (the cores of the node graph): a floor the controller
 is told nothing about, and drives asked for more power than they have."""
 
+import numpy as np
 import pytest
 
 from agv_bringup.evaluate import run_adhesion_case
@@ -15,7 +16,11 @@ def test_a_slick_floor_keeps_the_path_and_the_heading_and_costs_time(name):
     assert protected["max_yaw_error_deg"] < 5.0 and protected["max_side_slip_deg"] < 6.0
     assert protected["reference_lag_s"] > 0.1                   # it slowed down, late on the timing
     assert protected["friction_settle_s"] < 1.0
-    assert abs(trace["friction_estimate"][-1] - 0.7) < 0.07
+    # one second after the estimate first moved it reads the floor within 10 % (the acceptance)
+    fe = trace["friction_estimate"]
+    moved = int(np.flatnonzero(fe != fe[0])[0])
+    later = moved + int(round(1.0 / (trace["t"][1] - trace["t"][0])))
+    assert abs(fe[later] - 0.7) < 0.07, (fe[later], trace["t"][moved])
     _, unprotected, _ = run_adhesion_case((name, "0.7", False))
     assert unprotected["max_yaw_error_deg"] > 30.0              # (what it protects against)
 

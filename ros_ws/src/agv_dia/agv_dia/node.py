@@ -55,11 +55,11 @@ PARAMS = (
     ParamSpec("use_friction_estimate", True, "scale mu by /agv/friction_estimate"),
     ParamSpec("closed_loop", True, "tracking feedback on the state estimate (false: DIA feedforward)"),
     ParamSpec("bandwidth_translation", 2.0, "tracking bandwidth p1, p2", "Hz", 0.01, 50.0, live=True),
-    ParamSpec("bandwidth_yaw", 1.0, "tracking bandwidth yaw", "Hz", 0.01, 50.0, live=True),
+    ParamSpec("bandwidth_yaw", 4.0, "tracking bandwidth yaw", "Hz", 0.01, 50.0, live=True),
     ParamSpec("damping", 1.0, "tracking damping ratio", "", 0.05, 5.0, live=True),
     ParamSpec("velocity_feedback", True, "tracking velocity (derivative) term", live=True),
     ParamSpec("integral_bandwidth", 0.0, "tracking integral term (0 = off)", "Hz", 0.0, 10.0, live=True),
-    ParamSpec("envelope_utilisation", 1.0, "share of the tyres' combined force and moment envelope the "
+    ParamSpec("envelope_utilisation", 0.9, "share of the tyres' combined force and moment envelope the "
               "command may use (yaw first, then cross-track, then along-track)", "", 0.1, 1.5, live=True),
     ParamSpec("hold_decay", 0.98, "per-sample decay of the wheel-speed references in safe hold", "", 0.0, 1.0),
     ParamSpec("sync_max_age", 0.1, "drop unmatched inputs older than this", "s", 0.001, 10.0),
@@ -157,13 +157,17 @@ class DiaNode(Node):
         self.guard.reject(what, str(exc))
         self.diag.error(f"{what} rejected: {exc}", failures=self.failures)
 
-    def plausible_reference(self, pose, vel, acc) -> None:
+    def plausible_reference(self, pose, vel, acc, jump: bool = True) -> None:
         """Raise MessageError when a finite reference is beyond what the vehicle can do."""
         lim = self.limits
         bad = (lim.beyond("reference speed", float(np.hypot(vel[0], vel[1])), lim.speed, "m/s")
                or lim.beyond("reference yaw rate", vel[2], lim.yaw_rate, "rad/s")
                or lim.beyond("reference acceleration", float(np.hypot(acc[0], acc[1])), lim.acceleration, "m/s^2")
                or lim.beyond("reference yaw acceleration", acc[2], lim.yaw_acceleration, "rad/s^2"))
+        if not jump:
+            if bad:
+                raise MessageError(bad)
+            return
         if not bad and self.last_reference_pose is not None:
             jump = float(np.hypot(*(pose[:2] - self.last_reference_pose[:2])))
             bad = lim.beyond("reference position jump", jump, lim.position_jump, "m")
@@ -194,8 +198,11 @@ class DiaNode(Node):
             pose = finite_array("reference.pose", msg["pose"], 3)
             vel = finite_array("reference.velocity", msg["velocity"], 3)
             acc = finite_array("reference.acceleration", msg["acceleration"], 3)
+            preview = finite_array("reference.acceleration_preview", msg["acceleration_preview"], 3)
             self.plausible_reference(pose, vel, acc)
-            prepared = (pose, vel, acc, self.dia.prepare(pose, vel, acc), self.frame.update(pose[2], vel, acc))
+            self.plausible_reference(pose, vel, preview, jump=False)
+            prepared = (pose, vel, acc, preview, self.dia.prepare(pose, vel, acc),
+                        self.frame.update(pose[2], vel, acc))
         except (MessageError, ValueError, FloatingPointError) as exc:
             prepared = exc
             waiting = self.sync.waiting("reference", stamp)
@@ -261,7 +268,7 @@ class DiaNode(Node):
         try:
             if isinstance(prepared, Exception):
                 raise prepared
-            pose, vel, acc, kinematics, theta = prepared
+            pose, vel, acc, preview, kinematics, theta = prepared
             if "estimate" in msgs:
                 est = odometry_to_arrays(msgs["estimate"])
                 tw = est["twist"]
@@ -270,7 +277,7 @@ class DiaNode(Node):
                 ground = tw
             else:
                 est_pose, est_world_vel, ground = pose, vel, None
-            track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel, self.dia.loads)
+            track = self.tracking.command(theta, pose, vel, preview, est_pose, est_world_vel, self.dia.loads)
             out = self.dia.solve(kinematics, track.command, theta, ground)
             wheel = {name: np.asarray(getattr(out, name), dtype=float) for name in WHEEL_FIELDS}
             if not np.isfinite(np.concatenate(list(wheel.values()))).all():

@@ -22,12 +22,12 @@ from agv_vehicle.envelope import ForceEnvelope
 @dataclass(frozen=True)
 class TrackingSettings:
     bandwidth_translation: float = 2.0   # [Hz] p1, p2
-    bandwidth_yaw: float = 1.0           # [Hz]
+    bandwidth_yaw: float = 4.0           # [Hz]
     damping: float = 1.0                 # [-]
     velocity_feedback: bool = True       # Kd term (without it the loop is a bare double integrator)
     integral_bandwidth: float = 0.0      # [Hz]; 0 disables the integral term
     integral_limit: float = 0.5          # |integral of e| clamp [m s, m s, rad s]
-    envelope_utilisation: float = 1.0    # share of the tyres' envelope the command may use [-]
+    envelope_utilisation: float = 0.9    # share of the tyres' envelope the command may use [-]
     closed_loop: bool = True
 
     def __post_init__(self) -> None:

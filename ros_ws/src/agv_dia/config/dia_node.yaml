@@ -23,7 +23,7 @@
     use_friction_estimate: true         # scale mu by /agv/friction_estimate
     closed_loop: true                   # tracking feedback on the state estimate (false: DIA feedforward)
     bandwidth_translation: 2.0          # tracking bandwidth p1, p2 [Hz]
-    bandwidth_yaw: 1.0                  # tracking bandwidth yaw [Hz]
+    bandwidth_yaw: 4.0                  # tracking bandwidth yaw [Hz]
     damping: 1.0                        # tracking damping ratio
     velocity_feedback: true             # tracking velocity (derivative) term
     integral_bandwidth: 0.0             # tracking integral term (0 = off) [Hz]

@@ -40,6 +40,7 @@ def send(ex, pubs, got, k, x, speed=5.0, accel=(1.0, 0.5, 0.0)):
     ref = ReferenceState()
     ref.header.stamp = stamp
     ref.pose, ref.velocity, ref.acceleration = [x, 0.0, 0.0], [speed, 0.0, 0.0], list(accel)
+    ref.acceleration_preview = list(accel)
     est = typed(testing.odometry(k * 2_500_000, "world", "base_link", [x - 0.01, 0.0, 0.0], [speed, 0.0, 0.0]),
                 Odometry)
     n = len(got["wheel"])
@@ -124,6 +125,7 @@ def test_a_bad_second_reference_does_not_replace_the_valid_one(graph):
         ref = ReferenceState()
         ref.header.stamp = ns_to_stamp(3 * 2_500_000)
         ref.pose, ref.velocity, ref.acceleration = [0.0375, 0.0, 0.0], [5.0, 0.0, 0.0], [accel, 0.0, 0.0]
+        ref.acceleration_preview = [accel, 0.0, 0.0]
         return ref
 
     pubs[0].publish(reference(1.0))

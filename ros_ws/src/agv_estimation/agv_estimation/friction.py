@@ -16,8 +16,10 @@ Observability: far from the tyres' peak the slips are small, a wrong velocity es
 transient (relaxation length) is a large share of them, and ``a_1`` is then not to be trusted. The
 filter updates only while the tyres work hard: the nominal tyre at the measured slips would use
 more than ``excitation`` of its peak force, summed over the wheels, for ``sustained`` seconds, above
-``min_speed``, and no wheel slides beyond ``max_slip_ratio`` peak slips (a vehicle that slides or
-spins is not the quasi-static one of the model). Otherwise it holds its estimate:
+``min_speed``, no wheel slides beyond ``max_slip_ratio`` peak slips (a vehicle that slides or
+spins is not the quasi-static one of the model), and the slips are steady: within ``steadiness``
+of their 0.05 s average (a wheel that spins up or grips again is a transient the relaxation-length
+model follows only roughly; seen at a J-turn's exit: 0.70 read as 0.82 within 10 ms). Otherwise it holds its estimate:
 the variance grows by the random walk, and ``excited`` says the estimate is not fresh. It never
 invents a drop on a gentle manoeuvre. An innovation outside the chi-square gate (a kerb, a bump, an
 estimator reset) is not used.
@@ -33,6 +35,7 @@ import numpy as np
 from agv_vehicle import LoadTransferFilter, kinematics
 
 MU_BOUNDS = (0.05, 3.0)       # the range of the friction scale everywhere in the stack
+STEADY_TIME = 0.05            # averaging time of the slips' steadiness check [s]
 
 
 @dataclass(frozen=True)
@@ -46,7 +49,9 @@ class FrictionSettings:
     fresh: float = 0.25           # 'excited' while updated within this [s]
     sustained: float = 0.05       # the excitation must have lasted this long [s]
     min_speed: float = 1.0        # no update below this speed (slips are ill-defined near rest) [m/s]
-    max_slip_ratio: float = 1.5   # no update while a wheel slides beyond this multiple of its peak slip [-]
+    max_slip_ratio: float = 1.2   # no update while a wheel slides beyond this multiple of its peak slip [-]
+    steadiness: float = 0.15      # no update while the slips move by more than this share of their
+    #                               0.05 s average (a wheel spinning up or gripping again) [-]
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -89,6 +94,7 @@ class FrictionEstimator:
         self.var = self.s.prior_std ** 2
         self.since_update = math.inf
         self.excited_for = 0.0          # how long the tyres have been working hard [s]
+        self.slip_ratio_average = None  # the slips' 0.05 s first-order average (from the first sample)
         self.kappa_t = self.alpha_t = None   # the transient slips (relaxation length) [-]
         self.load_filter_started = False     # the load-transfer filter starts at the first measurement
         self.updates = 0
@@ -132,8 +138,12 @@ class FrictionEstimator:
         vx, vy, _ = (float(v) for v in body_velocity)
         speed = math.hypot(vx, vy)
         hard = utilisation > self.s.excitation and speed > self.s.min_speed and np.all(np.isfinite(a1))
+        if self.slip_ratio_average is None:
+            self.slip_ratio_average = self.slip_ratio
+        self.slip_ratio_average += (self.slip_ratio - self.slip_ratio_average) * min(self.dt / STEADY_TIME, 1.0)
+        steady = abs(self.slip_ratio - self.slip_ratio_average) <= self.s.steadiness * max(self.slip_ratio_average, 0.1)
         self.excited_for = self.excited_for + self.dt if hard else 0.0
-        if self.excited_for >= self.s.sustained and self.slip_ratio <= self.s.max_slip_ratio:
+        if self.excited_for >= self.s.sustained and self.slip_ratio <= self.s.max_slip_ratio and steady:
             innovation = accel - self.mu * a1
             r2 = self.s.accel_noise ** 2            # S = var a1 a1^T + r2 I, inverted in closed form
             a1x, a1y = a1

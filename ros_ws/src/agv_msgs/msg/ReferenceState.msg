@@ -16,6 +16,11 @@ float64[3] velocity
 # Second time derivative of pose [x_ddot, y_ddot, psi_ddot] in the world frame [m/s^2, m/s^2, rad/s^2].
 float64[3] acceleration
 
+# The acceleration `feedforward_preview` seconds ahead (world frame, as acceleration): the tracking
+# law's feedforward, so that the forces arrive in time through the steer servos' and the tyres'
+# lag. Equal to acceleration when there is no preview (a relayed stream) [m/s^2, m/s^2, rad/s^2].
+float64[3] acceleration_preview
+
 # True on the final sample of the manoeuvre; afterwards the node holds the final pose at zero velocity.
 bool last_sample
 

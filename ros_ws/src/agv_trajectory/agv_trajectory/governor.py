@@ -55,6 +55,7 @@ class GovernorSettings:
 class GovernedSample(ReferenceSample):
     rate: float = 1.0     # lambda = d tau / dt [-]
     lag: float = 0.0      # t - tau: how far the reference trails the manoeuvre's timing [s]
+    acceleration_preview: np.ndarray | None = None   # the acceleration ``preview`` s ahead [world]
 
 
 class GovernedPlayer:
@@ -62,8 +63,11 @@ class GovernedPlayer:
     steps of dt; a t already sampled returns its sample again)."""
 
     def __init__(self, trajectory: Trajectory, envelope: ForceEnvelope, settings: GovernorSettings,
-                 friction_scale: float = 1.0):
+                 friction_scale: float = 1.0, preview: float = 0.0):
+        """``preview`` [s]: each sample also carries the governed acceleration that far ahead, the
+        tracking law's feedforward (it makes up for the steer servo's and the tyres' lag)."""
         self.trajectory = trajectory
+        self.preview_samples = preview / trajectory.dt
         self.settings = settings
         self.envelope = envelope
         tr = trajectory
@@ -155,15 +159,21 @@ class GovernedPlayer:
             rate = float(self.plan[0]) if self.settings.enabled else 1.0
         if self.tau >= last and self.last is not None and self.last.finished:
             zero = np.zeros(3)
-            return GovernedSample(tr.pose[last], zero, zero, False, True, 0.0, self.last.lag)
+            return GovernedSample(tr.pose[last], zero, zero, False, True, 0.0, self.last.lag, zero)
         rate_dot = (rate - self.rate) / self.dt if self.last is not None else 0.0
         self.rate = rate
         tau = self.tau
         v = self._interp(tr.velocity, tau)
         a = self._interp(tr.acceleration, tau)
         at_end = tau >= last
-        return GovernedSample(self._interp(tr.pose, tau), rate * v, rate * rate * a + rate_dot * v,
-                              at_end, at_end, rate, self.lag())
+        accel = rate * rate * a + rate_dot * v
+        if self.preview_samples > 0.0:
+            ahead = min(tau + rate * self.preview_samples, float(last))
+            preview = rate * rate * self._interp(tr.acceleration, ahead) + rate_dot * self._interp(tr.velocity, ahead)
+        else:
+            preview = accel
+        return GovernedSample(self._interp(tr.pose, tau), rate * v, accel, at_end, at_end, rate, self.lag(),
+                              preview)
 
     def lag(self) -> float:
         """t - tau [s] at the newest sample."""

@@ -53,6 +53,8 @@ PARAMS = (
     ParamSpec("governor_slow_down_share", 0.25, "share of the tyres' acceleration the planned slow-down may "
               "ask", "", 0.01, 1.0),
     ParamSpec("governor_emergency_share", 0.5, "the same after a drop of the friction estimate", "", 0.01, 1.0),
+    ParamSpec("feedforward_preview", 0.06, "each sample carries the acceleration this far ahead, the "
+              "tracking law's feedforward (the steer servos' and the tyres' lag)", "s", 0.0, 0.5),
     ParamSpec("friction_delay_samples", 2, "use the friction estimate stamped this many samples before the "
               "reference (it has arrived then in lockstep: deterministic)", "", 1, 400),
 )
@@ -124,7 +126,8 @@ class TrajectoryNode(Node):
             self.create_timer(1.0 / self.p["sample_rate"], self.on_timer)
 
     def governed(self, trajectory) -> GovernedPlayer:
-        return GovernedPlayer(trajectory, self.envelope, self.governor, self.friction_scale)
+        return GovernedPlayer(trajectory, self.envelope, self.governor, self.friction_scale,
+                              self.p["feedforward_preview"])
 
     def on_friction(self, msg) -> None:
         """Kept by stamp; the governor takes it when the reference ``friction_delay_samples`` later
@@ -165,7 +168,7 @@ class TrajectoryNode(Node):
                 self.apply_friction(stamp, dt_ns)
                 s = self.player.sample(stamp * 1e-9)
                 self.publish(stamp, self.player.trajectory.name, s.pose, s.velocity, s.acceleration,
-                             s.last_sample, s.rate, s.lag)
+                             s.last_sample, s.rate, s.lag, s.acceleration_preview)
             self.next_ns = t_ns + ahead + dt_ns
             self.diag.progress_ns = t_ns
             if self.diag.due():      # (a repeated tick publishes nothing: ask the player for t)
@@ -177,13 +180,15 @@ class TrajectoryNode(Node):
         self.diag.publish()
 
     def publish(self, stamp_ns: int, manoeuvre: str, pose, velocity, acceleration, last_sample: bool,
-                rate: float = 1.0, lag: float = 0.0) -> None:
+                rate: float = 1.0, lag: float = 0.0, acceleration_preview=None) -> None:
         """One /agv/reference sample (world frame), encoded by the layout of its manoeuvre name."""
         encoder = self.encoders.get(manoeuvre)
         if encoder is None:
             encoder = self.encoders[manoeuvre] = wire.FieldsEncoder(
                 ReferenceState, {"header.frame_id": topics.WORLD_FRAME, "manoeuvre": manoeuvre})
         self.pub.publish_bytes(encoder.encode(stamp_ns, pose=pose, velocity=velocity, acceleration=acceleration,
+                                              acceleration_preview=(acceleration if acceleration_preview is None
+                                                                    else acceleration_preview),
                                               last_sample=bool(last_sample), progress_rate=float(rate),
                                               time_lag=float(lag)))
         self.last_pose = np.array(pose, dtype=float)

@@ -17,4 +17,5 @@
     governor_utilisation: 0.9           # share of the tyres' envelope the governed feedforward may take
     governor_slow_down_share: 0.25      # share of the tyres' acceleration the planned slow-down may ask
     governor_emergency_share: 0.5       # the same after a drop of the friction estimate
+    feedforward_preview: 0.06           # each sample carries the acceleration this far ahead, the tracking law's feedforward (the steer servos' and the tyres' lag) [s]
     friction_delay_samples: 2           # use the friction estimate stamped this many samples before the reference (it has arrived then in lockstep: deterministic)
