@@ -52,7 +52,7 @@ def test_run_starts_the_installed_node_and_the_graph_shows_it(dia):
 
 
 def test_param_get_set_refuses_out_of_range_and_applies_a_valid_value(dia):
-    assert ros2("param", "get", "/dia_node", "bandwidth_yaw").stdout.strip() == "Double value is: 1.0"
+    assert ros2("param", "get", "/dia_node", "bandwidth_yaw").stdout.strip() == "Double value is: 4.0"
     refused = ros2("param", "set", "/dia_node", "bandwidth_yaw", "1e9")
     assert refused.returncode == 1 and "Setting parameter failed" in refused.stdout and "50.0" in refused.stdout
     assert ros2("param", "set", "/dia_node", "bandwidth_yaw", "2.5").stdout.strip() == "Set parameter successful"
