@@ -50,7 +50,8 @@ def print_description(d: dict) -> None:
 
 def plot(path, out_dir) -> list[Path]:
     """x-y path, tracking errors, side slip, slips (reference vs actual), steer angles, DIA model
-    errors and solve time, from the bag; returns the PNG paths."""
+    errors and solve time, the friction estimate against the plant's mu and the governor's time
+    lag, from the bag; returns the PNG paths."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -110,6 +111,29 @@ def plot(path, out_dir) -> list[Path]:
         ax.set_title("side-slip angle (ground truth, speed > 1 m/s)")
         ax.grid(True)
         save(fig, "side_slip")
+
+    if s["friction"]:
+        keys = sorted(s["friction"])
+        fe = np.array([s["friction"][k] for k in keys])
+        fig, axs = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+        t_fe = np.array(keys) * 1e-9
+        axs[0].plot(t_fe, fe[:, 0], "b-", label="estimate")
+        axs[0].fill_between(t_fe, fe[:, 0] - fe[:, 1], fe[:, 0] + fe[:, 1], color="b", alpha=0.15,
+                            label="+- 1 std")
+        if s["plant_mu"]:
+            mk = sorted(s["plant_mu"])
+            axs[0].plot(np.array(mk) * 1e-9, np.array([s["plant_mu"][k] for k in mk]).mean(axis=1), "k:",
+                        label="plant mu (mean of the wheels)")
+        axs[0].set_ylabel("friction scale [-]")
+        axs[0].legend(loc="lower left")
+        axs[0].grid(True)
+        lag_keys = sorted(s["ref"])
+        axs[1].plot(np.array(lag_keys) * 1e-9, [s["ref"][k][3] for k in lag_keys])
+        axs[1].set_ylabel("time lost [s]")
+        axs[1].set_xlabel("t [s]")
+        axs[1].grid(True)
+        axs[0].set_title("friction estimate and the reference governor")
+        save(fig, "friction")
 
     t_pl = np.array(sorted(s["plant"])) * 1e-9
     t_wr = np.array(sorted(s["wheel"])) * 1e-9

@@ -21,7 +21,7 @@ def series_from_bag(path) -> dict:
     Keyed by each message's header stamp, not its log time: the two are the same unless the
     recorder fell behind by more than its reordering window (``written_late``), and then only the
     stamp still says which sample a message belongs to."""
-    out = {k: {} for k in ("ref", "truth", "est", "plant", "dia", "clock", "wheel")}
+    out = {k: {} for k in ("ref", "truth", "est", "plant", "dia", "clock", "wheel", "friction", "plant_mu")}
     for topic, _, t, msg in read_bag(path):
         header = getattr(msg, "header", None)
         if header is not None:
@@ -39,6 +39,9 @@ def series_from_bag(path) -> dict:
                 np.array([p.position.x, p.position.y, psi]), np.array([tw.linear.x, tw.linear.y, tw.angular.z]))
         elif topic == "/agv/sim/plant_state":
             out["plant"][t] = (np.array(msg.kappa), np.array(msg.alpha), np.array(msg.delta))
+            out["plant_mu"][t] = np.array(msg.mu_scale)
+        elif topic == "/agv/friction_estimate":
+            out["friction"][t] = (float(msg.mu_scale), float(msg.mu_scale_std))
         elif topic == "/agv/dia/status":
             out["dia"][t] = (np.array(msg.model_error), np.array(msg.accel_reference), msg.solve_time_us,
                              np.array(msg.tracking_error), msg.fallback_used, msg.safe_hold, msg.saturated)

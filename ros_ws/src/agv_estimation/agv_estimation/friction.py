@@ -49,7 +49,7 @@ class FrictionSettings:
     fresh: float = 0.25           # 'excited' while updated within this [s]
     sustained: float = 0.05       # the excitation must have lasted this long [s]
     min_speed: float = 1.0        # no update below this speed (slips are ill-defined near rest) [m/s]
-    max_slip_ratio: float = 1.2   # no update while a wheel slides beyond this multiple of its peak slip [-]
+    max_slip_ratio: float = 1.0   # no update while a wheel slides beyond this multiple of its peak slip [-]
     steadiness: float = 0.15      # no update while the slips move by more than this share of their
     #                               0.05 s average (a wheel spinning up or gripping again) [-]
 
