@@ -79,14 +79,26 @@ def test_a_supervised_grandchild_dies_within_a_second_of_its_supervisor_being_ki
     sup.wait()
     deadline = time.monotonic() + 2.0
     while time.monotonic() < deadline:
-        try:
-            os.kill(node_pid, 0)
-        except ProcessLookupError:
+        if not _running(node_pid):
             break
         time.sleep(0.02)
     else:
-        os.kill(node_pid, signal.SIGKILL)
+        try:
+            os.kill(node_pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
         pytest.fail("the node outlived its supervisor by 2 s")
+
+
+def _running(pid: int) -> bool:
+    """Alive and not a zombie: an orphan that has exited stays in the table until init (or a
+    subreaper) reaps it, which a loaded machine may take its time with."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state not in ("Z", "X")
 
 
 def test_stop_flag_watchdog_ends_a_process_that_does_not_leave():
