@@ -42,7 +42,7 @@ class EnvelopeLimit:
     command: np.ndarray      # (3,) [a_p1, a_p2, psi_ddot] within the envelope
     achieved: np.ndarray     # (3,) command / request per axis (1 where the request is 0) [-]
     limited: bool            # some axis was reduced
-    utilisation: float       # worst wheel's share of its circle for the request [-]
+    utilisation: float       # the request's share of the envelope (before the projection) [-]
 
 
 class ForceEnvelope:
