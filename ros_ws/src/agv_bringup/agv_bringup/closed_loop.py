@@ -78,13 +78,13 @@ class ClosedLoop:
         self.sensors = Sensors(cfg.sensors, p.control.sample_rate)
         self.ekf = PlanarEkf(cfg.ekf, model, ts)
         self.ekf.reset(estimator_initial_state(trajectory.pose[0], v0))
-        self.tracking = TrackingController(cfg.tracking, ForceEnvelope(model), ts)
+        envelope = ForceEnvelope(model)
+        self.tracking = TrackingController(cfg.tracking, envelope, ts)
         self.tracking.scale_limits(cfg.allocation.mu_scale)
         self.frame = PathFrame()
         self.dia = DynamicInverse(model, cfg.weights, cfg.solver, cfg.allocation, ts)
         self.servos = ServoBank(model, design_drive(p, ts, cfg.drive_bandwidth),
                                 design_steer(p, ts, cfg.steer_bandwidth), cfg.servo, ts)
-        envelope = ForceEnvelope(model)
         self.player = GovernedPlayer(trajectory, envelope, cfg.governor, cfg.allocation.mu_scale,
                                      cfg.feedforward_preview)
         self.friction = FrictionEstimator(model, cfg.friction, ts) if cfg.friction is not None else None

@@ -9,6 +9,8 @@ reason, so a node can report what it lost.
 
 from __future__ import annotations
 
+import collections
+import math
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
@@ -110,3 +112,30 @@ class StampSynchronizer:
         parts = [f"{n}: stale {d.stale}, unmatched {d.unmatched}, duplicate {d.duplicate}"
                  for n, d in self.drops.items()]
         return f"matched {self.matched}; dropped " + "; ".join(parts)
+
+
+class StampedScales:
+    """Scalar estimates kept by stamp until a sample takes them (the friction estimate in the DIA
+    and in the trajectory node): a value outside ``bounds`` or not finite is refused."""
+
+    def __init__(self, bounds: tuple, maxlen: int = 4000):
+        self.bounds = bounds
+        self.values: collections.deque = collections.deque(maxlen=maxlen)
+
+    def add(self, stamp_ns: int, value: float) -> str | None:
+        """Keep ``value``; the reason when it is refused."""
+        lo, hi = self.bounds
+        if not (math.isfinite(value) and lo <= value <= hi):
+            return f"friction scale {value} outside [{lo}, {hi}]"
+        self.values.append((stamp_ns, float(value)))
+        return None
+
+    def newest_up_to(self, stamp_ns: int) -> float | None:
+        """The newest value stamped at or before ``stamp_ns`` (None: none); it and older ones go."""
+        newest = None
+        while self.values and self.values[0][0] <= stamp_ns:
+            newest = self.values.popleft()[1]
+        return newest
+
+    def __len__(self) -> int:
+        return len(self.values)

@@ -8,7 +8,6 @@ a safe hold (wheel speed references decay, steer held, slips zero) and a diagnos
 
 from __future__ import annotations
 
-import collections
 import math
 import time
 
@@ -17,11 +16,11 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
 from agv_common import qos, topics, wire
-from agv_common.conversions import MessageError, finite_array, odometry_to_arrays
+from agv_common.conversions import MessageError, finite_array, odometry_to_arrays, stamp_to_ns
 from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
-from agv_common.sync import StampSynchronizer
+from agv_common.sync import StampedScales, StampSynchronizer
 from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
-from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
+from agv_vehicle import FRICTION_SCALE_BOUNDS, PlausibilityLimits, VehicleModel, load_vehicle_params
 from agv_vehicle.envelope import ForceEnvelope
 
 from .allocation import AllocationSettings, DynamicInverse
@@ -101,7 +100,7 @@ class DiaNode(Node):
         if p["closed_loop"]:
             wire.subscribe_decoded(self, Odometry, topics.STATE_ESTIMATE, self.on_estimate, qos.CONTROL,
                                    lambda exc: self.on_malformed("state estimate", exc))
-        self.friction_estimates: collections.deque = collections.deque(maxlen=400)
+        self.friction_estimates = StampedScales(FRICTION_SCALE_BOUNDS, maxlen=400)
         self.friction_scale = 1.0               # the estimate in use (relative to mu_scale)
         if p["use_friction_estimate"]:
             wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL,
@@ -131,7 +130,8 @@ class DiaNode(Node):
     @staticmethod
     def tracking_from(p: dict) -> TrackingSettings:
         return TrackingSettings(p["bandwidth_translation"], p["bandwidth_yaw"], p["damping"], p["velocity_feedback"],
-                                p["integral_bandwidth"], envelope_utilisation=p["envelope_utilisation"], closed_loop=p["closed_loop"])
+                                p["integral_bandwidth"], envelope_utilisation=p["envelope_utilisation"],
+                                closed_loop=p["closed_loop"])
 
     def build_live(self, p: dict):
         """The tracking controller, the objective and its solver (OSQP set up) for new live
@@ -157,17 +157,16 @@ class DiaNode(Node):
         self.guard.reject(what, str(exc))
         self.diag.error(f"{what} rejected: {exc}", failures=self.failures)
 
-    def plausible_reference(self, pose, vel, acc, jump: bool = True) -> None:
-        """Raise MessageError when a finite reference is beyond what the vehicle can do."""
+    def plausible_reference(self, pose, vel, *accelerations) -> None:
+        """Raise MessageError when a finite reference (its accelerations: the sample's and the
+        preview's) is beyond what the vehicle can do."""
         lim = self.limits
         bad = (lim.beyond("reference speed", float(np.hypot(vel[0], vel[1])), lim.speed, "m/s")
-               or lim.beyond("reference yaw rate", vel[2], lim.yaw_rate, "rad/s")
-               or lim.beyond("reference acceleration", float(np.hypot(acc[0], acc[1])), lim.acceleration, "m/s^2")
-               or lim.beyond("reference yaw acceleration", acc[2], lim.yaw_acceleration, "rad/s^2"))
-        if not jump:
-            if bad:
-                raise MessageError(bad)
-            return
+               or lim.beyond("reference yaw rate", vel[2], lim.yaw_rate, "rad/s"))
+        for acc in accelerations:
+            bad = (bad or lim.beyond("reference acceleration", float(np.hypot(acc[0], acc[1])), lim.acceleration,
+                                     "m/s^2")
+                   or lim.beyond("reference yaw acceleration", acc[2], lim.yaw_acceleration, "rad/s^2"))
         if not bad and self.last_reference_pose is not None:
             jump = float(np.hypot(*(pose[:2] - self.last_reference_pose[:2])))
             bad = lim.beyond("reference position jump", jump, lim.position_jump, "m")
@@ -199,8 +198,7 @@ class DiaNode(Node):
             vel = finite_array("reference.velocity", msg["velocity"], 3)
             acc = finite_array("reference.acceleration", msg["acceleration"], 3)
             preview = finite_array("reference.acceleration_preview", msg["acceleration_preview"], 3)
-            self.plausible_reference(pose, vel, acc)
-            self.plausible_reference(pose, vel, preview, jump=False)
+            self.plausible_reference(pose, vel, acc, preview)
             prepared = (pose, vel, acc, preview, self.dia.prepare(pose, vel, acc),
                         self.frame.update(pose[2], vel, acc))
         except (MessageError, ValueError, FloatingPointError) as exc:
@@ -240,20 +238,16 @@ class DiaNode(Node):
     def on_friction(self, msg) -> None:
         """An estimate of the floor's friction scale: kept by stamp, used from the next sample on
         (apply_friction). Out of range or not finite: rejected and counted."""
-        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        if not (math.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0):
-            self.guard.reject(topics.FRICTION_ESTIMATE, f"friction scale {msg.mu_scale} outside [0.05, 3]")
-            return
-        self.friction_estimates.append((stamp, msg.mu_scale))
+        refused = self.friction_estimates.add(stamp_to_ns(msg.header.stamp), msg.mu_scale)
+        if refused:
+            self.guard.reject(topics.FRICTION_ESTIMATE, refused)
 
     def apply_friction(self, stamp_ns: int) -> None:
         """The newest friction estimate stamped before this sample scales, as one value, the DIA's
         tyre model, its load clip and the tracking controller's achievable accelerations (an
         estimate of the same stamp may still be on its way: the older one keeps lockstep runs
         deterministic)."""
-        newest = None
-        while self.friction_estimates and self.friction_estimates[0][0] < stamp_ns:
-            newest = self.friction_estimates.popleft()[1]
+        newest = self.friction_estimates.newest_up_to(stamp_ns - 1)
         if newest is None or newest == self.friction_scale:
             return
         self.friction_scale = newest
@@ -301,7 +295,8 @@ class DiaNode(Node):
             stamp_ns, accel_reference=track.accel_reference, accel_command=track.command,
             tracking_error=track.error, model_error=out.model_error, objective=float(res.h),
             iterations=int(res.iterations), converged=bool(res.converged),
-            fallback_used=bool(res.fallback_used), saturated=bool(track.saturated), achieved_fraction=track.achieved, safe_hold=False,
+            fallback_used=bool(res.fallback_used), saturated=bool(track.saturated),
+            achieved_fraction=track.achieved, safe_hold=False,
             solve_time_us=float(out.solve_time_us))
         self.last_valid = wheel
         if not self.diag.due():

@@ -32,9 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import LoadTransferFilter, kinematics
+from agv_vehicle import FRICTION_SCALE_BOUNDS, LoadTransferFilter, kinematics
 
-MU_BOUNDS = (0.05, 3.0)       # the range of the friction scale everywhere in the stack
+MU_BOUNDS = FRICTION_SCALE_BOUNDS   # the range of the friction scale everywhere in the stack
 STEADY_TIME = 0.05            # averaging time of the slips' steadiness check [s]
 
 

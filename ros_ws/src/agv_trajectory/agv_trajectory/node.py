@@ -11,8 +11,6 @@ governed rate and the time lag.
 
 from __future__ import annotations
 
-import collections
-
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
@@ -24,7 +22,8 @@ from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, 
 from agv_msgs.msg import FrictionEstimate, ReferenceState
 from agv_msgs.srv import StartManoeuvre
 
-from agv_vehicle import VehicleModel, load_vehicle_params
+from agv_common.sync import StampedScales
+from agv_vehicle import FRICTION_SCALE_BOUNDS, VehicleModel, load_vehicle_params
 from agv_vehicle.envelope import ForceEnvelope
 
 from .governor import GovernedPlayer, GovernorSettings
@@ -101,7 +100,7 @@ class TrajectoryNode(Node):
         self.governor = GovernorSettings(enabled=p["governor"], utilisation=p["governor_utilisation"],
                                          slow_down_share=p["governor_slow_down_share"],
                                          emergency_share=p["governor_emergency_share"])
-        self.friction_estimates: collections.deque = collections.deque(maxlen=4000)
+        self.friction_estimates = StampedScales(FRICTION_SCALE_BOUNDS)
         self.friction_scale = 1.0
         if p["governor"]:
             wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL,
@@ -132,17 +131,12 @@ class TrajectoryNode(Node):
     def on_friction(self, msg) -> None:
         """Kept by stamp; the governor takes it when the reference ``friction_delay_samples`` later
         is published. Out of range or not finite: rejected and counted."""
-        stamp = stamp_to_ns(msg.header.stamp)
-        if not (np.isfinite(msg.mu_scale) and 0.05 <= msg.mu_scale <= 3.0):
-            self.guard.reject(topics.FRICTION_ESTIMATE, f"friction scale {msg.mu_scale} outside [0.05, 3]")
-            return
-        self.friction_estimates.append((stamp, float(msg.mu_scale)))
+        refused = self.friction_estimates.add(stamp_to_ns(msg.header.stamp), msg.mu_scale)
+        if refused:
+            self.guard.reject(topics.FRICTION_ESTIMATE, refused)
 
     def apply_friction(self, stamp_ns: int, dt_ns: int) -> None:
-        newest = None
-        due = stamp_ns - self.p["friction_delay_samples"] * dt_ns
-        while self.friction_estimates and self.friction_estimates[0][0] <= due:
-            newest = self.friction_estimates.popleft()[1]
+        newest = self.friction_estimates.newest_up_to(stamp_ns - self.p["friction_delay_samples"] * dt_ns)
         if newest is not None:
             self.friction_scale = newest
             self.player.set_friction(newest)

@@ -6,13 +6,13 @@ build their models from here, so there is one tyre model and one parameter file.
 
 from .body import AllocationForces, LoadTransferFilter, VehicleModel, require_finite
 from .kinematics import WHEEL_NAMES
-from .limits import PlausibilityLimits
+from .limits import FRICTION_SCALE_BOUNDS, PlausibilityLimits
 from .params import (DEFAULT_PARAMS_FILE, ParameterError, VehicleParams, load_vehicle_params,
                      params_from_dict, params_to_dict)
 from .tyre import TyreForces, TyreModel, TyreModelError
 
 __all__ = [
-    "AllocationForces", "DEFAULT_PARAMS_FILE", "LoadTransferFilter", "ParameterError", "PlausibilityLimits", "TyreForces",
+    "AllocationForces", "DEFAULT_PARAMS_FILE", "FRICTION_SCALE_BOUNDS", "LoadTransferFilter", "ParameterError", "PlausibilityLimits", "TyreForces",
     "TyreModel", "TyreModelError", "VehicleModel", "VehicleParams", "WHEEL_NAMES",
     "load_vehicle_params", "params_from_dict", "params_to_dict", "require_finite",
 ]

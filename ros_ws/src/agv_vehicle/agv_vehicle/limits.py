@@ -26,6 +26,8 @@ import numpy as np
 
 from .params import VehicleParams
 
+FRICTION_SCALE_BOUNDS = (0.05, 3.0)   # the range of a friction scale everywhere in the stack [-]
+
 
 @dataclass(frozen=True)
 class PlausibilityLimits:
