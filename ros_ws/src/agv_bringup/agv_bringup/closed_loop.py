@@ -28,7 +28,7 @@ from agv_servos.design import design_drive, design_steer
 from agv_servos.servo import ServoBank, ServoSettings
 from agv_trajectory.manoeuvres import Trajectory
 from agv_trajectory.governor import GovernedPlayer, GovernorSettings
-from agv_vehicle import VehicleModel, VehicleParams, load_vehicle_params
+from agv_vehicle import VehicleModel, VehicleParams, load_vehicle_params, wheel_friction
 from agv_vehicle.envelope import ForceEnvelope
 
 
@@ -108,6 +108,7 @@ class ClosedLoop:
         log["saturated"] = np.zeros(n, bool)
         log["achieved"] = np.ones((n, 3))
         log["friction_estimate"] = np.full(n, np.nan)
+        log["axle_friction_estimate"] = np.full((n, 2), np.nan)
         log["friction_utilisation"] = np.zeros(n)
         log["reference_lag"] = np.zeros(n)
         log["plant_mu"] = np.zeros((n, 4))
@@ -123,9 +124,10 @@ class ClosedLoop:
             est = self.ekf.x.copy()
             p6 = self.ekf.P[:6, :6].copy()
             if self.friction is not None:
-                fr = self.friction.update(est[3:6], s.omega, s.delta, s.accel)
-                self.friction_history.append(fr.mu)
+                fr = self.friction.update(est[3:6], s.omega, s.delta, s.accel, s.gyro_z)
+                self.friction_history.append(fr)
                 log["friction_estimate"][k] = fr.mu
+                log["axle_friction_estimate"][k] = fr.axle_mu
                 log["friction_utilisation"][k] = fr.utilisation
             fix = s.magnet
             if fix is not None and self.cfg.magnet_outage and self.cfg.magnet_outage[0] <= t < self.cfg.magnet_outage[1]:
@@ -144,11 +146,11 @@ class ClosedLoop:
             use_friction = self.friction is not None and self.cfg.use_friction_estimate
             base_mu = self.cfg.allocation.mu_scale
             if use_friction and k >= 2:          # what the trajectory node has one sample ahead
-                self.player.set_friction(base_mu * self.friction_history[k - 2])
+                self.player.set_friction(base_mu * self.friction_history[k - 2].mu)
             ref = self.player.sample(t)
             if use_friction and k >= 1:          # the newest estimate stamped before the sample
-                self.dia.use_friction(base_mu * self.friction_history[k - 1])
-                self.tracking.scale_limits(self.dia.settings.mu_scale)
+                self.dia.use_friction(base_mu * wheel_friction(self.friction_history[k - 1].axle_mu))
+                self.tracking.scale_limits(self.dia.friction)
             if self.cfg.use_estimate:
                 pose_e, tw = est[:3], est[3:6]
             else:
@@ -160,7 +162,7 @@ class ClosedLoop:
             w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta,
                                   tw if self.cfg.tracking.closed_loop else None)
             cmd = self.servos.update(w.omega, w.omega_dot, w.kappa, w.alpha, w.fz, w.delta, s.omega, s.delta,
-                                     s.delta_rate, self.dia.settings.mu_scale)
+                                     s.delta_rate, self.dia.friction)
             self.plant.step(cmd.drive_torque, cmd.steer_torque)
             log["ref_pose"][k], log["ref_vel"][k] = ref.pose, ref.velocity
             log["truth_pose"][k], log["truth_twist"][k] = truth_pose, truth_twist

@@ -40,7 +40,20 @@ def run_case(case):
 
 
 ADHESION = (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6"),
-            ("double_lane_change_45", "1.0"), ("j_turn", "1.0"))
+            ("j_turn", "rear 0.7"), ("double_lane_change_45", "1.0"), ("j_turn", "1.0"))
+FRICTION_PLOTS = (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6"), ("j_turn", "rear 0.7"))
+
+
+def floor_of(floor: str):
+    """The plant of an adhesion case's floor: "0.7" everywhere, "rear 0.7" under the rear axle
+    only (the front at 1.0), "patch 0.6" the lane change's patch."""
+    from agv_plant_sim.plant import PlantSettings
+    if floor.startswith("patch"):
+        return PlantSettings(floor_patches=(lane_change_patch(),))
+    if floor.startswith("rear"):
+        mu = float(floor.split()[1])
+        return PlantSettings(mu_scale=(1.0, 1.0, mu, mu))
+    return PlantSettings(mu_scale=(float(floor),) * 4)
 
 
 def lane_change_patch():
@@ -59,20 +72,17 @@ def run_adhesion_case(case):
 
     from agv_bringup.closed_loop import ClosedLoop, LoopConfig
     from agv_bringup.metrics import friction_settling, summary
-    from agv_plant_sim.plant import PlantSettings
     from agv_trajectory.governor import GovernorSettings
     from agv_trajectory.manoeuvres import generate
     name, floor, protected = case
-    plant = (PlantSettings(floor_patches=(lane_change_patch(),)) if floor.startswith("patch")
-             else PlantSettings(mu_scale=(float(floor),) * 4))
-    cfg = LoopConfig(plant=plant, use_friction_estimate=protected,
+    cfg = LoopConfig(plant=floor_of(floor), use_friction_estimate=protected,
                      governor=dataclasses.replace(GovernorSettings(), enabled=protected))
     log = ClosedLoop(generate(name), cfg).run()
     s = summary(log)
     s["max_kappa_abs"] = float(np.abs(log["kappa"]).max())
     if not floor.startswith("patch"):
         s.update(friction_settling(log))
-    trace = {k: log[k] for k in ("t", "friction_estimate", "plant_mu", "reference_lag")}
+    trace = {k: log[k] for k in ("t", "friction_estimate", "axle_friction_estimate", "plant_mu", "reference_lag")}
     return case, s, trace
 
 
@@ -181,7 +191,7 @@ def adhesion_section(adhesion: dict, traces: dict, lines: list, figs: Path, plt,
               "the manoeuvre slower along its path; \"unprotected\" turns both off. Cross-track error is the",
               "distance to the reference path; position and yaw errors are to the governed reference.", "",
               "| manoeuvre | floor | stack | cross-track [m] | position [m] | yaw [deg] | max beta [deg] | "
-              "max kappa | time lost [s] | friction estimate min / final |",
+              "max kappa | time lost [s] | friction estimate (lower axle) min / final |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for (m, floor, on), r in adhesion.items():
         fr = (f"{r['friction_estimate_min']:.3f} / {r['friction_estimate_final']:.3f}"
@@ -191,7 +201,8 @@ def adhesion_section(adhesion: dict, traces: dict, lines: list, figs: Path, plt,
                      f"{r['max_yaw_error_deg']:.2f} | {r['max_side_slip_deg']:.2f} | {r['max_kappa_abs']:.3f} | "
                      f"{r.get('reference_lag_s', 0.0):.2f} | {fr} |")
     targets = []
-    for m, floor in (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6")):
+    for m, floor in (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6"),
+                     ("j_turn", "rear 0.7")):
         r = adhesion[(m, floor, True)]
         targets.append(Target(f"{m} on floor {floor}, controller told nothing: cross-track / yaw / beta",
                               f"{r['max_cross_track_error_m']:.3f} m / {r['max_yaw_error_deg']:.2f} deg / "
@@ -203,10 +214,10 @@ def adhesion_section(adhesion: dict, traces: dict, lines: list, figs: Path, plt,
                           "|kappa| / time lost", f"{r['max_cross_track_error_m']:.3f} m / {r['max_kappa_abs']:.3f} / "
                           f"{r.get('reference_lag_s', 0.0):.2f} s", "< 0.5 m / < 0.12 (2x peak slip) / reported",
                           r["max_cross_track_error_m"] < 0.5 and r["max_kappa_abs"] < 0.12))
-    for m in ("j_turn", "eight_track_25"):
-        r = adhesion[(m, "0.7", True)]
-        targets.append(Target(f"friction estimate, {m} on a 0.7 floor: within 10 % after the tyres first "
-                              "work above 60 % / largest error from then on",
+    for m, floor in (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("j_turn", "rear 0.7")):
+        r = adhesion[(m, floor, True)]
+        targets.append(Target(f"friction estimate, {m} on floor {floor}: both axles within 10 % after the "
+                              "tyres first work above 60 % / largest error from then on",
                               f"{r['friction_settle_s']:.2f} s / {100 * r['friction_error_after']:.1f} %",
                               "< 1 s / < 10 %", r["friction_settle_s"] < 1.0 and r["friction_error_after"] < 0.1))
     patch = adhesion[("lane_change", "patch 0.6", True)]
@@ -214,11 +225,13 @@ def adhesion_section(adhesion: dict, traces: dict, lines: list, figs: Path, plt,
                           f"{patch['friction_estimate_min']:.3f}", "reported (the patch is 0.6)", None))
     targets += nominal
     lines += ["", "| figure | this stack | target |", "|---|---|---|"] + [t.row() for t in targets]
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    for ax, (m, floor) in zip(axes, (("j_turn", "0.7"), ("eight_track_25", "0.7"), ("lane_change", "patch 0.6"))):
+    fig, axes = plt.subplots(1, len(FRICTION_PLOTS), figsize=(17, 3.6))
+    for ax, (m, floor) in zip(axes, FRICTION_PLOTS):
         tr = traces[(m, floor, True)]
-        ax.plot(tr["t"], tr["plant_mu"].mean(axis=1), "k:", label="plant mu (mean of the wheels)")
-        ax.plot(tr["t"], tr["friction_estimate"], "-", label="estimate")
+        for axle, (colour, wheel) in enumerate((("tab:blue", 0), ("tab:red", 2))):
+            ax.plot(tr["t"], tr["plant_mu"][:, wheel], ":", color=colour, label=f"plant mu, axle {axle + 1}")
+            ax.plot(tr["t"], tr["axle_friction_estimate"][:, axle], "-", color=colour,
+                    label=f"estimate, axle {axle + 1}")
         ax.set_title(f"{m}, floor {floor}")
         ax.set_xlabel("t [s]")
         ax.set_ylim(0.3, 1.2)

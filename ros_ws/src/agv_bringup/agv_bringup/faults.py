@@ -70,7 +70,7 @@ def hostile_messages(now_ns: int, kind: str) -> list:
     wref = WheelReferences()
     wref.kappa = [big] * 4
     wref.fz = [1000.0] * 4
-    wref.friction_scale = 1.0
+    wref.friction_scale = [1.0] * 4
     cmd = ActuatorCommand(mode=ActuatorCommand.MODE_RUN)
     cmd.drive_torque = [big] * 4
     for topic, msg in (("/agv/joint_states", js), ("/agv/imu", imu), ("/agv/magnet_grid", mag),

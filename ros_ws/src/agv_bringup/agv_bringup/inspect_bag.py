@@ -117,13 +117,15 @@ def plot(path, out_dir) -> list[Path]:
         fe = np.array([s["friction"][k] for k in keys])
         fig, axs = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
         t_fe = np.array(keys) * 1e-9
-        axs[0].plot(t_fe, fe[:, 0], "b-", label="estimate")
-        axs[0].fill_between(t_fe, fe[:, 0] - fe[:, 1], fe[:, 0] + fe[:, 1], color="b", alpha=0.15,
-                            label="+- 1 std")
-        if s["plant_mu"]:
-            mk = sorted(s["plant_mu"])
-            axs[0].plot(np.array(mk) * 1e-9, np.array([s["plant_mu"][k] for k in mk]).mean(axis=1), "k:",
-                        label="plant mu (mean of the wheels)")
+        mk = sorted(s["plant_mu"])
+        plant_mu = np.array([s["plant_mu"][k] for k in mk]).reshape(-1, 4)
+        for axle, (colour, wheel) in enumerate((("tab:blue", 0), ("tab:red", 2))):
+            est, std = fe[:, 2 + axle], fe[:, 4 + axle]
+            axs[0].plot(t_fe, est, "-", color=colour, label=f"estimate, axle {axle + 1}")
+            axs[0].fill_between(t_fe, est - std, est + std, color=colour, alpha=0.12)
+            if len(mk):
+                axs[0].plot(np.array(mk) * 1e-9, plant_mu[:, wheel], ":", color=colour,
+                            label=f"plant mu, axle {axle + 1}")
         axs[0].set_ylabel("friction scale [-]")
         axs[0].legend(loc="lower left")
         axs[0].grid(True)

@@ -41,7 +41,8 @@ def series_from_bag(path) -> dict:
             out["plant"][t] = (np.array(msg.kappa), np.array(msg.alpha), np.array(msg.delta))
             out["plant_mu"][t] = np.array(msg.mu_scale)
         elif topic == "/agv/friction_estimate":
-            out["friction"][t] = (float(msg.mu_scale), float(msg.mu_scale_std))
+            out["friction"][t] = (float(msg.mu_scale), float(msg.mu_scale_std), *(float(v) for v in msg.axle_mu_scale),
+                                  *(float(v) for v in msg.axle_mu_scale_std))
         elif topic == "/agv/dia/status":
             out["dia"][t] = (np.array(msg.model_error), np.array(msg.accel_reference), msg.solve_time_us,
                              np.array(msg.tracking_error), msg.fallback_used, msg.safe_hold, msg.saturated)
@@ -99,10 +100,11 @@ def cross_track_errors(path_xy, points_xy) -> np.ndarray:
 
 def friction_settling(log: dict, excitation: float = 0.6, tolerance: float = 0.1, min_speed: float = 1.0,
                       sustained: float = 0.05) -> dict:
-    """How fast the friction estimate finds a uniform floor: the time from the first moment the
-    tyres have worked above ``excitation`` of the adhesion for ``sustained`` seconds while driving
-    (above ``min_speed``) to the first sample where the estimate is within ``tolerance`` of the
-    plant's mu, and the largest relative error after that [s, -]."""
+    """How fast the friction estimate finds a floor that is even under each axle: the time from the
+    first moment the tyres have worked above ``excitation`` of the adhesion for ``sustained``
+    seconds while driving (above ``min_speed``) to the first sample where the estimate of each axle
+    is within ``tolerance`` of the plant's mu under it, and the largest relative error of either
+    axle after that [s, -]."""
     speed = np.hypot(log["truth_twist"][:, 0], log["truth_twist"][:, 1])
     hard = (log["friction_utilisation"] > excitation) & (speed > min_speed)
     need = max(int(round(sustained / (log["t"][1] - log["t"][0]))), 1)
@@ -110,8 +112,8 @@ def friction_settling(log: dict, excitation: float = 0.6, tolerance: float = 0.1
     started = np.flatnonzero(run >= need)
     if not len(started):
         return {}
-    mu = log["plant_mu"].mean(axis=1)
-    err = np.abs(log["friction_estimate"] - mu) / mu
+    mu = log["plant_mu"][:, [0, 2]]                    # under each axle (its left wheel)
+    err = (np.abs(log["axle_friction_estimate"] - mu) / mu).max(axis=1)
     k0 = int(started[0]) - need + 1        # the start of that stretch
     within = np.flatnonzero(err[k0:] <= tolerance)
     if not len(within):

@@ -31,3 +31,15 @@ def test_launch_and_braking_beyond_the_drives_keep_the_path_and_the_slip():
     _, r, _ = run_adhesion_case(("double_lane_change_45", "1.0", True))
     assert r["max_cross_track_error_m"] < 0.5 and r["max_yaw_error_deg"] < 5.0
     assert r["max_kappa_abs"] < 2 * 0.06
+
+
+def test_a_slick_rear_axle_is_found_and_kept_from_spinning_the_vehicle():
+    """The rear axle on mu 0.7, the front on the nominal floor (the oversteering case): the
+    estimate tells the axles apart, the DIA then asks the rear tyres for less, and the J-turn
+    keeps its heading."""
+    _, r, trace = run_adhesion_case(("j_turn", "rear 0.7", True))
+    assert r["max_cross_track_error_m"] < 0.5
+    assert r["max_yaw_error_deg"] < 5.0 and r["max_side_slip_deg"] < 6.0
+    assert r["friction_settle_s"] < 1.0 and r["friction_error_after"] < 0.1, r
+    front, rear = trace["axle_friction_estimate"][-1]
+    assert abs(front - 1.0) < 0.1 and abs(rear - 0.7) < 0.07, (front, rear)

@@ -115,22 +115,24 @@ class StampSynchronizer:
 
 
 class StampedScales:
-    """Scalar estimates kept by stamp until a sample takes them (the friction estimate in the DIA
-    and in the trajectory node): a value outside ``bounds`` or not finite is refused."""
+    """Estimates kept by stamp until a sample takes them (the friction estimate in the DIA, per
+    axle, and in the trajectory node, for the whole vehicle): a scalar or an array, refused when a
+    value is outside ``bounds`` or not finite."""
 
     def __init__(self, bounds: tuple, maxlen: int = 4000):
         self.bounds = bounds
         self.values: collections.deque = collections.deque(maxlen=maxlen)
 
-    def add(self, stamp_ns: int, value: float) -> str | None:
-        """Keep ``value``; the reason when it is refused."""
+    def add(self, stamp_ns: int, value) -> str | None:
+        """Keep ``value`` (a scalar or a sequence); the reason when it is refused."""
         lo, hi = self.bounds
-        if not (math.isfinite(value) and lo <= value <= hi):
+        values = [float(v) for v in value] if hasattr(value, "__len__") else [float(value)]
+        if not values or not all(math.isfinite(v) and lo <= v <= hi for v in values):
             return f"friction scale {value} outside [{lo}, {hi}]"
-        self.values.append((stamp_ns, float(value)))
+        self.values.append((stamp_ns, tuple(values) if hasattr(value, "__len__") else values[0]))
         return None
 
-    def newest_up_to(self, stamp_ns: int) -> float | None:
+    def newest_up_to(self, stamp_ns: int):
         """The newest value stamped at or before ``stamp_ns`` (None: none); it and older ones go."""
         newest = None
         while self.values and self.values[0][0] <= stamp_ns:

@@ -11,14 +11,13 @@ kappa_ref = 0; with lateral compensation off only delta_ref = delta_ideal.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import VehicleModel, kinematics
+from agv_vehicle import FRICTION_SCALE_BOUNDS, VehicleModel, kinematics
 
 from . import _kernels
 from .objective import DELTA, KAPPA, DiaObjective, ObjectiveWeights, SampleContext
@@ -36,7 +35,8 @@ class AllocationSettings:
     load_estimate: str = "reference"   # "reference" (from the commanded accelerations) | "static"
     low_speed: float = 0.5             # below it delta_ideal looks ahead [m/s]
     lookahead: float = 0.1             # [s]
-    mu_scale: float = 1.0              # controller's friction scale (1 = nominal tyre)
+    mu_scale: float = 1.0              # controller's friction scale (1 = nominal tyre); the base the
+    #                                    friction estimate scales (DynamicInverse.use_friction)
 
     def __post_init__(self) -> None:
         if self.load_estimate not in ("reference", "static"):
@@ -95,6 +95,7 @@ class DynamicInverse:
         self.flips = 0                       # flips planned so far
         self.slip_guard = SLIP_GUARD * model.params.tyre.longitudinal.slip_peak
         self.slip_guarded = 0                # wheel speeds held to the slip guard (guard_slip)
+        self.friction = np.full(4, settings.mu_scale)   # the friction scale of each wheel in use
         self.clipped = 0                     # outputs clipped to the travel (the last guard; at rest the
         #                                      solver may steer a wheel to aim its force and meets it)
         self.reset()
@@ -110,9 +111,11 @@ class DynamicInverse:
         start, the steer branches and the rolling directions carry over)."""
         self.objective, self.solver = tuned
 
-    def use_friction(self, mu_scale: float) -> None:
-        """The controller's friction scale from the next sample on (tyre model and load clip)."""
-        self.settings = dataclasses.replace(self.settings, mu_scale=min(max(mu_scale, 0.05), 3.0))
+    def use_friction(self, wheel_scales) -> None:
+        """The controller's friction scale of each wheel [1L, 1R, 2L, 2R] (or one for all) from the
+        next sample on: the tyre model per wheel, their mean in the load clip."""
+        lo, hi = FRICTION_SCALE_BOUNDS
+        self.friction = np.clip(np.broadcast_to(np.asarray(wheel_scales, float), (4,)), lo, hi)
 
     def reset(self) -> None:
         self.z_prev: np.ndarray | None = None
@@ -240,7 +243,7 @@ class DynamicInverse:
         if st.load_estimate == "reference":
             cb, sb = math.cos(theta - psi), math.sin(theta - psi)
             a_bx, a_by = cb * command[0] - sb * command[1], sb * command[0] + cb * command[1]
-            fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit * st.mu_scale)
+            fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit * float(np.mean(self.friction)))
         else:
             fz = m.fz_static.copy()
         self.loads = fz
@@ -261,7 +264,7 @@ class DynamicInverse:
         # A wheel turning to its new branch carries no load in the allocation: the others do.
         fz_alloc = np.where(self.transit, 0.0, fz) if self.transit.any() else fz
         ctx = SampleContext(vcx, vcy, fz_alloc, np.asarray(command, float), theta - psi, z_prev,
-                            self.alpha_prev, delta_ideal, kin.align, direction, st.mu_scale)
+                            self.alpha_prev, delta_ideal, kin.align, direction, self.friction)
         result = self.solver.solve(z0, ctx)
         ev = result.evaluation
         z = result.z

@@ -20,7 +20,7 @@ from agv_common.conversions import MessageError, finite_array, odometry_to_array
 from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
 from agv_common.sync import StampedScales, StampSynchronizer
 from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
-from agv_vehicle import FRICTION_SCALE_BOUNDS, PlausibilityLimits, VehicleModel, load_vehicle_params
+from agv_vehicle import FRICTION_SCALE_BOUNDS, PlausibilityLimits, VehicleModel, load_vehicle_params, wheel_friction
 from agv_vehicle.envelope import ForceEnvelope
 
 from .allocation import AllocationSettings, DynamicInverse
@@ -101,7 +101,7 @@ class DiaNode(Node):
             wire.subscribe_decoded(self, Odometry, topics.STATE_ESTIMATE, self.on_estimate, qos.CONTROL,
                                    lambda exc: self.on_malformed("state estimate", exc))
         self.friction_estimates = StampedScales(FRICTION_SCALE_BOUNDS, maxlen=400)
-        self.friction_scale = 1.0               # the estimate in use (relative to mu_scale)
+        self.friction_scale = (1.0, 1.0)        # the estimate in use per axle (relative to mu_scale)
         if p["use_friction_estimate"]:
             wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL,
                            lambda exc: self.guard.reject(topics.FRICTION_ESTIMATE, str(exc)))
@@ -236,23 +236,23 @@ class DiaNode(Node):
                 self.publish_hold(stamp)
 
     def on_friction(self, msg) -> None:
-        """An estimate of the floor's friction scale: kept by stamp, used from the next sample on
-        (apply_friction). Out of range or not finite: rejected and counted."""
-        refused = self.friction_estimates.add(stamp_to_ns(msg.header.stamp), msg.mu_scale)
+        """An estimate of the floor's friction scale per axle: kept by stamp, used from the next
+        sample on (apply_friction). Out of range or not finite: rejected and counted."""
+        refused = self.friction_estimates.add(stamp_to_ns(msg.header.stamp), msg.axle_mu_scale)
         if refused:
             self.guard.reject(topics.FRICTION_ESTIMATE, refused)
 
     def apply_friction(self, stamp_ns: int) -> None:
-        """The newest friction estimate stamped before this sample scales, as one value, the DIA's
-        tyre model, its load clip and the tracking controller's achievable accelerations (an
-        estimate of the same stamp may still be on its way: the older one keeps lockstep runs
-        deterministic)."""
+        """The newest friction estimate stamped before this sample scales, as one value per wheel
+        (its axle's), the DIA's tyre model, its load clip, the tracking controller's achievable
+        accelerations and the servos' feedforward (an estimate of the same stamp may still be on
+        its way: the older one keeps lockstep runs deterministic)."""
         newest = self.friction_estimates.newest_up_to(stamp_ns - 1)
         if newest is None or newest == self.friction_scale:
             return
         self.friction_scale = newest
-        self.dia.use_friction(self.p["mu_scale"] * newest)
-        self.tracking.scale_limits(self.dia.settings.mu_scale)
+        self.dia.use_friction(self.p["mu_scale"] * wheel_friction(newest))
+        self.tracking.scale_limits(self.dia.friction)
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
         self.apply_live()                  # a parameter change takes effect at a sample boundary
@@ -290,7 +290,7 @@ class DiaNode(Node):
         self.diag.progress_ns = stamp_ns
         self.fallbacks += int(res.fallback_used)
         self.pub_ref.send(stamp_ns, slip_compensation=bool(out.slip_compensation),
-                          friction_scale=float(self.dia.settings.mu_scale), **wheel)
+                          friction_scale=self.dia.friction, **wheel)
         self.pub_status.send(
             stamp_ns, accel_reference=track.accel_reference, accel_command=track.command,
             tracking_error=track.error, model_error=out.model_error, objective=float(res.h),
@@ -327,7 +327,7 @@ class DiaNode(Node):
         self.diag.values["safe_holds"] = self.holds
         self.diag.progress_ns = stamp_ns
         z3 = np.zeros(3)
-        self.pub_ref.send(stamp_ns, slip_compensation=False, friction_scale=float(self.dia.settings.mu_scale),
+        self.pub_ref.send(stamp_ns, slip_compensation=False, friction_scale=self.dia.friction,
                           **hold)
         self.pub_status.send(
             stamp_ns, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,

@@ -75,10 +75,10 @@ class SampleContext:
     delta_ideal: np.ndarray  # (4,) ideal steer angles (look-ahead at low speed) [rad]
     align_weight: np.ndarray  # (4,) in [0, 1]: 1 at standstill, 0 above the low-speed threshold
     direction: np.ndarray    # (4,) +1 wheel rolls forward, -1 backwards (steer branch)
-    mu_scale: float = 1.0    # friction scale of the controller's tyre model
+    mu_scale: object = 1.0   # friction scale of the controller's tyre model: one, or one per wheel
 
     def __post_init__(self) -> None:
-        self.mu = np.full(4, float(self.mu_scale))
+        self.mu = np.array(np.broadcast_to(np.asarray(self.mu_scale, float), (4,)))
 
 
 @dataclass

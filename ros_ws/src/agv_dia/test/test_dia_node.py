@@ -185,26 +185,28 @@ def test_live_solver_settings_are_range_checked_and_bound_the_next_samples(graph
 
 def test_one_friction_estimate_scales_the_tyre_model_the_load_clip_and_the_tracking_limits(graph):
     """The newest estimate stamped before the sample is used (the one of the same stamp may still
-    be on its way); one value reaches the DIA's tyre model and load clip and the tracking
-    controller's envelope; an estimate out of range is rejected."""
+    be on its way); one value per wheel, its axle's, reaches the DIA's tyre model and load clip,
+    the tracking controller's envelope and the servos (the wheel references); an estimate out of
+    range is rejected."""
     from agv_msgs.msg import FrictionEstimate
     node = graph[0]
 
-    def estimate(stamp_ns, mu):
+    def estimate(stamp_ns, front, rear):
         msg = FrictionEstimate()
         msg.header.stamp = ns_to_stamp(stamp_ns)
-        msg.mu_scale, msg.mu_scale_std, msg.excited = mu, 0.02, True
+        msg.axle_mu_scale, msg.axle_mu_scale_std = [front, rear], [0.02, 0.02]
+        msg.mu_scale, msg.mu_scale_std, msg.excited = min(front, rear), 0.02, True
         node.on_friction(msg)
 
-    estimate(0, 0.9)
-    estimate(2_500_000, 0.7)
+    estimate(0, 0.9, 0.9)
+    estimate(2_500_000, 1.0, 0.7)
     node.apply_friction(2_500_000)
-    assert node.dia.settings.mu_scale == pytest.approx(0.9)
-    assert node.tracking.friction_scale == pytest.approx(0.9)
+    assert node.dia.friction.tolist() == pytest.approx([0.9] * 4)
+    assert np.asarray(node.tracking.friction_scale).tolist() == pytest.approx([0.9] * 4)
     node.apply_friction(5_000_000)
-    assert node.dia.settings.mu_scale == pytest.approx(0.7) and node.friction_scale == 0.7
-    assert node.tracking.friction_scale == pytest.approx(0.7)
+    assert node.dia.friction.tolist() == pytest.approx([1.0, 1.0, 0.7, 0.7]) and node.friction_scale == (1.0, 0.7)
+    assert np.asarray(node.tracking.friction_scale).tolist() == pytest.approx([1.0, 1.0, 0.7, 0.7])
     before = node.guard.implausible
-    estimate(7_500_000, float("nan"))
-    estimate(7_500_000, 5.0)
+    estimate(7_500_000, float("nan"), 1.0)
+    estimate(7_500_000, 1.0, 5.0)
     assert node.guard.implausible == before + 2 and not node.friction_estimates

@@ -32,6 +32,27 @@ def test_pure_translation_and_pure_yaw_are_the_first_principles_limits():
     assert ENV.utilisation((0.6 * a_max, 0.0), 0.8 * y_max, LOADS, 1.0) == pytest.approx(1.0)
 
 
+def test_a_slick_rear_axle_takes_its_share_off_and_shifts_the_yaw_moment_forwards():
+    """Per-wheel friction [1, 1, 0.5, 0.5]: the translation limit is the sum of the peak forces
+    m a = mu g (Fz_front + 0.5 Fz_rear); the yaw limit the sum of their moments; one scale for all
+    wheels is the scalar case; a yaw acceleration now pulls the translation towards the front
+    wheels' tangents (t_mean is no longer zero), so with a lateral push it costs more one way
+    than the other."""
+    scales = np.array([1.0, 1.0, 0.5, 0.5])
+    a_max, y_max = ENV.capacities(LOADS, scales)
+    mu = PARAMS.tyre.longitudinal.mu_peak
+    assert a_max == pytest.approx(mu * float(np.sum(scales * LOADS)) / PARAMS.chassis.mass)
+    arm = np.hypot(MODEL.x_w, MODEL.y_w)
+    assert y_max == pytest.approx(mu * float(np.sum(scales * LOADS * arm)) / PARAMS.chassis.yaw_inertia)
+    assert ENV.capacities(LOADS, np.full(4, 0.7)) == pytest.approx(ENV.capacities(LOADS, 0.7))
+    push = (0.0, 0.5 * a_max)
+    left = ENV.utilisation(push, 0.5 * y_max, LOADS, scales)
+    right = ENV.utilisation(push, -0.5 * y_max, LOADS, scales)
+    assert abs(left - right) > 0.05, (left, right)
+    even = ENV.utilisation(push, 0.5 * y_max, LOADS, 1.0)
+    assert even == pytest.approx(ENV.utilisation(push, -0.5 * y_max, LOADS, 1.0))
+
+
 def test_drives_bound_the_along_track_acceleration_by_torque_and_power():
     torque_bound = 4 * PARAMS.drive.wheel_torque_limit / PARAMS.wheel.effective_radius / PARAMS.chassis.mass
     assert ENV.drive_accel_limit(0.0) == pytest.approx(torque_bound)

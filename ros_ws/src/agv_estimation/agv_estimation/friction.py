@@ -1,28 +1,42 @@
-"""Online estimate of the floor's friction scale: a scalar Kalman filter on mu (no ROS).
+"""Online estimate of the floor's friction scale per axle: a two-state Kalman filter (no ROS).
 
 The tyre model scales its whole force curve by the friction scale s (agv_vehicle.tyre): at the slips
-the wheels have, the four tyres give ``s`` times the forces of the nominal tyre. So the body's
-acceleration measured by the IMU is, to the model's accuracy, ``a = s * a_1`` with ``a_1`` the
-acceleration the nominal tyre would give at those slips and loads::
+the wheels have, the tyres of axle j give ``s_j`` times the forces of the nominal tyre. So the
+body's acceleration measured by the IMU, and its yaw acceleration from the gyro, are, to the
+model's accuracy, ``y = s_1 h_1 + s_2 h_2`` with ``h_j`` what the nominal tyres of axle j alone
+would give at those slips and loads::
 
     slips    kappa_i, alpha_i   from the estimated body velocity, the wheel speeds and steer angles,
                                 through the tyres' relaxation length (the simulator's transient law)
     loads    Fz_i               from the measured acceleration through the body's pitch and roll
                                 filter (agv_vehicle.LoadTransferFilter, as the simulator)
-    a_1      sum of the nominal tyre forces (s = 1) in body axes / m          (x, y)
-    update   y = a_meas - s a_1,  H = a_1,  R = sigma_a^2 I                  (linear in s)
+    h_j      the nominal tyre forces (s = 1) of axle j in body axes / m, and their yaw moment / Iz
+    y        (ax, ay) of the IMU, and the gyro's rate of change; the yaw row of y and of h both
+             through the same first-order filter (``yaw_filter``), which a slowly moving s passes
+    update   y - H s,  H = [h_1 h_2],  R = diag(sigma_a^2, sigma_a^2, sigma_r^2) + (timing * dy/dt)^2
+             (linear in s; a fast-changing measurement, a turn-in, is trusted less: the model's
+             timing, the steer lag and the tyres' relaxation, is only roughly right)
+
+The axles are told apart by the yaw moment: on a J-turn the front and the rear axle both push
+sideways, and only how the body turns says which of them gives less. The prior and the random walk
+correlate the two axles by ``axle_correlation`` (a floor is mostly the same under both): a
+measurement that sees only their sum moves both, and the difference keeps its prior, with the
+variance that says so.
 
 Observability: far from the tyres' peak the slips are small, a wrong velocity estimate or a tyre
-transient (relaxation length) is a large share of them, and ``a_1`` is then not to be trusted. The
+transient (relaxation length) is a large share of them, and ``h`` is then not to be trusted. The
 filter updates only while the tyres work hard: the nominal tyre at the measured slips would use
 more than ``excitation`` of its peak force, summed over the wheels, for ``sustained`` seconds, above
 ``min_speed``, no wheel slides beyond ``max_slip_ratio`` peak slips (a vehicle that slides or
 spins is not the quasi-static one of the model), and the slips are steady: within ``steadiness``
 of their 0.05 s average (a wheel that spins up or grips again is a transient the relaxation-length
-model follows only roughly; seen at a J-turn's exit: 0.70 read as 0.82 within 10 ms). Otherwise it holds its estimate:
-the variance grows by the random walk, and ``excited`` says the estimate is not fresh. It never
-invents a drop on a gentle manoeuvre. An innovation outside the chi-square gate (a kerb, a bump, an
-estimator reset) is not used.
+model follows only roughly; seen at a J-turn's exit: 0.70 read as 0.82 within 10 ms). Otherwise it
+holds its estimate: the variance grows by the random walk, and ``excited`` says the estimate is not
+fresh. It never invents a drop on a gentle manoeuvre. An innovation outside the chi-square gate (a
+kerb, a bump, an estimator reset) is not used.
+
+The scale for the whole vehicle (``FrictionState.mu``) is the lower axle's: what a planner can
+count on under both.
 """
 
 from __future__ import annotations
@@ -32,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import FRICTION_SCALE_BOUNDS, LoadTransferFilter, kinematics
+from agv_vehicle import AXLE_OF_WHEEL, FRICTION_SCALE_BOUNDS, LoadTransferFilter, kinematics
 
 MU_BOUNDS = FRICTION_SCALE_BOUNDS   # the range of the friction scale everywhere in the stack
 STEADY_TIME = 0.05            # averaging time of the slips' steadiness check [s]
@@ -44,8 +58,13 @@ class FrictionSettings:
     prior_std: float = 0.3        # its standard deviation [-]
     drift: float = 0.1            # random walk of the scale (a floor that changes) [1/sqrt(s)]
     accel_noise: float = 0.5      # IMU noise and model error of the predicted acceleration [m/s^2]
+    yaw_accel_noise: float = 1.0  # gyro-derivative noise and model error of the yaw acceleration [rad/s^2]
+    yaw_filter: float = 0.02      # time constant of the yaw rows' first-order filter [s]
+    timing: float = 0.02          # the model's timing error (steer lag, tyre relaxation) [s]: a row's noise
+    #                               grows by it times the rate of change of the measurement
+    axle_correlation: float = 0.8  # correlation of the two axles' scales in the prior and the walk [-]
     excitation: float = 0.6       # update above this share of the nominal tyre's peak force [-]
-    gate: float = 13.8            # chi-square gate of the 2-dof innovation (99.9 %)
+    gate: float = 16.27           # chi-square gate of the 3-dof innovation (99.9 %)
     fresh: float = 0.25           # 'excited' while updated within this [s]
     sustained: float = 0.05       # the excitation must have lasted this long [s]
     min_speed: float = 1.0        # no update below this speed (slips are ill-defined near rest) [m/s]
@@ -55,8 +74,12 @@ class FrictionSettings:
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            if not (math.isfinite(v) and v > 0.0):
+            if name not in ("axle_correlation", "timing") and not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"friction setting {name} = {v} must be finite and > 0")
+        if self.timing < 0.0:
+            raise ValueError(f"friction setting timing = {self.timing} must be >= 0")
+        if not 0.0 <= self.axle_correlation < 1.0:
+            raise ValueError(f"friction setting axle_correlation = {self.axle_correlation} must be in [0, 1)")
         lo, hi = MU_BOUNDS
         if not lo <= self.prior <= hi:
             raise ValueError(f"friction prior {self.prior} must be within {MU_BOUNDS}")
@@ -64,7 +87,9 @@ class FrictionSettings:
 
 @dataclass(frozen=True)
 class FrictionState:
-    mu: float                     # estimated friction scale [-]
+    axle_mu: tuple                # estimated friction scale per axle (1, 2) [-]
+    axle_std: tuple               # their standard deviations [-]
+    mu: float                     # the lower axle's scale: what the whole vehicle can count on [-]
     std: float                    # its standard deviation [-]
     excited: bool                 # updated within ``fresh`` seconds
     utilisation: float            # the nominal tyre's share of its peak force at the measured slips [-]
@@ -80,6 +105,11 @@ class FrictionEstimator:
         self.slip_peak = np.array([tp.longitudinal.slip_peak, tp.lateral.slip_peak])
         self.slip_ratio = 0.0           # the largest combined slip of the last sample, in peak slips
         self.relaxation_length = tp.relaxation_length
+        rho = settings.axle_correlation
+        self.correlation = np.array([[1.0, rho], [rho, 1.0]])   # of the prior and of the random walk
+        self.axle_masks = [AXLE_OF_WHEEL == j for j in range(2)]
+        self.yaw_gain = min(sample_time / settings.yaw_filter, 1.0)   # the yaw rows' filter
+        self.noise = np.array([settings.accel_noise, settings.accel_noise, settings.yaw_accel_noise]) ** 2
         # the simulator's load-transfer filter on the measured accelerations (its discretisation,
         # scipy's expm, made here: nothing in a sample calls LAPACK, whose threads a real-time
         # node must not wake)
@@ -90,20 +120,35 @@ class FrictionEstimator:
         self.reset()
 
     def reset(self) -> None:
-        self.mu = self.s.prior
-        self.var = self.s.prior_std ** 2
+        self.axle_mu = np.full(2, self.s.prior)
+        self.cov = self.s.prior_std ** 2 * self.correlation
         self.since_update = math.inf
         self.excited_for = 0.0          # how long the tyres have been working hard [s]
         self.slip_ratio_average = None  # the slips' 0.05 s first-order average (from the first sample)
         self.kappa_t = self.alpha_t = None   # the transient slips (relaxation length) [-]
         self.load_filter_started = False     # the load-transfer filter starts at the first measurement
+        self.yaw_rate_prev = None            # the gyro of the last sample [rad/s]
+        self.yaw_accel = 0.0                 # the filtered yaw acceleration measured [rad/s^2]
+        self.measured_prev = None            # the last sample's measurement (ax, ay, yaw accel)
+        self.yaw_columns = np.zeros(2)       # the filtered nominal yaw accelerations of the axles [rad/s^2]
         self.updates = 0
         self.gated = 0
 
-    def nominal_acceleration(self, body_velocity, omega, delta, accel) -> tuple:
-        """(a_1 (2,), utilisation): the body acceleration the nominal tyre gives at the slips of
-        ``body_velocity`` (vx, vy, r), wheel speeds ``omega`` and steer angles ``delta``, the loads
-        of the measured ``accel`` (ax, ay); and the share of the peak force it uses."""
+    @property
+    def mu(self) -> float:
+        """The lower axle's scale [-]."""
+        return float(np.min(self.axle_mu))
+
+    @property
+    def var(self) -> float:
+        """The variance of :attr:`mu` [-]."""
+        j = int(np.argmin(self.axle_mu))
+        return float(self.cov[j, j])
+
+    def nominal_forces(self, body_velocity, omega, delta, accel) -> tuple:
+        """(fx_body (4,), fy_body (4,), utilisation): the nominal tyres' forces in body axes at the
+        slips of ``body_velocity`` (vx, vy, r), wheel speeds ``omega`` and steer angles ``delta``,
+        the loads of the measured ``accel`` (ax, ay); and the share of the peak force they use."""
         m = self.model
         vx, vy, r = (float(v) for v in body_velocity)
         ax, ay = (float(a) for a in accel)
@@ -122,40 +167,80 @@ class FrictionEstimator:
         fz = self.load_filter.step(ax, ay)           # the body's pitch and roll lag
         f = m.tyre.forces(kappa, alpha, fz, 1.0)
         fxb, fyb = m.body_forces(f.fx, f.fy, np.asarray(delta, float))
-        a1 = np.array([np.sum(fxb), np.sum(fyb)]) / m.mass
         capacity = float(np.sum(fz)) * float(np.max(self.peak))
         utilisation = float(np.sum(np.hypot(f.fx, f.fy))) / capacity if capacity > 0.0 else 0.0
         kappa_peak, alpha_peak = self.slip_peak
         self.slip_ratio = float(np.max(np.hypot(kappa / kappa_peak, alpha / alpha_peak)))
-        return a1, utilisation
+        return fxb, fyb, utilisation
 
-    def update(self, body_velocity, omega, delta, accel) -> FrictionState:
-        """One sample: the random walk, then the measurement update when the tyres work hard."""
-        self.var = min(self.var + self.s.drift ** 2 * self.dt, 4.0)
+    def measurement_model(self, fxb, fyb) -> np.ndarray:
+        """H (3, 2): per axle, the body acceleration (x, y) and the filtered yaw acceleration its
+        nominal tyres give."""
+        m = self.model
+        moment = m.x_w * fyb - m.y_w * fxb
+        h = np.empty((3, 2))
+        for j, wheels in enumerate(self.axle_masks):
+            h[0, j] = float(np.sum(fxb[wheels])) / m.mass
+            h[1, j] = float(np.sum(fyb[wheels])) / m.mass
+            yaw = float(np.sum(moment[wheels])) / m.yaw_inertia
+            self.yaw_columns[j] += (yaw - self.yaw_columns[j]) * self.yaw_gain
+        h[2] = self.yaw_columns
+        return h
+
+    def measure_yaw_accel(self, yaw_rate: float) -> None:
+        """The gyro's rate of change through the yaw rows' filter."""
+        if self.yaw_rate_prev is not None:
+            raw = (yaw_rate - self.yaw_rate_prev) / self.dt
+            self.yaw_accel += (raw - self.yaw_accel) * self.yaw_gain
+        self.yaw_rate_prev = yaw_rate
+
+    def correct(self, y, h, noise) -> bool:
+        """The measurement update, one row at a time (R = diag(``noise``) is diagonal: the same as
+        all rows at once, and no matrix inverse); the innovations' chi-square sum gates the whole."""
+        mu, cov = self.axle_mu.copy(), self.cov.copy()
+        nis = 0.0
+        for row in range(3):
+            hr = h[row]
+            ph = cov @ hr
+            innovation_var = float(hr @ ph) + noise[row]
+            innovation = float(y[row] - hr @ mu)
+            nis += innovation * innovation / innovation_var
+            gain = ph / innovation_var
+            mu = mu + gain * innovation
+            cov = cov - np.outer(gain, ph)
+        if nis > self.s.gate:
+            self.gated += 1
+            return False
+        self.axle_mu = np.clip(mu, *MU_BOUNDS)
+        self.cov = 0.5 * (cov + cov.T) + 1e-10 * np.eye(2)
+        self.since_update = 0.0
+        self.updates += 1
+        return True
+
+    def update(self, body_velocity, omega, delta, accel, yaw_rate: float) -> FrictionState:
+        """One sample: the random walk, then the measurement update when the tyres work hard.
+        ``accel`` is the IMU's (ax, ay) in body axes, ``yaw_rate`` its gyro [rad/s]."""
+        self.cov = self.cov + (self.s.drift ** 2 * self.dt) * self.correlation
+        if self.cov[0, 0] > 4.0 or self.cov[1, 1] > 4.0:
+            self.cov = self.cov * (4.0 / max(self.cov[0, 0], self.cov[1, 1]))
         self.since_update += self.dt
         accel = np.asarray(accel, float)
-        a1, utilisation = self.nominal_acceleration(body_velocity, omega, delta, accel)
+        fxb, fyb, utilisation = self.nominal_forces(body_velocity, omega, delta, accel)
+        h = self.measurement_model(fxb, fyb)
+        self.measure_yaw_accel(float(yaw_rate))
         vx, vy, _ = (float(v) for v in body_velocity)
         speed = math.hypot(vx, vy)
-        hard = utilisation > self.s.excitation and speed > self.s.min_speed and np.all(np.isfinite(a1))
+        hard = utilisation > self.s.excitation and speed > self.s.min_speed and bool(np.all(np.isfinite(h)))
         if self.slip_ratio_average is None:
             self.slip_ratio_average = self.slip_ratio
         self.slip_ratio_average += (self.slip_ratio - self.slip_ratio_average) * min(self.dt / STEADY_TIME, 1.0)
         steady = abs(self.slip_ratio - self.slip_ratio_average) <= self.s.steadiness * max(self.slip_ratio_average, 0.1)
         self.excited_for = self.excited_for + self.dt if hard else 0.0
+        measured = np.array([accel[0], accel[1], self.yaw_accel])
+        change = np.zeros(3) if self.measured_prev is None else (measured - self.measured_prev) / self.dt
+        self.measured_prev = measured
         if self.excited_for >= self.s.sustained and self.slip_ratio <= self.s.max_slip_ratio and steady:
-            innovation = accel - self.mu * a1
-            r2 = self.s.accel_noise ** 2            # S = var a1 a1^T + r2 I, inverted in closed form
-            a1x, a1y = a1
-            s00, s01, s11 = self.var * a1x * a1x + r2, self.var * a1x * a1y, self.var * a1y * a1y + r2
-            det = s00 * s11 - s01 * s01
-            s_inv = np.array([[s11, -s01], [-s01, s00]]) / det
-            if float(innovation @ s_inv @ innovation) <= self.s.gate:
-                gain = self.var * a1 @ s_inv
-                self.mu = float(np.clip(self.mu + gain @ innovation, *MU_BOUNDS))
-                self.var = max(float((1.0 - gain @ a1) * self.var), 1e-8)
-                self.since_update = 0.0
-                self.updates += 1
-            else:
-                self.gated += 1
-        return FrictionState(self.mu, math.sqrt(self.var), self.since_update <= self.s.fresh, utilisation)
+            self.correct(measured, h, self.noise + (self.s.timing * change) ** 2)
+        std = np.sqrt(np.diag(self.cov))
+        return FrictionState(tuple(float(v) for v in self.axle_mu), tuple(float(v) for v in std), self.mu,
+                             math.sqrt(self.var), self.since_update <= self.s.fresh, utilisation)

@@ -53,6 +53,11 @@ PARAMS = (
     ParamSpec("friction_drift", 0.1, "random walk of the friction scale", "1/sqrt(s)", 1e-4, 10.0),
     ParamSpec("friction_accel_noise", 0.5, "IMU noise and model error of the predicted acceleration", "m/s^2",
               0.01, 10.0),
+    ParamSpec("friction_yaw_accel_noise", 1.0, "gyro-derivative noise and model error of the yaw acceleration",
+              "rad/s^2", 0.01, 100.0),
+    ParamSpec("friction_axle_correlation", 0.8, "correlation of the two axles' friction scales", "", 0.0, 0.99),
+    ParamSpec("friction_timing", 0.02, "timing error of the tyre model: the noise grows by it times the "
+              "measurement's rate of change", "s", 0.0, 1.0),
     ParamSpec("friction_excitation", 0.6, "update above this share of the nominal tyre's peak force", "", 0.05, 1.0),
     ParamSpec("outage_warning", 0.5, "diagnose when no fix was used for this long", "s", 0.01, 100.0, live=True),
 )
@@ -72,7 +77,10 @@ class EstimatorNode(Node):
         if p["friction_estimate"]:
             self.friction = FrictionEstimator(model, FrictionSettings(
                 prior=p["friction_prior"], prior_std=p["friction_prior_std"], drift=p["friction_drift"],
-                accel_noise=p["friction_accel_noise"], excitation=p["friction_excitation"]), self.sample_time)
+                accel_noise=p["friction_accel_noise"], yaw_accel_noise=p["friction_yaw_accel_noise"],
+                axle_correlation=p["friction_axle_correlation"], timing=p["friction_timing"],
+                excitation=p["friction_excitation"]),
+                self.sample_time)
         x0 = np.zeros(7)
         x0[:3], x0[3:6] = p["initial_pose"], p["initial_velocity"]
         self.ekf.reset(x0)
@@ -194,8 +202,10 @@ class EstimatorNode(Node):
         self.published += 1
         self.published_ns = stamp_ns
         if self.friction is not None:
-            fr = self.friction.update(ekf.x[BODY_TWIST], joints["omega"], joints["delta"], msgs["imu"][1])
-            self.pub_friction.send(stamp_ns, mu_scale=fr.mu, mu_scale_std=fr.std, excited=fr.excited)
+            gyro, accel = msgs["imu"]
+            fr = self.friction.update(ekf.x[BODY_TWIST], joints["omega"], joints["delta"], accel, gyro)
+            self.pub_friction.send(stamp_ns, axle_mu_scale=fr.axle_mu, axle_mu_scale_std=fr.axle_std,
+                                   mu_scale=fr.mu, mu_scale_std=fr.std, excited=fr.excited)
         self.diag.progress_ns = stamp_ns
         # A fix stamped t_k is applied after the estimate of t_k is out, whatever order the topics
         # arrived in (the filter's result then does not depend on DDS delivery order).
@@ -212,7 +222,8 @@ class EstimatorNode(Node):
                       gyro_bias=round(float(ekf.x[BG]), 5), dropped=self.sync.total_dropped(),
                       duplicate_fixes=self.duplicate_fixes, fixes_rewound=self.rewinds)
         if self.friction is not None:
-            values.update(friction_scale=round(self.friction.mu, 4), friction_std=round(math.sqrt(self.friction.var), 4),
+            values.update(friction_scale=[round(float(v), 4) for v in self.friction.axle_mu],
+                          friction_std=[round(float(v), 4) for v in np.sqrt(np.diag(self.friction.cov))],
                           friction_updates=self.friction.updates)
         if outage > self.p["outage_warning"]:
             self.diag.warn(f"no magnet fix for {outage:.2f} s: dead reckoning", **values)

@@ -139,8 +139,9 @@ def test_the_friction_estimate_is_published_each_sample_and_holds_its_prior_at_r
                                            JointState))
             assert spin_until(h.ex, lambda: len(got) > k, 2.0), k
         assert [m.header.stamp.nanosec + m.header.stamp.sec * 10**9 for m in got] == [k * 2_500_000 for k in range(20)]
-        assert all(m.mu_scale == 1.0 and not m.excited for m in got)
+        assert all(m.mu_scale == 1.0 and list(m.axle_mu_scale) == [1.0, 1.0] and not m.excited for m in got)
         assert got[-1].mu_scale_std > got[0].mu_scale_std >= 0.3
+        assert got[-1].axle_mu_scale_std[0] == got[-1].axle_mu_scale_std[1] == got[-1].mu_scale_std
     finally:
         h.close()
 

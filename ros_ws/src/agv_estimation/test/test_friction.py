@@ -2,6 +2,8 @@
 
 - At slips near the tyres' peak, with the IMU measuring what a floor of scale 0.7 gives, the filter
   finds 0.7; the measured acceleration is the model's s * a_1 exactly, so the estimate is exact.
+- Per axle: the same with the front and the rear axle on different floors, told apart by the yaw
+  acceleration the gyro measures.
 - At gentle slips it holds its prior (no update, growing variance).
 - On the simulator (transient tyres, load transfer, sensor noise), a circle driven past the
   adhesion of a 0.7 floor: within 10 % of 0.7 within 1 s of the tyres working above 60 %;
@@ -22,9 +24,10 @@ MODEL = VehicleModel(load_vehicle_params())
 DT = 0.0025
 
 
-def straight_with_steer(alpha: float, mu_true: float):
+def straight_with_steer(alpha: float, mu_true):
     """6 m/s straight ahead, every wheel steered by atan(alpha) (lateral slip alpha), rolling
-    freely: the slips, and the acceleration a floor of scale ``mu_true`` gives at them."""
+    freely: the slips, and the acceleration a floor of scale ``mu_true`` (one, or one per wheel)
+    gives at them."""
     v = np.array([6.0, 0.0, 0.0])
     delta = np.full(4, math.atan(alpha))
     vwx = 6.0 * np.cos(delta)
@@ -39,20 +42,75 @@ def straight_with_steer(alpha: float, mu_true: float):
     return v, omega, delta, accel
 
 
+def yaw_acceleration(alpha: float, mu_true) -> float:
+    """The yaw acceleration of :func:`straight_with_steer`'s tyre forces [rad/s^2]."""
+    v, omega, delta, accel = straight_with_steer(alpha, mu_true)
+    fz = MODEL.quasi_static_loads(accel[0], accel[1])
+    f = MODEL.tyre.forces(np.zeros(4), np.full(4, alpha), fz, np.asarray(mu_true, float))
+    fxb, fyb = MODEL.body_forces(f.fx, f.fy, delta)
+    return float(np.sum(MODEL.x_w * fyb - MODEL.y_w * fxb)) / MODEL.yaw_inertia
+
+
 def test_near_the_peak_the_filter_finds_the_floor():
     est = FrictionEstimator(MODEL, FrictionSettings(), DT)
     v, omega, delta, accel = straight_with_steer(0.12, 0.7)     # alpha at the peak (tan 7 deg)
-    states = [est.update(v, omega, delta, accel) for _ in range(80)]   # 0.2 s
+    states = [est.update(v, omega, delta, accel, 0.0) for _ in range(80)]   # 0.2 s
     assert states[-1].utilisation > 0.9 and states[-1].excited
     assert states[-1].mu == pytest.approx(0.7, abs=0.01), states[-1]
     # the first 0.05 s make the excitation sustained; every sample after it updates
     assert states[-1].std < 0.05 and est.updates >= 60 and est.gated == 0, (est.updates, est.gated)
 
 
+@pytest.mark.parametrize("front, rear", [(0.6, 0.9), (1.0, 0.7)])
+def test_it_tells_the_axles_apart_by_the_yaw_acceleration(front, rear):
+    """The front and the rear axle on different floors: the lateral acceleration sees their
+    forces' sum, the gyro's yaw acceleration their moment; together they give each axle's scale
+    (the measurements are the model's exactly, so the estimates are exact)."""
+    wheels = np.array([front, front, rear, rear])
+    v, omega, delta, accel = straight_with_steer(0.12, wheels)
+    yaw_accel = yaw_acceleration(0.12, wheels)
+    assert abs(yaw_accel) > 1.0                        # the two floors turn the body
+    est = FrictionEstimator(MODEL, FrictionSettings(), DT)
+    states = [est.update(v, omega, delta, accel, k * DT * yaw_accel) for k in range(400)]   # 1 s
+    assert states[-1].axle_mu == pytest.approx((front, rear), abs=0.01), states[-1]
+    assert states[-1].mu == pytest.approx(min(front, rear), abs=0.01)
+    assert max(states[-1].axle_std) < 0.05 and est.gated == 0
+
+
+def test_a_measurement_of_the_sum_alone_leaves_the_difference_to_its_prior():
+    """Braking straight on an even floor: the deceleration sees the two axles' sum, and no lateral
+    force or yaw moment tells them apart. Both read the floor, and the difference of the two keeps
+    most of its prior variance (the confidence says what was not observed)."""
+    kappa = -0.05                                         # near the longitudinal peak, braking
+    v = np.array([6.0, 0.0, 0.0])
+    omega = np.full(4, 6.0 * (1.0 + kappa) / MODEL.wheel_radius)
+    accel = np.zeros(2)
+    for _ in range(50):
+        fz = MODEL.quasi_static_loads(accel[0], accel[1])
+        f = MODEL.tyre.forces(np.full(4, kappa), np.zeros(4), fz, 0.7)
+        accel = np.array([f.fx.sum(), 0.0]) / MODEL.mass
+    est = FrictionEstimator(MODEL, FrictionSettings(), DT)
+    for _ in range(400):
+        est.update(v, omega, np.zeros(4), accel, 0.0)
+    assert est.updates > 300
+    # the front carries more of the braking (load transfer): the load-weighted sum is exact, each
+    # axle near the floor, the split between them the prior's
+    front, rear = MODEL.quasi_static_loads(accel[0], 0.0)[[0, 2]]
+    assert (front * est.axle_mu[0] + rear * est.axle_mu[1]) / (front + rear) == pytest.approx(0.7, abs=0.005)
+    assert est.axle_mu == pytest.approx([0.7, 0.7], abs=0.04)
+    # observed: the load-weighted sum; unobserved: the direction across it
+    seen = np.array([front, rear]) / (front + rear)
+    unseen = np.array([rear, -front]) / (front + rear)
+    assert float(seen @ est.cov @ seen) < 0.05 * float(unseen @ est.cov @ unseen)
+    s = FrictionSettings()
+    prior = s.prior_std ** 2 * np.array([[1.0, s.axle_correlation], [s.axle_correlation, 1.0]])
+    assert float(unseen @ est.cov @ unseen) > 0.5 * float(unseen @ prior @ unseen)
+
+
 def test_at_gentle_slips_it_holds_its_prior_and_says_so():
     est = FrictionEstimator(MODEL, FrictionSettings(), DT)
     v, omega, delta, accel = straight_with_steer(0.01, 0.7)      # a 0.7 floor, but barely used
-    states = [est.update(v, omega, delta, accel) for _ in range(400)]
+    states = [est.update(v, omega, delta, accel, 0.0) for _ in range(400)]
     assert states[-1].utilisation < 0.2
     assert est.updates == 0 and states[-1].mu == 1.0 and not states[-1].excited
     assert states[-1].std > FrictionSettings().prior_std       # less sure with time
@@ -65,20 +123,22 @@ def test_bad_settings_are_refused():
         FrictionSettings(prior=5.0)
 
 
-def closed_loop_estimates(manoeuvre: str, plant_mu: float):
+def closed_loop_estimates(manoeuvre: str, plant_mu):
     """The estimator run over a closed-loop simulation (the controller told nothing) on the
     quantities the estimator node has: the state estimate's body velocity, the measured wheel
     speeds and steer angles, the body acceleration (the IMU's, noise-free here)."""
     from agv_bringup.closed_loop import ClosedLoop, LoopConfig
     from agv_plant_sim.plant import PlantSettings
     from agv_trajectory.manoeuvres import generate
-    loop = ClosedLoop(generate(manoeuvre), LoopConfig(plant=PlantSettings(mu_scale=(plant_mu,) * 4)))
+    mu = (plant_mu,) * 4 if np.ndim(plant_mu) == 0 else tuple(plant_mu)
+    loop = ClosedLoop(generate(manoeuvre), LoopConfig(plant=PlantSettings(mu_scale=mu)))
     log = loop.run()
     twist = log["truth_twist"]
     vdot = np.gradient(twist, DT, axis=0)
     accel = np.column_stack([vdot[:, 0] - twist[:, 2] * twist[:, 1], vdot[:, 1] + twist[:, 2] * twist[:, 0]])
     est = FrictionEstimator(MODEL, FrictionSettings(), DT)
-    states = [est.update(log["est_twist"][k], log["omega"][k], log["delta"][k], accel[k]) for k in range(len(accel))]
+    states = [est.update(log["est_twist"][k], log["omega"][k], log["delta"][k], accel[k], twist[k, 2])
+              for k in range(len(accel))]
     return log["t"], states
 
 
@@ -92,6 +152,15 @@ def test_on_the_simulator_past_the_adhesion_of_a_slippery_floor():
     within = start + int(round(1.0 / DT))
     assert mu.min() > 0.63                                        # never a drop below the real floor
     assert np.all(np.abs(mu[within:] - 0.7) < 0.07), (t[within], mu[within:].min(), mu[within:].max())
+
+
+@pytest.mark.parametrize("front, rear", [(0.7, 1.0), (1.0, 0.7)])
+def test_on_the_simulator_with_one_axle_on_a_slippery_floor(front, rear):
+    """A circle past the adhesion of one axle's floor: each axle's estimate ends within 7 % of the
+    floor under it (the transient tyres, the load transfer and the steer lag are the simulator's)."""
+    _, states = closed_loop_estimates("steady_cornering", (front, front, rear, rear))
+    last = states[-1].axle_mu
+    assert last[0] == pytest.approx(front, rel=0.07) and last[1] == pytest.approx(rear, rel=0.07), last
 
 
 def test_on_a_gentle_manoeuvre_on_the_nominal_floor_it_never_drops():

@@ -26,9 +26,9 @@ float64[4] omega_dot
 # Estimated vertical wheel load used by the DIA [N], positive in compression.
 float64[4] fz
 
-# The friction scale the DIA allocated with (its estimate of the floor, 1 = nominal tyre) [-]; the
-# servos' tyre-force feedforward uses the same value.
-float64 friction_scale
+# The friction scale of each wheel the DIA allocated with (its estimate of the floor under the
+# wheel's axle, 1 = nominal tyre) [-]; the servos' tyre-force feedforward uses the same values.
+float64[4] friction_scale
 
 # False when slip compensation is off (delta = delta_ideal, kappa = 0).
 bool slip_compensation

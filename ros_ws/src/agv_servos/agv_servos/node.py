@@ -21,7 +21,7 @@ from agv_common.conversions import MessageError, finite_array, joint_state_to_ar
 from agv_common.sync import StampSynchronizer
 from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
-from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
+from agv_vehicle import FRICTION_SCALE_BOUNDS, PlausibilityLimits, VehicleModel, load_vehicle_params
 
 from .design import design_drive, design_steer
 from .servo import ServoBank, ServoSettings
@@ -100,9 +100,10 @@ class ServoNode(Node):
                                   ("vertical load reference", out["fz"], lim.vertical_load, "N")))
         if bad:
             raise MessageError(bad)
-        scale = float(msg["friction_scale"])
-        if not 0.05 <= scale <= 3.0:          # (NaN fails too)
-            raise MessageError(f"friction scale {scale} outside [0.05, 3]")
+        scale = finite_array("friction_scale", msg["friction_scale"], 4)
+        lo, hi = FRICTION_SCALE_BOUNDS
+        if not ((scale >= lo) & (scale <= hi)).all():
+            raise MessageError(f"friction scale {scale.tolist()} outside [{lo}, {hi}]")
         out["friction_scale"] = scale
         return out
 

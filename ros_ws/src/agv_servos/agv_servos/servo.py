@@ -48,6 +48,11 @@ class ServoOutput:
     steer_saturated: np.ndarray
 
 
+def per_wheel(friction_scale) -> np.ndarray:
+    """The friction scale of each wheel: one per wheel, or one for all."""
+    return np.array(np.broadcast_to(np.asarray(friction_scale, float), (4,)))
+
+
 def nearest_reachable(delta_ref, delta, travel):
     """The angle delta_ref + 2 pi n nearest the measured delta among those within +-travel."""
     return _kernels.nearest_reachable(np.atleast_1d(np.asarray(delta_ref, float)),
@@ -96,21 +101,21 @@ class ServoBank:
         self.steer_torque_model = np.zeros(4)      # at the steer axis, from the commands sent
         self.delta_ref_filtered = None if delta is None else np.array(delta, float)
 
-    def feedforward(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, friction_scale: float = 1.0
+    def feedforward(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, friction_scale=1.0
                     ) -> np.ndarray:
         """The drive feedforward torques u_ff [N m at the motor] (``_kernels.drive_feedforward``)."""
         out = np.empty(4)
         as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
         _kernels.drive_feedforward(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
-                                   as_array(alpha_ref), as_array(fz), np.full(4, float(friction_scale)),
+                                   as_array(alpha_ref), as_array(fz), per_wheel(friction_scale),
                                    self.ff_mode, self.constants,
                                    self.model.tyre.coeffs, out)
         return out
 
     def update(self, omega_ref, omega_dot_ref, kappa_ref, alpha_ref, fz, delta_ref, omega, delta,
-               delta_rate, friction_scale: float = 1.0) -> ServoOutput:
-        """One sample; ``friction_scale`` is the one the DIA allocated with (the tyre-force
-        feedforward uses it)."""
+               delta_rate, friction_scale=1.0) -> ServoOutput:
+        """One sample; ``friction_scale`` is the one the DIA allocated with, per wheel or one for
+        all (the tyre-force feedforward uses it)."""
         as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
         delta = as_array(delta)
         if self.delta_ref_filtered is None:
@@ -118,7 +123,7 @@ class ServoBank:
         drive, steer, e, e_delta, fb, saturated, steer_sat, ff = _kernels.servo_sample(
             _kernels.WheelReferences(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
                                      as_array(alpha_ref), as_array(fz), as_array(delta_ref),
-                                     np.full(4, float(friction_scale))),
+                                     per_wheel(friction_scale)),
             _kernels.Joints(as_array(omega), delta, as_array(delta_rate)),
             _kernels.ServoState(self.integral, self.xi, self.steer_torque_model, self.delta_ref_filtered),
             self.constants, self.ff_mode, self.model.tyre.coeffs)

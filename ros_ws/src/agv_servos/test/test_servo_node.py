@@ -46,7 +46,7 @@ def references(k, omega=11.0, delta=0.05):
     w = WheelReferences()
     w.header.stamp = ns_to_stamp(k * 2_500_000)
     w.omega, w.delta, w.fz = [omega] * 4, [delta] * 4, [1200.0] * 4
-    w.friction_scale = 1.0
+    w.friction_scale = [1.0] * 4
     return w
 
 

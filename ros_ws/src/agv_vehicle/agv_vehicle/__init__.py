@@ -5,14 +5,14 @@ build their models from here, so there is one tyre model and one parameter file.
 """
 
 from .body import AllocationForces, LoadTransferFilter, VehicleModel, require_finite
-from .kinematics import WHEEL_NAMES
+from .kinematics import AXLE_NAMES, AXLE_OF_WHEEL, WHEEL_NAMES, wheel_friction
 from .limits import FRICTION_SCALE_BOUNDS, PlausibilityLimits
 from .params import (DEFAULT_PARAMS_FILE, ParameterError, VehicleParams, load_vehicle_params,
                      params_from_dict, params_to_dict)
 from .tyre import TyreForces, TyreModel, TyreModelError
 
 __all__ = [
-    "AllocationForces", "DEFAULT_PARAMS_FILE", "FRICTION_SCALE_BOUNDS", "LoadTransferFilter", "ParameterError", "PlausibilityLimits", "TyreForces",
+    "AXLE_NAMES", "AXLE_OF_WHEEL", "AllocationForces", "DEFAULT_PARAMS_FILE", "FRICTION_SCALE_BOUNDS", "LoadTransferFilter", "ParameterError", "PlausibilityLimits", "TyreForces",
     "TyreModel", "TyreModelError", "VehicleModel", "VehicleParams", "WHEEL_NAMES",
-    "load_vehicle_params", "params_from_dict", "params_to_dict", "require_finite",
+    "load_vehicle_params", "wheel_friction", "params_from_dict", "params_to_dict", "require_finite",
 ]

@@ -2,20 +2,21 @@
 envelope, and the projection of a request onto it with priorities (docs/model.md, section 8).
 
 The envelope is that of the four tyres together, each carrying the translation in proportion to its
-load and the yaw moment by a force tangential to its arm r_i. With
+grip G_i = s_i Fz_i (its load times the friction scale under it, s_i per wheel or one s for all)
+and the yaw moment by a force tangential to its arm r_i. With
 
-    u_t = |a| / a_max,         a_max = s mu_peak sum(Fz_i) / m                 (translation)
-    u_y = |psi_ddot| / y_max,  y_max = s mu_peak sum(Fz_i r_i) / Iz            (yaw)
+    u_t = |a| / a_max,         a_max = mu_peak sum(G_i) / m                    (translation)
+    u_y = |psi_ddot| / y_max,  y_max = mu_peak sum(G_i r_i) / Iz               (yaw)
 
 wheel i uses |u_t e + u_y t_i| of its friction circle (e the unit direction of the translation, t_i
 the unit tangent at the wheel in the sense of psi_ddot, body axes). The envelope bounds the
-load-weighted mean square of that share,
+grip-weighted mean square of that share,
 
-    u^2 = u_t^2 + u_y^2 + 2 u_t u_y (e . t_mean),   t_mean = sum(Fz_i t_i) / sum(Fz_i),
+    u^2 = u_t^2 + u_y^2 + 2 u_t u_y (e . t_mean),   t_mean = sum(G_i t_i) / sum(G_i),
 
 by ``utilisation``^2. Pure translation and pure yaw give the exact limits; for the symmetric ATS/AGV
-t_mean vanishes at static loads and the envelope is the ellipse u_t^2 + u_y^2 <= eta^2. The DIA
-may use the wheels unevenly, so the mean is what it can reach: a test holds its allocation error on
+on an even floor t_mean vanishes at static loads and the envelope is the ellipse
+u_t^2 + u_y^2 <= eta^2. The DIA may use the wheels unevenly, so the mean is what it can reach: a test holds its allocation error on
 the boundary at eta = 0.9 below 12 % of the command (4 % in yaw) while the yaw takes up to 60 %. The
 traction drives add the along-track bound |a_p1| <= min(4 T_max / Re, 4 P_max / |v|) / m (torque and
 power at the current speed).
@@ -63,11 +64,18 @@ class ForceEnvelope:
         self.drive_power = 4.0 * p.drive.power_limit
         self.static_loads = model.fz_static
 
-    def capacities(self, loads, friction_scale: float) -> tuple:
-        """(a_max [m/s^2], psi_ddot_max [rad/s^2]) at ``loads`` [N] and ``friction_scale``."""
-        mu = friction_scale * self.mu_peak
-        return (mu * float(np.sum(loads)) / self.mass,
-                mu * float(np.dot(loads, self.arm)) / self.yaw_inertia)
+    @staticmethod
+    def grip(loads, friction_scale) -> np.ndarray:
+        """Each wheel's share of the envelope: its load times its friction scale [N] (``friction_scale``
+        a scalar, or one per wheel)."""
+        return np.asarray(friction_scale, float) * np.asarray(loads, float)
+
+    def capacities(self, loads, friction_scale) -> tuple:
+        """(a_max [m/s^2], psi_ddot_max [rad/s^2]) at ``loads`` [N] and ``friction_scale`` (a
+        scalar, or one per wheel: each tyre gives its own scale of the nominal forces)."""
+        grip = self.grip(loads, friction_scale)
+        return (self.mu_peak * float(np.sum(grip)) / self.mass,
+                self.mu_peak * float(np.dot(grip, self.arm)) / self.yaw_inertia)
 
     def drive_accel_limit(self, speed: float) -> float:
         """Along-track acceleration the traction drives give at ``speed`` [m/s] (torque, power)."""
@@ -76,18 +84,19 @@ class ForceEnvelope:
             force = min(force, self.drive_power / abs(speed))
         return force / self.mass
 
-    def mean_tangent(self, loads, sign_yaw: float) -> tuple:
-        """The load-weighted mean of the wheels' unit tangents in the sense of ``sign_yaw``."""
-        w = np.asarray(loads, float) / float(np.sum(loads))
+    def mean_tangent(self, grip, sign_yaw: float) -> tuple:
+        """The grip-weighted mean of the wheels' unit tangents in the sense of ``sign_yaw`` (``grip``
+        of :meth:`grip`; on an even floor the load-weighted mean)."""
+        w = np.asarray(grip, float) / float(np.sum(grip))
         return sign_yaw * float(np.dot(w, self.tangent_x)), sign_yaw * float(np.dot(w, self.tangent_y))
 
-    def utilisation(self, accel_body_xy, yaw_accel: float, loads, friction_scale: float) -> float:
+    def utilisation(self, accel_body_xy, yaw_accel: float, loads, friction_scale) -> float:
         """The share of the envelope a body-axes translation acceleration and a yaw acceleration
         take [-] (1 = the tyres at their peak)."""
         a_max, y_max = self.capacities(loads, friction_scale)
         ax, ay = float(accel_body_xy[0]), float(accel_body_xy[1])
         u_y = abs(yaw_accel) / y_max
-        tx, ty = self.mean_tangent(loads, math.copysign(1.0, yaw_accel))
+        tx, ty = self.mean_tangent(self.grip(loads, friction_scale), math.copysign(1.0, yaw_accel))
         ux, uy = ax / a_max, ay / a_max
         return math.sqrt(max(0.0, ux * ux + uy * uy + u_y * u_y + 2.0 * u_y * (ux * tx + uy * ty)))
 
@@ -103,7 +112,7 @@ class ForceEnvelope:
         q = px * px + py * py + rest - eta * eta
         return max(0.0, -b + math.sqrt(max(b * b - q, 0.0)))
 
-    def limit(self, request, path_to_body: float, speed: float, loads, friction_scale: float,
+    def limit(self, request, path_to_body: float, speed: float, loads, friction_scale,
               utilisation: float = 1.0, reserve: float = 0.3) -> EnvelopeLimit:
         """Project ``request`` = [a_p1, a_p2, psi_ddot] (path axes; ``path_to_body`` = theta - psi
         rotates them into body axes) onto the envelope with the priorities yaw, cross-track,
@@ -121,7 +130,7 @@ class ForceEnvelope:
         u1_kept = min(abs(a1) / a_max, reserve * eta, self.drive_accel_limit(speed) / a_max)
         u2_kept = min(abs(a2) / a_max, reserve * eta)
         sign_yaw = math.copysign(1.0, yaw)
-        mean = self.mean_tangent(loads, sign_yaw)
+        mean = self.mean_tangent(self.grip(loads, friction_scale), sign_yaw)
         # Yaw first, beside what the two translations keep (T): u^2 = |T|^2 + u_y^2 + 2 u_y T.t_mean.
         tx = d1 * u1_kept * e1x + d2 * u2_kept * e2x
         ty = d1 * u1_kept * e1y + d2 * u2_kept * e2y

@@ -18,6 +18,18 @@ from . import _kernels
 from .params import VehicleParams
 
 WHEEL_NAMES = ("1L", "1R", "2L", "2R")
+AXLE_NAMES = ("1", "2")                  # front, rear
+AXLE_OF_WHEEL = np.array([0, 0, 1, 1])   # the axle of each wheel, in the wheel order
+
+
+def wheel_friction(axle_scales) -> np.ndarray:
+    """The per-wheel friction scales [1L, 1R, 2L, 2R] of per-axle ones [1, 2] (a scalar: every wheel)."""
+    axle = np.asarray(axle_scales, float)
+    if axle.ndim == 0:
+        return np.full(4, float(axle))
+    if axle.shape != (len(AXLE_NAMES),):
+        raise ValueError(f"friction scales per axle must be {len(AXLE_NAMES)} values, got {axle.tolist()}")
+    return axle[AXLE_OF_WHEEL]
 
 
 def wheel_positions(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:
