@@ -157,8 +157,8 @@ class ClosedLoop:
                 pose_e, tw = truth_pose, truth_twist
             world_vel = np.array([*self.model.world_velocity(pose_e[2], tw[0], tw[1]), tw[2]])
             theta = self.frame.update(ref.pose[2], ref.velocity, ref.acceleration)
-            track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration_preview, pose_e, world_vel,
-                                          self.dia.loads)
+            track = self.tracking.command(theta, ref.pose, ref.velocity, ref.acceleration, pose_e, world_vel,
+                                          self.dia.loads, ref.acceleration_preview)
             w = self.dia.allocate(ref.pose, ref.velocity, ref.acceleration, track.command, theta,
                                   tw if self.cfg.tracking.closed_loop else None)
             cmd = self.servos.update(w.omega, w.omega_dot, w.kappa, w.alpha, w.fz, w.delta, s.omega, s.delta,

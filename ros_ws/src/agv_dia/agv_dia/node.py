@@ -271,7 +271,7 @@ class DiaNode(Node):
                 ground = tw
             else:
                 est_pose, est_world_vel, ground = pose, vel, None
-            track = self.tracking.command(theta, pose, vel, preview, est_pose, est_world_vel, self.dia.loads)
+            track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel, self.dia.loads, preview)
             out = self.dia.solve(kinematics, track.command, theta, ground)
             wheel = {name: np.asarray(getattr(out, name), dtype=float) for name in WHEEL_FIELDS}
             if not np.isfinite(np.concatenate(list(wheel.values()))).all():

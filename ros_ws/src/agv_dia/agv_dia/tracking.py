@@ -99,12 +99,19 @@ class TrackingController:
         self.integral[:] = 0.0
 
     def command(self, theta: float, ref_pose, ref_velocity, ref_acceleration, est_pose,
-                est_world_velocity, loads) -> TrackingOutput:
+                est_world_velocity, loads, preview=None) -> TrackingOutput:
         """U for the sample. ``est_world_velocity`` = (x_dot, y_dot, r) of the estimate in world;
-        ``loads`` the wheels' vertical loads [N] for the envelope (the DIA's latest estimate)."""
+        ``loads`` the wheels' vertical loads [N] for the envelope (the DIA's latest estimate).
+        With ``preview`` (the reference acceleration a little ahead, world frame) the feedforward's
+        cross-track and yaw parts come from it: the forces they need reach the ground through the
+        steer servo and the tyres' relaxation. The along-track part, which the faster drives give,
+        stays the current one."""
         a_ref = np.empty(3)
         a_ref[:2] = rotate_to_path(theta, ref_acceleration[:2])
         a_ref[2] = ref_acceleration[2]
+        if preview is not None:
+            a_ref[1] = rotate_to_path(theta, preview[:2])[1]
+            a_ref[2] = preview[2]
         err = np.empty(3)
         err[:2] = rotate_to_path(theta, (ref_pose[0] - est_pose[0], ref_pose[1] - est_pose[1]))
         err[2] = math.remainder(ref_pose[2] - est_pose[2], 2.0 * math.pi)

@@ -30,6 +30,18 @@ def test_error_in_path_frame_and_yaw_wrap():
     assert out.error[2] == pytest.approx(-0.02)                           # wrapped, not 2 pi - 0.02
 
 
+def test_the_preview_leads_the_cross_track_and_yaw_feedforward_only():
+    """Path along world y (theta = pi/2): the along-track feedforward is the current acceleration's
+    (the drives are fast), the cross-track and the yaw ones the preview's (the steer servo and the
+    tyres' relaxation lag them); without a preview all three are the current ones."""
+    c = TrackingController(TrackingSettings(closed_loop=False), ENVELOPE, 1 / 400)
+    now, ahead = np.array([-1.0, 2.0, 0.5]), np.array([-3.0, 4.0, 1.5])
+    out = c.command(math.pi / 2, [0, 0, 0], [0, 0, 0], now, [0, 0, 0], [0, 0, 0], LOADS, ahead)
+    np.testing.assert_allclose(out.accel_reference, [2.0, 3.0, 1.5], atol=1e-12)
+    plain = c.command(math.pi / 2, [0, 0, 0], [0, 0, 0], now, [0, 0, 0], [0, 0, 0], LOADS)
+    np.testing.assert_allclose(plain.accel_reference, [2.0, 1.0, 0.5], atol=1e-12)
+
+
 def test_envelope_limits_the_command_and_open_loop_passes_the_reference():
     """A 10 m error along the path asks 1580 m/s^2: the command is the tyres' mu g at the
     utilisation (at rest the drives allow their torque, more than the tyres); on a floor of half the
