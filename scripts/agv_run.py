@@ -17,12 +17,15 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--open-loop", action="store_true", help="DIA as pure feedforward (no tracking feedback)")
     ap.add_argument("--no-slip-compensation", action="store_true")
     ap.add_argument("--plant-mu", default="1.0", metavar="SPEC",
-                    help="plant friction relative to the tyre model: MU, or MU;PATCH;... with each PATCH "
+                    help="plant friction relative to the tyre model: MU (every wheel) or MU1L,MU1R,MU2L,MU2R, "
+                         "then optionally ;PATCH;... with each PATCH "
                          "X0,X1,Y0,Y1=MU[@T0,T1] a floor rectangle (world frame, m) of its own friction, "
                          "optionally from T0 to T1 (sim time, s); e.g. '1.0;10,16,-3,6=0.6'")
     ap.add_argument("--params", default="", help="ROS 2 params file keyed by node name (or /**)")
     ap.add_argument("--bag", default="", help="bag directory (default bags/<time>_<manoeuvre>)")
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--no-plot", action="store_true",
+                    help="do not write the standard plots (PNG) of the bag into the run folder")
     ap.add_argument("--force", action="store_true", help="overwrite an existing bag directory")
     ap.add_argument("--settle", type=float, default=1.0, help="seconds after the manoeuvre's end")
     ap.add_argument("--plant", choices=("sim", "bridge"), default="sim",
@@ -67,11 +70,13 @@ def options_from_args(args):
         raise RunError(f"unknown manoeuvre '{target}'; known manoeuvres: {', '.join(sorted(MANOEUVRES))}")
     base, *patches = args.plant_mu.split(";")
     try:
-        plant_mu = float(base)
+        wheel_mu = [float(v) for v in base.split(",")]
     except ValueError:
-        raise RunError(f"--plant-mu '{args.plant_mu}': the first item must be a number (MU;PATCH;...)") from None
-    if not 0.05 <= plant_mu <= 3.0:
-        raise RunError(f"--plant-mu {plant_mu} must be within [0.05, 3]")
+        raise RunError(f"--plant-mu '{args.plant_mu}': the first item must be a number or four "
+                       "(MU or MU1L,MU1R,MU2L,MU2R;PATCH;...)") from None
+    if len(wheel_mu) not in (1, 4) or not all(0.05 <= mu <= 3.0 for mu in wheel_mu):
+        raise RunError(f"--plant-mu {base}: one value or four [1L, 1R, 2L, 2R], each within [0.05, 3]")
+    plant_mu = wheel_mu[0] if len(wheel_mu) == 1 else tuple(wheel_mu)
     if not 0.0 <= args.settle <= 60.0:
         raise RunError(f"--settle {args.settle} must be within [0, 60] s")
     if args.params and not Path(args.params).is_file():
@@ -155,7 +160,12 @@ def main(argv=None):
     from agv_bringup.graph import RunError, RunInterrupted
     args = parser().parse_args(argv)
     try:
-        _, _, problems = run_and_report(options_from_args(args))
+        result, _, problems = run_and_report(options_from_args(args))
+        if result["bag"] and not args.no_plot:
+            from agv_bringup.inspect_bag import plot
+            out = Path(result["run_dir"]) / "plots"
+            written = plot(result["bag"], out)
+            print(f"[agv run] {len(written)} plots in {out}")
     except RunInterrupted as exc:
         print(f"[agv run] INTERRUPTED: {exc}", file=sys.stderr)
         return 128 + exc.signum

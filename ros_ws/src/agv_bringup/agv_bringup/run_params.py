@@ -164,7 +164,7 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
     if opts.plant == "sim":
         sim = params["plant_sim_node"]
         sim.update(time_mode=opts.mode, initial_pose=pose0, initial_velocity=vel0, autostart=False,
-                   mu_scale=[float(opts.plant_mu)] * 4, floor_patches=list(opts.floor_patches) or [""],
+                   mu_scale=opts.wheel_mu, floor_patches=list(opts.floor_patches) or [""],
                    end_time=end_time)
     else:
         # The vehicle on a CAN bus of the run's own (udp_multicast between the two processes, a
@@ -174,7 +174,7 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
         if "vehicle_emulator" in params:
             params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0,
                                               can_interface=opts.can_interface, can_channels=channels,
-                                              mu_scale=[float(opts.plant_mu)] * 4, publish_ground_truth=True,
+                                              mu_scale=opts.wheel_mu, publish_ground_truth=True,
                                               floor_patches=list(opts.floor_patches) or [""],
                                               inject=list(opts.inject) or [""])
         elif not opts.can_channels:

@@ -85,7 +85,7 @@ class RunOptions:
     mode: str = "lockstep"
     closed_loop: bool = True
     slip_compensation: bool = True
-    plant_mu: float = 1.0
+    plant_mu: object = 1.0        # the plant's friction: one for every wheel, or four [1L, 1R, 2L, 2R]
     floor_patches: tuple = ()     # "X0,X1,Y0,Y1=MU[@T0,T1]" (agv_plant_sim.plant.FloorPatch) over plant_mu
     plant: str = "sim"            # sim: plant_sim_node; bridge: hw_bridge_node + vehicle_emulator over CAN
     inject: tuple = ()            # --plant bridge: faults for the emulator, "FAULT[:ARG]@T"
@@ -108,6 +108,13 @@ class RunOptions:
     stall_timeout: float = 1.5    # lockstep: no progress for this long (wall) fails the run
     overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests and tools
 
+    @property
+    def wheel_mu(self) -> list:
+        """The plant's friction of each wheel [1L, 1R, 2L, 2R]."""
+        if isinstance(self.plant_mu, (tuple, list)):
+            return [float(mu) for mu in self.plant_mu]
+        return [float(self.plant_mu)] * 4
+
     def __post_init__(self) -> None:
         from agv_plant_sim.plant import floor_patches_from
         try:
@@ -127,7 +134,8 @@ class RunOptions:
              "the virtual CAN interface stays within one process: the bridge and the emulator are two"),
             (self.scheduling in ("auto", "realtime", "default"),
              f"scheduling '{self.scheduling}' is not one of auto, realtime, default"),
-            (0.05 <= self.plant_mu <= 3.0, f"plant mu {self.plant_mu} must be within [0.05, 3]"),
+            (len(self.wheel_mu) == 4 and all(0.05 <= mu <= 3.0 for mu in self.wheel_mu),
+             f"plant mu {self.plant_mu} must be one value or four, each within [0.05, 3]"),
             (0.0 <= self.settle <= 60.0, f"settle {self.settle} s must be within [0, 60] s"),
             (0.0 <= self.duration <= 3600.0, f"duration {self.duration} s must be within [0, 3600] s"),
             (1.0 <= self.startup_timeout <= 600.0, f"startup timeout {self.startup_timeout} s must be within [1, 600] s"),

@@ -51,3 +51,13 @@ def test_malformed_csv_is_named_with_the_line(tmp_path):
 def test_plant_mu_out_of_range_is_refused():
     with pytest.raises(RunError, match="--plant-mu"):
         agv_run.options_from_args(agv_run.parser().parse_args(["spin", "--plant-mu", "7"]))
+    with pytest.raises(RunError, match="one value or four"):
+        agv_run.options_from_args(agv_run.parser().parse_args(["spin", "--plant-mu", "1.0,0.7"]))
+
+
+def test_plant_mu_takes_one_value_or_one_per_wheel():
+    """Four values are the wheels' [1L, 1R, 2L, 2R] friction (a slick rear axle), patches after them."""
+    opts = agv_run.options_from_args(agv_run.parser().parse_args(
+        ["j_turn", "--plant-mu", "1.0,1.0,0.7,0.7;0,5,-1,1=0.5", "--no-record"]))
+    assert opts.wheel_mu == [1.0, 1.0, 0.7, 0.7] and opts.floor_patches == ("0,5,-1,1=0.5",)
+    assert agv_run.options_from_args(agv_run.parser().parse_args(["spin", "--plant-mu", "0.8"])).wheel_mu == [0.8] * 4

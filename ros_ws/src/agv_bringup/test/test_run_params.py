@@ -44,7 +44,7 @@ def test_wrong_types_and_choices_are_refused_and_integers_become_floats(tmp_path
 
 
 @pytest.mark.parametrize("field,value,message", [("settle", -5.0, "settle -5.0 s must be within"),
-                                                 ("plant_mu", 0.0, "plant mu 0.0 must be within"),
+                                                 ("plant_mu", 0.0, "plant mu 0.0 must be one value or four"),
                                                  ("mode", "fast", "mode 'fast' is not"),
                                                  ("duration", -1.0, "duration -1.0 s")])
 def test_run_options_refuse_absurd_values(field, value, message):
