@@ -122,11 +122,17 @@ class TrackingController:
             derr[:2] = rotate_to_path(theta, (ref_velocity[0] - est_world_velocity[0],
                                               ref_velocity[1] - est_world_velocity[1]))
             derr[2] = ref_velocity[2] - est_world_velocity[2]
+            before = self.integral.copy()
             if self.settings.integral_bandwidth > 0.0:
-                lim = self.settings.integral_limit
-                self.integral = np.clip(self.integral + err * self.ts, -lim, lim)
+                bound = self.settings.integral_limit
+                self.integral = np.clip(self.integral + err * self.ts, -bound, bound)
             u = a_ref + self.kp * err + self.kd * derr + self.ki * self.integral
         speed = math.hypot(est_world_velocity[0], est_world_velocity[1])
         lim = self.envelope.limit(u, theta - est_pose[2], speed, loads, self.friction_scale,
                                   self.settings.envelope_utilisation)
+        if self.settings.closed_loop and lim.limited:
+            # Anti-windup: a command the envelope cut does not integrate (the tyres, not the loop
+            # gain, are what is missing; an integral wound up past the adhesion limit spun the
+            # vehicle out on a 0.7 floor).
+            self.integral = before
         return TrackingOutput(lim.command, a_ref, err, lim.limited, lim.achieved)

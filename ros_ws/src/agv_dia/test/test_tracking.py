@@ -80,3 +80,17 @@ def test_path_frame_holds_and_looks_ahead():
     assert f.update(0.3, [0, 0, 0], [0, 0, 0]) == pytest.approx(math.pi / 2)    # held
     assert f.update(0.3, [-1, -1e-9, 0], [0, 0, 0]) == pytest.approx(math.pi, abs=1e-6)  # unwrapped
     assert f.update(0.3, [-1, -0.1, 0], [0, 0, 0]) > math.pi
+
+
+def test_the_integral_does_not_wind_up_while_the_envelope_cuts_the_command():
+    """Anti-windup: a 10 m error asks far more than the tyres give, so the integral holds; a
+    0.01 m error is inside the envelope and integrates e * Ts each sample."""
+    c = TrackingController(TrackingSettings(integral_bandwidth=0.5), ENVELOPE, 1 / 400)
+    for _ in range(100):
+        out = c.command(0.0, [10.0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], LOADS)
+        assert out.saturated
+    np.testing.assert_array_equal(c.integral, np.zeros(3))
+    for _ in range(100):
+        out = c.command(0.0, [0.01, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], LOADS)
+        assert not out.saturated
+    np.testing.assert_allclose(c.integral, [100 * 0.01 / 400, 0.0, 0.0], rtol=1e-12)
