@@ -76,8 +76,8 @@ class FrictionSettings:
         for name, v in self.__dict__.items():
             if name not in ("axle_correlation", "timing") and not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"friction setting {name} = {v} must be finite and > 0")
-        if self.timing < 0.0:
-            raise ValueError(f"friction setting timing = {self.timing} must be >= 0")
+        if not (math.isfinite(self.timing) and self.timing >= 0.0):
+            raise ValueError(f"friction setting timing = {self.timing} must be finite and >= 0")
         if not 0.0 <= self.axle_correlation < 1.0:
             raise ValueError(f"friction setting axle_correlation = {self.axle_correlation} must be in [0, 1)")
         lo, hi = MU_BOUNDS

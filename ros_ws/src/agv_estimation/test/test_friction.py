@@ -121,6 +121,10 @@ def test_bad_settings_are_refused():
         FrictionSettings(accel_noise=0.0)
     with pytest.raises(ValueError, match="prior"):
         FrictionSettings(prior=5.0)
+    with pytest.raises(ValueError, match="timing"):
+        FrictionSettings(timing=float("nan"))
+    with pytest.raises(ValueError, match="axle_correlation"):
+        FrictionSettings(axle_correlation=1.0)
 
 
 def closed_loop_estimates(manoeuvre: str, plant_mu):
