@@ -126,10 +126,11 @@ class StampedScales:
     def add(self, stamp_ns: int, value) -> str | None:
         """Keep ``value`` (a scalar or a sequence); the reason when it is refused."""
         lo, hi = self.bounds
-        values = [float(v) for v in value] if hasattr(value, "__len__") else [float(value)]
+        sequence = hasattr(value, "__len__")
+        values = [float(v) for v in value] if sequence else [float(value)]
         if not values or not all(math.isfinite(v) and lo <= v <= hi for v in values):
             return f"friction scale {value} outside [{lo}, {hi}]"
-        self.values.append((stamp_ns, tuple(values) if hasattr(value, "__len__") else values[0]))
+        self.values.append((stamp_ns, tuple(values) if sequence else values[0]))
         return None
 
     def newest_up_to(self, stamp_ns: int):

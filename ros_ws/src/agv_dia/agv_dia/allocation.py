@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import FRICTION_SCALE_BOUNDS, VehicleModel, kinematics
+from agv_vehicle import FRICTION_SCALE_BOUNDS, VehicleModel, kinematics, wheel_friction
 
 from . import _kernels
 from .objective import DELTA, KAPPA, DiaObjective, ObjectiveWeights, SampleContext
@@ -115,7 +115,7 @@ class DynamicInverse:
         """The controller's friction scale of each wheel [1L, 1R, 2L, 2R] (or one for all) from the
         next sample on: the tyre model per wheel, their mean in the load clip."""
         lo, hi = FRICTION_SCALE_BOUNDS
-        self.friction = np.clip(np.broadcast_to(np.asarray(wheel_scales, float), (4,)), lo, hi)
+        self.friction = np.clip(wheel_friction(wheel_scales), lo, hi)
 
     def reset(self) -> None:
         self.z_prev: np.ndarray | None = None

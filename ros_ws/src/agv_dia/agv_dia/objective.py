@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import VehicleModel
+from agv_vehicle import VehicleModel, wheel_friction
 
 from . import _kernels
 
@@ -78,7 +78,7 @@ class SampleContext:
     mu_scale: object = 1.0   # friction scale of the controller's tyre model: one, or one per wheel
 
     def __post_init__(self) -> None:
-        self.mu = np.array(np.broadcast_to(np.asarray(self.mu_scale, float), (4,)))
+        self.mu = wheel_friction(self.mu_scale)
 
 
 @dataclass

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import VehicleModel
+from agv_vehicle import VehicleModel, wheel_friction
 
 from . import _kernels
 from .design import DriveGains, SteerGains
@@ -46,11 +46,6 @@ class ServoOutput:
     drive_feedback: np.ndarray
     drive_saturated: np.ndarray
     steer_saturated: np.ndarray
-
-
-def per_wheel(friction_scale) -> np.ndarray:
-    """The friction scale of each wheel: one per wheel, or one for all."""
-    return np.array(np.broadcast_to(np.asarray(friction_scale, float), (4,)))
 
 
 def nearest_reachable(delta_ref, delta, travel):
@@ -107,7 +102,7 @@ class ServoBank:
         out = np.empty(4)
         as_array = lambda v: np.asarray(v, dtype=float)  # noqa: E731
         _kernels.drive_feedforward(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
-                                   as_array(alpha_ref), as_array(fz), per_wheel(friction_scale),
+                                   as_array(alpha_ref), as_array(fz), wheel_friction(friction_scale),
                                    self.ff_mode, self.constants,
                                    self.model.tyre.coeffs, out)
         return out
@@ -123,7 +118,7 @@ class ServoBank:
         drive, steer, e, e_delta, fb, saturated, steer_sat, ff = _kernels.servo_sample(
             _kernels.WheelReferences(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
                                      as_array(alpha_ref), as_array(fz), as_array(delta_ref),
-                                     per_wheel(friction_scale)),
+                                     wheel_friction(friction_scale)),
             _kernels.Joints(as_array(omega), delta, as_array(delta_rate)),
             _kernels.ServoState(self.integral, self.xi, self.steer_torque_model, self.delta_ref_filtered),
             self.constants, self.ff_mode, self.model.tyre.coeffs)

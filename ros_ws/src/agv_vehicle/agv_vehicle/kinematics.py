@@ -22,14 +22,17 @@ AXLE_NAMES = ("1", "2")                  # front, rear
 AXLE_OF_WHEEL = np.array([0, 0, 1, 1])   # the axle of each wheel, in the wheel order
 
 
-def wheel_friction(axle_scales) -> np.ndarray:
-    """The per-wheel friction scales [1L, 1R, 2L, 2R] of per-axle ones [1, 2] (a scalar: every wheel)."""
-    axle = np.asarray(axle_scales, float)
-    if axle.ndim == 0:
-        return np.full(4, float(axle))
-    if axle.shape != (len(AXLE_NAMES),):
-        raise ValueError(f"friction scales per axle must be {len(AXLE_NAMES)} values, got {axle.tolist()}")
-    return axle[AXLE_OF_WHEEL]
+def wheel_friction(scales) -> np.ndarray:
+    """The friction scale of each wheel [1L, 1R, 2L, 2R], a new array, of one for every wheel, one
+    per axle [1, 2] or one per wheel."""
+    values = np.asarray(scales, float)
+    if values.ndim == 0:
+        return np.full(len(WHEEL_NAMES), float(values))
+    if values.shape == (len(AXLE_NAMES),):
+        return values[AXLE_OF_WHEEL]
+    if values.shape == (len(WHEEL_NAMES),):
+        return values.copy()
+    raise ValueError(f"friction scales must be one, one per axle or one per wheel, got {values.tolist()}")
 
 
 def wheel_positions(params: VehicleParams) -> tuple[np.ndarray, np.ndarray]:

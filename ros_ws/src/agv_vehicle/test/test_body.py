@@ -151,3 +151,17 @@ def test_non_finite_state_is_named(model):
     with pytest.raises(ValueError, match="corner velocity x"):
         model.allocation_forces(np.zeros(4), np.zeros(4), np.array([np.nan, 1, 1, 1]), np.zeros(4),
                                 model.fz_static)
+
+
+def test_wheel_friction_takes_one_scale_one_per_axle_or_one_per_wheel():
+    """Wheels 1L, 1R are on axle 1, 2L, 2R on axle 2; the result is a new array each time."""
+    from agv_vehicle import wheel_friction
+    np.testing.assert_array_equal(wheel_friction(0.7), [0.7] * 4)
+    np.testing.assert_array_equal(wheel_friction((1.0, 0.6)), [1.0, 1.0, 0.6, 0.6])
+    per_wheel = np.array([0.9, 0.8, 0.7, 0.6])
+    out = wheel_friction(per_wheel)
+    np.testing.assert_array_equal(out, per_wheel)
+    out[0] = 0.1
+    assert per_wheel[0] == 0.9
+    with pytest.raises(ValueError, match="one per axle or one per wheel"):
+        wheel_friction([1.0, 0.9, 0.8])
