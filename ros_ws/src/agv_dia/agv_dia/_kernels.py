@@ -32,8 +32,8 @@ DiaSample = namedtuple("DiaSample", "vcx vcy fz mu command c_pt s_pt z_prev alph
                                     "direction")
 DiaPoint = namedtuple("DiaPoint", "z r jac model_error alpha dalpha vwx")     # an evaluation, filled in place
 DiaScratch = namedtuple("DiaScratch", "force jf fx fy fade")
-StepRules = namedtuple("StepRules", "max_iterations kappa_max alpha_max rate_step trust_kappa trust_delta "
-                                    "armijo tolerance scale")
+StepRules = namedtuple("StepRules", "max_iterations kappa_max alpha_max aim_room rate_step trust_kappa "
+                                    "trust_delta armijo tolerance scale")
 NewtonWork = namedtuple("NewtonWork", "grad hess chol step lo hi h_history")
 
 
@@ -147,10 +147,14 @@ def gauss_newton(jac, r, grad, hess, chol, step):
 
 
 @numba.njit(cache=True)
-def step_box(z, z_prev, alpha, dalpha, rules, lo, hi):
+def step_box(z, z_prev, delta_ideal, alpha, dalpha, rules, lo, hi):
     """Box lo <= s <= hi of the step from z: |kappa| <= kappa_max, linearised |alpha| <= alpha_max,
-    |delta - delta_prev| <= rate_step, a trust region; the rate limit wins over an unreachable alpha
-    bound, and s = 0 is always inside."""
+    |delta - delta_ideal| <= aim_room, |delta - delta_prev| <= rate_step, a trust region; the rate
+    limit wins over an unreachable alpha or aim bound (the steer then turns towards it), and s = 0
+    is always inside. The aim bound keeps each wheel near its ideal angle where its slip does not
+    (at rest the lateral slip fades out): a solver that aimed a wheel's force by steering it far off
+    its ideal angle would turn it the wrong way round, onto the other rolling direction, which the
+    flip planning alone decides."""
     for i in range(4):
         k, d = Z_KAPPA + i, Z_DELTA + i
         lo[k] = max(-rules.kappa_max - z[k], -rules.trust_kappa)
@@ -163,6 +167,14 @@ def step_box(z, z_prev, alpha, dalpha, rules, lo, hi):
             hi_d = min(r_hi, (rules.alpha_max - alpha[i]) / dalpha[i])
             if lo_d > hi_d:
                 lo_d, hi_d = r_lo, r_hi
+        aim_lo = delta_ideal[i] - rules.aim_room - z[d]
+        aim_hi = delta_ideal[i] + rules.aim_room - z[d]
+        if aim_lo > hi_d:            # far below its ideal angle: turn up at the rate limit
+            lo_d = hi_d
+        elif aim_hi < lo_d:          # far above it: turn down
+            hi_d = lo_d
+        else:
+            lo_d, hi_d = max(lo_d, aim_lo), min(hi_d, aim_hi)
         lo[d] = lo_d
         hi[d] = hi_d
     for i in range(N_Z):
@@ -196,7 +208,7 @@ def newton_phase(it, point, h, sample, model, rules, work, trial, scratch):
             g_max = max(g_max, abs(grad[i]))
         if g_max <= 1e-12 * (1.0 + h):               # stationary already
             return CONVERGED, it + 1, h, steps
-        step_box(z, sample.z_prev, point.alpha, point.dalpha, rules, lo, hi)
+        step_box(z, sample.z_prev, sample.delta_ideal, point.alpha, point.dalpha, rules, lo, hi)
         if not pd:
             return NEEDS_FALLBACK, it, h, steps
         slope = 0.0

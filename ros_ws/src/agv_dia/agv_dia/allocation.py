@@ -91,7 +91,7 @@ class DynamicInverse:
         # less that room, is the last resort. The transit itself turns towards the centre, so it
         # needs no room beyond that.
         self.transit_rate = 0.9 * solver.steer_rate
-        self.slip_room = math.atan(solver.alpha_max) + math.radians(1.0)
+        self.slip_room = solver.aim_room
         self.flips = 0                       # flips planned so far
         self.slip_guard = SLIP_GUARD * model.params.tyre.longitudinal.slip_peak
         self.slip_guarded = 0                # wheel speeds held to the slip guard (guard_slip)

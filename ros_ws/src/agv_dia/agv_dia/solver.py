@@ -8,8 +8,10 @@ the true h. Otherwise the fallback solves the convexified, box-constrained QP
 
 with OSQP (set up once with a fixed sparsity pattern, then only updated and warm-started) and runs
 a backtracking Armijo line search on the true h along it. The box holds |kappa| <= kappa_max, the
-linearised |alpha| <= alpha_max, the steer rate |delta - delta_prev| <= rate * Ts and a trust region.
-Hence h never increases across an accepted step and z stays within its bounds.
+linearised |alpha| <= alpha_max, the steer within its aim room of the ideal angle, the steer rate
+|delta - delta_prev| <= rate * Ts and a trust region. Hence h never increases across an accepted step
+and z stays within its bounds. A steer angle outside its aim room (the ideal angle jumped, at rest)
+starts the sample a rate step nearer it and cannot move away: it turns towards it at the rate limit.
 """
 
 from __future__ import annotations
@@ -22,7 +24,10 @@ import osqp
 import scipy.sparse as sp
 
 from . import _kernels
-from .objective import N_Z, DiaObjective, Evaluation, SampleContext
+from .objective import DELTA, N_Z, DiaObjective, Evaluation, SampleContext
+
+
+AIM_MARGIN = math.radians(1.0)   # the steer's room off its ideal angle beyond atan(alpha_max) [rad]
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,12 @@ class SolverSettings:
     max_backtracks: int = 12
     levenberg: float = 1e-8          # relative diagonal regularisation of the fallback QP
     fallback: bool = True            # False: pure Newton (full steps, no bounds) for comparisons
+
+    @property
+    def aim_room(self) -> float:
+        """How far the solver may steer a wheel off its ideal angle [rad]: the slip correction's
+        room, atan(alpha_max) and a degree (also the flip planning's margin to the travel)."""
+        return math.atan(self.alpha_max) + AIM_MARGIN
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:
@@ -124,8 +135,8 @@ class DiaSolver:
         self._scratch = _kernels.dia_scratch()
         self._rules = _kernels.StepRules(
             int(settings.max_iterations), float(settings.kappa_max), float(settings.alpha_max),
-            float(settings.steer_rate * objective.ts), float(settings.trust_kappa), float(settings.trust_delta),
-            float(settings.armijo), float(settings.tolerance), self.scale)
+            settings.aim_room, float(settings.steer_rate * objective.ts), float(settings.trust_kappa),
+            float(settings.trust_delta), float(settings.armijo), float(settings.tolerance), self.scale)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -140,8 +151,25 @@ class DiaSolver:
                                 SolveResult(np.zeros(N_Z), 0.0, 0.0, 0, False, False))
         self.objective.evaluations = 0
 
+    def aimed_start(self, z0: np.ndarray, ctx: SampleContext) -> np.ndarray:
+        """``z0`` with each steer angle outside its aim room (|delta - delta_ideal| <= aim_room)
+        moved a rate step from the previous sample's towards it (at most onto its edge)."""
+        delta = z0[DELTA]
+        room = self.settings.aim_room
+        target = np.clip(delta, ctx.delta_ideal - room, ctx.delta_ideal + room)
+        outside = target != delta
+        if not outside.any():
+            return z0
+        z = z0.copy()
+        prev = ctx.z_prev[DELTA]
+        step = self._rules.rate_step
+        z[DELTA] = np.where(outside, prev + np.clip(target - prev, -step, step), delta)
+        return z
+
     def solve(self, z0: np.ndarray, ctx: SampleContext) -> SolveResult:
         st = self.settings
+        if st.fallback:
+            z0 = self.aimed_start(z0, ctx)
         ev = self.objective.evaluate(z0, ctx)
         result = SolveResult(z0, ev.h, ev.h, 0, False, False, evaluation=ev, h_history=[ev.h])
         if st.fallback:

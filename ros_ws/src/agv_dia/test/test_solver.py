@@ -17,7 +17,7 @@ def oracle(solver: DiaSolver, z0, ctx):
         step = np.linalg.solve(2.0 * ev.jac.T @ ev.jac, -grad)
         lo, hi = np.empty(N_Z), np.empty(N_Z)
         from agv_dia import _kernels
-        _kernels.step_box(ev.z, ctx.z_prev, ev.alpha, ev.dalpha, solver._rules, lo, hi)
+        _kernels.step_box(ev.z, ctx.z_prev, ctx.delta_ideal, ev.alpha, ev.dalpha, solver._rules, lo, hi)
         slope = float(grad @ step)
         assert slope < 0.0 and np.all(step >= lo - 1e-12) and np.all(step <= hi + 1e-12), "not a Newton sample"
         trial = obj.evaluate(ev.z + step, ctx)
@@ -54,3 +54,4 @@ def test_caller_start_point_is_not_modified(make_dia, model):
     before = z0.copy()
     dia.solver.solve(z0, ctx)
     np.testing.assert_array_equal(z0, before)
+

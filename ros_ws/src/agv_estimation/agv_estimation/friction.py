@@ -60,7 +60,7 @@ class FrictionSettings:
     accel_noise: float = 0.5      # IMU noise and model error of the predicted acceleration [m/s^2]
     yaw_accel_noise: float = 1.0  # gyro-derivative noise and model error of the yaw acceleration [rad/s^2]
     yaw_filter: float = 0.02      # time constant of the yaw rows' first-order filter [s]
-    timing: float = 0.02          # the model's timing error (steer lag, tyre relaxation) [s]: a row's noise
+    timing: float = 0.03          # the model's timing error (steer lag, tyre relaxation) [s]: a row's noise
     #                               grows by it times the rate of change of the measurement
     axle_correlation: float = 0.8  # correlation of the two axles' scales in the prior and the walk [-]
     excitation: float = 0.6       # update above this share of the nominal tyre's peak force [-]

@@ -56,7 +56,7 @@ PARAMS = (
     ParamSpec("friction_yaw_accel_noise", 1.0, "gyro-derivative noise and model error of the yaw acceleration",
               "rad/s^2", 0.01, 100.0),
     ParamSpec("friction_axle_correlation", 0.8, "correlation of the two axles' friction scales", "", 0.0, 0.99),
-    ParamSpec("friction_timing", 0.02, "timing error of the tyre model: the noise grows by it times the "
+    ParamSpec("friction_timing", 0.03, "timing error of the tyre model: the noise grows by it times the "
               "measurement's rate of change", "s", 0.0, 1.0),
     ParamSpec("friction_excitation", 0.6, "update above this share of the nominal tyre's peak force", "", 0.05, 1.0),
     ParamSpec("outage_warning", 0.5, "diagnose when no fix was used for this long", "s", 0.01, 100.0, live=True),

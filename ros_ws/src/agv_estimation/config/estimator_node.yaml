@@ -19,6 +19,6 @@
     friction_accel_noise: 0.5           # IMU noise and model error of the predicted acceleration [m/s^2]
     friction_yaw_accel_noise: 1.0       # gyro-derivative noise and model error of the yaw acceleration [rad/s^2]
     friction_axle_correlation: 0.8      # correlation of the two axles' friction scales
-    friction_timing: 0.02               # timing error of the tyre model: the noise grows by it times the measurement's rate of change [s]
+    friction_timing: 0.03               # timing error of the tyre model: the noise grows by it times the measurement's rate of change [s]
     friction_excitation: 0.6            # update above this share of the nominal tyre's peak force
     outage_warning: 0.5                 # diagnose when no fix was used for this long [s]

@@ -40,8 +40,8 @@ def nearest_reachable(delta_ref, delta, travel):
 FF_OFF, FF_LINEAR, FF_MAGIC_FORMULA = 0, 1, 2
 # Layout of the constants vector of servo_sample (ServoBank builds it once).
 (KP, KI, K_DELTA, K_RATE, K_TORQUE, K_INT, TS, DRIVE_LIMIT, POWER_LIMIT, I_D, INT_LIMIT, RATE_LIMIT, TRAVEL,
- STEER_LIMIT, I_S, LAG_S, INERTIA, VISCOUS, RE, SLIP_STIFFNESS) = range(20)
-N_CONSTANTS = 20
+ STEER_LIMIT, I_S, LAG_S, INERTIA, VISCOUS, RE, SLIP_STIFFNESS, STEER_VISCOUS, STEER_RATE_FF) = range(22)
+N_CONSTANTS = 22
 
 
 # The servo kernels' inputs, grouped (numba takes them as typed tuples of four-wheel arrays).
@@ -91,7 +91,14 @@ def servo_step(omega_ref, feedforward, delta_ref, joints, state, k):
         ref = delta_ref_filtered[i] + step
         delta_ref_filtered[i] = ref
         ed = delta[i] - ref
-        raw_s = -(k_delta * ed + k_rate * delta_rate[i] + k_torque * steer_torque_model[i]) - k_int * xi[i]
+        # The reference's own motion (step / ts of the rate-limited reference, when STEER_RATE_FF is
+        # 1): the state it implies, x_ref = (ref, rate, b rate) and its input b rate / i_s, so that
+        # a steer angle turning at a steady rate is followed without the lag that the rate and
+        # torque feedback would otherwise hold against it (b = the steer's viscous friction).
+        rate_ref = k[STEER_RATE_FF] * step / ts
+        torque_ref = k[STEER_VISCOUS] * rate_ref
+        raw_s = (torque_ref / i_s - (k_delta * ed + k_rate * (delta_rate[i] - rate_ref)
+                                      + k_torque * (steer_torque_model[i] - torque_ref)) - k_int * xi[i])
         us = min(max(raw_s, -steer_limit), steer_limit)
         sat_s = us != raw_s
         if not (sat_s and _sign(ed) == _sign(xi[i])):

@@ -37,6 +37,8 @@ PARAMS = (
     ParamSpec("feedforward_tyre", "magic_formula", "tyre force estimate in the feedforward",
               choices=("magic_formula", "linear")),
     ParamSpec("integrator_limit", 0.3, "drive integrator clamp as a fraction of nominal torque", "", 0.0, 1.0, live=True),
+    ParamSpec("steer_rate_feedforward", True, "steer servo feeds the reference's rate forward (no lag behind a "
+              "turning reference)", live=True),
     ParamSpec("reference_timeout", 0.1, "wait for references before a safe hold", "s", 0.001, 10.0),
     ParamSpec("rejected_reference_grace", 0.02, "after a rejected reference, wait this long for a valid one "
               "of the same stamp before the safe hold", "s", 0.001, 10.0),
@@ -156,7 +158,8 @@ class ServoNode(Node):
         drive = design_drive(params, ts, p["drive_bandwidth"], p["drive_integral_ratio"])
         steer = design_steer(params, ts, p["steer_bandwidth"], p["steer_q_rate"], p["steer_q_integral"])
         bank = ServoBank(VehicleModel(params), drive, steer,
-                         ServoSettings(p["feedforward"], p["feedforward_tyre"], p["integrator_limit"]), ts)
+                         ServoSettings(p["feedforward"], p["feedforward_tyre"], p["integrator_limit"],
+                                       p["steer_rate_feedforward"]), ts)
         self.get_logger().info(
             f"drive PI: Kp {drive.kp:.3f} N m s/rad, Ki {drive.ki:.2f} N m/rad, bandwidth {drive.bandwidth:.2f} Hz, "
             f"GM {drive.gain_margin_db:.1f} dB, PM {drive.phase_margin_deg:.1f} deg")

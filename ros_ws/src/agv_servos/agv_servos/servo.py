@@ -5,9 +5,12 @@ motor torque) (anti-windup: the integrator also stops while the output is satura
 direction of e); u_ff = (J w_dot_ref + B w_ref + Re F_x,ref)/i_d with the tyre force estimate
 F_x,ref = Re c_kappa Fz kappa_ref (report eq. 6.3, ``linear``) or the Magic Formula at the reference
 slips (``magic_formula``). Torque and power limits at the motor.
-Steer (x4): Davison servo-compensator u = -k (x - [d_ref, 0, 0]) - k_int xi, xi+ = xi + Ts (d - d_ref),
-x = (delta, delta_rate, steer torque model state); the reference is rate-limited and taken on the
-2 pi branch nearest the measured angle within the travel limit.
+Steer (x4): Davison servo-compensator u = b r / i_s - k (x - [d_ref, r, b r]) - k_int xi,
+xi+ = xi + Ts (d - d_ref), x = (delta, delta_rate, steer torque model state at the steer axis); the
+reference is rate-limited and taken on the 2 pi branch nearest the measured angle within the travel
+limit, and r is its rate (sample to sample; 0 with steer_rate_feedforward off), b the steer's viscous
+friction: a steer angle turning at a steady rate is followed without lag (the plain servo lags it
+by about 0.044 s times the rate until the integrator catches up, seconds later).
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ class ServoSettings:
     feedforward: bool = True
     feedforward_tyre: str = "magic_formula"   # or "linear" (report eq. 6.3)
     integrator_limit: float = 0.3              # fraction of the nominal motor torque
+    steer_rate_feedforward: bool = True        # the steer reference's rate (and the torque it needs)
 
     def __post_init__(self) -> None:
         if self.feedforward_tyre not in ("magic_formula", "linear"):
@@ -75,6 +79,8 @@ class ServoBank:
         k[K.LAG_S] = math.exp(-sample_time / p.steer.motor_time_constant)
         k[K.INERTIA], k[K.VISCOUS], k[K.RE] = p.wheel.inertia, p.wheel.viscous_friction, p.wheel.effective_radius
         k[K.SLIP_STIFFNESS] = p.tyre.longitudinal.slip_stiffness
+        k[K.STEER_VISCOUS] = p.steer.viscous_friction
+        k[K.STEER_RATE_FF] = 1.0 if settings.steer_rate_feedforward else 0.0
         self.constants = k
         self.ff_mode = (K.FF_OFF if not settings.feedforward else
                         K.FF_LINEAR if settings.feedforward_tyre == "linear" else K.FF_MAGIC_FORMULA)

@@ -9,6 +9,7 @@
     feedforward: true                   # drive feedforward (inertia, friction, tyre force)
     feedforward_tyre: "magic_formula"   # tyre force estimate in the feedforward
     integrator_limit: 0.3               # drive integrator clamp as a fraction of nominal torque
+    steer_rate_feedforward: true        # steer servo feeds the reference's rate forward (no lag behind a turning reference)
     reference_timeout: 0.1              # wait for references before a safe hold [s]
     rejected_reference_grace: 0.02      # after a rejected reference, wait this long for a valid one of the same stamp before the safe hold [s]
     max_omega_reference: 150.0          # wheel-speed references beyond this are rejected [rad/s]

@@ -49,31 +49,60 @@ def make_bank(params, gains, **kw):
     return ServoBank(VehicleModel(params), *gains, ServoSettings(**kw), TS)
 
 
-def test_steer_step_on_the_plant_and_disturbance_rejection(params, gains):
-    """On the simulator's steer dynamics: a 0.2 rad step overshoots < 2 %; an aligning torque
-    stepping 20 -> 60 N m at the steer axis leaves no steady-state error (integral action)."""
-    bank = make_bank(params, gains)
+def steer_on_plant(params, bank, reference, seconds, disturbance=lambda t: 0.0):
+    """The steer angle of wheel 1L, sample by sample, on the simulator's steer dynamics (motor lag,
+    inertia, viscous friction at the plant's 16 substeps) following ``reference(t)`` [rad] against
+    an aligning torque ``disturbance(t)`` [N m at the steer axis]."""
     p = params.steer
     delta, rate, torque = np.zeros(4), np.zeros(4), np.zeros(4)
     lag = math.exp(-TS / 16 / p.motor_time_constant)
     history = []
-    n = int(25.0 / TS)
-    for k in range(n):
+    for k in range(int(round(seconds / TS))):
         t = k * TS
-        disturbance = 0.0 if t < 3.0 else (20.0 if t < 8.0 else 60.0)
         out = bank.update(np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(4), np.full(4, 1200.0),
-                          np.full(4, 0.2), np.zeros(4), delta, rate)
-        for _ in range(16):   # the plant's steer model at the plant's substep
+                          np.full(4, reference(t)), np.zeros(4), delta, rate)
+        for _ in range(16):
             cmd = p.gear_ratio * out.steer_torque
             torque = cmd + (torque - cmd) * lag
-            rate = (rate * p.inertia + TS / 16 * (torque - disturbance)) / (p.inertia + TS / 16 * p.viscous_friction)
+            rate = (rate * p.inertia + TS / 16 * (torque - disturbance(t))) / (p.inertia + TS / 16 * p.viscous_friction)
             delta = delta + TS / 16 * rate
         history.append(delta[0])
-    h = np.array(history)
+    return np.array(history)
+
+
+def test_steer_step_on_the_plant_and_disturbance_rejection(params, gains):
+    """On the simulator's steer dynamics: a 0.2 rad step overshoots < 2 %; an aligning torque
+    stepping 20 -> 60 N m at the steer axis leaves no steady-state error (integral action)."""
+    h = steer_on_plant(params, make_bank(params, gains), lambda t: 0.2, 25.0,
+                       lambda t: 0.0 if t < 3.0 else (20.0 if t < 8.0 else 60.0))
     assert h[: int(3.0 / TS)].max() < 0.2 * 1.02
     assert abs(h[int(3.0 / TS) - 1] - 0.2) < 2e-3
     assert h[int(8.0 / TS):].min() < 0.2 - 5e-3   # the 20 -> 60 N m step pushes it off first
     assert abs(h[-1] - 0.2) < 2e-4                # and the integral action brings it back
+
+
+def test_steer_follows_a_turning_reference_without_lag(params, gains):
+    """A steer reference turning at 1.5 rad/s (a wheel of a body that spins while it translates).
+    Without the reference's rate fed forward, the rate and torque feedback hold the angle back by
+    (b / i_s + k_rate + k_torque b) / k_delta times the rate until the integrator catches up,
+    seconds later (b: viscous friction, i_s: gear ratio): 0.044 s x 1.5 rad/s = 3.8 deg, which is
+    a tyre's whole peak slip angle. With it, the angle follows within 0.1 deg after 0.3 s."""
+    _, steer = gains
+    p = params.steer
+    k_delta, k_rate, k_torque = steer.k
+    predicted_lag = (p.viscous_friction / p.gear_ratio + k_rate + k_torque * p.viscous_friction) / k_delta
+    assert predicted_lag == pytest.approx(0.044, abs=0.002)
+    rate = 1.5
+    t = np.arange(int(round(1.5 / TS))) * TS
+    reference = rate * t
+    plain = reference - steer_on_plant(params, make_bank(params, gains, steer_rate_feedforward=False),
+                                       lambda tt: rate * tt, 1.5)
+    fed = reference - steer_on_plant(params, make_bank(params, gains), lambda tt: rate * tt, 1.5)
+    settled = t >= 0.3
+    # (history[k] is the angle a sample after reference k: one sample of rate ahead is no lead)
+    assert np.abs(fed[settled] + rate * TS).max() < math.radians(0.1), np.degrees(fed[settled]).max()
+    at_half_second = plain[int(round(0.5 / TS))] + rate * TS
+    assert 0.6 * predicted_lag * rate < at_half_second < 1.05 * predicted_lag * rate, at_half_second
 
 
 def quarter_car_ramp(params, gains, feedforward):
