@@ -50,6 +50,9 @@ def parser(prog="scripts/agv run"):
                          "DDS discovery on that subnet; reports the per-hop latency across the link (needs root)")
     ap.add_argument("--measure-hops", action="store_true",
                     help="report the per-hop DDS latency of every subscription (on with --split)")
+    ap.add_argument("--rate", type=float, default=0.0, metavar="HZ",
+                    help="the loop's sample rate (default: the vehicle parameters', 400 Hz); every node "
+                         "gets the vehicle parameters at this rate and derives its design from it")
     ap.add_argument("--scheduling", choices=("auto", "realtime", "default"), default="auto",
                     help="nodes under SCHED_FIFO (plant, estimator, DIA, servos; the trajectory and then the "
                          "recorder below them), the critical path pinned to the CPUs in turn: auto = when "
@@ -88,7 +91,8 @@ def options_from_args(args):
                       force=args.force, settle=args.settle, composed=args.composed,
                       scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject),
                       emulator=not args.no_emulator, can_interface=args.can_interface,
-                      can_channels=tuple(args.can_channel), split=args.split, measure_hops=args.measure_hops)
+                      can_channels=tuple(args.can_channel), split=args.split, measure_hops=args.measure_hops,
+                      rate=args.rate)
 
 
 def run_and_report(opts, title="run"):

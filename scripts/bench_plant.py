@@ -27,7 +27,7 @@ def core(seconds=20.0):
     for k in range(n):
         plant.step(np.full(4, 3.0), np.full(4, 0.05 * np.sin(k / 100)))
     wall = time.perf_counter() - t0
-    print(f"plant core ({plant.settings.substeps} substeps): {seconds / wall:.1f} simulated s per wall s "
+    print(f"plant core ({plant.substeps} substeps): {seconds / wall:.1f} simulated s per wall s "
           f"({wall / n * 1e6:.1f} us per 2.5 ms step)")
 
 

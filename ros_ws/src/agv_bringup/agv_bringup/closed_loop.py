@@ -68,6 +68,9 @@ class ClosedLoop:
         p = cfg.params
         ts = p.control.sample_time
         self.ts = ts
+        if abs(trajectory.dt - ts) > 1e-9 * ts:
+            raise ValueError(f"trajectory sampled at {1 / trajectory.dt:g} Hz, the loop runs at "
+                             f"{p.control.sample_rate:g} Hz (generate it with dt = {ts:g} s)")
         self.trajectory = trajectory
         self.n = len(trajectory) + int(round(settle / ts))
         model = VehicleModel(p)
@@ -180,7 +183,7 @@ class ClosedLoop:
             log["achieved"][k] = track.achieved
             log["reference_lag"][k] = ref.lag
             log["plant_mu"][k] = self.plant.mu
-            if progress is not None and k % 400 == 0:
+            if progress is not None and k % max(int(round(1.0 / ts)), 1) == 0:   # each second
                 progress(k, n, log)
         return log
 

@@ -47,7 +47,7 @@ class GraphRun:
             self.bag_path = Path(opts.bag) if opts.bag else root / "bags" / f"{stamp}_{name}"
             if self.bag_path.exists() and not opts.force:
                 raise RunError(f"bag directory {self.bag_path} exists already (use --force to overwrite)")
-        self.params = node_parameters(opts, self.nodes(), self.trajectory, self.bag_path)
+        self.params = node_parameters(opts, self.nodes(), self.trajectory, self.bag_path, self.run_dir)
         self.end_time = opts.duration if opts.duration > 0 else self.trajectory.duration + opts.settle
         self.env = dict(os.environ)
         self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

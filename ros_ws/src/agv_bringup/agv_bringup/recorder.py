@@ -24,23 +24,25 @@ from rclpy.node import Node
 from agv_common import qos, topics
 from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
 from agv_common.stamps import StampWindow
+from agv_vehicle import load_vehicle_params
 
 from .bag import BagError, BagWriter, header_stamp_ns
 
+LOOP = None    # a topic of the control loop: one message a sample, at the loop's rate
 KNOWN_TOPICS = {
-    topics.CLOCK: ("rosgraph_msgs/msg/Clock", 400.0),
-    topics.REFERENCE: ("agv_msgs/msg/ReferenceState", 400.0),
-    topics.WHEEL_REFERENCES: ("agv_msgs/msg/WheelReferences", 400.0),
-    topics.DIA_STATUS: ("agv_msgs/msg/DiaStatus", 400.0),
-    topics.ACTUATOR_COMMAND: ("agv_msgs/msg/ActuatorCommand", 400.0),
-    topics.SERVO_STATUS: ("agv_msgs/msg/ServoStatus", 400.0),
-    topics.JOINT_STATES: ("sensor_msgs/msg/JointState", 400.0),
-    topics.IMU: ("sensor_msgs/msg/Imu", 400.0),
+    topics.CLOCK: ("rosgraph_msgs/msg/Clock", LOOP),
+    topics.REFERENCE: ("agv_msgs/msg/ReferenceState", LOOP),
+    topics.WHEEL_REFERENCES: ("agv_msgs/msg/WheelReferences", LOOP),
+    topics.DIA_STATUS: ("agv_msgs/msg/DiaStatus", LOOP),
+    topics.ACTUATOR_COMMAND: ("agv_msgs/msg/ActuatorCommand", LOOP),
+    topics.SERVO_STATUS: ("agv_msgs/msg/ServoStatus", LOOP),
+    topics.JOINT_STATES: ("sensor_msgs/msg/JointState", LOOP),
+    topics.IMU: ("sensor_msgs/msg/Imu", LOOP),
     topics.MAGNET_GRID: ("geometry_msgs/msg/PoseWithCovarianceStamped", 100.0),
-    topics.STATE_ESTIMATE: ("nav_msgs/msg/Odometry", 400.0),
-    topics.FRICTION_ESTIMATE: ("agv_msgs/msg/FrictionEstimate", 400.0),
-    topics.GROUND_TRUTH: ("nav_msgs/msg/Odometry", 400.0),
-    topics.PLANT_STATE: ("agv_msgs/msg/PlantState", 400.0),
+    topics.STATE_ESTIMATE: ("nav_msgs/msg/Odometry", LOOP),
+    topics.FRICTION_ESTIMATE: ("agv_msgs/msg/FrictionEstimate", LOOP),
+    topics.GROUND_TRUTH: ("nav_msgs/msg/Odometry", LOOP),
+    topics.PLANT_STATE: ("agv_msgs/msg/PlantState", LOOP),
     topics.DIAGNOSTICS: ("diagnostic_msgs/msg/DiagnosticArray", 0.0),
 }
 
@@ -53,7 +55,8 @@ PARAMS = (
     ParamSpec("discover", True, "also record /agv topics that are not in the contract (and, with topics, "
               "the listed ones of other types once they appear)"),
     ParamSpec("flush_period", 0.5, "hand a chunk to the file at least this often", "s", 0.05, 10.0),
-    ParamSpec("sample_rate", 400.0, "the loop's sample rate (the stamp window's unit)", "Hz", 1.0, 10000.0),
+    ParamSpec("vehicle_params_file", "", "vehicle parameter YAML with the loop's sample rate ('' = "
+              "agv_vehicle's ats_agv.yaml)"),
 )
 
 
@@ -104,7 +107,11 @@ class RecorderNode(Node):
         self.bag = BagWriter(p["bag_path"], force=p["force"])
         self.stats: dict[str, TopicStats] = {}
         self.newest_ns = 0          # the newest header stamp recorded (the bag's time line)
-        self.window = StampWindow(int(round(1e9 / p["sample_rate"])), behind_samples=4000, ahead_samples=400)
+        self.sample_rate = load_vehicle_params(p["vehicle_params_file"] or None).control.sample_rate
+        self.loop_qos = qos.for_rate(self.sample_rate)
+        # Stamps up to 10 s behind the newest and 1 s ahead of it are plausible.
+        self.window = StampWindow(int(round(1e9 / self.sample_rate)), behind_samples=int(round(10 * self.sample_rate)),
+                                  ahead_samples=int(round(self.sample_rate)))
         self.bad_stamps = 0
         self.throttle = Throttle(1.0)
         self.diag = Diagnostics(self, "agv_recorder")
@@ -124,8 +131,8 @@ class RecorderNode(Node):
         module = __import__(f"{pkg}.msg", fromlist=[name])
         cls = getattr(module, name)
         self.bag.add_topic(topic, msgtype)
-        self.stats[topic] = TopicStats(rate)
-        profile = qos.DIAGNOSTICS if topic == topics.DIAGNOSTICS else qos.RECORDER
+        self.stats[topic] = TopicStats(self.sample_rate if rate is LOOP else rate)
+        profile = qos.DIAGNOSTICS if topic == topics.DIAGNOSTICS else self.loop_qos.recorder
         self.create_subscription(cls, topic, lambda data, t=topic: self.on_message(t, data), profile, raw=True)
 
     def discover(self) -> None:

@@ -142,13 +142,15 @@ def build_trajectory(opts):
     else:
         p["manoeuvre"] = opts.manoeuvre
     try:
-        return build(p), p
+        return build(p, 1.0 / opts.sample_rate), p
     except (TrajectoryInputError, UnknownManoeuvreError) as exc:
         raise RunError(str(exc)) from None
 
 
-def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
-    """{node name: parameters} for the nodes of ``graph`` (NodeSpecs) in the run ``opts``."""
+def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Path | None = None) -> dict:
+    """{node name: parameters} for the nodes of ``graph`` (NodeSpecs) in the run ``opts``. A run
+    at its own ``rate`` writes the vehicle parameters at that rate into ``run_dir`` and hands them
+    to every node (the rate is one parameter of the whole loop)."""
     pose0 = [float(v) for v in trajectory.pose[0]]
     vel0 = [float(v) for v in trajectory.initial_body_velocity()]
     params = {n.name: share_config(n.package, n.executable) for n in graph}
@@ -203,6 +205,28 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None) -> dict:
         if node not in params:
             raise RunError(f"override for unknown node '{node}'{closest(node, params)}")
         params[node].update(check_node_parameters(node, values, specs[node], "override"))
+    if opts.rate:
+        at_rate(params, specs, opts.rate, run_dir)
     for node, values in params.items():        # the installed files and the run's own values too
         check_node_parameters(node, values, specs[node], f"parameters of {node}")
     return params
+
+
+def at_rate(params: dict, specs: dict, rate: float, run_dir: Path | None) -> None:
+    """Every node's vehicle parameter file (its own, or the packaged one) written at ``rate`` into
+    ``run_dir``/params and handed to the node instead (in place)."""
+    from agv_vehicle import ParameterError, write_at_rate
+    if run_dir is None:
+        raise RunError("a run at its own rate needs a run directory for its vehicle parameters")
+    written: dict = {}
+    for node, values in params.items():
+        if "vehicle_params_file" not in specs[node]:
+            continue
+        source = values.get("vehicle_params_file") or ""
+        if source not in written:
+            out = Path(run_dir) / "params" / f"vehicle_params_{len(written)}_{rate:g}hz.yaml"
+            try:
+                written[source] = str(write_at_rate(source or None, rate, out))
+            except ParameterError as exc:
+                raise RunError(f"--rate {rate:g}: {exc}") from None
+        values["vehicle_params_file"] = written[source]

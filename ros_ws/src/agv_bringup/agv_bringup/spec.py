@@ -106,7 +106,16 @@ class RunOptions:
     duration: float = 0.0         # > 0: stop at this simulated time instead of the manoeuvre's end
     startup_timeout: float = 60.0
     stall_timeout: float = 1.5    # lockstep: no progress for this long (wall) fails the run
+    rate: float = 0.0             # the loop's sample rate [Hz] (0: the vehicle parameters' own, 400)
     overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests and tools
+
+    @property
+    def sample_rate(self) -> float:
+        """The loop's sample rate of the run [Hz]: ``rate``, or the packaged vehicle parameters'."""
+        if self.rate:
+            return float(self.rate)
+        from agv_vehicle import load_vehicle_params
+        return load_vehicle_params().control.sample_rate
 
     @property
     def wheel_mu(self) -> list:
@@ -140,6 +149,8 @@ class RunOptions:
             (0.0 <= self.duration <= 3600.0, f"duration {self.duration} s must be within [0, 3600] s"),
             (1.0 <= self.startup_timeout <= 600.0, f"startup timeout {self.startup_timeout} s must be within [1, 600] s"),
             (0.2 <= self.stall_timeout <= 60.0, f"stall timeout {self.stall_timeout} s must be within [0.2, 60] s"),
+            (self.rate == 0.0 or 50.0 <= self.rate <= 2000.0,
+             f"rate {self.rate} Hz must be within [50, 2000] Hz (0: the vehicle parameters' rate)"),
             (bool(self.manoeuvre) or bool(self.csv_path), "a manoeuvre or a CSV file is needed"),
         )
         for ok, message in checks:

@@ -7,4 +7,4 @@
     topics: [""]                        # record only these topics ([''] = every topic of the contract)
     discover: true                      # also record /agv topics that are not in the contract (and, with topics, the listed ones of other types once they appear)
     flush_period: 0.5                   # hand a chunk to the file at least this often [s]
-    sample_rate: 400.0                  # the loop's sample rate (the stamp window's unit) [Hz]
+    vehicle_params_file: ""             # vehicle parameter YAML with the loop's sample rate ('' = agv_vehicle's ats_agv.yaml)

@@ -75,6 +75,7 @@ class DiaNode(Node):
         params = load_vehicle_params(p["vehicle_params_file"] or None)
         self.model = VehicleModel(params)
         ts = params.control.sample_time
+        self.loop_qos = qos.for_rate(params.control.sample_rate)
         self.ts = ts
         weights = self.weights_from(p)
         self.steer_rate = params.steer.rate_limit
@@ -91,19 +92,21 @@ class DiaNode(Node):
         self.limits = PlausibilityLimits.from_params(params)
         self.guard = InputGuard(self, self.diag, int(round(ts * 1e9)))
         self.last_reference_pose = None     # pose of the last plausible reference
-        self.pub_ref = wire.WirePublisher(self, WheelReferences, topics.WHEEL_REFERENCES, qos.PUBLISH)
-        self.pub_status = wire.WirePublisher(self, DiaStatus, topics.DIA_STATUS, qos.PUBLISH)
+        self.pub_ref = wire.WirePublisher(self, WheelReferences, topics.WHEEL_REFERENCES, self.loop_qos.publish)
+        self.pub_status = wire.WirePublisher(self, DiaStatus, topics.DIA_STATUS, self.loop_qos.publish)
         inputs = ("reference", "estimate") if p["closed_loop"] else ("reference",)
         self.sync = StampSynchronizer(inputs, self.on_pair, max_age_ns=int(p["sync_max_age"] * 1e9))
-        wire.subscribe_decoded(self, ReferenceState, topics.REFERENCE, self.on_reference, qos.CONTROL,
+        wire.subscribe_decoded(self, ReferenceState, topics.REFERENCE, self.on_reference, self.loop_qos.control,
                                lambda exc: self.on_malformed("reference", exc))
         if p["closed_loop"]:
-            wire.subscribe_decoded(self, Odometry, topics.STATE_ESTIMATE, self.on_estimate, qos.CONTROL,
+            wire.subscribe_decoded(self, Odometry, topics.STATE_ESTIMATE, self.on_estimate, self.loop_qos.control,
                                    lambda exc: self.on_malformed("state estimate", exc))
-        self.friction_estimates = StampedScales(FRICTION_SCALE_BOUNDS, maxlen=400)
+        # a second of estimates kept by stamp
+        self.friction_estimates = StampedScales(FRICTION_SCALE_BOUNDS,
+                                                maxlen=max(int(round(params.control.sample_rate)), 10))
         self.friction_scale = (1.0, 1.0)        # the estimate in use per axle (relative to mu_scale)
         if p["use_friction_estimate"]:
-            wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL,
+            wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, self.loop_qos.control,
                            lambda exc: self.guard.reject(topics.FRICTION_ESTIMATE, str(exc)))
         self.last_valid: dict | None = None     # wheel reference arrays last published
         self.waiting: dict[int, float] = {}   # reference stamp -> arrival wall time

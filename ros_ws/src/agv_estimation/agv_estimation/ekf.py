@@ -25,6 +25,7 @@ from . import _kernels
 from ._kernels import BG, N, POSE, PSI, R, VX, VY, X, Y
 CHI2_3DOF_999 = 16.27   # 99.9 % gate for a 3-dof innovation
 CHI2_1DOF_999 = 10.83
+NOISE_SAMPLE_TIME = 1.0 / 400.0   # the sample time the coloured noises (encoder inflation) are given at [s]
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,8 @@ class EkfSettings:
     slip_noise_per_g: float = 0.005      # longitudinal slip std per g of acceleration [-]
     lateral_noise: float = 0.01          # lateral velocity of a contact point, std [m/s]
     lateral_noise_per_g: float = 0.03    # ... plus this fraction of |v_wx| per g of acceleration
-    correlation: float = 6.0             # inflation of the encoder noise: slip errors are coloured
+    correlation: float = 6.0             # inflation of the encoder rows' variance at 2.5 ms samples: slip
+    #                                      errors are coloured, so it grows with the rate (same information per s)
     transient_gain: float = 2.0          # weight of the transient-slip error term [-]
     relaxation_length: float = 0.2       # tyre relaxation length assumed by the filter [m]
     accel_filter: float = 0.02           # time constant of the acceleration low-pass [s]
@@ -122,7 +124,10 @@ class PlanarEkf:
     def derive(settings: EkfSettings, sample_time: float) -> EkfTuning:
         """What the filter computes from its settings, made ahead (a live change builds it in the
         parameter callback; :meth:`tune` then only swaps references between samples)."""
-        return EkfTuning(settings, _kernels.EncoderGate(float(settings.correlation), float(settings.wheel_gate)),
+        # Slip-model errors last longer than a sample: their per-sample variance grows with the rate,
+        # so that a second of encoder samples tells the same at any rate.
+        inflation = float(settings.correlation) * NOISE_SAMPLE_TIME / sample_time
+        return EkfTuning(settings, _kernels.EncoderGate(inflation, float(settings.wheel_gate)),
                          np.array([[settings.gyro_noise ** 2]]),
                          (sample_time, PlanarEkf.process_noise(settings, sample_time)))
 
@@ -180,6 +185,10 @@ class PlanarEkf:
         psi, vx, vy, r = x[PSI], x[VX], x[VY], x[R]
         c, s = math.cos(psi), math.sin(psi)
         xn = x.copy()
+        # (An Euler step on the start's velocity: the mean velocity at the mid heading is second
+        # order and drifts less in a stop at 200 Hz, but it makes the velocity estimate's bias in
+        # a hard turn larger, and the friction estimate dips further with it: J-turn at mu 1.0 to
+        # 0.95 instead of 0.98. That bias is the thing to find first.)
         xn[X] += dt * (c * vx - s * vy)
         xn[Y] += dt * (s * vx + c * vy)
         # Heading integrates the gyro minus its bias; the samples are taken at the ends of the

@@ -50,6 +50,7 @@ from agv_vehicle import AXLE_OF_WHEEL, FRICTION_SCALE_BOUNDS, LoadTransferFilter
 
 MU_BOUNDS = FRICTION_SCALE_BOUNDS   # the range of the friction scale everywhere in the stack
 STEADY_TIME = 0.05            # averaging time of the slips' steadiness check [s]
+NOISE_SAMPLE_TIME = 1.0 / 400.0   # the sample time the rows' noise settings are given at [s]
 
 
 @dataclass(frozen=True)
@@ -57,8 +58,8 @@ class FrictionSettings:
     prior: float = 1.0            # the friction scale before any evidence [-]
     prior_std: float = 0.3        # its standard deviation [-]
     drift: float = 0.1            # random walk of the scale (a floor that changes) [1/sqrt(s)]
-    accel_noise: float = 0.5      # IMU noise and model error of the predicted acceleration [m/s^2]
-    yaw_accel_noise: float = 1.0  # gyro-derivative noise and model error of the yaw acceleration [rad/s^2]
+    accel_noise: float = 0.5      # IMU noise and model error of the predicted acceleration, per 2.5 ms sample [m/s^2]
+    yaw_accel_noise: float = 1.0  # gyro-derivative noise and model error of the yaw acceleration, per 2.5 ms sample [rad/s^2]
     yaw_filter: float = 0.02      # time constant of the yaw rows' first-order filter [s]
     timing: float = 0.03          # the model's timing error (steer lag, tyre relaxation) [s]: a row's noise
     #                               grows by it times the rate of change of the measurement
@@ -108,8 +109,12 @@ class FrictionEstimator:
         rho = settings.axle_correlation
         self.correlation = np.array([[1.0, rho], [rho, 1.0]])   # of the prior and of the random walk
         self.axle_masks = [AXLE_OF_WHEEL == j for j in range(2)]
-        self.yaw_gain = min(sample_time / settings.yaw_filter, 1.0)   # the yaw rows' filter
-        self.noise = np.array([settings.accel_noise, settings.accel_noise, settings.yaw_accel_noise]) ** 2
+        self.yaw_gain = 1.0 - math.exp(-sample_time / settings.yaw_filter)   # the yaw rows' filter
+        # The rows' noise is mostly model error, which lasts longer than a sample: the settings are
+        # per-sample deviations at NOISE_SAMPLE_TIME, and the per-sample variance grows with the
+        # rate, so that a second of samples carries the same information at any rate.
+        self.noise = (np.array([settings.accel_noise, settings.accel_noise, settings.yaw_accel_noise]) ** 2
+                      * (NOISE_SAMPLE_TIME / sample_time))
         # the simulator's load-transfer filter on the measured accelerations (its discretisation,
         # scipy's expm, made here: nothing in a sample calls LAPACK, whose threads a real-time
         # node must not wake)

@@ -72,6 +72,7 @@ class EstimatorNode(Node):
         model = VehicleModel(params)
         self.relaxation_length = params.tyre.relaxation_length
         self.sample_time = params.control.sample_time
+        self.loop_qos = qos.for_rate(params.control.sample_rate)
         self.ekf = PlanarEkf(self.settings_of(p), model, self.sample_time, p["slip_aware"])
         self.friction = None
         if p["friction_estimate"]:
@@ -88,15 +89,15 @@ class EstimatorNode(Node):
         self.live = LiveParameters(self, PARAMS, p, self.build_tuning, self.diag)
         self.limits = PlausibilityLimits.from_params(params)
         self.guard = InputGuard(self, self.diag, int(round(params.control.sample_time * 1e9)))
-        self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, qos.PUBLISH)
+        self.pub = wire.WirePublisher(self, Odometry, topics.STATE_ESTIMATE, self.loop_qos.publish)
         if self.friction is not None:
-            self.pub_friction = wire.WirePublisher(self, FrictionEstimate, topics.FRICTION_ESTIMATE, qos.PUBLISH)
+            self.pub_friction = wire.WirePublisher(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.loop_qos.publish)
         self.encoder = wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME)
         self.sync = StampSynchronizer(("joints", "imu"), self.on_pair, max_age_ns=100_000_000)
-        wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
+        wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, self.loop_qos.control,
                                lambda exc: self.reject("joint states", exc))
-        wire.subscribe_decoded(self, Imu, topics.IMU, self.on_imu, qos.CONTROL, lambda exc: self.reject("imu", exc))
-        wire.subscribe_decoded(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, qos.CONTROL,
+        wire.subscribe_decoded(self, Imu, topics.IMU, self.on_imu, self.loop_qos.control, lambda exc: self.reject("imu", exc))
+        wire.subscribe_decoded(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, self.on_magnet, self.loop_qos.control,
                                lambda exc: self.reject("magnet fix", exc))
         self.rejected = 0
         self.published = 0

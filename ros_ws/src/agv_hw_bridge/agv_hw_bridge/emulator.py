@@ -47,7 +47,7 @@ FAULTS = ("drive_fault", "heartbeat_loss", "frame_loss", "bus_off", "sensor_free
 
 @dataclass(frozen=True)
 class EmulatorSettings:
-    substeps: int = 16
+    integration_step: float = 1.0 / 6400.0   # the longest plant substep [s]
     mu_scale: tuple = (1.0, 1.0, 1.0, 1.0)
     floor_patches: tuple = ()               # agv_plant_sim.plant.FloorPatch
     initial_pose: tuple = (0.0, 0.0, 0.0)
@@ -187,7 +187,7 @@ class VehicleEmulator:
         self.cfg = cfg
         self.vehicle = vehicle
         self.settings = settings
-        self.plant = Plant(vehicle, PlantSettings(substeps=settings.substeps, mu_scale=tuple(settings.mu_scale),
+        self.plant = Plant(vehicle, PlantSettings(integration_step=settings.integration_step, mu_scale=tuple(settings.mu_scale),
                                                   floor_patches=tuple(settings.floor_patches)))
         self.plant.reset(settings.initial_pose, settings.initial_velocity)
         self.sensors = Sensors(sensors, vehicle.control.sample_rate)

@@ -27,7 +27,7 @@ from .buses import INTERFACES, channels_from, open_buses
 from .can_config import load_can_config
 from .emulator import FAULTS, EmulatorSettings, VehicleEmulator
 
-_SHARED = ("vehicle_params_file", "mu_scale", "floor_patches", "substeps", "initial_pose", "initial_velocity", "sensor_noise", "seed",
+_SHARED = ("vehicle_params_file", "mu_scale", "floor_patches", "integration_step", "initial_pose", "initial_velocity", "sensor_noise", "seed",
            "wheel_speed_noise", "steer_angle_noise", "steer_rate_noise", "gyro_noise", "gyro_bias", "accel_noise",
            "accel_bias", "magnet_rate", "magnet_noise", "magnet_yaw_noise")
 # The simulator's own parameter specs, read-only here: the emulator has no live parameters.
@@ -64,17 +64,18 @@ class VehicleEmulatorNode(Node):
         cfg = cfg.with_channels(channels_from(p["can_channels"], cfg))
         self.faults = parse_faults(p["inject"])
         sensors = sensor_settings_from(p)
-        settings = EmulatorSettings(substeps=p["substeps"], mu_scale=tuple(p["mu_scale"]),
+        settings = EmulatorSettings(integration_step=p["integration_step"], mu_scale=tuple(p["mu_scale"]),
                                     floor_patches=floor_patches_from(p["floor_patches"]),
                                     initial_pose=tuple(p["initial_pose"]), initial_velocity=tuple(p["initial_velocity"]),
                                     quick_stop_deceleration=p["quick_stop_deceleration"], seed=p["seed"])
         self.emulator = VehicleEmulator(vehicle, cfg, open_buses(cfg, p["can_interface"]), settings, sensors)
         self.dt_ns = int(round(vehicle.control.sample_time * 1e9))
+        self.loop_qos = qos.for_rate(vehicle.control.sample_rate)
         self.diag = Diagnostics(self, "agv_vehicle_emulator")
         self.truth = None
         if p["publish_ground_truth"]:
-            self.truth = (wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, qos.PUBLISH),
-                          wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, qos.PUBLISH),
+            self.truth = (wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, self.loop_qos.publish),
+                          wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, self.loop_qos.publish),
                           wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME))
         self.emulator.on_sample = self.on_sample
         self.emulator.start()

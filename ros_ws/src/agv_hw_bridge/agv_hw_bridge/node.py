@@ -68,6 +68,7 @@ class HwBridgeNode(Node):
             self.log.info(load.line())
         self.lockstep = p["time_mode"] == "lockstep"
         self.dt = vehicle.control.sample_time
+        self.loop_qos = qos.for_rate(vehicle.control.sample_rate)
         self.answer_timeout = p["answer_timeout"] if self.lockstep else 0.4 * self.dt
         self.bridge = HardwareBridge(cfg, open_buses(cfg, p["can_interface"]), self.dt, p["stale_samples"])
         self.bridge.connect()
@@ -87,15 +88,15 @@ class HwBridgeNode(Node):
                 self.bridge.disconnect()
                 raise
         self.throttle = Throttle(1.0)
-        self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.PUBLISH)
-        self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.PUBLISH)
-        self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, qos.PUBLISH)
-        self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.PUBLISH)
+        self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, self.loop_qos.publish)
+        self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, self.loop_qos.publish)
+        self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, self.loop_qos.publish)
+        self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, self.loop_qos.publish)
         self.encoders = dict(imu=wire.ImuEncoder(topics.BODY_FRAME), joint=wire.JointStateEncoder(JOINT_NAMES),
                              magnet=wire.PoseWithCovarianceEncoder(topics.WORLD_FRAME), clock=wire.ClockEncoder())
         pv, yv = p["magnet_position_variance"], p["magnet_yaw_variance"]
         self.magnet_cov = np.diag([pv, pv, yv])
-        wire.subscribe_decoded(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL,
+        wire.subscribe_decoded(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, self.loop_qos.control,
                                self.on_bad_message)
         self.create_service(Trigger, topics.RESET_BRIDGE, self.on_reset)
         self.create_service(Trigger, topics.START_BRIDGE, self.on_start)

@@ -42,7 +42,8 @@ PARAMS = (
               "(each in (0, 3]; live: a wet patch or a dusty floor mid-run)", live=True),
     ParamSpec("floor_patches", [""], "floor patches of their own friction, each " + PATCH_FORMAT
               + " ([''] = none)"),
-    ParamSpec("substeps", 16, "integration substeps per control step", "", 1, 1000),
+    ParamSpec("integration_step", 1.0 / 6400.0, "longest integration substep (whole substeps per control "
+              "sample)", "s", 1e-6, 0.01),
     ParamSpec("self_aligning", False, "add the self-aligning moment (pneumatic trail)"),
     ParamSpec("initial_pose", [0.0, 0.0, 0.0], "initial world pose", "m, m, rad"),
     ParamSpec("initial_velocity", [0.0, 0.0, 0.0], "initial body velocity", "m/s, m/s, rad/s"),
@@ -80,11 +81,12 @@ class PlantSimNode(Node):
         self.p = p
         params = load_vehicle_params(p["vehicle_params_file"] or None)
         plant_params = load_vehicle_params(p["plant_params_file"]) if p["plant_params_file"] else params
-        self.plant = Plant(plant_params, PlantSettings(substeps=p["substeps"],
+        self.plant = Plant(plant_params, PlantSettings(integration_step=p["integration_step"],
                                                        mu_scale=tuple(p["mu_scale"]),
                                                        self_aligning=p["self_aligning"],
                                                        floor_patches=floor_patches_from(p["floor_patches"])))
         self.dt_ns = int(round(params.control.sample_time * 1e9))
+        self.loop_qos = qos.for_rate(params.control.sample_rate)
         self.sensors = Sensors(sensor_settings_from(p), params.control.sample_rate)
         self.plant.reset(p["initial_pose"], p["initial_velocity"])
         self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)
@@ -93,16 +95,16 @@ class PlantSimNode(Node):
         self.throttle = Throttle(1.0)
         self.diag = Diagnostics(self, "agv_plant_sim")
         self.live = LiveParameters(self, PARAMS, p, self.build_friction, self.diag)
-        self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, qos.PUBLISH)
-        self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, qos.PUBLISH)
-        self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, qos.PUBLISH)
-        self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, qos.PUBLISH)
-        self.pub_truth = wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, qos.PUBLISH)
-        self.pub_state = wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, qos.PUBLISH)
+        self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, self.loop_qos.publish)
+        self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, self.loop_qos.publish)
+        self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, self.loop_qos.publish)
+        self.pub_magnet = wire.WirePublisher(self, PoseWithCovarianceStamped, topics.MAGNET_GRID, self.loop_qos.publish)
+        self.pub_truth = wire.WirePublisher(self, Odometry, topics.GROUND_TRUTH, self.loop_qos.publish)
+        self.pub_state = wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, self.loop_qos.publish)
         self.encoders = dict(imu=wire.ImuEncoder(topics.BODY_FRAME), joint=wire.JointStateEncoder(JOINT_NAMES),
                              magnet=wire.PoseWithCovarianceEncoder(topics.WORLD_FRAME), clock=wire.ClockEncoder(),
                              truth=wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME))
-        wire.subscribe_decoded(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, qos.CONTROL,
+        wire.subscribe_decoded(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.on_command, self.loop_qos.control,
                                self.reject_command)
         gn, an, mn, myn = p["gyro_noise"], p["accel_noise"], p["magnet_noise"], p["magnet_yaw_noise"]
         self.sensor_variances = (gn * gn, an * an, np.diag([mn * mn, mn * mn, myn * myn]))
@@ -129,7 +131,7 @@ class PlantSimNode(Node):
         if not self.lockstep:
             self.create_timer(params.control.sample_time, self.on_realtime_tick)
         self.get_logger().info(f"plant sim ready: {p['time_mode']}, dt {self.dt_ns / 1e6:.3f} ms, "
-                               f"{p['substeps']} substeps, mu {p['mu_scale']}")
+                               f"{self.plant.substeps} substeps of {self.plant.h * 1e6:.0f} us, mu {p['mu_scale']}")
 
     # --- publishing ------------------------------------------------------------------------------
     def publish_sample(self) -> None:

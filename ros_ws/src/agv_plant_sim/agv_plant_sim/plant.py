@@ -75,15 +75,16 @@ def floor_patches_from(texts) -> tuple:
 
 @dataclass(frozen=True)
 class PlantSettings:
-    substeps: int = 16               # 0.156 ms at 400 Hz: halving it moves a 5 s run < 1 mm
+    integration_step: float = 1.0 / 6400.0   # the longest substep [s] (16 a sample at 400 Hz): halving
+    #                                          it moves a 5 s run < 1 mm
     mu_scale: tuple = (1.0, 1.0, 1.0, 1.0)   # plant friction per wheel relative to the tyre model
     rolling_speed_eps: float = 0.5           # [rad/s] smoothing of the rolling-resistance sign
     self_aligning: bool = False              # add the pneumatic-trail aligning moment
     floor_patches: tuple = ()                # FloorPatch, a later one over an earlier one
 
     def __post_init__(self) -> None:
-        if self.substeps < 1:
-            raise ValueError("substeps must be >= 1")
+        if not (math.isfinite(self.integration_step) and 1e-6 <= self.integration_step <= 0.01):
+            raise ValueError(f"integration_step {self.integration_step} s must be within [1e-6, 0.01] s")
         if len(self.mu_scale) != 4 or not all(math.isfinite(m) and 0.0 < m <= 3.0 for m in self.mu_scale):
             raise ValueError(f"mu_scale must be four values in (0, 3], got {self.mu_scale}")
         if not all(isinstance(p, FloorPatch) for p in self.floor_patches):
@@ -133,7 +134,10 @@ class Plant:
         model_params = params if tyre_params is None else params.replace(tyre=tyre_params)
         self.model = VehicleModel(model_params)
         self.dt = params.control.sample_time
-        self.h = self.dt / settings.substeps
+        # Whole substeps per control sample, none longer than the integration step: the same
+        # integration at any control rate.
+        self.substeps = max(1, math.ceil(self.dt / settings.integration_step - 1e-9))
+        self.h = self.dt / self.substeps
         self.base_mu = np.array(settings.mu_scale, float)    # the plant's own friction per wheel
         self.mu = self.base_mu.copy()                         # what each wheel has now (floor patches)
         self.time = 0.0                                       # simulated time of the state [s]
@@ -198,7 +202,7 @@ class Plant:
                 raise PlantInputError(f"{name} is not finite: {u.tolist()}")
         if self.settings.floor_patches:
             self.mu[:] = self.floor_friction()
-        K.advance(self.state.vector, u_d, u_s, self.settings.substeps, self._p, self.model.tyre.coeffs,
+        K.advance(self.state.vector, u_d, u_s, self.substeps, self._p, self.model.tyre.coeffs,
                   self.mu, self._out)
         self.time += self.dt
         return self.outputs

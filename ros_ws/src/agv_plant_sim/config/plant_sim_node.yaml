@@ -5,7 +5,7 @@
     plant_params_file: ""               # a different vehicle/tyre YAML for the plant ('' = the same)
     mu_scale: [1.0, 1.0, 1.0, 1.0]      # plant friction per wheel relative to the tyre model (each in (0, 3]; live: a wet patch or a dusty floor mid-run)
     floor_patches: [""]                 # floor patches of their own friction, each X0,X1,Y0,Y1=MU or X0,X1,Y0,Y1=MU@T0,T1 (world frame [m], friction scale in (0, 3], sim time [s]) ([''] = none)
-    substeps: 16                        # integration substeps per control step
+    integration_step: 0.00015625        # longest integration substep (whole substeps per control sample) [s]
     self_aligning: false                # add the self-aligning moment (pneumatic trail)
     initial_pose: [0.0, 0.0, 0.0]       # initial world pose [m, m, rad]
     initial_velocity: [0.0, 0.0, 0.0]   # initial body velocity [m/s, m/s, rad/s]

@@ -122,9 +122,9 @@ def test_steady_cornering_with_fixed_steer_reaches_v_squared_over_r(params):
 
 def test_halving_the_substep_changes_the_final_pose_by_less_than_a_millimetre(params):
     poses = []
-    default = PlantSettings().substeps
-    for substeps in (default, 2 * default):
-        plant = Plant(params, PlantSettings(substeps=substeps))
+    default = PlantSettings().integration_step
+    for step in (default, default / 2):
+        plant = Plant(params, PlantSettings(integration_step=step))
         plant.reset(body_velocity=(4.0, 0.0, 0.0))
         for k in range(400 * 5):   # a slalom with four-wheel steering and varying drive torque
             t = k / 400

@@ -22,7 +22,7 @@ def close(a, b):
 @pytest.mark.parametrize("seed", range(20))
 def test_one_substep_equals_the_readable_functions(seed):
     rng = np.random.default_rng(seed)
-    plant = Plant(PARAMS, PlantSettings(substeps=1))
+    plant = Plant(PARAMS, PlantSettings(integration_step=PARAMS.control.sample_time))
     m = plant.model
     s = np.zeros(K.N_STATE)
     s[K.X:K.PSI + 1] = rng.uniform(-10, 10, 2).tolist() + [rng.uniform(-3, 3)]

@@ -53,6 +53,7 @@ class ServoNode(Node):
         self.p = p
         params = load_vehicle_params(p["vehicle_params_file"] or None)
         ts = params.control.sample_time
+        self.loop_qos = qos.for_rate(params.control.sample_rate)
         self.vehicle = params
         self.travel = params.steer.travel_limit
         self.bank = self.build_bank(p)
@@ -62,11 +63,11 @@ class ServoNode(Node):
         self.guard = InputGuard(self, self.diag, int(round(ts * 1e9)))
         self.diag.ok("ready", drive_bandwidth_hz=round(self.bank.drive_gains.bandwidth, 2),
                      steer_bandwidth_hz=round(self.bank.steer_gains.bandwidth, 2))
-        self.pub_cmd = wire.WirePublisher(self, ActuatorCommand, topics.ACTUATOR_COMMAND, qos.PUBLISH)
-        self.pub_status = wire.WirePublisher(self, ServoStatus, topics.SERVO_STATUS, qos.PUBLISH)
-        wire.subscribe_decoded(self, WheelReferences, topics.WHEEL_REFERENCES, self.on_references, qos.CONTROL,
+        self.pub_cmd = wire.WirePublisher(self, ActuatorCommand, topics.ACTUATOR_COMMAND, self.loop_qos.publish)
+        self.pub_status = wire.WirePublisher(self, ServoStatus, topics.SERVO_STATUS, self.loop_qos.publish)
+        wire.subscribe_decoded(self, WheelReferences, topics.WHEEL_REFERENCES, self.on_references, self.loop_qos.control,
                                lambda exc: self.reject("references", "wheel references", exc))
-        wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, qos.CONTROL,
+        wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, self.loop_qos.control,
                                lambda exc: self.reject("joint_states", "joint states", exc))
         # Joint states and wheel references paired by stamp; a joint state whose references do
         # not come within reference_timeout (wall clock) is answered with the safe hold.

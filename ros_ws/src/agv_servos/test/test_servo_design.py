@@ -51,7 +51,7 @@ def make_bank(params, gains, **kw):
 
 def steer_on_plant(params, bank, reference, seconds, disturbance=lambda t: 0.0):
     """The steer angle of wheel 1L, sample by sample, on the simulator's steer dynamics (motor lag,
-    inertia, viscous friction at the plant's 16 substeps) following ``reference(t)`` [rad] against
+    inertia, viscous friction at 16 substeps a sample) following ``reference(t)`` [rad] against
     an aligning torque ``disturbance(t)`` [N m at the steer axis]."""
     p = params.steer
     delta, rate, torque = np.zeros(4), np.zeros(4), np.zeros(4)

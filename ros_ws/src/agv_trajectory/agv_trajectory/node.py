@@ -1,7 +1,8 @@
 """trajectory_node: publishes /agv/reference on every control tick (thin rclpy shell).
 
 With ``clock_ticks`` (default; lockstep and the simulator's realtime mode) it publishes the sample
-for t_k on each /clock message t_k; otherwise on a wall-clock timer at sample_rate. Sources: the manoeuvre library, a CSV file, or a relayed
+for t_k on each /clock message t_k; otherwise on a wall-clock timer at the control rate of the vehicle
+parameters (one rate for the whole loop). Sources: the manoeuvre library, a CSV file, or a relayed
 stream on /agv/reference_input (validated sample by sample). The service /agv/trajectory/start
 starts a new manoeuvre at the next tick. A library or CSV manoeuvre is played through the reference
 governor (agv_trajectory.governor): along its own path, slower where the friction estimate on
@@ -35,7 +36,6 @@ PARAMS = (
     ParamSpec("manoeuvre", "j_turn", "library manoeuvre name"),
     ParamSpec("csv_path", "", "CSV file with columns t,x,y,psi (source = csv)"),
     ParamSpec("initial_pose", [0.0, 0.0, 0.0], "world pose the manoeuvre starts from", "m, m, rad"),
-    ParamSpec("sample_rate", 400.0, "control rate", "Hz", 1.0, 5000.0),
     ParamSpec("accel_limit", 15.0, "acceleration limit for CSV and streamed input", "m/s^2", 0.1, 100.0),
     ParamSpec("strict", False, "refuse CSV accelerations beyond accel_limit instead of warning"),
     ParamSpec("speed", 0.0, "manoeuvre speed override (0 = manoeuvre default)", "m/s", 0.0, 14.0),
@@ -59,10 +59,10 @@ PARAMS = (
 )
 
 
-def build_trajectory(p: dict, manoeuvre: str | None = None, csv_path: str | None = None,
+def build_trajectory(p: dict, dt: float, manoeuvre: str | None = None, csv_path: str | None = None,
                      warnings: list | None = None):
-    """The Trajectory selected by parameters ``p`` (raises UnknownManoeuvreError/TrajectoryInputError)."""
-    dt = 1.0 / p["sample_rate"]
+    """The Trajectory selected by parameters ``p`` at sample time ``dt`` [s] (the vehicle parameters'
+    control rate; raises UnknownManoeuvreError/TrajectoryInputError)."""
     source = "csv" if csv_path else p["source"]
     if source == "csv":
         traj = load_csv(csv_path or p["csv_path"], dt, p["accel_limit"], p["strict"], warnings)
@@ -87,8 +87,12 @@ class TrajectoryNode(Node):
         super().__init__("trajectory_node", **kwargs)
         self.p = declare_params(self, PARAMS)
         self.diag = Diagnostics(self, "agv_trajectory")
-        self.guard = InputGuard(self, self.diag, int(round(1e9 / self.p["sample_rate"])))
-        self.pub = wire.WirePublisher(self, ReferenceState, topics.REFERENCE, qos.PUBLISH)
+        vehicle = load_vehicle_params(self.p["vehicle_params_file"] or None)
+        self.sample_time = vehicle.control.sample_time       # the rate of the whole loop: one parameter
+        self.dt_ns = int(round(self.sample_time * 1e9))
+        self.loop_qos = qos.for_rate(vehicle.control.sample_rate)
+        self.guard = InputGuard(self, self.diag, self.dt_ns)
+        self.pub = wire.WirePublisher(self, ReferenceState, topics.REFERENCE, self.loop_qos.publish)
         self.player = None
         self.stream = None
         self.last_pose = None      # pose of the last published reference
@@ -96,22 +100,22 @@ class TrajectoryNode(Node):
         self.next_ns: int | None = None     # the next stamp to publish (ticks publish ahead)
         self.published = 0
         p = self.p
-        self.envelope = ForceEnvelope(VehicleModel(load_vehicle_params(p["vehicle_params_file"] or None)))
+        self.envelope = ForceEnvelope(VehicleModel(vehicle))
         self.governor = GovernorSettings(enabled=p["governor"], utilisation=p["governor_utilisation"],
                                          slow_down_share=p["governor_slow_down_share"],
                                          emergency_share=p["governor_emergency_share"])
         self.friction_estimates = StampedScales(FRICTION_SCALE_BOUNDS)
         self.friction_scale = 1.0
         if p["governor"]:
-            wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, qos.CONTROL,
+            wire.subscribe(self, FrictionEstimate, topics.FRICTION_ESTIMATE, self.on_friction, self.loop_qos.control,
                            lambda exc: self.guard.reject(topics.FRICTION_ESTIMATE, str(exc)))
         if self.p["source"] == "stream":
             self.stream = StreamValidator(self.p["accel_limit"])
-            wire.subscribe(self, ReferenceState, topics.REFERENCE_INPUT, self.on_stream, qos.CONTROL,
+            wire.subscribe(self, ReferenceState, topics.REFERENCE_INPUT, self.on_stream, self.loop_qos.control,
                            self.on_malformed)
         else:
             warnings: list = []
-            self.player = self.governed(build_trajectory(self.p, warnings=warnings))
+            self.player = self.governed(build_trajectory(self.p, self.sample_time, warnings=warnings))
             for w in warnings:
                 self.get_logger().warn(w)
             self.get_logger().info(
@@ -122,7 +126,7 @@ class TrajectoryNode(Node):
             wire.subscribe_decoded(self, Clock, topics.CLOCK, self.on_clock, qos.CLOCK,
                                    lambda exc: self.guard.reject(topics.CLOCK, str(exc)))
         else:
-            self.create_timer(1.0 / self.p["sample_rate"], self.on_timer)
+            self.create_timer(self.sample_time, self.on_timer)
 
     def governed(self, trajectory) -> GovernedPlayer:
         return GovernedPlayer(trajectory, self.envelope, self.governor, self.friction_scale,
@@ -152,7 +156,7 @@ class TrajectoryNode(Node):
     def tick(self, t_ns: int) -> None:
         """Publish every sample stamp from t (or after the last one published) to t + lookahead."""
         if self.player is not None:
-            dt_ns = int(round(1e9 / self.p["sample_rate"]))
+            dt_ns = self.dt_ns
             ahead = self.p["lookahead_samples"] * dt_ns
             if self.next_ns is None or t_ns >= self.next_ns or t_ns + ahead + dt_ns < self.next_ns:
                 first = t_ns        # the start, ticks missed, or a clock that went back
@@ -217,7 +221,7 @@ class TrajectoryNode(Node):
     # --- service ---------------------------------------------------------------------------------
     def on_start(self, request, response):
         try:
-            traj = build_trajectory(self.p, request.manoeuvre if request.manoeuvre != "csv" else None,
+            traj = build_trajectory(self.p, self.sample_time, request.manoeuvre if request.manoeuvre != "csv" else None,
                                     request.csv_path or None)
         except (UnknownManoeuvreError, TrajectoryInputError) as exc:
             response.success, response.message = False, str(exc)

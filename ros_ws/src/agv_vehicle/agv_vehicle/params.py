@@ -235,3 +235,24 @@ def load_vehicle_params(path: str | Path | None = None) -> VehicleParams:
     except yaml.YAMLError as exc:
         raise ParameterError(f"{path}: not valid YAML ({exc})") from None
     return params_from_dict(data, source=str(path))
+
+
+def write_at_rate(source: str | Path | None, sample_rate: float, out: str | Path) -> Path:
+    """Write the vehicle parameter file ``source`` (None or '': the packaged one) to ``out`` with
+    the control rate ``sample_rate`` [Hz] instead of its own; every other value as it was. The
+    rate is the one parameter of the whole loop (DIA, servos, estimator, simulator, trajectory,
+    recorder), so a run at another rate hands every node this file. ParameterError when the rate
+    is out of its range or ``source`` is not a valid parameter file."""
+    params = load_vehicle_params(source)
+    data = params_to_dict(params)
+    data["control"]["sample_rate"] = float(sample_rate)
+    params_from_dict(data, source=f"{source or DEFAULT_PARAMS_FILE} at {sample_rate} Hz")   # validates
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    def plain(v):           # YAML's safe dumper takes lists, not tuples
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return [plain(x) for x in v] if isinstance(v, (list, tuple)) else v
+    out.write_text(f"# {source or DEFAULT_PARAMS_FILE}, with the control rate set to {sample_rate} Hz\n"
+                   + yaml.safe_dump(plain(data), sort_keys=False))
+    return out
