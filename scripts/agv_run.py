@@ -95,6 +95,9 @@ def options_from_args(args):
                       rate=args.rate)
 
 
+REALTIME_TOLERANCE = 0.001   # a realtime run with more samples late, missing or skipped completed with faults
+
+
 def run_and_report(opts, title="run"):
     """Run the graph and print its summary; returns (result, figures, problems): ``problems`` lists
     what went wrong in a run that completed (safe holds, samples missing in the bag)."""
@@ -145,6 +148,18 @@ def run_and_report(opts, title="run"):
                      f"{c.get('missing_imu', '?')} IMU frames / {c.get('withheld', '?')} joint states"))
         rows.append(("SYNC to command p50 / p99", f"{c.get('sync_to_command_p50_us', '?')} / "
                      f"{c.get('sync_to_command_p99_us', '?')} us"))
+    if opts.mode == "realtime" and opts.plant == "sim":
+        c = result.get("plant_counts", {})
+        steps = max(int(c.get("steps", 0)), 1)
+        off = sum(int(c.get(k, 0)) for k in ("late", "missing", "overruns"))
+        rows.append(("samples late / missing / skipped", f"{c.get('late', '?')} / {c.get('missing', '?')} / "
+                     f"{c.get('overruns', '?')} of {steps} ({100 * off / steps:.2f} %)"))
+        rows.append(("command latency p50 / p99 / max", f"{c.get('command_latency_p50_us', '?')} / "
+                     f"{c.get('command_latency_p99_us', '?')} / {c.get('command_latency_max_us', '?')} us "
+                     "(sensors out to the command back, at the simulator)"))
+        if off > REALTIME_TOLERANCE * steps:
+            problems.append(f"{off} of {steps} samples late, missing or skipped "
+                            f"(more than {100 * REALTIME_TOLERANCE:.1f} %)")
     if result.get("split"):
         rows.append(("hosts (network namespaces)", ", ".join(f"{h} {dev} {addr}" for h, (dev, addr)
                                                              in result["split"].items())))

@@ -26,13 +26,14 @@ import logging
 import math
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field
 
 import can
 import canopen
 import cantools
 import numpy as np
+
+from agv_common.latency import LatencyRecorder
 
 from . import cia402
 from .can_config import CanVehicleConfig, DriveConfig
@@ -136,7 +137,7 @@ class HardwareBridge:
         self.imu_missing_run = 0
         self.sync_sent_at: float | None = None
         self.last_command_stamp_ns: int | None = None
-        self.latency = deque(maxlen=100_000)      # SYNC to the command of its sample written [s]
+        self.latency = LatencyRecorder()           # SYNC to the command of its sample written [s]
         self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
         self.subscribe_sensors()
 
@@ -484,7 +485,7 @@ class HardwareBridge:
         self.last_command_k = stamp_ns // self.dt_ns      # the sample it answers: staleness counts from there
         self.last_command_stamp_ns = stamp_ns
         if self.sync_sent_at is not None:
-            self.latency.append(time.monotonic() - self.sync_sent_at)
+            self.latency.add(time.monotonic() - self.sync_sent_at)
         if self.latched:
             self.write_quick_stop()
             return None
@@ -502,10 +503,7 @@ class HardwareBridge:
 
     def latency_us(self) -> tuple:
         """(p50, p99) of the SYNC-to-command latency [us] over the last samples ((-1, -1): none yet)."""
-        if not self.latency:
-            return -1.0, -1.0
-        p50, p99 = np.percentile(np.fromiter(self.latency, float), (50, 99))
-        return round(1e6 * p50), round(1e6 * p99)
+        return self.latency.percentiles_us(50, 99)
 
     def check_stale(self) -> str | None:
         """Realtime: no command for more than ``stale_samples``: quick stop (said by the caller)."""

@@ -24,6 +24,7 @@ from std_srvs.srv import Trigger
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array
+from agv_common.latency import LatencyRecorder
 from agv_common.wheels import JOINT_NAMES
 from agv_common.node import Diagnostics, LiveParameters, ParamSpec, Throttle, declare_params, run_node
 from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
@@ -126,6 +127,8 @@ class PlantSimNode(Node):
         self.first_offer = None                 # realtime: wall times sample 0 was first / last offered
         self.last_offer = 0.0
         self.stopping_done = False
+        self.latency = LatencyRecorder(keep=20_000)   # realtime: sample published -> its command back [s]
+        self.published = (None, 0.0)            # (stamp, wall time) of the newest sample published
         self.last_sample = None
         self.create_timer(0.05, self.on_watchdog)
         if not self.lockstep:
@@ -151,6 +154,7 @@ class PlantSimNode(Node):
             self.pub_magnet.publish_bytes(enc["magnet"].encode(t_ns, s.magnet, magnet_cov))
         self.pub_clock.publish_bytes(enc["clock"].encode(t_ns))
         self.pub_truth.publish_bytes(enc["truth"].encode(t_ns, st.pose, st.body_velocity))
+        self.published = (t_ns, time.monotonic())
         self.pub_state.send(
             t_ns, kappa=st.kappa, alpha=st.alpha, fx=out.fx, fy=out.fy, fz=out.fz, omega=st.omega,
             delta=st.delta, drive_torque=st.drive_torque, steer_torque=st.steer_torque,
@@ -190,6 +194,8 @@ class PlantSimNode(Node):
             return
         try:
             drive, steer = self.validate(msg)
+            if not self.lockstep and stamp == self.published[0] and stamp != self.last_valid_stamp:
+                self.latency.add(time.monotonic() - self.published[1])
             self.hold_mode = msg["mode"] == ActuatorCommand.MODE_HOLD
             self.last_valid = (drive, steer)
             self.last_valid_stamp = stamp
@@ -216,7 +222,14 @@ class PlantSimNode(Node):
             self.stopping_done = True
             self.waiting_since = None
             self.get_logger().info(f"end_time {end:.3f} s reached: simulation finished")
-            self.diag.ok("finished", sim_time=self.k * self.dt_ns * 1e-9, **self.counts)
+            latency = self.latency.summary() if not self.lockstep else {}
+            if latency:
+                self.get_logger().info(
+                    f"realtime: {self.counts['steps']} samples, {self.counts['late']} late, {self.counts['missing']} "
+                    f"missing, {self.counts['overruns']} skipped; command latency p50 / p99 / max "
+                    f"{latency['command_latency_p50_us']} / {latency['command_latency_p99_us']} / "
+                    f"{latency['command_latency_max_us']} us")
+            self.diag.ok("finished", sim_time=self.k * self.dt_ns * 1e-9, **self.counts, **latency)
             self.diag.publish(force=True)
         return True
 
@@ -281,6 +294,8 @@ class PlantSimNode(Node):
         if not force and not self.diag.due():
             return
         values = dict(sim_time=self.k * self.dt_ns * 1e-9, **self.counts)
+        if not self.lockstep:
+            values.update(self.latency.summary())
         if not self.stopping or self.stop_reason == "no command yet":
             self.diag.ok("running", **values)
         elif self.stop_reason == "MODE_HOLD":

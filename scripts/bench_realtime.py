@@ -1,0 +1,107 @@
+#!/usr/bin/env python3
+"""Benchmark: the J-turn in realtime through the node graph, recorded, N times per configuration.
+
+For each run it prints what the simulator counted and measured:
+- samples late (stepped on an older command), missing (no command yet) and skipped (the timer
+  fell behind by more than its catch-up);
+- the command latency, from a sample's sensors going out to its command coming back, p50 / p99 /
+  max;
+- the DIA solve time p99 (from the bag);
+- the host's steal time.
+
+Configurations: 400 Hz in separate processes (the default), the same composed in one process,
+800 Hz, and 400 Hz beside a CPU hog (one busy process of our own at the default priority,
+stopped by its PID at the end, also on an interrupt). Run: scripts/agv bench realtime (about 8
+minutes; AGV_BENCH_REPEATS=N runs per configuration instead of 5).
+"""
+
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+from agv_bringup import metrics
+from agv_bringup.graph import GraphRun, RunError, RunOptions
+
+ROOT = Path(__file__).resolve().parent.parent
+REPEATS = int(os.environ.get("AGV_BENCH_REPEATS", "5"))
+
+CONFIGS = (
+    ("400 Hz, separate processes", dict(), False),
+    ("400 Hz, composed (one process)", dict(composed=True), False),
+    ("800 Hz, separate processes", dict(rate=800.0), False),
+    ("800 Hz, composed (one process)", dict(rate=800.0, composed=True), False),
+    ("400 Hz, separate processes, one CPU hog beside", dict(), True),
+)
+
+
+class CpuHog:
+    """One busy-looping process of our own for the duration of a ``with`` block."""
+
+    def __enter__(self):
+        self.proc = subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+        return self
+
+    def __exit__(self, *exc):
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGKILL)
+        self.proc.wait()
+        return False
+
+
+def one_run(tmp: Path, k: int, **options) -> dict:
+    opts = RunOptions(manoeuvre="j_turn", mode="realtime", quiet=True, force=True, run_dir=str(tmp / f"run{k}"),
+                      bag=str(tmp / f"bag{k}"), **options)
+    result = GraphRun(opts, ROOT).run()
+    c = result["plant_counts"]
+    figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
+    steps = max(int(c.get("steps", 0)), 1)
+    off = sum(int(c.get(key, 0)) for key in ("late", "missing", "overruns"))
+    return dict(steps=steps, late=int(c.get("late", 0)), missing=int(c.get("missing", 0)),
+                skipped=int(c.get("overruns", 0)), off_pct=100.0 * off / steps,
+                p50=c.get("command_latency_p50_us", -1), p99=c.get("command_latency_p99_us", -1),
+                max=c.get("command_latency_max_us", -1), dia_p99=figures.get("dia_solve_us_p99", float("nan")),
+                position=figures["max_position_error_m"], steal=100.0 * result["steal"])
+
+
+def main() -> int:
+    # SIGTERM unwinds like SIGINT, so the hog and the run's nodes are stopped on the way out.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    failures = 0
+    with tempfile.TemporaryDirectory(prefix="agv_bench_realtime_") as tmp:
+        k = 0
+        for name, options, hog in CONFIGS:
+            shares, failed = [], 0
+            print(f"{name}:", flush=True)
+            for _ in range(REPEATS):
+                k += 1
+                try:
+                    if hog:
+                        with CpuHog():
+                            r = one_run(Path(tmp), k, **options)
+                    else:
+                        r = one_run(Path(tmp), k, **options)
+                except RunError as exc:            # measured too: the loop did not hold at this rate
+                    failed += 1
+                    print(f"  run {len(shares) + failed}/{REPEATS} FAILED: {str(exc).splitlines()[0]}", flush=True)
+                    continue
+                shares.append(r["off_pct"])
+                print(f"  run {len(shares)}/{REPEATS}: late / missing / skipped {r['late']} / {r['missing']} / "
+                      f"{r['skipped']} of {r['steps']} ({r['off_pct']:.2f} %); command latency p50 / p99 / max "
+                      f"{r['p50']} / {r['p99']} / {r['max']} us; DIA solve p99 {r['dia_p99']:.0f} us; "
+                      f"max position error {1000 * r['position']:.1f} mm; host steal {r['steal']:.0f} %", flush=True)
+            if shares:
+                print(f"  {name}: late + missing + skipped median {statistics.median(shares):.2f} %, range "
+                      f"{min(shares):.2f}-{max(shares):.2f} % (target < 0.1 %, < 1 % with a hog); "
+                      f"{failed} of {REPEATS} runs failed", flush=True)
+            else:
+                print(f"  {name}: every run failed", flush=True)
+            failures += failed
+    return 1 if failures else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
