@@ -76,7 +76,7 @@ def main() -> int:
         for name, options, hog in CONFIGS:
             shares, failed = [], 0
             print(f"{name}:", flush=True)
-            for _ in range(REPEATS):
+            for attempt in range(1, REPEATS + 1):
                 k += 1
                 try:
                     if hog:
@@ -86,10 +86,10 @@ def main() -> int:
                         r = one_run(Path(tmp), k, **options)
                 except RunError as exc:            # measured too: the loop did not hold at this rate
                     failed += 1
-                    print(f"  run {len(shares) + failed}/{REPEATS} FAILED: {str(exc).splitlines()[0]}", flush=True)
+                    print(f"  run {attempt}/{REPEATS} FAILED: {str(exc).splitlines()[0]}", flush=True)
                     continue
                 shares.append(r["off_pct"])
-                print(f"  run {len(shares)}/{REPEATS}: late / missing / skipped {r['late']} / {r['missing']} / "
+                print(f"  run {attempt}/{REPEATS}: late / missing / skipped {r['late']} / {r['missing']} / "
                       f"{r['skipped']} of {r['steps']} ({r['off_pct']:.2f} %); command latency p50 / p99 / max "
                       f"{r['p50']} / {r['p99']} / {r['max']} us; DIA solve p99 {r['dia_p99']:.0f} us; "
                       f"max position error {1000 * r['position']:.1f} mm; host steal {r['steal']:.0f} %", flush=True)

@@ -19,6 +19,9 @@ import yaml
 from agv_common.paths import find_installed
 
 
+REALTIME_READER_DEPTH = 4     # samples a loop subscription keeps in a realtime run
+
+
 class RunError(RuntimeError):
     """The run could not start or was stopped by a failure; the message says which and where."""
 
@@ -196,6 +199,13 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         sim["command_timeout"] = 0.5
         params["dia_node"]["input_timeout"] = 5.0
         params["servo_node"]["reference_timeout"] = 5.0
+    if opts.mode == "realtime":
+        # A node that falls behind the wall clock (a stall, a busy CPU) answers the newest samples
+        # and drops the stale ones: a backlog would only make every later command late too. Four
+        # samples is how stale a command may be before the vehicle side stops.
+        for node, values in params.items():
+            if "reader_depth" in specs[node]:
+                values["reader_depth"] = REALTIME_READER_DEPTH
     if bag_path is not None and "recorder_node" in params:
         params["recorder_node"].update(bag_path=str(bag_path), force=opts.force)
     if opts.params_file:

@@ -52,6 +52,14 @@ class ParamSpec:
         return d
 
 
+# The depth of a node's loop subscriptions, in samples (agv_common.qos.for_rate). Every node of the
+# control loop declares it; the runner sets it for realtime runs.
+READER_DEPTH = ParamSpec(
+    "reader_depth", 0, "samples each loop subscription keeps (0: five seconds of samples, what lockstep "
+    "needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the "
+    "stale ones instead of working through a backlog)", "", 0, 100000)
+
+
 class ParameterValueError(ValueError):
     """A declared parameter has a value outside its choices."""
 

@@ -31,15 +31,16 @@ class LoopQos(NamedTuple):
     recorder: QoSProfile
 
 
-def for_rate(sample_rate: float) -> LoopQos:
-    """The profiles whose depths hold their seconds of samples at ``sample_rate`` [Hz]."""
+def for_rate(sample_rate: float, reader_depth: int = 0) -> LoopQos:
+    """The profiles whose depths hold their seconds of samples at ``sample_rate`` [Hz]; with
+    ``reader_depth`` > 0 the control readers keep that many samples instead (realtime: the newest)."""
     if not (math.isfinite(sample_rate) and sample_rate > 0.0):
         raise ValueError(f"sample rate {sample_rate} must be finite and > 0")
 
     def depth(seconds):
         return max(int(math.ceil(seconds * sample_rate)), 10)
-    return LoopQos(_reliable(depth(CONTROL_SECONDS)), _reliable(depth(PUBLISH_SECONDS)),
-                   _reliable(depth(RECORDER_SECONDS)))
+    control = _reliable(int(reader_depth)) if reader_depth > 0 else _reliable(depth(CONTROL_SECONDS))
+    return LoopQos(control, _reliable(depth(PUBLISH_SECONDS)), _reliable(depth(RECORDER_SECONDS)))
 
 
 # Readers keep five seconds of samples: a flood of messages the node rejects (a broken or hostile

@@ -230,11 +230,13 @@ class DynamicInverse:
             delta_ref = np.clip(delta_ref, -self.travel_limit, self.travel_limit)
         return delta_ref
 
-    def solve(self, kin: ReferenceKinematics, command, theta: float, ground_velocity=None
-              ) -> WheelReferenceOutput:
+    def solve(self, kin: ReferenceKinematics, command, theta: float, ground_velocity=None,
+              elapsed: float | None = None) -> WheelReferenceOutput:
         """The rest of the sample: loads from the command U, the solve, the wheel references.
         With ``ground_velocity`` (the estimated body velocity vx, vy, r) the wheel speeds are
-        guarded: see :meth:`guard_slip`."""
+        guarded: see :meth:`guard_slip`. ``elapsed`` is the time since the previous sample solved
+        [s] (None: one sample time); a realtime node that dropped stale samples passes the gap, so
+        that the wheel accelerations are not the whole gap's change in one sample."""
         t0 = time.perf_counter()
         m = self.model
         st = self.settings
@@ -288,7 +290,8 @@ class DynamicInverse:
         omega = (vwx + kappa_ref * kinematics.slip_denominator(vwx, m.v_floor)) / m.wheel_radius
         if ground_velocity is not None and st.slip_compensation:
             omega = self.guard_slip(omega, delta_ref, ground_velocity)
-        omega_dot = np.zeros(4) if self.omega_prev is None else (omega - self.omega_prev) / self.ts
+        step = self.ts if elapsed is None else max(float(elapsed), self.ts)
+        omega_dot = np.zeros(4) if self.omega_prev is None else (omega - self.omega_prev) / step
         self.z_prev = z.copy()
         self.alpha_prev = ev.alpha.copy()
         self.omega_prev = omega

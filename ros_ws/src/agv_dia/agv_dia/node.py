@@ -17,7 +17,8 @@ from rclpy.node import Node
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, odometry_to_arrays, stamp_to_ns
-from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
+from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, LiveParameters, ParamSpec,
+                             declare_params, run_node)
 from agv_common.sync import StampedScales, StampSynchronizer
 from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
 from agv_vehicle import FRICTION_SCALE_BOUNDS, PlausibilityLimits, VehicleModel, load_vehicle_params, wheel_friction
@@ -64,6 +65,7 @@ PARAMS = (
     ParamSpec("sync_max_age", 0.1, "drop unmatched inputs older than this", "s", 0.001, 10.0),
     ParamSpec("input_timeout", 0.25, "a reference whose estimate has not come within this (wall time) "
               "is answered with the safe hold", "s", 0.001, 10.0),
+    READER_DEPTH,
 )
 
 
@@ -75,7 +77,7 @@ class DiaNode(Node):
         params = load_vehicle_params(p["vehicle_params_file"] or None)
         self.model = VehicleModel(params)
         ts = params.control.sample_time
-        self.loop_qos = qos.for_rate(params.control.sample_rate)
+        self.loop_qos = qos.for_rate(params.control.sample_rate, p["reader_depth"])
         self.ts = ts
         weights = self.weights_from(p)
         self.steer_rate = params.steer.rate_limit
@@ -110,6 +112,7 @@ class DiaNode(Node):
                            lambda exc: self.guard.reject(topics.FRICTION_ESTIMATE, str(exc)))
         self.last_valid: dict | None = None     # wheel reference arrays last published
         self.waiting: dict[int, float] = {}   # reference stamp -> arrival wall time
+        self.solved_stamp: int | None = None   # the stamp of the last sample solved
         self.stale = 0
         if p["closed_loop"]:
             self.create_timer(0.01, self.on_timer)
@@ -275,7 +278,9 @@ class DiaNode(Node):
             else:
                 est_pose, est_world_vel, ground = pose, vel, None
             track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel, self.dia.loads, preview)
-            out = self.dia.solve(kinematics, track.command, theta, ground)
+            elapsed = None if self.solved_stamp is None else (stamp_ns - self.solved_stamp) * 1e-9
+            out = self.dia.solve(kinematics, track.command, theta, ground, elapsed)
+            self.solved_stamp = stamp_ns
             wheel = {name: np.asarray(getattr(out, name), dtype=float) for name in WHEEL_FIELDS}
             if not np.isfinite(np.concatenate(list(wheel.values()))).all():
                 bad = [name for name, value in wheel.items() if not np.isfinite(value).all()]

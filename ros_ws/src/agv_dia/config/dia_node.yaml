@@ -31,3 +31,4 @@
     hold_decay: 0.98                    # per-sample decay of the wheel-speed references in safe hold
     sync_max_age: 0.1                   # drop unmatched inputs older than this [s]
     input_timeout: 0.25                 # a reference whose estimate has not come within this (wall time) is answered with the safe hold [s]
+    reader_depth: 0                     # samples each loop subscription keeps (0: five seconds of samples, what lockstep needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the stale ones instead of working through a backlog)

@@ -24,7 +24,8 @@ from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, planar_pose_of
-from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
+from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, LiveParameters, ParamSpec,
+                             declare_params, run_node)
 from agv_common.sync import StampSynchronizer
 from agv_msgs.msg import FrictionEstimate
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
@@ -60,6 +61,7 @@ PARAMS = (
               "measurement's rate of change", "s", 0.0, 1.0),
     ParamSpec("friction_excitation", 0.6, "update above this share of the nominal tyre's peak force", "", 0.05, 1.0),
     ParamSpec("outage_warning", 0.5, "diagnose when no fix was used for this long", "s", 0.01, 100.0, live=True),
+    READER_DEPTH,
 )
 
 
@@ -72,7 +74,7 @@ class EstimatorNode(Node):
         model = VehicleModel(params)
         self.relaxation_length = params.tyre.relaxation_length
         self.sample_time = params.control.sample_time
-        self.loop_qos = qos.for_rate(params.control.sample_rate)
+        self.loop_qos = qos.for_rate(params.control.sample_rate, p["reader_depth"])
         self.ekf = PlanarEkf(self.settings_of(p), model, self.sample_time, p["slip_aware"])
         self.friction = None
         if p["friction_estimate"]:

@@ -22,3 +22,4 @@
     friction_timing: 0.03               # timing error of the tyre model: the noise grows by it times the measurement's rate of change [s]
     friction_excitation: 0.6            # update above this share of the nominal tyre's peak force
     outage_warning: 0.5                 # diagnose when no fix was used for this long [s]
+    reader_depth: 0                     # samples each loop subscription keeps (0: five seconds of samples, what lockstep needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the stale ones instead of working through a backlog)

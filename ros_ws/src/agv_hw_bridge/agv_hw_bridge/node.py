@@ -20,7 +20,8 @@ from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
 
 from agv_common import qos, topics, wire
-from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
+from agv_common.node import (READER_DEPTH, Diagnostics, ParamSpec, Throttle, declare_params,
+                             run_node)
 from agv_common.wheels import JOINT_NAMES
 from agv_msgs.msg import ActuatorCommand
 from agv_vehicle import load_vehicle_params
@@ -52,6 +53,7 @@ PARAMS = (
               "s", 0.0, 600.0),
     ParamSpec("autostart", True, "start cycling by itself (false: wait for /agv/bridge/start)"),
     ParamSpec("end_time", 0.0, "stop cycling at this sample time (0 = never)", "s", 0.0, 1e6),
+    READER_DEPTH,
 )
 
 
@@ -68,7 +70,7 @@ class HwBridgeNode(Node):
             self.log.info(load.line())
         self.lockstep = p["time_mode"] == "lockstep"
         self.dt = vehicle.control.sample_time
-        self.loop_qos = qos.for_rate(vehicle.control.sample_rate)
+        self.loop_qos = qos.for_rate(vehicle.control.sample_rate, p["reader_depth"])
         self.answer_timeout = p["answer_timeout"] if self.lockstep else 0.4 * self.dt
         self.bridge = HardwareBridge(cfg, open_buses(cfg, p["can_interface"]), self.dt, p["stale_samples"])
         self.bridge.connect()

@@ -26,7 +26,8 @@ from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array
 from agv_common.latency import LatencyRecorder
 from agv_common.wheels import JOINT_NAMES
-from agv_common.node import Diagnostics, LiveParameters, ParamSpec, Throttle, declare_params, run_node
+from agv_common.node import (READER_DEPTH, Diagnostics, LiveParameters, ParamSpec, Throttle,
+                             declare_params, run_node)
 from agv_msgs.msg import ActuatorCommand, PlantState as PlantStateMsg
 from agv_msgs.srv import ResetPlant
 from agv_vehicle import load_vehicle_params
@@ -72,6 +73,7 @@ PARAMS = (
     ParamSpec("magnet_rate", 100.0, "magnet-grid fix rate", "Hz", 0.1, 1000.0),
     ParamSpec("magnet_noise", 0.005, "magnet-grid position noise", "m", 0.0, 1.0),
     ParamSpec("magnet_yaw_noise", 0.002, "magnet-grid heading noise", "rad", 0.0, 1.0),
+    READER_DEPTH,
 )
 
 
@@ -87,7 +89,7 @@ class PlantSimNode(Node):
                                                        self_aligning=p["self_aligning"],
                                                        floor_patches=floor_patches_from(p["floor_patches"])))
         self.dt_ns = int(round(params.control.sample_time * 1e9))
-        self.loop_qos = qos.for_rate(params.control.sample_rate)
+        self.loop_qos = qos.for_rate(params.control.sample_rate, p["reader_depth"])
         self.sensors = Sensors(sensor_settings_from(p), params.control.sample_rate)
         self.plant.reset(p["initial_pose"], p["initial_velocity"])
         self.gear = (params.drive.gear_ratio, params.steer.gear_ratio)

@@ -28,3 +28,4 @@
     magnet_rate: 100.0                  # magnet-grid fix rate [Hz]
     magnet_noise: 0.005                 # magnet-grid position noise [m]
     magnet_yaw_noise: 0.002             # magnet-grid heading noise [rad]
+    reader_depth: 0                     # samples each loop subscription keeps (0: five seconds of samples, what lockstep needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the stale ones instead of working through a backlog)

@@ -19,7 +19,8 @@ from sensor_msgs.msg import JointState
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays
 from agv_common.sync import StampSynchronizer
-from agv_common.node import Diagnostics, InputGuard, LiveParameters, ParamSpec, declare_params, run_node
+from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, LiveParameters, ParamSpec,
+                             declare_params, run_node)
 from agv_msgs.msg import ActuatorCommand, ServoStatus, WheelReferences
 from agv_vehicle import FRICTION_SCALE_BOUNDS, PlausibilityLimits, VehicleModel, load_vehicle_params
 
@@ -43,6 +44,7 @@ PARAMS = (
     ParamSpec("rejected_reference_grace", 0.02, "after a rejected reference, wait this long for a valid one "
               "of the same stamp before the safe hold", "s", 0.001, 10.0),
     ParamSpec("max_omega_reference", 150.0, "wheel-speed references beyond this are rejected", "rad/s", 1.0, 1000.0),
+    READER_DEPTH,
 )
 
 
@@ -53,7 +55,7 @@ class ServoNode(Node):
         self.p = p
         params = load_vehicle_params(p["vehicle_params_file"] or None)
         ts = params.control.sample_time
-        self.loop_qos = qos.for_rate(params.control.sample_rate)
+        self.loop_qos = qos.for_rate(params.control.sample_rate, p["reader_depth"])
         self.vehicle = params
         self.travel = params.steer.travel_limit
         self.bank = self.build_bank(p)

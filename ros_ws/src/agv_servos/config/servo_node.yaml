@@ -13,3 +13,4 @@
     reference_timeout: 0.1              # wait for references before a safe hold [s]
     rejected_reference_grace: 0.02      # after a rejected reference, wait this long for a valid one of the same stamp before the safe hold [s]
     max_omega_reference: 150.0          # wheel-speed references beyond this are rejected [rad/s]
+    reader_depth: 0                     # samples each loop subscription keeps (0: five seconds of samples, what lockstep needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the stale ones instead of working through a backlog)

@@ -19,7 +19,8 @@ from rosgraph_msgs.msg import Clock
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import stamp_to_ns
-from agv_common.node import Diagnostics, InputGuard, ParamSpec, declare_params, run_node
+from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, ParamSpec, declare_params,
+                             run_node)
 from agv_msgs.msg import FrictionEstimate, ReferenceState
 from agv_msgs.srv import StartManoeuvre
 
@@ -56,6 +57,7 @@ PARAMS = (
               "tracking law's feedforward (the steer servos' and the tyres' lag)", "s", 0.0, 0.5),
     ParamSpec("friction_delay_samples", 2, "use the friction estimate stamped this many samples before the "
               "reference (it has arrived then in lockstep: deterministic)", "", 1, 400),
+    READER_DEPTH,
 )
 
 
@@ -90,7 +92,7 @@ class TrajectoryNode(Node):
         vehicle = load_vehicle_params(self.p["vehicle_params_file"] or None)
         self.sample_time = vehicle.control.sample_time       # the rate of the whole loop: one parameter
         self.dt_ns = int(round(self.sample_time * 1e9))
-        self.loop_qos = qos.for_rate(vehicle.control.sample_rate)
+        self.loop_qos = qos.for_rate(vehicle.control.sample_rate, self.p["reader_depth"])
         self.guard = InputGuard(self, self.diag, self.dt_ns)
         self.pub = wire.WirePublisher(self, ReferenceState, topics.REFERENCE, self.loop_qos.publish)
         self.player = None

@@ -18,3 +18,4 @@
     governor_emergency_share: 0.5       # the same after a drop of the friction estimate
     feedforward_preview: 0.06           # each sample carries the acceleration this far ahead, the tracking law's feedforward (the steer servos' and the tyres' lag) [s]
     friction_delay_samples: 2           # use the friction estimate stamped this many samples before the reference (it has arrived then in lockstep: deterministic)
+    reader_depth: 0                     # samples each loop subscription keeps (0: five seconds of samples, what lockstep needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the stale ones instead of working through a backlog)
