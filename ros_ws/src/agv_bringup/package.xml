@@ -16,6 +16,7 @@
   <exec_depend>agv_servos</exec_depend>
   <exec_depend>agv_dia</exec_depend>
   <exec_depend>agv_trajectory</exec_depend>
+  <exec_depend>agv_hw_bridge</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>nav_msgs</exec_depend>

@@ -219,7 +219,23 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         at_rate(params, specs, opts.rate, run_dir)
     for node, values in params.items():        # the installed files and the run's own values too
         check_node_parameters(node, values, specs[node], f"parameters of {node}")
+    if "hw_bridge_node" in params:
+        check_bus_budget(params["hw_bridge_node"])
     return params
+
+
+def check_bus_budget(bridge: dict) -> None:
+    """The bridge's CAN configuration at the run's rate fits its buses, checked before any node
+    starts (the bridge refuses it too, but only once the graph is up)."""
+    from agv_hw_bridge.bus_budget import BusBudgetError, check_budget
+    from agv_hw_bridge.can_config import CanConfigError, load_can_config
+    from agv_vehicle import ParameterError, load_vehicle_params
+    try:
+        vehicle = load_vehicle_params(bridge.get("vehicle_params_file") or None)
+        cfg = load_can_config(bridge.get("bridge_params_file") or None, vehicle)
+        check_budget(cfg, vehicle.control.sample_rate, float(bridge.get("magnet_rate", 100.0)))
+    except (BusBudgetError, CanConfigError, ParameterError) as exc:
+        raise RunError(f"hw_bridge_node: {exc}") from None
 
 
 def at_rate(params: dict, specs: dict, rate: float, run_dir: Path | None) -> None:

@@ -64,6 +64,9 @@ def check_budget(cfg: CanVehicleConfig, sample_rate: float, magnet_rate: float) 
     loads = bus_loads(cfg, sample_rate, magnet_rate)
     over = [b for b in loads if b.load > cfg.max_bus_load]
     if over:
+        remedies = ["raise the bitrate", f"lower the control rate ({sample_rate:g} Hz)"]
+        if any(len({d.kind for d in cfg.on_bus(b.bus)}) == 2 for b in over):   # both kinds on one bus
+            remedies.insert(0, "put the traction and steer drives on separate buses")
         raise BusBudgetError("; ".join(b.line() for b in over) + f": above the {100 * cfg.max_bus_load:.0f} % "
-                             "budget (put the traction and steer drives on separate buses, or raise the bitrate)")
+                             f"budget ({', or '.join(remedies)})")
     return loads

@@ -55,7 +55,7 @@ def test_one_bus_for_all_eight_drives_is_refused(tmp_path):
         raw["sensors"]["magnet_grid"] = "traction"
     cfg = load_can_config(edited(tmp_path, one_bus), VEHICLE)
     assert max(b.load for b in bus_loads(cfg, 400.0, 100.0)) > 1.0
-    with pytest.raises(BusBudgetError, match="bus traction: .* above the 70 % budget"):
+    with pytest.raises(BusBudgetError, match="bus traction: .* above the 70 % budget .*separate buses"):
         check_budget(cfg, 400.0, 100.0)
 
 
@@ -102,3 +102,14 @@ def test_cia402_bring_up_sequence_and_fault_reset():
     assert cia402.next_state(S.FAULT, cia402.FAULT_RESET, previous_controlword=cia402.FAULT_RESET) == S.FAULT
     assert cia402.next_state(S.FAULT, cia402.FAULT_RESET_IN_QUICK_STOP, cia402.QUICK_STOP) == S.SWITCH_ON_DISABLED
     assert cia402.state_of(0x0008) == S.FAULT and cia402.state_of(0x0237) == S.OPERATION_ENABLED
+
+
+def test_the_default_buses_do_not_fit_800_hz_and_say_what_would():
+    """At 800 Hz the 1 Mbit/s buses carry twice the frames: 123 % and 114 %. They already separate
+    the traction and steer drives, so the error suggests the bitrate or the rate, not that."""
+    cfg = load_can_config(DEFAULT, VEHICLE)
+    with pytest.raises(BusBudgetError) as err:
+        check_budget(cfg, 800.0, 100.0)
+    text = str(err.value)
+    assert "bus traction" in text and "bus steer" in text
+    assert "lower the control rate (800 Hz)" in text and "separate buses" not in text
