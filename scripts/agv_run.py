@@ -23,6 +23,8 @@ def parser(prog="scripts/agv run"):
                          "optionally from T0 to T1 (sim time, s); e.g. '1.0;10,16,-3,6=0.6'")
     ap.add_argument("--params", default="", help="ROS 2 params file keyed by node name (or /**)")
     ap.add_argument("--bag", default="", help="bag directory (default bags/<time>_<manoeuvre>)")
+    ap.add_argument("--run-dir", default="", metavar="DIR",
+                    help="the run folder: logs, parameters, plots (default runs/<time>_<manoeuvre>)")
     ap.add_argument("--no-record", action="store_true")
     ap.add_argument("--no-plot", action="store_true",
                     help="do not write the standard plots (PNG) of the bag into the run folder")
@@ -92,7 +94,7 @@ def options_from_args(args):
                       scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject),
                       emulator=not args.no_emulator, can_interface=args.can_interface,
                       can_channels=tuple(args.can_channel), split=args.split, measure_hops=args.measure_hops,
-                      rate=args.rate)
+                      rate=args.rate, run_dir=args.run_dir)
 
 
 REALTIME_TOLERANCE = 0.001   # a realtime run with more samples late, missing or skipped completed with faults

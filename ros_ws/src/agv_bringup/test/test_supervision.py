@@ -42,8 +42,10 @@ def _node_pids(runner_pid):
 
 
 def start_runner_until_ready(cwd, *args, timeout: float = 90.0) -> subprocess.Popen:
-    """``scripts/agv run`` ARGS in ``cwd``, returned once it says the graph is ready."""
-    runner = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "agv_run.py"), *args],
+    """``scripts/agv run`` ARGS in ``cwd`` (its run folder there too), returned once it says the
+    graph is ready."""
+    runner = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "agv_run.py"), *args,
+                               "--run-dir", str(Path(cwd) / "run")],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd)
     deadline = time.monotonic() + timeout
     for line in runner.stdout:
