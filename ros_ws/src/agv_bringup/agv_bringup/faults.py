@@ -306,8 +306,12 @@ def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
     domain = str(random.randint(100, 200))
     os.environ["AGV_ROS_DOMAIN_ID"] = domain
     bag = work / f"{case.name}_bag"
+    # Lockstep starts only once the injector listens to /clock too (the trajectory, the recorder and
+    # it): an injector whose discovery was slow (a loaded host) otherwise saw no clock before the
+    # run ended, and the case failed as "never injected".
+    overrides = {"plant_sim_node": {"min_clock_subscribers": 3}} if case.mode == "lockstep" else {}
     opts = RunOptions(manoeuvre=case.manoeuvre, mode=case.mode, bag=str(bag), run_dir=str(work / f"{case.name}_run"),
-                      force=True, quiet=True, duration=case.duration)
+                      force=True, quiet=True, duration=case.duration, overrides=overrides)
     run = GraphRun(opts, root)
     inj = Injector(domain, case.at_s, case.action, procs=lambda: run.procs)
     inj.start()
