@@ -152,15 +152,14 @@ def run_and_report(opts, title="run"):
                      f"{c.get('sync_to_command_p99_us', '?')} us"))
     if opts.mode == "realtime" and opts.plant == "sim":
         c = result.get("plant_counts", {})
-        steps = max(int(c.get("steps", 0)), 1)
-        off = sum(int(c.get(k, 0)) for k in ("late", "missing", "overruns"))
+        rt = metrics.realtime_samples(c)
         rows.append(("samples late / missing / skipped", f"{c.get('late', '?')} / {c.get('missing', '?')} / "
-                     f"{c.get('overruns', '?')} of {steps} ({100 * off / steps:.2f} %)"))
+                     f"{c.get('overruns', '?')} of {rt['steps']} ({rt['off_pct']:.2f} %)"))
         rows.append(("command latency p50 / p99 / max", f"{c.get('command_latency_p50_us', '?')} / "
                      f"{c.get('command_latency_p99_us', '?')} / {c.get('command_latency_max_us', '?')} us "
                      "(sensors out to the command back, at the simulator)"))
-        if off > REALTIME_TOLERANCE * steps:
-            problems.append(f"{off} of {steps} samples late, missing or skipped "
+        if rt["off"] > REALTIME_TOLERANCE * rt["steps"]:
+            problems.append(f"{rt['off']} of {rt['steps']} samples late, missing or skipped "
                             f"(more than {100 * REALTIME_TOLERANCE:.1f} %)")
     if result.get("split"):
         rows.append(("hosts (network namespaces)", ", ".join(f"{h} {dev} {addr}" for h, (dev, addr)

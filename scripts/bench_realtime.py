@@ -58,12 +58,8 @@ def one_run(tmp: Path, k: int, **options) -> dict:
     result = GraphRun(opts, ROOT).run()
     c = result["plant_counts"]
     figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
-    steps = max(int(c.get("steps", 0)), 1)
-    off = sum(int(c.get(key, 0)) for key in ("late", "missing", "overruns"))
-    return dict(steps=steps, late=int(c.get("late", 0)), missing=int(c.get("missing", 0)),
-                skipped=int(c.get("overruns", 0)), off_pct=100.0 * off / steps,
-                p50=c.get("command_latency_p50_us", -1), p99=c.get("command_latency_p99_us", -1),
-                max=c.get("command_latency_max_us", -1), dia_p99=figures.get("dia_solve_us_p99", float("nan")),
+    return dict(metrics.realtime_samples(c), p50=c.get("command_latency_p50_us", -1),
+                p99=c.get("command_latency_p99_us", -1), max=c.get("command_latency_max_us", -1), dia_p99=figures.get("dia_solve_us_p99", float("nan")),
                 position=figures["max_position_error_m"], steal=100.0 * result["steal"])
 
 

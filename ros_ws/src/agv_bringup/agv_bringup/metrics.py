@@ -180,6 +180,15 @@ def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict
     return out
 
 
+def realtime_samples(counts: dict) -> dict:
+    """From the simulator's counters of a realtime run (``plant_counts``): the samples stepped, those
+    late, missing and skipped, their sum ``off`` and its share [%] of the samples."""
+    steps = max(int(counts.get("steps", 0)), 1)
+    late, missing, skipped = (int(counts.get(key, 0)) for key in ("late", "missing", "overruns"))
+    off = late + missing + skipped
+    return dict(steps=steps, late=late, missing=missing, skipped=skipped, off=off, off_pct=100.0 * off / steps)
+
+
 def recorder_report(bag: str | Path) -> dict:
     f = Path(bag) / "recorder_report.json"
     return json.loads(f.read_text()) if f.exists() else {}

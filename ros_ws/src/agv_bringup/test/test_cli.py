@@ -61,3 +61,11 @@ def test_plant_mu_takes_one_value_or_one_per_wheel():
         ["j_turn", "--plant-mu", "1.0,1.0,0.7,0.7;0,5,-1,1=0.5", "--no-record"]))
     assert opts.wheel_mu == [1.0, 1.0, 0.7, 0.7] and opts.floor_patches == ("0,5,-1,1=0.5",)
     assert agv_run.options_from_args(agv_run.parser().parse_args(["spin", "--plant-mu", "0.8"])).wheel_mu == [0.8] * 4
+
+
+def test_the_realtime_summary_counts_late_missing_and_skipped_samples():
+    from agv_bringup.metrics import realtime_samples
+    rt = realtime_samples(dict(steps=4471, late=658, missing=2, overruns=11, command_latency_p50_us=1315))
+    assert (rt["off"], rt["steps"]) == (671, 4471)
+    assert rt["off_pct"] == 100.0 * 671 / 4471
+    assert realtime_samples({})["off_pct"] == 0.0        # nothing stepped yet: no division by zero

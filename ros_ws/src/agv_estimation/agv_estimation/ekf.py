@@ -25,7 +25,8 @@ from . import _kernels
 from ._kernels import BG, N, POSE, PSI, R, VX, VY, X, Y
 CHI2_3DOF_999 = 16.27   # 99.9 % gate for a 3-dof innovation
 CHI2_1DOF_999 = 10.83
-NOISE_SAMPLE_TIME = 1.0 / 400.0   # the sample time the coloured noises (encoder inflation) are given at [s]
+NOISE_SAMPLE_TIME = 1.0 / 400.0   # the sample time the coloured noises are given at [s] (the encoder
+#                                   inflation here, the friction estimate's rows)
 
 
 @dataclass(frozen=True)

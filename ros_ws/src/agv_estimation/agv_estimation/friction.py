@@ -48,9 +48,10 @@ import numpy as np
 
 from agv_vehicle import AXLE_OF_WHEEL, FRICTION_SCALE_BOUNDS, LoadTransferFilter, kinematics
 
+from .ekf import NOISE_SAMPLE_TIME   # the sample time the rows' noise settings are given at
+
 MU_BOUNDS = FRICTION_SCALE_BOUNDS   # the range of the friction scale everywhere in the stack
 STEADY_TIME = 0.05            # averaging time of the slips' steadiness check [s]
-NOISE_SAMPLE_TIME = 1.0 / 400.0   # the sample time the rows' noise settings are given at [s]
 
 
 @dataclass(frozen=True)
