@@ -19,7 +19,7 @@ def main(argv=None):
     ap.add_argument("--composed", action="store_true", help="all nodes in one process (faster)")
     args = ap.parse_args(argv)
     opts = agv_run.options_from_args(agv_run.parser().parse_args(["j_turn"]))
-    opts = dataclasses.replace(opts, composed=args.composed)
+    opts = dataclasses.replace(opts, layout="composed" if args.composed else opts.layout)
     try:
         result, figures, problems = agv_run.run_and_report(
             opts, title="J-turn demo (report: J-turn at 10 m/s^2, beta about 3 deg; targets: position error "

@@ -44,8 +44,11 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--can-channel", action="append", default=[], metavar="BUS=CHANNEL",
                     help="--plant bridge: the channel of a bus, e.g. traction=can0 (repeatable; default: a "
                          "udp_multicast pair of the run's own, or the CAN configuration's with --no-emulator)")
-    ap.add_argument("--composed", action="store_true",
-                    help="all nodes in one process on one executor (faster; separate processes are the default)")
+    ap.add_argument("--layout", choices=("separate", "chain", "composed"), default="separate",
+                    help="the processes: separate = one per node (the default); chain = the control chain "
+                         "(estimator, DIA, servos) in one process, the topics between them handed over by a "
+                         "direct call; composed = every node in one process")
+    ap.add_argument("--composed", action="store_true", help="the same as --layout composed")
     ap.add_argument("--split", action="store_true",
                     help="two hosts: the vehicle computer (plant, estimator, servos) and the desk computer "
                          "(trajectory, DIA, recorder) in two network namespaces joined by a veth pair, with "
@@ -90,13 +93,15 @@ def options_from_args(args):
                       closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
                       plant_mu=plant_mu, floor_patches=tuple(p for p in patches if p), params_file=args.params,
                       bag=args.bag, record=not args.no_record,
-                      force=args.force, settle=args.settle, composed=args.composed,
+                      force=args.force, settle=args.settle, layout="composed" if args.composed else args.layout,
                       scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject),
                       emulator=not args.no_emulator, can_interface=args.can_interface,
                       can_channels=tuple(args.can_channel), split=args.split, measure_hops=args.measure_hops,
                       rate=args.rate, run_dir=args.run_dir)
 
 
+LAYOUT_TEXT = {"separate": ", one process per node", "chain": ", control chain in one process",
+               "composed": ", composed (one process)"}
 REALTIME_TOLERANCE = 0.001   # a realtime run with more samples late, missing or skipped completed with faults
 
 
@@ -113,7 +118,7 @@ def run_and_report(opts, title="run"):
     if result.get("plant_latched"):
         problems.append(result["plant_latched"])
     rows = [("manoeuvre", run.trajectory.name),
-            ("mode", opts.mode + (", composed (one process)" if opts.composed else ", one process per node")
+            ("mode", opts.mode + LAYOUT_TEXT[opts.layout]
              + (", SCHED_FIFO, critical path pinned" if run.realtime else "")),
             ("simulated / wall time", f"{result['sim_time']:.2f} s / {result['wall']:.2f} s"),
             ("real-time factor", f"{result['rtf']:.2f}"),

@@ -25,7 +25,9 @@ CONFIGS = (
     ("separate processes, recording, chain SCHED_FIFO", dict(record=True, scheduling="auto")),
     ("separate processes, recording, default priority", dict(record=True, scheduling="default")),
     ("separate processes, no recording, chain SCHED_FIFO", dict(record=False, scheduling="auto")),
-    ("composed (one process), no recording", dict(record=False, composed=True)),
+    ("control chain in one process, recording, SCHED_FIFO", dict(record=True, layout="chain")),
+    ("composed (one process), no recording", dict(record=False, layout="composed")),
+    ("composed (one process), recording", dict(record=True, layout="composed")),
 )
 
 
@@ -57,7 +59,7 @@ def main() -> int:
                     cpu.setdefault(node, []).append(share)
                 print(f"  {name}: run {len(rtf)}/{REPEATS} real-time factor {rtf[-1]:.2f} (host steal "
                       f"{100 * steal[-1]:.0f} %)", flush=True)
-            if options.get("scheduling") == "auto" and not options.get("composed") and not realtime:
+            if options.get("scheduling") == "auto" and options.get("layout") != "composed" and not realtime:
                 name += " (SCHED_FIFO not permitted: default priority)"
             shares = ", ".join(f"{n.replace('_node', '')} {100 * statistics.median(v):.0f} %"
                                for n, v in cpu.items())

@@ -31,10 +31,12 @@ REPEATS = int(os.environ.get("AGV_BENCH_REPEATS", "5"))
 
 CONFIGS = (
     ("400 Hz, separate processes", dict(), False),
-    ("400 Hz, composed (one process)", dict(composed=True), False),
+    ("400 Hz, control chain in one process", dict(layout="chain"), False),
+    ("400 Hz, composed (one process)", dict(layout="composed"), False),
     ("800 Hz, separate processes", dict(rate=800.0), False),
-    ("800 Hz, composed (one process)", dict(rate=800.0, composed=True), False),
+    ("800 Hz, control chain in one process", dict(rate=800.0, layout="chain"), False),
     ("400 Hz, separate processes, one CPU hog beside", dict(), True),
+    ("400 Hz, control chain in one process, one CPU hog beside", dict(layout="chain"), True),
 )
 
 

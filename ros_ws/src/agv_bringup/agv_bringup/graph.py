@@ -28,7 +28,8 @@ from .processes import NodeProcesses
 from .procstat import machine_cpu_times, steal_share
 from .run_params import RunError, build_trajectory, node_parameters
 from .scheduling import watch_from_above
-from .spec import GRAPH, REQUIRED_MATCHES, NodeSpec, RunInterrupted, RunOptions, chain_of, graph_of
+from .spec import (GRAPH, REQUIRED_MATCHES, NodeSpec, RunInterrupted, RunOptions, chain_of, graph_of,
+                   in_process_subscribers, process_groups)
 
 __all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
 
@@ -99,7 +100,8 @@ class GraphRun:
                     continue                     # the estimator was told not to estimate it
                 p, s = need.get(topic, (1, 0))
                 need[topic] = (p, s + 1)
-        return [(t, p, s) for t, (p, s) in need.items()]
+        local = in_process_subscribers(self.opts.layout)     # not in the DDS graph
+        return [(t, p, s - local.get(t, 0)) for t, (p, s) in need.items()]
 
     def check_alive(self) -> None:
         if self.interrupted is not None:
@@ -137,7 +139,8 @@ class GraphRun:
 
         os.environ["ROS_DOMAIN_ID"] = self.env["ROS_DOMAIN_ID"]
         prefix_of = (lambda spec: self.hosts.prefix(spec.host)) if self.hosts is not None else None
-        self.processes.start(self.nodes(), self.params, self.opts.composed, prefix_of)
+        groups = process_groups(self.nodes(), self.opts.layout)
+        self.processes.start(groups, self.params, prefix_of)
         ctx = rclpy.Context()
         rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         names = {n.status_name: n.name for n in self.nodes()}
@@ -145,7 +148,7 @@ class GraphRun:
                                                self.trajectory.dt, stall_s=self.opts.stall_timeout)
         links: dict[str, dict] = {}
         restore_scheduling = lambda: None  # noqa: E731
-        state = {"err": 0.0, "recorder": [], "hops": {}}
+        state = {"err": 0.0, "recorder": [], "hops": {}, "diagnostics": 0}
         failure = None
         try:
             mon = rclpy.create_node("agv_run_monitor", context=ctx)
@@ -153,6 +156,7 @@ class GraphRun:
             ex.add_node(mon)
 
             def on_diag(msg):
+                state["diagnostics"] += 1
                 for st in msg.status:
                     values = {kv.key: kv.value for kv in st.values}
                     node = names.get(st.name)
@@ -184,7 +188,7 @@ class GraphRun:
                 # test suite (the simulator without a heartbeat for 1.5 s; cause not found).
                 scheduling = "default"
                 self.say("--measure-hops: every node at the default priority (as in a --split run)")
-            self.realtime = self.processes.schedule(self.nodes(), scheduling, self.opts.composed)
+            self.realtime = self.processes.schedule(groups, scheduling)
             if self.realtime:
                 # The monitor above the chain it watches: at normal priority, RT throttling leaves
                 # it (and a fault injector sharing its interpreter lock) a few percent of a CPU in
@@ -204,8 +208,15 @@ class GraphRun:
             while not live.finished:
                 self.check_alive()
                 ex.spin_once(timeout_sec=0.05)
-                for _ in range(64):            # every diagnostic that waits, before judging liveness
+                # Every diagnostic that waits, before judging liveness: until a spin takes none. A
+                # spin that finds nothing still costs 0.14 ms here, and the monitor runs above the
+                # chain: 64 of them every 50 ms took 9 ms of a CPU from the simulator, whose
+                # realtime ticks then came 8 ms late (12 % of a J-turn's samples lost).
+                for _ in range(64):
+                    before = state["diagnostics"]
                     ex.spin_once(timeout_sec=0.0)
+                    if state["diagnostics"] == before:
+                        break
                 reason = live.check()
                 if reason is not None:
                     latched = live.latched_stop()     # the vehicle's own stop comes first: it is the cause

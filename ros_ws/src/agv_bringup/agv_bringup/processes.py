@@ -38,25 +38,31 @@ class NodeProcesses:
         self.logs: dict[str, Path] = {}
         self.exit_codes: dict[str, int | None] = {}
 
-    def start(self, specs, params: dict, composed: bool, prefix_of=None) -> None:
-        """Write each node's parameter file and start it (or all in one composed process);
-        ``prefix_of(spec)`` is the command that starts it on its host (--split)."""
+    def start(self, groups, params: dict, prefix_of=None) -> None:
+        """Write each node's parameter file and start each process of ``groups``
+        (agv_bringup.spec.process_groups: a node's own, or several composed in one);
+        ``prefix_of(spec)`` is the command that starts a node on its host (--split)."""
         (self.run_dir / "params").mkdir(parents=True, exist_ok=True)
-        pfiles = []
-        for spec in specs:
-            pfile = self.run_dir / "params" / f"{spec.name}.yaml"
-            pfile.write_text(yaml.safe_dump({spec.name: {"ros__parameters": params[spec.name]}}))
-            pfiles.append(pfile)
-            if not composed:
+        pfiles = {}
+        for group in groups:
+            for spec in group.nodes:
+                pfile = self.run_dir / "params" / f"{spec.name}.yaml"
+                pfile.write_text(yaml.safe_dump({spec.name: {"ros__parameters": params[spec.name]}}))
+                pfiles[spec.name] = pfile
+        for group in groups:
+            if not group.composed:
+                spec = group.nodes[0]
                 prefix = prefix_of(spec) if prefix_of is not None else []
                 self.launch(spec.name, [*prefix, node_executable(spec.package, spec.executable), "--ros-args",
-                                        "--params-file", str(pfile)])
-        if composed:
-            args = [node_executable("agv_bringup", "composed_graph"), "--nodes",
-                    ",".join(n.name for n in specs), "--ros-args"]
-            for f in pfiles:
-                args += ["--params-file", str(f)]
-            self.launch("composed_graph", args)
+                                        "--params-file", str(pfiles[spec.name])])
+                continue
+            args = [node_executable("agv_bringup", "composed_graph"), "--nodes", ",".join(n.name for n in group.nodes)]
+            if group.links:
+                args += ["--local-links", ",".join(group.links)]
+            args.append("--ros-args")
+            for spec in group.nodes:
+                args += ["--params-file", str(pfiles[spec.name])]
+            self.launch(group.name, args)
         self.say(f"started {len(self.procs)} node processes (ROS_DOMAIN_ID {self.env['ROS_DOMAIN_ID']}); "
                  f"logs in {self.run_dir}")
 
@@ -67,22 +73,24 @@ class NodeProcesses:
             self.procs[name] = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
                                                 start_new_session=True)
 
-    def schedule(self, specs, scheduling: str, composed: bool) -> bool:
+    def schedule(self, groups, scheduling: str) -> bool:
         """Once every node is up (imports, compilation and discovery ran at normal priority), put
-        the nodes under SCHED_FIFO at their priorities and pin the critical path to the CPUs in
-        turn, as a real-time deployment would (agv_bringup.scheduling). True when it did."""
-        if scheduling == "default" or composed:
+        the processes under SCHED_FIFO at their priorities and pin the critical path to the CPUs in
+        turn, as a real-time deployment would (agv_bringup.scheduling). True when it did. A graph
+        composed whole into one process stays at normal priority: under SCHED_FIFO it would hold a
+        CPU against everything else (the runner's monitor included)."""
+        if scheduling == "default" or (len(groups) == 1 and groups[0].composed):
             return False
-        chain = [n for n in specs if n.priority > 0]
-        realtime = all(promote_to_realtime(self.procs[n.name].pid, n.priority) for n in chain)
+        chain = [g for g in groups if g.priority > 0]
+        realtime = all(promote_to_realtime(self.procs[g.name].pid, g.priority) for g in chain)
         if realtime:
-            self.say("SCHED_FIFO priorities: " + ", ".join(f"{n.name} {n.priority}" for n in chain))
+            self.say("SCHED_FIFO priorities: " + ", ".join(f"{g.name} {g.priority}" for g in chain))
             cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
             pinned = []
-            for n in chain:
-                cpu = None if n.path_position is None else chain_cpus(n.path_position, cpus)
-                if cpu is not None and pin_to_cpu(self.procs[n.name].pid, cpu):
-                    pinned.append(f"{n.name} CPU {cpu}")
+            for g in chain:
+                cpu = None if g.path_position is None else chain_cpus(g.path_position, cpus)
+                if cpu is not None and pin_to_cpu(self.procs[g.name].pid, cpu):
+                    pinned.append(f"{g.name} CPU {cpu}")
             if pinned:
                 self.say("critical path pinned: " + ", ".join(pinned))
         elif scheduling == "realtime":

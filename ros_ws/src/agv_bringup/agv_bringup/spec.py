@@ -9,8 +9,9 @@ from dataclasses import dataclass, field
 from .run_params import RunError
 from .scheduling import AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY
 
-__all__ = ["BRIDGE_PLANT", "CHAIN", "GRAPH", "NodeSpec", "REQUIRED_MATCHES", "RunError", "RunInterrupted",
-           "RunOptions", "STOP_GRACE_S", "chain_of", "graph_of"]
+__all__ = ["BRIDGE_PLANT", "CHAIN", "CHAIN_LINKS", "CONTROL_CHAIN", "GRAPH", "LAYOUTS", "NodeSpec", "ProcessGroup",
+           "REQUIRED_MATCHES", "RunError", "RunInterrupted", "RunOptions", "STOP_GRACE_S", "chain_of", "graph_of",
+           "in_process_subscribers", "process_groups"]
 
 
 class RunInterrupted(RunError):
@@ -69,6 +70,51 @@ def graph_of(plant: str, emulator: bool = True) -> tuple:
 def chain_of(plant: str) -> tuple:
     return CHAIN if plant == "sim" else ("hw_bridge_node",) + CHAIN[1:]
 
+# --layout chain: the control chain's nodes in one process, the topics between them carried by a
+# direct call (agv_common.wire.LocalLinks): a sample then wakes two processes (simulator, chain)
+# instead of four. The plant, the trajectory and the recorder keep their own processes.
+CONTROL_CHAIN = ("estimator_node", "dia_node", "servo_node")
+CHAIN_LINKS = ("/agv/state_estimate", "/agv/friction_estimate", "/agv/wheel_references")
+LAYOUTS = ("separate", "chain", "composed")
+
+
+@dataclass(frozen=True)
+class ProcessGroup:
+    """One process of a run: a node's own (``composed`` False) or several nodes on one executor
+    (agv_bringup.composed, with ``links`` carried in the process)."""
+    name: str
+    nodes: tuple
+    composed: bool = False
+    links: tuple = ()
+
+    @property
+    def priority(self) -> int:
+        return max(n.priority for n in self.nodes)
+
+    @property
+    def path_position(self) -> int | None:
+        positions = [n.path_position for n in self.nodes if n.path_position is not None]
+        return min(positions) if positions else None
+
+
+def process_groups(specs, layout: str) -> list:
+    """The processes of a run of ``specs`` in ``layout``: one per node (separate), the control chain
+    in one (chain), or all in one (composed)."""
+    if layout == "composed":
+        return [ProcessGroup("composed_graph", tuple(specs), True)]
+    chain = tuple(n for n in specs if layout == "chain" and n.name in CONTROL_CHAIN)
+    groups = [ProcessGroup(n.name, (n,)) for n in specs if n not in chain]
+    if chain:
+        groups.append(ProcessGroup("control_chain", chain, True, CHAIN_LINKS))
+    return groups
+
+
+def in_process_subscribers(layout: str) -> dict:
+    """{topic: subscriptions served in their publisher's process} of ``layout``: they do not show
+    in the DDS graph (each linked topic has one reader in the chain: the DIA or the servos)."""
+    return {topic: 1 for topic in CHAIN_LINKS} if layout == "chain" else {}
+
+
 # (topic, publishers, subscribers) that must be matched before the start.
 REQUIRED_MATCHES = (
     ("/clock", 1, 1), ("/agv/reference", 1, 1), ("/agv/state_estimate", 1, 1),
@@ -99,7 +145,7 @@ class RunOptions:
     settle: float = 1.0
     run_dir: str = ""
     quiet: bool = False
-    composed: bool = False        # all nodes in one process (one executor) instead of one each
+    layout: str = "separate"      # separate: a process per node; chain: the control chain in one; composed: all in one
     split: bool = False           # vehicle and desk nodes on two hosts (network namespaces) joined by a link
     measure_hops: bool = False    # report the per-hop DDS latency of every subscription (on with split)
     scheduling: str = "auto"      # control chain under SCHED_FIFO: auto (when allowed) | realtime | default
@@ -108,6 +154,11 @@ class RunOptions:
     stall_timeout: float = 1.5    # lockstep: no progress for this long (wall) fails the run
     rate: float = 0.0             # the loop's sample rate [Hz] (0: the vehicle parameters' own, 400)
     overrides: dict = field(default_factory=dict)   # {node_name: {param: value}} for tests and tools
+
+    @property
+    def composed(self) -> bool:
+        """Every node in one process."""
+        return self.layout == "composed"
 
     @property
     def sample_rate(self) -> float:
@@ -134,8 +185,10 @@ class RunOptions:
             (self.mode in ("lockstep", "realtime"), f"mode '{self.mode}' is not lockstep or realtime"),
             (self.plant in ("sim", "bridge"), f"plant '{self.plant}' is not sim or bridge"),
             (self.plant == "bridge" or not self.inject, "faults are injected by the vehicle emulator: --plant bridge"),
-            (self.plant == "sim" or not self.composed, "--composed runs the simulator, not the bridge"),
-            (not (self.split and self.composed), "--split puts the nodes on two hosts; --composed in one process"),
+            (self.layout in LAYOUTS, f"layout '{self.layout}' is not one of {', '.join(LAYOUTS)}"),
+            (self.plant == "sim" or self.layout != "composed", "--composed runs the simulator, not the bridge"),
+            (not (self.split and self.layout != "separate"),
+             "--split puts the nodes on two hosts, each in its own process (--layout separate)"),
             (self.emulator or not self.inject, "faults are injected by the vehicle emulator (not with --no-emulator)"),
             (self.can_interface in ("udp_multicast", "socketcan", "virtual"),
              f"CAN interface '{self.can_interface}' is not udp_multicast, socketcan or virtual"),

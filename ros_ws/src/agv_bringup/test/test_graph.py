@@ -107,6 +107,40 @@ def test_graph_and_in_process_runner_agree(lane_change_run):
     assert np.abs(metrics.wrap(truth_g[:, 2] - truth_p[:, 2])).max() < 1e-9
 
 
+def raw_by_stamp(bag: Path, topics) -> dict:
+    """{topic: {header stamp: CDR bytes}} of a bag (a sample offered again keeps its last copy)."""
+    from rosbags.rosbag2 import Reader
+    from agv_common.wire import LayoutDecoder
+    out = {t: {} for t in topics}
+    with Reader(bag) as reader:
+        conns = [c for c in reader.connections if c.topic in topics]
+        decoders = {c.topic: LayoutDecoder(c.msgtype) for c in conns}
+        for conn, _, raw in reader.messages(connections=conns):
+            out[conn.topic][decoders[conn.topic].decode(raw).stamp_ns] = bytes(raw)
+    return out
+
+
+def test_control_chain_in_one_process_is_bit_identical_to_separate_processes(lane_change_run, tmp_path):
+    """--layout chain hands the estimate and the wheel references over by a direct call: the same
+    bytes, so every message of the loop is the same, to the bit, as with a process per node."""
+    _, separate = lane_change_run
+    opts = RunOptions(manoeuvre="lane_change", bag=str(tmp_path / "bag"), run_dir=str(tmp_path / "run"),
+                      duration=3.0, quiet=True, layout="chain")
+    run = GraphRun(opts, ROOT)
+    chain = run.run()
+    assert set(chain["exit_codes"]) == {"plant_sim_node", "trajectory_node", "control_chain", "recorder_node"}
+    assert all(code in LEFT_BY_ITSELF for code in chain["exit_codes"].values()), chain["exit_codes"]
+    # (/agv/dia/status is left out: it carries the solve time, which is measured.)
+    topics = ("/agv/state_estimate", "/agv/friction_estimate", "/agv/wheel_references", "/agv/actuator_command",
+              "/agv/servos/status", "/agv/sim/ground_truth")
+    a, b = raw_by_stamp(Path(separate["bag"]), topics), raw_by_stamp(Path(chain["bag"]), topics)
+    for topic in topics:
+        assert len(a[topic]) >= 1200, topic
+        differ = [t for t in a[topic] if a[topic][t] != b[topic].get(t)]
+        assert a[topic].keys() == b[topic].keys() and not differ, (topic, differ[:3])
+    assert sum(r["missing"] for r in metrics.recorder_report(Path(chain["bag"])).values()) == 0
+
+
 def test_killing_a_node_fails_fast_and_leaves_a_readable_bag(tmp_path):
     opts = RunOptions(manoeuvre="j_turn", bag=str(tmp_path / "bag"), run_dir=str(tmp_path / "run"), quiet=True)
     run = GraphRun(opts, ROOT)

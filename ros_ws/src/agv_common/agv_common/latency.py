@@ -4,18 +4,40 @@ answers that sample came back. No ROS; the simulator and the CANopen bridge keep
 
 from __future__ import annotations
 
-from collections import deque
+from collections import OrderedDict, deque
 
 import numpy as np
 
 
 class LatencyRecorder:
-    """The newest ``keep`` latencies [s] and the largest of all."""
+    """The newest ``keep`` latencies [s] and the largest of all. ``sent``/``answered`` pair a
+    sample with its answer by the sample's stamp, over the newest ``window`` samples sent: a
+    command that comes after the next sample went out still counts, with its whole latency (the
+    tail that matters), and a sample answered twice counts once."""
 
-    def __init__(self, keep: int = 100_000):
+    def __init__(self, keep: int = 100_000, window: int = 64):
         self.values: deque = deque(maxlen=keep)
         self.largest = 0.0
         self.count = 0
+        self.window = window
+        self._sent: OrderedDict = OrderedDict()      # stamp -> wall time it went out [s]
+
+    def sent(self, stamp: int, now: float) -> None:
+        """Sample ``stamp`` went out at wall time ``now`` [s] (a sample sent again keeps its first time)."""
+        if stamp in self._sent:
+            return
+        self._sent[stamp] = now
+        while len(self._sent) > self.window:
+            self._sent.popitem(last=False)
+
+    def answered(self, stamp: int, now: float) -> bool:
+        """The answer to sample ``stamp`` came at wall time ``now``: its latency is kept; False
+        when the sample is not (or no longer) waiting for its answer."""
+        sent = self._sent.pop(stamp, None)
+        if sent is None:
+            return False
+        self.add(now - sent)
+        return True
 
     def add(self, seconds: float) -> None:
         self.values.append(seconds)

@@ -131,25 +131,76 @@ class FieldsEncoder:
         return self.layout.encode(stamp_ns, floats, [fields[name] for name in self._other_fields])
 
 
+class LocalLinks:
+    """The topics a process carries between its own nodes by a direct call (``link_locally``): the
+    composed control chain (agv_bringup.composed) hands the estimate to the DIA and the wheel
+    references to the servos this way, instead of a DDS delivery that wakes the process again and
+    takes the message a second time.
+
+    A publisher of a linked topic calls the take of each subscription of that topic in the process
+    with the same CDR bytes first, then publishes them on DDS for every other process (the recorder,
+    ``ros2 topic echo``): so the subscriber sees exactly the bytes a DDS delivery would give it, and
+    the chain's command goes out before the recordings of its intermediate results. A subscription
+    of a linked topic makes no DDS subscription, so another process's publisher of that topic is
+    not heard in this process (the chain's own estimator is its one source of estimates)."""
+
+    def __init__(self):
+        self.topics: frozenset = frozenset()
+        self.takes: dict[str, list] = {}
+
+    def link(self, topic_names) -> None:
+        """Link ``topic_names`` from now on (the takes registered so far are forgotten)."""
+        self.topics = frozenset(topic_names)
+        self.takes = {}
+
+    def takes_of(self, topic: str) -> list | None:
+        """The (shared, growing) list of the in-process takes of ``topic``; None when not linked."""
+        return self.takes.setdefault(topic, []) if topic in self.topics else None
+
+
+LOCAL_LINKS = LocalLinks()
+
+
+def link_locally(topic_names) -> None:
+    """Carry ``topic_names`` between the nodes of this process by direct calls (:class:`LocalLinks`);
+    call it before the nodes are made."""
+    LOCAL_LINKS.link(topic_names)
+
+
+class LocalSubscription:
+    """What a subscription of a locally linked topic returns in place of an rclpy Subscription."""
+
+    def __init__(self, topic: str, take):
+        self.topic_name = topic
+        self.callback = take
+
+
 class WirePublisher:
     """A publisher of the loop's CDR bytes on ``topic`` (the topic's type is the rclpy class):
     ``send(stamp_ns, **fields)`` encodes a flat message with the publisher's
-    :class:`FieldsEncoder`, ``publish_bytes`` takes the bytes of any encoder of this module."""
+    :class:`FieldsEncoder`, ``publish_bytes`` takes the bytes of any encoder of this module. On a
+    locally linked topic (:class:`LocalLinks`) the bytes reach the process's own subscriptions by a
+    direct call first."""
 
     def __init__(self, node, ros_cls, topic: str, qos_profile):
         self._ros_cls, self._encoder = ros_cls, None
         self._pub = node.create_publisher(ros_cls, topic, qos_profile)
+        self._local_takes = LOCAL_LINKS.takes_of(topic)
 
     def publish_bytes(self, data: bytes) -> None:
+        if self._local_takes:
+            for take in self._local_takes:
+                take(data)
         self._pub.publish(data)
 
     def send(self, stamp_ns: int, **fields) -> None:
         if self._encoder is None:
             self._encoder = FieldsEncoder(self._ros_cls)
-        self._pub.publish(self._encoder.encode(stamp_ns, **fields))
+        self.publish_bytes(self._encoder.encode(stamp_ns, **fields))
 
     def get_subscription_count(self) -> int:
-        return self._pub.get_subscription_count()
+        """Its matched DDS readers plus the subscriptions of this process it calls directly."""
+        return self._pub.get_subscription_count() + len(self._local_takes or ())
 
 
 class LayoutDecoder:
@@ -201,6 +252,10 @@ def _raw_subscription(node, ros_cls, topic, decode, callback, qos_profile, on_er
             return
         callback(msg)
 
+    local_takes = LOCAL_LINKS.takes_of(topic)
+    if local_takes is not None:        # delivered by this process's own publisher (LocalLinks)
+        local_takes.append(take)
+        return LocalSubscription(topic, take)
     if hops.enabled():                 # the DDS stamps of each message, for the per-hop latency
         meter = hops.meter_of(node)
 

@@ -135,7 +135,6 @@ class HardwareBridge:
                            missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0)
         self.last_imu = None
         self.imu_missing_run = 0
-        self.sync_sent_at: float | None = None
         self.last_command_stamp_ns: int | None = None
         self.latency = LatencyRecorder()           # SYNC to the command of its sample written [s]
         self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
@@ -301,7 +300,7 @@ class HardwareBridge:
             self.imu = None
             self.magnet = None
         counter = self.k % SYNC_COUNTER_MAX + 1
-        self.sync_sent_at = time.monotonic()
+        self.latency.sent(self.k * self.dt_ns, time.monotonic())
         for name, net in self.networks.items():
             self.send(name, self.cfg.sync_cob_id, bytes([counter]))
 
@@ -484,8 +483,7 @@ class HardwareBridge:
         self.counts["commands"] += 1
         self.last_command_k = stamp_ns // self.dt_ns      # the sample it answers: staleness counts from there
         self.last_command_stamp_ns = stamp_ns
-        if self.sync_sent_at is not None:
-            self.latency.add(time.monotonic() - self.sync_sent_at)
+        self.latency.answered(stamp_ns, time.monotonic())
         if self.latched:
             self.write_quick_stop()
             return None

@@ -34,6 +34,7 @@ from agv_vehicle import load_vehicle_params
 
 from .plant import (PATCH_FORMAT, Plant, PlantSettings, controlled_stop_motor_torque,
                     controlled_stop_torques, floor_patches_from)
+from .realtime import RealtimeGrid
 from .sensors import Sensors, sensor_settings_from
 
 PARAMS = (
@@ -125,12 +126,11 @@ class PlantSimNode(Node):
                            overruns=0, republished=0, stops=0)
         self.stopping = False
         self.stop_reason: str | None = None     # why the vehicle is being stopped (said once)
-        self.realtime_origin = 0.0              # realtime: wall time of simulated t = 0
+        self.grid = RealtimeGrid(params.control.sample_time)   # realtime: the wall-clock grid
         self.first_offer = None                 # realtime: wall times sample 0 was first / last offered
         self.last_offer = 0.0
         self.stopping_done = False
         self.latency = LatencyRecorder(keep=20_000)   # realtime: sample published -> its command back [s]
-        self.published = (None, 0.0)            # (stamp, wall time) of the newest sample published
         self.last_sample = None
         self.create_timer(0.05, self.on_watchdog)
         if not self.lockstep:
@@ -156,7 +156,8 @@ class PlantSimNode(Node):
             self.pub_magnet.publish_bytes(enc["magnet"].encode(t_ns, s.magnet, magnet_cov))
         self.pub_clock.publish_bytes(enc["clock"].encode(t_ns))
         self.pub_truth.publish_bytes(enc["truth"].encode(t_ns, st.pose, st.body_velocity))
-        self.published = (t_ns, time.monotonic())
+        if not self.lockstep:
+            self.latency.sent(t_ns, time.monotonic())
         self.pub_state.send(
             t_ns, kappa=st.kappa, alpha=st.alpha, fx=out.fx, fy=out.fy, fz=out.fz, omega=st.omega,
             delta=st.delta, drive_torque=st.drive_torque, steer_torque=st.steer_torque,
@@ -196,8 +197,8 @@ class PlantSimNode(Node):
             return
         try:
             drive, steer = self.validate(msg)
-            if not self.lockstep and stamp == self.published[0] and stamp != self.last_valid_stamp:
-                self.latency.add(time.monotonic() - self.published[1])
+            if not self.lockstep:
+                self.latency.answered(stamp, time.monotonic())
             self.hold_mode = msg["mode"] == ActuatorCommand.MODE_HOLD
             self.last_valid = (drive, steer)
             self.last_valid_stamp = stamp
@@ -333,22 +334,21 @@ class PlantSimNode(Node):
                 self.publish_sample()   # offer the sample again (a message may have been lost)
 
     MAX_CATCH_UP = 8     # realtime: at most this many steps on one late timer tick
-
     def on_realtime_tick(self) -> None:
         """Step as many samples as the wall clock asks since the start (a late tick catches up, up
         to MAX_CATCH_UP steps; beyond that the samples are counted as overruns and the clock is
         re-anchored), then publish the newest sample only: an overloaded host shows as gaps in
-        the sensor stamps, not as simulated time falling behind the wall clock."""
+        the sensor stamps, not as simulated time falling behind the wall clock. The ticks fall
+        mid-sample (agv_plant_sim.realtime.RealtimeGrid)."""
         if not self.start_requested or self.finished():
             return
         now = time.monotonic()
-        dt = self.dt_ns * 1e-9
         if not self.started:
             if not self.first_sample_answered(now):
                 return
             self.started = True
-            self.realtime_origin = now - self.k * dt
-        due = int((now - self.realtime_origin) / dt) + 1
+            self.grid.anchor(now, self.k)
+        due = self.grid.due(now)
         steps = 0
         while self.k < due and steps < self.MAX_CATCH_UP and not self.finished():
             if self.last_valid is None or self.k * self.dt_ns - self.last_valid_stamp > self.dt_ns:
@@ -360,7 +360,7 @@ class PlantSimNode(Node):
             if self.throttle.due("overrun"):
                 self.get_logger().warn(f"realtime: {due - self.k} samples behind the wall clock after "
                                        f"{steps} catch-up steps: skipped ({self.counts['overruns']} so far)")
-            self.realtime_origin = now - (self.k - 1) * dt
+            self.grid.anchor(now, self.k - 1)
         if steps:
             self.publish_sample()
 

@@ -158,15 +158,14 @@ def test_realtime_mode_keeps_wall_time_on_late_ticks():
         sim.on_realtime_tick()                      # no answer within command_timeout: the clock starts
         assert sim.k == 1 and sim.started
         time.sleep(4.5 * dt)
-        origin = sim.realtime_origin
         k0, before = sim.k, time.monotonic()
         sim.on_realtime_tick()                      # late by a few samples: caught up
-        due = int((before - origin) / dt) + 1
+        due = sim.grid.due(before)
         assert sim.k >= min(due, k0 + sim.MAX_CATCH_UP) >= 5
         time.sleep(40 * dt)
-        k0, origin, before = sim.k, sim.realtime_origin, time.monotonic()
+        k0, before = sim.k, time.monotonic()
+        behind = sim.grid.due(before) - k0
         sim.on_realtime_tick()                      # 40 samples late: 8 steps, the rest skipped
-        behind = int((before - origin) / dt) + 1 - k0
         assert sim.k == k0 + sim.MAX_CATCH_UP
         assert sim.counts["overruns"] >= behind - sim.MAX_CATCH_UP >= 20
         k0 = sim.k
