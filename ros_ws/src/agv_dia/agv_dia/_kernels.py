@@ -34,12 +34,21 @@ DiaPoint = namedtuple("DiaPoint", "z r jac model_error alpha dalpha vwx")     # 
 DiaScratch = namedtuple("DiaScratch", "force jf fx fy fade")
 StepRules = namedtuple("StepRules", "max_iterations kappa_max alpha_max aim_room rate_step trust_kappa "
                                     "trust_delta armijo tolerance scale")
+# The fallback iteration's own (apart: every argument of a kernel call costs when it is unpacked).
+FallbackRules = namedtuple("FallbackRules", "levenberg backtrack max_backtracks qp_iterations")
 NewtonWork = namedtuple("NewtonWork", "grad hess chol step lo hi h_history")
+BoxQpWork = namedtuple("BoxQpWork", "h x g p state free sub chol")
 
 
 def dia_point() -> DiaPoint:
     return DiaPoint(np.empty(N_Z), np.empty(N_R), np.empty((N_R, N_Z)), np.empty(3), np.empty(4), np.empty(4),
                     np.empty(4))
+
+
+def box_qp_work(n: int = N_Z) -> BoxQpWork:
+    """Buffers of the fallback QP: its matrix h, its solution x, and the active-set method's own."""
+    return BoxQpWork(np.empty((n, n)), np.empty(n), np.empty(n), np.empty(n), np.zeros(n, np.int64),
+                     np.zeros(n, np.int64), np.empty((n, n)), np.zeros((n, n)))
 
 
 def dia_scratch() -> DiaScratch:
@@ -182,15 +191,15 @@ def step_box(z, z_prev, delta_ideal, alpha, dalpha, rules, lo, hi):
         hi[i] = max(hi[i], 0.0)
 
 
-# Outcomes of newton_phase.
-CONVERGED, MAX_ITERATIONS, NEEDS_FALLBACK, NON_FINITE = 0, 1, 2, 3
+# Outcomes of newton_phase and solve_phase.
+CONVERGED, MAX_ITERATIONS, NEEDS_FALLBACK, NON_FINITE, LINE_SEARCH_FAILED = 0, 1, 2, 3, 4
 
 
 @numba.njit(cache=True)
-def newton_phase(it, point, h, sample, model, rules, work, trial, scratch):
+def newton_phase(it, point, h, sample, model, rules, work, trial, scratch, history_at=0):
     """Gauss-Newton iterations it, it+1, ... < rules.max_iterations from the evaluation ``point``
     (objective h), which is updated in place on each accepted step (work.h_history gets the h of
-    each accepted step); ``trial`` holds the trial evaluations. A step is taken when H is positive
+    each accepted step, from ``history_at`` on); ``trial`` holds the trial evaluations. A step is taken when H is positive
     definite, the step is a descent direction inside the box and Armijo holds on the true h.
     Returns (outcome, iterations, h, accepted steps): CONVERGED (stationary, a step below round-off
     or below the tolerance), MAX_ITERATIONS or NON_FINITE with the iterations counted so far, or
@@ -234,7 +243,7 @@ def newton_phase(it, point, h, sample, model, rules, work, trial, scratch):
         point.dalpha[:] = trial.dalpha
         point.vwx[:] = trial.vwx
         h = h_t
-        work.h_history[steps] = h
+        work.h_history[history_at + steps] = h
         steps += 1
         it += 1
         small = True
@@ -248,6 +257,81 @@ def newton_phase(it, point, h, sample, model, rules, work, trial, scratch):
         if small:
             return CONVERGED, it, h, steps
     return MAX_ITERATIONS, it, h, steps
+
+
+@numba.njit(cache=True)
+def take_trial(point, trial):
+    """The trial evaluation becomes the current point (copied into its arrays)."""
+    point.z[:] = trial.z
+    point.r[:] = trial.r
+    point.jac[:, :] = trial.jac
+    point.model_error[:] = trial.model_error
+    point.alpha[:] = trial.alpha
+    point.dalpha[:] = trial.dalpha
+    point.vwx[:] = trial.vwx
+
+
+@numba.njit(cache=True)
+def solve_phase(it, point, h, sample, model, rules, fallback, work, trial, scratch, qp, tally, resume):
+    """The solver's iterations it, it+1, ... < rules.max_iterations: the Gauss-Newton iterations
+    (newton_phase) and, where a Newton step is not taken, the fallback iteration compiled: the QP
+    min 1/2 s^T (H + lambda I) s + grad^T s in the step box (lambda = levenberg * trace(H) / n),
+    solved exactly by box_qp, then the Armijo line search on the true h along its step. ``point``
+    is updated in place; work.h_history gets the h of every accepted step from 0 on; ``tally`` (int
+    array of 3) counts the Newton steps, the fallback steps and the fallback QPs set up.
+
+    ``resume``: newton_phase has just returned NEEDS_FALLBACK at iteration ``it`` (work is set), so
+    the first iteration is the fallback one (the solver calls newton_phase first: the common sample
+    never needs this kernel, and a call with these arguments costs 6 us).
+
+    Returns (outcome, iterations, h): CONVERGED, MAX_ITERATIONS, NON_FINITE, LINE_SEARCH_FAILED, or
+    NEEDS_FALLBACK when box_qp gave up at iteration ``iterations`` (work.grad, hess, lo, hi and qp.h
+    are set: the caller solves that QP with OSQP and goes on)."""
+    n = point.z.shape[0]
+    taken = 0
+    h_now = h
+    while it < rules.max_iterations:
+        if not resume:
+            outcome, it, h_now, steps = newton_phase(it, point, h_now, sample, model, rules, work, trial,
+                                                     scratch, taken)
+            taken += steps
+            tally[0] += steps
+            if outcome != NEEDS_FALLBACK:
+                return outcome, it, h_now
+        resume = False
+        tally[2] += 1
+        hess, grad = work.hess, work.grad
+        trace = 0.0
+        for i in range(n):
+            trace += hess[i, i]
+        reg = fallback.levenberg * max(trace / n, 1e-12)
+        for i in range(n):
+            for j in range(n):
+                qp.h[i, j] = hess[i, j]
+            qp.h[i, i] += reg
+        if box_qp(qp.h, grad, work.lo, work.hi, qp.x, qp, fallback.qp_iterations) < 0:
+            return NEEDS_FALLBACK, it, h_now
+        slope = 0.0
+        for i in range(n):
+            slope += grad[i] * qp.x[i]
+        if -slope <= 1e-12 * (1.0 + h_now):           # at the optimum within round-off
+            return CONVERGED, it + 1, h_now
+        h_t = line_search(point.z, h_now, qp.x, slope, sample, model, rules, fallback, trial, scratch)
+        if not math.isfinite(h_t):
+            return LINE_SEARCH_FAILED, it + 1, h_now
+        small = True
+        for i in range(n):
+            if abs(trial.z[i] - point.z[i]) / rules.scale[i] >= rules.tolerance:
+                small = False
+        take_trial(point, trial)
+        h_now = h_t
+        work.h_history[taken] = h_now
+        taken += 1
+        tally[1] += 1
+        it += 1
+        if small:
+            return CONVERGED, it, h_now
+    return MAX_ITERATIONS, it, h_now
 
 
 ReferenceMotion = namedtuple("ReferenceMotion", "psi xd yd r ax ay r_dot")   # world-frame reference
@@ -293,3 +377,107 @@ def reference_kinematics(ref, x_w, y_w, rules, previous, backwards, out):
             backwards[i] = back[i]
         direction[i] = -1.0 if backwards[i] else 1.0
         align[i] = min(max(1.0 - speed / low_speed, 0.0), 1.0)
+
+
+# Bound states of the box QP's variables.
+FREE, AT_LOWER, AT_UPPER = 0, -1, 1
+
+
+@numba.njit(cache=True)
+def box_qp(hess, grad, lo, hi, x, work, max_iterations):
+    """The exact minimiser x of 1/2 x^T hess x + grad^T x subject to lo <= x <= hi (hess symmetric
+    positive definite, lo <= 0 <= hi) by the primal active-set method (Nocedal & Wright, Numerical
+    Optimization, 16.5) from x = 0: the Newton step of the free variables, shortened at the first
+    bound it meets (which joins the active set), and, where the step is zero, the bound whose
+    multiplier has the wrong sign leaves it. Returns the iterations taken, or -1 when a reduced
+    Hessian is not positive definite or ``max_iterations`` run out (the caller falls back to OSQP)."""
+    n = grad.shape[0]
+    g, p, state, free, sub, chol = work.g, work.p, work.state, work.free, work.sub, work.chol
+    scale = 0.0
+    for i in range(n):
+        x[i] = 0.0
+        state[i] = FREE
+        scale = max(scale, abs(grad[i]))
+    on_minimiser = False    # x minimises over the working set (the last step was a full one)
+    for it in range(max_iterations):
+        for i in range(n):                   # the gradient at x
+            v = grad[i]
+            for j in range(n):
+                v += hess[i, j] * x[j]
+            g[i] = v
+        m = 0
+        for i in range(n):
+            if state[i] == FREE:
+                free[m] = i
+                m += 1
+        step_size = 0.0
+        if m > 0 and not on_minimiser:       # the Newton step of the free variables: sub p = -g
+            for a in range(m):
+                for b in range(m):
+                    sub[a, b] = hess[free[a], free[b]]
+            pivot = 0.0
+            for a in range(m):
+                pivot = max(pivot, sub[a, a])
+            if not cholesky(sub[:m, :m], chol[:m, :m], 1e-14 * pivot):
+                return -1
+            for a in range(m):
+                v = -g[free[a]]
+                for k in range(a):
+                    v -= chol[a, k] * p[k]
+                p[a] = v / chol[a, a]
+            for a in range(m - 1, -1, -1):
+                v = p[a]
+                for k in range(a + 1, m):
+                    v -= chol[k, a] * p[k]
+                p[a] = v / chol[a, a]
+            for a in range(m):
+                step_size = max(step_size, abs(p[a]))
+        if step_size <= 1e-15 * (1.0 + scale):
+            # Stationary on the working set: optimal unless a bound pulls the wrong way.
+            worst, leave = -1e-13 * (1.0 + scale), -1
+            for i in range(n):
+                if state[i] == AT_LOWER and g[i] < worst:
+                    worst, leave = g[i], i
+                elif state[i] == AT_UPPER and -g[i] < worst:
+                    worst, leave = -g[i], i
+            if leave < 0:
+                return it + 1
+            state[leave] = FREE
+            on_minimiser = False
+            continue
+        length, block, bound = 1.0, -1, FREE   # the longest step inside the box, at most the full one
+        for a in range(m):
+            i = free[a]
+            if p[a] < 0.0 and x[i] + p[a] < lo[i]:
+                t = (lo[i] - x[i]) / p[a]
+                if t < length:
+                    length, block, bound = t, i, AT_LOWER
+            elif p[a] > 0.0 and x[i] + p[a] > hi[i]:
+                t = (hi[i] - x[i]) / p[a]
+                if t < length:
+                    length, block, bound = t, i, AT_UPPER
+        length = max(length, 0.0)
+        for a in range(m):
+            x[free[a]] += length * p[a]
+        if block >= 0:                       # onto the bound exactly, and into the working set
+            x[block] = lo[block] if bound == AT_LOWER else hi[block]
+            state[block] = bound
+        on_minimiser = block < 0
+    return -1
+
+
+@numba.njit(cache=True)
+def line_search(z, h, step, slope, sample, model, rules, fallback, trial, scratch):
+    """Backtracking Armijo search along ``step`` from ``z`` (objective h, directional slope
+    ``slope`` < 0): the first t = 1, b, b^2, ... (b = fallback.backtrack) with h(z + t step) <= h +
+    armijo t slope. On success ``trial`` holds that evaluation (with its Jacobian) and its h is
+    returned; NaN when none of fallback.max_backtracks trials is accepted (a non-finite one is not)."""
+    t = 1.0
+    for _ in range(fallback.max_backtracks):
+        for i in range(z.shape[0]):
+            trial.z[i] = z[i] + t * step[i]
+        h_t = evaluate(trial, sample, model, True, scratch)
+        if h_t <= h + rules.armijo * t * slope:
+            return h_t
+        t *= fallback.backtrack
+    return math.nan

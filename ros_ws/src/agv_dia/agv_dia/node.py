@@ -312,7 +312,9 @@ class DiaNode(Node):
         if res.status != "ok":
             self.diag.warn(f"solver: {res.status}", samples=self.samples)
         else:
+            qp = self.dia.solver.qp_counts
             self.diag.ok("allocating", samples=self.samples, fallbacks=self.fallbacks,
+                         fallback_qp_active_set=qp["active_set"], fallback_qp_osqp=qp["osqp"] + qp["osqp_backstop"],
                          failures=self.failures, dropped=self.sync.total_dropped(),
                          steer_flips=self.dia.flips, steer_clipped_to_travel=self.dia.clipped,
                          slip_guarded=self.dia.slip_guarded,

@@ -6,8 +6,10 @@ the true h. Otherwise the fallback solves the convexified, box-constrained QP
 
     min_s 1/2 s^T (H + lambda I) s + grad^T s   s.t.  l <= s <= u
 
-with OSQP (set up once with a fixed sparsity pattern, then only updated and warm-started) and runs
-a backtracking Armijo line search on the true h along it. The box holds |kappa| <= kappa_max, the
+and runs a backtracking Armijo line search on the true h along it. The QP is solved exactly by a
+compiled primal active-set method (``_kernels.box_qp``; eight variables, a few microseconds); OSQP
+(set up once with a fixed sparsity pattern, then only updated and warm-started) solves it where that
+method gives up, and for every fallback with ``fallback_qp="osqp"``. A test holds the two equal. The box holds |kappa| <= kappa_max, the
 linearised |alpha| <= alpha_max, the steer within its aim room of the ideal angle, the steer rate
 |delta - delta_prev| <= rate * Ts and a trust region. Hence h never increases across an accepted step
 and z stays within its bounds. A steer angle outside its aim room (the ideal angle jumped, at rest)
@@ -28,6 +30,8 @@ from .objective import DELTA, N_Z, DiaObjective, Evaluation, SampleContext
 
 
 AIM_MARGIN = math.radians(1.0)   # the steer's room off its ideal angle beyond atan(alpha_max) [rad]
+FALLBACK_QP_SOLVERS = ("active_set", "osqp")
+ACTIVE_SET_ITERATIONS = 4 * N_Z + 8   # the active-set method's cap (it needs at most a few per bound)
 
 
 @dataclass(frozen=True)
@@ -46,6 +50,7 @@ class SolverSettings:
     max_backtracks: int = 12
     levenberg: float = 1e-8          # relative diagonal regularisation of the fallback QP
     fallback: bool = True            # False: pure Newton (full steps, no bounds) for comparisons
+    fallback_qp: str = "active_set"  # the fallback QP's solver: active_set (compiled, OSQP behind it) | osqp
 
     @property
     def aim_room(self) -> float:
@@ -63,6 +68,8 @@ class SolverSettings:
                 raise ValueError(f"solver setting {name} = {v} must be finite and > 0")
         if not 0.0 < self.armijo < 0.5 or not 0.0 < self.backtrack < 1.0:
             raise ValueError("armijo must be in (0, 0.5) and backtrack in (0, 1)")
+        if self.fallback_qp not in FALLBACK_QP_SOLVERS:
+            raise ValueError(f"fallback_qp '{self.fallback_qp}' is not one of {', '.join(FALLBACK_QP_SOLVERS)}")
 
 
 @dataclass
@@ -133,10 +140,15 @@ class DiaSolver:
                                          self._h_steps)
         self._trial = _kernels.dia_point()
         self._scratch = _kernels.dia_scratch()
+        self._qp_work = _kernels.box_qp_work()
+        self.qp_counts = dict(active_set=0, osqp=0, osqp_backstop=0)
         self._rules = _kernels.StepRules(
             int(settings.max_iterations), float(settings.kappa_max), float(settings.alpha_max),
             settings.aim_room, float(settings.steer_rate * objective.ts), float(settings.trust_kappa),
             float(settings.trust_delta), float(settings.armijo), float(settings.tolerance), self.scale)
+        self._fallback_rules = _kernels.FallbackRules(float(settings.levenberg), float(settings.backtrack),
+                                                      int(settings.max_backtracks), ACTIVE_SET_ITERATIONS)
+        self._tally = np.zeros(3, np.int64)
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -149,7 +161,16 @@ class DiaSolver:
         self.solve(np.zeros(N_Z), ctx)
         self._solve_pure_newton(self.objective.evaluate(np.zeros(N_Z), ctx), ctx,
                                 SolveResult(np.zeros(N_Z), 0.0, 0.0, 0, False, False))
+        ev = self.objective.evaluate(np.zeros(N_Z), ctx)          # the fallback's kernels
+        ones = np.ones(N_Z)
+        _kernels.box_qp(np.eye(N_Z), ones, -ones, ones, self._qp_work.x, self._qp_work, ACTIVE_SET_ITERATIONS)
+        self._line_search(ev, -ones, -1.0, self.objective.kernel_sample(ctx))
+        point = _kernels.DiaPoint(ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx)
+        _kernels.solve_phase(0, point, ev.h, self.objective.kernel_sample(ctx), self.objective.kernel_model,
+                             self._rules, self._fallback_rules, self._work, self._trial, self._scratch,
+                             self._qp_work, self._tally, False)
         self.objective.evaluations = 0
+        self.qp_counts = dict.fromkeys(self.qp_counts, 0)
 
     def aimed_start(self, z0: np.ndarray, ctx: SampleContext) -> np.ndarray:
         """``z0`` with each steer angle outside its aim room (|delta - delta_ideal| <= aim_room)
@@ -180,30 +201,50 @@ class DiaSolver:
         return result
 
     def _solve_with_fallback(self, ev: Evaluation, ctx: SampleContext, result: SolveResult) -> Evaluation:
-        """Compiled Gauss-Newton iterations (``_kernels.newton_phase``); where a Newton step is not
-        taken, one OSQP step with the Armijo line search here, then the kernel again."""
+        """The compiled iterations (``_kernels.solve_phase``: Gauss-Newton steps, and where one is
+        not taken the fallback QP by the active-set method and the line search); where that QP
+        method gives up (or ``fallback_qp="osqp"``), one OSQP step with the line search here, then
+        the kernel again."""
         st = self.settings
         obj = self.objective
         sample = obj.kernel_sample(ctx)
+        compiled_qp = st.fallback_qp == "active_set"
         grad, hess, lo, hi = self._grad, self._hess, self._lo, self._hi
+        tally = self._tally
         it = 0
         while it < st.max_iterations:
             point = _kernels.DiaPoint(ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx)
-            outcome, it, h, steps = _kernels.newton_phase(it, point, ev.h, sample, obj.kernel_model, self._rules,
-                                                          self._work, self._trial, self._scratch)
-            ev.h = h
+            outcome, it, h, newton = _kernels.newton_phase(it, point, ev.h, sample, obj.kernel_model, self._rules,
+                                                           self._work, self._trial, self._scratch)
             result.iterations = it
-            result.newton_steps += steps
-            result.h_history.extend(self._h_steps[:steps].tolist())
+            result.newton_steps += newton
+            result.h_history.extend(self._h_steps[:newton].tolist())
+            if outcome == _kernels.NEEDS_FALLBACK and compiled_qp:
+                tally[:] = 0
+                outcome, it, h = _kernels.solve_phase(it, point, h, sample, obj.kernel_model, self._rules,
+                                                      self._fallback_rules, self._work, self._trial, self._scratch,
+                                                      self._qp_work, tally, True)
+                newton, fallback, qps = (int(v) for v in tally)
+                result.iterations = it
+                result.newton_steps += newton
+                result.fallback_steps += fallback
+                result.fallback_used = True
+                self.qp_counts["active_set"] += qps - (outcome == _kernels.NEEDS_FALLBACK)
+                result.h_history.extend(self._h_steps[:newton + fallback].tolist())
+            ev.h = h
             if outcome == _kernels.CONVERGED:
                 result.converged = True
                 return ev
             if outcome == _kernels.NON_FINITE:
                 result.status = "non-finite iterate"
                 return ev
+            if outcome == _kernels.LINE_SEARCH_FAILED:
+                result.status = "line search failed"
+                return ev
             if outcome == _kernels.MAX_ITERATIONS:
                 return ev
             # NEEDS_FALLBACK: iteration ``it`` takes the OSQP step (grad, hess, lo, hi are set).
+            self.qp_counts["osqp_backstop" if compiled_qp else "osqp"] += 1
             result.iterations = it + 1
             reg = st.levenberg * max(float(np.trace(hess)) / N_Z, 1e-12)
             qp_step = self.qp.solve(hess + reg * np.eye(N_Z), grad, lo, hi)
@@ -216,7 +257,7 @@ class DiaSolver:
             if -slope <= 1e-12 * (1.0 + ev.h):   # at the optimum within round-off
                 result.converged = True
                 return ev
-            new = self._line_search(ev, qp_step, slope, ctx)
+            new = self._line_search(ev, qp_step, slope, sample)
             if new is None:
                 result.status = "line search failed"
                 return ev
@@ -256,12 +297,13 @@ class DiaSolver:
                 break
         return ev
 
-    def _line_search(self, ev: Evaluation, step, slope, ctx):
-        st = self.settings
-        t = 1.0
-        for _ in range(st.max_backtracks):
-            trial = self.objective.evaluate(ev.z + t * step, ctx, jacobian=True)
-            if trial.h <= ev.h + st.armijo * t * slope:
-                return trial
-            t *= st.backtrack
-        return None
+    def _line_search(self, ev: Evaluation, step, slope, sample) -> Evaluation | None:
+        """The compiled Armijo backtracking along ``step`` (``_kernels.line_search``); None when no
+        trial is accepted."""
+        trial = _kernels.dia_point()
+        h = _kernels.line_search(ev.z, ev.h, step, slope, sample, self.objective.kernel_model, self._rules,
+                                 self._fallback_rules, trial, self._scratch)
+        if not math.isfinite(h):
+            return None
+        self.objective.evaluations += 1
+        return Evaluation(trial.z, trial.r, h, trial.jac, trial.model_error, trial.alpha, trial.dalpha, trial.vwx)
