@@ -189,10 +189,12 @@ class GraphRun:
                 scheduling = "default"
                 self.say("--measure-hops: every node at the default priority (as in a --split run)")
             self.realtime = self.processes.schedule(groups, scheduling)
-            if self.realtime:
+            if self.realtime and self.opts.mode == "lockstep":
                 # The monitor above the chain it watches: at normal priority, RT throttling leaves
                 # it (and a fault injector sharing its interpreter lock) a few percent of a CPU in
-                # lockstep, and liveness verdicts come late. It sleeps between diagnostics.
+                # lockstep, and liveness verdicts come late. It sleeps between diagnostics. In
+                # realtime the chain leaves the CPUs idle between samples, and the monitor above
+                # it would only delay it (it takes each node's diagnostics as they come).
                 restore_scheduling = watch_from_above()
             future = start_client.call_async(Trigger.Request())
             while not future.done():

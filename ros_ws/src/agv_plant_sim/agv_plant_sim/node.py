@@ -4,8 +4,9 @@ lockstep (default): publish /clock = t_k and the sensor samples stamped t_k, wai
 /agv/actuator_command stamped t_k, step, repeat. A command that does not come within
 ``command_timeout`` (wall clock) is logged and diagnosed and the sim holds (it never steps on an
 unanswered sample). realtime: step on the wall clock with zero-order hold on the latest command,
-counting late and missing commands; the wall clock starts only once the first sample is answered
-(the chain's first pass, with its one-off costs, is not paced). MODE_HOLD, or no valid command for
+counting late and missing commands (a step from sample k on a command older than k's is late); the
+wall clock starts only once the first ``realtime_lead_in_samples`` samples have been answered, each
+stepped as its command came (the chain's first passes, with their one-off costs, are not paced). MODE_HOLD, or no valid command for
 longer than the timeout, brings the vehicle to a controlled stop (wheels braked to rest, steer
 held) and says so.
 """
@@ -53,6 +54,9 @@ PARAMS = (
     ParamSpec("command_timeout", 1.0, "lockstep: wall time to wait for a command before the sample is "
               "offered again; realtime: the longest wait for the answer to the first sample before the "
               "wall clock starts anyway (wheels braked)", "s", 0.001, 3600.0),
+    ParamSpec("realtime_lead_in_samples", 8, "realtime: samples stepped as their commands come, before "
+              "the wall clock starts (the vehicle at rest; the chain's first passes take longer than a "
+              "sample: first publications, first solves on live data)", "", 1, 4000),
     ParamSpec("command_timeout_samples", 4, "realtime: a command answering a sample older than this many "
               "samples is stale: controlled stop", "", 1, 1000),
     ParamSpec("stop_deceleration", 3.0, "deceleration of the controlled stop (within the tyres' envelope "
@@ -127,7 +131,9 @@ class PlantSimNode(Node):
         self.stopping = False
         self.stop_reason: str | None = None     # why the vehicle is being stopped (said once)
         self.grid = RealtimeGrid(params.control.sample_time)   # realtime: the wall-clock grid
-        self.first_offer = None                 # realtime: wall times sample 0 was first / last offered
+        self.lead_in_done = False               # realtime: the lead-in's samples are answered
+        self.lead_in_offered = None             # realtime: wall time the lead-in's current sample was offered
+        self.first_offer = None                 # realtime: wall times sample 0 was first / a sample last offered
         self.last_offer = 0.0
         self.stopping_done = False
         self.latency = LatencyRecorder(keep=20_000)   # realtime: sample published -> its command back [s]
@@ -204,11 +210,14 @@ class PlantSimNode(Node):
             self.last_valid_stamp = stamp
         except MessageError as exc:
             self.reject_command(exc)
-        if self.lockstep:
-            self.advance()
-            if self.finished():
-                return
-            self.publish_sample()
+        if not self.lockstep:
+            if not self.started and self.start_requested and stamp == current and self.last_valid_stamp == stamp:
+                self.lead_in_answered()
+            return
+        self.advance()
+        if self.finished():
+            return
+        self.publish_sample()
 
     def refuse_stamp(self, stamp: int, key: str, what: str) -> None:
         self.counts[key] += 1
@@ -344,14 +353,15 @@ class PlantSimNode(Node):
             return
         now = time.monotonic()
         if not self.started:
-            if not self.first_sample_answered(now):
+            if not self.lead_in_complete(now):
                 return
             self.started = True
             self.grid.anchor(now, self.k)
         due = self.grid.due(now)
         steps = 0
         while self.k < due and steps < self.MAX_CATCH_UP and not self.finished():
-            if self.last_valid is None or self.k * self.dt_ns - self.last_valid_stamp > self.dt_ns:
+            # The step from sample k takes k's own command: an older one (held) is late.
+            if self.last_valid is None or self.last_valid_stamp < self.k * self.dt_ns:
                 self.counts["missing" if self.last_valid is None else "late"] += 1
             self.advance()
             steps += 1
@@ -364,21 +374,35 @@ class PlantSimNode(Node):
         if steps:
             self.publish_sample()
 
-    def first_sample_answered(self, now: float) -> bool:
-        """Realtime start: offer sample 0 (again every 0.25 s) until a valid command answers it, so
-        the chain's first pass (first publications, first solves) is not paced by the wall clock
-        and the run does not begin with stale commands. After ``command_timeout`` the clock starts
-        anyway, with the wheels braked until a command comes."""
-        if self.last_valid is not None:
+    def lead_in_answered(self) -> None:
+        """Realtime lead-in: the current sample was answered; step it at once and offer the next,
+        until ``realtime_lead_in_samples`` are answered (then the next tick starts the clock)."""
+        if self.k + 1 >= self.p["realtime_lead_in_samples"]:
+            self.lead_in_done = True
+            return
+        self.advance()
+        self.publish_sample()
+        self.last_offer = self.lead_in_offered = time.monotonic()
+
+    def lead_in_complete(self, now: float) -> bool:
+        """Realtime start: offer the lead-in's current sample (again every 0.25 s) until the
+        lead-in's samples are answered, so the chain's first passes (first publications, first
+        solves on live data) are not paced by the wall clock and the run does not begin with stale
+        commands. When a lead-in sample has no answer after ``command_timeout``, the clock starts
+        anyway (with the wheels braked until a command comes, if none came yet)."""
+        if self.lead_in_done:
             waited = 0.0 if self.first_offer is None else now - self.first_offer
-            self.get_logger().info(f"realtime stepping started: sample 0 answered after {1e3 * waited:.0f} ms")
+            self.get_logger().info(f"realtime stepping started: {self.k + 1} lead-in samples answered in "
+                                   f"{1e3 * waited:.0f} ms")
             return True
-        if self.first_offer is not None and now - self.first_offer > self.p["command_timeout"]:
-            self.get_logger().error(f"no answer to sample 0 within {self.p['command_timeout']} s: realtime "
-                                    "stepping starts with the wheels braked")
+        if self.lead_in_offered is not None and now - self.lead_in_offered > self.p["command_timeout"]:
+            braked = " with the wheels braked" if self.last_valid is None else ""
+            self.get_logger().error(f"no answer to lead-in sample {self.k} within {self.p['command_timeout']} s: "
+                                    f"realtime stepping starts{braked}")
             return True
         if self.first_offer is None or now - self.last_offer >= 0.25:
             self.first_offer = self.first_offer or now
+            self.lead_in_offered = self.lead_in_offered or now
             self.last_offer = now
             self.publish_sample()
         return False

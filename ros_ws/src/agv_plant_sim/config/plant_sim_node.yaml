@@ -10,6 +10,7 @@
     initial_pose: [0.0, 0.0, 0.0]       # initial world pose [m, m, rad]
     initial_velocity: [0.0, 0.0, 0.0]   # initial body velocity [m/s, m/s, rad/s]
     command_timeout: 1.0                # lockstep: wall time to wait for a command before the sample is offered again; realtime: the longest wait for the answer to the first sample before the wall clock starts anyway (wheels braked) [s]
+    realtime_lead_in_samples: 8         # realtime: samples stepped as their commands come, before the wall clock starts (the vehicle at rest; the chain's first passes take longer than a sample: first publications, first solves on live data)
     command_timeout_samples: 4          # realtime: a command answering a sample older than this many samples is stale: controlled stop
     stop_deceleration: 3.0              # deceleration of the controlled stop (within the tyres' envelope down to mu 0.3) [m/s^2]
     command_window_samples: 40          # realtime: commands stamped further back than this are refused

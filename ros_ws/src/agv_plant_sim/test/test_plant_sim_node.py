@@ -134,14 +134,25 @@ def test_realtime_mode_hold_brings_the_vehicle_to_a_controlled_stop():
         rclpy.try_shutdown(context=ctx)
 
 
-def realtime_sim(ctx, command_timeout: float):
+def realtime_sim(ctx, command_timeout: float, lead_in: int = 1):
     """A realtime simulator with ideal sensors, stepped by hand (its timer is not spun)."""
     from rclpy.parameter import Parameter
 
     from agv_plant_sim.node import PlantSimNode
     return PlantSimNode(context=ctx, parameter_overrides=[
         Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False),
-        Parameter("command_timeout", value=command_timeout)])
+        Parameter("command_timeout", value=command_timeout), Parameter("realtime_lead_in_samples", value=lead_in)])
+
+
+def command_for(k: int, dt_ns: int, torque: float = 1.0):
+    """The decoded ActuatorCommand answering sample k."""
+    from rclpy.serialization import serialize_message
+
+    from agv_common import wire
+    answer = ActuatorCommand(mode=ActuatorCommand.MODE_RUN)
+    answer.header.stamp.sec, answer.header.stamp.nanosec = divmod(k * dt_ns, 10**9)
+    answer.drive_torque, answer.steer_torque = [torque] * 4, [0.0] * 4
+    return wire.LayoutDecoder(ActuatorCommand).decode(serialize_message(answer))
 
 
 def test_realtime_mode_keeps_wall_time_on_late_ticks():
@@ -177,26 +188,51 @@ def test_realtime_mode_keeps_wall_time_on_late_ticks():
         rclpy.try_shutdown(context=ctx)
 
 
-def test_realtime_clock_starts_when_sample_0_is_answered():
-    """Realtime start: the simulator offers sample 0 and does not step until a command answers
-    it, so the chain's first pass is not paced by the wall clock (no stale first commands)."""
-    from rclpy.serialization import serialize_message
-
-    from agv_common import wire
+def test_realtime_clock_starts_when_the_lead_in_is_answered():
+    """Realtime start: the simulator offers sample 0 and steps nothing until a command answers it;
+    the lead-in's samples are then stepped as their commands come, and only then does the wall
+    clock start, so the chain's first passes are not paced by it (no stale first commands)."""
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
-        sim = realtime_sim(ctx, command_timeout=5.0)
+        sim = realtime_sim(ctx, command_timeout=5.0, lead_in=3)
         for _ in range(5):                          # 5 ticks, 25 ms: still waiting, nothing stepped
             sim.on_realtime_tick()
             time.sleep(0.005)
         assert sim.k == 0 and not sim.started
-        answer = ActuatorCommand(mode=ActuatorCommand.MODE_RUN)
-        answer.drive_torque, answer.steer_torque = [1.0] * 4, [0.0] * 4
-        sim.on_command(wire.LayoutDecoder(ActuatorCommand).decode(serialize_message(answer)))
+        sim.on_command(command_for(0, sim.dt_ns))   # answered: stepped at once, sample 1 offered
+        assert sim.k == 1 and not sim.started
+        time.sleep(0.01)
+        sim.on_realtime_tick()                      # no wall-clock steps during the lead-in
+        assert sim.k == 1 and not sim.started
+        sim.on_command(command_for(1, sim.dt_ns))
+        sim.on_command(command_for(2, sim.dt_ns))   # the third: the lead-in is answered
+        assert sim.k == 2 and not sim.started
         sim.on_realtime_tick()
-        assert sim.started and sim.k == 1
+        assert sim.started and sim.k == 3
         assert sim.counts["missing"] == 0 and sim.counts["late"] == 0 and not sim.stopping
+        sim.on_realtime_tick()                      # not a sample later: nothing due yet
+        assert sim.k == 3
+        time.sleep(1.2 * sim.dt_ns * 1e-9)
+        sim.on_realtime_tick()                      # stepped from 3 on sample 2's command: late
+        assert sim.k >= 4 and sim.counts["late"] == sim.k - 3
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_realtime_lead_in_that_stops_being_answered_starts_the_clock_after_the_timeout():
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        sim = realtime_sim(ctx, command_timeout=0.05, lead_in=8)
+        sim.on_realtime_tick()
+        sim.on_command(command_for(0, sim.dt_ns))
+        sim.on_realtime_tick()
+        assert sim.k == 1 and not sim.started
+        time.sleep(0.08)
+        sim.on_realtime_tick()                      # sample 1 unanswered for longer than the timeout
+        assert sim.started and sim.k == 2
         sim.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
@@ -205,16 +241,11 @@ def test_realtime_clock_starts_when_sample_0_is_answered():
 def test_realtime_start_with_a_command_before_any_offer():
     """A command stamped 0 that comes before the simulator offered sample 0 (a controller already
     running) starts the clock at the first tick instead of failing."""
-    from rclpy.serialization import serialize_message
-
-    from agv_common import wire
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
         sim = realtime_sim(ctx, command_timeout=5.0)
-        answer = ActuatorCommand(mode=ActuatorCommand.MODE_RUN)
-        answer.drive_torque, answer.steer_torque = [0.0] * 4, [0.0] * 4
-        sim.on_command(wire.LayoutDecoder(ActuatorCommand).decode(serialize_message(answer)))
+        sim.on_command(command_for(0, sim.dt_ns, torque=0.0))
         sim.on_realtime_tick()
         assert sim.started and sim.k == 1
         sim.destroy_node()
