@@ -7,10 +7,13 @@ For each run it prints what the simulator counted and measured:
 - the command latency, from a sample's sensors going out to its command coming back, p50 / p99 /
   max;
 - the DIA solve time p99 (from the bag);
-- the host's steal time.
+- the host's steal time;
+- the machine's own wake-up lateness during the run (agv_bringup.jitter: a probe per CPU above
+  the chain's priority, waking every millisecond), so a late sample can be told from a stalled
+  machine.
 
-Configurations: 400 Hz in separate processes (the default), the same composed in one process,
-800 Hz, and 400 Hz beside a CPU hog (one busy process of our own at the default priority,
+Configurations: 400 Hz in separate processes (the default), with the control chain in one process,
+all composed in one process, 800 Hz, and 400 Hz beside a CPU hog (one busy process of our own at the default priority,
 stopped by its PID at the end, also on an interrupt). Run: scripts/agv bench realtime (about 8
 minutes; AGV_BENCH_REPEATS=N runs per configuration instead of 5).
 """
@@ -25,6 +28,7 @@ from pathlib import Path
 
 from agv_bringup import metrics
 from agv_bringup.graph import GraphRun, RunError, RunOptions
+from agv_bringup.jitter import JitterProbes
 
 ROOT = Path(__file__).resolve().parent.parent
 REPEATS = int(os.environ.get("AGV_BENCH_REPEATS", "5"))
@@ -57,12 +61,13 @@ class CpuHog:
 def one_run(tmp: Path, k: int, **options) -> dict:
     opts = RunOptions(manoeuvre="j_turn", mode="realtime", quiet=True, force=True, run_dir=str(tmp / f"run{k}"),
                       bag=str(tmp / f"bag{k}"), **options)
-    result = GraphRun(opts, ROOT).run()
+    with JitterProbes() as probes:
+        result = GraphRun(opts, ROOT).run()
     c = result["plant_counts"]
     figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
     return dict(metrics.realtime_samples(c), p50=c.get("command_latency_p50_us", -1),
                 p99=c.get("command_latency_p99_us", -1), max=c.get("command_latency_max_us", -1), dia_p99=figures.get("dia_solve_us_p99", float("nan")),
-                position=figures["max_position_error_m"], steal=100.0 * result["steal"])
+                position=figures["max_position_error_m"], steal=100.0 * result["steal"], machine=probes.summary())
 
 
 def main() -> int:
@@ -91,6 +96,7 @@ def main() -> int:
                       f"{r['skipped']} of {r['steps']} ({r['off_pct']:.2f} %); command latency p50 / p99 / max "
                       f"{r['p50']} / {r['p99']} / {r['max']} us; DIA solve p99 {r['dia_p99']:.0f} us; "
                       f"max position error {1000 * r['position']:.1f} mm; host steal {r['steal']:.0f} %", flush=True)
+                print(f"    the machine's own wake-ups meanwhile: {r['machine']}", flush=True)
             if shares:
                 print(f"  {name}: late + missing + skipped median {statistics.median(shares):.2f} %, range "
                       f"{min(shares):.2f}-{max(shares):.2f} % (target < 0.1 %, < 1 % with a hog); "
