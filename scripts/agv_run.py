@@ -44,10 +44,12 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--can-channel", action="append", default=[], metavar="BUS=CHANNEL",
                     help="--plant bridge: the channel of a bus, e.g. traction=can0 (repeatable; default: a "
                          "udp_multicast pair of the run's own, or the CAN configuration's with --no-emulator)")
-    ap.add_argument("--layout", choices=("separate", "chain", "composed"), default="separate",
-                    help="the processes: separate = one per node (the default); chain = the control chain "
-                         "(estimator, DIA, servos) in one process, the topics between them handed over by a "
-                         "direct call; composed = every node in one process")
+    ap.add_argument("--layout", choices=("separate", "chain", "composed"), default=None,
+                    help="the processes: chain (the default) = the control chain (estimator, DIA, servos) in "
+                         "one process, the topics between them handed over by a direct call, the simulator, "
+                         "the trajectory and the recorder in their own; separate = one per node (the default "
+                         "with --split and --measure-hops); composed = every node in one process. Lockstep "
+                         "results are the same to the bit in every layout")
     ap.add_argument("--composed", action="store_true", help="the same as --layout composed")
     ap.add_argument("--split", action="store_true",
                     help="two hosts: the vehicle computer (plant, estimator, servos) and the desk computer "
@@ -93,11 +95,21 @@ def options_from_args(args):
                       closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
                       plant_mu=plant_mu, floor_patches=tuple(p for p in patches if p), params_file=args.params,
                       bag=args.bag, record=not args.no_record,
-                      force=args.force, settle=args.settle, layout="composed" if args.composed else args.layout,
+                      force=args.force, settle=args.settle, layout=layout_of(args),
                       scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject),
                       emulator=not args.no_emulator, can_interface=args.can_interface,
                       can_channels=tuple(args.can_channel), split=args.split, measure_hops=args.measure_hops,
                       rate=args.rate, run_dir=args.run_dir)
+
+
+def layout_of(args) -> str:
+    """The processes of a run: --composed, --layout, or the control chain in one process unless the
+    run measures the DDS hops between the nodes (--split, --measure-hops: one process per node)."""
+    if args.composed:
+        return "composed"
+    if args.layout:
+        return args.layout
+    return "separate" if args.split or args.measure_hops else "chain"
 
 
 LAYOUT_TEXT = {"separate": ", one process per node", "chain": ", control chain in one process",

@@ -71,15 +71,16 @@ def one_run(tmp: Path, k: int, **options) -> dict:
 
 
 def main() -> int:
+    """Round by round: each round runs every configuration once, so a stretch of time in which the
+    machine itself stalls more (its wake-up counts say so) falls on every configuration alike."""
     # SIGTERM unwinds like SIGINT, so the hog and the run's nodes are stopped on the way out.
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
-    failures = 0
+    shares = {name: [] for name, _, _ in CONFIGS}
+    failed = dict.fromkeys(shares, 0)
     with tempfile.TemporaryDirectory(prefix="agv_bench_realtime_") as tmp:
         k = 0
-        for name, options, hog in CONFIGS:
-            shares, failed = [], 0
-            print(f"{name}:", flush=True)
-            for attempt in range(1, REPEATS + 1):
+        for attempt in range(1, REPEATS + 1):
+            for name, options, hog in CONFIGS:
                 k += 1
                 try:
                     if hog:
@@ -88,23 +89,24 @@ def main() -> int:
                     else:
                         r = one_run(Path(tmp), k, **options)
                 except RunError as exc:            # measured too: the loop did not hold at this rate
-                    failed += 1
-                    print(f"  run {attempt}/{REPEATS} FAILED: {str(exc).splitlines()[0]}", flush=True)
+                    failed[name] += 1
+                    print(f"{name}, run {attempt}/{REPEATS} FAILED: {str(exc).splitlines()[0]}", flush=True)
                     continue
-                shares.append(r["off_pct"])
-                print(f"  run {attempt}/{REPEATS}: late / missing / skipped {r['late']} / {r['missing']} / "
+                shares[name].append(r["off_pct"])
+                print(f"{name}, run {attempt}/{REPEATS}: late / missing / skipped {r['late']} / {r['missing']} / "
                       f"{r['skipped']} of {r['steps']} ({r['off_pct']:.2f} %); command latency p50 / p99 / max "
                       f"{r['p50']} / {r['p99']} / {r['max']} us; DIA solve p99 {r['dia_p99']:.0f} us; "
                       f"max position error {1000 * r['position']:.1f} mm; host steal {r['steal']:.0f} %", flush=True)
                 print(f"    the machine's own wake-ups meanwhile: {r['machine']}", flush=True)
-            if shares:
-                print(f"  {name}: late + missing + skipped median {statistics.median(shares):.2f} %, range "
-                      f"{min(shares):.2f}-{max(shares):.2f} % (target < 0.1 %, < 1 % with a hog); "
-                      f"{failed} of {REPEATS} runs failed", flush=True)
-            else:
-                print(f"  {name}: every run failed", flush=True)
-            failures += failed
-    return 1 if failures else 0
+    print("summary:")
+    for name, values in shares.items():
+        if values:
+            print(f"  {name}: late + missing + skipped median {statistics.median(values):.2f} %, range "
+                  f"{min(values):.2f}-{max(values):.2f} % (target < 0.1 %, < 1 % with a hog); "
+                  f"{failed[name]} of {REPEATS} runs failed", flush=True)
+        else:
+            print(f"  {name}: every run failed", flush=True)
+    return 1 if any(failed.values()) else 0
 
 
 if __name__ == "__main__":

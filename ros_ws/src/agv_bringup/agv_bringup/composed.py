@@ -5,9 +5,15 @@ before ``--ros-args`` (default: every node).
 
 Between the nodes of the process the DDS hops stay, except on the topics given by
 ``--local-links T1,T2,...``: those the publisher hands to the process's own subscriptions by a
-direct call (agv_common.wire.LocalLinks). ``scripts/agv run --layout chain`` starts the control
-chain so: estimator, DIA and servos in one process, the estimate and the wheel references
-linked, so a sample wakes the chain once instead of three times.
+direct call (agv_common.wire.LocalLinks); and each topic of ``--shared-inputs T1,...`` (published
+by another process) is taken once and handed to all its subscriptions here. ``scripts/agv run
+--layout chain`` starts the control chain so: estimator, DIA and servos in one process, the
+estimate and the wheel references linked, the joint states shared, so a sample wakes the chain
+once instead of three times.
+
+The nodes are made downstream first (CREATION_ORDER): a message reaches its subscriptions in the
+order they were made, so the servos keep the joint states before the estimator's callback runs the
+chain down to them, and the recorder stores a message before the chain answers it.
 """
 
 from __future__ import annotations
@@ -29,12 +35,20 @@ def node_classes():
             "trajectory_node": TrajectoryNode, "dia_node": DiaNode, "servo_node": ServoNode}
 
 
+# Downstream first (see the module's text).
+CREATION_ORDER = ("recorder_node", "servo_node", "dia_node", "estimator_node", "trajectory_node", "plant_sim_node")
+
+
 def main(argv=None):
     argv = list(sys.argv if argv is None else argv)
     names = _take_list(argv, "--nodes")
-    wire.link_locally(_take_list(argv, "--local-links"))
+    wire.link_locally(_take_list(argv, "--local-links"), _take_list(argv, "--shared-inputs"))
     classes = node_classes()
-    return run_nodes([classes[name] for name in names or list(classes)], argv)
+    unknown = set(names) - set(classes)
+    if unknown:
+        raise SystemExit(f"composed_graph: unknown nodes {sorted(unknown)}; known: {', '.join(CREATION_ORDER)}")
+    ordered = [name for name in CREATION_ORDER if name in (names or classes)]
+    return run_nodes([classes[name] for name in ordered], argv)
 
 
 def _take_list(argv: list, flag: str) -> list:

@@ -100,7 +100,7 @@ class GraphRun:
                     continue                     # the estimator was told not to estimate it
                 p, s = need.get(topic, (1, 0))
                 need[topic] = (p, s + 1)
-        local = in_process_subscribers(self.opts.layout)     # not in the DDS graph
+        local = in_process_subscribers(self.opts.layout, need)     # not in the DDS graph
         return [(t, p, s - local.get(t, 0)) for t, (p, s) in need.items()]
 
     def check_alive(self) -> None:

@@ -59,6 +59,8 @@ class NodeProcesses:
             args = [node_executable("agv_bringup", "composed_graph"), "--nodes", ",".join(n.name for n in group.nodes)]
             if group.links:
                 args += ["--local-links", ",".join(group.links)]
+            if group.shared:
+                args += ["--shared-inputs", ",".join(group.shared)]
             args.append("--ros-args")
             for spec in group.nodes:
                 args += ["--params-file", str(pfiles[spec.name])]

@@ -21,7 +21,7 @@ import json
 
 from rclpy.node import Node
 
-from agv_common import qos, topics
+from agv_common import qos, topics, wire
 from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
 from agv_common.stamps import StampWindow
 from agv_vehicle import load_vehicle_params
@@ -133,7 +133,7 @@ class RecorderNode(Node):
         self.bag.add_topic(topic, msgtype)
         self.stats[topic] = TopicStats(self.sample_rate if rate is LOOP else rate)
         profile = qos.DIAGNOSTICS if topic == topics.DIAGNOSTICS else self.loop_qos.recorder
-        self.create_subscription(cls, topic, lambda data, t=topic: self.on_message(t, data), profile, raw=True)
+        wire.subscribe_raw(self, cls, topic, lambda data, t=topic: self.on_message(t, data), profile)
 
     def discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():

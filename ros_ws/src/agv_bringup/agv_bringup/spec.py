@@ -9,9 +9,9 @@ from dataclasses import dataclass, field
 from .run_params import RunError
 from .scheduling import AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY
 
-__all__ = ["BRIDGE_PLANT", "CHAIN", "CHAIN_LINKS", "CONTROL_CHAIN", "GRAPH", "LAYOUTS", "NodeSpec", "ProcessGroup",
-           "REQUIRED_MATCHES", "RunError", "RunInterrupted", "RunOptions", "STOP_GRACE_S", "chain_of", "graph_of",
-           "in_process_subscribers", "process_groups"]
+__all__ = ["BRIDGE_PLANT", "CHAIN", "CHAIN_LINKS", "CHAIN_SHARED", "COMPOSED_LINKS", "CONTROL_CHAIN", "GRAPH", "LAYOUTS", "NodeSpec",
+           "ProcessGroup", "REQUIRED_MATCHES", "RunError", "RunInterrupted", "RunOptions", "STOP_GRACE_S", "chain_of",
+           "graph_of", "in_process_subscribers", "process_groups"]
 
 
 class RunInterrupted(RunError):
@@ -75,6 +75,15 @@ def chain_of(plant: str) -> tuple:
 # instead of four. The plant, the trajectory and the recorder keep their own processes.
 CONTROL_CHAIN = ("estimator_node", "dia_node", "servo_node")
 CHAIN_LINKS = ("/agv/state_estimate", "/agv/friction_estimate", "/agv/wheel_references")
+# ... and the joint states, which the estimator and the servos both take, taken once there and
+# handed to the servos (which only keep them) before the estimator (whose callback runs the chain).
+CHAIN_SHARED = ("/agv/joint_states",)
+# --layout composed: every topic of the loop linked in the process but the actuator command, which
+# closes the loop: in lockstep the simulator steps on it and publishes the next sample, so a direct
+# call there would nest the whole run in one call. That one stays a DDS delivery.
+COMPOSED_LINKS = ("/clock", "/agv/reference", "/agv/joint_states", "/agv/imu", "/agv/magnet_grid",
+                  "/agv/sim/ground_truth", "/agv/sim/plant_state", "/agv/dia/status", "/agv/servos/status",
+                  *CHAIN_LINKS)
 LAYOUTS = ("separate", "chain", "composed")
 
 
@@ -86,6 +95,7 @@ class ProcessGroup:
     nodes: tuple
     composed: bool = False
     links: tuple = ()
+    shared: tuple = ()      # topics from other processes taken once for all their subscriptions here
 
     @property
     def priority(self) -> int:
@@ -101,18 +111,24 @@ def process_groups(specs, layout: str) -> list:
     """The processes of a run of ``specs`` in ``layout``: one per node (separate), the control chain
     in one (chain), or all in one (composed)."""
     if layout == "composed":
-        return [ProcessGroup("composed_graph", tuple(specs), True)]
+        return [ProcessGroup("composed_graph", tuple(specs), True, COMPOSED_LINKS)]
     chain = tuple(n for n in specs if layout == "chain" and n.name in CONTROL_CHAIN)
     groups = [ProcessGroup(n.name, (n,)) for n in specs if n not in chain]
     if chain:
-        groups.append(ProcessGroup("control_chain", chain, True, CHAIN_LINKS))
+        groups.append(ProcessGroup("control_chain", chain, True, CHAIN_LINKS, CHAIN_SHARED))
     return groups
 
 
-def in_process_subscribers(layout: str) -> dict:
-    """{topic: subscriptions served in their publisher's process} of ``layout``: they do not show
-    in the DDS graph (each linked topic has one reader in the chain: the DIA or the servos)."""
-    return {topic: 1 for topic in CHAIN_LINKS} if layout == "chain" else {}
+def in_process_subscribers(layout: str, required: dict) -> dict:
+    """{topic: subscriptions served in their publisher's process} of ``layout``, given the
+    ``required`` {topic: (publishers, subscribers)}: they do not show in the DDS graph. In the
+    chain each linked topic has one reader there (the DIA or the servos), and the joint states'
+    two readers share one subscription; composed, all linked topics' readers are there."""
+    if layout == "chain":
+        return {topic: 1 for topic in CHAIN_LINKS + CHAIN_SHARED}
+    if layout == "composed":
+        return {topic: subs for topic, (_, subs) in required.items() if topic in COMPOSED_LINKS}
+    return {}
 
 
 # (topic, publishers, subscribers) that must be matched before the start.

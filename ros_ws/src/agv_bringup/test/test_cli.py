@@ -69,3 +69,23 @@ def test_the_realtime_summary_counts_late_missing_and_skipped_samples():
     assert (rt["off"], rt["steps"]) == (671, 4471)
     assert rt["off_pct"] == 100.0 * 671 / 4471
     assert realtime_samples({})["off_pct"] == 0.0        # nothing stepped yet: no division by zero
+
+
+@pytest.mark.parametrize("argv, layout", [
+    (["j_turn"], "chain"),                                      # the default: the chain in one process
+    (["j_turn", "--mode", "realtime"], "chain"),
+    (["j_turn", "--layout", "separate"], "separate"),
+    (["j_turn", "--composed"], "composed"),
+    (["j_turn", "--split"], "separate"),                        # the hops between nodes are measured
+    (["j_turn", "--measure-hops"], "separate"),
+])
+def test_run_layout_defaults_to_the_chain_in_one_process(argv, layout):
+    assert agv_run.options_from_args(agv_run.parser().parse_args(argv)).layout == layout
+
+
+def test_unknown_layout_and_split_with_a_composed_layout_are_refused():
+    from agv_bringup.graph import RunOptions
+    with pytest.raises(RunError, match="layout 'merged'"):
+        RunOptions(layout="merged")
+    with pytest.raises(RunError, match="--split"):
+        RunOptions(layout="chain", split=True)

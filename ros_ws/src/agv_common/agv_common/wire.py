@@ -146,25 +146,50 @@ class LocalLinks:
 
     def __init__(self):
         self.topics: frozenset = frozenset()
+        self.shared: frozenset = frozenset()
         self.takes: dict[str, list] = {}
+        self.fan_outs: dict[str, list] = {}
 
-    def link(self, topic_names) -> None:
-        """Link ``topic_names`` from now on (the takes registered so far are forgotten)."""
+    def link(self, topic_names, shared=()) -> None:
+        """Link ``topic_names`` from now on, and take each of ``shared`` (topics published by other
+        processes) once for every subscription of it in this process (the takes registered so far
+        are forgotten)."""
         self.topics = frozenset(topic_names)
+        self.shared = frozenset(shared)
         self.takes = {}
+        self.fan_outs = {}
 
     def takes_of(self, topic: str) -> list | None:
         """The (shared, growing) list of the in-process takes of ``topic``; None when not linked."""
         return self.takes.setdefault(topic, []) if topic in self.topics else None
 
+    def fan_out(self, node, ros_cls, topic: str, take, qos_profile, subscribe) -> object | None:
+        """On a shared topic: ``take`` joins the process's one DDS subscription of it (made by the
+        first, with ``subscribe(node, ros_cls, topic, callback, qos_profile)``), which hands every
+        message to its takes in the order they came (the nodes are made downstream first:
+        agv_bringup.composed). None when ``topic`` is not shared."""
+        if topic not in self.shared:
+            return None
+        takes = self.fan_outs.get(topic)
+        if takes is None:
+            takes = self.fan_outs[topic] = []
+
+            def deliver(data, takes=takes) -> None:
+                for each in takes:
+                    each(data)
+            subscribe(node, ros_cls, topic, deliver, qos_profile)
+        takes.append(take)
+        return LocalSubscription(topic, take)
+
 
 LOCAL_LINKS = LocalLinks()
 
 
-def link_locally(topic_names) -> None:
-    """Carry ``topic_names`` between the nodes of this process by direct calls (:class:`LocalLinks`);
-    call it before the nodes are made."""
-    LOCAL_LINKS.link(topic_names)
+def link_locally(topic_names, shared=()) -> None:
+    """Carry ``topic_names`` between the nodes of this process by direct calls, and take each of
+    ``shared`` once for all its subscriptions here (:class:`LocalLinks`); call it before the nodes
+    are made."""
+    LOCAL_LINKS.link(topic_names, shared)
 
 
 class LocalSubscription:
@@ -243,6 +268,16 @@ def subscribe(node, ros_cls, topic: str, callback, qos_profile, on_error):
     return _raw_subscription(node, ros_cls, topic, WireType(ros_cls).decode, callback, qos_profile, on_error)
 
 
+def subscribe_raw(node, ros_cls, topic: str, callback, qos_profile):
+    """A subscription whose CDR bytes reach ``callback`` undecoded (the recorder's); on a locally
+    linked topic the process's own publisher calls it directly (:class:`LocalLinks`)."""
+    local_takes = LOCAL_LINKS.takes_of(topic)
+    if local_takes is not None:
+        local_takes.append(callback)
+        return LocalSubscription(topic, callback)
+    return node.create_subscription(ros_cls, topic, callback, qos_profile, raw=True)
+
+
 def _raw_subscription(node, ros_cls, topic, decode, callback, qos_profile, on_error):
     def take(data: bytes) -> None:
         try:
@@ -256,6 +291,13 @@ def _raw_subscription(node, ros_cls, topic, decode, callback, qos_profile, on_er
     if local_takes is not None:        # delivered by this process's own publisher (LocalLinks)
         local_takes.append(take)
         return LocalSubscription(topic, take)
+    shared = LOCAL_LINKS.fan_out(node, ros_cls, topic, take, qos_profile, _dds_raw_subscription)
+    if shared is not None:
+        return shared
+    return _dds_raw_subscription(node, ros_cls, topic, take, qos_profile)
+
+
+def _dds_raw_subscription(node, ros_cls, topic, take, qos_profile):
     if hops.enabled():                 # the DDS stamps of each message, for the per-hop latency
         meter = hops.meter_of(node)
 

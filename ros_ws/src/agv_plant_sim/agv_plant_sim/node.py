@@ -322,7 +322,7 @@ class PlantSimNode(Node):
         self.diag.values["sim_time"] = self.k * self.dt_ns * 1e-9
         self.diag.publish()                 # at most 1 Hz: the counters stay visible while waiting
         if self.lockstep and not self.started:
-            if (self.start_requested and self.count_subscribers(topics.CLOCK) >= self.p["min_clock_subscribers"]
+            if (self.start_requested and self.pub_clock.get_subscription_count() >= self.p["min_clock_subscribers"]
                     and self.count_publishers(topics.ACTUATOR_COMMAND) >= 1):
                 self.started = True
                 self.get_logger().info("lockstep started")
