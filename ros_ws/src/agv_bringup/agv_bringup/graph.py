@@ -28,8 +28,7 @@ from .processes import NodeProcesses
 from .procstat import machine_cpu_times, steal_share
 from .run_params import RunError, build_trajectory, node_parameters
 from .scheduling import watch_from_above
-from .spec import (GRAPH, REQUIRED_MATCHES, NodeSpec, RunInterrupted, RunOptions, chain_of, graph_of,
-                   in_process_subscribers, process_groups)
+from .spec import GRAPH, NodeSpec, RunInterrupted, RunOptions, chain_of, graph_of, process_groups
 
 __all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
 
@@ -86,22 +85,8 @@ class GraphRun:
         return self.processes.procs
 
     def required_matches(self) -> list:
-        """Topic matches to wait for; when recording, every recorded topic also needs the
-        recorder's subscription, so the bag starts with the first sample."""
-        need = {t: (p, s) for t, p, s in REQUIRED_MATCHES}
-        if self.opts.record:
-            from .recorder import KNOWN_TOPICS
-            simulated = self.opts.plant == "sim" or self.opts.emulator
-            friction = self.params.get("estimator_node", {}).get("friction_estimate", True)
-            for topic in KNOWN_TOPICS:
-                if topic == "/diagnostics" or (topic.startswith("/agv/sim/") and not simulated):
-                    continue                     # a real vehicle has no ground truth
-                if topic == "/agv/friction_estimate" and not friction:
-                    continue                     # the estimator was told not to estimate it
-                p, s = need.get(topic, (1, 0))
-                need[topic] = (p, s + 1)
-        local = in_process_subscribers(self.opts.layout, need)     # not in the DDS graph
-        return [(t, p, s - local.get(t, 0)) for t, (p, s) in need.items()]
+        """Topic matches to wait for before the start (agv_bringup.monitor.required_matches)."""
+        return monitor.required_matches(self.opts, self.params)
 
     def check_alive(self) -> None:
         if self.interrupted is not None:
@@ -110,6 +95,19 @@ class GraphRun:
 
     def _on_signal(self, signum, frame) -> None:
         self.interrupted = signum
+
+    def scheduling(self) -> str:
+        """The run's scheduling: the option's, but every node at the default priority when the DDS
+        hops are measured. --split: the two hosts share this machine's CPUs, and the vehicle chain
+        under SCHED_FIFO would starve the desk's recorder, whose UDP socket buffers then overflow
+        (measured: 6751 samples lost of a lane change); each computer of a real deployment has its
+        own. --measure-hops: the same conditions, for the one-host column of the hop table (and the
+        SingleThreadedExecutor under SCHED_FIFO stalled a lockstep run once, cause not found)."""
+        if self.opts.scheduling != "auto" or not (self.hosts is not None or self.opts.measure_hops):
+            return self.opts.scheduling
+        self.say(f"{'--split on one machine' if self.hosts is not None else '--measure-hops'}: every node at the "
+                 "default priority (as the two hosts of a split run share its CPUs)")
+        return "default"
 
     # --- the run ---------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -175,20 +173,8 @@ class GraphRun:
             start_client = mon.create_client(Trigger, topics.START_SIM if self.opts.plant == "sim"
                                              else topics.START_BRIDGE)
             monitor.wait_for_graph(self, ex, mon, start_client, links)
-            scheduling = self.opts.scheduling
-            if self.hosts is not None and scheduling == "auto":
-                # The two hosts share this machine's CPUs: the vehicle chain under SCHED_FIFO would
-                # starve the desk's recorder, whose UDP socket buffers then overflow (measured: 6751
-                # samples lost of a lane change). Each computer of a real deployment has its own.
-                scheduling = "default"
-                self.say("--split on one machine: every node at the default priority (the two hosts share its CPUs)")
-            elif self.opts.measure_hops and scheduling == "auto":
-                # The same conditions as a split run, for the one-host column of the hop table; and
-                # the SingleThreadedExecutor under SCHED_FIFO stalled a lockstep run once in the
-                # test suite (the simulator without a heartbeat for 1.5 s; cause not found).
-                scheduling = "default"
-                self.say("--measure-hops: every node at the default priority (as in a --split run)")
-            self.realtime = self.processes.schedule(groups, scheduling)
+            scheduling = self.scheduling()
+            self.realtime = self.processes.schedule(groups, scheduling, self.opts.mode == "lockstep")
             if self.realtime and self.opts.mode == "lockstep":
                 # The monitor above the chain it watches: at normal priority, RT throttling leaves
                 # it (and a fault injector sharing its interpreter lock) a few percent of a CPU in
@@ -209,16 +195,7 @@ class GraphRun:
             last_print = t0
             while not live.finished:
                 self.check_alive()
-                ex.spin_once(timeout_sec=0.05)
-                # Every diagnostic that waits, before judging liveness: until a spin takes none. A
-                # spin that finds nothing still costs 0.14 ms here, and the monitor runs above the
-                # chain: 64 of them every 50 ms took 9 ms of a CPU from the simulator, whose
-                # realtime ticks then came 8 ms late (12 % of a J-turn's samples lost).
-                for _ in range(64):
-                    before = state["diagnostics"]
-                    ex.spin_once(timeout_sec=0.0)
-                    if state["diagnostics"] == before:
-                        break
+                monitor.take_diagnostics(ex, state)
                 reason = live.check()
                 if reason is not None:
                     latched = live.latched_stop()     # the vehicle's own stop comes first: it is the cause

@@ -7,6 +7,28 @@ import time
 
 from .liveness import links_missing
 from .run_params import RunError
+from .spec import REQUIRED_MATCHES, in_process_subscribers
+
+
+def required_matches(opts, params: dict) -> list:
+    """[(topic, publishers, subscribers)] to see matched before the start of a run of ``opts`` with
+    the nodes' ``params``: when recording, every recorded topic also needs the recorder's
+    subscription, so the bag starts with the first sample; a subscription served in its
+    publisher's process (the layout's direct calls) does not show in the DDS graph."""
+    need = {t: (p, s) for t, p, s in REQUIRED_MATCHES}
+    if opts.record:
+        from .recorder import KNOWN_TOPICS
+        simulated = opts.plant == "sim" or opts.emulator
+        friction = params.get("estimator_node", {}).get("friction_estimate", True)
+        for topic in KNOWN_TOPICS:
+            if topic == "/diagnostics" or (topic.startswith("/agv/sim/") and not simulated):
+                continue                     # a real vehicle has no ground truth
+            if topic == "/agv/friction_estimate" and not friction:
+                continue                     # the estimator was told not to estimate it
+            p, s = need.get(topic, (1, 0))
+            need[topic] = (p, s + 1)
+    local = in_process_subscribers(opts.layout, need)
+    return [(t, p, s - local.get(t, 0)) for t, (p, s) in need.items()]
 
 
 def wait_for_graph(run, ex, mon, start_client, links: dict) -> None:
@@ -28,6 +50,20 @@ def wait_for_graph(run, ex, mon, start_client, links: dict) -> None:
             raise RunError(f"graph not ready after {run.opts.startup_timeout:.0f} s: nodes up "
                            f"{sorted(up & wanted)}, missing {sorted(wanted - up)}, links not matched "
                            f"{unmatched[:4]}; see the logs in {run.run_dir}")
+
+
+def take_diagnostics(ex, state: dict, wait_s: float = 0.05) -> None:
+    """Wait up to ``wait_s`` for the next diagnostic, then take every one that waits, before the
+    runner judges liveness: until a spin takes none (``state["diagnostics"]`` counts those taken).
+    A spin that finds nothing still costs 0.14 ms here, and the monitor runs above the chain in
+    lockstep: a fixed 64 of them every 50 ms took 9 ms of a CPU, and a realtime simulator's ticks
+    came 8 ms late (12 % of a J-turn's samples lost)."""
+    ex.spin_once(timeout_sec=wait_s)
+    for _ in range(64):
+        before = state["diagnostics"]
+        ex.spin_once(timeout_sec=0.0)
+        if state["diagnostics"] == before:
+            break
 
 
 def wait_for_recorder(run, ex, reports: list, timeout_s: float = 10.0) -> str | None:

@@ -16,7 +16,7 @@ from agv_common.paths import node_executable
 
 from .procstat import process_cpu_seconds
 from .run_params import RunError
-from .scheduling import chain_cpus, demote_to_default, pin_to_cpu, promote_to_realtime
+from .scheduling import chain_cpus, demote_to_default, pin_to_cpu, promote_to_realtime, run_priority
 from .spec import STOP_GRACE_S
 
 
@@ -75,7 +75,7 @@ class NodeProcesses:
             self.procs[name] = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
                                                 start_new_session=True)
 
-    def schedule(self, groups, scheduling: str) -> bool:
+    def schedule(self, groups, scheduling: str, lockstep: bool = True) -> bool:
         """Once every node is up (imports, compilation and discovery ran at normal priority), put
         the processes under SCHED_FIFO at their priorities and pin the critical path to the CPUs in
         turn, as a real-time deployment would (agv_bringup.scheduling). True when it did. A graph
@@ -84,9 +84,10 @@ class NodeProcesses:
         if scheduling == "default" or (len(groups) == 1 and groups[0].composed):
             return False
         chain = [g for g in groups if g.priority > 0]
-        realtime = all(promote_to_realtime(self.procs[g.name].pid, g.priority) for g in chain)
+        priority = {g.name: run_priority(g.priority, lockstep) for g in chain}
+        realtime = all(promote_to_realtime(self.procs[g.name].pid, priority[g.name]) for g in chain)
         if realtime:
-            self.say("SCHED_FIFO priorities: " + ", ".join(f"{g.name} {g.priority}" for g in chain))
+            self.say("SCHED_FIFO priorities: " + ", ".join(f"{g.name} {priority[g.name]}" for g in chain))
             cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
             pinned = []
             for g in chain:

@@ -18,6 +18,15 @@ AHEAD_PRIORITY = 30
 RECORDER_PRIORITY = 20
 
 
+def run_priority(priority: int, lockstep: bool) -> int:
+    """A process's SCHED_FIFO priority in a run: its own, but in lockstep the recorder's is the
+    chain's. Lockstep has no deadline to keep, only data to keep: below the chain, the recorder fell
+    more than a second behind a lockstep lane change at 800 Hz (6222 messages written outside their
+    reordering window, 15 lost when the publishers' history overflowed). At the chain's priority it
+    is not preempted by it, and the chain waits instead."""
+    return CHAIN_PRIORITY if lockstep and priority == RECORDER_PRIORITY else priority
+
+
 def _each_thread(pid: int, apply) -> bool:
     """``apply(tid)`` on every thread of process ``pid``; False when one fails (not permitted, the
     process is gone, not Linux)."""

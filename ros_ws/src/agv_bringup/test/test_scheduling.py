@@ -94,3 +94,11 @@ def test_pinning_moves_every_thread():
         assert pin_to_cpu(child.pid, cpu)
         assert all(os.sched_getaffinity(int(t)) == {cpu} for t in os.listdir(f"/proc/{child.pid}/task"))
     assert pin_to_cpu(child.pid, 0) is False     # a process that is gone: False, no exception
+
+
+def test_the_recorder_runs_at_the_chains_priority_in_lockstep_only():
+    from agv_bringup.scheduling import run_priority
+    assert run_priority(RECORDER_PRIORITY, lockstep=True) == CHAIN_PRIORITY      # keep every message
+    assert run_priority(RECORDER_PRIORITY, lockstep=False) == RECORDER_PRIORITY  # keep the deadline
+    assert run_priority(AHEAD_PRIORITY, lockstep=True) == AHEAD_PRIORITY
+    assert run_priority(CHAIN_PRIORITY, lockstep=False) == CHAIN_PRIORITY

@@ -65,7 +65,7 @@ def test_the_runner_stopped_by_a_signal_leaves_no_process_behind(tmp_path, sig):
     try:
         time.sleep(1.0)
         nodes = _node_pids(runner.pid)
-        assert len(nodes) == 5, nodes
+        assert len(nodes) == 3, nodes          # simulator, trajectory, control chain (the default layout)
         t0 = time.monotonic()
         runner.send_signal(sig)
         code = runner.wait(timeout=10)
