@@ -191,6 +191,18 @@ def step_box(z, z_prev, delta_ideal, alpha, dalpha, rules, lo, hi):
         hi[i] = max(hi[i], 0.0)
 
 
+@numba.njit(cache=True)
+def take_trial(point, trial):
+    """The trial evaluation becomes the current point (copied into its arrays)."""
+    point.z[:] = trial.z
+    point.r[:] = trial.r
+    point.jac[:, :] = trial.jac
+    point.model_error[:] = trial.model_error
+    point.alpha[:] = trial.alpha
+    point.dalpha[:] = trial.dalpha
+    point.vwx[:] = trial.vwx
+
+
 # Outcomes of newton_phase and solve_phase.
 CONVERGED, MAX_ITERATIONS, NEEDS_FALLBACK, NON_FINITE, LINE_SEARCH_FAILED = 0, 1, 2, 3, 4
 
@@ -235,13 +247,7 @@ def newton_phase(it, point, h, sample, model, rules, work, trial, scratch, histo
         h_t = evaluate(trial, sample, model, True, scratch)
         if not h_t <= h + rules.armijo * slope:      # (a NaN trial also goes to the fallback)
             return NEEDS_FALLBACK, it, h, steps
-        z[:] = trial.z
-        point.r[:] = trial.r
-        point.jac[:, :] = trial.jac
-        point.model_error[:] = trial.model_error
-        point.alpha[:] = trial.alpha
-        point.dalpha[:] = trial.dalpha
-        point.vwx[:] = trial.vwx
+        take_trial(point, trial)
         h = h_t
         work.h_history[history_at + steps] = h
         steps += 1
@@ -257,18 +263,6 @@ def newton_phase(it, point, h, sample, model, rules, work, trial, scratch, histo
         if small:
             return CONVERGED, it, h, steps
     return MAX_ITERATIONS, it, h, steps
-
-
-@numba.njit(cache=True)
-def take_trial(point, trial):
-    """The trial evaluation becomes the current point (copied into its arrays)."""
-    point.z[:] = trial.z
-    point.r[:] = trial.r
-    point.jac[:, :] = trial.jac
-    point.model_error[:] = trial.model_error
-    point.alpha[:] = trial.alpha
-    point.dalpha[:] = trial.dalpha
-    point.vwx[:] = trial.vwx
 
 
 @numba.njit(cache=True)
