@@ -343,6 +343,7 @@ class PlantSimNode(Node):
                 self.publish_sample()   # offer the sample again (a message may have been lost)
 
     MAX_CATCH_UP = 8     # realtime: at most this many steps on one late timer tick
+
     def on_realtime_tick(self) -> None:
         """Step as many samples as the wall clock asks since the start (a late tick catches up, up
         to MAX_CATCH_UP steps; beyond that the samples are counted as overruns and the clock is
