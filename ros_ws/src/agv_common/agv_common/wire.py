@@ -269,13 +269,9 @@ def subscribe(node, ros_cls, topic: str, callback, qos_profile, on_error):
 
 
 def subscribe_raw(node, ros_cls, topic: str, callback, qos_profile):
-    """A subscription whose CDR bytes reach ``callback`` undecoded (the recorder's); on a locally
-    linked topic the process's own publisher calls it directly (:class:`LocalLinks`)."""
-    local_takes = LOCAL_LINKS.takes_of(topic)
-    if local_takes is not None:
-        local_takes.append(callback)
-        return LocalSubscription(topic, callback)
-    return node.create_subscription(ros_cls, topic, callback, qos_profile, raw=True)
+    """A subscription whose CDR bytes reach ``callback`` undecoded (the recorder's; its DDS hops are
+    not metered); on a locally linked topic the process's own publisher calls it directly."""
+    return _take_from(node, ros_cls, topic, callback, qos_profile, metered=False)
 
 
 def _raw_subscription(node, ros_cls, topic, decode, callback, qos_profile, on_error):
@@ -287,18 +283,26 @@ def _raw_subscription(node, ros_cls, topic, decode, callback, qos_profile, on_er
             return
         callback(msg)
 
+    return _take_from(node, ros_cls, topic, take, qos_profile)
+
+
+def _take_from(node, ros_cls, topic, take, qos_profile, metered: bool = True):
+    """Where ``take`` gets the CDR bytes of ``topic`` from (:class:`LocalLinks`): this process's
+    own publisher of a linked topic, the one shared subscription of a shared topic, or a DDS
+    subscription of its own."""
     local_takes = LOCAL_LINKS.takes_of(topic)
-    if local_takes is not None:        # delivered by this process's own publisher (LocalLinks)
+    if local_takes is not None:        # delivered by this process's own publisher
         local_takes.append(take)
         return LocalSubscription(topic, take)
-    shared = LOCAL_LINKS.fan_out(node, ros_cls, topic, take, qos_profile, _dds_raw_subscription)
+    subscribe = functools.partial(_dds_raw_subscription, metered=metered)
+    shared = LOCAL_LINKS.fan_out(node, ros_cls, topic, take, qos_profile, subscribe)
     if shared is not None:
         return shared
-    return _dds_raw_subscription(node, ros_cls, topic, take, qos_profile)
+    return subscribe(node, ros_cls, topic, take, qos_profile)
 
 
-def _dds_raw_subscription(node, ros_cls, topic, take, qos_profile):
-    if hops.enabled():                 # the DDS stamps of each message, for the per-hop latency
+def _dds_raw_subscription(node, ros_cls, topic, take, qos_profile, metered: bool = True):
+    if metered and hops.enabled():     # the DDS stamps of each message, for the per-hop latency
         meter = hops.meter_of(node)
 
         def take_with_info(data: bytes, info: dict) -> None:

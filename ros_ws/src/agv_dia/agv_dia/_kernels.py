@@ -279,8 +279,8 @@ def solve_phase(it, point, h, sample, model, rules, fallback, work, trial, scrat
     never needs this kernel, and a call with these arguments costs 6 us).
 
     Returns (outcome, iterations, h): CONVERGED, MAX_ITERATIONS, NON_FINITE, LINE_SEARCH_FAILED, or
-    NEEDS_FALLBACK when box_qp gave up at iteration ``iterations`` (work.grad, hess, lo, hi and qp.h
-    are set: the caller solves that QP with OSQP and goes on)."""
+    NEEDS_FALLBACK when box_qp gave up at iteration ``iterations`` (work.grad, hess, lo and hi are
+    set: the caller solves that QP with OSQP and goes on)."""
     n = point.z.shape[0]
     taken = 0
     h_now = h

@@ -162,9 +162,7 @@ class DiaSolver:
         self._solve_pure_newton(self.objective.evaluate(np.zeros(N_Z), ctx), ctx,
                                 SolveResult(np.zeros(N_Z), 0.0, 0.0, 0, False, False))
         ev = self.objective.evaluate(np.zeros(N_Z), ctx)          # the fallback's kernels
-        ones = np.ones(N_Z)
-        _kernels.box_qp(np.eye(N_Z), ones, -ones, ones, self._qp_work.x, self._qp_work, ACTIVE_SET_ITERATIONS)
-        self._line_search(ev, -ones, -1.0, self.objective.kernel_sample(ctx))
+        self._line_search(ev, -np.ones(N_Z), -1.0, self.objective.kernel_sample(ctx))
         point = _kernels.DiaPoint(ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx)
         _kernels.solve_phase(0, point, ev.h, self.objective.kernel_sample(ctx), self.objective.kernel_model,
                              self._rules, self._fallback_rules, self._work, self._trial, self._scratch,
