@@ -156,14 +156,14 @@ class PlantSimNode(Node):
         s = self.last_sample[1]
         gyro_var, accel_var, magnet_cov = self.sensor_variances
         enc = self.encoders
+        if not self.lockstep:     # before the sensors go out: a subscriber in this process may answer inside
+            self.latency.sent(t_ns, time.monotonic())
         self.pub_imu.publish_bytes(enc["imu"].encode(t_ns, s.gyro_z, s.accel[0], s.accel[1], gyro_var, accel_var))
         self.pub_joint.publish_bytes(enc["joint"].encode(t_ns, s.wheel_angle, s.omega, s.delta, s.delta_rate))
         if s.magnet is not None:
             self.pub_magnet.publish_bytes(enc["magnet"].encode(t_ns, s.magnet, magnet_cov))
         self.pub_clock.publish_bytes(enc["clock"].encode(t_ns))
         self.pub_truth.publish_bytes(enc["truth"].encode(t_ns, st.pose, st.body_velocity))
-        if not self.lockstep:
-            self.latency.sent(t_ns, time.monotonic())
         self.pub_state.send(
             t_ns, kappa=st.kappa, alpha=st.alpha, fx=out.fx, fy=out.fy, fz=out.fz, omega=st.omega,
             delta=st.delta, drive_torque=st.drive_torque, steer_torque=st.steer_torque,
