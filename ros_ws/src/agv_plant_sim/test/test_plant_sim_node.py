@@ -211,8 +211,9 @@ def test_realtime_clock_starts_when_the_lead_in_is_answered():
         sim.on_realtime_tick()
         assert sim.started and sim.k == 3
         assert sim.counts["missing"] == 0 and sim.counts["late"] == 0 and not sim.stopping
-        sim.on_realtime_tick()                      # not a sample later: nothing due yet
-        assert sim.k == 3
+        before = time.monotonic()
+        sim.on_realtime_tick()                      # steps what the wall clock asks, no more
+        assert sim.grid.due(before) <= sim.k <= sim.grid.due(time.monotonic())
         time.sleep(1.2 * sim.dt_ns * 1e-9)
         sim.on_realtime_tick()                      # stepped from 3 on sample 2's command: late
         assert sim.k >= 4 and sim.counts["late"] == sim.k - 3
