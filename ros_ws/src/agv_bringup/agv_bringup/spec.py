@@ -49,10 +49,12 @@ GRAPH = (
 # The order a sample passes the nodes (the liveness check names the first that holds it up).
 CHAIN = ("plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node")
 # --plant bridge: the hardware bridge in the simulator's place, the vehicle emulator behind it on
-# the CAN bus (outside the chain: it answers the bridge's SYNC, not a topic).
+# the CAN bus (outside the topic chain: it answers the bridge's SYNC, not a topic). The emulator is
+# the vehicle, so it is on the critical path: at the chain's priority, on the bridge's CPU (SYNC and
+# answers pass between the two without waking the other CPU; each waits while the other works).
 BRIDGE_PLANT = (
     NodeSpec("vehicle_emulator", "agv_hw_bridge", "vehicle_emulator", "agv_hw_bridge.emulator_node",
-             "agv_vehicle_emulator"),
+             "agv_vehicle_emulator", CHAIN_PRIORITY, 0),
     NodeSpec("hw_bridge_node", "agv_hw_bridge", "hw_bridge_node", "agv_hw_bridge.node", "agv_hw_bridge",
              CHAIN_PRIORITY, 0),
 )

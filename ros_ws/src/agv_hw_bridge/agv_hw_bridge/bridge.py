@@ -36,7 +36,9 @@ import numpy as np
 from agv_common.latency import LatencyRecorder
 
 from . import cia402
+from .buses import BusReader
 from .can_config import CanVehicleConfig, DriveConfig
+from .pdo_codec import PdoCodec, PdoCodecError
 
 log = logging.getLogger("agv_hw_bridge")
 
@@ -60,8 +62,10 @@ class DriveLink:
     position_counts: int | None = None
     velocity_counts: int | None = None
     statusword: int | None = None
-    got_tpdo1: bool = False
-    got_tpdo2: bool = False
+    tpdos: dict = field(default_factory=dict)      # TPDO number -> PdoCodec of its mapping
+    rpdo: PdoCodec | None = None
+    answered: set = field(default_factory=set)     # the TPDOs of the current sample that came
+    status_fresh: bool = False                     # the statusword came in the current sample
     missing_run: int = 0                  # consecutive samples without its answer
     missing_total: int = 0
     last_heartbeat_sample: int | None = None
@@ -132,12 +136,13 @@ class HardwareBridge:
         self.last_command_k: int | None = None
         self.enabling: list = []                  # controlwords still to send after a reset
         self.counts = dict(samples=0, commands=0, rejected=0, stale=0, missing_answers=0, withheld=0,
-                           missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0)
+                           missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0, bad_frames=0)
         self.last_imu = None
         self.imu_missing_run = 0
         self.last_command_stamp_ns: int | None = None
         self.latency = LatencyRecorder()           # SYNC to the command of its sample written [s]
         self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
+        self.reader: BusReader | None = None      # after bring-up: the buses read in the cycle's thread
         self.subscribe_sensors()
 
     # --- start-up -------------------------------------------------------------------------------
@@ -163,6 +168,9 @@ class HardwareBridge:
         for link in self.links:
             self.enable(link)
         said.append(f"{len(self.links)} drives in OPERATION ENABLED (cyclic synchronous torque)")
+        self.reader = BusReader.take_over(self.networks, lambda bus, exc: self.on_bus_error(bus, f"receive failed: {exc}"))
+        said.append("buses read in the cycle's thread" if self.reader else
+                    "buses read by receive threads (a bus without a file descriptor)")
         return said
 
     def _sdo(self, link: DriveLink, what: str, action):
@@ -197,17 +205,17 @@ class HardwareBridge:
             def save_mapping():
                 node.tpdo.read(from_od=True)
                 node.rpdo.read(from_od=True)
-                for pdo_map, cob, objects in ((node.tpdo[1], pdo.tpdo1_cob_base, (0x6064, 0x606C)),
-                                              (node.tpdo[2], pdo.tpdo2_cob_base, (0x6041, 0x6077)),
-                                              (node.rpdo[1], pdo.rpdo1_cob_base, (0x6040, 0x6071))):
+                for pdo_map, cob, objects in (
+                        (node.tpdo[1], pdo.tpdo1_cob_base, (cia402.OBJ_POSITION_ACTUAL, cia402.OBJ_VELOCITY_ACTUAL)),
+                        (node.tpdo[2], pdo.tpdo2_cob_base, (cia402.OBJ_STATUSWORD, cia402.OBJ_TORQUE_ACTUAL)),
+                        (node.rpdo[1], pdo.rpdo1_cob_base, (cia402.OBJ_CONTROLWORD, cia402.OBJ_TARGET_TORQUE))):
                     pdo_map.clear()
                     for index in objects:
                         pdo_map.add_variable(index)
                     pdo_map.cob_id, pdo_map.trans_type, pdo_map.enabled = cob + cfg.node_id, 1, True
                     pdo_map.save()
             self._sdo(link, "the PDO mapping", save_mapping)
-        node.tpdo[1].add_callback(lambda m, link=link: self.on_tpdo1(link, m))
-        node.tpdo[2].add_callback(lambda m, link=link: self.on_tpdo2(link, m))
+        self.compile_pdos(link)
         node.emcy.add_callback(lambda entry, link=link: self.on_emcy(link, entry))
         node.nmt.add_heartbeat_callback(lambda state, link=link: self.on_heartbeat(link))
         self._sdo(link, "modes of operation 0x6060", lambda: setattr(sdo[0x6060], "raw", cia402.MODE_CYCLIC_SYNC_TORQUE))
@@ -215,6 +223,24 @@ class HardwareBridge:
                   lambda: setattr(sdo[0x1017], "raw", int(round(self.cfg.heartbeat_period * 1000))))
         return f"{self.where(link)}: CiA 402, rated torque {rated} N m, PDOs " + \
             ("pre-mapped" if self.cfg.pre_mapped else "mapped by SDO")
+
+    def compile_pdos(self, link: DriveLink) -> None:
+        """The codecs of the drive's PDO mapping, and its TPDOs' callbacks; BringUpError when the
+        mapping does not carry what a sample needs."""
+        node = link.node
+        try:
+            link.tpdos = {n: PdoCodec(node.tpdo[n]) for n in (1, 2)}
+            link.rpdo = PdoCodec(node.rpdo[1])
+        except PdoCodecError as exc:
+            raise BringUpError(f"{self.where(link)}: {exc}") from exc
+        carried = {i for codec in link.tpdos.values() for i in codec.indices}
+        needed = {cia402.OBJ_POSITION_ACTUAL, cia402.OBJ_VELOCITY_ACTUAL, cia402.OBJ_STATUSWORD}
+        if not needed <= carried or not link.rpdo.carries(cia402.OBJ_CONTROLWORD, cia402.OBJ_TARGET_TORQUE):
+            raise BringUpError(f"{self.where(link)}: the PDOs must carry position, velocity and statusword "
+                               f"(TPDOs: {sorted(carried)}) and controlword and target torque "
+                               f"(RPDO: {list(link.rpdo.indices)})")
+        for n, codec in link.tpdos.items():
+            node.tpdo[n].add_callback(lambda m, link=link, n=n, codec=codec: self.on_tpdo(link, n, codec, m.data))
 
     def enable(self, link: DriveLink) -> None:
         """Fault reset, shutdown, switch on, enable operation (by SDO), each within state_timeout."""
@@ -236,17 +262,19 @@ class HardwareBridge:
                 time.sleep(0.005)
 
     # --- receiving (the buses' notifier threads) -------------------------------------------------
-    def on_tpdo1(self, link: DriveLink, pdo_map) -> None:
+    def on_tpdo(self, link: DriveLink, number: int, codec: PdoCodec, data) -> None:
+        try:
+            values = codec.unpack(data)
+        except PdoCodecError:
+            with self.cond:
+                self.counts["bad_frames"] += 1     # not an answer: the drive counts as missing
+            return
         with self.cond:
-            link.position_counts = pdo_map["Position actual value"].raw
-            link.velocity_counts = pdo_map["Velocity actual value"].raw
-            link.got_tpdo1 = True
-            self.cond.notify_all()
-
-    def on_tpdo2(self, link: DriveLink, pdo_map) -> None:
-        with self.cond:
-            link.statusword = pdo_map["Statusword"].raw
-            link.got_tpdo2 = True
+            link.position_counts = values.get(cia402.OBJ_POSITION_ACTUAL, link.position_counts)
+            link.velocity_counts = values.get(cia402.OBJ_VELOCITY_ACTUAL, link.velocity_counts)
+            if cia402.OBJ_STATUSWORD in values:
+                link.statusword, link.status_fresh = values[cia402.OBJ_STATUSWORD], True
+            link.answered.add(number)
             self.cond.notify_all()
 
     def on_emcy(self, link: DriveLink, entry) -> None:
@@ -288,7 +316,11 @@ class HardwareBridge:
         return self.k * self.dt_ns
 
     def begin_sample(self) -> None:
-        """The next sample: SYNC on every bus (the drives sample and answer)."""
+        """The next sample: SYNC on every bus (the drives sample and answer). What came since the
+        last sample (heartbeats, EMCY, a late answer) is taken first, so it is not taken for an
+        answer to this SYNC."""
+        if self.reader is not None:
+            self.reader.pump(0.0)
         with self.cond:
             self.k += 1
             self.counts["samples"] += 1
@@ -296,7 +328,8 @@ class HardwareBridge:
                 if link.last_heartbeat_sample is None:
                     link.last_heartbeat_sample = self.k    # heartbeats are due from the first sample on
             for link in self.links:
-                link.got_tpdo1 = link.got_tpdo2 = False
+                link.answered.clear()
+                link.status_fresh = False
             self.imu = None
             self.magnet = None
         counter = self.k % SYNC_COUNTER_MAX + 1
@@ -313,18 +346,24 @@ class HardwareBridge:
             return False
 
     def answers_complete(self, links=None) -> bool:
-        return all(link.got_tpdo1 and link.got_tpdo2 for link in (self.links if links is None else links))
+        return all(len(link.answered) == len(link.tpdos) for link in (self.links if links is None else links))
 
     def wait_for_answers(self, timeout: float, straggler_s: float = 0.005) -> bool:
         """Wait up to ``timeout`` for the drives that answered the last sample, then at most
         ``straggler_s`` more for those that did not (a drive that has gone silent, or a bus that is
         off, does not cost the full timeout every sample). True when every drive has answered."""
-        with self.cond:
-            expected = [link for link in self.links if link.missing_run == 0]
-            t0 = time.monotonic()
-            self.cond.wait_for(lambda: self.answers_complete(expected), timeout)
-            rest = max(0.0, min(straggler_s, timeout - (time.monotonic() - t0)))
-            return self.cond.wait_for(self.answers_complete, rest)
+        expected = [link for link in self.links if link.missing_run == 0]
+        t0 = time.monotonic()
+        self.wait_until(lambda: self.answers_complete(expected), t0 + timeout)
+        rest = max(0.0, min(straggler_s, timeout - (time.monotonic() - t0)))
+        return self.wait_until(self.answers_complete, time.monotonic() + rest)
+
+    def wait_until(self, done, deadline: float) -> bool:
+        """Take frames until ``done()`` or the monotonic ``deadline``; returns ``done()``."""
+        if self.reader is not None:
+            return self.reader.pump_until(done, deadline)
+        with self.cond:                            # receive threads: they notify on every answer
+            return self.cond.wait_for(done, max(0.0, deadline - time.monotonic()))
 
     def collect(self) -> tuple:
         """(JointSample or None when withheld, SensorFrames) of the current sample, after the fault
@@ -332,7 +371,7 @@ class HardwareBridge:
         with self.cond:
             papered, withheld = [], False
             for link in self.links:
-                if link.got_tpdo1 and link.got_tpdo2:
+                if len(link.answered) == len(link.tpdos):
                     link.missing_run = 0
                     continue
                 link.missing_run += 1
@@ -390,7 +429,7 @@ class HardwareBridge:
                 state = cia402.state_of(link.statusword) if link.statusword is not None else None
                 if link.emcy:
                     cause = f"{link.cfg.name}: EMCY 0x{link.emcy[-1]:04X} (drive fault)"
-                elif state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE) and link.got_tpdo2:
+                elif state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE) and link.status_fresh:
                     cause = f"{link.cfg.name}: drive in {state.value}"
                 elif link.last_heartbeat_sample is not None and \
                         self.k - link.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples:
@@ -437,12 +476,10 @@ class HardwareBridge:
 
     # --- writing --------------------------------------------------------------------------------
     def write(self, link: DriveLink, controlword: int, permille: int) -> None:
-        rpdo = link.node.rpdo[1]
-        rpdo["Controlword"].raw = controlword
-        rpdo["Target torque"].raw = permille
+        data = link.rpdo.pack({cia402.OBJ_CONTROLWORD: controlword, cia402.OBJ_TARGET_TORQUE: permille})
         if self.rpdo_log is not None:
             self.rpdo_log.append((self.k, link.cfg.name, controlword, permille))
-        self.send(link.cfg.bus, rpdo.cob_id, bytes(rpdo.data))
+        self.send(link.cfg.bus, link.rpdo.cob_id, data)
 
     def write_quick_stop(self) -> None:
         self.counts["quick_stops"] += 1

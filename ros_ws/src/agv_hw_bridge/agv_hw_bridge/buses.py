@@ -5,6 +5,9 @@ multicast group or port, and each run its own, so runs on one host do not hear e
 
 from __future__ import annotations
 
+import select
+import time
+
 import can
 
 from .can_config import CanConfigError, CanVehicleConfig
@@ -46,3 +49,70 @@ def open_buses(cfg: CanVehicleConfig, interface: str) -> dict:
             b.shutdown()
         raise CanConfigError(f"cannot open CAN bus '{name}' ({interface} {cfg.buses[name].channel}): {exc}") from exc
     return buses
+
+
+class BusReader:
+    """Reads the vehicle's buses in the calling thread and hands each frame to its network's
+    listeners (canopen's dispatch to the PDO maps, the heartbeat and EMCY consumers, the SDO
+    client), as python-can's Notifier would in a receive thread of its own per bus.
+
+    Why: in a cycle of a few milliseconds every frame that a receive thread takes costs a hand-over
+    of the interpreter lock to that thread and back, and with two buses the three threads of a
+    process contend for it; reading in the thread that waits for the answers costs neither. A frame
+    that comes between two reads waits in the socket (the kernel keeps it; CAN frames are small).
+    """
+
+    def __init__(self, networks: dict, on_error=None):
+        """``networks``: {bus name: canopen.Network with its bus}; ``on_error(bus name, exception)``
+        hears a frame that could not be read (the bus is not read further in that pump)."""
+        self.networks = dict(networks)
+        self.fds = {net.bus.fileno(): (name, net) for name, net in self.networks.items()}
+        self.on_error = on_error
+
+    @staticmethod
+    def readable(networks: dict) -> bool:
+        """True when every bus can be waited on (a file descriptor: socketcan, udp_multicast; python-can's
+        virtual bus has none and keeps its receive threads)."""
+        try:
+            return all(net.bus.fileno() >= 0 for net in networks.values())
+        except NotImplementedError:
+            return False
+
+    @classmethod
+    def take_over(cls, networks: dict, on_error=None) -> "BusReader | None":
+        """Stop the networks' receive threads and read them with a BusReader from now on (None, the
+        threads kept, when a bus cannot be waited on)."""
+        if not cls.readable(networks):
+            return None
+        for net in networks.values():
+            if net.notifier is not None:
+                net.notifier.stop(net.NOTIFIER_SHUTDOWN_TIMEOUT)
+                net.notifier = None
+        return cls(networks, on_error)
+
+    def pump(self, timeout: float) -> int:
+        """Wait up to ``timeout`` [s] for a frame on any bus, then hand on every frame waiting on the
+        buses that have one; returns how many."""
+        ready, _, _ = select.select(list(self.fds), [], [], max(0.0, timeout))
+        count = 0
+        for fd in ready:
+            name, net = self.fds[fd]
+            try:
+                while (msg := net.bus.recv(0.0)) is not None:
+                    count += 1
+                    for listener in net.listeners:
+                        listener.on_message_received(msg)
+            except (can.CanError, OSError) as exc:
+                if self.on_error is None:
+                    raise
+                self.on_error(name, exc)
+        return count
+
+    def pump_until(self, done, deadline: float) -> bool:
+        """Read until ``done()`` or the monotonic ``deadline``; returns ``done()``."""
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                return done()
+            self.pump(left)
+        return True

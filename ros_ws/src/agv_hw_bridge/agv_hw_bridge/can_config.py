@@ -57,15 +57,17 @@ class DriveScaling:
 
     def position_counts(self, joint_angle: float) -> int:
         """Position actual of a joint angle, wrapped into INTEGER32 as a drive's counter wraps."""
-        counts = int(round(self.direction * joint_angle * self.encoder_counts_per_rev * self.gear_ratio / (2.0 * math.pi)))
+        motor_revs = self.direction * float(joint_angle) * self.gear_ratio / (2.0 * math.pi)
+        counts = int(round(motor_revs * self.encoder_counts_per_rev))
         return (counts + 2**31) % 2**32 - 2**31
 
     def velocity_counts(self, joint_rate: float) -> int:
-        return int(round(self.direction * joint_rate * self.velocity_counts_per_rev * self.gear_ratio / (2.0 * math.pi)))
+        motor_revs_per_s = self.direction * float(joint_rate) * self.gear_ratio / (2.0 * math.pi)
+        return int(round(motor_revs_per_s * self.velocity_counts_per_rev))
 
     def torque_permille(self, motor_torque: float) -> int:
         """Target torque (0x6071) of a motor torque in the joint's sense [N m]."""
-        value = int(round(self.direction * motor_torque / self.rated_torque * PERMILLE))
+        value = int(round(self.direction * float(motor_torque) / self.rated_torque * PERMILLE))
         return max(-INT16_MAX, min(INT16_MAX, value))
 
     def motor_torque(self, permille: int) -> float:

@@ -9,6 +9,14 @@ from enum import Enum
 
 MODE_CYCLIC_SYNC_TORQUE = 10     # 0x6060 modes of operation: cyclic synchronous torque (CST)
 
+# The objects of the cyclic exchange (CiA 402 part 2), by index
+OBJ_CONTROLWORD = 0x6040
+OBJ_STATUSWORD = 0x6041
+OBJ_POSITION_ACTUAL = 0x6064     # [counts] INTEGER32
+OBJ_VELOCITY_ACTUAL = 0x606C     # [counts/s] INTEGER32
+OBJ_TARGET_TORQUE = 0x6071       # [1/1000 of the rated torque] INTEGER16
+OBJ_TORQUE_ACTUAL = 0x6077       # [1/1000 of the rated torque] INTEGER16
+
 
 class State(Enum):
     NOT_READY_TO_SWITCH_ON = "NOT READY TO SWITCH ON"

@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from dataclasses import dataclass
 
 import can
@@ -35,7 +36,9 @@ from agv_vehicle import VehicleParams
 
 from . import cia402
 from .bridge import NOTIFIER_CYCLE_S
+from .buses import BusReader
 from .can_config import CanVehicleConfig, DriveConfig
+from .pdo_codec import PdoCodec, PdoCodecError
 
 log = logging.getLogger("agv_hw_bridge.emulator")
 
@@ -85,6 +88,8 @@ class EmulatedDrive:
         self.error_code = 0
         self.heartbeat_alive = True
         self.pdo_loaded = False
+        self.tpdos: list = []              # PdoCodec of each enabled TPDO (the mapping the bridge wrote)
+        self.bad_rpdos = 0                 # RPDOs that do not fit the mapping
         self.position_counts = 0
         self.velocity_counts = 0
         self.torque_permille = 0
@@ -120,14 +125,20 @@ class EmulatedDrive:
         if self.state == cia402.State.SWITCH_ON_DISABLED and previous & cia402.FAULT_RESET:
             self.error_code = 0
 
-    def on_rpdo(self, pdo_map) -> None:
+    def on_rpdo(self, codec: PdoCodec, data) -> None:
         if not self.on_bus:
             return                         # its bus is off: nothing reaches it
+        try:
+            values = codec.unpack(data)
+        except PdoCodecError:
+            self.bad_rpdos += 1            # a frame of another length: a drive ignores it
+            return
         self.rpdos_received += 1
-        self.target_permille = pdo_map["Target torque"].raw
+        self.target_permille = values.get(cia402.OBJ_TARGET_TORQUE, self.target_permille)
         if self.target_permille != 0:
             self.last_torque_sample = self.sample_index
-        self.apply_controlword(pdo_map["Controlword"].raw)
+        if cia402.OBJ_CONTROLWORD in values:
+            self.apply_controlword(values[cia402.OBJ_CONTROLWORD])
 
     def load_pdo_mapping(self) -> None:
         """Read the PDO mapping the bridge wrote (or the EDS defaults) from the drive's own dictionary."""
@@ -135,7 +146,9 @@ class EmulatedDrive:
         self.node.rpdo.read()
         for pdo in self.node.rpdo.map.values():
             if pdo.enabled:
-                pdo.add_callback(self.on_rpdo)
+                codec = PdoCodec(pdo)
+                pdo.add_callback(lambda m, codec=codec: self.on_rpdo(codec, m.data))
+        self.tpdos = [PdoCodec(pdo) for pdo in self.node.tpdo.map.values() if pdo.enabled]
         self.pdo_loaded = True
 
     # --- faults ---------------------------------------------------------------------------------
@@ -168,15 +181,10 @@ class EmulatedDrive:
         """The TPDOs of this sample, through ``send(cob_id, data)`` (which may lose them)."""
         if not self.pdo_loaded or self.node.nmt.state != "OPERATIONAL":
             return
-        values = {0x6064: self.position_counts, 0x606C: self.velocity_counts, 0x6041: self.statusword,
-                  0x6077: self.torque_permille}
-        for pdo in self.node.tpdo.map.values():
-            if not pdo.enabled:
-                continue
-            for var in pdo.map:
-                if var.index in values:
-                    var.raw = values[var.index]
-            send(pdo.cob_id, bytes(pdo.data))
+        values = {cia402.OBJ_POSITION_ACTUAL: self.position_counts, cia402.OBJ_VELOCITY_ACTUAL: self.velocity_counts,
+                  cia402.OBJ_STATUSWORD: self.statusword, cia402.OBJ_TORQUE_ACTUAL: self.torque_permille}
+        for codec in self.tpdos:
+            send(codec.cob_id, codec.pack(values))
 
 
 class VehicleEmulator:
@@ -218,14 +226,44 @@ class VehicleEmulator:
         self.motor_torques = (np.zeros(4), np.zeros(4))
         self.on_sample = None                                 # called after each step with the emulator
         self._nmt_code = {name: code for code, name in canopen.nmt.NMT_STATES.items()}
+        self._receiving = threading.Event()
+        self.receive_errors = 0
+        self._receive_error_said = -math.inf
+        self._receiver: threading.Thread | None = None
 
     def start(self) -> None:
-        """Start receiving (one notifier thread per bus, as on a vehicle each bus has its controller)."""
-        for net in self.networks.values():
-            net.connect()
+        """Start receiving: one thread reads every bus (a thread per bus would contend with the other
+        for the interpreter lock on every frame); python-can's receive threads, one per bus, when a bus
+        cannot be waited on (the virtual bus)."""
+        if not BusReader.readable(self.networks):
+            for net in self.networks.values():
+                net.connect()
+            return
+        reader = BusReader(self.networks, self.on_receive_error)
+        self._receiving.set()
+
+        def receive():
+            while self._receiving.is_set():
+                errors = self.receive_errors
+                if reader.pump(NOTIFIER_CYCLE_S) == 0 and self.receive_errors > errors:
+                    time.sleep(NOTIFIER_CYCLE_S)        # a bus that keeps failing: do not spin on it
+
+        self._receiver = threading.Thread(target=receive, name="vehicle emulator buses", daemon=True)
+        self._receiver.start()
+
+    def on_receive_error(self, bus: str, exc: Exception) -> None:
+        self.receive_errors += 1
+        now = time.monotonic()
+        if now - self._receive_error_said > 1.0:
+            self._receive_error_said = now
+            log.error("bus %s: a frame could not be read (%d so far): %s", bus, self.receive_errors, exc)
 
     def stop(self) -> None:
         """Stop receiving and close the buses."""
+        if self._receiver is not None:
+            self._receiving.clear()
+            self._receiver.join()
+            self._receiver = None
         for net in self.networks.values():
             net.disconnect()
 

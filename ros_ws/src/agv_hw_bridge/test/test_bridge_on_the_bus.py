@@ -1,11 +1,13 @@
-"""The bridge against the emulated vehicle on python-can's virtual bus (one process, no ROS): the
-drives come up through CiA 402, the joint states are the plant's, and every fault path ends in what
-must reach the drives: the RPDO frames on the bus."""
+"""The bridge against the emulated vehicle in one process, no ROS: the drives come up through CiA
+402, the joint states are the plant's, and every fault path ends in what must reach the drives: the
+RPDO frames on the bus. On python-can's virtual bus (the library's receive threads) and on
+udp_multicast (the buses read in the cycle's thread, agv_hw_bridge.buses.BusReader)."""
 
 from __future__ import annotations
 
 import itertools
 import math
+import random
 
 import can
 import numpy as np
@@ -23,21 +25,33 @@ CONFIG = load_can_config(None, VEHICLE)
 _channels = itertools.count()
 
 
-class Rig:
-    """Bridge and emulator on their own virtual buses; ``frames`` sees every frame (a bus monitor)."""
+def open_bus(interface: str, channel: str) -> can.BusABC:
+    if interface == "udp_multicast":
+        group, _, port = channel.rpartition(":")
+        return can.Bus(interface=interface, channel=group, port=int(port), fd=False)
+    return can.Bus(interface=interface, channel=channel)
 
-    def __init__(self, settings=EmulatorSettings(), sensors=SensorSettings(noise=False), skip_drive=None):
+
+class Rig:
+    """Bridge and emulator on buses of their own; ``monitor`` sees every frame (a bus monitor)."""
+
+    def __init__(self, settings=EmulatorSettings(), sensors=SensorSettings(noise=False), skip_drive=None,
+                 interface="virtual"):
         n = next(_channels)
-        channels = {name: f"agv_test_{n}_{name}" for name in CONFIG.buses}
-        emulator_cfg = CONFIG
-        self.emulator = VehicleEmulator(VEHICLE, emulator_cfg, {b: can.Bus(interface="virtual", channel=c)
-                                                                for b, c in channels.items()}, settings, sensors)
+        if interface == "udp_multicast":
+            port = random.randint(20000, 60000)
+            channels = {name: f"239.74.163.7:{port + i}" for i, name in enumerate(CONFIG.buses)}
+        else:
+            channels = {name: f"agv_test_{n}_{name}" for name in CONFIG.buses}
+        self.emulator = VehicleEmulator(VEHICLE, CONFIG, {b: open_bus(interface, c) for b, c in channels.items()},
+                                        settings, sensors)
         if skip_drive:                 # a drive that is not on the bus: remove its node from the emulator
             d = self.emulator.drive(skip_drive)
             del self.emulator.networks[d.cfg.bus][d.cfg.node_id]
-        self.bridge = HardwareBridge(CONFIG, {b: can.Bus(interface="virtual", channel=c) for b, c in channels.items()},
+        self.bridge = HardwareBridge(CONFIG, {b: open_bus(interface, c) for b, c in channels.items()},
                                      VEHICLE.control.sample_time)
-        self.monitor = {b: can.Bus(interface="virtual", channel=c) for b, c in channels.items()}
+        self.monitor = {b: open_bus(interface, c) for b, c in channels.items()}
+        self.seen = []
         self.bridge.rpdo_log = []
         self.emulator.start()
         self.bridge.connect()
@@ -48,15 +62,19 @@ class Rig:
         for m in self.monitor.values():
             m.shutdown()
 
-    def drain_rpdos(self) -> list:
-        """(bus, node id, controlword, target torque) of every RPDO the monitor saw since last time."""
-        out = []
+    def watch(self) -> None:
+        """Take what the monitor saw (after every sample: a socket's buffer does not hold a run)."""
         for bus, m in self.monitor.items():
             while (msg := m.recv(timeout=0.0)) is not None:
                 if 0x201 <= msg.arbitration_id <= 0x27F:
                     cw = int.from_bytes(msg.data[0:2], "little")
                     tq = int.from_bytes(msg.data[2:4], "little", signed=True)
-                    out.append((bus, msg.arbitration_id - 0x200, cw, tq))
+                    self.seen.append((bus, msg.arbitration_id - 0x200, cw, tq))
+
+    def drain_rpdos(self) -> list:
+        """(bus, node id, controlword, target torque) of every RPDO the monitor saw since last time."""
+        self.watch()
+        out, self.seen = self.seen, []
         return out
 
     def step(self, drive=np.zeros(4), steer=np.zeros(4), mode=MODE_RUN):
@@ -65,13 +83,15 @@ class Rig:
         b.wait_for_answers(0.2)
         joints, sensors = b.collect()
         refused = b.command(b.stamp_ns, drive, steer, mode)
+        self.watch()
         return joints, sensors, refused
 
 
-@pytest.fixture
-def rig():
-    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)))
+@pytest.fixture(params=["virtual", "udp_multicast"])
+def rig(request):
+    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)), interface=request.param)
     r.bridge.bring_up()
+    r.drain_rpdos()
     yield r
     r.close()
 
@@ -80,6 +100,11 @@ def test_bring_up_enables_every_drive_in_cyclic_synchronous_torque(rig):
     for d in rig.emulator.drives:
         assert d.state == cia402.State.OPERATION_ENABLED and d.mode == cia402.MODE_CYCLIC_SYNC_TORQUE
         assert d.node.nmt.state == "OPERATIONAL"
+    # Cycling reads the buses in the bridge's own thread where they can be waited on (udp_multicast);
+    # the virtual bus keeps the library's receive threads.
+    readable = next(iter(rig.bridge.networks.values())).bus.__class__.__name__ != "VirtualBus"
+    assert (rig.bridge.reader is not None) == readable
+    assert all((net.notifier is None) == readable for net in rig.bridge.networks.values())
 
 
 def test_a_drive_that_is_not_on_the_bus_is_named():
