@@ -167,14 +167,18 @@ def run_and_report(opts, title="run"):
                      f"{c.get('missing_imu', '?')} IMU frames / {c.get('withheld', '?')} joint states"))
         rows.append(("SYNC to command p50 / p99", f"{c.get('sync_to_command_p50_us', '?')} / "
                      f"{c.get('sync_to_command_p99_us', '?')} us"))
-    if opts.mode == "realtime" and opts.plant == "sim":
+    if opts.mode == "realtime":
         c = result.get("plant_counts", {})
         rt = metrics.realtime_samples(c)
-        rows.append(("samples late / missing / skipped", f"{c.get('late', '?')} / {c.get('missing', '?')} / "
-                     f"{c.get('overruns', '?')} of {rt['steps']} ({rt['off_pct']:.2f} %)"))
-        rows.append(("command latency p50 / p99 / max", f"{c.get('command_latency_p50_us', '?')} / "
-                     f"{c.get('command_latency_p99_us', '?')} / {c.get('command_latency_max_us', '?')} us "
-                     "(sensors out to the command back, at the simulator)"))
+        if opts.plant == "sim":
+            rows.append(("samples late / missing / skipped", f"{c.get('late', '?')} / {c.get('missing', '?')} / "
+                         f"{c.get('overruns', '?')} of {rt['steps']} ({rt['off_pct']:.2f} %)"))
+            rows.append(("command latency p50 / p99 / max", f"{c.get('command_latency_p50_us', '?')} / "
+                         f"{c.get('command_latency_p99_us', '?')} / {c.get('command_latency_max_us', '?')} us "
+                         "(sensors out to the command back, at the simulator)"))
+        else:
+            rows.append(("commands late / missing", f"{c.get('late', '?')} / {c.get('missing', '?')} of "
+                         f"{rt['steps']} samples ({rt['off_pct']:.2f} %; late: written after the next SYNC)"))
         if rt["off"] > REALTIME_TOLERANCE * rt["steps"]:
             problems.append(f"{rt['off']} of {rt['steps']} samples late, missing or skipped "
                             f"(more than {100 * REALTIME_TOLERANCE:.1f} %)")

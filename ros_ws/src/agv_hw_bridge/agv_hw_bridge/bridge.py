@@ -136,7 +136,9 @@ class HardwareBridge:
         self.last_command_k: int | None = None
         self.enabling: list = []                  # controlwords still to send after a reset
         self.counts = dict(samples=0, commands=0, rejected=0, stale=0, missing_answers=0, withheld=0,
-                           missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0, bad_frames=0)
+                           missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0, bad_frames=0,
+                           late=0)                # late: written after the SYNC of the next sample
+
         self.last_imu = None
         self.imu_missing_run = 0
         self.last_command_stamp_ns: int | None = None
@@ -518,6 +520,8 @@ class HardwareBridge:
             self.write_quick_stop()
             return problem
         self.counts["commands"] += 1
+        if stamp_ns < self.stamp_ns:
+            self.counts["late"] += 1
         self.last_command_k = stamp_ns // self.dt_ns      # the sample it answers: staleness counts from there
         self.last_command_stamp_ns = stamp_ns
         self.latency.answered(stamp_ns, time.monotonic())
@@ -535,6 +539,11 @@ class HardwareBridge:
             torque = (drive if link.cfg.kind == "drive" else steer)[link.cfg.wheel]
             self.write(link, word, link.cfg.scaling.torque_permille(torque) if word == cia402.ENABLE_OPERATION else 0)
         return None
+
+    def samples_without_command(self) -> int:
+        """Samples that passed without a command of their own, on time or late (the current sample,
+        whose command may still come, is not counted)."""
+        return max(0, self.counts["samples"] - 1 - self.counts["commands"])
 
     def latency_us(self) -> tuple:
         """(p50, p99) of the SYNC-to-command latency [us] over the last samples ((-1, -1): none yet)."""

@@ -172,7 +172,8 @@ class HwBridgeNode(Node):
         p50, p99 = b.latency_us()
         values = dict(sim_time=b.stamp_ns * 1e-9, latched=b.latched or "", sync_to_command_p50_us=p50,
                       sync_to_command_p99_us=p99,
-                      latched_at=b.latched_at_ns * 1e-9 if b.latched else -1.0, **b.counts, **self.counts)
+                      latched_at=b.latched_at_ns * 1e-9 if b.latched else -1.0,
+                      missing=b.samples_without_command(), **b.counts, **self.counts)
         self.diag.progress_ns = b.stamp_ns
         if self.done:                        # said to the runner even when latched (the values say it)
             (self.diag.error if b.latched else self.diag.ok)("finished", **values)

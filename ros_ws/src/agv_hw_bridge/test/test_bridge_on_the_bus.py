@@ -240,3 +240,21 @@ def test_bad_and_missing_commands_stop_the_drives_without_latching(rig):
         b.collect()
     assert "stale command" in b.check_stale()
     assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())
+
+
+def test_a_late_command_is_written_and_counted_and_a_sample_without_one_is_missing(rig):
+    """Realtime: a command that comes after the next SYNC still holds (written, counted late); a
+    sample that never gets one is counted missing."""
+    b = rig.bridge
+    rig.step()                                          # sample 0, answered on time
+    for _ in range(2):                                  # samples 1 and 2: the SYNC does not wait
+        b.begin_sample()
+        b.wait_for_answers(0.2)
+        b.collect()
+    rig.drain_rpdos()
+    late = b.stamp_ns - b.dt_ns                         # sample 1's command, during sample 2
+    assert b.command(late, np.full(4, 1.5), np.zeros(4), MODE_RUN, window_ns=4 * b.dt_ns) is None
+    assert b.counts["late"] == 1 and b.counts["commands"] == 2
+    assert {tq for bus, node, cw, tq in rig.drain_rpdos() if bus == "traction"} == {50, -50}   # 1.5 of 30 N m
+    b.begin_sample()                                    # sample 3: sample 2 passed without a command
+    assert b.samples_without_command() == 1
