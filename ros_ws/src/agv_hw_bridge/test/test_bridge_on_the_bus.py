@@ -258,3 +258,27 @@ def test_a_late_command_is_written_and_counted_and_a_sample_without_one_is_missi
     assert {tq for bus, node, cw, tq in rig.drain_rpdos() if bus == "traction"} == {50, -50}   # 1.5 of 30 N m
     b.begin_sample()                                    # sample 3: sample 2 passed without a command
     assert b.samples_without_command() == 1
+
+
+def test_a_bus_that_cannot_be_read_latches_a_stop(monkeypatch):
+    """The buses read in the cycle's thread (udp_multicast): a receive failure is a bus error, not a
+    crash of the bridge's node."""
+    rig = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)), interface="udp_multicast")
+    try:
+        rig.bridge.bring_up()
+        assert rig.bridge.reader is not None
+        rig.step()
+        bus = rig.bridge.networks["steer"].bus
+        real_recv = bus.recv
+
+        def failing(timeout=None):
+            monkeypatch.setattr(bus, "recv", real_recv)     # once: the bus comes back
+            raise can.CanOperationError("Failed to wait for IP/UDP socket")
+
+        monkeypatch.setattr(bus, "recv", failing)
+        rig.drain_rpdos()
+        rig.step(drive=np.full(4, 1.0))
+        assert rig.bridge.latched == "bus steer: receive failed: Failed to wait for IP/UDP socket"
+        assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos()[-8:])
+    finally:
+        rig.close()
