@@ -350,14 +350,21 @@ class HardwareBridge:
     def answers_complete(self, links=None) -> bool:
         return all(len(link.answered) == len(link.tpdos) for link in (self.links if links is None else links))
 
-    def wait_for_answers(self, timeout: float, straggler_s: float = 0.005) -> bool:
-        """Wait up to ``timeout`` for the drives that answered the last sample, then at most
-        ``straggler_s`` more for those that did not (a drive that has gone silent, or a bus that is
-        off, does not cost the full timeout every sample). True when every drive has answered."""
-        expected = [link for link in self.links if link.missing_run == 0]
+    def wait_for_answers(self, timeout: float, straggler_s: float = 0.005, burst_s: float | None = None) -> bool:
+        """Wait for the answers to the SYNC: up to ``timeout`` for the first; then, for the drives
+        that answered the last sample, up to ``burst_s`` after the first (the answers to a SYNC
+        come as one burst: a frame missing well after the others is lost, not late, and a lost
+        frame must not cost the whole timeout); then at most ``straggler_s`` more for those that
+        did not answer last time (a drive gone silent, a bus that is off). Nothing waits past
+        ``timeout``. True when every drive has answered."""
         t0 = time.monotonic()
-        self.wait_until(lambda: self.answers_complete(expected), t0 + timeout)
-        rest = max(0.0, min(straggler_s, timeout - (time.monotonic() - t0)))
+        deadline = t0 + timeout
+        self.wait_until(lambda: any(link.answered for link in self.links), deadline)
+        if burst_s is not None:
+            deadline = min(deadline, time.monotonic() + burst_s)
+        expected = [link for link in self.links if link.missing_run == 0]
+        self.wait_until(lambda: self.answers_complete(expected), deadline)
+        rest = max(0.0, min(straggler_s, t0 + timeout - time.monotonic()))
         return self.wait_until(self.answers_complete, time.monotonic() + rest)
 
     def wait_until(self, done, deadline: float) -> bool:

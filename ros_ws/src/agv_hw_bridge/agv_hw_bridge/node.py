@@ -40,6 +40,8 @@ PARAMS = (
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
     ParamSpec("answer_timeout", 0.2, "lockstep: wall time to wait for the drives' answers to a SYNC "
               "(realtime: 0.4 of the sample period)", "s", 0.0005, 10.0),
+    ParamSpec("answer_burst_timeout", 0.025, "lockstep: wall time the rest of a SYNC's answers may take after the "
+              "first (a frame missing after that is lost)", "s", 0.0005, 10.0),
     ParamSpec("command_timeout", 0.5, "lockstep: wall time to wait for a command before the sample is "
               "offered again", "s", 0.001, 3600.0),
     ParamSpec("stale_samples", 4, "realtime: no command for more than this many samples stops the drives", "",
@@ -125,7 +127,7 @@ class HwBridgeNode(Node):
         control chain can answer it."""
         b = self.bridge
         b.begin_sample()
-        b.wait_for_answers(self.answer_timeout)
+        b.wait_for_answers(self.answer_timeout, burst_s=self.p["answer_burst_timeout"] if self.lockstep else None)
         was_latched = b.latched
         joints, sensors = b.collect()
         newly_latched = b.latched and not was_latched

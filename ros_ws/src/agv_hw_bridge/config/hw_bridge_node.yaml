@@ -6,6 +6,7 @@
     bridge_params_file: ""              # the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)
     vehicle_params_file: ""             # vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)
     answer_timeout: 0.2                 # lockstep: wall time to wait for the drives' answers to a SYNC (realtime: 0.4 of the sample period) [s]
+    answer_burst_timeout: 0.025         # lockstep: wall time the rest of a SYNC's answers may take after the first (a frame missing after that is lost) [s]
     command_timeout: 0.5                # lockstep: wall time to wait for a command before the sample is offered again [s]
     stale_samples: 4                    # realtime: no command for more than this many samples stops the drives
     magnet_rate: 100.0                  # magnet-grid fix rate (for the bus budget) [Hz]

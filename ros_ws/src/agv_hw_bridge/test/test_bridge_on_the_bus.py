@@ -80,7 +80,7 @@ class Rig:
     def step(self, drive=np.zeros(4), steer=np.zeros(4), mode=MODE_RUN):
         b = self.bridge
         b.begin_sample()
-        b.wait_for_answers(0.2)
+        b.wait_for_answers(0.2, burst_s=0.025)          # as hw_bridge_node in lockstep
         joints, sensors = b.collect()
         refused = b.command(b.stamp_ns, drive, steer, mode)
         self.watch()
