@@ -143,8 +143,9 @@ def run_and_report(opts, title="run"):
         rep = metrics.recorder_report(result["bag"])
         missing = sum(r["missing"] for r in rep.values())
         received = sum(r["received"] for r in rep.values())
-        if missing:
-            problems.append(f"{missing} samples missing in the bag (unpublished or lost)")
+        unexplained, on_bus = metrics.bag_losses(rep, result.get("plant_counts", {}) if opts.plant == "bridge" else {})
+        if unexplained:
+            problems.append(f"{unexplained} samples missing in the bag (unpublished or lost)")
         rows += [("max / RMS position error", f"{figures['max_position_error_m']:.3f} / "
                                               f"{figures['rms_position_error_m']:.3f} m"),
                  ("max / RMS yaw error", f"{figures['max_yaw_error_deg']:.2f} / {figures['rms_yaw_error_deg']:.2f} deg"),
@@ -158,7 +159,8 @@ def run_and_report(opts, title="run"):
                   + f" % ({figures.get('dia_saturated_pct', 0):.1f} % of samples saturated)"),
                  ("DIA solve time p50 / p99", f"{figures.get('dia_solve_us_p50', 0):.0f} / {figures.get('dia_solve_us_p99', 0):.0f} us"),
                  ("estimator RMS position error", f"{100 * figures.get('estimate_rms_position_error_m', 0):.2f} cm"),
-                 ("recorded messages (missing)", f"{received} ({missing})"),
+                 ("recorded messages (missing)", f"{received} ({missing}"
+                  + (f"; {on_bus} magnet-grid fixes lost on the CAN bus)" if on_bus else ")")),
                  ("bag", result["bag"])]
     rows.append(("run folder (logs, params)", result["run_dir"]))
     if opts.plant == "bridge":

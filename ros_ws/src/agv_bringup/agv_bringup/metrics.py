@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agv_common import topics
+
 from .bag import read_bag
 
 
@@ -188,6 +190,16 @@ def realtime_samples(counts: dict) -> dict:
     late, missing, skipped = (int(counts.get(key, 0)) for key in ("late", "missing", "overruns"))
     off = late + missing + skipped
     return dict(steps=steps, late=late, missing=missing, skipped=skipped, off=off, off_pct=100.0 * off / steps)
+
+
+def bag_losses(report: dict, plant_counts: dict) -> tuple:
+    """(messages missing in the bag that nothing accounts for, those the hardware bridge never
+    published because a sensor frame was lost on the bus): the magnet-grid fixes the bridge counted
+    as incomplete are a loss of the vehicle's bus, counted there, not of the recording."""
+    missing = sum(int(r["missing"]) for r in report.values())
+    magnet = int(report.get(topics.MAGNET_GRID, {}).get("missing", 0))
+    on_bus = min(magnet, int(plant_counts.get("missing_magnet", 0)))
+    return missing - on_bus, on_bus
 
 
 def recorder_report(bag: str | Path) -> dict:

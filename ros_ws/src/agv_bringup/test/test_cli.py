@@ -73,6 +73,18 @@ def test_the_realtime_summary_counts_late_missing_and_skipped_samples():
     assert (bridge["steps"], bridge["off"], bridge["skipped"]) == (4472, 13, 0)
 
 
+def test_magnet_fixes_lost_on_the_bus_are_not_recording_losses():
+    """A frame-loss run of the bridge: the fixes the bridge counted as lost on the CAN bus explain
+    the magnet grid's gap in the bag; any other gap is still the recording's."""
+    from agv_bringup.metrics import bag_losses
+    report = {"/agv/magnet_grid": dict(received=656, missing=13), "/agv/imu": dict(received=2676, missing=0)}
+    assert bag_losses(report, dict(missing_magnet=13)) == (0, 13)
+    assert bag_losses(report, dict(missing_magnet=20)) == (0, 13)     # never more than the bag misses
+    assert bag_losses(report, {}) == (13, 0)                           # the simulator loses none
+    report["/agv/imu"]["missing"] = 2
+    assert bag_losses(report, dict(missing_magnet=13)) == (2, 13)
+
+
 @pytest.mark.parametrize("argv, layout", [
     (["j_turn"], "chain"),                                      # the default: the chain in one process
     (["j_turn", "--mode", "realtime"], "chain"),

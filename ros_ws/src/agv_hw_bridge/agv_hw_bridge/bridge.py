@@ -137,7 +137,8 @@ class HardwareBridge:
         self.enabling: list = []                  # controlwords still to send after a reset
         self.counts = dict(samples=0, commands=0, rejected=0, stale=0, missing_answers=0, withheld=0,
                            missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0, bad_frames=0,
-                           late=0)                # late: written after the SYNC of the next sample
+                           late=0,                # late: written after the SYNC of the next sample
+                           missing_magnet=0)      # magnet-grid fixes with a frame lost: not published
 
         self.last_imu = None
         self.imu_missing_run = 0
@@ -302,7 +303,10 @@ class HardwareBridge:
             elif cob_id == self.msg_pos.frame_id:
                 s = self.msg_pos.decode(data)
                 self.magnet_position = (float(s["PositionX"]), float(s["PositionY"]))
-            elif cob_id == self.msg_heading.frame_id and self.magnet_position is not None:
+            elif cob_id == self.msg_heading.frame_id:
+                if self.magnet_position is None:
+                    self.counts["missing_magnet"] += 1    # its position frame was lost: no fix
+                    return
                 s = self.msg_heading.decode(data)
                 self.magnet = (*self.magnet_position, float(s["Heading"]))
                 self.magnet_position = None
@@ -333,7 +337,11 @@ class HardwareBridge:
                 link.answered.clear()
                 link.status_fresh = False
             self.imu = None
-            self.magnet = None
+            # A fix still here came after its sample was collected, a position still here lost its
+            # heading: neither is published (the stamp would be another sample's).
+            if self.magnet is not None or self.magnet_position is not None:
+                self.counts["missing_magnet"] += 1
+            self.magnet = self.magnet_position = None
         counter = self.k % SYNC_COUNTER_MAX + 1
         self.latency.sent(self.k * self.dt_ns, time.monotonic())
         for name, net in self.networks.items():
@@ -398,6 +406,7 @@ class HardwareBridge:
                 if self.imu_missing_run <= PAPER_SAMPLES and self.last_imu is not None:
                     self.imu = self.last_imu          # stands in, as a drive's answer does
             sensors = SensorFrames(self.imu, self.magnet)
+            self.magnet = None                        # published with this sample, once
             joints = None if withheld else self.joint_sample(tuple(papered))
         if withheld:
             self.counts["withheld"] += 1

@@ -282,3 +282,29 @@ def test_a_bus_that_cannot_be_read_latches_a_stop(monkeypatch):
         assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos()[-8:])
     finally:
         rig.close()
+
+
+def test_a_magnet_fix_with_a_frame_lost_or_too_late_is_counted_not_published(rig):
+    b, db = rig.bridge, rig.bridge.db
+    position = db.get_message_by_name("MagnetGridPosition")
+    heading = db.get_message_by_name("MagnetGridHeading")
+    pos = position.encode(dict(PositionX=1.0, PositionY=2.0))
+    head = heading.encode(dict(Heading=0.5, FixCounter=0), strict=False)
+    rig.step()
+    before = b.counts["missing_magnet"]
+    b.on_sensor(position.frame_id, pos)                 # its heading is lost
+    b.begin_sample()
+    assert b.counts["missing_magnet"] == before + 1
+    b.on_sensor(heading.frame_id, head)                 # its position was lost
+    assert b.counts["missing_magnet"] == before + 2
+    b.on_sensor(position.frame_id, pos)
+    b.on_sensor(heading.frame_id, head)
+    _, sensors = b.collect()
+    assert sensors.magnet == pytest.approx((1.0, 2.0, 0.5), abs=1e-6)
+    _, sensors = b.collect()
+    assert sensors.magnet is None                       # published once
+    b.on_sensor(position.frame_id, pos)                 # a fix after its sample was collected
+    b.on_sensor(heading.frame_id, head)
+    b.begin_sample()
+    assert b.counts["missing_magnet"] == before + 3
+    assert b.collect()[1].magnet is None
