@@ -139,7 +139,6 @@ class HardwareBridge:
                            missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0, bad_frames=0,
                            late=0,                # late: written after the SYNC of the next sample
                            missing_magnet=0)      # magnet-grid fixes with a frame lost: not published
-
         self.last_imu = None
         self.imu_missing_run = 0
         self.last_command_stamp_ns: int | None = None
@@ -264,7 +263,7 @@ class HardwareBridge:
                                        f"{self.cfg.state_timeout} s (it is in {state.value if state else 'no state'})")
                 time.sleep(0.005)
 
-    # --- receiving (the buses' notifier threads) -------------------------------------------------
+    # --- receiving (the cycle's thread once the drives are up; before, the buses' receive threads)
     def on_tpdo(self, link: DriveLink, number: int, codec: PdoCodec, data) -> None:
         try:
             values = codec.unpack(data)

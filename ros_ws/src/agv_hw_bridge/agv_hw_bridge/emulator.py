@@ -46,6 +46,8 @@ EMCY_OVERCURRENT = 0x2310          # CiA 301 error code of an injected drive fau
 ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
 CAN_ERR_BUSOFF = 0x00000040        # Linux CAN error class of a bus-off (error frame identifier)
 FAULTS = ("drive_fault", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
+MODELLED_OBJECTS = (cia402.OBJ_POSITION_ACTUAL, cia402.OBJ_VELOCITY_ACTUAL, cia402.OBJ_STATUSWORD,
+                    cia402.OBJ_TORQUE_ACTUAL)          # what a TPDO of an emulated drive can carry
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,7 @@ class EmulatedDrive:
         self.heartbeat_alive = True
         self.pdo_loaded = False
         self.tpdos: list = []              # PdoCodec of each enabled TPDO (the mapping the bridge wrote)
+        self.unmodelled: tuple = ()        # objects the TPDOs carry that the emulator does not model (sent as 0)
         self.bad_rpdos = 0                 # RPDOs that do not fit the mapping
         self.position_counts = 0
         self.velocity_counts = 0
@@ -149,6 +152,10 @@ class EmulatedDrive:
                 codec = PdoCodec(pdo)
                 pdo.add_callback(lambda m, codec=codec: self.on_rpdo(codec, m.data))
         self.tpdos = [PdoCodec(pdo) for pdo in self.node.tpdo.map.values() if pdo.enabled]
+        self.unmodelled = tuple(sorted({i for codec in self.tpdos for i in codec.indices} - set(MODELLED_OBJECTS)))
+        if self.unmodelled:
+            log.warning("%s: its TPDOs carry %s, which the emulator does not model: sent as 0", self.cfg.name,
+                        ", ".join(f"0x{i:04X}" for i in self.unmodelled))
         self.pdo_loaded = True
 
     # --- faults ---------------------------------------------------------------------------------
@@ -183,6 +190,8 @@ class EmulatedDrive:
             return
         values = {cia402.OBJ_POSITION_ACTUAL: self.position_counts, cia402.OBJ_VELOCITY_ACTUAL: self.velocity_counts,
                   cia402.OBJ_STATUSWORD: self.statusword, cia402.OBJ_TORQUE_ACTUAL: self.torque_permille}
+        for index in self.unmodelled:
+            values[index] = 0
         for codec in self.tpdos:
             send(codec.cob_id, codec.pack(values))
 

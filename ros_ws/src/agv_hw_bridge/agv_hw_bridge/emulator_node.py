@@ -78,6 +78,7 @@ class VehicleEmulatorNode(Node):
                           wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, self.loop_qos.publish),
                           wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME))
         self.emulator.on_sample = self.on_sample
+        self.receive_errors_said = 0
         self.emulator.start()
         self.create_timer(0.25, self.on_timer)
         self.get_logger().info(f"vehicle emulator on {p['can_interface']} "
@@ -105,9 +106,13 @@ class VehicleEmulatorNode(Node):
         last = [d.last_torque_sample for d in e.drives if d.last_torque_sample is not None]
         values = dict(sim_time=max(e.samples - 1, 0) * self.dt_ns * 1e-9, samples=e.samples,
                       frames_lost=e.frames_lost, faults_pending=len(self.faults),
-                      last_torque_t=max(last) * self.dt_ns * 1e-9 if last else -1.0)
+                      last_torque_t=max(last) * self.dt_ns * 1e-9 if last else -1.0,
+                      receive_errors=e.receive_errors, bad_rpdos=sum(d.bad_rpdos for d in e.drives))
         faulted = [n for n, s in states.items() if s == "FAULT"]
-        if faulted:
+        if e.receive_errors > self.receive_errors_said:
+            self.receive_errors_said = e.receive_errors
+            self.diag.error(f"{e.receive_errors} frames could not be read from the buses", **values)
+        elif faulted:
             self.diag.warn(f"drives in FAULT: {', '.join(faulted)}", **values)
         else:
             self.diag.ok("running", **values)

@@ -308,3 +308,18 @@ def test_a_magnet_fix_with_a_frame_lost_or_too_late_is_counted_not_published(rig
     b.begin_sample()
     assert b.counts["missing_magnet"] == before + 3
     assert b.collect()[1].magnet is None
+
+
+def test_an_emulated_drive_sends_an_object_it_does_not_model_as_zero(rig):
+    """A mapping the bridge may write that the emulator has no model for (here the error code
+    0x603F in TPDO2's second entry) goes out as 0, with a warning naming it; the drive keeps answering."""
+    d = rig.emulator.drive("drive_1L")
+    mapping = d.node.sdo[0x1A01]                        # its own dictionary, as the bridge's SDO writes it
+    mapping[0].raw = 0
+    mapping[2].raw = (0x603F << 16) | 16                # index, subindex 0, 16 bits
+    mapping[0].raw = 2
+    d.load_pdo_mapping()
+    assert d.unmodelled == (0x603F,)
+    sent = []
+    d.transmit(lambda cob, data: sent.append((cob, data)))
+    assert sent[-1] == (d.node.tpdo[2].cob_id, cia402.statusword_of(d.state).to_bytes(2, "little") + bytes(2))
