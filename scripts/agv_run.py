@@ -179,8 +179,9 @@ def run_and_report(opts, title="run"):
                          f"{c.get('command_latency_p99_us', '?')} / {c.get('command_latency_max_us', '?')} us "
                          "(sensors out to the command back, at the simulator)"))
         else:
-            rows.append(("commands late / missing", f"{c.get('late', '?')} / {c.get('missing', '?')} of "
-                         f"{rt['steps']} samples ({rt['off_pct']:.2f} %; late: written after the next SYNC)"))
+            rows.append(("commands late / missing / slots skipped", f"{c.get('late', '?')} / {c.get('missing', '?')} / "
+                         f"{c.get('overruns', '?')} of {rt['steps']} samples ({rt['off_pct']:.2f} %; late: written "
+                         "after the next SYNC; skipped: no SYNC in the slot)"))
         if rt["off"] > REALTIME_TOLERANCE * rt["steps"]:
             problems.append(f"{rt['off']} of {rt['steps']} samples late, missing or skipped "
                             f"(more than {100 * REALTIME_TOLERANCE:.1f} %)")

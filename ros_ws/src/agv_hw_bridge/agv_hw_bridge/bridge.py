@@ -138,6 +138,7 @@ class HardwareBridge:
         self.counts = dict(samples=0, commands=0, rejected=0, stale=0, missing_answers=0, withheld=0,
                            missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0, bad_frames=0,
                            late=0,                # late: written after the SYNC of the next sample
+                           overruns=0,            # realtime: sample slots that passed without a SYNC
                            missing_magnet=0)      # magnet-grid fixes with a frame lost: not published
         self.last_imu = None
         self.imu_missing_run = 0
@@ -320,15 +321,20 @@ class HardwareBridge:
     def stamp_ns(self) -> int:
         return self.k * self.dt_ns
 
-    def begin_sample(self) -> None:
-        """The next sample: SYNC on every bus (the drives sample and answer). What came since the
-        last sample (heartbeats, EMCY, a late answer) is taken first, so it is not taken for an
-        answer to this SYNC."""
+    def begin_sample(self, advance: int = 1) -> None:
+        """The next sample, ``advance`` sample slots on (realtime: more than one when slots passed
+        without a SYNC; the vehicle moved on meanwhile, so time stays the wall clock's and the SYNC
+        counter tells the drives how far): SYNC on every bus (the drives sample and answer). What
+        came since the last sample (heartbeats, EMCY, a late answer) is taken first, so it is not
+        taken for an answer to this SYNC."""
+        if advance < 1:
+            raise ValueError(f"a sample advances by at least one slot, not {advance}")
         if self.reader is not None:
             self.reader.pump(0.0)
         with self.cond:
-            self.k += 1
+            self.k += advance
             self.counts["samples"] += 1
+            self.counts["overruns"] += advance - 1
             for link in self.links:
                 if link.last_heartbeat_sample is None:
                     link.last_heartbeat_sample = self.k    # heartbeats are due from the first sample on
@@ -564,12 +570,14 @@ class HardwareBridge:
         """(p50, p99) of the SYNC-to-command latency [us] over the last samples ((-1, -1): none yet)."""
         return self.latency.percentiles_us(50, 99)
 
-    def check_stale(self) -> str | None:
-        """Realtime: no command for more than ``stale_samples``: quick stop (said by the caller)."""
-        if self.last_command_k is None or self.k - self.last_command_k > self.stale_samples:
+    def check_stale(self, next_k: int | None = None) -> str | None:
+        """Realtime, before the SYNC of sample ``next_k`` (default: the next one): no command for more
+        than ``stale_samples`` sample slots: quick stop (said by the caller)."""
+        passed = (self.k if next_k is None else next_k - 1) - (self.last_command_k or 0)
+        if self.last_command_k is None or passed > self.stale_samples:
             self.counts["stale"] += 1
             self.stop_reason = ("no command yet" if self.last_command_k is None else
-                                f"stale command: none for {self.k - self.last_command_k} samples")
+                                f"stale command: none for {passed} samples")
             self.write_quick_stop()
             return self.stop_reason
         return None

@@ -35,7 +35,7 @@ from agv_plant_sim.sensors import SensorSettings, Sensors
 from agv_vehicle import VehicleParams
 
 from . import cia402
-from .bridge import NOTIFIER_CYCLE_S
+from .bridge import NOTIFIER_CYCLE_S, SYNC_COUNTER_MAX
 from .buses import BusReader
 from .can_config import CanVehicleConfig, DriveConfig
 from .pdo_codec import PdoCodec, PdoCodecError
@@ -225,7 +225,8 @@ class VehicleEmulator:
         self.heartbeat_every = max(1, int(round(cfg.heartbeat_period * vehicle.control.sample_rate)))
         self.sync_seen = {name: None for name in buses}       # the last SYNC counter per bus
         self.stepped_for = None                               # the counter the physics last stepped for
-        self.samples = 0                                      # samples reported (SYNCs of new counters)
+        self.samples = 0                                      # sample slots reported (the SYNC counter's)
+        self.last_heartbeat: int | None = None                # the sample of the last heartbeats
         self.frame_loss = 0.0
         self.frames_lost = 0
         self.bus_off_until = {}                               # bus -> sample index it comes back at
@@ -355,16 +356,31 @@ class VehicleEmulator:
             live = [b for b in self.networks if self.bus_up(b)]
             if any(self.sync_seen[b] != counter for b in live) or counter == self.stepped_for and counter is not None:
                 return                     # wait for the SYNC of the sample on every bus that is up
+            # The counter says how many sample slots passed (realtime: the bridge skips the slots it
+            # missed, and the vehicle moved on meanwhile, holding its torques).
+            slots = 1 if self.stepped_for is None or counter is None else (counter - self.stepped_for) % SYNC_COUNTER_MAX
             self.stepped_for = counter
-            self.advance()
+            self.advance(slots)
             if self.on_sample is not None:
                 self.on_sample(self)
             frames = self.sensor_frames()
+            beat = self.heartbeat_due()
             for b in live:
-                self.answer(b, frames)
+                self.answer(b, frames, beat)
 
-    def advance(self) -> None:
-        """One sample: the drives' torques for one step (not before the first report), sensors."""
+    def heartbeat_due(self) -> bool:
+        """A heartbeat period's worth of sample slots since the last one (every drive's heartbeat
+        goes out with the answers of that sample)."""
+        now = self.samples - 1
+        if self.last_heartbeat is not None and now - self.last_heartbeat < self.heartbeat_every:
+            return False
+        self.last_heartbeat = now - now % self.heartbeat_every      # on the heartbeat's own grid
+        return True
+
+    def advance(self, slots: int = 1) -> None:
+        """``slots`` samples on: the drives' torques for that many steps (not before the first
+        report; the torques held, the quick-stop ramp the drives' own), then the sensors; a magnet
+        fix of a slot in between is not sent."""
         for d in self.drives:
             d.on_bus = self.bus_up(d.cfg.bus)
             if d.node.nmt.state == "OPERATIONAL" and not d.pdo_loaded:
@@ -372,28 +388,32 @@ class VehicleEmulator:
             elif d.node.nmt.state != "OPERATIONAL":
                 d.pdo_loaded = False
         st = self.plant.state
-        if self.samples > 0:
-            stop_drive, stop_steer = controlled_stop_torques(st.omega, st.delta_rate, self.stop_torque)
-            drive, steer = np.zeros(4), np.zeros(4)
-            for d in self.drives:
-                w = d.cfg.wheel
-                if d.cfg.kind == "drive":
-                    drive[w] = d.motor_torque(stop_drive[w])
-                else:
-                    steer[w] = d.motor_torque(stop_steer[w])
-            self.motor_torques = (drive, steer)
-            self.plant.step(drive, steer)
-        self.sample = self.sensors.sample(self.plant.state, self.plant.outputs)
+        if self.samples == 0:
+            slots = 1                      # the first SYNC reports the initial state
+            self.sample = self.sensors.sample(st, self.plant.outputs)
+        else:
+            for _ in range(slots):
+                stop_drive, stop_steer = controlled_stop_torques(st.omega, st.delta_rate, self.stop_torque)
+                drive, steer = np.zeros(4), np.zeros(4)
+                for d in self.drives:
+                    w = d.cfg.wheel
+                    if d.cfg.kind == "drive":
+                        drive[w] = d.motor_torque(stop_drive[w])
+                    else:
+                        steer[w] = d.motor_torque(stop_steer[w])
+                self.motor_torques = (drive, steer)
+                self.plant.step(drive, steer)
+                self.sample = self.sensors.sample(self.plant.state, self.plant.outputs)
         s = self.sample
         for d in self.drives:
-            d.sample_index = self.samples
+            d.sample_index = self.samples + slots - 1
             w = d.cfg.wheel
             k = 0 if d.cfg.kind == "drive" else 1
             if d.cfg.kind == "drive":
                 d.report(s.wheel_angle[w], s.omega[w], self.motor_torques[k][w])
             else:
                 d.report(s.delta[w], s.delta_rate[w], self.motor_torques[k][w])
-        self.samples += 1
+        self.samples += slots
 
     def sensor_frames(self) -> dict:
         """{sensor: [(cob_id, data)]} of this sample (a frozen sensor repeats its last frames)."""
@@ -415,7 +435,7 @@ class VehicleEmulator:
         m = self.db.get_message_by_name(message)
         return m.frame_id, m.encode(signals, strict=False)
 
-    def answer(self, bus: str, sensor_frames: dict) -> None:
+    def answer(self, bus: str, sensor_frames: dict, heartbeat: bool) -> None:
         """The sample's frames on ``bus``: the sensor units first (they answer the SYNC at once; a
         bus keeps its order, so the bridge has them when the last drive has answered), the drives'
         TPDOs, the heartbeats that are due."""
@@ -426,7 +446,7 @@ class VehicleEmulator:
         for d in self.drives:
             if d.cfg.bus == bus:
                 d.transmit(lambda cob, data, b=bus: self.send(b, cob, data))
-        if (self.samples - 1) % self.heartbeat_every == 0:
+        if heartbeat:
             for d in self.drives:
                 if d.cfg.bus == bus and d.heartbeat_alive and d.node.nmt.state != "INITIALISING":
                     self.send(bus, 0x700 + d.cfg.node_id, bytes([self._nmt_code[d.node.nmt.state]]))

@@ -24,6 +24,7 @@ from agv_common.node import (READER_DEPTH, Diagnostics, ParamSpec, Throttle, dec
                              run_node)
 from agv_common.wheels import JOINT_NAMES
 from agv_msgs.msg import ActuatorCommand
+from agv_plant_sim.realtime import RealtimeGrid
 from agv_vehicle import load_vehicle_params
 
 from .bridge import BringUpError, HardwareBridge
@@ -111,6 +112,7 @@ class HwBridgeNode(Node):
         self.offered = None                       # the encoded messages of the current sample
         self.counts = dict(republished=0, dropped=0, bad_messages=0)
         self.create_timer(0.05, self.on_watchdog)
+        self.grid = RealtimeGrid(self.dt)           # realtime: sample k's slot on the wall clock
         if not self.lockstep:
             self.create_timer(self.dt, self.on_tick)
 
@@ -122,11 +124,11 @@ class HwBridgeNode(Node):
         while not self.sample() and not self.finished():
             pass
 
-    def sample(self) -> bool:
-        """SYNC, the drives' answers, the fault checks, then the sample's messages; True when the
-        control chain can answer it."""
+    def sample(self, advance: int = 1) -> bool:
+        """SYNC (``advance`` sample slots on), the drives' answers, the fault checks, then the
+        sample's messages; True when the control chain can answer it."""
         b = self.bridge
-        b.begin_sample()
+        b.begin_sample(advance)
         b.wait_for_answers(self.answer_timeout, burst_s=self.p["answer_burst_timeout"] if self.lockstep else None)
         was_latched = b.latched
         joints, sensors = b.collect()
@@ -175,7 +177,7 @@ class HwBridgeNode(Node):
         values = dict(sim_time=b.stamp_ns * 1e-9, latched=b.latched or "", sync_to_command_p50_us=p50,
                       sync_to_command_p99_us=p99,
                       latched_at=b.latched_at_ns * 1e-9 if b.latched else -1.0,
-                      missing=b.samples_without_command(), **b.counts, **self.counts)
+                      missing=b.samples_without_command(), steps=b.k + 1, **b.counts, **self.counts)
         self.diag.progress_ns = b.stamp_ns
         if self.done:                        # said to the runner even when latched (the values say it)
             (self.diag.error if b.latched else self.diag.ok)("finished", **values)
@@ -245,12 +247,26 @@ class HwBridgeNode(Node):
             self.publish_offered()
 
     def on_tick(self) -> None:
+        """Realtime: the SYNC of the sample slot the wall clock is in (agv_plant_sim.realtime's
+        grid, ticks mid-slot). A tick late by more than a slot skips the slots in between: they are
+        counted as overruns, and the sample time stays the wall clock's (the vehicle did not wait;
+        the estimator integrates over the time that really passed)."""
         if not self.started or self.finished():
             return
-        stale = self.bridge.check_stale() if self.bridge.k >= 0 else None
+        b = self.bridge
+        now = time.monotonic()
+        if self.grid.origin is None:
+            self.grid.anchor(now, b.k + 1)
+        slot = self.grid.due(now) - 1
+        if slot <= b.k:
+            return                                 # an early tick: this slot has had its SYNC
+        stale = b.check_stale(slot) if b.k >= 0 else None
         if stale and self.throttle.due("stale"):
-            self.log.error(f"t = {self.bridge.stamp_ns * 1e-9:.4f} s: {stale}: quick stop")
-        self.sample()
+            self.log.error(f"t = {slot * self.dt:.4f} s: {stale}: quick stop")
+        if slot - b.k > 1 and self.throttle.due("overrun"):
+            self.log.warn(f"realtime: {slot - b.k - 1} sample slots passed without a SYNC before t = "
+                          f"{slot * self.dt:.4f} s ({b.counts['overruns'] + slot - b.k - 1} so far)")
+        self.sample(slot - b.k)
 
     def on_start(self, request, response):
         self.start_requested = True

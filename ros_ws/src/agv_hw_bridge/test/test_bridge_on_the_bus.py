@@ -323,3 +323,31 @@ def test_an_emulated_drive_sends_an_object_it_does_not_model_as_zero(rig):
     sent = []
     d.transmit(lambda cob, data: sent.append((cob, data)))
     assert sent[-1] == (d.node.tpdo[2].cob_id, cia402.statusword_of(d.state).to_bytes(2, "little") + bytes(2))
+
+
+def test_a_sync_that_skips_slots_moves_the_vehicle_on_by_them(rig):
+    """Realtime: a tick late by more than a sample skips the slots in between. The SYNC counter
+    says how far; the vehicle moved on meanwhile (holding its torques), so the stamp stays the wall
+    clock's and the emulator steps as often. The heartbeats keep their period in time."""
+    b, e = rig.bridge, rig.emulator
+    dt = VEHICLE.control.sample_time
+    for _ in range(10):
+        rig.step(drive=np.full(4, 2.0))
+    b.begin_sample(3)
+    b.wait_for_answers(0.2, burst_s=0.025)
+    joints, _ = b.collect()
+    assert b.k == 12 and b.counts["overruns"] == 2 and joints.stamp_ns == 12 * b.dt_ns
+    assert e.plant.time == pytest.approx(12 * dt) and e.samples == 13
+    counts_per_rad = 65536 * VEHICLE.drive.gear_ratio / (2 * math.pi)
+    assert np.allclose(joints.wheel_angle, e.plant.state.wheel_angle, atol=1.0 / counts_per_rad)
+    for _ in range(40):                                 # 120 slots in steps of 3: 12 heartbeat periods
+        b.command(b.stamp_ns, np.full(4, 2.0), np.zeros(4), MODE_RUN)
+        b.begin_sample(3)
+        b.wait_for_answers(0.2, burst_s=0.025)
+        b.collect()
+    assert b.latched is None and b.counts["overruns"] == 82
+    b.command(b.stamp_ns, np.full(4, 2.0), np.zeros(4), MODE_RUN)
+    assert b.check_stale(b.k + 5) is None               # 4 slots without a command: still held
+    assert b.check_stale(b.k + 6) == "stale command: none for 5 samples"
+    with pytest.raises(ValueError, match="at least one slot"):
+        b.begin_sample(0)
