@@ -61,7 +61,7 @@ def check_within_ten_percent(lane_change, rate):
 
 def test_the_lane_change_tracks_as_well_at_800_hz(lane_change):
     """Measured: mean max position error 3.08 mm at 800 Hz against 2.86 mm at 400 Hz (+8 %), RMS
-    +3 %, yaw +1 %."""
+    +3 %, yaw +1 %. Over seeds 1-10 it is 3.17 against 2.81 mm (+13 %): the margin is the seeds'."""
     check_within_ten_percent(lane_change, 800.0)
 
 
