@@ -38,7 +38,8 @@ def open_buses(cfg: CanVehicleConfig, interface: str) -> dict:
             if interface == "udp_multicast":
                 group, _, port = bus.channel.rpartition(":")
                 if not group or not port.isdigit():
-                    raise CanConfigError(f"bus {name}: udp_multicast channel '{bus.channel}' must be GROUP:PORT")
+                    raise CanConfigError(f"bus {name}: udp_multicast channel '{bus.channel}' must be GROUP:PORT "
+                                         "(a real vehicle's buses: --can-interface socketcan)")
                 buses[name] = can.Bus(interface=interface, channel=group, port=int(port), fd=False)
             elif interface == "socketcan":
                 buses[name] = can.Bus(interface=interface, channel=bus.channel, bitrate=bus.bitrate)

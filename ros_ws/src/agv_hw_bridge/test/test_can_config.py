@@ -113,3 +113,18 @@ def test_the_default_buses_do_not_fit_800_hz_and_say_what_would():
     text = str(err.value)
     assert "bus traction" in text and "bus steer" in text
     assert "lower the control rate (800 Hz)" in text and "separate buses" not in text
+
+
+def test_bus_channels_that_cannot_be_opened_are_named_before_anything_starts():
+    from agv_hw_bridge.buses import channels_from, open_buses
+    cfg = load_can_config(DEFAULT, VEHICLE)
+    with pytest.raises(CanConfigError, match=r"'traction0' must be BUS=CHANNEL \(buses: traction, steer\)"):
+        channels_from(["traction0"], cfg)
+    assert channels_from(["", "steer=vcan1"], cfg) == {"steer": "vcan1"}
+    # The configuration's own channels are a vehicle's (can0, can1): on udp_multicast they are refused
+    # with the hint a user who meant the real vehicle needs.
+    with pytest.raises(CanConfigError, match=r"bus traction: udp_multicast channel 'can0' must be GROUP:PORT "
+                                             r"\(a real vehicle's buses: --can-interface socketcan\)"):
+        open_buses(cfg, "udp_multicast")
+    with pytest.raises(CanConfigError, match="CAN interface 'kvaser' is not one of socketcan, udp_multicast, virtual"):
+        open_buses(cfg, "kvaser")
