@@ -5,6 +5,7 @@ udp_multicast (the buses read in the cycle's thread, agv_hw_bridge.buses.BusRead
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 import random
@@ -36,7 +37,7 @@ class Rig:
     """Bridge and emulator on buses of their own; ``monitor`` sees every frame (a bus monitor)."""
 
     def __init__(self, settings=EmulatorSettings(), sensors=SensorSettings(noise=False), skip_drive=None,
-                 interface="virtual"):
+                 interface="virtual", bridge_cfg=CONFIG):
         n = next(_channels)
         if interface == "udp_multicast":
             port = random.randint(20000, 60000)
@@ -48,7 +49,7 @@ class Rig:
         if skip_drive:                 # a drive that is not on the bus: remove its node from the emulator
             d = self.emulator.drive(skip_drive)
             del self.emulator.networks[d.cfg.bus][d.cfg.node_id]
-        self.bridge = HardwareBridge(CONFIG, {b: open_bus(interface, c) for b, c in channels.items()},
+        self.bridge = HardwareBridge(bridge_cfg, {b: open_bus(interface, c) for b, c in channels.items()},
                                      VEHICLE.control.sample_time)
         self.monitor = {b: open_bus(interface, c) for b, c in channels.items()}
         self.seen = []
@@ -351,3 +352,26 @@ def test_a_sync_that_skips_slots_moves_the_vehicle_on_by_them(rig):
     assert b.check_stale(b.k + 6) == "stale command: none for 5 samples"
     with pytest.raises(ValueError, match="at least one slot"):
         b.begin_sample(0)
+
+
+def test_pre_mapped_drives_come_up_on_their_own_mapping_and_one_that_lacks_an_object_is_named():
+    """pre_mapped: the bridge writes no mapping and takes the drives' own (the EDS defaults, the same
+    as the one it would write); a drive whose TPDOs do not carry the statusword is refused by name."""
+    pre_mapped = dataclasses.replace(CONFIG, pre_mapped=True)
+    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)), bridge_cfg=pre_mapped)
+    try:
+        r.bridge.bring_up()
+        for _ in range(5):
+            joints, sensors, refused = r.step(drive=np.full(4, 1.0))
+        assert joints is not None and refused is None and not joints.papered
+    finally:
+        r.close()
+    r = Rig(bridge_cfg=pre_mapped)
+    try:
+        link = next(lk for lk in r.bridge.links if lk.cfg.name == "steer_2R")
+        link.node.object_dictionary[0x1A01][1].default = (cia402.OBJ_TORQUE_ACTUAL << 16) | 16
+        with pytest.raises(BringUpError, match=r"steer_2R \(node 8 on bus steer\): the PDOs must carry position, "
+                                               r"velocity and statusword"):
+            r.bridge.bring_up()
+    finally:
+        r.close()
