@@ -341,12 +341,13 @@ def test_a_sync_that_skips_slots_moves_the_vehicle_on_by_them(rig):
     assert e.plant.time == pytest.approx(12 * dt) and e.samples == 13
     counts_per_rad = 65536 * VEHICLE.drive.gear_ratio / (2 * math.pi)
     assert np.allclose(joints.wheel_angle, e.plant.state.wheel_angle, atol=1.0 / counts_per_rad)
-    for _ in range(40):                                 # 120 slots in steps of 3: 12 heartbeat periods
+    for _ in range(80):                                 # 240 slots in steps of 3: the SYNC counter wraps
         b.command(b.stamp_ns, np.full(4, 2.0), np.zeros(4), MODE_RUN)
         b.begin_sample(3)
         b.wait_for_answers(0.2, burst_s=0.025)
         b.collect()
-    assert b.latched is None and b.counts["overruns"] == 82
+    assert b.latched is None and b.counts["overruns"] == 162   # heartbeats on time throughout
+    assert e.samples == b.k + 1 and e.plant.time == pytest.approx(b.k * dt)
     b.command(b.stamp_ns, np.full(4, 2.0), np.zeros(4), MODE_RUN)
     assert b.check_stale(b.k + 5) is None               # 4 slots without a command: still held
     assert b.check_stale(b.k + 6) == "stale command: none for 5 samples"
