@@ -141,9 +141,9 @@ def run_and_report(opts, title="run"):
     if result["bag"]:
         figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
         rep = metrics.recorder_report(result["bag"])
-        missing = sum(r["missing"] for r in rep.values())
         received = sum(r["received"] for r in rep.values())
         unexplained, on_bus = metrics.bag_losses(rep, result.get("plant_counts", {}) if opts.plant == "bridge" else {})
+        missing = unexplained + on_bus
         if unexplained:
             problems.append(f"{unexplained} samples missing in the bag (unpublished or lost)")
         rows += [("max / RMS position error", f"{figures['max_position_error_m']:.3f} / "

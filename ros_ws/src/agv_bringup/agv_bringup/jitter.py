@@ -106,8 +106,6 @@ def main(argv=None) -> int:
     except (OSError, AttributeError):
         pass                               # measured at normal priority then
     if args.until_signal:
-        results = {}
-
         def stop(signum, frame):
             raise _Stop
 
@@ -118,8 +116,7 @@ def main(argv=None) -> int:
                 chunk.append(probe(1.0))
         except _Stop:
             pass
-        results = _merge(chunk)
-        print(json.dumps(results), flush=True)
+        print(json.dumps(_merge(chunk)), flush=True)
         return 0
     print(json.dumps(probe(args.seconds)), flush=True)
     return 0

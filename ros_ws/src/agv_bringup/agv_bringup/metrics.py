@@ -184,9 +184,9 @@ def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict
 
 def realtime_samples(counts: dict) -> dict:
     """From the plant's counters of a realtime run (``plant_counts``: the simulator's, or the hardware
-    bridge's, which counts samples and has no skipped ones): the samples stepped, those late, missing
-    and skipped, their sum ``off`` and its share [%] of the samples."""
-    steps = max(int(counts.get("steps", counts.get("samples", 0))), 1)
+    bridge's, whose ``steps`` are its sample slots and ``overruns`` the slots it skipped): the samples
+    stepped, those late, missing and skipped, their sum ``off`` and its share [%] of the samples."""
+    steps = max(int(counts.get("steps", 0)), 1)
     late, missing, skipped = (int(counts.get(key, 0)) for key in ("late", "missing", "overruns"))
     off = late + missing + skipped
     return dict(steps=steps, late=late, missing=missing, skipped=skipped, off=off, off_pct=100.0 * off / steps)

@@ -69,8 +69,8 @@ def test_the_realtime_summary_counts_late_missing_and_skipped_samples():
     assert (rt["off"], rt["steps"]) == (671, 4471)
     assert rt["off_pct"] == 100.0 * 671 / 4471
     assert realtime_samples({})["off_pct"] == 0.0        # nothing stepped yet: no division by zero
-    bridge = realtime_samples(dict(samples=4472, late=10, missing=3))   # the hardware bridge's counters
-    assert (bridge["steps"], bridge["off"], bridge["skipped"]) == (4472, 13, 0)
+    bridge = realtime_samples(dict(steps=4472, samples=4470, late=10, missing=3, overruns=2))   # the bridge's
+    assert (bridge["steps"], bridge["off"], bridge["skipped"]) == (4472, 15, 2)
 
 
 def test_magnet_fixes_lost_on_the_bus_are_not_recording_losses():

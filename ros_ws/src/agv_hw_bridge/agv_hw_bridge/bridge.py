@@ -72,6 +72,11 @@ class DriveLink:
     emcy: list = field(default_factory=list)
     unwrapped_counts: float | None = None  # the position counter unwrapped across INT32 roll-over
 
+    @property
+    def answered_all(self) -> bool:
+        """Every TPDO of the current sample came."""
+        return len(self.answered) == len(self.tpdos)
+
 
 @dataclass(frozen=True)
 class JointSample:
@@ -361,7 +366,7 @@ class HardwareBridge:
             return False
 
     def answers_complete(self, links=None) -> bool:
-        return all(len(link.answered) == len(link.tpdos) for link in (self.links if links is None else links))
+        return all(link.answered_all for link in (self.links if links is None else links))
 
     def wait_for_answers(self, timeout: float, straggler_s: float = 0.005, burst_s: float | None = None) -> bool:
         """Wait for the answers to the SYNC: up to ``timeout`` for the first; then, for the drives
@@ -393,7 +398,7 @@ class HardwareBridge:
         with self.cond:
             papered, withheld = [], False
             for link in self.links:
-                if len(link.answered) == len(link.tpdos):
+                if link.answered_all:
                     link.missing_run = 0
                     continue
                 link.missing_run += 1
@@ -573,11 +578,14 @@ class HardwareBridge:
     def check_stale(self, next_k: int | None = None) -> str | None:
         """Realtime, before the SYNC of sample ``next_k`` (default: the next one): no command for more
         than ``stale_samples`` sample slots: quick stop (said by the caller)."""
-        passed = (self.k if next_k is None else next_k - 1) - (self.last_command_k or 0)
-        if self.last_command_k is None or passed > self.stale_samples:
-            self.counts["stale"] += 1
-            self.stop_reason = ("no command yet" if self.last_command_k is None else
-                                f"stale command: none for {passed} samples")
-            self.write_quick_stop()
-            return self.stop_reason
-        return None
+        if self.last_command_k is None:
+            reason = "no command yet"
+        else:
+            passed = (self.k if next_k is None else next_k - 1) - self.last_command_k
+            if passed <= self.stale_samples:
+                return None
+            reason = f"stale command: none for {passed} samples"
+        self.counts["stale"] += 1
+        self.stop_reason = reason
+        self.write_quick_stop()
+        return reason

@@ -263,10 +263,11 @@ class HwBridgeNode(Node):
         stale = b.check_stale(slot) if b.k >= 0 else None
         if stale and self.throttle.due("stale"):
             self.log.error(f"t = {slot * self.dt:.4f} s: {stale}: quick stop")
-        if slot - b.k > 1 and self.throttle.due("overrun"):
-            self.log.warn(f"realtime: {slot - b.k - 1} sample slots passed without a SYNC before t = "
-                          f"{slot * self.dt:.4f} s ({b.counts['overruns'] + slot - b.k - 1} so far)")
+        skipped = slot - b.k - 1
         self.sample(slot - b.k)
+        if skipped and self.throttle.due("overrun"):
+            self.log.warn(f"realtime: {skipped} sample slots passed without a SYNC before t = "
+                          f"{slot * self.dt:.4f} s ({b.counts['overruns']} so far)")
 
     def on_start(self, request, response):
         self.start_requested = True
