@@ -103,12 +103,14 @@ def cross_track_errors(path_xy, points_xy) -> np.ndarray:
 def friction_settling(log: dict, excitation: float = 0.6, tolerance: float = 0.1, min_speed: float = 1.0,
                       sustained: float = 0.05) -> dict:
     """How fast the friction estimate finds a floor that is even under each axle: the time from the
-    first moment the tyres have worked above ``excitation`` of the adhesion for ``sustained``
-    seconds while driving (above ``min_speed``) to the first sample where the estimate of each axle
-    is within ``tolerance`` of the plant's mu under it, and the largest relative error of either
-    axle after that [s, -]."""
+    first moment the plant's tyres have worked above ``excitation`` of their adhesion for
+    ``sustained`` seconds while driving (above ``min_speed``) to the first sample where the estimate
+    of each axle is within ``tolerance`` of the plant's mu under it, and the largest relative error
+    of either axle after that [s, -]. The start is the plant's utilisation, not the estimate's own
+    reading of it (nominal tyres at the slips it estimates), so an estimate that misreads a
+    launch as hard work does not move the start."""
     speed = np.hypot(log["truth_twist"][:, 0], log["truth_twist"][:, 1])
-    hard = (log["friction_utilisation"] > excitation) & (speed > min_speed)
+    hard = (log["tyre_utilisation"] > excitation) & (speed > min_speed)
     need = max(int(round(sustained / (log["t"][1] - log["t"][0]))), 1)
     run = np.convolve(hard.astype(int), np.ones(need, int), "full")[:len(hard)]
     started = np.flatnonzero(run >= need)

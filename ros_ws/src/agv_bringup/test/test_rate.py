@@ -2,7 +2,8 @@
 control rate (the servo discretisation and LQR, the DIA's rate weights and steer-rate box, the
 EKF's discrete and coloured noises, the friction estimate's rows, the simulator's substeps, the
 QoS depths, the recorder's sample period). At 800 Hz the closed loop tracks within 10 % of the
-400 Hz figures, in process and through the node graph in lockstep; at 200 Hz not yet (xfail)."""
+400 Hz figures, in process and through the node graph in lockstep; at 200 Hz the position does,
+the yaw not yet (xfail)."""
 
 from __future__ import annotations
 
@@ -53,26 +54,37 @@ def mean_of(runs, key):
     return float(np.mean([s[key] for s in runs]))
 
 
-def check_within_ten_percent(lane_change, rate):
-    for key in ("max_position_error_m", "rms_position_error_m", "max_yaw_error_deg"):
+POSITION = ("max_position_error_m", "rms_position_error_m")
+YAW = ("max_yaw_error_deg",)
+
+
+def check_within_ten_percent(lane_change, rate, keys=POSITION + YAW):
+    for key in keys:
         nominal, other = mean_of(lane_change[400.0], key), mean_of(lane_change[rate], key)
         assert other <= 1.10 * nominal, (key, other, nominal)
 
 
 def test_the_lane_change_tracks_as_well_at_800_hz(lane_change):
-    """Measured: mean max position error 3.08 mm at 800 Hz against 2.86 mm at 400 Hz (+8 %), RMS
-    +3 %, yaw +1 %. Over seeds 1-10 it is 3.17 against 2.81 mm (+13 %): the margin is the seeds'."""
+    """Measured: mean max position error 3.01 mm at 800 Hz against 2.90 mm at 400 Hz (+4 %), RMS
+    0 %, yaw -9 %."""
     check_within_ten_percent(lane_change, 800.0)
 
 
-@pytest.mark.xfail(strict=True, reason="not yet: at 200 Hz the lane change's mean max position error "
-                   "is 3.97 mm against 2.86 mm at 400 Hz (+39 %; yaw +2 %), issue #19")
-def test_the_lane_change_tracks_as_well_at_200_hz(lane_change):
-    check_within_ten_percent(lane_change, 200.0)
+def test_the_lane_change_tracks_its_position_as_well_at_200_hz(lane_change):
+    """Measured: mean max position error 3.06 mm at 200 Hz against 2.90 mm at 400 Hz (+6 %), RMS
+    +7 %. (Before the EKF's prediction was second order it was +39 %.)"""
+    check_within_ten_percent(lane_change, 200.0, POSITION)
+
+
+@pytest.mark.xfail(strict=True, reason="not yet: at 200 Hz the lane change's mean max yaw error is "
+                   "0.138 deg against 0.124 deg at 400 Hz (+11 %); the control loop itself has it: fed "
+                   "the ground truth it is +14 % (0.131 against 0.115 deg), issue #19")
+def test_the_lane_change_tracks_its_yaw_as_well_at_200_hz(lane_change):
+    check_within_ten_percent(lane_change, 200.0, YAW)
 
 
 def test_the_j_turn_tracks_as_well_at_800_hz():
-    """One seed each: 5.1 mm / 0.16 deg at 800 Hz against 6.0 mm / 0.20 deg at 400 Hz."""
+    """One seed each: 5.9 mm / 0.21 deg at 800 Hz against 6.2 mm / 0.20 deg at 400 Hz."""
     nominal, other = run_at("j_turn", 400.0), run_at("j_turn", 800.0)
     for key in ("max_position_error_m", "max_yaw_error_deg", "max_side_slip_deg"):
         assert other[key] <= 1.10 * nominal[key], (key, other[key], nominal[key])

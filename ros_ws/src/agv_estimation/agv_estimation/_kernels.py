@@ -49,21 +49,54 @@ def spd_inverse(a):
 
 
 @numba.njit(cache=True)
-def predict_covariance(p, dt, psi, vx, vy, r, q):
-    """F P F^T + diag(q) for the planar model's Jacobian F at (psi, vx, vy, r) over ``dt``."""
-    c, s = math.cos(psi), math.sin(psi)
-    f = np.eye(N)
-    f[X, PSI] = dt * (-s * vx - c * vy)
-    f[X, VX] = dt * c
-    f[X, VY] = -dt * s
-    f[Y, PSI] = dt * (c * vx - s * vy)
-    f[Y, VX] = dt * s
-    f[Y, VY] = dt * c
+def propagate(x, dt, rate, ax, ay, xn, f):
+    """One prediction step of the planar model over ``dt``, second order in ``dt``: the new state
+    into ``xn`` and its Jacobian d xn / d x into ``f``. Inputs over the interval: the yaw rate the
+    gyro measured (``rate``, bias not removed) and the body accelerations (``ax``, ``ay``), each
+    the mean of the samples at the interval's ends. The body velocity turns with the interval's
+    rate (the gyro's less the bias; Heun: the mean of the start's and a predicted end's velocity),
+    the position integrates the mean of the world-frame velocities at the two ends."""
+    psi, vx, vy, bg = x[PSI], x[VX], x[VY], x[BG]
+    rm = rate - bg
+    # Velocity: v' = v + dt (a - r x v) with r x v at the mean of v and the Euler end v1.
+    vx1, vy1 = vx + dt * (ax + rm * vy), vy + dt * (ay - rm * vx)
+    vxn = vx + dt * (ax + rm * 0.5 * (vy + vy1))
+    vyn = vy + dt * (ay - rm * 0.5 * (vx + vx1))
+    psin = psi + dt * rm
+    c, s, cn, sn = math.cos(psi), math.sin(psi), math.cos(psin), math.sin(psin)
+    for i in range(N):
+        xn[i] = x[i]
+    h = 0.5 * dt
+    xn[X] += h * ((c * vx - s * vy) + (cn * vxn - sn * vyn))
+    xn[Y] += h * ((s * vx + c * vy) + (sn * vxn + cn * vyn))
+    xn[PSI], xn[VX], xn[VY] = psin, vxn, vyn
+    # Jacobian (r, the yaw-rate state, does not enter: the gyro is the input; it couples through
+    # b_g, and the gyro's update).
+    f[:, :] = 0.0
+    for i in range(N):
+        f[i, i] = 1.0
+    a2 = dt * dt * rm * rm * 0.5
+    dvx_dvx, dvx_dvy = 1.0 - a2, dt * rm
+    dvy_dvx, dvy_dvy = -dt * rm, 1.0 - a2
+    dvx_dbg = -dt * 0.5 * (vy + vy1) + 0.5 * dt * dt * rm * vx
+    dvy_dbg = dt * 0.5 * (vx + vx1) + 0.5 * dt * dt * rm * vy
+    f[VX, VX], f[VX, VY], f[VX, BG] = dvx_dvx, dvx_dvy, dvx_dbg
+    f[VY, VX], f[VY, VY], f[VY, BG] = dvy_dvx, dvy_dvy, dvy_dbg
     f[PSI, BG] = -dt
-    f[VX, VY] = dt * r
-    f[VX, R] = dt * vy
-    f[VY, VX] = -dt * r
-    f[VY, R] = -dt * vx
+    wxn, wyn = cn * vxn - sn * vyn, sn * vxn + cn * vyn      # end velocity, world frame
+    f[X, PSI] = h * ((-s * vx - c * vy) - wyn)
+    f[X, VX] = h * (c + cn * dvx_dvx - sn * dvy_dvx)
+    f[X, VY] = h * (-s + cn * dvx_dvy - sn * dvy_dvy)
+    f[X, BG] = h * (wyn * dt + cn * dvx_dbg - sn * dvy_dbg)
+    f[Y, PSI] = h * ((c * vx - s * vy) + wxn)
+    f[Y, VX] = h * (s + sn * dvx_dvx + cn * dvy_dvx)
+    f[Y, VY] = h * (c + sn * dvx_dvy + cn * dvy_dvy)
+    f[Y, BG] = h * (-wxn * dt + sn * dvx_dbg + cn * dvy_dbg)
+
+
+@numba.njit(cache=True)
+def predict_covariance(p, f, q):
+    """F P F^T + diag(q)."""
     out = f @ p @ f.T
     for i in range(N):
         out[i, i] += q[i]
@@ -183,7 +216,9 @@ def encoder_model(delta, fz, motion, mass, x_w, y_w, curves, x, noise, out):
 def warm_up() -> None:
     """Compile (or load from the numba cache) now, not on the first sensor sample."""
     x, p, z4 = np.zeros(N), np.eye(N), np.zeros(4)
-    predict_covariance(p, 0.0025, 0.0, 0.0, 0.0, 0.0, np.zeros(N))
+    f = np.empty((N, N))
+    propagate(x, 0.0025, 0.0, 0.0, 0.0, np.empty(N), f)
+    predict_covariance(p, f, np.zeros(N))
     kalman_update(x, p, np.zeros(1), np.ones((1, N)), np.eye(1), -1.0, np.ones(N, np.bool_))
     rows = EncoderRows(z4.copy(), z4.copy(), np.ones(4), np.ones(4))
     encoder_update(x, p, z4, z4, EncoderGeometry(z4, z4, 0.3), rows, EncoderGate(1.0, 25.0), np.ones(N, np.bool_))

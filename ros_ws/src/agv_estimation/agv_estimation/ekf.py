@@ -1,9 +1,10 @@
 """Extended Kalman filter for the planar state of the ATS/AGV (no ROS; report section 8, App. A).
 
 State x = [x, y, psi, vx, vy, r, b_g]: world position and heading, body velocity, yaw rate and the
-gyro bias. Prediction at the control rate with the IMU as input: the heading integrates the gyro
-minus its bias, the velocities the accelerometers (body-frame inertial acceleration); r and b_g are
-random walks. Updates: the gyro (r + b_g) every sample; the wheel
+gyro bias. Prediction at the control rate with the IMU as input, second order in the sample time:
+the heading integrates the gyro minus its bias, the velocities the accelerometers (body-frame
+inertial acceleration) and turn with that rate, the position the mean of the velocities at the
+interval's ends; r and b_g are random walks. Updates: the gyro (r + b_g) every sample; the wheel
 encoders and steer encoders through the wheel kinematics (the velocity of each contact point along
 its wheel heading is omega*Re, across it zero), with a noise that grows with the acceleration the tyre
 transmits (slip-aware); magnet-grid fixes (x, y, psi) at their own rate, Mahalanobis-gated, also when
@@ -29,6 +30,58 @@ NOISE_SAMPLE_TIME = 1.0 / 400.0   # the sample time the coloured noises are give
 #                                   inflation here, the friction estimate's rows)
 
 
+DERIVATIVE_LAG_FACTOR = 2.0   # the derivative filters' bandwidth is this over accel_filter: their lag
+#                               (2 / bandwidth) is then the acceleration low-pass's time constant
+
+
+class DerivativeFilter:
+    """A signal's band-limited value and rate: the critically damped state-variable filter
+    y'' = w^2 (u - y) - 2 w y', discretised exactly for a held input. The rate y' is smooth (no
+    direct path from the input), so white noise per sample does not grow it with the sample rate as
+    a difference quotient does. Its lag at low frequencies is 2 / w."""
+
+    def __init__(self, bandwidth: float, channels: int):
+        self.channels = channels
+        self.retune(bandwidth)
+        self.reset()
+
+    def retune(self, bandwidth: float) -> None:
+        """A new bandwidth [rad/s] from the next step on (the filter's state carries over)."""
+        if not (math.isfinite(bandwidth) and bandwidth > 0.0):
+            raise ValueError(f"derivative filter bandwidth {bandwidth} must be finite and > 0")
+        self.bandwidth = float(bandwidth)
+        self._discrete: tuple | None = None
+
+    def reset(self, value=0.0) -> None:
+        self.value = np.full(self.channels, float(value))
+        self.rate = np.zeros(self.channels)
+
+    def _transition(self, dt: float) -> tuple:
+        """Phi = exp(A dt) of A = [[0, 1], [-w^2, -2 w]] in closed form (a double pole at -w), and
+        Gamma = (I - Phi) [1, 0]^T (a held input u is the filter's rest at value u, rate 0)."""
+        if self._discrete is None or self._discrete[0] != dt:
+            w = self.bandwidth
+            decay = math.exp(-w * dt)
+            phi = np.array([[(1.0 + w * dt) * decay, dt * decay], [-w * w * dt * decay, (1.0 - w * dt) * decay]])
+            gamma = np.array([1.0 - phi[0, 0], -phi[1, 0]])
+            self._discrete = (dt, phi, gamma)
+        return self._discrete[1], self._discrete[2]
+
+    def step(self, u, dt: float) -> tuple:
+        """Advance by ``dt`` with the input ``u`` held; returns (value, rate) (new arrays)."""
+        phi, gamma = self._transition(dt)
+        value = phi[0, 0] * self.value + phi[0, 1] * self.rate + gamma[0] * u
+        rate = phi[1, 0] * self.value + phi[1, 1] * self.rate + gamma[1] * u
+        self.value, self.rate = value, rate
+        return value, rate
+
+    def copy(self) -> "DerivativeFilter":
+        other = DerivativeFilter.__new__(DerivativeFilter)
+        other.__dict__.update(self.__dict__)
+        other.value, other.rate = self.value.copy(), self.rate.copy()
+        return other
+
+
 @dataclass(frozen=True)
 class EkfSettings:
     accel_noise: float = 0.05            # accelerometer white noise per sample [m/s^2]
@@ -43,6 +96,8 @@ class EkfSettings:
     correlation: float = 6.0             # inflation of the encoder rows' variance at 2.5 ms samples: slip
     #                                      errors are coloured, so it grows with the rate (same information per s)
     transient_gain: float = 2.0          # weight of the transient-slip error term [-]
+    slip_model_floor_long: float = 0.09  # the slip model's error floor, contact-point velocity along
+    slip_model_floor_lat: float = 0.17   # and across the wheel, std per 2.5 ms sample [m/s] (see below)
     relaxation_length: float = 0.2       # tyre relaxation length assumed by the filter [m]
     accel_filter: float = 0.02           # time constant of the acceleration low-pass [s]
     magnet_noise: float = 0.005          # [m]
@@ -58,6 +113,9 @@ class EkfSettings:
         for name, v in self.__dict__.items():
             if isinstance(v, float) and not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"EKF setting {name} = {v} must be finite and >= 0")
+        if self.accel_filter <= 0.0:
+            raise ValueError(f"EKF setting accel_filter = {self.accel_filter} must be > 0 (it sets the "
+                             "derivative filters' bandwidth)")
 
 
 class EkfTuning(NamedTuple):
@@ -98,6 +156,10 @@ class PlanarEkf:
         self.r_dot = 0.0
         self.r_dot_rate = 0.0
         self.jerk = 0.0
+        bandwidth = DERIVATIVE_LAG_FACTOR / settings.accel_filter
+        self._jerk_filter = DerivativeFilter(bandwidth, 2)
+        self._yaw_accel_filter = DerivativeFilter(bandwidth, 1)
+        self._yaw_jerk_filter = DerivativeFilter(bandwidth, 1)
         tyre = model.tyre
         if slip_aware:   # tabulated pure-slip curves up to their peaks, for inversion
             kx = np.linspace(0.0, tyre.params.longitudinal.slip_peak, 200)
@@ -113,6 +175,7 @@ class PlanarEkf:
         self._encoder_rows = _kernels.EncoderRows(*(np.zeros(4) for _ in range(4)))
         self._encoder_geometry = _kernels.EncoderGeometry(self.x_w, self.y_w, float(self.re))
         self._no_curve, self._no_loads = np.zeros(1), np.ones(4)
+        self._jacobian = np.eye(N)
         self._gyro_h = np.zeros((1, N))
         self._gyro_h[0, R] = self._gyro_h[0, BG] = 1.0
         self.tune(self.derive(settings, sample_time))
@@ -136,23 +199,29 @@ class PlanarEkf:
         """New noises and gates from the next sample on; the state, its covariance and the
         history of late fixes carry over."""
         self.s, self._encoder_gate, self._gyro_r, self._q_cache = tuning
+        for f in self._derivative_filters():
+            f.retune(DERIVATIVE_LAG_FACTOR / self.s.accel_filter)
+
+    def _derivative_filters(self) -> tuple:
+        return self._jerk_filter, self._yaw_accel_filter, self._yaw_jerk_filter
 
     # The filter's state between samples (what snapshot() copies and restore() puts back).
-    _STATE = ("x", "P", "history", "last_accel", "_r_prev", "_gyro_prev", "time", "r_dot", "r_dot_rate",
-              "jerk", "gated_in_a_row", "last_fix_time", "reset_reason", "counters")
+    _STATE = ("x", "P", "history", "last_accel", "_gyro_prev", "_accel_prev", "time", "r_dot", "r_dot_rate",
+              "jerk", "_jerk_filter", "_yaw_accel_filter", "_yaw_jerk_filter", "gated_in_a_row",
+              "last_fix_time", "reset_reason", "counters")
 
     def snapshot(self) -> dict:
         """A copy of the filter's state (to go back to it: :meth:`restore`)."""
         out = {}
         for name in self._STATE:
             v = getattr(self, name)
-            out[name] = v.copy() if isinstance(v, (np.ndarray, OrderedDict)) else \
+            out[name] = v.copy() if isinstance(v, (np.ndarray, OrderedDict, DerivativeFilter)) else \
                 dataclasses.replace(v) if dataclasses.is_dataclass(v) else v
         return out
 
     def restore(self, snap: dict) -> None:
         for name, v in snap.items():
-            setattr(self, name, v.copy() if isinstance(v, (np.ndarray, OrderedDict)) else
+            setattr(self, name, v.copy() if isinstance(v, (np.ndarray, OrderedDict, DerivativeFilter)) else
                     dataclasses.replace(v) if dataclasses.is_dataclass(v) else v)
 
     def reset(self, x0, p0=None) -> None:
@@ -160,8 +229,11 @@ class PlanarEkf:
         self.P = np.diag([0.05, 0.05, 0.01, 0.1, 0.1, 0.05, 0.003]) ** 2 if p0 is None else np.array(p0, float)
         self.history: OrderedDict[float, np.ndarray] = OrderedDict()
         self.last_accel = np.zeros(2)
-        self._r_prev = self.x[R]
         self._gyro_prev = None
+        self._accel_prev = None
+        self._jerk_filter.reset()
+        self._yaw_accel_filter.reset(self.x[R])
+        self._yaw_jerk_filter.reset()
 
     # --- prediction ------------------------------------------------------------------------------
     def predict(self, t: float, gyro_z: float, accel) -> None:
@@ -172,35 +244,28 @@ class PlanarEkf:
             return
         x = self.x
         ax, ay = float(accel[0]), float(accel[1])
-        # Low-passed acceleration, its rate (jerk) and the yaw acceleration (from the r state), for
-        # the slip-aware encoder model.
+        # Low-passed acceleration, its rate (jerk) and the yaw acceleration (from the r state) and
+        # its rate, for the slip-aware encoder model. The rates are the derivative outputs of
+        # state-variable filters, not differences of noisy samples (whose noise grows with the rate).
         k = dt / (self.s.accel_filter + dt)
-        new_accel = self.last_accel + k * (np.array([ax, ay]) - self.last_accel)
-        self.jerk += k * (float(np.hypot(*(new_accel - self.last_accel))) / dt - self.jerk)
-        self.last_accel = new_accel
-        r_dot = (self.x[R] - self._r_prev) / dt
-        self._r_prev = self.x[R]
-        new_r_dot = self.r_dot + k * (r_dot - self.r_dot)
-        self.r_dot_rate += k * (abs(new_r_dot - self.r_dot) / dt - self.r_dot_rate)
-        self.r_dot = new_r_dot
-        psi, vx, vy, r = x[PSI], x[VX], x[VY], x[R]
-        c, s = math.cos(psi), math.sin(psi)
-        xn = x.copy()
-        # (An Euler step on the start's velocity: the mean velocity at the mid heading is second
-        # order and drifts less in a stop at 200 Hz, but it makes the velocity estimate's bias in
-        # a hard turn larger, and the friction estimate dips further with it: J-turn at mu 1.0 to
-        # 0.95 instead of 0.98. That bias is the thing to find first.)
-        xn[X] += dt * (c * vx - s * vy)
-        xn[Y] += dt * (s * vx + c * vy)
-        # Heading integrates the gyro minus its bias; the samples are taken at the ends of the
-        # interval, so the trapezoidal mean of the last two is the interval's rate.
+        self.last_accel = self.last_accel + k * (np.array([ax, ay]) - self.last_accel)
+        _, jerk = self._jerk_filter.step(np.array([ax, ay]), dt)
+        self.jerk = float(np.hypot(*jerk))
+        _, r_dot = self._yaw_accel_filter.step(np.array([x[R]]), dt)
+        _, r_dot_rate = self._yaw_jerk_filter.step(r_dot, dt)
+        self.r_dot, self.r_dot_rate = float(r_dot[0]), abs(float(r_dot_rate[0]))
+        # The IMU is sampled at the ends of the interval: the trapezoidal mean of the last two
+        # samples is the interval's rate and acceleration. With the two-ended position step and
+        # the turning velocity's Heun step (_kernels.propagate) the prediction is second order in
+        # dt, so the estimate does not lag or lead the vehicle by a share of the sample time.
         gyro_mean = gyro_z if self._gyro_prev is None else 0.5 * (gyro_z + self._gyro_prev)
-        self._gyro_prev = gyro_z
-        xn[PSI] += dt * (gyro_mean - x[BG])
-        xn[VX] += dt * (ax + r * vy)
-        xn[VY] += dt * (ay - r * vx)
+        ax_mean, ay_mean = (ax, ay) if self._accel_prev is None else \
+            (0.5 * (ax + self._accel_prev[0]), 0.5 * (ay + self._accel_prev[1]))
+        self._gyro_prev, self._accel_prev = gyro_z, (ax, ay)
+        xn = np.empty(N)
+        _kernels.propagate(x, dt, gyro_mean, ax_mean, ay_mean, xn, self._jacobian)
         self.x = xn
-        self.P = _kernels.predict_covariance(self.P, dt, psi, vx, vy, r, self._process_noise(dt))
+        self.P = _kernels.predict_covariance(self.P, self._jacobian, self._process_noise(dt))
         self.history[t] = self.x[POSE].copy()
         while len(self.history) > self.s.history:
             self.history.popitem(last=False)
@@ -248,7 +313,15 @@ class PlanarEkf:
         quarter of m a plus its share of the yaw moment Iz r_dot, least-norm split over the contact
         points, over its quasi-static load, through the inverse of the pure-slip curves below their
         peaks) and a noise for what that estimate misses; inflated by ``correlation`` because slip
-        errors are not white. The arithmetic is ``_kernels.encoder_model`` and ``encoder_update``."""
+        errors are not white. The arithmetic is ``_kernels.encoder_model`` and ``encoder_update``.
+
+        What it misses has a floor (``slip_model_floor_long``/``_lat``): the least-norm split gives
+        every wheel a quarter of m a, where the plant's wheels share it by load, so in a hard turn
+        the encoders alone would bias the lateral velocity. The filter was tuned with that floor
+        in place, but hidden: the yaw jerk came from a difference of differences of the r state, whose
+        noise made it about 100 rad/s^3 at 400 Hz (more at higher rates, less at lower ones) and
+        inflated the transient term to about these values. The jerks now come from state-variable
+        filters (:class:`DerivativeFilter`) and the floor is stated, the same at every rate."""
         st, m = self.s, self.model
         ax, ay = float(self.last_accel[0]), float(self.last_accel[1])
         fz = m.quasi_static_loads(ax, ay) if self.slip_curves is not None else self._no_loads
@@ -263,8 +336,9 @@ class PlanarEkf:
             _kernels.MeasuredMotion(ax, ay, m.yaw_inertia * self.r_dot / self._lever2, math.hypot(ax, ay) / self.g),
             m.mass, self.x_w, self.y_w, _kernels.SlipCurves(kx, fx, ky, fy), self.x,
             _kernels.EncoderNoise((st.wheel_speed_noise * self.re) ** 2, st.slip_noise_per_g, st.lateral_noise ** 2,
-                                  st.lateral_noise_per_g, (transient / self._c_long) ** 2,
-                                  (transient / self._c_lat) ** 2), rows)
+                                  st.lateral_noise_per_g,
+                                  (transient / self._c_long) ** 2 + st.slip_model_floor_long ** 2,
+                                  (transient / self._c_lat) ** 2 + st.slip_model_floor_lat ** 2), rows)
         # Per-wheel gating (a wheel spinning or locking is an outlier for this model); the encoders
         # inform the velocities only: their slip-model errors are coloured, and through the
         # cross-covariances they would otherwise drag position and heading.

@@ -69,7 +69,12 @@ class FrictionSettings:
     gate: float = 16.27           # chi-square gate of the 3-dof innovation (99.9 %)
     fresh: float = 0.25           # 'excited' while updated within this [s]
     sustained: float = 0.05       # the excitation must have lasted this long [s]
-    min_speed: float = 1.0        # no update below this speed (slips are ill-defined near rest) [m/s]
+    min_speed: float = 2.0        # no update below this speed [m/s]: a slip is read from the state
+    #                               estimate's velocity, whose few mm/s of error are a slip error of
+    #                               delta_v / v (braking to rest on a 0.7 floor at 1.2 m/s, 8 mm/s read
+    #                               a slip of -0.019 for the plant's -0.012 and took the scale to 0.49)
+    settle_relaxations: float = 3.0   # ... nor before the wheels have rolled this many relaxation
+    #                                   lengths above it [-] (see update)
     max_slip_ratio: float = 1.0   # no update while a wheel slides beyond this multiple of its peak slip [-]
     steadiness: float = 0.15      # no update while the slips move by more than this share of their
     #                               0.05 s average (a wheel spinning up or gripping again) [-]
@@ -130,6 +135,8 @@ class FrictionEstimator:
         self.cov = self.s.prior_std ** 2 * self.correlation
         self.since_update = math.inf
         self.excited_for = 0.0          # how long the tyres have been working hard [s]
+        self.rolled = math.inf          # distance rolled above min_speed since last below it [m]
+        #                                 (from a start at speed the slips start from their steady state)
         self.slip_ratio_average = None  # the slips' 0.05 s first-order average (from the first sample)
         self.kappa_t = self.alpha_t = None   # the transient slips (relaxation length) [-]
         self.load_filter_started = False     # the load-transfer filter starts at the first measurement
@@ -236,7 +243,13 @@ class FrictionEstimator:
         self.measure_yaw_accel(float(yaw_rate))
         vx, vy, _ = (float(v) for v in body_velocity)
         speed = math.hypot(vx, vy)
-        hard = utilisation > self.s.excitation and speed > self.s.min_speed and bool(np.all(np.isfinite(h)))
+        # The transient slips carry what they integrated near rest, where a velocity error of a few
+        # mm/s is a large slip error, for a few relaxation lengths rolled (they decay as
+        # exp(-distance / relaxation length)): a launch that spins the wheels up would otherwise read
+        # as hard work of weak tyres.
+        self.rolled = self.rolled + speed * self.dt if speed > self.s.min_speed else 0.0
+        settled = self.rolled >= self.s.settle_relaxations * self.relaxation_length
+        hard = utilisation > self.s.excitation and settled and bool(np.all(np.isfinite(h)))
         if self.slip_ratio_average is None:
             self.slip_ratio_average = self.slip_ratio
         self.slip_ratio_average += (self.slip_ratio - self.slip_ratio_average) * min(self.dt / STEADY_TIME, 1.0)

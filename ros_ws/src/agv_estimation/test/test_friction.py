@@ -61,6 +61,25 @@ def test_near_the_peak_the_filter_finds_the_floor():
     assert states[-1].std < 0.05 and est.updates >= 60 and est.gated == 0, (est.updates, est.gated)
 
 
+def test_after_rest_it_waits_until_the_slips_have_rolled_out_their_history():
+    """Below min_speed the transient slips integrate errors that are large slip errors there; they
+    decay over relaxation lengths rolled. From rest, hard work at 6 m/s is taken only after 3
+    relaxation lengths (0.6 m, 40 samples); starting at speed it is taken at once."""
+    settings = FrictionSettings()
+    est = FrictionEstimator(MODEL, settings, DT)
+    v, omega, delta, accel = straight_with_steer(0.12, 0.7)
+    for _ in range(40):                                      # near rest: no update
+        est.update(0.1 * v, 0.1 * omega, delta, 0.1 * accel, 0.0)
+    samples = int(settings.settle_relaxations * est.relaxation_length / (v[0] * DT))
+    assert samples == 40
+    for _ in range(samples - 1):
+        est.update(v, omega, delta, accel, 0.0)
+    assert est.updates == 0 and est.axle_mu.tolist() == [1.0, 1.0]
+    for _ in range(40):
+        state = est.update(v, omega, delta, accel, 0.0)
+    assert est.updates > 10 and state.mu == pytest.approx(0.7, abs=0.02), (est.updates, state)
+
+
 @pytest.mark.parametrize("front, rear", [(0.6, 0.9), (1.0, 0.7)])
 def test_it_tells_the_axles_apart_by_the_yaw_acceleration(front, rear):
     """The front and the rear axle on different floors: the lateral acceleration sees their

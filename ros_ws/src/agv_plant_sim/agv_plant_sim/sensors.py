@@ -1,6 +1,8 @@
 """Sensor models of the ATS/AGV (no ROS): what the real vehicle measures, with noise, bias and rate
 (report section 8; docs/model.md, section 9). Seeded, so runs are reproducible; every noise source can
-be switched off.
+be switched off. Each device draws its noise from a stream of its own (spawned from the seed), so
+one device's draws never shift another's: the magnet fixes, at their own rate, carry the same noise
+whatever the control rate, and runs at different rates compare on the same fixes.
 
 - joint encoders: wheel angle and speed, steer angle and rate (400 Hz)
 - IMU: gyro yaw rate (with a constant bias) and planar accelerometers (gravity removed) (400 Hz)
@@ -62,14 +64,15 @@ class SensorSample:
 class Sensors:
     def __init__(self, settings: SensorSettings, control_rate: float):
         self.settings = settings
-        self.rng = np.random.default_rng(settings.seed)
+        self.encoder_rng, self.imu_rng, self.magnet_rng = (
+            np.random.default_rng(stream) for stream in np.random.SeedSequence(settings.seed).spawn(3))
         self.decimation = max(1, int(round(control_rate / settings.magnet_rate)))
         self.k = 0
 
-    def _n(self, sigma, size=None):
+    def _n(self, rng, sigma, size=None):
         if not self.settings.noise or sigma == 0.0:
             return np.zeros(size) if size else 0.0
-        return self.rng.normal(0.0, sigma, size)
+        return rng.normal(0.0, sigma, size)
 
     def sample(self, state: PlantState, out: PlantOutputs) -> SensorSample:
         s = self.settings
@@ -77,14 +80,14 @@ class Sensors:
         abias = s.accel_bias if s.noise else 0.0
         magnet = None
         if self.k % self.decimation == 0:
-            magnet = state.pose.copy() + np.concatenate([self._n(s.magnet_noise, 2),
-                                                         [self._n(s.magnet_yaw_noise)]])
+            magnet = state.pose.copy() + np.concatenate([self._n(self.magnet_rng, s.magnet_noise, 2),
+                                                         [self._n(self.magnet_rng, s.magnet_yaw_noise)]])
         self.k += 1
         return SensorSample(
             wheel_angle=state.wheel_angle.copy(),
-            omega=state.omega + self._n(s.wheel_speed_noise, 4),
-            delta=state.delta + self._n(s.steer_angle_noise, 4),
-            delta_rate=state.delta_rate + self._n(s.steer_rate_noise, 4),
-            gyro_z=float(state.body_velocity[2] + bias + self._n(s.gyro_noise)),
-            accel=out.body_acceleration[:2] + abias + self._n(s.accel_noise, 2),
+            omega=state.omega + self._n(self.encoder_rng, s.wheel_speed_noise, 4),
+            delta=state.delta + self._n(self.encoder_rng, s.steer_angle_noise, 4),
+            delta_rate=state.delta_rate + self._n(self.encoder_rng, s.steer_rate_noise, 4),
+            gyro_z=float(state.body_velocity[2] + bias + self._n(self.imu_rng, s.gyro_noise)),
+            accel=out.body_acceleration[:2] + abias + self._n(self.imu_rng, s.accel_noise, 2),
             magnet=magnet)

@@ -173,6 +173,29 @@ def test_sensors_are_seeded_and_can_be_ideal(params):
     assert ideal.sample(plant.state, out).magnet is None   # 100 Hz: one fix every fourth sample
 
 
+def test_each_device_draws_its_own_noise(params):
+    """The magnet fixes carry the same noise at 400 and 800 Hz (one fix every 4th or 8th sample),
+    and switching the encoders' noise off leaves the IMU's and the grid's draws as they were."""
+    plant = Plant(params)
+    plant.reset(body_velocity=(2.0, 0.0, 0.0))
+    out = plant.step(np.zeros(4), np.zeros(4))
+
+    def samples(rate, n, **settings):
+        sensors = Sensors(SensorSettings(seed=5, **settings), rate)
+        return [sensors.sample(plant.state, out) for _ in range(n)]
+
+    fixes_400 = [s.magnet for s in samples(400.0, 40) if s.magnet is not None]
+    fixes_800 = [s.magnet for s in samples(800.0, 80) if s.magnet is not None]
+    assert len(fixes_400) == len(fixes_800) == 10
+    np.testing.assert_array_equal(fixes_400, fixes_800)
+    quiet_encoders = samples(400.0, 8, wheel_speed_noise=0.0, steer_angle_noise=0.0, steer_rate_noise=0.0)
+    for a, b in zip(samples(400.0, 8), quiet_encoders):
+        assert a.gyro_z == b.gyro_z
+        np.testing.assert_array_equal(a.accel, b.accel)
+        assert (a.magnet is None and b.magnet is None) or np.array_equal(a.magnet, b.magnet)
+        np.testing.assert_array_equal(b.omega, plant.state.omega)
+
+
 def test_a_floor_patch_takes_the_wheels_that_roll_onto_it_and_caps_their_force():
     """A wet rectangle from x = 2 m on (mu 0.3): rolling along x at 3 m/s, the front wheels reach it
     first, the rear ones one wheelbase later; on it, full
