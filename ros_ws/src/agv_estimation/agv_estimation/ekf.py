@@ -53,8 +53,8 @@ class DerivativeFilter:
         self._discrete: tuple | None = None
 
     def reset(self, value=0.0) -> None:
-        self.value = np.full(self.channels, float(value))
-        self.rate = np.zeros(self.channels)
+        self.value = [float(value)] * self.channels
+        self.rate = [0.0] * self.channels
 
     def _transition(self, dt: float) -> tuple:
         """Phi = exp(A dt) of A = [[0, 1], [-w^2, -2 w]] in closed form (a double pole at -w), and
@@ -62,24 +62,25 @@ class DerivativeFilter:
         if self._discrete is None or self._discrete[0] != dt:
             w = self.bandwidth
             decay = math.exp(-w * dt)
-            phi = np.array([[(1.0 + w * dt) * decay, dt * decay], [-w * w * dt * decay, (1.0 - w * dt) * decay]])
-            gamma = np.array([1.0 - phi[0, 0], -phi[1, 0]])
-            self._discrete = (dt, phi, gamma)
-        return self._discrete[1], self._discrete[2]
+            p00, p01 = (1.0 + w * dt) * decay, dt * decay
+            p10, p11 = -w * w * dt * decay, (1.0 - w * dt) * decay
+            self._discrete = (dt, (p00, p01, p10, p11, 1.0 - p00, -p10))
+        return self._discrete[1]
 
     def step(self, u, dt: float) -> tuple:
-        """Advance by ``dt`` with the input ``u`` held; returns (value, rate) (new arrays)."""
-        phi, gamma = self._transition(dt)
-        value = phi[0, 0] * self.value + phi[0, 1] * self.rate + gamma[0] * u
-        rate = phi[1, 0] * self.value + phi[1, 1] * self.rate + gamma[1] * u
+        """Advance by ``dt`` with the inputs ``u`` (one per channel) held; returns (value, rate),
+        lists of the channels (new lists). Plain floats: the channels are one or two, too few for
+        numpy's per-call cost."""
+        p00, p01, p10, p11, g0, g1 = self._transition(dt)
+        value = [p00 * y + p01 * r + g0 * x for y, r, x in zip(self.value, self.rate, u)]
+        rate = [p10 * y + p11 * r + g1 * x for y, r, x in zip(self.value, self.rate, u)]
         self.value, self.rate = value, rate
         return value, rate
 
     def copy(self) -> "DerivativeFilter":
         other = DerivativeFilter.__new__(DerivativeFilter)
         other.__dict__.update(self.__dict__)
-        other.value, other.rate = self.value.copy(), self.rate.copy()
-        return other
+        return other      # value and rate are replaced, never changed in place, by step()
 
 
 @dataclass(frozen=True)
@@ -249,11 +250,11 @@ class PlanarEkf:
         # state-variable filters, not differences of noisy samples (whose noise grows with the rate).
         k = dt / (self.s.accel_filter + dt)
         self.last_accel = self.last_accel + k * (np.array([ax, ay]) - self.last_accel)
-        _, jerk = self._jerk_filter.step(np.array([ax, ay]), dt)
-        self.jerk = float(np.hypot(*jerk))
-        _, r_dot = self._yaw_accel_filter.step(np.array([x[R]]), dt)
+        _, jerk = self._jerk_filter.step((ax, ay), dt)
+        self.jerk = math.hypot(*jerk)
+        _, r_dot = self._yaw_accel_filter.step((float(x[R]),), dt)
         _, r_dot_rate = self._yaw_jerk_filter.step(r_dot, dt)
-        self.r_dot, self.r_dot_rate = float(r_dot[0]), abs(float(r_dot_rate[0]))
+        self.r_dot, self.r_dot_rate = r_dot[0], abs(r_dot_rate[0])
         # The IMU is sampled at the ends of the interval: the trapezoidal mean of the last two
         # samples is the interval's rate and acceleration. With the two-ended position step and
         # the turning velocity's Heun step (_kernels.propagate) the prediction is second order in

@@ -85,7 +85,7 @@ def test_the_derivative_filter_follows_a_ramp_with_its_lag():
     f = DerivativeFilter(100.0, 1)
     slope, dt = 3.0, 1.0 / 400.0
     for k in range(1, 801):
-        value, rate = f.step(np.array([slope * k * dt]), dt)
+        value, rate = f.step([slope * k * dt], dt)
     # Each sample is held over the step that ends at it (a staircase half a sample ahead of the
     # ramp): the value lags by 2 / bandwidth less half a sample, the rate is within 1 % of the slope
     # at the sample instants (0.52 % at 400 Hz).
@@ -102,7 +102,7 @@ def test_the_derivative_filter_noise_does_not_grow_with_the_rate():
         rng = np.random.default_rng(1)
         u = rng.normal(0.0, 0.005, int(20 * rate))
         f = DerivativeFilter(100.0, 1)
-        rates = np.array([f.step(u[k:k + 1], 1.0 / rate)[1][0] for k in range(len(u))])
+        rates = np.array([f.step([u[k]], 1.0 / rate)[1][0] for k in range(len(u))])
         spread[rate] = rates[int(rate):].std()
         quotient[rate] = (np.diff(u) * rate).std()
     assert spread[200.0] > spread[400.0] > spread[800.0], spread
@@ -145,7 +145,7 @@ def test_the_derivative_filter_step_is_the_exact_discretisation(dt):
     augmented[:2, :2], augmented[:2, 2] = a * dt, b * dt
     exact = expm(augmented)
     f = DerivativeFilter(w, 1)
-    f.value, f.rate = np.array([0.3]), np.array([-2.0])
-    value, rate = f.step(np.array([1.5]), dt)
+    f.value, f.rate = [0.3], [-2.0]
+    value, rate = f.step([1.5], dt)
     expected = exact[:2, :2] @ [0.3, -2.0] + exact[:2, 2] * 1.5
     np.testing.assert_allclose([value[0], rate[0]], expected, rtol=1e-9, atol=1e-12)
