@@ -40,9 +40,12 @@ def run_at(name: str, rate: float, seed: int = 1) -> dict:
 @pytest.fixture(scope="module")
 def lane_change():
     """{rate: [summary per seed]} of the lane change in process (two workers)."""
+    import os
     from concurrent.futures import ProcessPoolExecutor
+
+    from agv_common.supervision import worker_dies_with
     cases = [(rate, seed) for rate in (200.0, 400.0, 800.0) for seed in SEEDS]
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with ProcessPoolExecutor(max_workers=2, initializer=worker_dies_with, initargs=(os.getpid(),)) as pool:
         runs = list(pool.map(run_at, ["lane_change"] * len(cases), *zip(*cases)))
     out: dict = {}
     for (rate, _), s in zip(cases, runs):

@@ -54,6 +54,15 @@ def set_parent_death_signal(sig: int = signal.SIGTERM) -> bool:
         return False
 
 
+def worker_dies_with(parent_pid: int) -> None:
+    """An initializer for pool workers (ProcessPoolExecutor): the worker gets SIGTERM when its
+    parent exits, and exits at once if the parent is already gone. A parent stopped by SIGTERM or
+    SIGKILL then leaves no worker behind."""
+    set_parent_death_signal(signal.SIGTERM)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
 def follow_supervisor(environ=os.environ) -> int | None:
     """When started by a supervisor (``AGV_SUPERVISOR_PID`` set), die with it: parent-death signal,
     and exit now if it is already gone. Returns the supervisor's pid (None when unsupervised)."""

@@ -90,6 +90,37 @@ def test_a_supervised_grandchild_dies_within_a_second_of_its_supervisor_being_ki
         pytest.fail("the node outlived its supervisor by 2 s")
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux only")
+def test_pool_workers_die_with_their_parent_stopped_by_a_signal():
+    """A process pool (evaluate, the rate test) with worker_dies_with: SIGKILL the parent while its
+    workers work, and both workers are gone within 2 s. Without it they live on as orphans."""
+    parent = _child("""
+        import os, time
+        from concurrent.futures import ProcessPoolExecutor
+        from agv_common.supervision import worker_dies_with
+        pool = ProcessPoolExecutor(2, initializer=worker_dies_with, initargs=(os.getpid(),))
+        jobs = [pool.submit(time.sleep, 60) for _ in range(2)]
+        while len(pool._processes) < 2:
+            time.sleep(0.01)
+        time.sleep(0.2)
+        print(" ".join(str(pid) for pid in pool._processes), flush=True)
+        time.sleep(60)
+    """)
+    try:
+        workers = [int(pid) for pid in parent.stdout.readline().split()]
+        assert len(workers) == 2 and all(_running(pid) for pid in workers), workers
+    finally:
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+    deadline = time.monotonic() + 2.0
+    while time.monotonic() < deadline and any(_running(pid) for pid in workers):
+        time.sleep(0.02)
+    left = [pid for pid in workers if _running(pid)]
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"pool workers {left} outlived their parent by 2 s"
+
+
 def _running(pid: int) -> bool:
     """Alive and not a zombie: an orphan that has exited stays in the table until init (or a
     subreaper) reaps it, which a loaded machine may take its time with."""
