@@ -27,8 +27,9 @@ Observability: far from the tyres' peak the slips are small, a wrong velocity es
 transient (relaxation length) is a large share of them, and ``h`` is then not to be trusted. The
 filter updates only while the tyres work hard: the nominal tyre at the measured slips would use
 more than ``excitation`` of its peak force, summed over the wheels, for ``sustained`` seconds, above
-``min_speed``, no wheel slides beyond ``max_slip_ratio`` peak slips (a vehicle that slides or
-spins is not the quasi-static one of the model), and the slips are steady: within ``steadiness``
+``min_speed`` and after ``settle_relaxations`` relaxation lengths rolled above it, no wheel slides
+beyond ``max_slip_ratio`` peak slips (a vehicle that slides or spins is not the quasi-static one of
+the model), and the slips are steady: within ``steadiness``
 of their 0.05 s average (a wheel that spins up or grips again is a transient the relaxation-length
 model follows only roughly; seen at a J-turn's exit: 0.70 read as 0.82 within 10 ms). Otherwise it
 holds its estimate: the variance grows by the random walk, and ``excited`` says the estimate is not
