@@ -113,9 +113,7 @@ class ClosedLoop:
         log["friction_estimate"] = np.full(n, np.nan)
         log["axle_friction_estimate"] = np.full((n, 2), np.nan)
         log["friction_utilisation"] = np.zeros(n)      # the friction estimate's reading (nominal tyres)
-        log["tyre_utilisation"] = np.zeros(n)          # the plant's: sum |F| over the adhesion sum mu D Fz
-        tyre = self.cfg.params.tyre
-        peak = max(tyre.longitudinal.mu_peak, tyre.lateral.mu_peak)
+        log["tyre_utilisation"] = np.zeros(n)          # the plant's tyres' share of their adhesion
         log["reference_lag"] = np.zeros(n)
         log["plant_mu"] = np.zeros((n, 4))
         for k in range(n):
@@ -186,8 +184,7 @@ class ClosedLoop:
             log["achieved"][k] = track.achieved
             log["reference_lag"][k] = ref.lag
             log["plant_mu"][k] = self.plant.mu
-            adhesion = peak * float(np.sum(self.plant.mu * out.fz))
-            log["tyre_utilisation"][k] = float(np.sum(np.hypot(out.fx, out.fy))) / adhesion if adhesion > 0.0 else 0.0
+            log["tyre_utilisation"][k] = self.model.tyre.utilisation(out.fx, out.fy, out.fz, self.plant.mu)
             if progress is not None and k % max(int(round(1.0 / ts)), 1) == 0:   # each second
                 progress(k, n, log)
         return log

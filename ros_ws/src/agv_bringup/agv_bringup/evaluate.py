@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agv_common.supervision import worker_dies_with
+from agv_common.supervision import die_with_parent
 
 MATRIX = ("lane_change", "j_turn", "eight_track", "eight_track_25")
 NOMINAL_ONLY = ("straight", "crab", "spin", "translate_and_yaw", "j_turn_experiment", "eight_track_experiment")
@@ -288,7 +288,7 @@ def write_results(root: Path, progress=print, workers: int = 2):
     t0 = time.perf_counter()
     adhesion, traces = {}, {}
     adhesion_cases = [(m, f, on) for m, f in ADHESION for on in (True, False)]
-    with ProcessPoolExecutor(max_workers=workers, initializer=worker_dies_with, initargs=(os.getpid(),)) as pool:
+    with ProcessPoolExecutor(max_workers=workers, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
         for i, (case, s, trace) in enumerate(pool.map(run_adhesion_case, adhesion_cases)):
             adhesion[case], traces[case] = s, trace
             progress(f"[adhesion {i + 1}/{len(adhesion_cases)}] {case[0]:24s} floor {case[1]:10s} "

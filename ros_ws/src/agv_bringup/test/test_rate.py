@@ -43,9 +43,9 @@ def lane_change():
     import os
     from concurrent.futures import ProcessPoolExecutor
 
-    from agv_common.supervision import worker_dies_with
+    from agv_common.supervision import die_with_parent
     cases = [(rate, seed) for rate in (200.0, 400.0, 800.0) for seed in SEEDS]
-    with ProcessPoolExecutor(max_workers=2, initializer=worker_dies_with, initargs=(os.getpid(),)) as pool:
+    with ProcessPoolExecutor(max_workers=2, initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
         runs = list(pool.map(run_at, ["lane_change"] * len(cases), *zip(*cases)))
     out: dict = {}
     for (rate, _), s in zip(cases, runs):

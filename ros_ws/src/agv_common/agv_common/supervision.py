@@ -54,12 +54,13 @@ def set_parent_death_signal(sig: int = signal.SIGTERM) -> bool:
         return False
 
 
-def worker_dies_with(parent_pid: int) -> None:
-    """An initializer for pool workers (ProcessPoolExecutor): the worker gets SIGTERM when its
-    parent exits, and exits at once if the parent is already gone. A parent stopped by SIGTERM or
-    SIGKILL then leaves no worker behind."""
+def die_with_parent(parent_pid: int, who: str = "parent") -> None:
+    """Get SIGTERM when the parent ``parent_pid`` exits, and exit now if it is already gone (it died
+    before the prctl call took effect). Also the initializer of pool workers (ProcessPoolExecutor),
+    so that a parent stopped by SIGTERM or SIGKILL leaves no worker behind."""
     set_parent_death_signal(signal.SIGTERM)
     if os.getppid() != parent_pid:
+        print(f"[agv] {who} {parent_pid} is gone: exiting", file=sys.stderr, flush=True)
         os._exit(1)
 
 
@@ -73,10 +74,7 @@ def follow_supervisor(environ=os.environ) -> int | None:
         pid = int(value)
     except ValueError:
         return None
-    set_parent_death_signal(signal.SIGTERM)
-    if os.getppid() != pid:          # the supervisor died before the prctl call took effect
-        print(f"[agv] supervisor {pid} is gone: exiting", file=sys.stderr, flush=True)
-        os._exit(1)
+    die_with_parent(pid, "supervisor")
     return pid
 
 

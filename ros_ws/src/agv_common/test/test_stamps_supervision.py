@@ -92,13 +92,13 @@ def test_a_supervised_grandchild_dies_within_a_second_of_its_supervisor_being_ki
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signal is Linux only")
 def test_pool_workers_die_with_their_parent_stopped_by_a_signal():
-    """A process pool (evaluate, the rate test) with worker_dies_with: SIGKILL the parent while its
+    """A process pool (evaluate, the rate test) with die_with_parent: SIGKILL the parent while its
     workers work, and both workers are gone within 2 s. Without it they live on as orphans."""
     parent = _child("""
         import os, time
         from concurrent.futures import ProcessPoolExecutor
-        from agv_common.supervision import worker_dies_with
-        pool = ProcessPoolExecutor(2, initializer=worker_dies_with, initargs=(os.getpid(),))
+        from agv_common.supervision import die_with_parent
+        pool = ProcessPoolExecutor(2, initializer=die_with_parent, initargs=(os.getpid(),))
         jobs = [pool.submit(time.sleep, 60) for _ in range(2)]
         while len(pool._processes) < 2:
             time.sleep(0.01)

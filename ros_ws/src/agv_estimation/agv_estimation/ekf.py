@@ -157,7 +157,7 @@ class PlanarEkf:
         self.r_dot = 0.0
         self.r_dot_rate = 0.0
         self.jerk = 0.0
-        bandwidth = DERIVATIVE_LAG_FACTOR / settings.accel_filter
+        bandwidth = self.derivative_bandwidth(settings)
         self._jerk_filter = DerivativeFilter(bandwidth, 2)
         self._yaw_accel_filter = DerivativeFilter(bandwidth, 1)
         self._yaw_jerk_filter = DerivativeFilter(bandwidth, 1)
@@ -200,11 +200,13 @@ class PlanarEkf:
         """New noises and gates from the next sample on; the state, its covariance and the
         history of late fixes carry over."""
         self.s, self._encoder_gate, self._gyro_r, self._q_cache = tuning
-        for f in self._derivative_filters():
-            f.retune(DERIVATIVE_LAG_FACTOR / self.s.accel_filter)
+        for f in (self._jerk_filter, self._yaw_accel_filter, self._yaw_jerk_filter):
+            f.retune(self.derivative_bandwidth(self.s))
 
-    def _derivative_filters(self) -> tuple:
-        return self._jerk_filter, self._yaw_accel_filter, self._yaw_jerk_filter
+    @staticmethod
+    def derivative_bandwidth(settings: EkfSettings) -> float:
+        """The derivative filters' bandwidth [rad/s]: their lag is the acceleration low-pass's."""
+        return DERIVATIVE_LAG_FACTOR / settings.accel_filter
 
     # The filter's state between samples (what snapshot() copies and restore() puts back).
     _STATE = ("x", "P", "history", "last_accel", "_gyro_prev", "_accel_prev", "time", "r_dot", "r_dot_rate",
@@ -243,6 +245,9 @@ class PlanarEkf:
         self.time = t
         if dt <= 0.0:
             return
+        if math.isclose(dt, self.dt, rel_tol=1e-9):
+            dt = self.dt          # a difference of stamps is the sample time to round-off: the same
+            #                       for the cached Q and derivative-filter steps, which are by dt
         x = self.x
         ax, ay = float(accel[0]), float(accel[1])
         # Low-passed acceleration, its rate (jerk) and the yaw acceleration (from the r state) and

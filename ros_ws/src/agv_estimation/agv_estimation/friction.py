@@ -109,7 +109,6 @@ class FrictionEstimator:
         self.s = settings
         self.dt = sample_time
         tp = model.params.tyre
-        self.peak = np.array([tp.longitudinal.mu_peak, tp.lateral.mu_peak])
         self.slip_peak = np.array([tp.longitudinal.slip_peak, tp.lateral.slip_peak])
         self.slip_ratio = 0.0           # the largest combined slip of the last sample, in peak slips
         self.relaxation_length = tp.relaxation_length
@@ -181,8 +180,7 @@ class FrictionEstimator:
         fz = self.load_filter.step(ax, ay)           # the body's pitch and roll lag
         f = m.tyre.forces(kappa, alpha, fz, 1.0)
         fxb, fyb = m.body_forces(f.fx, f.fy, np.asarray(delta, float))
-        capacity = float(np.sum(fz)) * float(np.max(self.peak))
-        utilisation = float(np.sum(np.hypot(f.fx, f.fy))) / capacity if capacity > 0.0 else 0.0
+        utilisation = m.tyre.utilisation(f.fx, f.fy, fz)
         kappa_peak, alpha_peak = self.slip_peak
         self.slip_ratio = float(np.max(np.hypot(kappa / kappa_peak, alpha / alpha_peak)))
         return fxb, fyb, utilisation

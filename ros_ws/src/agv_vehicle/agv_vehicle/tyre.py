@@ -71,6 +71,13 @@ class TyreModel:
         alpha = np.asarray(alpha, float)
         return self.forces(np.zeros_like(alpha), alpha, fz, mu_scale).fy
 
+    def utilisation(self, fx, fy, fz, mu_scale=1.0) -> float:
+        """The wheels' share of their adhesion: sum |F| over sum mu_scale D Fz, with D the larger
+        of the two peak coefficients [-] (0 when nothing is loaded). ``mu_scale`` one or per wheel."""
+        lon, lat = self.params.longitudinal, self.params.lateral
+        adhesion = max(lon.mu_peak, lat.mu_peak) * float(np.sum(np.asarray(mu_scale, float) * np.asarray(fz, float)))
+        return float(np.sum(np.hypot(fx, fy))) / adhesion if adhesion > 0.0 else 0.0
+
     def forces(self, kappa, alpha, fz, mu_scale=1.0, derivatives: bool = False,
                check: bool = True) -> TyreForces:
         """Combined-slip wheel-plane forces for longitudinal slip ``kappa`` [-], lateral slip

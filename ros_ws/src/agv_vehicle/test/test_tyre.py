@@ -120,3 +120,19 @@ def test_non_finite_input_names_the_quantity(model, bad):
         model.tyre.forces(np.zeros(4), np.array([0.0, bad, 0.0, 0.0]), np.full(4, FZ))
     with pytest.raises(ValueError, match="fz"):
         model.tyre.forces(np.zeros(4), np.zeros(4), np.array([bad, 0.0, 0.0, 0.0]))
+
+
+def test_utilisation_is_the_force_over_the_adhesion(model, params):
+    """Four wheels at their pure longitudinal peak use all of it; the same forces on a floor of half
+    the friction are twice its adhesion; lifted wheels have none to use."""
+    tp = params.tyre
+    peak = max(tp.longitudinal.mu_peak, tp.lateral.mu_peak)
+    fz = np.array([1000.0, 1200.0, 1100.0, 1300.0])
+    fx = tp.longitudinal.mu_peak * fz
+    f = model.tyre.forces(np.full(4, 0.06), np.zeros(4), fz)
+    assert model.tyre.utilisation(fx, np.zeros(4), fz) == pytest.approx(tp.longitudinal.mu_peak / peak, rel=1e-12)
+    assert model.tyre.utilisation(f.fx, f.fy, fz) == pytest.approx(tp.longitudinal.mu_peak / peak, rel=1e-3)
+    assert model.tyre.utilisation(fx, np.zeros(4), fz, 0.5) == pytest.approx(2 * tp.longitudinal.mu_peak / peak)
+    assert model.tyre.utilisation(fx, np.zeros(4), fz, [0.5, 0.5, 1.0, 1.0]) == pytest.approx(
+        fx.sum() / (peak * (0.5 * fz[:2].sum() + fz[2:].sum())))
+    assert model.tyre.utilisation(np.zeros(4), np.zeros(4), np.zeros(4)) == 0.0
