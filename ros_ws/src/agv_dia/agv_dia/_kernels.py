@@ -12,7 +12,7 @@ import numba
 import numpy as np
 
 from agv_vehicle._kernels import (FX_B, FY_B, M_Z, N_Z, Z_DELTA, Z_KAPPA, AllocationOut, allocation,
-                                  cholesky, corner_velocity, ideal_steer_angle)
+                                  cholesky, corner_velocity, ideal_steer_angle, to_wheel_plane)
 
 # First row of each block of the weighted residual r (objective.py documents the rows).
 ROW_MODEL = 0             # 3: e1, e2 (p1, p2), e3 (yaw)
@@ -371,6 +371,95 @@ def reference_kinematics(ref, x_w, y_w, rules, previous, backwards, out):
             backwards[i] = back[i]
         direction[i] = -1.0 if backwards[i] else 1.0
         align[i] = min(max(1.0 - speed / low_speed, 0.0), 1.0)
+
+
+FlipRules = namedtuple("FlipRules", "sample_time transit_rate margin lead")
+
+
+@numba.njit(cache=True)
+def plan_flip(delta_ideal, direction, previous, backwards, transit, rules, flip):
+    """The 180 deg steer flip of DynamicInverse.plan_flip, decided for the four wheels together.
+    ``flip`` gets each wheel's branch change this sample (0 or +-pi): first the flips
+    reference_kinematics forced at the travel (a change of the ideal angle beyond pi/2); when there
+    is none and no wheel is turning (``transit``), the wheel whose ideal angle moves outwards and
+    would pass +-rules.margin within ``rules.lead`` (its rate capped at ``rules.transit_rate``) is
+    flipped now, the one nearest its margin first: its ``delta_ideal``, ``direction`` and
+    ``backwards`` change in place. Returns the flips planned (0 or 1)."""
+    forced = False
+    turning = False
+    for i in range(4):
+        change = delta_ideal[i] - previous[i]
+        flip[i] = 0.0
+        if abs(change) > 0.5 * math.pi:
+            flip[i] = float(round(change / math.pi)) * math.pi
+            forced = True
+        turning = turning or transit[i]
+    if forced or turning:
+        return 0
+    pick, nearest = -1, math.inf
+    for i in range(4):
+        rate = min(max((delta_ideal[i] - previous[i]) / rules.sample_time, -rules.transit_rate),
+                   rules.transit_rate)
+        room = rules.margin - abs(rate) * rules.lead - abs(delta_ideal[i])
+        outwards = (delta_ideal[i] > 0.0 and rate > 0.0) or (delta_ideal[i] < 0.0 and rate < 0.0)
+        if outwards and room < 0.0 and room < nearest:
+            pick, nearest = i, room
+    if pick < 0:
+        return 0
+    flip[pick] = -math.copysign(math.pi, delta_ideal[pick])
+    delta_ideal[pick] += flip[pick]
+    backwards[pick] = not backwards[pick]
+    direction[pick] = -direction[pick]
+    return 1
+
+
+WheelRules = namedtuple("WheelRules", "x_w y_w wheel_radius v_floor slip_guard travel_limit")
+
+
+@numba.njit(cache=True)
+def wheel_references(vcx, vcy, delta_ref, kappa_ref, warm_delta, rules, guard, ground, omega):
+    """The end of a DIA sample (DynamicInverse.solve). The steer references ``delta_ref`` and the
+    warm start's steer angles ``warm_delta`` are held within +-rules.travel_limit (in place); the
+    wheel speeds ``omega`` = (v_wx + kappa_ref max(|v_wx|, v_floor)) / Re follow from the reference
+    corner velocities (vcx, vcy) along each wheel heading. With ``guard``, the slip each speed
+    implies on the estimated ground velocity ``ground`` = (vx, vy, r) along the wheel heading is
+    held within +-rules.slip_guard. Returns (references clipped to the travel, speeds guarded)."""
+    clipped, guarded = 0, 0
+    limit = rules.travel_limit
+    re, v_floor, bound = rules.wheel_radius, rules.v_floor, rules.slip_guard
+    for i in range(4):
+        if abs(delta_ref[i]) > limit:
+            clipped += 1
+            delta_ref[i] = min(max(delta_ref[i], -limit), limit)
+        warm_delta[i] = min(max(warm_delta[i], -limit), limit)
+        c, s = math.cos(delta_ref[i]), math.sin(delta_ref[i])
+        vwx, _ = to_wheel_plane(vcx[i], vcy[i], c, s)
+        speed = (vwx + kappa_ref[i] * max(abs(vwx), v_floor)) / re
+        if guard:
+            gcx, gcy = corner_velocity(ground[0], ground[1], ground[2], rules.x_w[i], rules.y_w[i])
+            gwx, _ = to_wheel_plane(gcx, gcy, c, s)
+            denominator = max(abs(gwx), v_floor)
+            implied = (speed * re - gwx) / denominator
+            if abs(implied) > bound:
+                guarded += 1
+                speed = (gwx + min(max(implied, -bound), bound) * denominator) / re
+        omega[i] = speed
+    return clipped, guarded
+
+
+@numba.njit(cache=True)
+def aim_start(z, delta_ideal, delta_prev, aim_room, rate_step):
+    """DiaSolver.aimed_start in place on ``z``: each steer angle outside its aim room of the ideal
+    angle moves a rate step from the previous sample's towards that room (at most onto its edge).
+    Returns whether any did."""
+    moved = False
+    for i in range(4):
+        d = Z_DELTA + i
+        target = min(max(z[d], delta_ideal[i] - aim_room), delta_ideal[i] + aim_room)
+        if target != z[d]:
+            z[d] = delta_prev[i] + min(max(target - delta_prev[i], -rate_step), rate_step)
+            moved = True
+    return moved
 
 
 # Bound states of the box QP's variables.

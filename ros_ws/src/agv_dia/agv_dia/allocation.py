@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agv_vehicle import FRICTION_SCALE_BOUNDS, VehicleModel, kinematics, wheel_friction
+from agv_vehicle import FRICTION_SCALE_BOUNDS, VehicleModel, wheel_friction
 
 from . import _kernels
 from .objective import DELTA, KAPPA, DiaObjective, ObjectiveWeights, SampleContext
@@ -56,6 +56,7 @@ class ReferenceKinematics:
     align: np.ndarray           # low-speed weight of the steer-alignment term [0, 1]
     elapsed_us: float           # time prepare() took (counted in the sample's solve time)
     flip: np.ndarray            # the branch change of each wheel this sample: 0 or +-pi [rad]
+    flipped: bool = False       # any wheel changes its branch this sample
 
 
 @dataclass(frozen=True)
@@ -94,11 +95,31 @@ class DynamicInverse:
         self.slip_room = solver.aim_room
         self.flips = 0                       # flips planned so far
         self.slip_guard = SLIP_GUARD * model.params.tyre.longitudinal.slip_peak
-        self.slip_guarded = 0                # wheel speeds held to the slip guard (guard_slip)
+        self.slip_guarded = 0                # wheel speeds held to the slip guard (see solve)
         self.friction = np.full(4, settings.mu_scale)   # the friction scale of each wheel in use
+        self.friction_mean = float(np.mean(self.friction))
         self.clipped = 0                     # outputs clipped to the travel (the last guard; at rest the
         #                                      solver may steer a wheel to aim its force and meets it)
+        # The compiled steps' constant inputs.
+        self._steer_rules = _kernels.SteerRules(float(settings.low_speed), float(settings.lookahead),
+                                                float(self.travel_limit - self.slip_room))
+        self._flip_rules = _kernels.FlipRules(float(sample_time), float(self.transit_rate),
+                                              float(self.travel_limit - self.slip_room), FLIP_LEAD)
+        self._wheel_rules = _kernels.WheelRules(model.x_w, model.y_w, float(model.wheel_radius),
+                                                float(model.v_floor), float(self.slip_guard),
+                                                float(self.travel_limit))
+        self._no_ground = np.zeros(3)
+        self._warm_up()
         self.reset()
+
+    def _warm_up(self) -> None:
+        """Compile (or load from the numba cache) this class's kernels now, not on the first control
+        sample (the solver does the same for its own)."""
+        four = np.zeros(4)
+        _kernels.plan_flip(four.copy(), np.ones(4), four, np.zeros(4, bool), np.zeros(4, bool), self._flip_rules,
+                           np.empty(4))
+        _kernels.wheel_references(four, four, four.copy(), four, four.copy(), self._wheel_rules, True,
+                                  self._no_ground, np.empty(4))
 
     def tuned(self, weights: ObjectiveWeights, solver: SolverSettings) -> tuple:
         """A new objective with ``weights`` and its solver with ``solver`` (for :meth:`use`;
@@ -116,6 +137,7 @@ class DynamicInverse:
         next sample on: the tyre model per wheel, their mean in the load clip."""
         lo, hi = FRICTION_SCALE_BOUNDS
         self.friction = np.clip(wheel_friction(wheel_scales), lo, hi)
+        self.friction_mean = float(np.mean(self.friction))
 
     def reset(self) -> None:
         self.z_prev: np.ndarray | None = None
@@ -141,7 +163,6 @@ class DynamicInverse:
         stamp order; :meth:`solve` of a sample may come after later samples were prepared."""
         t0 = time.perf_counter()
         m = self.model
-        st = self.settings
         # Branch continuity on the ideal angle itself (not on the solution, which may wander near
         # standstill); the travel limit forces the other branch (the wheel then rolls backwards).
         previous = self.delta_ideal_prev if self.delta_ideal_prev is not None else np.zeros(4)
@@ -150,41 +171,27 @@ class DynamicInverse:
             _kernels.ReferenceMotion(float(ref_pose[2]), float(ref_velocity[0]), float(ref_velocity[1]),
                                      float(ref_velocity[2]), float(ref_acceleration[0]),
                                      float(ref_acceleration[1]), float(ref_acceleration[2])),
-            m.x_w, m.y_w, _kernels.SteerRules(float(st.low_speed), float(st.lookahead),
-                                              float(self.travel_limit - self.slip_room)),
-            previous, self.backwards,
+            m.x_w, m.y_w, self._steer_rules, previous, self.backwards,
             _kernels.ReferenceOut(vcx, vcy, delta_ideal, direction, align))
         flip = self.plan_flip(delta_ideal, direction, previous, first=self.delta_ideal_prev is None)
         self.delta_ideal_prev = delta_ideal
         return ReferenceKinematics(psi=float(ref_pose[2]), vcx=vcx, vcy=vcy, delta_ideal=delta_ideal,
                                    direction=direction, align=align,
-                                   elapsed_us=(time.perf_counter() - t0) * 1e6, flip=flip)
+                                   elapsed_us=(time.perf_counter() - t0) * 1e6, flip=flip,
+                                   flipped=bool(flip.any()))
 
     def plan_flip(self, delta_ideal, direction, previous, first: bool) -> np.ndarray:
         """The 180 deg steer flip (steer by pi, rolling direction reversed), decided for the four
         wheels together: a wheel whose ideal angle moves outwards and would reach the travel less
         the slip correction's room within FLIP_LEAD is flipped now, the one nearest its limit
         first, and only while no other wheel is turning (the others carry the load meanwhile;
-        the kernel still flips a wheel that reaches that limit while another turns). ``delta_ideal`` and ``direction`` are changed in place; returns each
-        wheel's branch change (0 or +-pi; the kernel's last-resort flips included)."""
+        the kernel still flips a wheel that reaches that limit while another turns): the compiled
+        ``_kernels.plan_flip``. ``delta_ideal`` and ``direction`` are changed in place; returns
+        each wheel's branch change (0 or +-pi; the kernel's last-resort flips included)."""
         flip = np.zeros(4)
-        if first:
-            return flip
-        change = delta_ideal - previous
-        forced = np.abs(change) > 0.5 * math.pi            # the kernel flipped it at its limit
-        flip[forced] = np.round(change[forced] / math.pi) * math.pi
-        if forced.any() or self.transit.any():
-            return flip
-        # (the steer cannot follow an ideal angle that swings faster than it turns, near rest)
-        rate = np.clip(change / self.ts, -self.transit_rate, self.transit_rate)
-        room = self.travel_limit - self.slip_room - np.abs(rate) * FLIP_LEAD - np.abs(delta_ideal)
-        due = (np.sign(delta_ideal) * rate > 0.0) & (room < 0.0)
-        if due.any():
-            i = int(np.argmin(np.where(due, room, np.inf)))
-            flip[i] = -math.copysign(math.pi, delta_ideal[i])
-            delta_ideal[i] += flip[i]
-            self.backwards[i] = not self.backwards[i]
-            direction[i] = -direction[i]
+        if not first:
+            _kernels.plan_flip(delta_ideal, direction, previous, self.backwards, self.transit, self._flip_rules,
+                               flip)
         return flip
 
     def turn(self, delta_ref, kappa_ref) -> tuple:
@@ -202,39 +209,17 @@ class DynamicInverse:
             kappa_ref[i] = 0.0
         return delta_ref, kappa_ref
 
-    def guard_slip(self, omega, delta_ref, ground_velocity) -> np.ndarray:
-        """The wheel speeds come from the reference's corner velocities; a vehicle that lags its
-        reference would have its wheels spun (or locked) by the difference. So the slip each
-        wheel speed implies on the *estimated* ground speed along the wheel heading is kept within
-        +-SLIP_GUARD peak slips (counted in ``slip_guarded``); inside that the reference's speeds
-        are untouched."""
-        m = self.model
-        gcx, gcy = kinematics.corner_velocities(float(ground_velocity[0]), float(ground_velocity[1]),
-                                                float(ground_velocity[2]), m.x_w, m.y_w)
-        vwx, _ = kinematics.wheel_plane_velocities(gcx, gcy, delta_ref)
-        denominator = kinematics.slip_denominator(vwx, m.v_floor)
-        implied = (omega * m.wheel_radius - vwx) / denominator
-        bound = self.slip_guard
-        over = np.abs(implied) > bound
-        if not over.any():
-            return omega
-        self.slip_guarded += int(over.sum())
-        return np.where(over, (vwx + np.clip(implied, -bound, bound) * denominator) / m.wheel_radius, omega)
-
-    def within_travel(self, delta_ref) -> np.ndarray:
-        """No steer reference beyond the travel leaves the DIA (the flip planning keeps them
-        inside; this is the last guard, counted)."""
-        over = np.abs(delta_ref) > self.travel_limit
-        if over.any():
-            self.clipped += int(over.sum())
-            delta_ref = np.clip(delta_ref, -self.travel_limit, self.travel_limit)
-        return delta_ref
-
     def solve(self, kin: ReferenceKinematics, command, theta: float, ground_velocity=None,
               elapsed: float | None = None) -> WheelReferenceOutput:
         """The rest of the sample: loads from the command U, the solve, the wheel references.
-        With ``ground_velocity`` (the estimated body velocity vx, vy, r) the wheel speeds are
-        guarded: see :meth:`guard_slip`. ``elapsed`` is the time since the previous sample solved
+
+        The wheel speeds come from the reference's corner velocities; a vehicle that lags its
+        reference would have its wheels spun (or locked) by the difference. So with
+        ``ground_velocity`` (the estimated body velocity vx, vy, r) the slip each wheel speed
+        implies on that ground speed along the wheel heading is kept within +-SLIP_GUARD peak
+        slips (counted in ``slip_guarded``); inside that the reference's speeds are untouched. No
+        steer reference beyond the travel leaves the DIA (the flip planning keeps them inside;
+        the clip is the last guard, counted in ``clipped``). ``elapsed`` is the time since the previous sample solved
         [s] (None: one sample time); a realtime node that dropped stale samples passes the gap, so
         that the wheel accelerations are not the whole gap's change in one sample."""
         t0 = time.perf_counter()
@@ -245,12 +230,12 @@ class DynamicInverse:
         if st.load_estimate == "reference":
             cb, sb = math.cos(theta - psi), math.sin(theta - psi)
             a_bx, a_by = cb * command[0] - sb * command[1], sb * command[0] + cb * command[1]
-            fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit * float(np.mean(self.friction)))
+            fz = m.quasi_static_loads(a_bx, a_by, accel_limit=self.accel_limit * self.friction_mean)
         else:
             fz = m.fz_static.copy()
         self.loads = fz
         flipped = kin.flip != 0.0
-        if flipped.any():
+        if kin.flipped:
             self.flips += int(flipped.sum())
             self.transit |= flipped
             if self.z_prev is not None:          # the warm start on the new branch, the wheel unloaded
@@ -264,7 +249,8 @@ class DynamicInverse:
             z0 = self.z_prev.copy()
             z_prev = self.z_prev
         # A wheel turning to its new branch carries no load in the allocation: the others do.
-        fz_alloc = np.where(self.transit, 0.0, fz) if self.transit.any() else fz
+        transiting = bool(self.transit.any())
+        fz_alloc = np.where(self.transit, 0.0, fz) if transiting else fz
         ctx = SampleContext(vcx, vcy, fz_alloc, np.asarray(command, float), theta - psi, z_prev,
                             self.alpha_prev, delta_ideal, kin.align, direction, self.friction)
         result = self.solver.solve(z0, ctx)
@@ -278,18 +264,19 @@ class DynamicInverse:
         elif not st.lateral_compensation:
             delta_ref = delta_ideal.copy()
             alpha_ref[:] = 0.0
-        if self.transit.any():
+        if transiting:
             delta_ref, kappa_ref = self.turn(delta_ref, kappa_ref)
             z[KAPPA][self.transit] = 0.0
-        delta_ref = self.within_travel(delta_ref)
-        self.steer_out = delta_ref.copy()
         # The warm start stays inside the travel too (at rest the solver may steer a wheel to aim
         # its longitudinal force, and would otherwise walk past the travel sample by sample).
-        np.clip(z[DELTA], -self.travel_limit, self.travel_limit, out=z[DELTA])
-        vwx, _ = kinematics.wheel_plane_velocities(vcx, vcy, delta_ref)
-        omega = (vwx + kappa_ref * kinematics.slip_denominator(vwx, m.v_floor)) / m.wheel_radius
-        if ground_velocity is not None and st.slip_compensation:
-            omega = self.guard_slip(omega, delta_ref, ground_velocity)
+        guard = ground_velocity is not None and st.slip_compensation
+        omega = np.empty(4)
+        clipped, guarded = _kernels.wheel_references(
+            vcx, vcy, delta_ref, kappa_ref, z[DELTA], self._wheel_rules, guard,
+            np.asarray(ground_velocity, float) if guard else self._no_ground, omega)
+        self.clipped += clipped
+        self.slip_guarded += guarded
+        self.steer_out = delta_ref.copy()
         step = self.ts if elapsed is None else max(float(elapsed), self.ts)
         omega_dot = np.zeros(4) if self.omega_prev is None else (omega - self.omega_prev) / step
         self.z_prev = z.copy()

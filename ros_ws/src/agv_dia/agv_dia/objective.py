@@ -122,11 +122,14 @@ class DiaObjective:
         return _kernels.DiaSample(ctx.vcx, ctx.vcy, ctx.fz, ctx.mu, ctx.command, c, s, ctx.z_prev, ctx.alpha_prev,
                                   ctx.delta_ideal, ctx.align_weight, ctx.direction)
 
-    def evaluate(self, z: np.ndarray, ctx: SampleContext, jacobian: bool = True) -> Evaluation:
+    def evaluate(self, z: np.ndarray, ctx: SampleContext, jacobian: bool = True, sample=None) -> Evaluation:
+        """r, h and (with ``jacobian``) J at ``z``; ``sample`` is ctx's :meth:`kernel_sample` when the
+        caller has it already."""
         self.evaluations += 1
         p = _kernels.dia_point()
         p.z[:] = z                         # its own copy: the solver's kernel updates it in place
-        h = _kernels.evaluate(p, self.kernel_sample(ctx), self.kernel_model, jacobian, self.scratch)
+        h = _kernels.evaluate(p, self.kernel_sample(ctx) if sample is None else sample, self.kernel_model,
+                              jacobian, self.scratch)
         z = p.z
         if not math.isfinite(h):
             # Name the offending input (ValueError), as the shared model does.

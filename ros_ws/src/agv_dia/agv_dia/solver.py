@@ -173,39 +173,32 @@ class DiaSolver:
     def aimed_start(self, z0: np.ndarray, ctx: SampleContext) -> np.ndarray:
         """``z0`` with each steer angle outside its aim room (|delta - delta_ideal| <= aim_room)
         moved a rate step from the previous sample's towards it (at most onto its edge)."""
-        delta = z0[DELTA]
-        room = self.settings.aim_room
-        target = np.clip(delta, ctx.delta_ideal - room, ctx.delta_ideal + room)
-        outside = target != delta
-        if not outside.any():
-            return z0
         z = z0.copy()
-        prev = ctx.z_prev[DELTA]
-        step = self._rules.rate_step
-        z[DELTA] = np.where(outside, prev + np.clip(target - prev, -step, step), delta)
-        return z
+        moved = _kernels.aim_start(z, ctx.delta_ideal, ctx.z_prev[DELTA], self._rules.aim_room,
+                                   self._rules.rate_step)
+        return z if moved else z0
 
     def solve(self, z0: np.ndarray, ctx: SampleContext) -> SolveResult:
         st = self.settings
         if st.fallback:
             z0 = self.aimed_start(z0, ctx)
-        ev = self.objective.evaluate(z0, ctx)
+        sample = self.objective.kernel_sample(ctx)
+        ev = self.objective.evaluate(z0, ctx, sample=sample)
         result = SolveResult(z0, ev.h, ev.h, 0, False, False, evaluation=ev, h_history=[ev.h])
         if st.fallback:
-            ev = self._solve_with_fallback(ev, ctx, result)
+            ev = self._solve_with_fallback(ev, sample, result)
         else:
             ev = self._solve_pure_newton(ev, ctx, result)
         result.z, result.h, result.evaluation = ev.z, ev.h, ev
         return result
 
-    def _solve_with_fallback(self, ev: Evaluation, ctx: SampleContext, result: SolveResult) -> Evaluation:
+    def _solve_with_fallback(self, ev: Evaluation, sample, result: SolveResult) -> Evaluation:
         """The compiled iterations (``_kernels.solve_phase``: Gauss-Newton steps, and where one is
         not taken the fallback QP by the active-set method and the line search); where that QP
         method gives up (or ``fallback_qp="osqp"``), one OSQP step with the line search here, then
         the kernel again."""
         st = self.settings
         obj = self.objective
-        sample = obj.kernel_sample(ctx)
         compiled_qp = st.fallback_qp == "active_set"
         grad, hess, lo, hi = self._grad, self._hess, self._lo, self._hi
         tally = self._tally

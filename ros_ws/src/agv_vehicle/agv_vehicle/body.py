@@ -83,6 +83,11 @@ class VehicleModel:
         beyond adhesion do not unload wheels to nothing); loads are floored at 0 (a lifted wheel).
         Broadcasts over leading dimensions of ax, ay.
         """
+        if isinstance(ax, float) and isinstance(ay, float):   # one sample (the DIA's): no broadcasting
+            if accel_limit is not None:
+                ax = min(max(ax, -accel_limit), accel_limit)
+                ay = min(max(ay, -accel_limit), accel_limit)
+            return np.maximum(self.fz_static + self.dfz_dax * ax + self.dfz_day * ay, 0.0)
         ax = np.asarray(ax, float)[..., None]
         ay = np.asarray(ay, float)[..., None]
         if accel_limit is not None:

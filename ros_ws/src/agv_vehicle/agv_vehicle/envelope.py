@@ -63,6 +63,23 @@ class ForceEnvelope:
         self.drive_force = 4.0 * p.drive.wheel_torque_limit / p.wheel.effective_radius
         self.drive_power = 4.0 * p.drive.power_limit
         self.static_loads = model.fz_static
+        # The per-wheel constants as floats: the sums over four wheels below run in plain Python
+        # (a numpy reduction costs more than the four products it adds up).
+        self._arm = self.arm.tolist()
+        self._tangent_x, self._tangent_y = self.tangent_x.tolist(), self.tangent_y.tolist()
+
+    def _terms(self, loads, friction_scale) -> tuple:
+        """(a_max, psi_ddot_max, t_mean x, t_mean y for a positive yaw) at ``loads`` and
+        ``friction_scale``: one pass over the wheels' grip."""
+        grip = self.grip(loads, friction_scale).tolist()
+        total = arm = tx = ty = 0.0
+        for g, r, ex, ey in zip(grip, self._arm, self._tangent_x, self._tangent_y):
+            total += g
+            arm += g * r
+            tx += g * ex
+            ty += g * ey
+        return (self.mu_peak * total / self.mass, self.mu_peak * arm / self.yaw_inertia, tx / total,
+                ty / total)
 
     @staticmethod
     def grip(loads, friction_scale) -> np.ndarray:
@@ -73,9 +90,7 @@ class ForceEnvelope:
     def capacities(self, loads, friction_scale) -> tuple:
         """(a_max [m/s^2], psi_ddot_max [rad/s^2]) at ``loads`` [N] and ``friction_scale`` (a
         scalar, or one per wheel: each tyre gives its own scale of the nominal forces)."""
-        grip = self.grip(loads, friction_scale)
-        return (self.mu_peak * float(np.sum(grip)) / self.mass,
-                self.mu_peak * float(np.dot(grip, self.arm)) / self.yaw_inertia)
+        return self._terms(loads, friction_scale)[:2]
 
     def drive_accel_limit(self, speed: float) -> float:
         """Along-track acceleration the traction drives give at ``speed`` [m/s] (torque, power)."""
@@ -84,19 +99,18 @@ class ForceEnvelope:
             force = min(force, self.drive_power / abs(speed))
         return force / self.mass
 
-    def mean_tangent(self, grip, sign_yaw: float) -> tuple:
-        """The grip-weighted mean of the wheels' unit tangents in the sense of ``sign_yaw`` (``grip``
-        of :meth:`grip`; on an even floor the load-weighted mean)."""
-        w = np.asarray(grip, float) / float(np.sum(grip))
-        return sign_yaw * float(np.dot(w, self.tangent_x)), sign_yaw * float(np.dot(w, self.tangent_y))
-
     def utilisation(self, accel_body_xy, yaw_accel: float, loads, friction_scale) -> float:
         """The share of the envelope a body-axes translation acceleration and a yaw acceleration
         take [-] (1 = the tyres at their peak)."""
-        a_max, y_max = self.capacities(loads, friction_scale)
-        ax, ay = float(accel_body_xy[0]), float(accel_body_xy[1])
+        return self._utilisation(float(accel_body_xy[0]), float(accel_body_xy[1]), float(yaw_accel),
+                                 self._terms(loads, friction_scale))
+
+    @staticmethod
+    def _utilisation(ax: float, ay: float, yaw_accel: float, terms: tuple) -> float:
+        a_max, y_max, tx, ty = terms
+        sign_yaw = math.copysign(1.0, yaw_accel)
+        tx, ty = sign_yaw * tx, sign_yaw * ty
         u_y = abs(yaw_accel) / y_max
-        tx, ty = self.mean_tangent(self.grip(loads, friction_scale), math.copysign(1.0, yaw_accel))
         ux, uy = ax / a_max, ay / a_max
         return math.sqrt(max(0.0, ux * ux + uy * uy + u_y * u_y + 2.0 * u_y * (ux * tx + uy * ty)))
 
@@ -121,16 +135,18 @@ class ForceEnvelope:
         error never leaves the vehicle without brakes, nor a yaw error without path keeping."""
         a1, a2, yaw = float(request[0]), float(request[1]), float(request[2])
         eta = utilisation
-        a_max, y_max = self.capacities(loads, friction_scale)
+        terms = self._terms(loads, friction_scale)
+        a_max, y_max = terms[0], terms[1]
         c, s = math.cos(path_to_body), math.sin(path_to_body)
         # Path axes p1, p2 in body axes.
         e1x, e1y = c, s
         e2x, e2y = -s, c
         d1, d2 = math.copysign(1.0, a1), math.copysign(1.0, a2)
-        u1_kept = min(abs(a1) / a_max, reserve * eta, self.drive_accel_limit(speed) / a_max)
+        drive_share = self.drive_accel_limit(speed) / a_max
+        u1_kept = min(abs(a1) / a_max, reserve * eta, drive_share)
         u2_kept = min(abs(a2) / a_max, reserve * eta)
         sign_yaw = math.copysign(1.0, yaw)
-        mean = self.mean_tangent(self.grip(loads, friction_scale), sign_yaw)
+        mean = (sign_yaw * terms[2], sign_yaw * terms[3])
         # Yaw first, beside what the two translations keep (T): u^2 = |T|^2 + u_y^2 + 2 u_y T.t_mean.
         tx = d1 * u1_kept * e1x + d2 * u2_kept * e2x
         ty = d1 * u1_kept * e1y + d2 * u2_kept * e2y
@@ -145,13 +161,9 @@ class ForceEnvelope:
         bx, by = d2 * u2 * e2x, d2 * u2 * e2y
         # Along-track last: the tyres' room along +-p1 beside the two, and the drives' bound.
         room1 = self._room(bx, by, d1 * e1x, d1 * e1y, u_y, mean, eta)
-        u1 = min(abs(a1) / a_max, max(room1, u1_kept), self.drive_accel_limit(speed) / a_max)
-        command = np.array([d1 * u1 * a_max, d2 * u2 * a_max, yaw_out])
-        req = np.array([a1, a2, yaw])
-        achieved = np.ones(3)
-        nonzero = np.abs(req) > 1e-12
-        achieved[nonzero] = command[nonzero] / req[nonzero]
-        limited = bool((achieved < 1.0 - 1e-9).any())
-        ub = np.array([e1x * a1 + e2x * a2, e1y * a1 + e2y * a2])
-        return EnvelopeLimit(command, achieved, limited,
-                             self.utilisation(ub, yaw, loads, friction_scale))
+        u1 = min(abs(a1) / a_max, max(room1, u1_kept), drive_share)
+        command = (d1 * u1 * a_max, d2 * u2 * a_max, yaw_out)
+        achieved = tuple(out / req if abs(req) > 1e-12 else 1.0 for out, req in zip(command, (a1, a2, yaw)))
+        limited = min(achieved) < 1.0 - 1e-9
+        return EnvelopeLimit(np.array(command), np.array(achieved), limited,
+                             self._utilisation(e1x * a1 + e2x * a2, e1y * a1 + e2y * a2, yaw, terms))
