@@ -114,7 +114,9 @@ class FrictionEstimator:
         self.relaxation_length = tp.relaxation_length
         rho = settings.axle_correlation
         self.correlation = np.array([[1.0, rho], [rho, 1.0]])   # of the prior and of the random walk
-        self.axle_masks = [AXLE_OF_WHEEL == j for j in range(2)]
+        self.walk = (settings.drift ** 2 * sample_time) * self.correlation   # the random walk per sample
+        self.axle_of_wheel = AXLE_OF_WHEEL.tolist()
+        self.lever_x, self.lever_y = model.x_w.tolist(), model.y_w.tolist()   # the yaw moment's arms [m]
         self.yaw_gain = 1.0 - math.exp(-sample_time / settings.yaw_filter)   # the yaw rows' filter
         # The rows' noise is mostly model error, which lasts longer than a sample: the settings are
         # per-sample deviations at NOISE_SAMPLE_TIME, and the per-sample variance grows with the
@@ -150,7 +152,7 @@ class FrictionEstimator:
     @property
     def mu(self) -> float:
         """The lower axle's scale [-]."""
-        return float(np.min(self.axle_mu))
+        return min(self.axle_mu.tolist())
 
     @property
     def var(self) -> float:
@@ -189,13 +191,18 @@ class FrictionEstimator:
         """H (3, 2): per axle, the body acceleration (x, y) and the filtered yaw acceleration its
         nominal tyres give."""
         m = self.model
-        moment = m.x_w * fyb - m.y_w * fxb
+        # Per axle the sums over its wheels, in plain floats (four wheels: cheaper than numpy).
+        sums = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
+        for fx, fy, x, y, axle in zip(fxb.tolist(), fyb.tolist(), self.lever_x, self.lever_y, self.axle_of_wheel):
+            total = sums[axle]
+            total[0] += fx
+            total[1] += fy
+            total[2] += x * fy - y * fx
         h = np.empty((3, 2))
-        for j, wheels in enumerate(self.axle_masks):
-            h[0, j] = float(np.sum(fxb[wheels])) / m.mass
-            h[1, j] = float(np.sum(fyb[wheels])) / m.mass
-            yaw = float(np.sum(moment[wheels])) / m.yaw_inertia
-            self.yaw_columns[j] += (yaw - self.yaw_columns[j]) * self.yaw_gain
+        for j, (fx, fy, moment) in enumerate(sums):
+            h[0, j] = fx / m.mass
+            h[1, j] = fy / m.mass
+            self.yaw_columns[j] += (moment / m.yaw_inertia - self.yaw_columns[j]) * self.yaw_gain
         h[2] = self.yaw_columns
         return h
 
@@ -209,22 +216,25 @@ class FrictionEstimator:
     def correct(self, y, h, noise) -> bool:
         """The measurement update, one row at a time (R = diag(``noise``) is diagonal: the same as
         all rows at once, and no matrix inverse); the innovations' chi-square sum gates the whole."""
-        mu, cov = self.axle_mu.copy(), self.cov.copy()
+        # Two states: the 2x2 algebra in plain floats.
+        mu0, mu1 = self.axle_mu.tolist()
+        (c00, c01), (c10, c11) = self.cov.tolist()
         nis = 0.0
-        for row in range(3):
-            hr = h[row]
-            ph = cov @ hr
-            innovation_var = float(hr @ ph) + noise[row]
-            innovation = float(y[row] - hr @ mu)
+        for (h0, h1), measured, var in zip(h.tolist(), list(y), list(noise)):
+            p0, p1 = c00 * h0 + c01 * h1, c10 * h0 + c11 * h1          # P h
+            innovation_var = h0 * p0 + h1 * p1 + var
+            innovation = measured - (h0 * mu0 + h1 * mu1)
             nis += innovation * innovation / innovation_var
-            gain = ph / innovation_var
-            mu = mu + gain * innovation
-            cov = cov - np.outer(gain, ph)
+            g0, g1 = p0 / innovation_var, p1 / innovation_var
+            mu0, mu1 = mu0 + g0 * innovation, mu1 + g1 * innovation
+            c00, c01, c10, c11 = c00 - g0 * p0, c01 - g0 * p1, c10 - g1 * p0, c11 - g1 * p1
         if nis > self.s.gate:
             self.gated += 1
             return False
-        self.axle_mu = np.clip(mu, *MU_BOUNDS)
-        self.cov = 0.5 * (cov + cov.T) + 1e-10 * np.eye(2)
+        lo, hi = MU_BOUNDS
+        self.axle_mu = np.array([min(max(mu0, lo), hi), min(max(mu1, lo), hi)])
+        off = 0.5 * (c01 + c10)
+        self.cov = np.array([[c00 + 1e-10, off], [off, c11 + 1e-10]])
         self.since_update = 0.0
         self.updates += 1
         return True
@@ -232,9 +242,10 @@ class FrictionEstimator:
     def update(self, body_velocity, omega, delta, accel, yaw_rate: float) -> FrictionState:
         """One sample: the random walk, then the measurement update when the tyres work hard.
         ``accel`` is the IMU's (ax, ay) in body axes, ``yaw_rate`` its gyro [rad/s]."""
-        self.cov = self.cov + (self.s.drift ** 2 * self.dt) * self.correlation
-        if self.cov[0, 0] > 4.0 or self.cov[1, 1] > 4.0:
-            self.cov = self.cov * (4.0 / max(self.cov[0, 0], self.cov[1, 1]))
+        self.cov = self.cov + self.walk
+        largest = max(self.cov[0, 0], self.cov[1, 1])
+        if largest > 4.0:
+            self.cov = self.cov * (4.0 / largest)
         self.since_update += self.dt
         accel = np.asarray(accel, float)
         fxb, fyb, utilisation = self.nominal_forces(body_velocity, omega, delta, accel)
@@ -248,17 +259,21 @@ class FrictionEstimator:
         # as hard work of weak tyres.
         self.rolled = self.rolled + speed * self.dt if speed > self.s.min_speed else 0.0
         settled = self.rolled >= self.s.settle_relaxations * self.relaxation_length
-        hard = utilisation > self.s.excitation and settled and bool(np.all(np.isfinite(h)))
+        hard = utilisation > self.s.excitation and settled and math.isfinite(float(h.sum()))
         if self.slip_ratio_average is None:
             self.slip_ratio_average = self.slip_ratio
         self.slip_ratio_average += (self.slip_ratio - self.slip_ratio_average) * min(self.dt / STEADY_TIME, 1.0)
         steady = abs(self.slip_ratio - self.slip_ratio_average) <= self.s.steadiness * max(self.slip_ratio_average, 0.1)
         self.excited_for = self.excited_for + self.dt if hard else 0.0
-        measured = np.array([accel[0], accel[1], self.yaw_accel])
-        change = np.zeros(3) if self.measured_prev is None else (measured - self.measured_prev) / self.dt
+        measured = (float(accel[0]), float(accel[1]), self.yaw_accel)
+        previous = measured if self.measured_prev is None else self.measured_prev
         self.measured_prev = measured
         if self.excited_for >= self.s.sustained and self.slip_ratio <= self.s.max_slip_ratio and steady:
-            self.correct(measured, h, self.noise + (self.s.timing * change) ** 2)
-        std = np.sqrt(np.diag(self.cov))
-        return FrictionState(tuple(float(v) for v in self.axle_mu), tuple(float(v) for v in std), self.mu,
-                             math.sqrt(self.var), self.since_update <= self.s.fresh, utilisation)
+            noise = [var + (self.s.timing * ((now - before) / self.dt)) ** 2   # (timing x rate of change)^2
+                     for var, now, before in zip(self.noise.tolist(), measured, previous)]
+            self.correct(measured, h, noise)
+        axle_mu = tuple(self.axle_mu.tolist())
+        axle_std = (math.sqrt(self.cov[0, 0]), math.sqrt(self.cov[1, 1]))
+        lower = 0 if axle_mu[0] <= axle_mu[1] else 1           # the lower axle's (the first of equals)
+        return FrictionState(axle_mu, axle_std, axle_mu[lower], axle_std[lower], self.since_update <= self.s.fresh,
+                             utilisation)

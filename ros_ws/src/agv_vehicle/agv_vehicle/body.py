@@ -157,6 +157,8 @@ class LoadTransferFilter:
             e = expm(a * dt)
             blocks.append((e[:2, :2], e[:2, 2]))
         (self.ax_a, self.ax_b), (self.ay_a, self.ay_b) = blocks
+        # The same two blocks as floats, (a00, a01, a10, a11, b0, b1): the step is a few products.
+        self._blocks = tuple(tuple(a.ravel().tolist() + b.tolist()) for a, b in blocks)
         self.state = np.zeros(4)
 
     # State layout: the pitch block [ax_f, ax_f'], then the roll block [ay_f, ay_f'].
@@ -169,9 +171,10 @@ class LoadTransferFilter:
 
     def step(self, ax: float, ay: float) -> np.ndarray:
         """Advance by dt with inputs (ax, ay) [m/s^2]; returns the filtered loads [N]."""
-        s = self.state
-        s[self.PITCH] = self.ax_a @ s[self.PITCH] + self.ax_b * ax
-        s[self.ROLL] = self.ay_a @ s[self.ROLL] + self.ay_b * ay
+        x0, x1, y0, y1 = self.state.tolist()
+        (a00, a01, a10, a11, b0, b1), (c00, c01, c10, c11, d0, d1) = self._blocks
+        self.state = np.array([a00 * x0 + a01 * x1 + b0 * ax, a10 * x0 + a11 * x1 + b1 * ax,
+                               c00 * y0 + c01 * y1 + d0 * ay, c10 * y0 + c11 * y1 + d1 * ay])
         return self.loads()
 
     def loads(self) -> np.ndarray:

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 from . import _kernels
@@ -91,7 +93,9 @@ class TyreModel:
         else:
             kappa, alpha, fz, mu = np.broadcast_arrays(np.asarray(kappa, float), np.asarray(alpha, float),
                                                        np.asarray(fz, float), np.asarray(mu_scale, float))
-        if check:
+        # (a finite sum of sums has no NaN or inf in it; one that is not, is looked at input by
+        # input: a sum can overflow where every value is finite)
+        if check and not math.isfinite(float(kappa.sum()) + float(alpha.sum()) + float(fz.sum()) + float(mu.sum())):
             for name, v in (("kappa", kappa), ("alpha", alpha), ("fz", fz), ("mu_scale", mu)):
                 if not np.all(np.isfinite(v)):
                     raise TyreModelError(f"tyre input '{name}' is not finite: {v}")
