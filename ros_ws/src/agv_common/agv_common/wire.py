@@ -208,7 +208,12 @@ class WirePublisher:
     direct call first."""
 
     def __init__(self, node, ros_cls, topic: str, qos_profile):
-        self._ros_cls, self._encoder = ros_cls, None
+        # The encoder of a flat type is built now (its layout compiles the type store's code: 5 to
+        # 15 ms that made the first sample of a realtime run late); other types publish bytes only.
+        try:
+            self._encoder, self._no_encoder = FieldsEncoder(ros_cls), None
+        except LayoutError as exc:
+            self._encoder, self._no_encoder = None, exc
         self._pub = node.create_publisher(ros_cls, topic, qos_profile)
         self._local_takes = LOCAL_LINKS.takes_of(topic)
 
@@ -220,7 +225,7 @@ class WirePublisher:
 
     def send(self, stamp_ns: int, **fields) -> None:
         if self._encoder is None:
-            self._encoder = FieldsEncoder(self._ros_cls)
+            raise self._no_encoder
         self.publish_bytes(self._encoder.encode(stamp_ns, **fields))
 
     def get_subscription_count(self) -> int:

@@ -116,6 +116,9 @@ class DynamicInverse:
         """Compile (or load from the numba cache) this class's kernels now, not on the first control
         sample (the solver does the same for its own)."""
         four = np.zeros(4)
+        _kernels.reference_kinematics(_kernels.ReferenceMotion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), self.model.x_w,
+                                      self.model.y_w, self._steer_rules, four, np.zeros(4, bool),
+                                      _kernels.ReferenceOut(*(np.empty(4) for _ in range(5))))
         _kernels.plan_flip(four.copy(), np.ones(4), four, np.zeros(4, bool), np.zeros(4, bool), self._flip_rules,
                            np.empty(4))
         _kernels.wheel_references(four, four, four.copy(), four, four.copy(), self._wheel_rules, True,

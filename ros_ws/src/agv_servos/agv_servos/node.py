@@ -91,12 +91,13 @@ class ServoNode(Node):
         out = {n: msg[n] for n in self.REFERENCE_FIELDS}      # views of the message's own float copy
         if any(v.shape != (4,) for v in out.values()):
             raise MessageError("wheel references need four values per field")
-        if np.abs(out["omega"]).max() > self.p["max_omega_reference"]:
+        # (the checks on plain floats: four values each, cheaper than numpy's reductions)
+        if max(map(abs, out["omega"].tolist())) > self.p["max_omega_reference"]:
             raise MessageError(f"omega reference {out['omega'].tolist()} beyond "
                                f"{self.p['max_omega_reference']} rad/s")
-        if np.abs(out["delta"]).max() > self.travel + 1e-6:
+        if max(map(abs, out["delta"].tolist())) > self.travel + 1e-6:
             raise MessageError(f"steer reference {out['delta'].tolist()} beyond the travel limit")
-        if (out["fz"] < 0.0).any():
+        if min(out["fz"].tolist()) < 0.0:
             raise MessageError("negative vertical load in the references")
         lim = self.limits
         bad = lim.peak_violation((("kappa reference", out["kappa"], lim.kappa, ""),
@@ -107,7 +108,7 @@ class ServoNode(Node):
             raise MessageError(bad)
         scale = finite_array("friction_scale", msg["friction_scale"], 4)
         lo, hi = FRICTION_SCALE_BOUNDS
-        if not ((scale >= lo) & (scale <= hi)).all():
+        if not all(lo <= v <= hi for v in scale.tolist()):
             raise MessageError(f"friction scale {scale.tolist()} outside [{lo}, {hi}]")
         out["friction_scale"] = scale
         return out

@@ -80,13 +80,17 @@ class PlausibilityLimits:
         """The first of ``checks`` — (name, values, bound, unit) — whose largest |value| is beyond its
         bound, said as by :meth:`beyond` (None when every one is plausible)."""
         for name, values, bound, unit in checks:
-            bad = self.beyond(name, float(np.max(np.abs(values))), bound, unit)
-            if bad:
-                return bad
+            # (plain floats: a few values each, where numpy's reductions cost more than the work)
+            magnitudes = [abs(v) for v in np.asarray(values, float).ravel().tolist()]
+            if all(m <= bound for m in magnitudes):
+                continue
+            worst = next((m for m in magnitudes if not m <= bound and m != m), max(magnitudes))  # a NaN first
+            return self.beyond(name, worst, bound, unit)
         return None
 
     def beyond(self, name: str, value: float, bound: float, unit: str) -> str | None:
-        """'<name> <value> beyond the plausible <bound>' when |value| > bound, else None."""
-        if abs(value) > bound:
+        """'<name> <value> beyond the plausible <bound>' when |value| > bound or value is NaN (never
+        plausible), else None."""
+        if not abs(value) <= bound:
             return f"{name} {value:.4g} {unit} beyond the plausible {bound:.4g} {unit}"
         return None
