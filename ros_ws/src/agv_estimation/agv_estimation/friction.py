@@ -273,7 +273,7 @@ class FrictionEstimator:
                      for var, now, before in zip(self.noise.tolist(), measured, previous)]
             self.correct(measured, h, noise)
         axle_mu = tuple(self.axle_mu.tolist())
-        axle_std = (math.sqrt(self.cov[0, 0]), math.sqrt(self.cov[1, 1]))
+        axle_std = (math.sqrt(max(self.cov[0, 0], 0.0)), math.sqrt(max(self.cov[1, 1], 0.0)))
         lower = 0 if axle_mu[0] <= axle_mu[1] else 1           # the lower axle's (the first of equals)
         return FrictionState(axle_mu, axle_std, axle_mu[lower], axle_std[lower], self.since_update <= self.s.fresh,
                              utilisation)
