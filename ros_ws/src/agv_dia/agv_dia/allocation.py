@@ -56,7 +56,6 @@ class ReferenceKinematics:
     align: np.ndarray           # low-speed weight of the steer-alignment term [0, 1]
     elapsed_us: float           # time prepare() took (counted in the sample's solve time)
     flip: np.ndarray            # the branch change of each wheel this sample: 0 or +-pi [rad]
-    flipped: bool = False       # any wheel changes its branch this sample
 
 
 @dataclass(frozen=True)
@@ -180,8 +179,7 @@ class DynamicInverse:
         self.delta_ideal_prev = delta_ideal
         return ReferenceKinematics(psi=float(ref_pose[2]), vcx=vcx, vcy=vcy, delta_ideal=delta_ideal,
                                    direction=direction, align=align,
-                                   elapsed_us=(time.perf_counter() - t0) * 1e6, flip=flip,
-                                   flipped=bool(flip.any()))
+                                   elapsed_us=(time.perf_counter() - t0) * 1e6, flip=flip)
 
     def plan_flip(self, delta_ideal, direction, previous, first: bool) -> np.ndarray:
         """The 180 deg steer flip (steer by pi, rolling direction reversed), decided for the four
@@ -238,7 +236,7 @@ class DynamicInverse:
             fz = m.fz_static.copy()
         self.loads = fz
         flipped = kin.flip != 0.0
-        if kin.flipped:
+        if flipped.any():
             self.flips += int(flipped.sum())
             self.transit |= flipped
             if self.z_prev is not None:          # the warm start on the new branch, the wheel unloaded

@@ -213,19 +213,21 @@ class PlanarEkf:
               "jerk", "_jerk_filter", "_yaw_accel_filter", "_yaw_jerk_filter", "gated_in_a_row",
               "last_fix_time", "reset_reason", "counters")
 
+    @staticmethod
+    def _copy_of(value):
+        """A state entry's own copy (the arrays, the history, the filters, the counters; the
+        numbers and strings are immutable)."""
+        if isinstance(value, (np.ndarray, OrderedDict, DerivativeFilter)):
+            return value.copy()
+        return dataclasses.replace(value) if dataclasses.is_dataclass(value) else value
+
     def snapshot(self) -> dict:
         """A copy of the filter's state (to go back to it: :meth:`restore`)."""
-        out = {}
-        for name in self._STATE:
-            v = getattr(self, name)
-            out[name] = v.copy() if isinstance(v, (np.ndarray, OrderedDict, DerivativeFilter)) else \
-                dataclasses.replace(v) if dataclasses.is_dataclass(v) else v
-        return out
+        return {name: self._copy_of(getattr(self, name)) for name in self._STATE}
 
     def restore(self, snap: dict) -> None:
-        for name, v in snap.items():
-            setattr(self, name, v.copy() if isinstance(v, (np.ndarray, OrderedDict, DerivativeFilter)) else
-                    dataclasses.replace(v) if dataclasses.is_dataclass(v) else v)
+        for name, value in snap.items():
+            setattr(self, name, self._copy_of(value))
 
     def reset(self, x0, p0=None) -> None:
         self.x = np.array(x0, float)

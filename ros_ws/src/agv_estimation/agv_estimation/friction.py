@@ -156,9 +156,10 @@ class FrictionEstimator:
 
     @property
     def var(self) -> float:
-        """The variance of :attr:`mu` [-]."""
-        j = int(np.argmin(self.axle_mu))
-        return float(self.cov[j, j])
+        """The variance of :attr:`mu` [-] (the first axle's when they are equal)."""
+        front, rear = self.axle_mu.tolist()
+        lower = 0 if front <= rear else 1
+        return float(self.cov[lower, lower])
 
     def nominal_forces(self, body_velocity, omega, delta, accel) -> tuple:
         """(fx_body (4,), fy_body (4,), utilisation): the nominal tyres' forces in body axes at the
@@ -272,8 +273,6 @@ class FrictionEstimator:
             noise = [var + (self.s.timing * ((now - before) / self.dt)) ** 2   # (timing x rate of change)^2
                      for var, now, before in zip(self.noise.tolist(), measured, previous)]
             self.correct(measured, h, noise)
-        axle_mu = tuple(self.axle_mu.tolist())
         axle_std = (math.sqrt(max(self.cov[0, 0], 0.0)), math.sqrt(max(self.cov[1, 1], 0.0)))
-        lower = 0 if axle_mu[0] <= axle_mu[1] else 1           # the lower axle's (the first of equals)
-        return FrictionState(axle_mu, axle_std, axle_mu[lower], axle_std[lower], self.since_update <= self.s.fresh,
-                             utilisation)
+        return FrictionState(tuple(self.axle_mu.tolist()), axle_std, self.mu, math.sqrt(max(self.var, 0.0)),
+                             self.since_update <= self.s.fresh, utilisation)

@@ -83,16 +83,16 @@ class VehicleModel:
         beyond adhesion do not unload wheels to nothing); loads are floored at 0 (a lifted wheel).
         Broadcasts over leading dimensions of ax, ay.
         """
-        if isinstance(ax, float) and isinstance(ay, float):   # one sample (the DIA's): no broadcasting
+        if isinstance(ax, float) and isinstance(ay, float):   # one sample (the DIA's): plain floats
             if accel_limit is not None:
                 ax = min(max(ax, -accel_limit), accel_limit)
                 ay = min(max(ay, -accel_limit), accel_limit)
-            return np.maximum(self.fz_static + self.dfz_dax * ax + self.dfz_day * ay, 0.0)
-        ax = np.asarray(ax, float)[..., None]
-        ay = np.asarray(ay, float)[..., None]
-        if accel_limit is not None:
-            ax = np.clip(ax, -accel_limit, accel_limit)
-            ay = np.clip(ay, -accel_limit, accel_limit)
+        else:
+            ax = np.asarray(ax, float)[..., None]
+            ay = np.asarray(ay, float)[..., None]
+            if accel_limit is not None:
+                ax = np.clip(ax, -accel_limit, accel_limit)
+                ay = np.clip(ay, -accel_limit, accel_limit)
         return np.maximum(self.fz_static + self.dfz_dax * ax + self.dfz_day * ay, 0.0)
 
     # --- forces ----------------------------------------------------------------------------------
@@ -163,7 +163,6 @@ class LoadTransferFilter:
 
     # State layout: the pitch block [ax_f, ax_f'], then the roll block [ay_f, ay_f'].
     AX_F, AY_F = 0, 2
-    PITCH, ROLL = slice(0, 2), slice(2, 4)
 
     def reset(self, ax: float = 0.0, ay: float = 0.0) -> None:
         self.state = np.zeros(4)

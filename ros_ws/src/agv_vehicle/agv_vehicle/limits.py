@@ -84,7 +84,7 @@ class PlausibilityLimits:
             magnitudes = [abs(v) for v in np.asarray(values, float).ravel().tolist()]
             if all(m <= bound for m in magnitudes):
                 continue
-            worst = next((m for m in magnitudes if not m <= bound and m != m), max(magnitudes))  # a NaN first
+            worst = next((m for m in magnitudes if math.isnan(m)), max(magnitudes))   # a NaN first
             return self.beyond(name, worst, bound, unit)
         return None
 

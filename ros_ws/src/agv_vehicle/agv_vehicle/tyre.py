@@ -16,9 +16,8 @@ wheel-plane +y). Everything broadcasts over arrays of any shape (four wheels, ti
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
