@@ -122,6 +122,8 @@ def run_and_report(opts, title="run"):
     what went wrong in a run that completed (safe holds, samples missing in the bag)."""
     from agv_bringup.graph import GraphRun
     from agv_bringup import metrics
+    from agv_bringup.run_params import TIMING_LOG
+    from agv_common.latency import load_timeline
     run = GraphRun(opts, ROOT)
     result = run.run()
     problems = []
@@ -178,6 +180,16 @@ def run_and_report(opts, title="run"):
             rows.append(("command latency p50 / p99 / max", f"{c.get('command_latency_p50_us', '?')} / "
                          f"{c.get('command_latency_p99_us', '?')} / {c.get('command_latency_max_us', '?')} us "
                          "(sensors out to the command back, at the simulator)"))
+            timing = Path(result["run_dir"]) / TIMING_LOG
+            if timing.exists():
+                from agv_bringup import timeline
+                f = timeline.figures(load_timeline(timing))
+                if f["late"]:
+                    phase = (f"; {100 * f['episode_phase_share']:.0f} % of them start within the same "
+                             f"{1e3 * timeline.PHASE_WINDOW_S:.0f} ms of the second" if f["episodes"] >= timeline.MIN_EPISODES else "")
+                    rows.append(("late episodes", f"{f['episodes']}, the longest {1e3 * f['longest_episode_s']:.0f} ms"
+                                 f"{phase} (RT budget {timeline.rt_throttle_budget()})"))
+                rows.append(("per-sample timing", str(timing)))
         else:
             rows.append(("commands late / missing / slots skipped", f"{c.get('late', '?')} / {c.get('missing', '?')} / "
                          f"{c.get('overruns', '?')} of {rt['steps']} samples ({rt['off_pct']:.2f} %; late: written "
@@ -202,6 +214,7 @@ def main(argv=None):
     with safe holds or missing samples (the verdict row says which), 128 + N when signal N
     (SIGINT, SIGTERM) interrupted it."""
     from agv_bringup.graph import RunError, RunInterrupted
+    from agv_bringup.run_params import TIMING_LOG
     args = parser().parse_args(argv)
     try:
         result, _, problems = run_and_report(options_from_args(args))
@@ -210,6 +223,10 @@ def main(argv=None):
             out = Path(result["run_dir"]) / "plots"
             written = plot(result["bag"], out)
             print(f"[agv run] {len(written)} plots in {out}")
+        timing = Path(result["run_dir"]) / TIMING_LOG
+        if timing.exists() and not args.no_plot:
+            from agv_bringup import timeline
+            print(f"[agv run] realtime timing plot {timeline.plot(timing, Path(result['run_dir']) / 'plots' / 'realtime_timing.png')}")
     except RunInterrupted as exc:
         print(f"[agv run] INTERRUPTED: {exc}", file=sys.stderr)
         return 128 + exc.signum

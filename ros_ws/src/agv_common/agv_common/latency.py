@@ -4,6 +4,7 @@ answers that sample came back. No ROS; the simulator and the CANopen bridge keep
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict, deque
 
 import numpy as np
@@ -55,3 +56,76 @@ class LatencyRecorder:
         p50, p99 = self.percentiles_us(50, 99)
         return dict(command_latency_p50_us=p50, command_latency_p99_us=p99,
                     command_latency_max_us=int(round(1e6 * self.largest)) if self.count else -1)
+
+
+class SampleTimeline:
+    """Sample by sample, a realtime run's timing for a plot or a later look: when sample k's sensors
+    went out, when the command answering it came back (NaN: never) and whether the step from k had
+    to take an older, held command (late). Sample k is row k (stamp k * sample period): nothing to
+    look up. The rows grow by doubling up to ``max_samples`` (4 MB a million samples; at 400 Hz
+    about 42 minutes); later samples are counted in ``dropped`` only."""
+
+    def __init__(self, sample_time: float, max_samples: int = 1_000_000):
+        self.sample_time = float(sample_time)
+        self.max_samples = int(max_samples)
+        self.count = 0                       # rows in use (the highest sample seen + 1)
+        self.dropped = 0                     # samples beyond max_samples, not kept
+        self._alloc(min(4096, self.max_samples))
+
+    def _alloc(self, n: int) -> None:
+        old = getattr(self, "sent_s", None)
+        sent, answered, late = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, bool)
+        if old is not None:
+            sent[:len(old)], answered[:len(old)], late[:len(old)] = self.sent_s, self.answered_s, self.late
+        self.sent_s, self.answered_s, self.late = sent, answered, late
+
+    def _row(self, k: int) -> int:
+        """Row of sample ``k``, -1 when it is not kept (negative, or beyond max_samples)."""
+        if k < 0:
+            return -1
+        if k >= len(self.sent_s):
+            if k >= self.max_samples:
+                self.dropped += 1
+                return -1
+            self._alloc(min(self.max_samples, max(2 * len(self.sent_s), k + 1)))
+        self.count = max(self.count, k + 1)
+        return k
+
+    def sent(self, k: int, now: float) -> None:
+        """Sample ``k``'s sensors went out at wall time ``now`` [s] (a sample sent again keeps its first time)."""
+        i = self._row(k)
+        if i >= 0 and math.isnan(self.sent_s[i]):
+            self.sent_s[i] = now
+
+    def answered(self, k: int, now: float) -> None:
+        """The command answering sample ``k`` came at ``now`` [s] (the first answer counts)."""
+        i = self._row(k)
+        if i >= 0 and math.isnan(self.answered_s[i]):
+            self.answered_s[i] = now
+
+    def stepped_late(self, k: int) -> None:
+        """The step from sample ``k`` took an older command than k's."""
+        i = self._row(k)
+        if i >= 0:
+            self.late[i] = True
+
+    def save(self, path) -> None:
+        """The rows as an .npz: sample_time [s], sent_s and answered_s (monotonic wall time [s], NaN
+        where none), late (bool), dropped (samples not kept)."""
+        n = self.count
+        np.savez(path, sample_time=self.sample_time, sent_s=self.sent_s[:n], answered_s=self.answered_s[:n],
+                 late=self.late[:n], dropped=self.dropped)
+
+
+def load_timeline(path) -> dict:
+    """A saved :class:`SampleTimeline` as arrays: the saved fields plus ``latency_s`` (answered
+    - sent, NaN where either is missing) and ``wall_s`` (the time each sample went out, from the
+    first that did)."""
+    with np.load(path) as f:
+        out = {k: f[k] for k in f.files}
+    out["sample_time"] = float(out["sample_time"])
+    out["latency_s"] = out["answered_s"] - out["sent_s"]
+    sent = out["sent_s"]
+    first = sent[np.isfinite(sent)]
+    out["wall_s"] = sent - (first[0] if len(first) else 0.0)
+    return out

@@ -40,3 +40,35 @@ def test_an_answer_after_the_next_sample_counts_with_its_whole_latency():
         rec.sent(10_000_000 + k, 11.0 + k)
     assert not rec.answered(10_000_000, 20.0) and rec.answered(10_000_009, 20.5)
     assert rec.largest == pytest.approx(0.5)
+
+
+def test_the_timeline_keeps_the_first_time_of_each_sample_and_grows():
+    from agv_common.latency import SampleTimeline
+    tl = SampleTimeline(0.0025)
+    tl.sent(0, 10.0)
+    tl.sent(0, 10.5)                                  # offered again: the first time stays
+    tl.answered(0, 10.001)
+    tl.answered(0, 10.9)                              # answered twice: the first counts
+    tl.sent(9000, 32.5)                               # beyond the first allocation: grown
+    tl.stepped_late(9000)
+    tl.answered(-1, 1.0)                              # no sample -1: ignored
+    assert tl.count == 9001
+    assert tl.sent_s[0] == 10.0 and tl.answered_s[0] == 10.001
+    assert tl.late[9000] and not tl.late[:9000].any()
+    assert np.isnan(tl.sent_s[1:9000]).all()
+
+
+def test_the_timeline_drops_beyond_its_bound_and_saves_what_it_kept(tmp_path):
+    from agv_common.latency import SampleTimeline, load_timeline
+    tl = SampleTimeline(0.001, max_samples=10)
+    for k in range(12):
+        tl.sent(k, 5.0 + 0.001 * k)
+        tl.answered(k, 5.0005 + 0.001 * k)
+    tl.stepped_late(4)
+    assert tl.count == 10 and tl.dropped == 4        # samples 10 and 11, sent and answered
+    tl.save(tmp_path / "t.npz")
+    back = load_timeline(tmp_path / "t.npz")
+    assert back["sample_time"] == 0.001 and int(back["dropped"]) == 4
+    np.testing.assert_allclose(back["latency_s"], 0.0005, atol=1e-12)
+    np.testing.assert_allclose(back["wall_s"], 0.001 * np.arange(10), atol=1e-12)
+    assert back["late"].tolist() == [k == 4 for k in range(10)]

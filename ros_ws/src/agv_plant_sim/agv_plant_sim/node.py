@@ -25,7 +25,7 @@ from std_srvs.srv import Trigger
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array
-from agv_common.latency import LatencyRecorder
+from agv_common.latency import LatencyRecorder, SampleTimeline
 from agv_common.wheels import JOINT_NAMES
 from agv_common.node import (READER_DEPTH, Diagnostics, LiveParameters, ParamSpec, Throttle,
                              declare_params, run_node)
@@ -66,6 +66,8 @@ PARAMS = (
     ParamSpec("min_clock_subscribers", 1, "lockstep starts when this many nodes listen to /clock", "", 0, 100),
     ParamSpec("autostart", True, "start lockstep by itself (false: wait for the start service)"),
     ParamSpec("end_time", 0.0, "stop stepping at this simulated time (0 = never)", "s", 0.0, 1e6),
+    ParamSpec("timing_log", "", "realtime: write each sample's timing (sensors out, command back, late) "
+              "to this .npz when the run finishes or the node stops ('' = none)"),
     ParamSpec("sensor_noise", True, "noise and bias on the sensors (false: ideal sensors)"),
     ParamSpec("seed", 1, "sensor noise seed", "", 0, 2**31 - 1),
     ParamSpec("wheel_speed_noise", 0.05, "wheel encoder speed noise", "rad/s", 0.0, 10.0),
@@ -137,6 +139,9 @@ class PlantSimNode(Node):
         self.last_offer = 0.0
         self.stopping_done = False
         self.latency = LatencyRecorder(keep=20_000)   # realtime: sample published -> its command back [s]
+        self.timeline = SampleTimeline(params.control.sample_time) \
+            if p["timing_log"] and not self.lockstep else None          # realtime: per sample, for a plot
+        self.timeline_saved = False
         self.last_sample = None
         self.create_timer(0.05, self.on_watchdog)
         if not self.lockstep:
@@ -157,7 +162,10 @@ class PlantSimNode(Node):
         gyro_var, accel_var, magnet_cov = self.sensor_variances
         enc = self.encoders
         if not self.lockstep:     # before the sensors go out: a subscriber in this process may answer inside
-            self.latency.sent(t_ns, time.monotonic())
+            now = time.monotonic()
+            self.latency.sent(t_ns, now)
+            if self.timeline is not None:
+                self.timeline.sent(self.k, now)
         self.pub_imu.publish_bytes(enc["imu"].encode(t_ns, s.gyro_z, s.accel[0], s.accel[1], gyro_var, accel_var))
         self.pub_joint.publish_bytes(enc["joint"].encode(t_ns, s.wheel_angle, s.omega, s.delta, s.delta_rate))
         if s.magnet is not None:
@@ -204,7 +212,10 @@ class PlantSimNode(Node):
         try:
             drive, steer = self.validate(msg)
             if not self.lockstep:
-                self.latency.answered(stamp, time.monotonic())
+                now = time.monotonic()
+                self.latency.answered(stamp, now)
+                if self.timeline is not None:
+                    self.timeline.answered(stamp // self.dt_ns, now)
             self.hold_mode = msg["mode"] == ActuatorCommand.MODE_HOLD
             self.last_valid = (drive, steer)
             self.last_valid_stamp = stamp
@@ -241,9 +252,25 @@ class PlantSimNode(Node):
                     f"missing, {self.counts['overruns']} skipped; command latency p50 / p99 / max "
                     f"{latency['command_latency_p50_us']} / {latency['command_latency_p99_us']} / "
                     f"{latency['command_latency_max_us']} us")
+            self.save_timeline()
             self.diag.ok("finished", sim_time=self.k * self.dt_ns * 1e-9, **self.counts, **latency)
             self.diag.publish(force=True)
         return True
+
+    def save_timeline(self) -> None:
+        """Write the realtime timing to ``timing_log`` (once: at the end of the run, or when the node
+        stops before it); a failed write is said, not raised (the run's own outcome stands)."""
+        if self.timeline is None or self.timeline_saved:
+            return
+        self.timeline_saved = True
+        try:
+            self.timeline.save(self.p["timing_log"])
+            self.get_logger().info(f"realtime timing of {self.timeline.count} samples in {self.p['timing_log']}")
+        except OSError as exc:
+            self.get_logger().error(f"could not write the timing log {self.p['timing_log']}: {exc}")
+
+    def close(self) -> None:
+        self.save_timeline()
 
     def safe_stop_torques(self):
         """Controlled stop: each wheel braked towards rest at ``stop_deceleration`` (not at the
@@ -364,6 +391,8 @@ class PlantSimNode(Node):
             # The step from sample k takes k's own command: an older one (held) is late.
             if self.last_valid is None or self.last_valid_stamp < self.k * self.dt_ns:
                 self.counts["missing" if self.last_valid is None else "late"] += 1
+                if self.timeline is not None:
+                    self.timeline.stepped_late(self.k)
             self.advance()
             steps += 1
         if self.k < due and not self.finished():

@@ -17,6 +17,7 @@
     min_clock_subscribers: 1            # lockstep starts when this many nodes listen to /clock
     autostart: true                     # start lockstep by itself (false: wait for the start service)
     end_time: 0.0                       # stop stepping at this simulated time (0 = never) [s]
+    timing_log: ""                      # realtime: write each sample's timing (sensors out, command back, late) to this .npz when the run finishes or the node stops ('' = none)
     sensor_noise: true                  # noise and bias on the sensors (false: ideal sensors)
     seed: 1                             # sensor noise seed
     wheel_speed_noise: 0.05             # wheel encoder speed noise [rad/s]

@@ -134,14 +134,15 @@ def test_realtime_mode_hold_brings_the_vehicle_to_a_controlled_stop():
         rclpy.try_shutdown(context=ctx)
 
 
-def realtime_sim(ctx, command_timeout: float, lead_in: int = 1):
+def realtime_sim(ctx, command_timeout: float, lead_in: int = 1, timing_log: str = ""):
     """A realtime simulator with ideal sensors, stepped by hand (its timer is not spun)."""
     from rclpy.parameter import Parameter
 
     from agv_plant_sim.node import PlantSimNode
     return PlantSimNode(context=ctx, parameter_overrides=[
         Parameter("time_mode", value="realtime"), Parameter("sensor_noise", value=False),
-        Parameter("command_timeout", value=command_timeout), Parameter("realtime_lead_in_samples", value=lead_in)])
+        Parameter("command_timeout", value=command_timeout), Parameter("realtime_lead_in_samples", value=lead_in),
+        Parameter("timing_log", value=timing_log)])
 
 
 def command_for(k: int, dt_ns: int, torque: float = 1.0):
@@ -220,6 +221,35 @@ def test_realtime_clock_starts_when_the_lead_in_is_answered():
         sim.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+def test_realtime_timing_log_holds_each_sample_as_the_counts_saw_it(tmp_path):
+    """timing_log: the samples offered, their answers' latencies and the steps that took a held
+    command, written when the node closes; the late rows are the late count, sample by sample."""
+    from agv_common.latency import load_timeline
+    path = tmp_path / "timing.npz"
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        sim = realtime_sim(ctx, command_timeout=5.0, lead_in=3, timing_log=str(path))
+        sim.on_realtime_tick()
+        for k in range(3):                          # the lead-in: each sample answered at once
+            sim.on_command(command_for(k, sim.dt_ns))
+        sim.on_realtime_tick()                      # the clock starts: sample 3 offered
+        time.sleep(3.5 * sim.dt_ns * 1e-9)
+        sim.on_realtime_tick()                      # 3 unanswered: stepped on sample 2's command
+        late = sim.counts["late"]
+        assert late >= 1
+        sim.close()
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    tl = load_timeline(path)
+    assert tl["sample_time"] == pytest.approx(sim.dt_ns * 1e-9)
+    assert np.isfinite(tl["latency_s"][:3]).all() and (tl["latency_s"][:3] >= 0.0).all()
+    assert np.isnan(tl["answered_s"][3:]).all()      # nothing answered after the lead-in
+    assert int(tl["late"].sum()) == late and not tl["late"][:3].any() and tl["late"][3]
+    assert np.isfinite(tl["sent_s"][[0, 1, 2, 3]]).all()
 
 
 def test_realtime_lead_in_that_stops_being_answered_starts_the_clock_after_the_timeout():

@@ -1,0 +1,127 @@
+"""A realtime run's per-sample timing (agv_common.latency.SampleTimeline, saved by the simulator in
+the run folder): the figures of where the late samples fall, and their plot (PNG). No ROS.
+
+Why the phase within the second: the kernel's real-time throttling gives SCHED_FIFO tasks 0.95 s
+of each 1 s period (/proc/sys/kernel/sched_rt_runtime_us) and stops them for the rest once they
+used it. Late episodes from it start once a second, at one phase of the monotonic clock; episodes
+from a CPU that is short of time, or from a host that holds a vCPU, start at any phase.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from agv_common.latency import load_timeline
+
+PHASE_WINDOW_S = 0.1        # the width of the phase window the late episodes are counted in
+EPISODE_GAP_S = 0.05        # late samples closer than this in wall time are one episode
+MIN_EPISODES = 3            # fewer episodes say nothing about a phase
+
+
+def rt_throttle_budget() -> str:
+    """The kernel's real-time budget as this machine has it ("950000 of 1000000 us", "off"), or
+    "unknown" where /proc does not say."""
+    try:
+        runtime = int(Path("/proc/sys/kernel/sched_rt_runtime_us").read_text())
+        period = int(Path("/proc/sys/kernel/sched_rt_period_us").read_text())
+    except (OSError, ValueError):
+        return "unknown"
+    return "off" if runtime < 0 else f"{runtime} of {period} us"
+
+
+def figures(tl: dict) -> dict:
+    """Samples, late, unanswered; latency p50/p99/max [us] of the answered; the late episodes
+    (late samples closer than EPISODE_GAP_S in wall time), the longest [s], and how their starts
+    fall in the monotonic clock's second: the share in the densest PHASE_WINDOW_S-wide window
+    (NaN below MIN_EPISODES; a spread gives about PHASE_WINDOW_S, once-a-second throttling near 1)."""
+    late, lat = tl["late"], tl["latency_s"]
+    answered = lat[np.isfinite(lat)]
+    out = {"samples": int(len(late)), "late": int(late.sum()), "unanswered": int(np.isnan(tl["answered_s"]).sum()),
+           "latency_p50_us": -1, "latency_p99_us": -1, "latency_max_us": -1, "episodes": 0,
+           "longest_episode_s": 0.0, "episode_phase_share": float("nan"), "episode_phase_s": float("nan")}
+    if len(answered):
+        p50, p99 = np.percentile(answered, (50, 99))
+        out.update(latency_p50_us=int(round(1e6 * p50)), latency_p99_us=int(round(1e6 * p99)),
+                   latency_max_us=int(round(1e6 * answered.max())))
+    starts, ends = late_episodes(tl)
+    out.update(episodes=len(starts), longest_episode_s=float((ends - starts).max()) if len(starts) else 0.0)
+    if len(starts) >= MIN_EPISODES:
+        share, start = densest_window(np.mod(starts, 1.0), PHASE_WINDOW_S)
+        out.update(episode_phase_share=share, episode_phase_s=start)
+    return out
+
+
+def late_episodes(tl: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(start, end) monotonic wall times [s] of the runs of late samples, a run broken by a gap of
+    more than EPISODE_GAP_S between two late samples' sensors going out."""
+    sent = tl["sent_s"][tl["late"]]
+    sent = np.sort(sent[np.isfinite(sent)])
+    if not len(sent):
+        return np.zeros(0), np.zeros(0)
+    breaks = np.nonzero(np.diff(sent) > EPISODE_GAP_S)[0]
+    return sent[np.concatenate([[0], breaks + 1])], sent[np.concatenate([breaks, [len(sent) - 1]])]
+
+
+def densest_window(phases: np.ndarray, width: float) -> tuple[float, float]:
+    """(share of ``phases`` in the densest window of ``width`` on the circle [0, 1), its start)."""
+    p = np.sort(np.mod(phases, 1.0))
+    n = len(p)
+    if n == 0:
+        return float("nan"), float("nan")
+    wrapped = np.concatenate([p, p + 1.0])
+    ends = np.searchsorted(wrapped, p + width, side="right")
+    counts = ends - np.arange(n)
+    best = int(np.argmax(counts))
+    return float(counts[best]) / n, float(p[best])
+
+
+def plot(path, out_png, title: str = "") -> Path:
+    """Latency per sample against the run's wall time (the one-sample deadline drawn, the late
+    samples marked), late samples per 0.1 s, and the late samples by phase within the second."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tl = load_timeline(path)
+    f = figures(tl)
+    ts = tl["sample_time"]
+    wall, lat, late = tl["wall_s"], 1e3 * tl["latency_s"], tl["late"]
+    fig, axs = plt.subplots(3, 1, figsize=(9, 7.5))
+    ax = axs[0]
+    ok = np.isfinite(wall) & np.isfinite(lat)
+    ax.plot(wall[ok], lat[ok], ".", ms=1.5, color="tab:blue", label="command latency")
+    bad = ok & late
+    ax.plot(wall[bad], lat[bad], ".", ms=3, color="tab:red", label=f"late ({f['late']})")
+    ax.axhline(1e3 * ts, color="k", ls="--", lw=0.8, label=f"one sample ({1e3 * ts:.2f} ms)")
+    ax.set_yscale("log")
+    ax.set_ylabel("sensors out to command [ms]")
+    ax.set_xlabel("wall time since the first sample [s]")
+    ax.legend(loc="upper right", fontsize=8)
+    ax.set_title(title or f"{f['samples']} samples, {f['late']} late, {f['unanswered']} unanswered; "
+                 f"p50 / p99 / max {f['latency_p50_us']} / {f['latency_p99_us']} / {f['latency_max_us']} us")
+    ax = axs[1]
+    sent_late = wall[late & np.isfinite(wall)]
+    span = float(np.nanmax(wall)) if np.isfinite(wall).any() else 1.0
+    bins = np.arange(0.0, span + 0.1, 0.1)
+    if len(bins) > 1:
+        ax.hist(sent_late, bins=bins, color="tab:red")
+    ax.set_ylabel("late samples per 0.1 s")
+    ax.set_xlabel("wall time since the first sample [s]")
+    ax = axs[2]
+    starts, _ = late_episodes(tl)
+    ax.hist(np.mod(starts, 1.0), bins=np.linspace(0.0, 1.0, 51), color="tab:red")
+    share = f["episode_phase_share"]
+    ax.set_title(f"{f['episodes']} late episodes (longest {1e3 * f['longest_episode_s']:.0f} ms) by the phase of "
+                 "their start in the monotonic second" + (f": {100 * share:.0f} % within the densest "
+                 f"{1e3 * PHASE_WINDOW_S:.0f} ms" if np.isfinite(share) else "")
+                 + f" (RT budget {rt_throttle_budget()})", fontsize=9)
+    ax.set_xlabel("phase within the second [s]")
+    ax.set_ylabel("late episodes")
+    fig.tight_layout()
+    out_png = Path(out_png)
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png

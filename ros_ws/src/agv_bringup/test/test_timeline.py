@@ -1,0 +1,64 @@
+"""The realtime timing figures: late episodes and where they start in the second (the kernel's RT
+throttling stops SCHED_FIFO tasks once a second, at one phase; a busy CPU or a host's stall at any)."""
+
+import numpy as np
+
+from agv_bringup import timeline
+
+TS = 0.0025
+
+
+def synthetic(late_at, seconds: float = 12.0, latency: float = 0.0012) -> dict:
+    """A timeline of ``seconds`` at 400 Hz sent on the monotonic clock from 100.0 s, answered after
+    ``latency``; the samples sent within each (start, duration) of ``late_at`` late, unanswered."""
+    n = int(seconds / TS)
+    sent = 100.0 + TS * np.arange(n)
+    late = np.zeros(n, bool)
+    for start, duration in late_at:
+        late |= (sent >= start) & (sent < start + duration)
+    answered = np.where(late, np.nan, sent + latency)
+    return {"sample_time": TS, "sent_s": sent, "answered_s": answered, "late": late,
+            "latency_s": answered - sent, "wall_s": sent - sent[0]}
+
+
+def test_once_a_second_episodes_start_at_one_phase():
+    tl = synthetic([(100.0 + k + 0.95, 0.03) for k in range(10)])       # 30 ms at each .95 s
+    f = timeline.figures(tl)
+    assert f["episodes"] == 10 and f["late"] == 10 * 12
+    assert f["episode_phase_share"] == 1.0 and abs(f["episode_phase_s"] - 0.95) < TS
+    assert abs(f["longest_episode_s"] - (0.03 - TS)) < 1e-9
+    assert f["latency_p50_us"] == 1200 and f["unanswered"] == f["late"]
+
+
+def test_episodes_at_random_phases_are_spread():
+    rng = np.random.default_rng(3)
+    starts = np.sort(rng.uniform(100.0, 111.5, 60))
+    starts = starts[np.concatenate([[True], np.diff(starts) > 0.1])]  # apart: separate episodes
+    f = timeline.figures(synthetic([(s, 0.01) for s in starts]))
+    assert f["episodes"] == len(starts) >= 30, len(starts)
+    assert f["episode_phase_share"] < 0.3         # 0.1 expected for a uniform spread
+
+
+def test_a_single_stall_is_one_episode_and_says_nothing_of_a_phase():
+    f = timeline.figures(synthetic([(102.0, 0.25)]))
+    assert f["episodes"] == 1 and abs(f["longest_episode_s"] - 0.25) < TS + 1e-9
+    assert np.isnan(f["episode_phase_share"])
+
+
+def test_the_densest_window_wraps_around_the_second():
+    share, start = timeline.densest_window(np.array([0.98, 0.99, 0.01, 0.5]), 0.05)
+    assert share == 0.75 and start == 0.98
+
+
+def test_the_plot_is_written(tmp_path):
+    from agv_common.latency import SampleTimeline
+    tl = SampleTimeline(TS)
+    for k in range(800):
+        tl.sent(k, 50.0 + TS * k)
+        if k % 97:
+            tl.answered(k, 50.0 + TS * k + 0.001)
+        else:
+            tl.stepped_late(k)
+    tl.save(tmp_path / "t.npz")
+    png = timeline.plot(tmp_path / "t.npz", tmp_path / "plots" / "timing.png")
+    assert png.exists() and png.stat().st_size > 10_000
