@@ -117,15 +117,22 @@ LAYOUT_TEXT = {"separate": ", one process per node", "chain": ", control chain i
 REALTIME_TOLERANCE = 0.001   # a realtime run with more samples late, missing or skipped completed with faults
 
 
-def run_and_report(opts, title="run"):
+def run_and_report(opts, title="run", plot_failed_timing=False):
     """Run the graph and print its summary; returns (result, figures, problems): ``problems`` lists
-    what went wrong in a run that completed (safe holds, samples missing in the bag)."""
+    what went wrong in a run that completed (safe holds, samples missing in the bag). With
+    ``plot_failed_timing`` a failed realtime run still plots its per-sample timing."""
     from agv_bringup.graph import GraphRun
     from agv_bringup import metrics
     from agv_bringup.run_params import TIMING_LOG
     from agv_common.latency import load_timeline
+    from agv_bringup.graph import RunError
     run = GraphRun(opts, ROOT)
-    result = run.run()
+    try:
+        result = run.run()
+    except RunError:
+        if opts.mode == "realtime" and plot_failed_timing:
+            plot_timing(Path(run.run_dir))          # a failed realtime run: the timing shows where it began
+        raise
     problems = []
     if result["safe_holds"]:
         problems.append("safe holds: " + ", ".join(f"{n} {k}" for n, k in result["safe_holds"].items()))
@@ -180,20 +187,20 @@ def run_and_report(opts, title="run"):
             rows.append(("command latency p50 / p99 / max", f"{c.get('command_latency_p50_us', '?')} / "
                          f"{c.get('command_latency_p99_us', '?')} / {c.get('command_latency_max_us', '?')} us "
                          "(sensors out to the command back, at the simulator)"))
-            timing = Path(result["run_dir"]) / TIMING_LOG
-            if timing.exists():
-                from agv_bringup import timeline
-                f = timeline.figures(load_timeline(timing))
-                if f["late"]:
-                    phase = (f"; {100 * f['episode_phase_share']:.0f} % of them start within the same "
-                             f"{1e3 * timeline.PHASE_WINDOW_S:.0f} ms of the second" if f["episodes"] >= timeline.MIN_EPISODES else "")
-                    rows.append(("late episodes", f"{f['episodes']}, the longest {1e3 * f['longest_episode_s']:.0f} ms"
-                                 f"{phase} (RT budget {timeline.rt_throttle_budget()})"))
-                rows.append(("per-sample timing", str(timing)))
         else:
             rows.append(("commands late / missing / slots skipped", f"{c.get('late', '?')} / {c.get('missing', '?')} / "
                          f"{c.get('overruns', '?')} of {rt['steps']} samples ({rt['off_pct']:.2f} %; late: written "
                          "after the next SYNC; skipped: no SYNC in the slot)"))
+        timing = Path(result["run_dir"]) / TIMING_LOG
+        if timing.exists():
+            from agv_bringup import timeline
+            f = timeline.figures(load_timeline(timing))
+            if f["late"]:
+                phase = (f"; {100 * f['episode_phase_share']:.0f} % of them start within the same "
+                         f"{1e3 * timeline.PHASE_WINDOW_S:.0f} ms of the second" if f["episodes"] >= timeline.MIN_EPISODES else "")
+                rows.append(("late episodes", f"{f['episodes']}, the longest {1e3 * f['longest_episode_s']:.0f} ms"
+                             f"{phase} (RT budget {timeline.rt_throttle_budget()})"))
+            rows.append(("per-sample timing", str(timing)))
         if rt["off"] > REALTIME_TOLERANCE * rt["steps"]:
             problems.append(f"{rt['off']} of {rt['steps']} samples late, missing or skipped "
                             f"(more than {100 * REALTIME_TOLERANCE:.1f} %)")
@@ -209,24 +216,33 @@ def run_and_report(opts, title="run"):
     return result, figures, problems
 
 
+def plot_timing(run_dir: Path) -> None:
+    """plots/realtime_timing.png of a realtime run's per-sample timing, when the run wrote one."""
+    from agv_bringup import timeline
+    from agv_bringup.run_params import TIMING_LOG
+    timing = run_dir / TIMING_LOG
+    if timing.exists():
+        try:
+            print(f"[agv run] realtime timing plot {timeline.plot(timing, run_dir / 'plots' / 'realtime_timing.png')}")
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"[agv run] the realtime timing in {timing} could not be plotted: {exc}", file=sys.stderr)
+
+
 def main(argv=None):
     """Exit status: 0 a clean run, 1 a failed run (the last line says why), 3 a run that completed
     with safe holds or missing samples (the verdict row says which), 128 + N when signal N
     (SIGINT, SIGTERM) interrupted it."""
     from agv_bringup.graph import RunError, RunInterrupted
-    from agv_bringup.run_params import TIMING_LOG
     args = parser().parse_args(argv)
     try:
-        result, _, problems = run_and_report(options_from_args(args))
+        result, _, problems = run_and_report(options_from_args(args), plot_failed_timing=not args.no_plot)
         if result["bag"] and not args.no_plot:
             from agv_bringup.inspect_bag import plot
             out = Path(result["run_dir"]) / "plots"
             written = plot(result["bag"], out)
             print(f"[agv run] {len(written)} plots in {out}")
-        timing = Path(result["run_dir"]) / TIMING_LOG
-        if timing.exists() and not args.no_plot:
-            from agv_bringup import timeline
-            print(f"[agv run] realtime timing plot {timeline.plot(timing, Path(result['run_dir']) / 'plots' / 'realtime_timing.png')}")
+        if not args.no_plot:
+            plot_timing(Path(result["run_dir"]))
     except RunInterrupted as exc:
         print(f"[agv run] INTERRUPTED: {exc}", file=sys.stderr)
         return 128 + exc.signum

@@ -20,7 +20,7 @@ from agv_common.paths import find_installed
 
 
 REALTIME_READER_DEPTH = 4     # samples a loop subscription keeps in a realtime run
-TIMING_LOG = "realtime_timing.npz"   # the simulator's per-sample timing of a realtime run, in the run folder
+TIMING_LOG = "realtime_timing.npz"   # the simulator's or bridge's per-sample timing of a realtime run, in the run folder
 
 
 class RunError(RuntimeError):
@@ -207,7 +207,7 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         for node, values in params.items():
             if "reader_depth" in specs[node]:
                 values["reader_depth"] = REALTIME_READER_DEPTH
-        if opts.plant == "sim" and run_dir is not None:
+        if run_dir is not None:
             sim["timing_log"] = str(Path(run_dir) / TIMING_LOG)
     if bag_path is not None and "recorder_node" in params:
         params["recorder_node"].update(bag_path=str(bag_path), force=opts.force)

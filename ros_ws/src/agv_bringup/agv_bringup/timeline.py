@@ -32,13 +32,16 @@ def rt_throttle_budget() -> str:
 
 
 def figures(tl: dict) -> dict:
-    """Samples, late, unanswered; latency p50/p99/max [us] of the answered; the late episodes
+    """Samples that went out, late, unanswered (went out, no answer); latency p50/p99/max [us] of
+    the answered; the late episodes
     (late samples closer than EPISODE_GAP_S in wall time), the longest [s], and how their starts
     fall in the monotonic clock's second: the share in the densest PHASE_WINDOW_S-wide window
     (NaN below MIN_EPISODES; a spread gives about PHASE_WINDOW_S, once-a-second throttling near 1)."""
     late, lat = tl["late"], tl["latency_s"]
     answered = lat[np.isfinite(lat)]
-    out = {"samples": int(len(late)), "late": int(late.sum()), "unanswered": int(np.isnan(tl["answered_s"]).sum()),
+    went_out = np.isfinite(tl["sent_s"])          # a slot the vehicle side skipped has no row of its own
+    out = {"samples": int(went_out.sum()), "late": int(late.sum()),
+           "unanswered": int((went_out & np.isnan(tl["answered_s"])).sum()),
            "latency_p50_us": -1, "latency_p99_us": -1, "latency_max_us": -1, "episodes": 0,
            "longest_episode_s": 0.0, "episode_phase_share": float("nan"), "episode_phase_s": float("nan")}
     if len(answered):
@@ -96,7 +99,7 @@ def plot(path, out_png, title: str = "") -> Path:
     ax.plot(wall[bad], lat[bad], ".", ms=3, color="tab:red", label=f"late ({f['late']})")
     ax.axhline(1e3 * ts, color="k", ls="--", lw=0.8, label=f"one sample ({1e3 * ts:.2f} ms)")
     ax.set_yscale("log")
-    ax.set_ylabel("sensors out to command [ms]")
+    ax.set_ylabel(f"{tl['label']} [ms]")
     ax.set_xlabel("wall time since the first sample [s]")
     ax.legend(loc="upper right", fontsize=8)
     ax.set_title(title or f"{f['samples']} samples, {f['late']} late, {f['unanswered']} unanswered; "
@@ -114,9 +117,9 @@ def plot(path, out_png, title: str = "") -> Path:
     ax.hist(np.mod(starts, 1.0), bins=np.linspace(0.0, 1.0, 51), color="tab:red")
     share = f["episode_phase_share"]
     ax.set_title(f"{f['episodes']} late episodes (longest {1e3 * f['longest_episode_s']:.0f} ms) by the phase of "
-                 "their start in the monotonic second" + (f": {100 * share:.0f} % within the densest "
-                 f"{1e3 * PHASE_WINDOW_S:.0f} ms" if np.isfinite(share) else "")
-                 + f" (RT budget {rt_throttle_budget()})", fontsize=9)
+                 "their start in the monotonic second\n" + (f"{100 * share:.0f} % within the densest "
+                 f"{1e3 * PHASE_WINDOW_S:.0f} ms; " if np.isfinite(share) else "")
+                 + f"RT budget {rt_throttle_budget()}", fontsize=9)
     ax.set_xlabel("phase within the second [s]")
     ax.set_ylabel("late episodes")
     fig.tight_layout()

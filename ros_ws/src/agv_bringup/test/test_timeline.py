@@ -58,7 +58,15 @@ def test_the_plot_is_written(tmp_path):
         if k % 97:
             tl.answered(k, 50.0 + TS * k + 0.001)
         else:
-            tl.stepped_late(k)
+            tl.mark_late(k)
     tl.save(tmp_path / "t.npz")
     png = timeline.plot(tmp_path / "t.npz", tmp_path / "plots" / "timing.png")
     assert png.exists() and png.stat().st_size > 10_000
+
+
+def test_skipped_slots_are_not_samples_nor_unanswered():
+    tl = synthetic([(101.0, 0.1)])
+    tl["sent_s"][10:20] = np.nan                     # slots the vehicle side skipped (no SYNC)
+    tl["answered_s"][10:20] = np.nan
+    f = timeline.figures(tl)
+    assert f["samples"] == len(tl["late"]) - 10 and f["unanswered"] == f["late"] == 40

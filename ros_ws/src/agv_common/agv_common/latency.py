@@ -65,10 +65,13 @@ class SampleTimeline:
     look up. The rows grow by doubling up to ``max_samples`` (4 MB a million samples; at 400 Hz
     about 42 minutes); later samples are counted in ``dropped`` only."""
 
-    def __init__(self, sample_time: float, max_samples: int = 1_000_000):
+    def __init__(self, sample_time: float, max_samples: int = 1_000_000, label: str = "sensors out to command"):
+        """``label`` names the latency measured (the plot's axis)."""
         self.sample_time = float(sample_time)
+        self.label = label
         self.max_samples = int(max_samples)
         self.count = 0                       # rows in use (the highest sample seen + 1)
+        self.saved = False                   # save_once has written the rows
         self.dropped = 0                     # samples beyond max_samples, not kept
         self._alloc(min(4096, self.max_samples))
 
@@ -103,18 +106,32 @@ class SampleTimeline:
         if i >= 0 and math.isnan(self.answered_s[i]):
             self.answered_s[i] = now
 
-    def stepped_late(self, k: int) -> None:
-        """The step from sample ``k`` took an older command than k's."""
+    def mark_late(self, k: int) -> None:
+        """Sample ``k`` ran on an older, held command: its own came after the next sample began (or never)."""
         i = self._row(k)
         if i >= 0:
             self.late[i] = True
 
     def save(self, path) -> None:
         """The rows as an .npz: sample_time [s], sent_s and answered_s (monotonic wall time [s], NaN
-        where none), late (bool), dropped (samples not kept)."""
+        where none), late (bool), dropped (samples not kept), label."""
         n = self.count
         np.savez(path, sample_time=self.sample_time, sent_s=self.sent_s[:n], answered_s=self.answered_s[:n],
-                 late=self.late[:n], dropped=self.dropped)
+                 late=self.late[:n], dropped=self.dropped, label=self.label)
+
+
+    def save_once(self, path, log) -> None:
+        """:meth:`save` the first time only (the end of a run, or a node stopping before it), said
+        on ``log`` (a node's logger: ``info``/``error``); a failed write is said, not raised: the
+        run's own outcome stands."""
+        if self.saved:
+            return
+        self.saved = True
+        try:
+            self.save(path)
+            log.info(f"realtime timing of {self.count} samples in {path}")
+        except OSError as exc:
+            log.error(f"could not write the timing log {path}: {exc}")
 
 
 def load_timeline(path) -> dict:
@@ -124,6 +141,7 @@ def load_timeline(path) -> dict:
     with np.load(path) as f:
         out = {k: f[k] for k in f.files}
     out["sample_time"] = float(out["sample_time"])
+    out["label"] = str(out.get("label", "sensors out to command"))
     out["latency_s"] = out["answered_s"] - out["sent_s"]
     sent = out["sent_s"]
     first = sent[np.isfinite(sent)]

@@ -50,7 +50,7 @@ def test_the_timeline_keeps_the_first_time_of_each_sample_and_grows():
     tl.answered(0, 10.001)
     tl.answered(0, 10.9)                              # answered twice: the first counts
     tl.sent(9000, 32.5)                               # beyond the first allocation: grown
-    tl.stepped_late(9000)
+    tl.mark_late(9000)
     tl.answered(-1, 1.0)                              # no sample -1: ignored
     assert tl.count == 9001
     assert tl.sent_s[0] == 10.0 and tl.answered_s[0] == 10.001
@@ -64,7 +64,7 @@ def test_the_timeline_drops_beyond_its_bound_and_saves_what_it_kept(tmp_path):
     for k in range(12):
         tl.sent(k, 5.0 + 0.001 * k)
         tl.answered(k, 5.0005 + 0.001 * k)
-    tl.stepped_late(4)
+    tl.mark_late(4)
     assert tl.count == 10 and tl.dropped == 4        # samples 10 and 11, sent and answered
     tl.save(tmp_path / "t.npz")
     back = load_timeline(tmp_path / "t.npz")
@@ -72,3 +72,27 @@ def test_the_timeline_drops_beyond_its_bound_and_saves_what_it_kept(tmp_path):
     np.testing.assert_allclose(back["latency_s"], 0.0005, atol=1e-12)
     np.testing.assert_allclose(back["wall_s"], 0.001 * np.arange(10), atol=1e-12)
     assert back["late"].tolist() == [k == 4 for k in range(10)]
+
+
+def test_the_timeline_is_saved_once_and_a_failed_write_is_said_not_raised(tmp_path):
+    from agv_common.latency import SampleTimeline
+
+    class Log:
+        def __init__(self):
+            self.lines = []
+
+        def info(self, text):
+            self.lines.append(("info", text))
+
+        def error(self, text):
+            self.lines.append(("error", text))
+
+    tl, log = SampleTimeline(0.0025), Log()
+    tl.sent(0, 1.0)
+    tl.save_once(tmp_path / "no_such_dir" / "t.npz", log)
+    assert log.lines[0][0] == "error" and "could not write the timing log" in log.lines[0][1]
+    tl.save_once(tmp_path / "t.npz", log)          # once: the end of the run or the node stopping
+    assert len(log.lines) == 1 and not (tmp_path / "t.npz").exists()
+    other = SampleTimeline(0.0025)
+    other.save_once(tmp_path / "t.npz", log)
+    assert log.lines[1][0] == "info" and (tmp_path / "t.npz").exists()

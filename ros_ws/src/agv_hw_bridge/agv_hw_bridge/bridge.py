@@ -33,7 +33,7 @@ import canopen
 import cantools
 import numpy as np
 
-from agv_common.latency import LatencyRecorder
+from agv_common.latency import LatencyRecorder, SampleTimeline
 
 from . import cia402
 from .buses import BusReader
@@ -149,6 +149,7 @@ class HardwareBridge:
         self.imu_missing_run = 0
         self.last_command_stamp_ns: int | None = None
         self.latency = LatencyRecorder()           # SYNC to the command of its sample written [s]
+        self.timeline: SampleTimeline | None = None    # realtime, when asked for: per sample, for a plot
         self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
         self.reader: BusReader | None = None      # after bring-up: the buses read in the cycle's thread
         self.subscribe_sensors()
@@ -336,6 +337,8 @@ class HardwareBridge:
             raise ValueError(f"a sample advances by at least one slot, not {advance}")
         if self.reader is not None:
             self.reader.pump(0.0)
+        if self.timeline is not None and self.k >= 0 and self.last_command_k != self.k:
+            self.timeline.mark_late(self.k)       # the drives go on with an older command over sample k
         with self.cond:
             self.k += advance
             self.counts["samples"] += 1
@@ -353,7 +356,10 @@ class HardwareBridge:
                 self.counts["missing_magnet"] += 1
             self.magnet = self.magnet_position = None
         counter = self.k % SYNC_COUNTER_MAX + 1
-        self.latency.sent(self.k * self.dt_ns, time.monotonic())
+        now = time.monotonic()
+        self.latency.sent(self.k * self.dt_ns, now)
+        if self.timeline is not None:
+            self.timeline.sent(self.k, now)
         for name, net in self.networks.items():
             self.send(name, self.cfg.sync_cob_id, bytes([counter]))
 
@@ -550,7 +556,10 @@ class HardwareBridge:
             self.counts["late"] += 1
         self.last_command_k = stamp_ns // self.dt_ns      # the sample it answers: staleness counts from there
         self.last_command_stamp_ns = stamp_ns
-        self.latency.answered(stamp_ns, time.monotonic())
+        now = time.monotonic()
+        self.latency.answered(stamp_ns, now)
+        if self.timeline is not None:
+            self.timeline.answered(self.last_command_k, now)
         if self.latched:
             self.write_quick_stop()
             return None

@@ -22,6 +22,7 @@ from std_srvs.srv import Trigger
 from agv_common import qos, topics, wire
 from agv_common.node import (READER_DEPTH, Diagnostics, ParamSpec, Throttle, declare_params,
                              run_node)
+from agv_common.latency import SampleTimeline
 from agv_common.wheels import JOINT_NAMES
 from agv_msgs.msg import ActuatorCommand
 from agv_plant_sim.realtime import RealtimeGrid
@@ -56,6 +57,8 @@ PARAMS = (
               "s", 0.0, 600.0),
     ParamSpec("autostart", True, "start cycling by itself (false: wait for /agv/bridge/start)"),
     ParamSpec("end_time", 0.0, "stop cycling at this sample time (0 = never)", "s", 0.0, 1e6),
+    ParamSpec("timing_log", "", "realtime: write each sample's timing (SYNC out, command written, late) "
+              "to this .npz when the run finishes or the node stops ('' = none)"),
     READER_DEPTH,
 )
 
@@ -77,6 +80,8 @@ class HwBridgeNode(Node):
         self.answer_timeout = p["answer_timeout"] if self.lockstep else 0.4 * self.dt
         self.bridge = HardwareBridge(cfg, open_buses(cfg, p["can_interface"]), self.dt, p["stale_samples"])
         self.bridge.connect()
+        if p["timing_log"] and not self.lockstep:
+            self.bridge.timeline = SampleTimeline(self.dt, label="SYNC to command written")
         self.diag = Diagnostics(self, "agv_hw_bridge")
         deadline = time.monotonic() + p["bring_up_timeout"]
         while True:
@@ -197,6 +202,7 @@ class HwBridgeNode(Node):
             self.done = True
             self.waiting_since = None
             self.log.info(f"end_time {end:.3f} s reached: bridge finished")
+            self.save_timeline()
             self.say_state(force=True)
         return self.done
 
@@ -280,7 +286,12 @@ class HwBridgeNode(Node):
         self.say_state(force=True)
         return response
 
+    def save_timeline(self) -> None:
+        if self.bridge.timeline is not None:
+            self.bridge.timeline.save_once(self.p["timing_log"], self.log)
+
     def destroy_node(self):
+        self.save_timeline()
         try:
             self.bridge.write_quick_stop()         # leaving: the drives stop, they are not left running
         finally:

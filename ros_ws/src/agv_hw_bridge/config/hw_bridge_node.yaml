@@ -17,4 +17,5 @@
     bring_up_timeout: 30.0              # how long to ask drives that do not answer yet (they may still boot) [s]
     autostart: true                     # start cycling by itself (false: wait for /agv/bridge/start)
     end_time: 0.0                       # stop cycling at this sample time (0 = never) [s]
+    timing_log: ""                      # realtime: write each sample's timing (SYNC out, command written, late) to this .npz when the run finishes or the node stops ('' = none)
     reader_depth: 0                     # samples each loop subscription keeps (0: five seconds of samples, what lockstep needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the stale ones instead of working through a backlog)

@@ -245,8 +245,11 @@ def test_bad_and_missing_commands_stop_the_drives_without_latching(rig):
 
 def test_a_late_command_is_written_and_counted_and_a_sample_without_one_is_missing(rig):
     """Realtime: a command that comes after the next SYNC still holds (written, counted late); a
-    sample that never gets one is counted missing."""
+    sample that never gets one is counted missing. The per-sample timeline says the same: sample 0
+    answered in time, 1 answered late, 2 never (both ran on a held command)."""
+    from agv_common.latency import SampleTimeline
     b = rig.bridge
+    b.timeline = SampleTimeline(b.dt_ns * 1e-9, label="SYNC to command written")
     rig.step()                                          # sample 0, answered on time
     for _ in range(2):                                  # samples 1 and 2: the SYNC does not wait
         b.begin_sample()
@@ -259,6 +262,11 @@ def test_a_late_command_is_written_and_counted_and_a_sample_without_one_is_missi
     assert {tq for bus, node, cw, tq in rig.drain_rpdos() if bus == "traction"} == {50, -50}   # 1.5 of 30 N m
     b.begin_sample()                                    # sample 3: sample 2 passed without a command
     assert b.samples_without_command() == 1
+    tl = b.timeline
+    assert tl.count == 4 and np.isfinite(tl.sent_s[:4]).all()
+    assert tl.late[:3].tolist() == [False, True, True]
+    assert np.isfinite(tl.answered_s[:2]).all() and np.isnan(tl.answered_s[2])
+    assert tl.answered_s[1] > tl.sent_s[2]             # sample 1's command came during sample 2
 
 
 def test_a_bus_that_cannot_be_read_latches_a_stop(monkeypatch):

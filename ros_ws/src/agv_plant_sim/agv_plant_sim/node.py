@@ -141,7 +141,6 @@ class PlantSimNode(Node):
         self.latency = LatencyRecorder(keep=20_000)   # realtime: sample published -> its command back [s]
         self.timeline = SampleTimeline(params.control.sample_time) \
             if p["timing_log"] and not self.lockstep else None          # realtime: per sample, for a plot
-        self.timeline_saved = False
         self.last_sample = None
         self.create_timer(0.05, self.on_watchdog)
         if not self.lockstep:
@@ -258,16 +257,8 @@ class PlantSimNode(Node):
         return True
 
     def save_timeline(self) -> None:
-        """Write the realtime timing to ``timing_log`` (once: at the end of the run, or when the node
-        stops before it); a failed write is said, not raised (the run's own outcome stands)."""
-        if self.timeline is None or self.timeline_saved:
-            return
-        self.timeline_saved = True
-        try:
-            self.timeline.save(self.p["timing_log"])
-            self.get_logger().info(f"realtime timing of {self.timeline.count} samples in {self.p['timing_log']}")
-        except OSError as exc:
-            self.get_logger().error(f"could not write the timing log {self.p['timing_log']}: {exc}")
+        if self.timeline is not None:
+            self.timeline.save_once(self.p["timing_log"], self.get_logger())
 
     def close(self) -> None:
         self.save_timeline()
@@ -392,7 +383,7 @@ class PlantSimNode(Node):
             if self.last_valid is None or self.last_valid_stamp < self.k * self.dt_ns:
                 self.counts["missing" if self.last_valid is None else "late"] += 1
                 if self.timeline is not None:
-                    self.timeline.stepped_late(self.k)
+                    self.timeline.mark_late(self.k)
             self.advance()
             steps += 1
         if self.k < due and not self.finished():
