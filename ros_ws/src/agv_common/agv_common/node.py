@@ -268,6 +268,9 @@ class InputGuard:
         self._diag.values["implausible"] = self.implausible
 
 
+STOP_GRACE_EXECUTOR_S = 0.5      # the executor's own shutdown at the end of a node process
+
+
 def make_executor(context=None):
     """The executor the nodes spin on: rclpy's EventsExecutor (about 3x cheaper in CPU here) unless
     AGV_EXECUTOR=single asks for the SingleThreadedExecutor, or the per-hop latency is measured
@@ -309,6 +312,7 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     code = 0
+    executor = None
     try:
         for factory in node_factories:
             nodes.append(factory())
@@ -325,6 +329,11 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
     finally:
         for node in reversed(nodes):
             close_node(node)
+        if executor is not None:
+            # Before the process leaves: an EventsExecutor not shut down keeps the DDS participant
+            # alive to os._exit below, and Fast DDS then leaves its shared-memory segments in
+            # /dev/shm (measured: 3 segments a process, 4 a run, about 400 MB in a day of runs).
+            executor.shutdown(timeout_sec=STOP_GRACE_EXECUTOR_S)
         rclpy.try_shutdown()
         if supervisor is not None:
             # Everything the nodes hold is released: leave now. The interpreter's own teardown

@@ -207,3 +207,50 @@ def test_an_unsent_error_is_not_hidden_by_a_later_ok():
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+SHM = "/dev/shm"
+
+
+def _shm_segments() -> set:
+    return {f for f in os.listdir(SHM) if f.startswith("fastrtps_")}
+
+
+@pytest.mark.skipif(not os.path.isdir(SHM), reason="no /dev/shm on this machine")
+@pytest.mark.skipif(os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp",
+                    reason="the shared-memory segments checked are Fast DDS's")
+def test_a_supervised_node_process_leaves_no_shared_memory_behind():
+    """A node process as the runner starts it (supervised: it leaves by os._exit once its nodes are
+    closed) publishes and subscribes, is stopped by SIGINT and leaves none of the Fast DDS segments
+    it made in /dev/shm. Before its executor was shut down first, each such process left three
+    (about 400 MB of /dev/shm in a day of runs)."""
+    before = _shm_segments()
+    env = dict(os.environ, AGV_SUPERVISOR_PID=str(os.getpid()), ROS_DOMAIN_ID=str(150 + os.getpid() % 60))
+    node = subprocess.Popen([sys.executable, "-c", textwrap.dedent("""
+        from std_msgs.msg import String
+        from agv_common.node import run_nodes
+        import rclpy.node
+
+        def make():
+            n = rclpy.node.Node("agv_shm_probe")
+            pub = n.create_publisher(String, "/agv_shm_probe", 10)
+            n.create_subscription(String, "/agv_shm_probe", lambda m: None, 10)
+            n.create_timer(0.05, lambda: pub.publish(String(data="x")))
+            print("up", flush=True)
+            return n
+
+        raise SystemExit(run_nodes([make]))
+    """)], env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        assert node.stdout.readline().strip() == "up"
+        time.sleep(0.5)                                     # discovery, a few publications
+        made = _shm_segments() - before
+        assert made, "the node made no shared-memory segment: nothing was checked"
+        node.send_signal(signal.SIGINT)
+        assert node.wait(timeout=10) == 0
+    finally:
+        if node.poll() is None:
+            node.kill()
+            node.wait()
+    left = made & _shm_segments()
+    assert not left, f"left in {SHM}: {sorted(left)}"
