@@ -10,7 +10,10 @@ For each run it prints what the simulator counted and measured:
 - the host's steal time;
 - the machine's own wake-up lateness during the run (agv_bringup.jitter: a probe per CPU above
   the chain's priority, waking every millisecond), so a late sample can be told from a stalled
-  machine.
+  machine;
+- the late episodes from the simulator's per-sample timing (agv_bringup.timeline): how many, the
+  longest, and whether they start at one phase of the second (the kernel's RT throttling). The
+  timing plot of every run goes to runs/bench_realtime_<time>/ (AGV_BENCH_PLOTS=0: none).
 
 Configurations: 400 Hz in separate processes (the default), with the control chain in one process,
 all composed in one process, 800 Hz, and 400 Hz beside a CPU hog (one busy process of our own at the default priority,
@@ -24,14 +27,18 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
-from agv_bringup import metrics
+from agv_bringup import metrics, timeline
 from agv_bringup.graph import GraphRun, RunError, RunOptions
 from agv_bringup.jitter import JitterProbes
+from agv_bringup.run_params import TIMING_LOG
+from agv_common.latency import load_timeline
 
 ROOT = Path(__file__).resolve().parent.parent
 REPEATS = int(os.environ.get("AGV_BENCH_REPEATS", "5"))
+PLOTS = os.environ.get("AGV_BENCH_PLOTS", "1") != "0"
 
 CONFIGS = (
     ("400 Hz, separate processes", dict(), False),
@@ -65,9 +72,23 @@ def one_run(tmp: Path, k: int, **options) -> dict:
         result = GraphRun(opts, ROOT).run()
     c = result["plant_counts"]
     figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
+    timing = Path(result["run_dir"]) / TIMING_LOG
     return dict(metrics.realtime_samples(c), p50=c.get("command_latency_p50_us", -1),
                 p99=c.get("command_latency_p99_us", -1), max=c.get("command_latency_max_us", -1), dia_p99=figures.get("dia_solve_us_p99", float("nan")),
-                position=figures["max_position_error_m"], steal=100.0 * result["steal"], machine=probes.summary())
+                position=figures["max_position_error_m"], steal=100.0 * result["steal"], machine=probes.summary(),
+                timing=timing if timing.exists() else None)
+
+
+def episodes_line(timing) -> str:
+    """The late episodes of a run's per-sample timing, as one line."""
+    if timing is None:
+        return "no per-sample timing"
+    f = timeline.figures(load_timeline(timing))
+    if not f["late"]:
+        return "no late sample"
+    phase = (f", {100 * f['episode_phase_share']:.0f} % of them start within one {1e3 * timeline.PHASE_WINDOW_S:.0f} ms "
+             "of the second" if f["episodes"] >= timeline.MIN_EPISODES else "")
+    return f"{f['episodes']} late episodes, the longest {1e3 * f['longest_episode_s']:.0f} ms{phase}"
 
 
 def main() -> int:
@@ -77,6 +98,7 @@ def main() -> int:
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     shares = {name: [] for name, _, _ in CONFIGS}
     failed = dict.fromkeys(shares, 0)
+    plots = ROOT / "runs" / time.strftime("bench_realtime_%Y%m%d-%H%M%S") if PLOTS else None
     with tempfile.TemporaryDirectory(prefix="agv_bench_realtime_") as tmp:
         k = 0
         for attempt in range(1, REPEATS + 1):
@@ -98,6 +120,11 @@ def main() -> int:
                       f"{r['p50']} / {r['p99']} / {r['max']} us; DIA solve p99 {r['dia_p99']:.0f} us; "
                       f"max position error {1000 * r['position']:.1f} mm; host steal {r['steal']:.0f} %", flush=True)
                 print(f"    the machine's own wake-ups meanwhile: {r['machine']}", flush=True)
+                print(f"    {episodes_line(r['timing'])}", flush=True)
+                if plots is not None and r["timing"] is not None:
+                    png = timeline.plot(r["timing"], plots / f"run{k:02d}_timing.png",
+                                        title=f"{name}, run {attempt}: {r['off_pct']:.2f} % late, missing or skipped")
+                    print(f"    timing plot {png}", flush=True)
     print("summary:")
     for name, values in shares.items():
         if values:

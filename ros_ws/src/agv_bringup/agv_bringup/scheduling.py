@@ -7,6 +7,15 @@ takes what the chain leaves; the publishers keep a second of samples for it, qos
 critical-path nodes are also pinned to the CPUs in turn along the path (plant 0, estimator 1, DIA
 0, servos 1 on two CPUs): each hop lands on the CPU the previous node is not still busy on.
 The kernel's RT throttling stays on.
+
+Fast DDS's housekeeping threads stay at normal priority (HOUSEKEEPING_THREADS): its asynchronous
+writer thread retries a writer's lock in a loop that never sleeps. Under SCHED_FIFO, pinned to the
+CPU of the node's own thread that holds that lock and waits (for a reader's shared-memory port),
+it never lets the holder run again: measured here, the simulator and the estimator each spun a
+CPU for 20 minutes in "dds.asyn.0.0" and starved the runner, which never stopped the run. Fast DDS
+issue 5272 and rmw_fastrtps issue 666 describe the same loop. At normal priority the holder
+preempts the spinner as soon as it can go on. The receive threads, which hand the samples to the
+node, keep the node's priority.
 """
 
 from __future__ import annotations
@@ -27,6 +36,21 @@ def run_priority(priority: int, lockstep: bool) -> int:
     return CHAIN_PRIORITY if lockstep and priority == RECORDER_PRIORITY else priority
 
 
+# Fast DDS thread names (their prefixes) that are no part of the data path: the asynchronous writer
+# (resends, heartbeats; it busy-waits on a writer's lock), the timed events, the shared-memory
+# watchdog. They stay under normal scheduling (see the module's docstring).
+HOUSEKEEPING_THREADS = ("dds.asyn.", "dds.ev.", "dds.shm.wdog")
+
+
+def thread_name(pid: int, tid: int) -> str:
+    """The kernel's name of thread ``tid`` of process ``pid`` ("" when it is gone)."""
+    try:
+        with open(f"/proc/{pid}/task/{tid}/comm") as f:
+            return f.read().strip()
+    except OSError:
+        return ""
+
+
 def _each_thread(pid: int, apply) -> bool:
     """``apply(tid)`` on every thread of process ``pid``; False when one fails (not permitted, the
     process is gone, not Linux)."""
@@ -40,8 +64,14 @@ def _each_thread(pid: int, apply) -> bool:
 
 def promote_to_realtime(pid: int, priority: int = CHAIN_PRIORITY) -> bool:
     """Every thread of process ``pid`` under SCHED_FIFO at ``priority`` (threads it starts later
-    inherit it); False when not permitted (it needs root or CAP_SYS_NICE) or not on Linux."""
-    return _each_thread(pid, lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority)))
+    inherit it), but Fast DDS's HOUSEKEEPING_THREADS, which are set to normal scheduling; False
+    when not permitted (it needs root or CAP_SYS_NICE) or not on Linux."""
+    def apply(tid: int) -> None:
+        if thread_name(pid, tid).startswith(HOUSEKEEPING_THREADS):
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        else:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    return _each_thread(pid, apply)
 
 
 def demote_to_default(pid: int) -> bool:

@@ -6,12 +6,15 @@ import math
 import os
 import subprocess
 import sys
+import textwrap
 import time
+
+import pytest
 
 from agv_bringup.spec import GRAPH
 from agv_bringup.procstat import machine_cpu_times, steal_share
 from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY, chain_cpus,
-                                    demote_to_default, pin_to_cpu, promote_to_realtime)
+                                    demote_to_default, pin_to_cpu, promote_to_realtime, thread_name)
 
 
 def _policies(pid: int) -> set:
@@ -45,6 +48,49 @@ def test_promotion_moves_every_thread_or_reports_not_permitted():
         else:      # not permitted here: the policy of every thread is what it was
             assert _policies(child.pid) == before
     assert promote_to_realtime(child.pid) is False      # a process that is gone: False, no exception
+
+
+def test_fast_dds_housekeeping_threads_are_left_at_normal_scheduling():
+    """A process with threads named as Fast DDS names its own: the asynchronous writer and the
+    event thread stay SCHED_OTHER (the writer thread busy-waits on a lock: under SCHED_FIFO beside
+    the lock's holder it spun a CPU for 20 minutes), a receive thread and the main thread are
+    promoted."""
+    code = textwrap.dedent("""
+        import ctypes, threading, time
+        libc = ctypes.CDLL(None)
+        def named(name):
+            libc.prctl(15, name.encode(), 0, 0, 0)        # PR_SET_NAME: this thread's kernel name
+            time.sleep(5)
+        for name in ("dds.asyn.0.0", "dds.ev.0", "dds.shm.7000", "dds.shm.wdog"):
+            threading.Thread(target=named, args=(name,), daemon=True).start()
+        print("up", flush=True)
+        time.sleep(5)
+    """)
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "up"
+        deadline = time.monotonic() + 5.0
+        while len(thread_names(child.pid)) < 4 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        if not promote_to_realtime(child.pid, AHEAD_PRIORITY):
+            pytest.skip("SCHED_FIFO is not permitted here (needs root or CAP_SYS_NICE)")
+        policy = {name: os.sched_getscheduler(tid) for tid, name in thread_names(child.pid).items()}
+        assert policy["dds.asyn.0.0"] == policy["dds.ev.0"] == policy["dds.shm.wdog"] == os.SCHED_OTHER
+        assert policy["dds.shm.7000"] == os.SCHED_FIFO
+        assert os.sched_getscheduler(child.pid) == os.SCHED_FIFO      # the node's own thread
+    finally:
+        child.kill()
+        child.wait()
+
+
+def thread_names(pid: int) -> dict:
+    """{tid: kernel name} of the threads of ``pid`` named like Fast DDS's."""
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        name = thread_name(pid, int(tid))
+        if name.startswith("dds."):
+            out[int(tid)] = name
+    return out
 
 
 def test_a_stopping_node_is_demoted_to_normal_scheduling_on_every_cpu():
