@@ -6,7 +6,6 @@ SYNC-to-answers latency, and the bus load of the configuration. Run: scripts/agv
 """
 
 import os
-import random
 import subprocess
 import sys
 import time
@@ -16,7 +15,7 @@ import numpy as np
 from agv_bringup.procstat import process_cpu_seconds
 from agv_hw_bridge.bridge import HardwareBridge
 from agv_hw_bridge.bus_budget import check_budget
-from agv_hw_bridge.buses import open_buses
+from agv_hw_bridge.buses import free_bus_ports, open_buses
 from agv_hw_bridge.can_config import load_can_config
 from agv_vehicle import load_vehicle_params
 
@@ -24,7 +23,7 @@ SAMPLES = int(os.environ.get("AGV_BENCH_SAMPLES", "4000"))
 EMULATOR = """
 import sys, time
 from agv_vehicle import load_vehicle_params
-from agv_hw_bridge.buses import open_buses
+from agv_hw_bridge.buses import free_bus_ports, open_buses
 from agv_hw_bridge.can_config import load_can_config
 from agv_hw_bridge.emulator import EmulatorSettings, VehicleEmulator
 veh = load_vehicle_params(None)
@@ -39,7 +38,7 @@ emu.stop()
 
 def main() -> int:
     vehicle = load_vehicle_params(None)
-    port = random.randint(20000, 60000)
+    port = free_bus_ports(2)
     channels = {"traction": f"239.74.163.2:{port}", "steer": f"239.74.163.2:{port + 1}"}
     cfg = load_can_config(None, vehicle).with_channels(channels)
     for load in check_budget(cfg, vehicle.control.sample_rate, 100.0):

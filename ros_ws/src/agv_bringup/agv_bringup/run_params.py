@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import difflib
 import importlib
-import random
 from pathlib import Path
 
 import yaml
@@ -175,7 +174,8 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
     else:
         # The vehicle on a CAN bus of the run's own (udp_multicast between the two processes, a
         # multicast port per bus and run, so runs on one host do not hear each other).
-        port = random.randint(20000, 60000)
+        from agv_hw_bridge.buses import free_bus_ports
+        port = free_bus_ports(2)
         channels = list(opts.can_channels) or [f"traction=239.74.163.2:{port}", f"steer=239.74.163.2:{port + 1}"]
         if "vehicle_emulator" in params:
             params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0,

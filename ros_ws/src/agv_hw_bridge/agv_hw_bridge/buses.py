@@ -5,7 +5,9 @@ multicast group or port, and each run its own, so runs on one host do not hear e
 
 from __future__ import annotations
 
+import random
 import select
+import socket
 import time
 
 import can
@@ -26,6 +28,44 @@ def channels_from(entries, cfg: CanVehicleConfig) -> dict:
             raise CanConfigError(f"can channel '{entry}' must be BUS=CHANNEL (buses: {', '.join(cfg.buses)})")
         out[bus] = channel
     return out
+
+
+EPHEMERAL_RANGE_FILE = "/proc/sys/net/ipv4/ip_local_port_range"
+
+
+def _port_is_free(port: int) -> bool:
+    """True when no UDP socket is bound to ``port``: a plain bind (no address or port reuse) fails
+    on any socket there, another run's bus too."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_bus_ports(count: int, rng: random.Random | None = None, attempts: int = 200) -> int:
+    """The first of ``count`` consecutive ports, each free now, for the udp_multicast buses of one
+    run. They come from above the kernel's ephemeral range (where the ports of other sockets, DDS's
+    among them, are drawn from; a bus whose port another socket held failed to open with "Address
+    already in use"), or from below it if there is no room above."""
+    rng = rng or random.Random()
+    low, high = 32768, 60999
+    try:
+        with open(EPHEMERAL_RANGE_FILE) as f:
+            low, high = (int(v) for v in f.read().split())
+    except (OSError, ValueError):
+        pass
+    spans = [(high + 1, 65535 - count + 1), (20000, low - count)]
+    spans = [(a, b) for a, b in spans if b - a >= 100]
+    if not spans:
+        raise CanConfigError(f"no room for {count} udp_multicast ports outside the ephemeral range {low}-{high}")
+    for _ in range(attempts):
+        a, b = spans[0] if len(spans) == 1 or rng.random() < 0.9 else spans[1]
+        base = rng.randint(a, b)
+        if all(_port_is_free(base + i) for i in range(count)):
+            return base
+    raise CanConfigError(f"no {count} free consecutive UDP ports found in {attempts} tries")
 
 
 def open_buses(cfg: CanVehicleConfig, interface: str) -> dict:

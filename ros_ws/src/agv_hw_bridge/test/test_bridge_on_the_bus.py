@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-import random
 
 import can
 import numpy as np
@@ -16,6 +15,7 @@ import pytest
 
 from agv_hw_bridge import cia402
 from agv_hw_bridge.bridge import MODE_HOLD, MODE_RUN, BringUpError, HardwareBridge
+from agv_hw_bridge.buses import free_bus_ports
 from agv_hw_bridge.can_config import load_can_config
 from agv_hw_bridge.emulator import EmulatorSettings, VehicleEmulator
 from agv_plant_sim.sensors import SensorSettings
@@ -40,7 +40,7 @@ class Rig:
                  interface="virtual", bridge_cfg=CONFIG):
         n = next(_channels)
         if interface == "udp_multicast":
-            port = random.randint(20000, 60000)
+            port = free_bus_ports(len(CONFIG.buses))
             channels = {name: f"239.74.163.7:{port + i}" for i, name in enumerate(CONFIG.buses)}
         else:
             channels = {name: f"agv_test_{n}_{name}" for name in CONFIG.buses}

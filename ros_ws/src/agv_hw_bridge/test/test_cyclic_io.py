@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from agv_hw_bridge import cia402
-from agv_hw_bridge.buses import BusReader
+from agv_hw_bridge.buses import BusReader, free_bus_ports
 from agv_hw_bridge.can_config import load_can_config
 from agv_hw_bridge.pdo_codec import PdoCodec, PdoCodecError
 from agv_vehicle import load_vehicle_params
@@ -96,7 +96,7 @@ def test_a_mapping_off_whole_bytes_and_a_frame_of_another_length_are_refused():
 @pytest.fixture
 def buses():
     """Two udp_multicast buses of their own, each as a canopen network and as a second station."""
-    port = random.randint(20000, 60000)
+    port = free_bus_ports(2)
     opened = []
 
     def bus(i):

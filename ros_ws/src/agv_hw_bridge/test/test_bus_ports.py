@@ -1,0 +1,49 @@
+"""The udp_multicast buses' ports of a run: free when chosen and outside the kernel's ephemeral range.
+A bus whose random port another socket held (an ephemeral port of some UDP socket) failed to open
+with "Address already in use", and the run with it."""
+
+import random
+import socket
+
+import can
+import pytest
+
+from agv_hw_bridge import buses
+from agv_hw_bridge.can_config import CanConfigError
+
+
+def ephemeral_range():
+    with open(buses.EPHEMERAL_RANGE_FILE) as f:
+        return tuple(int(v) for v in f.read().split())
+
+
+def test_the_ports_are_outside_the_ephemeral_range_and_open_as_buses():
+    low, high = ephemeral_range()
+    for seed in range(20):
+        base = buses.free_bus_ports(2, random.Random(seed))
+        assert not (low <= base <= high) and not (low <= base + 1 <= high)
+    opened = [can.Bus(interface="udp_multicast", channel="239.74.163.9", port=base + i, fd=False) for i in range(2)]
+    for b in opened:
+        b.shutdown()
+
+
+def test_a_port_another_socket_holds_is_not_chosen(monkeypatch):
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    held.bind(("", 0))
+    port = held.getsockname()[1]
+    try:
+        with pytest.raises(can.CanInitializationError):      # what the runs met
+            can.Bus(interface="udp_multicast", channel="239.74.163.9", port=port, fd=False)
+        picks = iter([port - 1, port, port + 5])              # the first pair overlaps the held port
+        monkeypatch.setattr(random.Random, "randint", lambda self, a, b: next(picks))
+        assert buses.free_bus_ports(2, random.Random(0)) == port + 5
+    finally:
+        held.close()
+
+
+def test_no_room_outside_the_ephemeral_range_is_said(tmp_path, monkeypatch):
+    wide = tmp_path / "range"
+    wide.write_text("1024\t65535\n")
+    monkeypatch.setattr(buses, "EPHEMERAL_RANGE_FILE", str(wide))
+    with pytest.raises(CanConfigError, match="no room for 2 udp_multicast ports"):
+        buses.free_bus_ports(2)
