@@ -27,8 +27,10 @@ def dia():
     proc = subprocess.Popen([*ROS2, "run", "agv_dia", "dia_node", "--ros-args", "--params-file", str(config)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
+        # Up means its publishers are there too: the node's name shows first, while it still
+        # loads and warms its compiled kernels (seconds on a slow machine), and its topics after.
         deadline = time.monotonic() + 60.0
-        while time.monotonic() < deadline and "/dia_node" not in ros2("node", "list").stdout:
+        while time.monotonic() < deadline and "/agv/wheel_references" not in ros2("topic", "list").stdout:
             assert proc.poll() is None, proc.stdout.read()
         yield proc
     finally:
