@@ -121,11 +121,10 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
     """Run the graph and print its summary; returns (result, figures, problems): ``problems`` lists
     what went wrong in a run that completed (safe holds, samples missing in the bag). With
     ``plot_failed_timing`` a failed realtime run still plots its per-sample timing."""
-    from agv_bringup.graph import GraphRun
+    from agv_bringup.graph import GraphRun, RunError
     from agv_bringup import metrics
     from agv_bringup.run_params import TIMING_LOG
     from agv_common.latency import load_timeline
-    from agv_bringup.graph import RunError
     run = GraphRun(opts, ROOT)
     try:
         result = run.run()
@@ -196,10 +195,7 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
             from agv_bringup import timeline
             f = timeline.figures(load_timeline(timing))
             if f["late"]:
-                phase = (f"; {100 * f['episode_phase_share']:.0f} % of them start within the same "
-                         f"{1e3 * timeline.PHASE_WINDOW_S:.0f} ms of the second" if f["episodes"] >= timeline.MIN_EPISODES else "")
-                rows.append(("late episodes", f"{f['episodes']}, the longest {1e3 * f['longest_episode_s']:.0f} ms"
-                             f"{phase} (RT budget {timeline.rt_throttle_budget()})"))
+                rows.append(("late episodes", f"{timeline.episodes_text(f)} (RT budget {timeline.rt_throttle_budget()})"))
             rows.append(("per-sample timing", str(timing)))
         if rt["off"] > REALTIME_TOLERANCE * rt["steps"]:
             problems.append(f"{rt['off']} of {rt['steps']} samples late, missing or skipped "

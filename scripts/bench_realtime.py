@@ -83,12 +83,7 @@ def episodes_line(timing) -> str:
     """The late episodes of a run's per-sample timing, as one line."""
     if timing is None:
         return "no per-sample timing"
-    f = timeline.figures(load_timeline(timing))
-    if not f["late"]:
-        return "no late sample"
-    phase = (f", {100 * f['episode_phase_share']:.0f} % of them start within one {1e3 * timeline.PHASE_WINDOW_S:.0f} ms "
-             "of the second" if f["episodes"] >= timeline.MIN_EPISODES else "")
-    return f"{f['episodes']} late episodes, the longest {1e3 * f['longest_episode_s']:.0f} ms{phase}"
+    return "late episodes: " + timeline.episodes_text(timeline.figures(load_timeline(timing)))
 
 
 def main() -> int:

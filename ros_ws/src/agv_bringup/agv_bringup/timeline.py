@@ -56,6 +56,16 @@ def figures(tl: dict) -> dict:
     return out
 
 
+def episodes_text(f: dict) -> str:
+    """The late episodes of :func:`figures` ``f`` in words: how many, the longest, and (from
+    MIN_EPISODES on) the share that start in the same phase window of the second."""
+    if not f["late"]:
+        return "no late sample"
+    phase = (f"; {100 * f['episode_phase_share']:.0f} % of them start within the same "
+             f"{1e3 * PHASE_WINDOW_S:.0f} ms of the second" if f["episodes"] >= MIN_EPISODES else "")
+    return f"{f['episodes']}, the longest {1e3 * f['longest_episode_s']:.0f} ms{phase}"
+
+
 def late_episodes(tl: dict) -> tuple[np.ndarray, np.ndarray]:
     """(start, end) monotonic wall times [s] of the runs of late samples, a run broken by a gap of
     more than EPISODE_GAP_S between two late samples' sensors going out."""

@@ -70,3 +70,11 @@ def test_skipped_slots_are_not_samples_nor_unanswered():
     tl["answered_s"][10:20] = np.nan
     f = timeline.figures(tl)
     assert f["samples"] == len(tl["late"]) - 10 and f["unanswered"] == f["late"] == 40
+
+
+def test_the_episodes_in_words():
+    assert timeline.episodes_text(timeline.figures(synthetic([]))) == "no late sample"
+    one = timeline.episodes_text(timeline.figures(synthetic([(102.0, 0.25)])))
+    assert one.startswith("1, the longest 24") and "second" not in one        # one episode: no phase
+    ten = timeline.episodes_text(timeline.figures(synthetic([(100.0 + k + 0.95, 0.03) for k in range(10)])))
+    assert ten == "10, the longest 28 ms; 100 % of them start within the same 100 ms of the second"

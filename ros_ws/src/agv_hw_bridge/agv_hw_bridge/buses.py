@@ -60,8 +60,8 @@ def free_bus_ports(count: int, rng: random.Random | None = None, attempts: int =
     spans = [(a, b) for a, b in spans if b - a >= 100]
     if not spans:
         raise CanConfigError(f"no room for {count} udp_multicast ports outside the ephemeral range {low}-{high}")
+    a, b = spans[0]                       # above the range when there is room, else below it
     for _ in range(attempts):
-        a, b = spans[0] if len(spans) == 1 or rng.random() < 0.9 else spans[1]
         base = rng.randint(a, b)
         if all(_port_is_free(base + i) for i in range(count)):
             return base
