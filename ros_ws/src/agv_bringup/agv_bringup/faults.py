@@ -132,16 +132,17 @@ class Injector:
         from agv_common import qos
 
         from .scheduling import watch_from_above
-        # Above the SCHED_FIFO chain when permitted: at normal priority this thread gets only what
-        # RT throttling leaves in lockstep and followed /clock seconds late, so a fault meant for
-        # t = 2 s landed at the end of the run. (The runner's monitor, which shares the
-        # interpreter lock with it, is raised too.)
-        watch_from_above()
         os.environ["ROS_DOMAIN_ID"] = self.domain_id
         ctx = rclpy.Context()
         rclpy.init(context=ctx, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         try:
             self.node = rclpy.create_node("agv_fault_injector", context=ctx)
+            # Above the SCHED_FIFO chain when permitted: at normal priority this thread gets only
+            # what RT throttling leaves in lockstep and followed /clock seconds late, so a fault
+            # meant for t = 2 s landed at the end of the run. (The runner's monitor, which shares
+            # the interpreter lock with it, is raised too.) Raised once its DDS threads exist:
+            # threads made by a SCHED_FIFO thread inherit it, Fast DDS's housekeeping too.
+            watch_from_above()
             ex = SingleThreadedExecutor(context=ctx)
             ex.add_node(self.node)
 

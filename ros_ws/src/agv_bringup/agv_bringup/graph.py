@@ -27,7 +27,7 @@ from .liveness import LivenessMonitor, parse_links
 from .processes import NodeProcesses
 from .procstat import machine_cpu_times, steal_share
 from .run_params import RunError, build_trajectory, node_parameters
-from .scheduling import watch_from_above
+from .scheduling import WATCH_PRIORITY, watch_at, watch_from_above
 from .spec import GRAPH, NodeSpec, RunInterrupted, RunOptions, chain_of, graph_of, process_groups
 
 __all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
@@ -169,19 +169,22 @@ class GraphRun:
                     if st.name == "agv_dia" and "tracking_error_m" in values:
                         state["err"] = float(values["tracking_error_m"])
 
-            mon.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS)
+            mon.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, qos.DIAGNOSTICS_READER)
             start_client = mon.create_client(Trigger, topics.START_SIM if self.opts.plant == "sim"
                                              else topics.START_BRIDGE)
             monitor.wait_for_graph(self, ex, mon, start_client, links)
             scheduling = self.scheduling()
             self.realtime = self.processes.schedule(groups, scheduling, self.opts.mode == "lockstep")
-            if self.realtime and self.opts.mode == "lockstep":
-                # The monitor above the chain it watches: at normal priority, RT throttling leaves
-                # it (and a fault injector sharing its interpreter lock) a few percent of a CPU in
-                # lockstep, and liveness verdicts come late. It sleeps between diagnostics. In
-                # realtime the chain leaves the CPUs idle between samples, and the monitor above
-                # it would only delay it (it takes each node's diagnostics as they come).
-                restore_scheduling = watch_from_above()
+            if self.realtime:
+                # The monitor where it hears every heartbeat in time (scheduling.watch_at). In
+                # lockstep above the chain it watches: at normal priority, RT throttling leaves it
+                # (and a fault injector sharing its interpreter lock) a few percent of a CPU, and
+                # liveness verdicts come late. It sleeps between diagnostics. In realtime just
+                # below the chain, which leaves the CPUs idle between samples: above it, it would
+                # delay samples; at normal priority a busy process beside the run starved it, and
+                # it took a simulator that was running for one not responding.
+                lockstep = self.opts.mode == "lockstep"
+                restore_scheduling = watch_from_above() if lockstep else watch_at(WATCH_PRIORITY)
             future = start_client.call_async(Trigger.Request())
             while not future.done():
                 self.check_alive()

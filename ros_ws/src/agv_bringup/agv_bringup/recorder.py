@@ -132,7 +132,7 @@ class RecorderNode(Node):
         cls = getattr(module, name)
         self.bag.add_topic(topic, msgtype)
         self.stats[topic] = TopicStats(self.sample_rate if rate is LOOP else rate)
-        profile = qos.DIAGNOSTICS if topic == topics.DIAGNOSTICS else self.loop_qos.recorder
+        profile = qos.DIAGNOSTICS_READER if topic == topics.DIAGNOSTICS else self.loop_qos.recorder
         wire.subscribe_raw(self, cls, topic, lambda data, t=topic: self.on_message(t, data), profile)
 
     def discover(self) -> None:

@@ -16,15 +16,25 @@ CPU for 20 minutes in "dds.asyn.0.0" and starved the runner, which never stopped
 issue 5272 and rmw_fastrtps issue 666 describe the same loop. At normal priority the holder
 preempts the spinner as soon as it can go on. The receive threads, which hand the samples to the
 node, keep the node's priority.
+
+The runner's monitor judges the nodes by their heartbeats, so it must hear them whatever else the
+machine runs (``watch_at``): in lockstep it runs one above the chain, in realtime just below it
+(WATCH_PRIORITY: it never delays a sample, and nothing outside the real-time set delays it), and
+its DDS receive threads with it. At normal priority beside a busy process of normal priority, a
+realtime run's monitor heard nothing from the simulator for 1.0 s while the recorder (SCHED_FIFO
+20) received the simulator's diagnostics at most 0.5 s apart, and it stopped the run as "not
+responding".
 """
 
 from __future__ import annotations
 
 import os
+import threading
 
 CHAIN_PRIORITY = 40
 AHEAD_PRIORITY = 30
 RECORDER_PRIORITY = 20
+WATCH_PRIORITY = 35        # the runner's monitor in realtime: below the chain, above the trajectory
 
 
 def run_priority(priority: int, lockstep: bool) -> int:
@@ -40,6 +50,9 @@ def run_priority(priority: int, lockstep: bool) -> int:
 # (resends, heartbeats; it busy-waits on a writer's lock), the timed events, the shared-memory
 # watchdog. They stay under normal scheduling (see the module's docstring).
 HOUSEKEEPING_THREADS = ("dds.asyn.", "dds.ev.", "dds.shm.wdog")
+# Fast DDS's receive threads (shared memory, UDP, TCP: one per listening port), which take a sample
+# off the transport into the reader and wake the thread that waits for it.
+RECEIVE_THREADS = ("dds.shm.", "dds.udp.", "dds.tcp.")
 
 
 def thread_name(pid: int, tid: int) -> str:
@@ -98,18 +111,46 @@ def chain_cpus(path_position: int, cpus: list) -> int | None:
     return None if len(cpus) < 2 else cpus[path_position % len(cpus)]
 
 
-def watch_from_above():
-    """The calling thread under SCHED_FIFO one above the chain (the runner's monitor); returns a
-    function that restores its previous scheduling (a no-op when not permitted)."""
+def receive_threads(pid: int) -> list:
+    """The thread ids of process ``pid`` that are Fast DDS receive threads (RECEIVE_THREADS, not
+    HOUSEKEEPING_THREADS)."""
     try:
-        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(CHAIN_PRIORITY + 1))
-    except (OSError, AttributeError):
-        return lambda: None
+        tids = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
+    except OSError:
+        return []
+    out = []
+    for tid in tids:
+        name = thread_name(pid, tid)
+        if name.startswith(RECEIVE_THREADS) and not name.startswith(HOUSEKEEPING_THREADS):
+            out.append(tid)
+    return out
 
-    def restore() -> None:
+
+def watch_at(priority: int):
+    """The calling thread and this process's DDS receive threads under SCHED_FIFO at ``priority``
+    (the runner's monitor: it hears the heartbeats through those threads). The process's other
+    threads are left alone (numpy's and the log readers' may spin or wake often). Returns a
+    function that restores their previous scheduling (a no-op when not permitted)."""
+    tids = [threading.get_native_id()] + receive_threads(os.getpid())
+    before = []
+    try:
+        for tid in tids:
+            before.append((tid, os.sched_getscheduler(tid), os.sched_getparam(tid)))
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError):
+        _restore(before)
+        return lambda: None
+    return lambda: _restore(before)
+
+
+def _restore(before: list) -> None:
+    for tid, policy, param in before:
         try:
-            os.sched_setscheduler(0, policy, param)
+            os.sched_setscheduler(tid, policy, param)
         except OSError:
             pass
-    return restore
+
+
+def watch_from_above():
+    """``watch_at`` one above the chain (the monitor in lockstep, the fault injector)."""
+    return watch_at(CHAIN_PRIORITY + 1)

@@ -2,6 +2,7 @@
 (or pinned to a CPU) when the user may do so, and nothing changes (False) when not."""
 
 import contextlib
+import json
 import math
 import os
 import subprocess
@@ -13,7 +14,7 @@ import pytest
 
 from agv_bringup.spec import GRAPH
 from agv_bringup.procstat import machine_cpu_times, steal_share
-from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY, chain_cpus,
+from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY, WATCH_PRIORITY, chain_cpus,
                                     demote_to_default, pin_to_cpu, promote_to_realtime, thread_name)
 
 
@@ -148,3 +149,49 @@ def test_the_recorder_runs_at_the_chains_priority_in_lockstep_only():
     assert run_priority(RECORDER_PRIORITY, lockstep=False) == RECORDER_PRIORITY  # keep the deadline
     assert run_priority(AHEAD_PRIORITY, lockstep=True) == AHEAD_PRIORITY
     assert run_priority(CHAIN_PRIORITY, lockstep=False) == CHAIN_PRIORITY
+
+
+def test_the_monitor_and_its_receive_threads_are_raised_and_restored():
+    """watch_at (the runner's monitor): the calling thread and the process's DDS receive threads go
+    to SCHED_FIFO at the priority given, Fast DDS's housekeeping and the process's other threads
+    stay as they were, and the returned function puts every one back. At normal priority beside a
+    busy process the monitor took a running simulator for one not responding."""
+    code = textwrap.dedent("""
+        import ctypes, json, os, threading, time
+        from agv_bringup.scheduling import WATCH_PRIORITY, watch_at
+        libc = ctypes.CDLL(None)
+        def named(name):
+            libc.prctl(15, name.encode(), 0, 0, 0)        # PR_SET_NAME: this thread's kernel name
+            time.sleep(10)
+        names = ("dds.shm.7000", "dds.udp.7001", "dds.asyn.0.0", "dds.ev.0", "dds.shm.wdog", "python")
+        for name in names:
+            threading.Thread(target=named, args=(name,), daemon=True).start()
+        time.sleep(0.3)
+        def policies():
+            out = {}
+            for tid in os.listdir("/proc/self/task"):
+                with open(f"/proc/self/task/{tid}/comm") as f:
+                    name = f.read().strip()
+                if name in names:
+                    out[name] = os.sched_getscheduler(int(tid))
+            out["main"] = os.sched_getscheduler(0)
+            return out
+        restore = watch_at(WATCH_PRIORITY)
+        raised, priority = policies(), os.sched_getparam(0).sched_priority
+        restore()
+        print(json.dumps([raised, priority, policies()]), flush=True)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert out.returncode == 0, out.stderr
+    raised, priority, restored = json.loads(out.stdout)
+    if raised["main"] != os.SCHED_FIFO:
+        assert raised == restored, "not permitted: nothing changes"
+        pytest.skip("SCHED_FIFO is not permitted here (needs root or CAP_SYS_NICE)")
+    assert priority == WATCH_PRIORITY
+    assert raised["dds.shm.7000"] == raised["dds.udp.7001"] == os.SCHED_FIFO
+    assert raised["dds.asyn.0.0"] == raised["dds.ev.0"] == raised["dds.shm.wdog"] == raised["python"] == os.SCHED_OTHER
+    assert set(restored.values()) == {os.SCHED_OTHER}
+
+
+def test_the_monitor_sits_below_the_chain_and_above_the_trajectory():
+    assert AHEAD_PRIORITY < WATCH_PRIORITY < CHAIN_PRIORITY

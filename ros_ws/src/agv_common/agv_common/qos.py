@@ -6,7 +6,8 @@ behind), readers five (a flood of rejected messages on the same topic), the reco
 depths are in seconds: :func:`for_rate` gives the profiles of a loop's sample rate, and every node
 takes them from the rate of its vehicle parameters. The module's constants are those at 400 Hz,
 for tests and tools. /clock follows the ROS convention (reliable, keep last). Diagnostics are
-reliable, depth 10.
+reliable: writers keep 10, the readers that watch or record all nodes' (the runner's monitor, the
+recorder) DIAGNOSTICS_READER_DEPTH.
 """
 
 import math
@@ -54,3 +55,9 @@ def for_rate(sample_rate: float, reader_depth: int = 0) -> LoopQos:
 CONTROL, PUBLISH, RECORDER = for_rate(400.0)
 CLOCK = _reliable(20)
 DIAGNOSTICS = _reliable(10)
+# One keyless topic carries every node's diagnostics, and a reader's KEEP_LAST history holds its
+# depth over all of them: at depth 10, a monitor or recorder that falls behind for half a second
+# (seven nodes at 4 Hz or more, and bursts of forced publications on faults) can lose the
+# heartbeats of the quieter nodes, which then look silent. 256 hold seconds of them.
+DIAGNOSTICS_READER_DEPTH = 256
+DIAGNOSTICS_READER = _reliable(DIAGNOSTICS_READER_DEPTH)
