@@ -2,6 +2,8 @@
 Joseph form with an SPD (Cholesky) inverse of the innovation covariance, and the per-wheel
 encoder update with its gating. ``ekf.PlanarEkf`` owns the model; these own the arithmetic only
 (the 7-state filter is too small for numpy's per-call overhead: about 10x faster compiled).
+The friction estimate's per-sample rows (``friction_rows``) are compiled the same way, from the
+vehicle's own tyre, slip and kinematics kernels.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from agv_vehicle._kernels import cholesky, corner_velocity, to_wheel_plane
+from agv_vehicle._kernels import _tyre, cholesky, corner_velocity, relax, to_wheel_plane
 
 N = 7
 X, Y, PSI, VX, VY, R, BG = range(N)
@@ -28,6 +30,11 @@ SlipCurves = namedtuple("SlipCurves", "kappa fx alpha fy")    # inverse pure-sli
 MeasuredMotion = namedtuple("MeasuredMotion", "ax ay yaw_share a_over_g")
 EncoderNoise = namedtuple("EncoderNoise", "base_long slip_per_g base_lat lateral_per_g transient_long "
                                           "transient_lat")
+# What friction_rows needs of the vehicle: the wheel positions and axles, the slip law's constants,
+# the tyre's coefficients (agv_vehicle.TyreModel.coeffs), the larger peak coefficient, the peak slips,
+# mass and yaw inertia.
+FrictionGeometry = namedtuple("FrictionGeometry", "x_w y_w axle wheel_radius v_floor relaxation_length coeffs "
+                                                  "adhesion_peak kappa_peak alpha_peak mass yaw_inertia")
 
 
 @numba.njit(cache=True)
@@ -211,6 +218,52 @@ def encoder_model(delta, fz, motion, mass, x_w, y_w, curves, x, noise, out):
         grow_lat = noise.lateral_per_g * a_tot * speed
         var_long[i] = noise.base_long + grow_long * grow_long + noise.transient_long
         var_lat[i] = noise.base_lat + grow_lat * grow_lat + noise.transient_lat
+
+
+@numba.njit(cache=True)
+def friction_rows(vx, vy, r, omega, delta, fz, start, dt, geometry, kappa_t, alpha_t, yaw_columns, yaw_gain, h):
+    """One sample of the friction estimate's model (friction.FrictionEstimator, readable twin:
+    ``nominal_forces`` then ``measurement_model``): the transient slips ``kappa_t``, ``alpha_t``
+    (4,) of body velocity (vx, vy, r), wheel speeds ``omega`` and steer angles ``delta``, advanced
+    in place over ``dt`` (``start``: set to their steady state); the nominal tyres' forces at them
+    and the loads ``fz``; into ``h`` (3, 2) per axle the body acceleration (x, y) they give and the
+    filtered yaw acceleration (``yaw_columns`` (2,), first-order filter of gain ``yaw_gain``, in
+    place). Returns (utilisation: the tyres' share of their peak force, the largest combined
+    slip in peak slips)."""
+    g = geometry
+    sums = np.zeros((2, 3))
+    force, adhesion, slip_ratio, finite = 0.0, 0.0, 0.0, True
+    for i in range(4):
+        vcx, vcy = corner_velocity(vx, vy, r, g.x_w[i], g.y_w[i])
+        c, s = math.cos(delta[i]), math.sin(delta[i])
+        vwx, vwy = to_wheel_plane(vcx, vcy, c, s)
+        if start:
+            d = max(abs(vwx), g.v_floor)
+            kappa_t[i] = (omega[i] * g.wheel_radius - vwx) / d
+            alpha_t[i] = -vwy / d
+        else:
+            rate = abs(vwx) / g.relaxation_length
+            kappa_t[i] = relax(kappa_t[i], (omega[i] * g.wheel_radius - vwx) / g.relaxation_length, rate, dt)
+            alpha_t[i] = relax(alpha_t[i], -vwy / g.relaxation_length, rate, dt)
+        kappa, alpha = kappa_t[i], alpha_t[i]
+        fx, fy = _tyre(kappa, alpha, max(fz[i], 0.0), 1.0, g.coeffs)[:2]
+        fxb, fyb = c * fx - s * fy, s * fx + c * fy
+        force += math.hypot(fx, fy)
+        adhesion += fz[i]
+        combined = math.hypot(kappa / g.kappa_peak, alpha / g.alpha_peak)
+        finite = finite and math.isfinite(combined)
+        slip_ratio = max(slip_ratio, combined)
+        axle = g.axle[i]
+        sums[axle, 0] += fxb
+        sums[axle, 1] += fyb
+        sums[axle, 2] += g.x_w[i] * fyb - g.y_w[i] * fxb
+    for j in range(2):
+        h[0, j] = sums[j, 0] / g.mass
+        h[1, j] = sums[j, 1] / g.mass
+        yaw_columns[j] += (sums[j, 2] / g.yaw_inertia - yaw_columns[j]) * yaw_gain
+        h[2, j] = yaw_columns[j]
+    adhesion *= g.adhesion_peak
+    return (force / adhesion if adhesion > 0.0 else 0.0), (slip_ratio if finite else math.nan)
 
 
 def warm_up() -> None:

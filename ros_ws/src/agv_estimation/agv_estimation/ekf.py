@@ -15,8 +15,6 @@ or a non-finite state, resets the filter with the reason recorded.
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
-import dataclasses
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -216,14 +214,16 @@ class PlanarEkf:
     @staticmethod
     def _copy_of(value):
         """A state entry's own copy (the arrays, the history, the filters, the counters; the
-        numbers and strings are immutable)."""
-        if isinstance(value, (np.ndarray, OrderedDict, DerivativeFilter)):
-            return value.copy()
-        return dataclasses.replace(value) if dataclasses.is_dataclass(value) else value
+        numbers, strings and None are immutable). Dispatched on the exact type: the snapshot is
+        taken after every published estimate, and the isinstance and dataclass checks of every
+        entry took about half of its 43 us."""
+        copy = _STATE_COPIES.get(type(value))
+        return value if copy is None else copy(value)
 
     def snapshot(self) -> dict:
         """A copy of the filter's state (to go back to it: :meth:`restore`)."""
-        return {name: self._copy_of(getattr(self, name)) for name in self._STATE}
+        copy_of = self._copy_of
+        return {name: copy_of(getattr(self, name)) for name in self._STATE}
 
     def restore(self, snap: dict) -> None:
         for name, value in snap.items():
@@ -232,7 +232,9 @@ class PlanarEkf:
     def reset(self, x0, p0=None) -> None:
         self.x = np.array(x0, float)
         self.P = np.diag([0.05, 0.05, 0.01, 0.1, 0.1, 0.05, 0.003]) ** 2 if p0 is None else np.array(p0, float)
-        self.history: OrderedDict[float, np.ndarray] = OrderedDict()
+        # pose by sample time, oldest first (a dict keeps insertion order; its copy, in every
+        # snapshot, is a fraction of an OrderedDict's)
+        self.history: dict[float, np.ndarray] = {}
         self.last_accel = np.zeros(2)
         self._gyro_prev = None
         self._accel_prev = None
@@ -276,7 +278,7 @@ class PlanarEkf:
         self.P = _kernels.predict_covariance(self.P, self._jacobian, self._process_noise(dt))
         self.history[t] = self.x[POSE].copy()
         while len(self.history) > self.s.history:
-            self.history.popitem(last=False)
+            del self.history[next(iter(self.history))]
 
     def _process_noise(self, dt: float) -> np.ndarray:
         """Diagonal of Q over ``dt`` (cached: the sample time is constant in the loop)."""
@@ -422,3 +424,14 @@ class PlanarEkf:
     @property
     def twist_covariance(self) -> np.ndarray:
         return self.P[3:6, 3:6]
+
+
+def _copy_counters(counters: EkfCounters) -> EkfCounters:
+    other = EkfCounters.__new__(EkfCounters)
+    other.__dict__.update(counters.__dict__)
+    return other
+
+
+# The copy of each mutable type in PlanarEkf._STATE (any other type there is immutable).
+_STATE_COPIES = {np.ndarray: np.ndarray.copy, dict: dict.copy,
+                 DerivativeFilter: DerivativeFilter.copy, EkfCounters: _copy_counters}

@@ -49,6 +49,7 @@ import numpy as np
 
 from agv_vehicle import AXLE_OF_WHEEL, FRICTION_SCALE_BOUNDS, LoadTransferFilter, kinematics
 
+from . import _kernels
 from .ekf import NOISE_SAMPLE_TIME   # the sample time the rows' noise settings are given at
 
 MU_BOUNDS = FRICTION_SCALE_BOUNDS   # the range of the friction scale everywhere in the stack
@@ -127,9 +128,20 @@ class FrictionEstimator:
         # scipy's expm, made here: nothing in a sample calls LAPACK, whose threads a real-time
         # node must not wake)
         self.load_filter = LoadTransferFilter(model, sample_time)
-        # compile (or load) the transient-slip kernel now, not in the first sample
+        # The compiled model of a sample (_kernels.friction_rows); ``compiled`` False: the readable
+        # twin, nominal_forces and measurement_model (a test holds the two equal).
+        lon, lat = tp.longitudinal, tp.lateral
+        self.geometry = _kernels.FrictionGeometry(
+            model.x_w, model.y_w, AXLE_OF_WHEEL.astype(np.int64), float(model.wheel_radius), float(model.v_floor),
+            float(self.relaxation_length), model.tyre.coeffs, float(max(lon.mu_peak, lat.mu_peak)),
+            float(lon.slip_peak), float(lat.slip_peak), float(model.mass), float(model.yaw_inertia))
+        self.compiled = True
+        # compile (or load) the kernels now, not in the first sample
         kinematics.advance_transient_slips(np.zeros(4), np.zeros(4), np.zeros(4), np.ones(4), np.zeros(4),
                                            1.0, 1.0, sample_time)
+        for start in (True, False):
+            _kernels.friction_rows(0.0, 0.0, 0.0, np.zeros(4), np.zeros(4), np.ones(4), start, sample_time,
+                                   self.geometry, np.zeros(4), np.zeros(4), np.zeros(2), 0.5, np.empty((3, 2)))
         self.reset()
 
     def reset(self) -> None:
@@ -177,16 +189,39 @@ class FrictionEstimator:
             kinematics.advance_transient_slips(self.kappa_t, self.alpha_t, omega, vwx, vwy, m.wheel_radius,
                                                self.relaxation_length, self.dt)
         kappa, alpha = self.kappa_t, self.alpha_t
-        if not self.load_filter_started:
-            self.load_filter.reset(ax, ay)
-            self.load_filter_started = True
-        fz = self.load_filter.step(ax, ay)           # the body's pitch and roll lag
+        fz = self.loads(ax, ay)
         f = m.tyre.forces(kappa, alpha, fz, 1.0)
         fxb, fyb = m.body_forces(f.fx, f.fy, np.asarray(delta, float))
         utilisation = m.tyre.utilisation(f.fx, f.fy, fz)
         kappa_peak, alpha_peak = self.slip_peak
         self.slip_ratio = float(np.max(np.hypot(kappa / kappa_peak, alpha / alpha_peak)))
         return fxb, fyb, utilisation
+
+    def loads(self, ax: float, ay: float) -> np.ndarray:
+        """The wheels' loads [N] of the measured acceleration through the body's pitch and roll lag
+        (the filter starts at the first measurement)."""
+        if not self.load_filter_started:
+            self.load_filter.reset(ax, ay)
+            self.load_filter_started = True
+        return self.load_filter.step(ax, ay)
+
+    def rows(self, body_velocity, omega, delta, accel) -> tuple:
+        """(H (3, 2), utilisation) of a sample: ``nominal_forces`` then ``measurement_model``, by
+        the compiled kernel unless ``compiled`` is False (the same to round-off; the compiled one
+        is about 10x faster)."""
+        if not self.compiled:
+            fxb, fyb, utilisation = self.nominal_forces(body_velocity, omega, delta, accel)
+            return self.measurement_model(fxb, fyb), utilisation
+        vx, vy, r = (float(v) for v in body_velocity)
+        fz = self.loads(float(accel[0]), float(accel[1]))
+        start = self.kappa_t is None
+        if start:
+            self.kappa_t, self.alpha_t = np.empty(4), np.empty(4)
+        h = np.empty((3, 2))
+        utilisation, self.slip_ratio = _kernels.friction_rows(
+            vx, vy, r, np.asarray(omega, float), np.asarray(delta, float), fz, start, self.dt, self.geometry,
+            self.kappa_t, self.alpha_t, self.yaw_columns, self.yaw_gain, h)
+        return h, utilisation
 
     def measurement_model(self, fxb, fyb) -> np.ndarray:
         """H (3, 2): per axle, the body acceleration (x, y) and the filtered yaw acceleration its
@@ -249,8 +284,7 @@ class FrictionEstimator:
             self.cov = self.cov * (4.0 / largest)
         self.since_update += self.dt
         accel = np.asarray(accel, float)
-        fxb, fyb, utilisation = self.nominal_forces(body_velocity, omega, delta, accel)
-        h = self.measurement_model(fxb, fyb)
+        h, utilisation = self.rows(body_velocity, omega, delta, accel)
         self.measure_yaw_accel(float(yaw_rate))
         vx, vy, _ = (float(v) for v in body_velocity)
         speed = math.hypot(vx, vy)

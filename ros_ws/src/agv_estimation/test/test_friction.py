@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -146,10 +147,11 @@ def test_bad_settings_are_refused():
         FrictionSettings(axle_correlation=1.0)
 
 
-def closed_loop_estimates(manoeuvre: str, plant_mu):
-    """The estimator run over a closed-loop simulation (the controller told nothing) on the
-    quantities the estimator node has: the state estimate's body velocity, the measured wheel
-    speeds and steer angles, the body acceleration (the IMU's, noise-free here)."""
+@functools.lru_cache(maxsize=None)
+def closed_loop_inputs(manoeuvre: str, plant_mu) -> tuple:
+    """(t, the estimator's inputs per sample) of a closed-loop simulation (the controller told
+    nothing): the state estimate's body velocity, the measured wheel speeds and steer angles, the
+    body acceleration (the IMU's, noise-free here) and the yaw rate."""
     from agv_bringup.closed_loop import ClosedLoop, LoopConfig
     from agv_plant_sim.plant import PlantSettings
     from agv_trajectory.manoeuvres import generate
@@ -159,10 +161,52 @@ def closed_loop_estimates(manoeuvre: str, plant_mu):
     twist = log["truth_twist"]
     vdot = np.gradient(twist, DT, axis=0)
     accel = np.column_stack([vdot[:, 0] - twist[:, 2] * twist[:, 1], vdot[:, 1] + twist[:, 2] * twist[:, 0]])
+    inputs = [(log["est_twist"][k], log["omega"][k], log["delta"][k], accel[k], twist[k, 2]) for k in range(len(accel))]
+    return log["t"], inputs
+
+
+def closed_loop_estimates(manoeuvre: str, plant_mu, compiled: bool = True):
+    """The estimator run over :func:`closed_loop_inputs` (``compiled`` False: its readable model)."""
+    t, inputs = closed_loop_inputs(manoeuvre, plant_mu)
     est = FrictionEstimator(MODEL, FrictionSettings(), DT)
-    states = [est.update(log["est_twist"][k], log["omega"][k], log["delta"][k], accel[k], twist[k, 2])
-              for k in range(len(accel))]
-    return log["t"], states
+    est.compiled = compiled
+    return t, [est.update(*each) for each in inputs]
+
+
+def test_the_compiled_model_is_its_readable_twin():
+    """friction_rows (compiled) against nominal_forces and measurement_model, over a circle past
+    the adhesion of one slippery axle (updates, gated samples, the start from rest): every state of
+    the filter the same to round-off."""
+    _, fast = closed_loop_estimates("steady_cornering", (0.7, 0.7, 1.0, 1.0))
+    _, readable = closed_loop_estimates("steady_cornering", (0.7, 0.7, 1.0, 1.0), compiled=False)
+    assert sum(s.excited for s in fast) > 100           # the updates are part of what is compared
+    for a, b in zip(fast, readable):
+        np.testing.assert_allclose(a.axle_mu, b.axle_mu, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(a.axle_std, b.axle_std, rtol=1e-9, atol=1e-12)
+        assert a.excited == b.excited
+        assert a.utilisation == pytest.approx(b.utilisation, rel=1e-9, abs=1e-12)
+
+
+def test_one_sample_of_the_compiled_model_is_its_readable_twin():
+    """One sample at slips near the peak, from a state with transient slips: the rows H, the
+    utilisation, the largest slip and the advanced transient slips alike."""
+    v, omega, delta, accel = straight_with_steer(0.12, 0.7)
+    rng = np.random.default_rng(7)
+    pair = []
+    for compiled in (True, False):
+        est = FrictionEstimator(MODEL, FrictionSettings(), DT)
+        est.compiled = compiled
+        est.update(v, omega, delta, accel, 0.0)                   # the start: steady-state slips
+        pair.append(est)
+    omega2, delta2 = omega * (1.0 + 0.05 * rng.standard_normal(4)), delta + 0.02 * rng.standard_normal(4)
+    v2 = v + np.array([0.1, -0.2, 0.3])
+    (h_fast, u_fast), (h_readable, u_readable) = (e.rows(v2, omega2, delta2, accel) for e in pair)
+    np.testing.assert_allclose(h_fast, h_readable, rtol=1e-12, atol=1e-12)
+    assert u_fast == pytest.approx(u_readable, rel=1e-12)
+    assert pair[0].slip_ratio == pytest.approx(pair[1].slip_ratio, rel=1e-12)
+    np.testing.assert_allclose(pair[0].kappa_t, pair[1].kappa_t, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(pair[0].alpha_t, pair[1].alpha_t, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(pair[0].yaw_columns, pair[1].yaw_columns, rtol=1e-12, atol=1e-12)
 
 
 def test_on_the_simulator_past_the_adhesion_of_a_slippery_floor():
