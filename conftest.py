@@ -5,6 +5,9 @@ import os
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+# Every compiled kernel bound to its call site's argument types checks them on each call
+# (agv_vehicle.bound_kernel); the nodes the tests start inherit it. scripts/agv test sets it too.
+os.environ.setdefault("AGV_CHECK_KERNEL_TYPES", "1")
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agv_vehicle import FRICTION_SCALE_BOUNDS, VehicleModel, wheel_friction
+from agv_vehicle.bound_kernel import BoundKernel
 
 from . import _kernels
 from .objective import DELTA, KAPPA, DiaObjective, ObjectiveWeights, SampleContext
@@ -108,6 +109,10 @@ class DynamicInverse:
                                                 float(model.v_floor), float(self.slip_guard),
                                                 float(self.travel_limit))
         self._no_ground = np.zeros(3)
+        # the per-sample kernels, bound to their argument types (agv_vehicle.bound_kernel)
+        self._reference_kinematics = BoundKernel(_kernels.reference_kinematics)
+        self._plan_flip = BoundKernel(_kernels.plan_flip)
+        self._wheel_references = BoundKernel(_kernels.wheel_references)
         self._warm_up()
         self.reset()
 
@@ -115,12 +120,12 @@ class DynamicInverse:
         """Compile (or load from the numba cache) this class's kernels now, not on the first control
         sample (the solver does the same for its own)."""
         four = np.zeros(4)
-        _kernels.reference_kinematics(_kernels.ReferenceMotion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), self.model.x_w,
+        self._reference_kinematics(_kernels.ReferenceMotion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), self.model.x_w,
                                       self.model.y_w, self._steer_rules, four, np.zeros(4, bool),
                                       _kernels.ReferenceOut(*(np.empty(4) for _ in range(5))))
-        _kernels.plan_flip(four.copy(), np.ones(4), four, np.zeros(4, bool), np.zeros(4, bool), self._flip_rules,
+        self._plan_flip(four.copy(), np.ones(4), four, np.zeros(4, bool), np.zeros(4, bool), self._flip_rules,
                            np.empty(4))
-        _kernels.wheel_references(four, four, four.copy(), four, four.copy(), self._wheel_rules, True,
+        self._wheel_references(four, four, four.copy(), four, four.copy(), self._wheel_rules, True,
                                   self._no_ground, np.empty(4))
 
     def tuned(self, weights: ObjectiveWeights, solver: SolverSettings) -> tuple:
@@ -169,7 +174,7 @@ class DynamicInverse:
         # standstill); the travel limit forces the other branch (the wheel then rolls backwards).
         previous = self.delta_ideal_prev if self.delta_ideal_prev is not None else np.zeros(4)
         vcx, vcy, delta_ideal, direction, align = (np.empty(4) for _ in range(5))
-        _kernels.reference_kinematics(
+        self._reference_kinematics(
             _kernels.ReferenceMotion(float(ref_pose[2]), float(ref_velocity[0]), float(ref_velocity[1]),
                                      float(ref_velocity[2]), float(ref_acceleration[0]),
                                      float(ref_acceleration[1]), float(ref_acceleration[2])),
@@ -191,7 +196,7 @@ class DynamicInverse:
         each wheel's branch change (0 or +-pi; the kernel's last-resort flips included)."""
         flip = np.zeros(4)
         if not first:
-            _kernels.plan_flip(delta_ideal, direction, previous, self.backwards, self.transit, self._flip_rules,
+            self._plan_flip(delta_ideal, direction, previous, self.backwards, self.transit, self._flip_rules,
                                flip)
         return flip
 
@@ -272,7 +277,7 @@ class DynamicInverse:
         # its longitudinal force, and would otherwise walk past the travel sample by sample).
         guard = ground_velocity is not None and st.slip_compensation
         omega = np.empty(4)
-        clipped, guarded = _kernels.wheel_references(
+        clipped, guarded = self._wheel_references(
             vcx, vcy, delta_ref, kappa_ref, z[DELTA], self._wheel_rules, guard,
             np.asarray(ground_velocity, float) if guard else self._no_ground, omega)
         self.clipped += clipped

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agv_vehicle import VehicleModel, wheel_friction
+from agv_vehicle.bound_kernel import BoundKernel
 
 from . import _kernels
 
@@ -114,6 +115,7 @@ class DiaObjective:
                                               bool(weights.rate_on_alpha))
         self.evaluations = 0
         self.scratch = _kernels.dia_scratch()
+        self._evaluate = BoundKernel(_kernels.evaluate)
 
     @staticmethod
     def kernel_sample(ctx: SampleContext) -> _kernels.DiaSample:
@@ -128,8 +130,8 @@ class DiaObjective:
         self.evaluations += 1
         p = _kernels.dia_point()
         p.z[:] = z                         # its own copy: the solver's kernel updates it in place
-        h = _kernels.evaluate(p, self.kernel_sample(ctx) if sample is None else sample, self.kernel_model,
-                              jacobian, self.scratch)
+        h = self._evaluate(p, self.kernel_sample(ctx) if sample is None else sample, self.kernel_model,
+                           jacobian, self.scratch)
         z = p.z
         if not math.isfinite(h):
             # Name the offending input (ValueError), as the shared model does.

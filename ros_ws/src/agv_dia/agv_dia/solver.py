@@ -25,6 +25,8 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from agv_vehicle.bound_kernel import BoundKernel
+
 from . import _kernels
 from .objective import DELTA, N_Z, DiaObjective, Evaluation, SampleContext
 
@@ -141,6 +143,10 @@ class DiaSolver:
         self._trial = _kernels.dia_point()
         self._scratch = _kernels.dia_scratch()
         self._qp_work = _kernels.box_qp_work()
+        # the per-sample kernels, bound to their argument types (agv_vehicle.bound_kernel)
+        self._aim_start = BoundKernel(_kernels.aim_start)
+        self._newton_phase = BoundKernel(_kernels.newton_phase)
+        self._solve_phase = BoundKernel(_kernels.solve_phase)
         self.qp_counts = dict(active_set=0, osqp=0, osqp_backstop=0)
         self._rules = _kernels.StepRules(
             int(settings.max_iterations), float(settings.kappa_max), float(settings.alpha_max),
@@ -164,7 +170,7 @@ class DiaSolver:
         ev = self.objective.evaluate(np.zeros(N_Z), ctx)          # the fallback's kernels
         self._line_search(ev, -np.ones(N_Z), -1.0, self.objective.kernel_sample(ctx))
         point = _kernels.DiaPoint(ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx)
-        _kernels.solve_phase(0, point, ev.h, self.objective.kernel_sample(ctx), self.objective.kernel_model,
+        self._solve_phase(0, point, ev.h, self.objective.kernel_sample(ctx), self.objective.kernel_model,
                              self._rules, self._fallback_rules, self._work, self._trial, self._scratch,
                              self._qp_work, self._tally, False)
         self.objective.evaluations = 0
@@ -174,7 +180,7 @@ class DiaSolver:
         """``z0`` with each steer angle outside its aim room (|delta - delta_ideal| <= aim_room)
         moved a rate step from the previous sample's towards it (at most onto its edge)."""
         z = z0.copy()
-        moved = _kernels.aim_start(z, ctx.delta_ideal, ctx.z_prev[DELTA], self._rules.aim_room,
+        moved = self._aim_start(z, ctx.delta_ideal, ctx.z_prev[DELTA], self._rules.aim_room,
                                    self._rules.rate_step)
         return z if moved else z0
 
@@ -205,14 +211,14 @@ class DiaSolver:
         it = 0
         while it < st.max_iterations:
             point = _kernels.DiaPoint(ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx)
-            outcome, it, h, newton = _kernels.newton_phase(it, point, ev.h, sample, obj.kernel_model, self._rules,
+            outcome, it, h, newton = self._newton_phase(it, point, ev.h, sample, obj.kernel_model, self._rules,
                                                            self._work, self._trial, self._scratch)
             result.iterations = it
             result.newton_steps += newton
             result.h_history.extend(self._h_steps[:newton].tolist())
             if outcome == _kernels.NEEDS_FALLBACK and compiled_qp:
                 tally[:] = 0
-                outcome, it, h = _kernels.solve_phase(it, point, h, sample, obj.kernel_model, self._rules,
+                outcome, it, h = self._solve_phase(it, point, h, sample, obj.kernel_model, self._rules,
                                                       self._fallback_rules, self._work, self._trial, self._scratch,
                                                       self._qp_work, tally, True)
                 newton, fallback, qps = (int(v) for v in tally)

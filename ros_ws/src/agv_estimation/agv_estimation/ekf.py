@@ -20,6 +20,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from agv_vehicle.bound_kernel import BoundKernel
+
 from . import _kernels
 from ._kernels import BG, N, POSE, PSI, R, VX, VY, X, Y
 CHI2_3DOF_999 = 16.27   # 99.9 % gate for a 3-dof innovation
@@ -179,6 +181,9 @@ class PlanarEkf:
         self._gyro_h[0, R] = self._gyro_h[0, BG] = 1.0
         self.tune(self.derive(settings, sample_time))
         _kernels.warm_up()
+        # the per-sample kernels with named tuples, bound to their argument types (agv_vehicle.bound_kernel)
+        self._encoder_model = BoundKernel(_kernels.encoder_model)
+        self._encoder_update = BoundKernel(_kernels.encoder_update)
         self.last_fix_time: float | None = None
         self.time: float | None = None
         self.reset(np.zeros(N))
@@ -341,7 +346,7 @@ class PlanarEkf:
         transient = st.transient_gain * (self.jerk / self.g + self.r_dot_rate * self._arm / self.g) \
             * st.relaxation_length
         rows = self._encoder_rows
-        _kernels.encoder_model(
+        self._encoder_model(
             np.asarray(delta, float), fz,
             _kernels.MeasuredMotion(ax, ay, m.yaw_inertia * self.r_dot / self._lever2, math.hypot(ax, ay) / self.g),
             m.mass, self.x_w, self.y_w, _kernels.SlipCurves(kx, fx, ky, fy), self.x,
@@ -352,7 +357,7 @@ class PlanarEkf:
         # Per-wheel gating (a wheel spinning or locking is an outlier for this model); the encoders
         # inform the velocities only: their slip-model errors are coloured, and through the
         # cross-covariances they would otherwise drag position and heading.
-        self.counters.wheel_gated += int(_kernels.encoder_update(
+        self.counters.wheel_gated += int(self._encoder_update(
             self.x, self.P, np.asarray(omega, float), np.asarray(delta, float), self._encoder_geometry, rows,
             self._encoder_gate, self._velocity_states))
 

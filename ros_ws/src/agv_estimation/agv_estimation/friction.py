@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agv_vehicle import AXLE_OF_WHEEL, FRICTION_SCALE_BOUNDS, LoadTransferFilter, kinematics
+from agv_vehicle.bound_kernel import BoundKernel
 
 from . import _kernels
 from .ekf import NOISE_SAMPLE_TIME   # the sample time the rows' noise settings are given at
@@ -136,11 +137,12 @@ class FrictionEstimator:
             float(self.relaxation_length), model.tyre.coeffs, float(max(lon.mu_peak, lat.mu_peak)),
             float(lon.slip_peak), float(lat.slip_peak), float(model.mass), float(model.yaw_inertia))
         self.compiled = True
+        self._friction_rows = BoundKernel(_kernels.friction_rows)
         # compile (or load) the kernels now, not in the first sample
         kinematics.advance_transient_slips(np.zeros(4), np.zeros(4), np.zeros(4), np.ones(4), np.zeros(4),
                                            1.0, 1.0, sample_time)
         for start in (True, False):
-            _kernels.friction_rows(0.0, 0.0, 0.0, np.zeros(4), np.zeros(4), np.ones(4), start, sample_time,
+            self._friction_rows(0.0, 0.0, 0.0, np.zeros(4), np.zeros(4), np.ones(4), start, sample_time,
                                    self.geometry, np.zeros(4), np.zeros(4), np.zeros(2), 0.5, np.empty((3, 2)))
         self.reset()
 
@@ -218,7 +220,7 @@ class FrictionEstimator:
         if start:
             self.kappa_t, self.alpha_t = np.empty(4), np.empty(4)
         h = np.empty((3, 2))
-        utilisation, self.slip_ratio = _kernels.friction_rows(
+        utilisation, self.slip_ratio = self._friction_rows(
             vx, vy, r, np.asarray(omega, float), np.asarray(delta, float), fz, start, self.dt, self.geometry,
             self.kappa_t, self.alpha_t, self.yaw_columns, self.yaw_gain, h)
         return h, utilisation
