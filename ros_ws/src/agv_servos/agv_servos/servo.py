@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agv_vehicle import VehicleModel, wheel_friction
+from agv_vehicle.bound_kernel import BoundKernel
 
 from . import _kernels
 from .design import DriveGains, SteerGains
@@ -85,6 +86,7 @@ class ServoBank:
         self.ff_mode = (K.FF_OFF if not settings.feedforward else
                         K.FF_LINEAR if settings.feedforward_tyre == "linear" else K.FF_MAGIC_FORMULA)
         _kernels.warm_up()
+        self._servo_sample = BoundKernel(_kernels.servo_sample)   # agv_vehicle.bound_kernel
         self.reset()
 
     def continue_from(self, other: "ServoBank") -> "ServoBank":
@@ -121,7 +123,7 @@ class ServoBank:
         delta = as_array(delta)
         if self.delta_ref_filtered is None:
             self.delta_ref_filtered = np.array(delta, float)
-        drive, steer, e, e_delta, fb, saturated, steer_sat, ff = _kernels.servo_sample(
+        drive, steer, e, e_delta, fb, saturated, steer_sat, ff = self._servo_sample(
             _kernels.WheelReferences(as_array(omega_ref), as_array(omega_dot_ref), as_array(kappa_ref),
                                      as_array(alpha_ref), as_array(fz), as_array(delta_ref),
                                      wheel_friction(friction_scale)),
