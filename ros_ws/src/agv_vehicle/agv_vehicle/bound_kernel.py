@@ -12,9 +12,10 @@ compiles, or loads from the cache, the variant for those argument types) and bin
 later calls go to its entry point. The call site must keep its argument types: the same array
 dtypes, dimensions, layouts and writability, the same kinds of scalars. Where it does not, the
 variant would read the arguments as the bound types. So with ``AGV_CHECK_KERNEL_TYPES=1`` (the
-test suite sets it) every call types its arguments again and raises TypeError naming the kernel
-and the argument that changed; ``AGV_KERNEL_DISPATCH=1`` sends every call through the dispatcher
-(for a comparison, or to rule this out).
+test suite sets it) every call compares its arguments' layout with the first call's (``layout_of``)
+and, where it differs, numba's own types, and raises TypeError naming the kernel and the argument
+that changed; ``AGV_KERNEL_DISPATCH=1`` sends every call through the dispatcher (for a comparison,
+or to rule this out).
 """
 
 from __future__ import annotations
