@@ -221,7 +221,7 @@ class PlanarEkf:
         """A state entry's own copy (the arrays, the history, the filters, the counters; the
         numbers, strings and None are immutable). Dispatched on the exact type: the snapshot is
         taken after every published estimate, and the isinstance and dataclass checks of every
-        entry took about half of its 43 us."""
+        entry took 13 of its 43 us."""
         copy = _STATE_COPIES.get(type(value))
         return value if copy is None else copy(value)
 

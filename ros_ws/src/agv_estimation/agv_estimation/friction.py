@@ -209,8 +209,8 @@ class FrictionEstimator:
 
     def rows(self, body_velocity, omega, delta, accel) -> tuple:
         """(H (3, 2), utilisation) of a sample: ``nominal_forces`` then ``measurement_model``, by
-        the compiled kernel unless ``compiled`` is False (the same to round-off; the compiled one
-        is about 10x faster)."""
+        the compiled kernel unless ``compiled`` is False (the same to round-off; with the kernel a
+        whole update took 50-68 us instead of 164-222 us, alternated on a J-turn)."""
         if not self.compiled:
             fxb, fyb, utilisation = self.nominal_forces(body_velocity, omega, delta, accel)
             return self.measurement_model(fxb, fyb), utilisation
