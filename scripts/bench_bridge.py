@@ -23,7 +23,7 @@ SAMPLES = int(os.environ.get("AGV_BENCH_SAMPLES", "4000"))
 EMULATOR = """
 import sys, time
 from agv_vehicle import load_vehicle_params
-from agv_hw_bridge.buses import free_bus_ports, open_buses
+from agv_hw_bridge.buses import open_buses
 from agv_hw_bridge.can_config import load_can_config
 from agv_hw_bridge.emulator import EmulatorSettings, VehicleEmulator
 veh = load_vehicle_params(None)

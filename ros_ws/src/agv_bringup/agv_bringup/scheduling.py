@@ -64,11 +64,16 @@ def thread_name(pid: int, tid: int) -> str:
         return ""
 
 
+def _thread_ids(pid: int) -> list:
+    """The thread ids of process ``pid``, in order (OSError when it is gone or not on Linux)."""
+    return sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
+
+
 def _each_thread(pid: int, apply) -> bool:
     """``apply(tid)`` on every thread of process ``pid``; False when one fails (not permitted, the
     process is gone, not Linux)."""
     try:
-        for tid in sorted(int(t) for t in os.listdir(f"/proc/{pid}/task")):
+        for tid in _thread_ids(pid):
             apply(tid)
     except (OSError, AttributeError):
         return False
@@ -115,15 +120,12 @@ def receive_threads(pid: int) -> list:
     """The thread ids of process ``pid`` that are Fast DDS receive threads (RECEIVE_THREADS, not
     HOUSEKEEPING_THREADS)."""
     try:
-        tids = sorted(int(t) for t in os.listdir(f"/proc/{pid}/task"))
+        tids = _thread_ids(pid)
     except OSError:
         return []
-    out = []
-    for tid in tids:
-        name = thread_name(pid, tid)
-        if name.startswith(RECEIVE_THREADS) and not name.startswith(HOUSEKEEPING_THREADS):
-            out.append(tid)
-    return out
+    names = {tid: thread_name(pid, tid) for tid in tids}
+    return [tid for tid, name in names.items()
+            if name.startswith(RECEIVE_THREADS) and not name.startswith(HOUSEKEEPING_THREADS)]
 
 
 def watch_at(priority: int):

@@ -121,12 +121,12 @@ class DynamicInverse:
         sample (the solver does the same for its own)."""
         four = np.zeros(4)
         self._reference_kinematics(_kernels.ReferenceMotion(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0), self.model.x_w,
-                                      self.model.y_w, self._steer_rules, four, np.zeros(4, bool),
-                                      _kernels.ReferenceOut(*(np.empty(4) for _ in range(5))))
+                                   self.model.y_w, self._steer_rules, four, np.zeros(4, bool),
+                                   _kernels.ReferenceOut(*(np.empty(4) for _ in range(5))))
         self._plan_flip(four.copy(), np.ones(4), four, np.zeros(4, bool), np.zeros(4, bool), self._flip_rules,
-                           np.empty(4))
+                        np.empty(4))
         self._wheel_references(four, four, four.copy(), four, four.copy(), self._wheel_rules, True,
-                                  self._no_ground, np.empty(4))
+                               self._no_ground, np.empty(4))
 
     def tuned(self, weights: ObjectiveWeights, solver: SolverSettings) -> tuple:
         """A new objective with ``weights`` and its solver with ``solver`` (for :meth:`use`;
@@ -197,7 +197,7 @@ class DynamicInverse:
         flip = np.zeros(4)
         if not first:
             self._plan_flip(delta_ideal, direction, previous, self.backwards, self.transit, self._flip_rules,
-                               flip)
+                            flip)
         return flip
 
     def turn(self, delta_ref, kappa_ref) -> tuple:

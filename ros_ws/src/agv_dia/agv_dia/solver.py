@@ -171,8 +171,8 @@ class DiaSolver:
         self._line_search(ev, -np.ones(N_Z), -1.0, self.objective.kernel_sample(ctx))
         point = _kernels.DiaPoint(ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx)
         self._solve_phase(0, point, ev.h, self.objective.kernel_sample(ctx), self.objective.kernel_model,
-                             self._rules, self._fallback_rules, self._work, self._trial, self._scratch,
-                             self._qp_work, self._tally, False)
+                          self._rules, self._fallback_rules, self._work, self._trial, self._scratch,
+                          self._qp_work, self._tally, False)
         self.objective.evaluations = 0
         self.qp_counts = dict.fromkeys(self.qp_counts, 0)
 
@@ -181,7 +181,7 @@ class DiaSolver:
         moved a rate step from the previous sample's towards it (at most onto its edge)."""
         z = z0.copy()
         moved = self._aim_start(z, ctx.delta_ideal, ctx.z_prev[DELTA], self._rules.aim_room,
-                                   self._rules.rate_step)
+                                self._rules.rate_step)
         return z if moved else z0
 
     def solve(self, z0: np.ndarray, ctx: SampleContext) -> SolveResult:
@@ -212,15 +212,15 @@ class DiaSolver:
         while it < st.max_iterations:
             point = _kernels.DiaPoint(ev.z, ev.r, ev.jac, ev.model_error, ev.alpha, ev.dalpha, ev.vwx)
             outcome, it, h, newton = self._newton_phase(it, point, ev.h, sample, obj.kernel_model, self._rules,
-                                                           self._work, self._trial, self._scratch)
+                                                        self._work, self._trial, self._scratch)
             result.iterations = it
             result.newton_steps += newton
             result.h_history.extend(self._h_steps[:newton].tolist())
             if outcome == _kernels.NEEDS_FALLBACK and compiled_qp:
                 tally[:] = 0
                 outcome, it, h = self._solve_phase(it, point, h, sample, obj.kernel_model, self._rules,
-                                                      self._fallback_rules, self._work, self._trial, self._scratch,
-                                                      self._qp_work, tally, True)
+                                                   self._fallback_rules, self._work, self._trial, self._scratch,
+                                                   self._qp_work, tally, True)
                 newton, fallback, qps = (int(v) for v in tally)
                 result.iterations = it
                 result.newton_steps += newton

@@ -44,4 +44,3 @@ def test_changed_argument_types_are_refused_when_checked(monkeypatch, changed):
     b.flags.writeable = changed != "readonly"
     with pytest.raises(TypeError, match="weighted_sum called with other argument types than at its first call"):
         bound(Pair(np.zeros(3), b), np.empty(3))
-
