@@ -47,9 +47,12 @@ def wait_for_graph(run, ex, mon, start_client, links: dict) -> None:
         if wanted <= up and in_graph and set(links) >= wanted and not unmatched and start_client.service_is_ready():
             return
         if time.monotonic() > deadline:
+            silent = sorted(wanted - set(links))
+            hint = (f"; no heartbeat yet from {silent} (still starting: a node compiles the numba kernels "
+                    "that are not in their cache, which `scripts/agv setup` does ahead)") if silent else ""
             raise RunError(f"graph not ready after {run.opts.startup_timeout:.0f} s: nodes up "
                            f"{sorted(up & wanted)}, missing {sorted(wanted - up)}, links not matched "
-                           f"{unmatched[:4]}; see the logs in {run.run_dir}")
+                           f"{unmatched[:4]}{hint}; see the logs in {run.run_dir}")
 
 
 def take_diagnostics(ex, state: dict, wait_s: float = 0.05) -> None:
