@@ -31,14 +31,20 @@ def frequency_grid(ts: float, n: int = 4000) -> np.ndarray:
     return np.logspace(-2, math.log10(0.499 / ts), n)
 
 
+def state_response(a, b, ts, freqs) -> np.ndarray:
+    """(z I - A)^-1 B at z = e^{j w ts} for each of ``freqs`` [Hz], shape (len(freqs), n): one
+    batched solve (a design's bandwidth search evaluates it some 40 times on 4000 frequencies; a
+    solve per frequency made the servos' start-up take seconds)."""
+    n = a.shape[0]
+    z = np.exp(2j * math.pi * np.asarray(freqs) * ts)
+    systems = z[:, None, None] * np.eye(n) - a
+    rhs = np.broadcast_to(np.asarray(b, dtype=complex).reshape(1, n, 1), (len(z), n, 1))
+    return np.linalg.solve(systems, rhs)[:, :, 0]
+
+
 def freq_response(a, b, c, d, ts, freqs):
     """H(e^{j w ts}) of a discrete SISO state-space system at ``freqs`` [Hz]."""
-    out = np.empty(len(freqs), complex)
-    eye = np.eye(a.shape[0])
-    for i, f in enumerate(freqs):
-        z = np.exp(2j * math.pi * f * ts)
-        out[i] = (c @ np.linalg.solve(z * eye - a, b)).item() + d
-    return out
+    return state_response(a, b, ts, freqs) @ np.asarray(c, dtype=float).reshape(-1) + d
 
 
 def bandwidth_hz(h: np.ndarray, freqs: np.ndarray) -> float:
@@ -206,13 +212,9 @@ def design_steer(params: VehicleParams, ts: float, bandwidth: float, q_rate: flo
     k, ki, cl = closed(10 ** log_rho)
     bw = bandwidth_hz(freq_response(*cl, 0.0, ts, freqs), freqs)
     # Loop broken at the plant input: L = K_total(z) P_x(z) (state feedback + integral).
-    n = ad.shape[0]
-    eye = np.eye(n)
-    loop = np.empty(len(freqs), complex)
-    for i, f in enumerate(freqs):
-        z = np.exp(2j * math.pi * f * ts)
-        x_per_u = np.linalg.solve(z * eye - ad, bd)[:, 0]
-        delta_per_u = (cd @ x_per_u).item()
-        loop[i] = k @ x_per_u + ki * ts / (z - 1.0) * delta_per_u
+    z = np.exp(2j * math.pi * freqs * ts)
+    x_per_u = state_response(ad, bd, ts, freqs)
+    delta_per_u = x_per_u @ cd.reshape(-1)
+    loop = x_per_u @ k + ki * ts / (z - 1.0) * delta_per_u
     gm, pm = margins(loop, freqs)
     return SteerGains(k, ki, bw, gm, pm, step_overshoot(*cl))

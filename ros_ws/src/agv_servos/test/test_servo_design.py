@@ -188,3 +188,17 @@ def test_steer_rate_limit_respected(params, gains):
         refs.append(bank.delta_ref_filtered[0])
     rates = np.diff([0.0] + refs) / TS
     assert np.max(np.abs(rates)) <= params.steer.rate_limit + 1e-9
+
+
+def test_the_batched_frequency_response_is_the_transfer_function(params):
+    """freq_response solves (zI - A) x = B for all frequencies at once: at every tenth frequency
+    of the grid it equals C (zI - A)^-1 B + D solved one frequency at a time, for the steer
+    plant (3 states) and the drive's closed loop (3 states)."""
+    ad, bd, cd = steer_plant(params, TS)
+    dad, dbd, dcd = drive_plant(params, TS)
+    freqs = frequency_grid(TS)[::10]
+    for a, b, c, d in ((ad, bd, cd, 0.0), (*drive_closed_loop(dad, dbd, dcd, 0.7, 12.0, TS), 0.25)):
+        batched = freq_response(a, b, c, d, TS, freqs)
+        one_by_one = [(c @ np.linalg.solve(np.exp(2j * math.pi * f * TS) * np.eye(a.shape[0]) - a, b)).item() + d
+                      for f in freqs]
+        np.testing.assert_allclose(batched, one_by_one, rtol=1e-12, atol=0.0)

@@ -25,14 +25,29 @@ def test_config_keys_match_declared_parameters():
     check_config(CONFIG, PARAMS)
 
 
-@pytest.fixture
-def graph():
-    h = NodeHarness(lambda ctx: ServoNode(context=ctx, parameter_overrides=[Parameter("reference_timeout", value=0.1)]),
+def servo_graph(reference_timeout: float):
+    h = NodeHarness(lambda ctx: ServoNode(context=ctx, parameter_overrides=[
+                        Parameter("reference_timeout", value=reference_timeout)]),
                     outputs={"cmd": (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL),
                              "status": (ServoStatus, topics.SERVO_STATUS, qos.CONTROL),
                              "diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)},
                     inputs={"ref": (WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL),
                             "js": (JointState, topics.JOINT_STATES, qos.CONTROL)})
+    return h
+
+
+@pytest.fixture
+def graph():
+    h = servo_graph(0.1)
+    yield h.node, h.pubs, h.got, h.ex
+    h.close()
+
+
+@pytest.fixture
+def graph_lockstep_timeout():
+    """The reference timeout of a lockstep run (5 s): a hold within a second of a rejected
+    reference can only come from the short grace, however slow the machine is that moment."""
+    h = servo_graph(5.0)
     yield h.node, h.pubs, h.got, h.ex
     h.close()
 
@@ -112,12 +127,12 @@ def test_stale_references_trigger_a_hold_within_one_timeout(graph):
     assert got["status"][-1].safe_hold
 
 
-def test_rejected_references_are_answered_with_a_hold_after_a_short_grace(graph):
+def test_rejected_references_are_answered_with_a_hold_after_a_short_grace(graph_lockstep_timeout):
     """A stamp whose references were rejected gets the safe hold after the short grace for a valid
     one (another sender may have sent the bad one), not after the whole reference timeout (in
     lockstep that timeout is 5 s and the run would stall), whichever of the two came first; a
     valid one within the grace is used."""
-    node, pubs, got, ex = graph
+    node, pubs, got, ex = graph_lockstep_timeout
     bad = references(0, omega=float("nan"))
     for k, first in ((0, "ref"), (1, "js")):
         bad.header.stamp = ns_to_stamp(k * 2_500_000)
@@ -127,7 +142,7 @@ def test_rejected_references_are_answered_with_a_hold_after_a_short_grace(graph)
             spin_for(ex, 0.01)
         while time.monotonic() < t0 + 1.0 and len(got["cmd"]) < k + 1:
             ex.spin_once(timeout_sec=0.002)
-        assert len(got["cmd"]) == k + 1 and time.monotonic() - t0 < 0.08     # well inside the 0.1 s timeout
+        assert len(got["cmd"]) == k + 1 and time.monotonic() - t0 < 1.0      # the grace, not the 5 s timeout
         assert got["cmd"][-1].mode == ActuatorCommand.MODE_HOLD
     assert node.counts["rejected_references"] == 2 and node.counts["holds"] == 2
     bad.header.stamp = ns_to_stamp(2 * 2_500_000)
