@@ -17,6 +17,7 @@ from rclpy.node import Node
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, odometry_to_arrays, stamp_to_ns
+from agv_common.deadline import LateSampleShedder
 from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, LiveParameters, ParamSpec,
                              declare_params, run_node)
 from agv_common.sync import StampedScales, StampSynchronizer
@@ -65,6 +66,12 @@ PARAMS = (
     ParamSpec("sync_max_age", 0.1, "drop unmatched inputs older than this", "s", 0.001, 10.0),
     ParamSpec("input_timeout", 0.25, "a reference whose estimate has not come within this (wall time) "
               "is answered with the safe hold", "s", 0.001, 10.0),
+    ParamSpec("shed_late_samples", 0.0, "realtime: skip a sample whose inputs came more than this many "
+              "sample periods later than the fastest delivery seen, so that the next one is answered on time "
+              "(never two in a row; 0 = compute every sample, as lockstep must)", "samples", 0.0, 100.0),
+    ParamSpec("shed_after_samples", 8, "realtime: the first samples, never shed nor used to learn the delivery "
+              "delay: at least the vehicle side's lead-in (samples it steps as their answers come)", "samples",
+              0, 100000),
     READER_DEPTH,
 )
 
@@ -116,6 +123,7 @@ class DiaNode(Node):
         self.stale = 0
         if p["closed_loop"]:
             self.create_timer(0.01, self.on_timer)
+        self.shedder = LateSampleShedder(ts, p["shed_late_samples"], ignore_first=p["shed_after_samples"])
         self.samples = 0
         self.holds = 0
         self.failures = 0
@@ -261,6 +269,9 @@ class DiaNode(Node):
         self.tracking.scale_limits(self.dia.friction)
 
     def on_pair(self, stamp_ns: int, msgs: dict) -> None:
+        if self.shedder.enabled and self.shedder.shed(stamp_ns, time.monotonic_ns()):
+            self.on_shed(stamp_ns)
+            return
         self.apply_live()                  # a parameter change takes effect at a sample boundary
         if self.p["use_friction_estimate"]:
             self.apply_friction(stamp_ns)
@@ -317,8 +328,22 @@ class DiaNode(Node):
                          fallback_qp_active_set=qp["active_set"], fallback_qp_osqp=qp["osqp"] + qp["osqp_backstop"],
                          failures=self.failures, dropped=self.sync.total_dropped(),
                          steer_flips=self.dia.flips, steer_clipped_to_travel=self.dia.clipped,
-                         slip_guarded=self.dia.slip_guarded,
+                         slip_guarded=self.dia.slip_guarded, shed=self.shedder.shed_count,
                          tracking_error_m=round(math.hypot(track.error[0], track.error[1]), 4))
+        self.diag.publish()
+
+    def on_shed(self, stamp_ns: int) -> None:
+        """A realtime sample skipped because it came too late to be answered in time: no wheel
+        references for it (the servos answer the next sample; the vehicle side holds the last
+        command for one sample, and counts this one missing)."""
+        shedder = self.shedder
+        if self.guard.throttle.due("shed"):
+            self.get_logger().warn(
+                f"realtime: sample t = {stamp_ns * 1e-9:.4f} s came {shedder.last_late_ns * 1e-6:.2f} ms behind "
+                f"the fastest delivery (budget {shedder.budget_ns * 1e-6:.2f} ms): skipped so that the next "
+                f"one is answered in time ({shedder.shed_count} of {shedder.seen} so far)")
+        self.diag.warn("shedding late samples", samples=self.samples, shed=shedder.shed_count,
+                       worst_late_ms=round(shedder.worst_late_ns * 1e-6, 2))
         self.diag.publish()
 
     def publish_hold(self, stamp_ns: int) -> None:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from rclpy.parameter import Parameter
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 
@@ -35,7 +36,8 @@ def graph():
     h.close()
 
 
-def send(ex, pubs, got, k, x, speed=5.0, accel=(1.0, 0.5, 0.0)):
+def send(ex, pubs, got, k, x, speed=5.0, accel=(1.0, 0.5, 0.0), answer=True):
+    """The pair of sample k; spun until the DIA answered it (or, ``answer`` False, for 0.3 s)."""
     stamp = ns_to_stamp(k * 2_500_000)
     ref = ReferenceState()
     ref.header.stamp = stamp
@@ -46,8 +48,8 @@ def send(ex, pubs, got, k, x, speed=5.0, accel=(1.0, 0.5, 0.0)):
     n = len(got["wheel"])
     pubs[1].publish(est)
     pubs[0].publish(ref)
-    end = time.monotonic() + 3
-    while time.monotonic() < end and len(got["wheel"]) <= n:
+    end = time.monotonic() + (3.0 if answer else 0.3)
+    while time.monotonic() < end and (len(got["wheel"]) <= n or not answer):
         ex.spin_once(timeout_sec=0.01)
 
 
@@ -210,3 +212,44 @@ def test_one_friction_estimate_scales_the_tyre_model_the_load_clip_and_the_track
     estimate(7_500_000, float("nan"), 1.0)
     estimate(7_500_000, 1.0, 5.0)
     assert node.guard.implausible == before + 2 and not node.friction_estimates
+
+
+def test_a_realtime_sample_that_came_late_is_shed_and_the_next_is_answered(monkeypatch):
+    """shed_late_samples = 1 (what a realtime run sets): the DIA's clock says when each pair was
+    complete. Samples 0-9 come 0.4 ms after their stamp, sample 10 comes 20 ms late (the chain was
+    stalled): it gets no wheel references, and sample 11, although as late, is answered (never two
+    in a row); 12 on time is answered. The diagnostics count the shed sample."""
+    arrival = {"ns": 0}
+    real_monotonic_ns = time.monotonic_ns
+    h = NodeHarness(lambda ctx: DiaNode(context=ctx, parameter_overrides=[
+                        Parameter("shed_late_samples", value=1.0), Parameter("shed_after_samples", value=0)]),
+                    outputs={"wheel": (WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL),
+                             "diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)},
+                    inputs={"ref": (ReferenceState, topics.REFERENCE, qos.CONTROL),
+                            "est": (Odometry, topics.STATE_ESTIMATE, qos.CONTROL)})
+    try:
+        # Only the shedder's reading of the clock is replaced (the node's other timing is real).
+        monkeypatch.setattr(h.node.shedder, "shed", _with_clock(h.node.shedder.shed, arrival))
+        pubs, got, ex = (h.pubs["ref"], h.pubs["est"]), h.got, h.ex
+        late_by = {10: 20_000_000, 11: 17_500_000}
+        answered = []
+        for k in range(13):
+            arrival["ns"] = 1_000_000_000 + k * 2_500_000 + 400_000 + late_by.get(k, 0)
+            n = len(got["wheel"])
+            send(ex, pubs, got, k, 5.0 * k * 0.0025, answer=k != 10)
+            answered.append(len(got["wheel"]) > n)
+        assert answered == [True] * 10 + [False, True, True]
+        assert h.node.shedder.shed_count == 1
+        assert [w.header.stamp.nanosec for w in got["wheel"]][-2:] == [11 * 2_500_000, 12 * 2_500_000]
+        end = real_monotonic_ns() + 2_000_000_000
+        while real_monotonic_ns() < end and not any(
+                kv.key == "shed" and kv.value == "1" for d in got["diag"] for st in d.status for kv in st.values):
+            ex.spin_once(timeout_sec=0.05)
+        assert any(kv.key == "shed" and kv.value == "1" for d in got["diag"] for st in d.status for kv in st.values)
+    finally:
+        h.close()
+
+
+def _with_clock(shed, arrival):
+    return lambda stamp_ns, _now_ns: shed(stamp_ns, arrival["ns"])
+
