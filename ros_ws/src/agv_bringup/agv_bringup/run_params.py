@@ -19,6 +19,7 @@ from agv_common.paths import find_installed
 
 
 REALTIME_READER_DEPTH = 4     # samples a loop subscription keeps in a realtime run
+REALTIME_SHED_LATE_SAMPLES = 1.0   # the DIA skips a realtime sample that came this many periods late
 TIMING_LOG = "realtime_timing.npz"   # the simulator's or bridge's per-sample timing of a realtime run, in the run folder
 
 
@@ -207,6 +208,11 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         for node, values in params.items():
             if "reader_depth" in specs[node]:
                 values["reader_depth"] = REALTIME_READER_DEPTH
+        # A sample that reached the DIA a period late is skipped (never two in a row), so that
+        # the next one is answered in time instead of every later one being late too
+        # (agv_common.deadline; a params file may set 0 to compute every sample).
+        if "dia_node" in params:
+            params["dia_node"]["shed_late_samples"] = REALTIME_SHED_LATE_SAMPLES
         if run_dir is not None:
             sim["timing_log"] = str(Path(run_dir) / TIMING_LOG)
     if bag_path is not None and "recorder_node" in params:
@@ -220,9 +226,8 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         params[node].update(check_node_parameters(node, values, specs[node], "override"))
     lead_in = params.get("plant_sim_node", {}).get("realtime_lead_in_samples")
     if opts.mode == "realtime" and "dia_node" in params and lead_in is not None:
-        # The DIA may skip a sample that reached it too late (its shed_late_samples, off unless a
-        # params file sets it: agv_common.deadline); never one of the simulator's lead-in, which
-        # the simulator waits for, however long the run's files make it.
+        # The DIA never sheds a sample of the simulator's lead-in, which the simulator waits for,
+        # however long the run's files make it.
         params["dia_node"]["shed_after_samples"] = int(lead_in)
     if opts.rate:
         at_rate(params, specs, opts.rate, run_dir)

@@ -96,14 +96,17 @@ def test_the_recorder_waits_for_the_friction_estimate_only_when_it_is_estimated(
     assert not needs_friction(overrides={"estimator_node": {"friction_estimate": False}})
 
 
-def test_realtime_shedding_is_off_unless_asked_and_never_touches_the_lead_in(tmp_path):
-    """A realtime run leaves the DIA computing every sample (shed_late_samples 0); a params file
-    turns shedding on, and the DIA then never sheds the simulator's lead-in, whatever its length."""
-    run = GraphRun(RunOptions(manoeuvre="lane_change", mode="realtime", record=False, run_dir=str(tmp_path)), ROOT)
+def test_realtime_runs_shed_late_samples_but_never_the_lead_in_and_lockstep_none(tmp_path):
+    """A realtime run has the DIA shed a sample a period late, never one of the simulator's
+    lead-in, whatever its length; a params file can turn shedding off; lockstep never sheds."""
+    run = GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path)), ROOT)
     assert run.params["dia_node"]["shed_late_samples"] == 0.0
-    f = params_file(tmp_path, "dia_node:\n  ros__parameters:\n    shed_late_samples: 1.0\n"
+    run = GraphRun(RunOptions(manoeuvre="lane_change", mode="realtime", record=False, run_dir=str(tmp_path)), ROOT)
+    assert run.params["dia_node"]["shed_late_samples"] == 1.0
+    assert run.params["dia_node"]["shed_after_samples"] == run.params["plant_sim_node"]["realtime_lead_in_samples"]
+    f = params_file(tmp_path, "dia_node:\n  ros__parameters:\n    shed_late_samples: 0.0\n"
                               "plant_sim_node:\n  ros__parameters:\n    realtime_lead_in_samples: 20\n")
     run = GraphRun(RunOptions(manoeuvre="lane_change", mode="realtime", record=False, run_dir=str(tmp_path),
                               params_file=f), ROOT)
-    assert run.params["dia_node"]["shed_late_samples"] == 1.0
+    assert run.params["dia_node"]["shed_late_samples"] == 0.0
     assert run.params["dia_node"]["shed_after_samples"] == 20
