@@ -6,13 +6,14 @@ A node process does it at start-up, before the graph is ready, and the control c
 three nodes' kernels one after the other. A first run after a fresh build then outlasted the
 runner's 60 s start-up limit ("graph not ready").
 
-``scripts/agv setup`` therefore runs this module after every ``colcon build`` that changed
-something. It builds the cores the nodes build, with the packaged parameters, in a pool of one
-worker per CPU (the simulator, the DIA, the estimator and the servos are independent), and then
-runs the in-process closed loop (agv_bringup.closed_loop) for a short stretch in this process. The
-loop calls every per-sample kernel with the argument types the nodes use, so the kernels compiled
-only on their first call land in the cache too. A kernel already in the cache is only loaded, so
-a rebuild that touched one package recompiles that package's kernels.
+``scripts/agv setup`` therefore runs this module when the sources a cached kernel can depend on
+changed, after it threw every cached kernel away (numba's cache misses an edit of a kernel that
+another module's kernel calls). It builds the cores the nodes build, with the packaged
+parameters, in a pool of one worker per CPU (the simulator, the DIA, the estimator and the servos
+are independent), and then runs the in-process closed loop (agv_bringup.closed_loop) for a short
+stretch in this process. The loop calls every per-sample kernel with the argument types the nodes
+use, so the kernels compiled only on their first call land in the cache too; the cores it builds
+again load their kernels from the cache the pool filled (7-10 s of the 48-91 s).
 
     python -m agv_bringup.warm_kernels [--samples N]
 """

@@ -220,7 +220,6 @@ def test_a_realtime_sample_that_came_late_is_shed_and_the_next_is_answered(monke
     stalled): it gets no wheel references, and sample 11, although as late, is answered (never two
     in a row); 12 on time is answered. The diagnostics count the shed sample."""
     arrival = {"ns": 0}
-    real_monotonic_ns = time.monotonic_ns
     h = NodeHarness(lambda ctx: DiaNode(context=ctx, parameter_overrides=[
                         Parameter("shed_late_samples", value=1.0), Parameter("shed_after_samples", value=0)]),
                     outputs={"wheel": (WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL),
@@ -241,8 +240,8 @@ def test_a_realtime_sample_that_came_late_is_shed_and_the_next_is_answered(monke
         assert answered == [True] * 10 + [False, True, True]
         assert h.node.shedder.shed_count == 1
         assert [w.header.stamp.nanosec for w in got["wheel"]][-2:] == [11 * 2_500_000, 12 * 2_500_000]
-        end = real_monotonic_ns() + 2_000_000_000
-        while real_monotonic_ns() < end and not any(
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end and not any(
                 kv.key == "shed" and kv.value == "1" for d in got["diag"] for st in d.status for kv in st.values):
             ex.spin_once(timeout_sec=0.05)
         assert any(kv.key == "shed" and kv.value == "1" for d in got["diag"] for st in d.status for kv in st.values)
@@ -252,4 +251,3 @@ def test_a_realtime_sample_that_came_late_is_shed_and_the_next_is_answered(monke
 
 def _with_clock(shed, arrival):
     return lambda stamp_ns, _now_ns: shed(stamp_ns, arrival["ns"])
-
