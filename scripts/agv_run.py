@@ -115,6 +115,8 @@ def layout_of(args) -> str:
 LAYOUT_TEXT = {"separate": ", one process per node", "chain": ", control chain in one process",
                "composed": ", composed (one process)"}
 REALTIME_TOLERANCE = 0.001   # a realtime run with more samples late, missing or skipped completed with faults
+OFF_PATH_M = 0.5             # a run whose vehicle went further from its path completed with faults (the
+                             # DIA's default deviation_stop_position: a run with the stop set off still says it)
 
 
 def run_and_report(opts, title="run", plot_failed_timing=False):
@@ -135,8 +137,8 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
     problems = []
     if result["safe_holds"]:
         problems.append("safe holds: " + ", ".join(f"{n} {k}" for n, k in result["safe_holds"].items()))
-    if result.get("plant_latched"):
-        problems.append(result["plant_latched"])
+    if result.get("latched_stop"):
+        problems.append(result["latched_stop"])
     rows = [("manoeuvre", run.trajectory.name),
             ("mode", opts.mode + LAYOUT_TEXT[opts.layout]
              + (", SCHED_FIFO, critical path pinned" if run.realtime else "")),
@@ -154,6 +156,9 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
         missing = unexplained + on_bus
         if unexplained:
             problems.append(f"{unexplained} samples missing in the bag (unpublished or lost)")
+        if figures["max_cross_track_error_m"] > OFF_PATH_M:
+            problems.append(f"the vehicle went {figures['max_cross_track_error_m']:.2f} m off its path "
+                            f"(more than {OFF_PATH_M} m)")
         rows += [("max / RMS position error", f"{figures['max_position_error_m']:.3f} / "
                                               f"{figures['rms_position_error_m']:.3f} m"),
                  ("max / RMS yaw error", f"{figures['max_yaw_error_deg']:.2f} / {figures['rms_yaw_error_deg']:.2f} deg"),

@@ -234,7 +234,7 @@ class GraphRun:
         return {"wall": self.wall, "sim_time": self.sim_time, "rtf": self.sim_time / max(self.wall, 1e-9),
                 "bag": str(self.bag_path) if self.bag_path else None, "run_dir": str(self.run_dir),
                 "exit_codes": dict(self.processes.exit_codes), "safe_holds": live.holds(),
-                "plant_latched": live.latched_stop(), "recorder_behind": self.recorder_behind, "hops": self.hops,
+                "latched_stop": live.latched_stop(), "recorder_behind": self.recorder_behind, "hops": self.hops,
                 "split": self.hosts.link() if self.hosts is not None else None,
                 "plant_counts": dict(live.nodes[live.simulator].values),
                 "steal": steal_share(self.machine_start, self.machine_end),

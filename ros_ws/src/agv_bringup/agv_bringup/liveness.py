@@ -184,13 +184,18 @@ class LivenessMonitor:
         return None
 
     def latched_stop(self) -> str | None:
-        """The latched stop the vehicle's node (the hardware bridge) reported, with the sample time
-        it was detected at (None: none)."""
-        values = self.nodes[self.simulator].values
-        cause = values.get("latched", "")
-        if not cause:
-            return None
-        return f"latched stop: {cause} (detected at t = {float(values.get('latched_at', -1.0)):.4f} s)"
+        """The latched stops reported, with the sample time each was detected at (None: none):
+        the vehicle's node (the hardware bridge's e-stop latch) first, then the chain's (the DIA's
+        path-deviation stop), each named by its node."""
+        found = []
+        for name in self.chain:
+            values = self.nodes[name].values
+            cause = values.get("latched", "")
+            if cause:
+                at = float(values.get("latched_at", -1.0))
+                who = "" if name == self.simulator else f"{name}: "
+                found.append(f"{who}latched stop: {cause} (detected at t = {at:.4f} s)")
+        return "; ".join(found) or None
 
     def holds(self) -> dict:
         """{node: safe holds} of the nodes that made any."""

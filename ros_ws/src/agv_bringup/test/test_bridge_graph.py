@@ -47,15 +47,15 @@ def test_the_bridge_and_the_simulator_drive_the_same_path(runs):
                                  runs["sim"]["recorder_behind"], runs["bridge"]["recorder_behind"])
     gap = max(math.hypot(sim[t][0] - bridge[t][0], sim[t][1] - bridge[t][1]) for t in common)
     assert gap < 0.005                     # the same physics and sensors; the bus only quantises
-    assert runs["bridge"]["plant_latched"] is None and not runs["bridge"]["safe_holds"]
+    assert runs["bridge"]["latched_stop"] is None and not runs["bridge"]["safe_holds"]
     assert set(runs["bridge"]["exit_codes"]) >= {"hw_bridge_node", "vehicle_emulator"}
     assert all(c in LEFT_BY_ITSELF for c in runs["bridge"]["exit_codes"].values()), runs["bridge"]["exit_codes"]
 
 
 def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_rest(runs):
     result = runs["fault"]
-    assert result["plant_latched"] and "drive_2R" in result["plant_latched"], result
-    assert "detected at t = 1.0000 s" in result["plant_latched"], result["plant_latched"]
+    assert result["latched_stop"] and "drive_2R" in result["latched_stop"], result
+    assert "detected at t = 1.0000 s" in result["latched_stop"], result["latched_stop"]
     speeds = truth(result["bag"])
     at = lambda s: speeds[int(round(s * 400)) * 2_500_000][2]      # noqa: E731
     assert at(0.99) > 5.0, at(0.99)                                  # 22 km/h when the drive fails

@@ -139,3 +139,18 @@ def test_progress_on_the_heartbeats_counts_while_the_status_lags():
             m.on_status(STATUS[node], OK, "ok", {"progress_s": str(0.1 * i)})
         assert m.check() is None, (clock.t, m.check())
     assert abs(m.sim_time - 0.8) < 1e-9
+
+
+def test_latched_stops_are_named_vehicle_first_and_a_release_clears_them():
+    """The bridge's e-stop latch reports itself as the vehicle's; the DIA's deviation stop is named
+    by its node. A released latch (``latched`` reported empty) is no longer named."""
+    m, clock = monitor()
+    assert m.latched_stop() is None
+    m.on_status("agv_dia", ERROR, "deviation stop latched: tracking deviation: yaw",
+                {"latched": "tracking deviation: yaw 10.5 deg off the reference", "latched_at": "3.3425"})
+    assert m.latched_stop() == ("dia_node: latched stop: tracking deviation: yaw 10.5 deg off the reference "
+                                "(detected at t = 3.3425 s)")
+    m.on_status("agv_plant_sim", ERROR, "latched", {"latched": "drive_2R in FAULT", "latched_at": "3.5"})
+    assert m.latched_stop().startswith("latched stop: drive_2R in FAULT (detected at t = 3.5000 s); dia_node: ")
+    m.on_status("agv_dia", OK, "deviation stop released", {"latched": "", "latched_at": "-1.0"})
+    assert m.latched_stop() == "latched stop: drive_2R in FAULT (detected at t = 3.5000 s)"

@@ -21,6 +21,7 @@ RESET_PLANT = "/agv/sim/reset"
 START_SIM = "/agv/sim/start"
 START_BRIDGE = "/agv/bridge/start"
 RESET_BRIDGE = "/agv/bridge/reset"
+RESET_DEVIATION_STOP = "/agv/dia/reset"
 
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"

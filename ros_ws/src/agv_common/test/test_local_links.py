@@ -41,7 +41,7 @@ def links():
 def references(stamp_ns: int) -> dict:
     fields = {n: np.full(4, 0.1 * i) for i, n in enumerate(("omega", "delta", "kappa", "alpha", "omega_dot",
                                                             "delta_ideal", "fz", "friction_scale"))}
-    return dict(stamp_ns=stamp_ns, slip_compensation=True, **fields)
+    return dict(stamp_ns=stamp_ns, slip_compensation=True, stop=False, **fields)
 
 
 def test_a_linked_topic_reaches_the_process_first_then_dds(links):

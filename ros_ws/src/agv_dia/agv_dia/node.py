@@ -4,6 +4,9 @@ Event-driven on matched (/agv/reference, /agv/state_estimate) pairs (identical s
 loop on /agv/reference alone. Publishes /agv/wheel_references and /agv/dia/status with the stamp of
 the pair. A failed solve or an invalid input publishes the previous valid references decayed towards
 a safe hold (wheel speed references decay, steer held, slips zero) and a diagnostic, never NaN.
+A tracking error beyond the path-deviation limits latches a controlled stop (agv_dia.deviation):
+every later sample is answered with stop references (the servos command MODE_HOLD) until
+/agv/dia/reset (std_srvs/Trigger) releases it, at rest and back within the limits.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import time
 import numpy as np
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from std_srvs.srv import Trigger
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, odometry_to_arrays, stamp_to_ns
@@ -26,9 +30,10 @@ from agv_vehicle import FRICTION_SCALE_BOUNDS, PlausibilityLimits, VehicleModel,
 from agv_vehicle.envelope import ForceEnvelope
 
 from .allocation import AllocationSettings, DynamicInverse
+from .deviation import DeviationLimits, DeviationStop
 from .objective import ObjectiveWeights
 from .solver import SolverSettings
-from .tracking import PathFrame, TrackingController, TrackingSettings
+from .tracking import PathFrame, TrackingController, TrackingSettings, tracking_error
 
 WHEEL_FIELDS = ("omega", "delta", "kappa", "alpha", "delta_ideal", "omega_dot", "fz")
 
@@ -72,6 +77,12 @@ PARAMS = (
     ParamSpec("shed_after_samples", 8, "realtime: the first samples, never shed nor used to learn the delivery "
               "delay: at least the vehicle side's lead-in (samples it steps as their answers come)", "samples",
               0, 100000),
+    ParamSpec("deviation_stop_position", 0.5, "latch a controlled stop when the estimate is this far from the "
+              "reference point (0 = not watched)", "m", 0.0, 100.0),
+    ParamSpec("deviation_stop_yaw", 0.1745, "latch a controlled stop when the heading is this far off the "
+              "reference (0 = not watched)", "rad", 0.0, 3.15),
+    ParamSpec("deviation_stop_persistence", 0.02, "a deviation beyond a limit this long latches the stop",
+              "s", 0.0, 10.0),
     READER_DEPTH,
 )
 
@@ -124,6 +135,11 @@ class DiaNode(Node):
         if p["closed_loop"]:
             self.create_timer(0.01, self.on_timer)
         self.shedder = LateSampleShedder(ts, p["shed_late_samples"], ignore_first=p["shed_after_samples"])
+        self.deviation = DeviationStop(DeviationLimits(p["deviation_stop_position"], p["deviation_stop_yaw"],
+                                                       p["deviation_stop_persistence"]), ts)
+        self.rest_check = (np.zeros(3), math.inf, math.inf)   # newest (tracking error, speed, yaw rate)
+        self.stops = 0                                         # samples answered with the stop
+        self.create_service(Trigger, topics.RESET_DEVIATION_STOP, self.on_reset)
         self.samples = 0
         self.holds = 0
         self.failures = 0
@@ -276,19 +292,20 @@ class DiaNode(Node):
         if self.p["use_friction_estimate"]:
             self.apply_friction(stamp_ns)
         prepared = msgs["reference"]
+        if self.deviation.latched:
+            self.answer_stopped(stamp_ns, prepared, msgs)
+            return
         try:
             if isinstance(prepared, Exception):
                 raise prepared
             pose, vel, acc, preview, kinematics, theta = prepared
-            if "estimate" in msgs:
-                est = odometry_to_arrays(msgs["estimate"])
-                tw = est["twist"]
-                est_world_vel = np.array([*self.model.world_velocity(est["pose"][2], tw[0], tw[1]), tw[2]])
-                est_pose = est["pose"]
-                ground = tw
-            else:
-                est_pose, est_world_vel, ground = pose, vel, None
+            est_pose, est_world_vel, ground = self.estimate_of(msgs, pose, vel)
             track = self.tracking.command(theta, pose, vel, acc, est_pose, est_world_vel, self.dia.loads, preview)
+            if "estimate" in msgs:
+                self.rest_check = (track.error, math.hypot(ground[0], ground[1]), ground[2])
+                if self.deviation.update(stamp_ns, track.error):
+                    self.on_deviation(stamp_ns)
+                    return
             elapsed = None if self.solved_stamp is None else (stamp_ns - self.solved_stamp) * 1e-9
             out = self.dia.solve(kinematics, track.command, theta, ground, elapsed)
             self.solved_stamp = stamp_ns
@@ -309,13 +326,13 @@ class DiaNode(Node):
         self.diag.progress_ns = stamp_ns
         self.fallbacks += int(res.fallback_used)
         self.pub_ref.send(stamp_ns, slip_compensation=bool(out.slip_compensation),
-                          friction_scale=self.dia.friction, **wheel)
+                          friction_scale=self.dia.friction, stop=False, **wheel)
         self.pub_status.send(
             stamp_ns, accel_reference=track.accel_reference, accel_command=track.command,
             tracking_error=track.error, model_error=out.model_error, objective=float(res.h),
             iterations=int(res.iterations), converged=bool(res.converged),
             fallback_used=bool(res.fallback_used), saturated=bool(track.saturated),
-            achieved_fraction=track.achieved, safe_hold=False,
+            achieved_fraction=track.achieved, safe_hold=False, stop_latched=False,
             solve_time_us=float(out.solve_time_us))
         self.last_valid = wheel
         if not self.diag.due():
@@ -329,7 +346,9 @@ class DiaNode(Node):
                          failures=self.failures, dropped=self.sync.total_dropped(),
                          steer_flips=self.dia.flips, steer_clipped_to_travel=self.dia.clipped,
                          slip_guarded=self.dia.slip_guarded, shed=self.shedder.shed_count,
-                         tracking_error_m=round(math.hypot(track.error[0], track.error[1]), 4))
+                         tracking_error_m=round(math.hypot(track.error[0], track.error[1]), 4),
+                         max_deviation_m=round(self.deviation.worst.position, 4),
+                         max_deviation_deg=round(math.degrees(self.deviation.worst.yaw), 2))
         self.diag.publish()
 
     def on_shed(self, stamp_ns: int) -> None:
@@ -346,8 +365,73 @@ class DiaNode(Node):
                        worst_late_ms=round(shedder.worst_late_ns * 1e-6, 2))
         self.diag.publish()
 
+    def estimate_of(self, msgs: dict, pose, vel):
+        """(pose, world velocity, body twist) of the sample's estimate; in open loop the
+        reference's, and no twist."""
+        if "estimate" not in msgs:
+            return pose, vel, None
+        est = odometry_to_arrays(msgs["estimate"])
+        tw = est["twist"]
+        return est["pose"], np.array([*self.model.world_velocity(est["pose"][2], tw[0], tw[1]), tw[2]]), tw
+
+    def on_deviation(self, stamp_ns: int) -> None:
+        """The sample that latched the path-deviation stop: said once at ERROR, then answered
+        with the stop like every sample after it."""
+        dev = self.deviation
+        self.get_logger().error(f"{dev.cause} at t = {stamp_ns * 1e-9:.4f} s: controlled stop latched "
+                                f"(MODE_HOLD to the vehicle); {topics.RESET_DEVIATION_STOP} releases it at rest")
+        self.publish_stop(stamp_ns, self.rest_check[0])
+
+    def answer_stopped(self, stamp_ns: int, prepared, msgs: dict) -> None:
+        """A sample while the stop is latched: no allocation, the stop references; the tracking
+        error and the motion of the estimate are kept for a reset's checks."""
+        error = self.rest_check[0]
+        if not isinstance(prepared, Exception) and "estimate" in msgs:
+            try:
+                pose, vel, _, _, _, theta = prepared
+                est_pose, _, twist = self.estimate_of(msgs, pose, vel)
+                error = tracking_error(theta, pose, est_pose)
+                self.rest_check = (error, math.hypot(twist[0], twist[1]), twist[2])
+            except (MessageError, ValueError) as exc:
+                self.guard.reject(topics.STATE_ESTIMATE, str(exc))
+        self.publish_stop(stamp_ns, error)
+
+    def publish_stop(self, stamp_ns: int, error) -> None:
+        dev = self.deviation
+        self.stops += 1
+        self.diag.progress_ns = stamp_ns
+        self.diag.error(f"deviation stop latched: {dev.cause}", latched=dev.cause,
+                        latched_at=round(dev.latched_at_ns * 1e-9, 4), deviation_stops=dev.latches,
+                        stop_samples=self.stops)
+        self.publish_hold_references(stamp_ns, stop=True, error=error)
+        self.diag.publish(force=self.stops == 1)
+
+    def on_reset(self, request, response):
+        """/agv/dia/reset: release a latched deviation stop if the vehicle is at rest and back within
+        the limits of its reference (the newest sample's estimate); refused with the reason."""
+        error, speed, yaw_rate = self.rest_check
+        cause = self.deviation.cause
+        response.success, response.message = self.deviation.reset(error, speed, yaw_rate)
+        if cause is not None and response.success:
+            self.tracking.reset()
+            self.diag.ok(f"deviation stop released: {cause}", latched="", latched_at=-1.0)
+            self.get_logger().info(f"reset: {response.message}")
+        else:
+            self.get_logger().warn(f"reset: {response.message}")
+        self.diag.publish(force=True)
+        return response
+
     def publish_hold(self, stamp_ns: int) -> None:
-        """Previous valid references with wheel speeds decayed and slips zeroed (or all zero)."""
+        """The safe hold of a sample that failed: counted, said, published."""
+        self.holds += 1
+        self.diag.values["safe_holds"] = self.holds
+        self.diag.progress_ns = stamp_ns
+        self.publish_hold_references(stamp_ns, stop=False, error=np.zeros(3))
+        self.diag.publish()
+
+    def publish_hold_references(self, stamp_ns: int, stop: bool, error) -> None:
+        """Previous valid references with wheel speeds decayed and slips zeroed (or all zero); with
+        ``stop`` marked as the latched stop's."""
         zero = np.zeros(4)
         hold = {name: zero for name in WHEEL_FIELDS}
         if self.last_valid is not None:
@@ -358,17 +442,13 @@ class DiaNode(Node):
         else:
             hold["fz"] = np.asarray(self.model.fz_static, dtype=float)
         self.last_valid = hold
-        self.holds += 1
-        self.diag.values["safe_holds"] = self.holds
-        self.diag.progress_ns = stamp_ns
         z3 = np.zeros(3)
-        self.pub_ref.send(stamp_ns, slip_compensation=False, friction_scale=self.dia.friction,
+        self.pub_ref.send(stamp_ns, slip_compensation=False, friction_scale=self.dia.friction, stop=stop,
                           **hold)
         self.pub_status.send(
-            stamp_ns, accel_reference=z3, accel_command=z3, tracking_error=z3, model_error=z3,
-            objective=0.0, iterations=0, converged=False, fallback_used=False, saturated=False,
-            achieved_fraction=np.zeros(3), safe_hold=True, solve_time_us=0.0)
-        self.diag.publish()
+            stamp_ns, accel_reference=z3, accel_command=z3, tracking_error=np.asarray(error, float),
+            model_error=z3, objective=0.0, iterations=0, converged=False, fallback_used=False, saturated=False,
+            achieved_fraction=np.zeros(3), safe_hold=not stop, stop_latched=stop, solve_time_us=0.0)
 
 
 def main(args=None):

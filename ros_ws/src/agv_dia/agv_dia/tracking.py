@@ -78,6 +78,15 @@ def rotate_to_path(theta: float, vec_xy) -> np.ndarray:
     return np.array([c * vec_xy[0] + s * vec_xy[1], -s * vec_xy[0] + c * vec_xy[1]])
 
 
+def tracking_error(theta: float, ref_pose, est_pose) -> np.ndarray:
+    """[e_p1, e_p2, e_psi]: the reference minus the estimate, the position in the path frame of
+    angle ``theta`` [m], the yaw wrapped to (-pi, pi] [rad]."""
+    err = np.empty(3)
+    err[:2] = rotate_to_path(theta, (ref_pose[0] - est_pose[0], ref_pose[1] - est_pose[1]))
+    err[2] = math.remainder(ref_pose[2] - est_pose[2], 2.0 * math.pi)
+    return err
+
+
 class TrackingController:
     def __init__(self, settings: TrackingSettings, envelope: ForceEnvelope, sample_time: float):
         self.settings = settings
@@ -112,9 +121,7 @@ class TrackingController:
         if preview is not None:
             a_ref[1] = rotate_to_path(theta, preview[:2])[1]
             a_ref[2] = preview[2]
-        err = np.empty(3)
-        err[:2] = rotate_to_path(theta, (ref_pose[0] - est_pose[0], ref_pose[1] - est_pose[1]))
-        err[2] = math.remainder(ref_pose[2] - est_pose[2], 2.0 * math.pi)
+        err = tracking_error(theta, ref_pose, est_pose)
         if not self.settings.closed_loop:
             u = a_ref.copy()
         else:

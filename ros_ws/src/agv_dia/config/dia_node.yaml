@@ -33,4 +33,7 @@
     input_timeout: 0.25                 # a reference whose estimate has not come within this (wall time) is answered with the safe hold [s]
     shed_late_samples: 0.0              # realtime: skip a sample whose inputs came more than this many sample periods later than the fastest delivery seen, so the next one is answered on time (never two in a row; 0: compute every sample, as lockstep must; scripts/agv run --mode realtime sets 1) [samples]
     shed_after_samples: 8               # realtime: the first samples, never shed nor used to learn the delivery delay: at least the vehicle side's lead-in (samples it steps as their answers come) [samples]
+    deviation_stop_position: 0.5        # latch a controlled stop when the estimate is this far from the reference point (0 = not watched) [m]
+    deviation_stop_yaw: 0.1745          # latch a controlled stop when the heading is this far off the reference (10 deg; 0 = not watched) [rad]
+    deviation_stop_persistence: 0.02    # a deviation beyond a limit this long latches the stop [s]
     reader_depth: 0                     # samples each loop subscription keeps (0: five seconds of samples, what lockstep needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the stale ones instead of working through a backlog)

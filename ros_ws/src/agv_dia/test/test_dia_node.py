@@ -251,3 +251,76 @@ def test_a_realtime_sample_that_came_late_is_shed_and_the_next_is_answered(monke
 
 def _with_clock(shed, arrival):
     return lambda stamp_ns, _now_ns: shed(stamp_ns, arrival["ns"])
+
+
+def _reset(h):
+    """/agv/dia/reset called over DDS: (success, message)."""
+    from std_srvs.srv import Trigger
+    client = h.probe.create_client(Trigger, topics.RESET_DEVIATION_STOP)
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    assert testing.spin_until(h.ex, future.done, 5.0)
+    return future.result().success, future.result().message
+
+
+def test_a_deviation_beyond_the_limit_latches_the_stop_until_a_reset_at_rest():
+    """Position limit 0.1 m, persistence one sample. The estimate 0.01 m behind: allocating. Then
+    0.3 m behind: that sample is answered with stop references (the servos' MODE_HOLD), said at
+    ERROR with the cause and the time. Back on the reference it stays stopped; a reset while the
+    estimate moves, or while the vehicle is 0.3 m off, is refused; at rest and on the reference it
+    is released, and the next sample is allocated again."""
+    h = NodeHarness(lambda ctx: DiaNode(context=ctx, parameter_overrides=[
+                        Parameter("deviation_stop_position", value=0.1),
+                        Parameter("deviation_stop_persistence", value=0.0)]),
+                    outputs={"wheel": (WheelReferences, topics.WHEEL_REFERENCES, qos.CONTROL),
+                             "status": (DiaStatus, topics.DIA_STATUS, qos.CONTROL),
+                             "diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)},
+                    inputs={"ref": (ReferenceState, topics.REFERENCE, qos.CONTROL),
+                            "est": (Odometry, topics.STATE_ESTIMATE, qos.CONTROL)})
+    try:
+        pubs, got, ex = (h.pubs["ref"], h.pubs["est"]), h.got, h.ex
+
+        def sample(k, behind, speed=5.0):
+            stamp = k * 2_500_000
+            ref = ReferenceState()
+            ref.header.stamp = ns_to_stamp(stamp)
+            x = 5.0 * k * 0.0025
+            ref.pose, ref.velocity, ref.acceleration = [x, 0.0, 0.0], [speed, 0.0, 0.0], [0.0, 0.0, 0.0]
+            ref.acceleration_preview = [0.0, 0.0, 0.0]
+            est = typed(testing.odometry(stamp, "world", "base_link", [x - behind, 0.0, 0.0], [speed, 0.0, 0.0]),
+                        Odometry)
+            n = len(got["wheel"])
+            pubs[1].publish(est)
+            pubs[0].publish(ref)
+            assert testing.spin_until(ex, lambda: len(got["wheel"]) > n and len(got["status"]) > n, 3.0)
+            return got["wheel"][-1], got["status"][-1]
+
+        for k in range(5):
+            wheel, status = sample(k, 0.01)
+            assert not wheel.stop and not status.stop_latched
+        wheel, status = sample(5, 0.3)
+        assert wheel.stop and status.stop_latched and not status.safe_hold
+        assert status.tracking_error[0] == pytest.approx(0.3, abs=1e-9)
+        assert np.all(np.isfinite(wheel.omega)) and np.allclose(wheel.kappa, 0.0)
+
+        def said():
+            return [st for d in got["diag"] for st in d.status
+                    if st.level == DiagnosticStatus.ERROR and "deviation stop latched" in st.message]
+        assert testing.spin_until(ex, lambda: bool(said()), 3.0)
+        values = {kv.key: kv.value for kv in said()[-1].values}
+        assert "position 0.300 m" in values["latched"] and float(values["latched_at"]) == pytest.approx(0.0125)
+        wheel, status = sample(6, 0.0)                       # on the reference again: still stopped
+        assert wheel.stop and status.stop_latched and h.node.holds == 0
+        done, why = _reset(h)
+        assert not done and "not at rest" in why
+        wheel, _ = sample(7, 0.3, speed=0.0)
+        done, why = _reset(h)
+        assert not done and "still position 0.300 m" in why
+        wheel, _ = sample(8, 0.0, speed=0.0)
+        assert wheel.stop
+        done, why = _reset(h)
+        assert done and "released" in why
+        wheel, status = sample(9, 0.0, speed=0.0)
+        assert not wheel.stop and not status.stop_latched and h.node.deviation.latches == 1
+    finally:
+        h.close()

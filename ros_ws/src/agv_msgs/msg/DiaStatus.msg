@@ -40,3 +40,6 @@ bool safe_hold
 
 # Wall-clock time of the allocation (objective + solver) [microseconds].
 float64 solve_time_us
+
+# True while the path-deviation stop is latched (the published references carry stop = true).
+bool stop_latched

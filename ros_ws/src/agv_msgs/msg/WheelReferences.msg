@@ -32,3 +32,8 @@ float64[4] friction_scale
 
 # False when slip compensation is off (delta = delta_ideal, kappa = 0).
 bool slip_compensation
+
+# True: the tracking controller has latched a controlled stop (the vehicle went beyond its
+# path-deviation limit, agv_dia.deviation). The servos answer with MODE_HOLD and the vehicle side
+# brakes to rest on its own; the latch holds until /agv/dia/reset releases it.
+bool stop

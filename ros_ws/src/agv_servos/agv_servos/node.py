@@ -4,6 +4,7 @@ Event-driven on matched (/agv/wheel_references, /agv/joint_states) pairs by stam
 /agv/actuator_command stamped with the joint-state stamp it answers and /agv/servos/status.
 A joint-state sample whose references have not come within ``reference_timeout`` (wall clock) is
 answered with a safe hold (wheels follow the rolling speed down to rest, steer held, MODE_HOLD);
+references that carry the tracking controller's latched stop (``stop``) are answered the same way;
 invalid references or joint states are rejected with a log line and a diagnostic and never reach
 the command.
 """
@@ -79,7 +80,7 @@ class ServoNode(Node):
         self.last_ref_ns = None
         self.last_command = None            # (stamp, fields) of the newest command sent
         self.rejected_stamps: set = set()   # stamps whose references were rejected before their joints came
-        self.counts = dict(commands=0, holds=0, resent=0, rejected_references=0, rejected_joint_states=0)
+        self.counts = dict(commands=0, holds=0, stops=0, resent=0, rejected_references=0, rejected_joint_states=0)
         self.create_timer(0.01, self.on_timer)
 
     REFERENCE_FIELDS = ("omega", "delta", "kappa", "alpha", "omega_dot", "fz")
@@ -111,6 +112,7 @@ class ServoNode(Node):
         if not all(lo <= v <= hi for v in scale.tolist()):
             raise MessageError(f"friction scale {scale.tolist()} outside [{lo}, {hi}]")
         out["friction_scale"] = scale
+        out["stop"] = bool(msg["stop"])
         return out
 
     def reject(self, counter: str, what: str, exc) -> None:
@@ -209,6 +211,7 @@ class ServoNode(Node):
         if retuned is not None:
             self.bank = retuned.continue_from(self.bank)
         hold = refs is None
+        stop = not hold and refs["stop"]
         if hold:
             out = self.bank.hold(joints["omega"], joints["delta"], joints["delta_rate"])
             self.counts["holds"] += 1
@@ -216,6 +219,14 @@ class ServoNode(Node):
                 self.get_logger().warn(f"no wheel references for t = {stamp * 1e-9:.4f} s within "
                                        f"{self.p['reference_timeout']} s: safe hold ({self.counts['holds']} so far)")
             self.diag.warn("safe hold: references stale", **self.counts)
+        elif stop:
+            # The tracking controller latched a controlled stop: the vehicle side brakes to rest on
+            # MODE_HOLD; the torques are the safe hold's (wheels to the rolling speed, steer held).
+            out = self.bank.hold(joints["omega"], joints["delta"], joints["delta_rate"])
+            self.counts["stops"] += 1
+            if self.counts["stops"] == 1:
+                self.get_logger().warn(f"stop references from t = {stamp * 1e-9:.4f} s on: MODE_HOLD to the vehicle")
+            self.diag.warn("stop: the tracking controller latched a controlled stop", **self.counts)
         else:
             out = self.bank.update(refs["omega"], refs["omega_dot"], refs["kappa"], refs["alpha"], refs["fz"],
                                    refs["delta"], joints["omega"], joints["delta"], joints["delta_rate"],
@@ -229,7 +240,7 @@ class ServoNode(Node):
         else:
             drive, steer = out.drive_torque, out.steer_torque
         self.last_command = (stamp, dict(drive_torque=drive, steer_torque=steer,
-                                         mode=ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN))
+                                         mode=ActuatorCommand.MODE_HOLD if hold or stop else ActuatorCommand.MODE_RUN))
         self.pub_cmd.send(stamp, **self.last_command[1])
         age = 0.0 if not hold or self.last_ref_ns is None else (stamp - self.last_ref_ns) * 1e-9
         self.pub_status.send(

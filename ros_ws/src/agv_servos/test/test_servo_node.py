@@ -108,6 +108,28 @@ def test_a_sample_offered_again_gets_the_same_command_again(graph):
     assert len(got["cmd"]) == 5 and node.counts["commands"] == 4
 
 
+def test_stop_references_are_answered_with_mode_hold_at_once(graph):
+    """References that carry the DIA's latched stop: the command of the same sample is MODE_HOLD
+    (the vehicle side brakes to rest) with the safe hold's torques: the wheels at 10 rad/s are
+    braked towards rest, not driven towards their 11 rad/s reference. Counted as stops, not as
+    safe holds."""
+    node, pubs, got, ex = graph
+    for k in range(3):
+        pubs["js"].publish(joint_state(k))
+        pubs["ref"].publish(references(k))
+        spin_for(ex, 0.02)
+    stop = references(3)
+    stop.stop = True
+    pubs["js"].publish(joint_state(3))
+    pubs["ref"].publish(stop)
+    assert testing.spin_until(ex, lambda: len(got["cmd"]) >= 4, 1.0)
+    cmd = got["cmd"][3]
+    assert cmd.header.stamp == stop.header.stamp and cmd.mode == ActuatorCommand.MODE_HOLD
+    assert np.all(np.isfinite(cmd.drive_torque)) and np.all(np.asarray(cmd.drive_torque) <= 1e-9)
+    assert node.counts["stops"] == 1 and node.counts["holds"] == 0 and node.diag.values["safe_holds"] == 0
+    assert got["cmd"][2].mode == ActuatorCommand.MODE_RUN
+
+
 def test_stale_references_trigger_a_hold_within_one_timeout(graph):
     node, pubs, got, ex = graph
     pubs["js"].publish(joint_state(0))
