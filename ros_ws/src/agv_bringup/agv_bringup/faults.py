@@ -211,6 +211,7 @@ class FaultCase:
     action: object = None
     expect_failure: str = ""          # a fragment the run's error must contain ("" = the run must be clean)
     duration: float = 0.0
+    overrides: dict = field(default_factory=dict)   # {node: {parameter: value}} for this case
 
 
 @dataclass
@@ -310,7 +311,9 @@ def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
     # Lockstep starts only once the injector listens to /clock too (the trajectory, the recorder and
     # it): an injector whose discovery was slow (a loaded host) otherwise saw no clock before the
     # run ended, and the case failed as "never injected".
-    overrides = {"plant_sim_node": {"min_clock_subscribers": 3}} if case.mode == "lockstep" else {}
+    overrides = {node: dict(values) for node, values in case.overrides.items()}
+    if case.mode == "lockstep":
+        overrides.setdefault("plant_sim_node", {})["min_clock_subscribers"] = 3
     opts = RunOptions(manoeuvre=case.manoeuvre, mode=case.mode, bag=str(bag), run_dir=str(work / f"{case.name}_run"),
                       force=True, quiet=True, duration=case.duration, overrides=overrides)
     run = GraphRun(opts, root)
@@ -386,6 +389,7 @@ def standard_cases() -> list:
         FaultCase("flood_10000_joint_states", action=flood_joint_states(10000)),
         FaultCase("kill_recorder", action=send_signal("recorder_node", K), expect_failure="node 'recorder_node' died"),
         FaultCase("pause_estimator_0.8s", action=pause("estimator_node", 0.8)),
+        FaultCase("pause_recorder_0.6s", action=pause("recorder_node", 0.6)),
     ]
 
 

@@ -47,7 +47,8 @@ def series_from_bag(path) -> dict:
                                   *(float(v) for v in msg.axle_mu_scale_std))
         elif topic == "/agv/dia/status":
             out["dia"][t] = (np.array(msg.model_error), np.array(msg.accel_reference), msg.solve_time_us,
-                             np.array(msg.tracking_error), msg.fallback_used, msg.safe_hold, msg.saturated)
+                             np.array(msg.tracking_error), msg.fallback_used, msg.safe_hold, msg.saturated,
+                             bool(getattr(msg, "stop_latched", False)))     # (a bag from before the field)
         elif topic == "/agv/wheel_references":
             out["wheel"][t] = (np.array(msg.kappa), np.array(msg.alpha), np.array(msg.delta))
         elif topic == "/clock":
@@ -77,6 +78,7 @@ def aligned(series: dict):
     log["fallback"] = np.array([series["dia"][s][4] for s in ds], bool)
     log["safe_hold"] = np.array([series["dia"][s][5] for s in ds], bool)
     log["saturated"] = np.array([series["dia"][s][6] for s in ds], bool)
+    log["stop_latched"] = np.array([series["dia"][s][7] for s in ds], bool)
     return log
 
 
@@ -172,11 +174,20 @@ def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict
             out["dia_model_error_pct_unsaturated"] = [
                 float(v) for v in 100 * np.abs(log["model_error"][free]).max(axis=0) / ref]
             out["dia_saturated_pct"] = float(100 * np.mean(log["saturated"]))
-        out["dia_solve_us_p50"] = float(np.median(log["solve_us"]))
-        out["dia_solve_us_p99"] = float(np.percentile(log["solve_us"], 99))
+        # the samples the DIA solved: a safe hold or a latched stop is answered without a solve
+        unsolved = np.zeros(len(log["solve_us"]), bool)
+        for key in ("safe_hold", "stop_latched"):
+            if key in log:
+                unsolved |= log[key]
+        solved = log["solve_us"][~unsolved]
+        solved = solved if len(solved) else np.zeros(1)
+        out["dia_solve_us_p50"] = float(np.median(solved))
+        out["dia_solve_us_p99"] = float(np.percentile(solved, 99))
         out["dia_fallback_pct"] = float(100 * np.mean(log["fallback"]))
         if "safe_hold" in log:
             out["dia_safe_hold_samples"] = int(np.sum(log["safe_hold"]))
+        if "stop_latched" in log:
+            out["dia_stop_samples"] = int(np.sum(log["stop_latched"]))
     if "est_pose" in log and len(log["est_pose"]):
         truth = log.get("est_truth_pose", log["truth_pose"])
         e = np.hypot(*(log["est_pose"][:, :2] - truth[:, :2]).T)

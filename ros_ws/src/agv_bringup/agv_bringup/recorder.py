@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
 
 from agv_common import qos, topics, wire
 from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
@@ -54,6 +55,8 @@ PARAMS = (
     ParamSpec("topics", [""], "record only these topics ([''] = every topic of the contract)"),
     ParamSpec("discover", True, "also record /agv topics that are not in the contract (and, with topics, "
               "the listed ones of other types once they appear)"),
+    ParamSpec("progress_step", 0.01, "report on /agv/recorder/progress each time the newest stamp received on "
+              "every loop topic has moved this far (the lockstep simulator paces itself by it)", "s", 0.0, 10.0),
     ParamSpec("flush_period", 0.5, "hand a chunk to the file at least this often", "s", 0.05, 10.0),
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML with the loop's sample rate ('' = "
               "agv_vehicle's ats_agv.yaml)"),
@@ -122,6 +125,11 @@ class RecorderNode(Node):
         self.create_timer(p["metadata_period"], self.bag.write_metadata)
         self.create_timer(p["status_period"], self.on_status)
         self.create_timer(p["flush_period"], self.bag.flush)
+        self.pub_progress = wire.WirePublisher(self, Clock, topics.RECORDER_PROGRESS, qos.CLOCK)
+        self.progress_encoder = wire.ClockEncoder()
+        self.loop_period_ns = int(1e9 / self.sample_rate)
+        self.progress_step_ns = int(round(p["progress_step"] * 1e9))
+        self.next_report_ns = 0          # report once every loop topic has a stamp at least this new
         if p["discover"] or any(t not in self.stats for t in self.only):
             self.create_timer(1.0, self.discover)
         self.get_logger().info(f"recording {len(self.stats)} topics to {self.bag.path}")
@@ -138,7 +146,7 @@ class RecorderNode(Node):
     def discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
             wanted = topic in self.only if self.only else self.p["discover"] and topic.startswith("/agv/")
-            if wanted and topic not in self.stats and len(types) == 1:
+            if wanted and topic not in self.stats and topic != topics.RECORDER_PROGRESS and len(types) == 1:
                 try:
                     self.subscribe(topic, types[0], 0.0)
                     self.get_logger().info(f"recording discovered topic {topic} ({types[0]})")
@@ -154,12 +162,27 @@ class RecorderNode(Node):
                 self.get_logger().warn(f"{topic}: {self.window.describe(stamp, reason)}: "
                                        f"recorded at {self.newest_ns * 1e-9:.4f} s ({self.bad_stamps} so far)")
             stamp = None
-        self.stats[topic].add(stamp)
+        stats = self.stats[topic]
+        stats.add(stamp)
         if stamp is not None:
             self.newest_ns = max(self.newest_ns, stamp)
+            if stamp >= self.next_report_ns and stats.period_ns == self.loop_period_ns:
+                self.report_progress()
         # One timeline: an unstamped message (and /diagnostics, stamped with its node's wall clock)
         # is logged at the newest stamp seen so far (0 before the first).
         self.bag.write(topic, stamp if stamp is not None else self.newest_ns, data)
+
+    def received_up_to(self) -> int | None:
+        """The newest stamp received on every loop topic that has had a message (None: none yet)."""
+        lasts = [s.last for s in self.stats.values() if s.period_ns == self.loop_period_ns and s.last is not None]
+        return min(lasts) if lasts else None
+
+    def report_progress(self) -> None:
+        """Publish how far every loop topic has been received, each ``progress_step`` of stamps."""
+        received = self.received_up_to()
+        if received is not None and received >= self.next_report_ns:
+            self.next_report_ns = received + self.progress_step_ns
+            self.pub_progress.publish_bytes(self.progress_encoder.encode(received))
 
     def on_status(self) -> None:
         """The recording's progress: ``stamped`` (messages received on every topic but

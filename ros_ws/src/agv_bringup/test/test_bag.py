@@ -24,7 +24,7 @@ def write_bag(path: Path, n=2000):
                   accel_reference=np.array([k, 0.5, 0.25]), accel_command=np.zeros(3),
                   tracking_error=np.zeros(3), model_error=np.array([0.0, 0.0, float(k)]), objective=float(k),
                   iterations=k % 7, converged=True, fallback_used=bool(k % 2), saturated=False,
-                  achieved_fraction=np.ones(3), safe_hold=False, solve_time_us=123.0)
+                  achieved_fraction=np.ones(3), safe_hold=False, stop_latched=False, solve_time_us=123.0)
         data = store.serialize_cdr(msg, "agv_msgs/msg/DiaStatus")
         assert header_stamp_ns(data) == k * 2_500_000
         w.write("/agv/dia/status", k * 2_500_000, data)

@@ -106,3 +106,26 @@ def test_a_stopped_dia_is_named_within_two_seconds(tmp_path):
                              expect_failure="dia_node is not responding"), ROOT, tmp_path)
     assert out.passed, out
     assert out.detect_s <= 2.0, out.detect_s
+
+
+def plant_recorder_waits(bag) -> int:
+    from agv_bringup.bag import read_bag
+    waits = 0
+    for topic, _, _, msg in read_bag(bag):
+        if topic == "/diagnostics":
+            for st in msg.status:
+                values = {kv.key: kv.value for kv in st.values}
+                if st.name == "agv_plant_sim" and "recorder_waits" in values:
+                    waits = max(waits, int(values["recorder_waits"]))
+    return waits
+
+
+def test_a_recorder_that_stalls_holds_lockstep_and_the_bag_loses_nothing(tmp_path):
+    """The recorder stopped for 0.6 s (SIGSTOP, then SIGCONT) in a lockstep lane change: the
+    simulator holds its next sample while the recorder is more than 0.05 s behind, so nothing
+    overflows the recorder's shared-memory port, and the run completes with every sample in the
+    bag. (With the window off, such a stall cost samples: measured in the commit that added it.)"""
+    from agv_bringup.faults import FaultCase, pause, run_case
+    out = run_case(FaultCase("pause_recorder", action=pause("recorder_node", 0.6)), ROOT, tmp_path)
+    assert out.passed and out.missing == 0, out
+    assert plant_recorder_waits(tmp_path / "pause_recorder_bag") >= 1

@@ -22,6 +22,7 @@ START_SIM = "/agv/sim/start"
 START_BRIDGE = "/agv/bridge/start"
 RESET_BRIDGE = "/agv/bridge/reset"
 RESET_DEVIATION_STOP = "/agv/dia/reset"
+RECORDER_PROGRESS = "/agv/recorder/progress"
 
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"

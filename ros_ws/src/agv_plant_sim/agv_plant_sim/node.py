@@ -26,6 +26,7 @@ from std_srvs.srv import Trigger
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array
 from agv_common.latency import LatencyRecorder, SampleTimeline
+from agv_common.pacing import RecorderPacer
 from agv_common.wheels import JOINT_NAMES
 from agv_common.node import (READER_DEPTH, Diagnostics, LiveParameters, ParamSpec, Throttle,
                              declare_params, run_node)
@@ -63,6 +64,9 @@ PARAMS = (
               "down to mu 0.3)", "m/s^2", 0.1, 10.0),
     ParamSpec("command_window_samples", 40, "realtime: commands stamped further back than this are "
               "refused", "", 1, 100000),
+    ParamSpec("recorder_window", 0.05, "lockstep: hold a sample while it is this far ahead of what the recorder "
+              "reports received on every loop topic (further behind, its shared-memory port overflows and the "
+              "repair comes late or never); 0 = never wait", "s", 0.0, 0.9),
     ParamSpec("min_clock_subscribers", 1, "lockstep starts when this many nodes listen to /clock", "", 0, 100),
     ParamSpec("autostart", True, "start lockstep by itself (false: wait for the start service)"),
     ParamSpec("end_time", 0.0, "stop stepping at this simulated time (0 = never)", "s", 0.0, 1e6),
@@ -119,6 +123,12 @@ class PlantSimNode(Node):
         gn, an, mn, myn = p["gyro_noise"], p["accel_noise"], p["magnet_noise"], p["magnet_yaw_noise"]
         self.sensor_variances = (gn * gn, an * an, np.diag([mn * mn, mn * mn, myn * myn]))
         self.create_service(ResetPlant, topics.RESET_PLANT, self.on_reset)
+        self.pacer = RecorderPacer(p["recorder_window"], give_up_s=1.0)
+        self.held_for_recorder = False          # lockstep: sample k stepped, not yet published
+        if p["time_mode"] == "lockstep" and p["recorder_window"] > 0.0:
+            wire.subscribe_decoded(self, Clock, topics.RECORDER_PROGRESS, self.on_recorder_progress, qos.CLOCK,
+                                   lambda exc: self.get_logger().warn(f"recorder progress rejected: {exc}",
+                                                                      throttle_duration_sec=1.0))
         self.create_service(Trigger, topics.START_SIM, self.on_start)
         self.start_requested = p["autostart"]
         self.k = 0
@@ -227,7 +237,25 @@ class PlantSimNode(Node):
         self.advance()
         if self.finished():
             return
+        self.publish_paced()
+
+    def publish_paced(self) -> None:
+        """Lockstep: publish sample k unless the recorder is too far behind it; then it goes out
+        with the recorder's next report (or the watchdog's check)."""
+        if self.pacer.hold(self.k * self.dt_ns, time.monotonic()):
+            self.held_for_recorder = True
+            self.waiting_since = None        # not waiting for a command: nothing is offered yet
+            return
+        if self.held_for_recorder and self.pacer.gave_up:
+            self.get_logger().error(f"the recorder reported no progress for {self.pacer.give_up_s} s: "
+                                    "going on without waiting for it (the bag may lose samples)")
+        self.held_for_recorder = False
         self.publish_sample()
+
+    def on_recorder_progress(self, msg) -> None:
+        self.pacer.report(msg.stamp_ns)
+        if self.held_for_recorder:
+            self.publish_paced()
 
     def refuse_stamp(self, stamp: int, key: str, what: str) -> None:
         self.counts[key] += 1
@@ -336,7 +364,12 @@ class PlantSimNode(Node):
 
     # --- timers ----------------------------------------------------------------------------------
     def on_watchdog(self) -> None:
-        self.diag.values.update(self.counts)
+        if self.held_for_recorder:
+            self.publish_paced()              # the recorder may have stopped reporting
+            if self.held_for_recorder:
+                self.diag.warn("holding the next sample for the recorder", **self.counts)
+        self.diag.values.update(self.counts, recorder_waits=self.pacer.waits,
+                                recorder_waited_s=round(self.pacer.waited_s, 3))
         self.diag.values["sim_time"] = self.k * self.dt_ns * 1e-9
         self.diag.publish()                 # at most 1 Hz: the counters stay visible while waiting
         if self.lockstep and not self.started:

@@ -14,6 +14,7 @@
     command_timeout_samples: 4          # realtime: a command answering a sample older than this many samples is stale: controlled stop
     stop_deceleration: 3.0              # deceleration of the controlled stop (within the tyres' envelope down to mu 0.3) [m/s^2]
     command_window_samples: 40          # realtime: commands stamped further back than this are refused
+    recorder_window: 0.05               # lockstep: hold a sample while it is this far ahead of what the recorder reports received on every loop topic (further behind, its shared-memory port overflows and the repair comes late or never); 0 = never wait [s]
     min_clock_subscribers: 1            # lockstep starts when this many nodes listen to /clock
     autostart: true                     # start lockstep by itself (false: wait for the start service)
     end_time: 0.0                       # stop stepping at this simulated time (0 = never) [s]
