@@ -50,11 +50,14 @@ GRAPH = (
 CHAIN = ("plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "servo_node")
 # --plant bridge: the hardware bridge in the simulator's place, the vehicle emulator behind it on
 # the CAN bus (outside the topic chain: it answers the bridge's SYNC, not a topic). The emulator is
-# the vehicle, so it is on the critical path: at the chain's priority, on the bridge's CPU (SYNC and
-# answers pass between the two without waking the other CPU; each waits while the other works).
+# the vehicle, so it is on the critical path: at the chain's priority, on the other CPU than the
+# bridge's. On the bridge's CPU the two took 73-78 % of it and every frame waited for the other's
+# work: SYNC to command p50 1.63-1.81 ms and 0.85-10.8 % late in 4 realtime J-turns, against
+# 1.22-1.29 ms and 0.04-0.20 % on the chain's CPU (4 runs, alternating; the bridge decodes a drive's
+# answer while the emulator sends the next).
 BRIDGE_PLANT = (
     NodeSpec("vehicle_emulator", "agv_hw_bridge", "vehicle_emulator", "agv_hw_bridge.emulator_node",
-             "agv_vehicle_emulator", CHAIN_PRIORITY, 0),
+             "agv_vehicle_emulator", CHAIN_PRIORITY, 1),
     NodeSpec("hw_bridge_node", "agv_hw_bridge", "hw_bridge_node", "agv_hw_bridge.node", "agv_hw_bridge",
              CHAIN_PRIORITY, 0),
 )
