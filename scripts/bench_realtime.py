@@ -7,6 +7,7 @@ For each run it prints what the simulator counted and measured:
 - the command latency, from a sample's sensors going out to its command coming back, p50 / p99 /
   max;
 - the DIA solve time p99 (from the bag);
+- the safe holds the nodes counted (the goal: none, at the start or later);
 - the host's steal time;
 - the machine's own wake-up lateness during the run (agv_bringup.jitter: a probe per CPU above
   the chain's priority, waking every millisecond), so a late sample can be told from a stalled
@@ -76,6 +77,7 @@ def one_run(tmp: Path, k: int, **options) -> dict:
     return dict(metrics.realtime_samples(c), p50=c.get("command_latency_p50_us", -1),
                 p99=c.get("command_latency_p99_us", -1), max=c.get("command_latency_max_us", -1), dia_p99=figures.get("dia_solve_us_p99", float("nan")),
                 position=figures["max_position_error_m"], steal=100.0 * result["steal"], machine=probes.summary(),
+                holds=sum(result["safe_holds"].values()),
                 timing=timing if timing.exists() else None)
 
 
@@ -113,7 +115,8 @@ def main() -> int:
                 print(f"{name}, run {attempt}/{REPEATS}: late / missing / skipped {r['late']} / {r['missing']} / "
                       f"{r['skipped']} of {r['steps']} ({r['off_pct']:.2f} %); command latency p50 / p99 / max "
                       f"{r['p50']} / {r['p99']} / {r['max']} us; DIA solve p99 {r['dia_p99']:.0f} us; "
-                      f"max position error {1000 * r['position']:.1f} mm; host steal {r['steal']:.0f} %", flush=True)
+                      f"max position error {1000 * r['position']:.1f} mm; safe holds {r['holds']}; "
+                      f"host steal {r['steal']:.0f} %", flush=True)
                 print(f"    the machine's own wake-ups meanwhile: {r['machine']}", flush=True)
                 print(f"    {episodes_line(r['timing'])}", flush=True)
                 if plots is not None and r["timing"] is not None:
