@@ -119,6 +119,16 @@ OFF_PATH_M = 0.5             # a run whose vehicle went further from its path co
                              # DIA's default deviation_stop_position: a run with the stop set off still says it)
 
 
+def vehicle_side_losses(plant_counts: dict) -> str:
+    """What the vehicle side did not publish, as the bag's missing row says it."""
+    parts = []
+    if int(plant_counts.get("missing_magnet", 0)):
+        parts.append("magnet-grid fixes lost on the CAN bus")
+    if int(plant_counts.get("unpublished", 0)):
+        parts.append(f"{plant_counts['unpublished']} samples stepped on a late realtime tick (counted late)")
+    return ", ".join(parts)
+
+
 def run_and_report(opts, title="run", plot_failed_timing=False):
     """Run the graph and print its summary; returns (result, figures, problems): ``problems`` lists
     what went wrong in a run that completed (safe holds, samples missing in the bag). With
@@ -152,10 +162,11 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
         figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
         rep = metrics.recorder_report(result["bag"])
         received = sum(r["received"] for r in rep.values())
-        unexplained, on_bus = metrics.bag_losses(rep, result.get("plant_counts", {}) if opts.plant == "bridge" else {})
-        missing = unexplained + on_bus
+        plant_counts = result.get("plant_counts", {})
+        unexplained, never_published = metrics.bag_losses(rep, plant_counts)
+        missing = unexplained + never_published
         if unexplained:
-            problems.append(f"{unexplained} samples missing in the bag (unpublished or lost)")
+            problems.append(f"{unexplained} samples missing in the bag (lost, or not published by a node)")
         if figures["max_cross_track_error_m"] > OFF_PATH_M:
             problems.append(f"the vehicle went {figures['max_cross_track_error_m']:.2f} m off its path "
                             f"(more than {OFF_PATH_M} m)")
@@ -173,7 +184,8 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
                  ("DIA solve time p50 / p99", f"{figures.get('dia_solve_us_p50', 0):.0f} / {figures.get('dia_solve_us_p99', 0):.0f} us"),
                  ("estimator RMS position error", f"{100 * figures.get('estimate_rms_position_error_m', 0):.2f} cm"),
                  ("recorded messages (missing)", f"{received} ({missing}"
-                  + (f"; {on_bus} magnet-grid fixes lost on the CAN bus)" if on_bus else ")")),
+                  + (f"; {never_published} never published: {vehicle_side_losses(plant_counts)})"
+                     if never_published else ")")),
                  ("bag", result["bag"])]
     rows.append(("run folder (logs, params)", result["run_dir"]))
     if opts.plant == "bridge":

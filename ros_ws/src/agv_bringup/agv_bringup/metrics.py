@@ -206,13 +206,23 @@ def realtime_samples(counts: dict) -> dict:
 
 
 def bag_losses(report: dict, plant_counts: dict) -> tuple:
-    """(messages missing in the bag that nothing accounts for, those the hardware bridge never
-    published because a sensor frame was lost on the bus): the magnet-grid fixes the bridge counted
-    as incomplete are a loss of the vehicle's bus, counted there, not of the recording."""
-    missing = sum(int(r["missing"]) for r in report.values())
+    """(messages missing in the bag that nothing accounts for, those the vehicle side never
+    published). Not the recording's losses:
+    - the magnet-grid fixes the hardware bridge counted as incomplete (a loss of the vehicle's bus,
+      counted there);
+    - the samples the realtime simulator stepped on a late tick without publishing them
+      (``unpublished``: every topic of the sample misses them; they are counted late, in the
+      realtime figures)."""
     magnet = int(report.get(topics.MAGNET_GRID, {}).get("missing", 0))
     on_bus = min(magnet, int(plant_counts.get("missing_magnet", 0)))
-    return missing - on_bus, on_bus
+    unpublished = int(plant_counts.get("unpublished", 0))
+    missing, never_published = 0, on_bus
+    for topic, r in report.items():
+        m = int(r["missing"]) - (on_bus if topic == topics.MAGNET_GRID else 0)
+        skipped = min(m, unpublished)
+        missing += m - skipped
+        never_published += skipped
+    return missing, never_published
 
 
 def recorder_report(bag: str | Path) -> dict:

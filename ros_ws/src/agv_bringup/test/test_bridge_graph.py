@@ -69,3 +69,30 @@ def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_r
             if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:     # not in its first heartbeats
                 last = float(values["last_torque_t"])
     assert last is not None and 0.9 < last < 1.0, last
+
+
+def test_a_deviation_stop_reaches_the_drives_as_a_quick_stop(tmp_path):
+    """The DIA's path-deviation stop with the bridge in the simulator's place: the servos' MODE_HOLD
+    becomes a CiA 402 quick stop on the bus. The lane change starts at 6.1 m/s, and a yaw limit of
+    0.03 deg trips on its first samples (the estimate starts about 0.1 deg off). The last RPDO with
+    a non-zero target torque answered the sample before the latch, and the vehicle is at rest
+    within its stop (at the drives' quick-stop ramp of 3 m/s^2)."""
+    result = run(tmp_path, "deviation", duration=4.0, plant="bridge",
+                 overrides={"dia_node": {"deviation_stop_position": 0.0, "deviation_stop_yaw": math.radians(0.03),
+                                         "deviation_stop_persistence": 0.0}})
+    latched = result["latched_stop"]
+    assert latched and latched.startswith("dia_node: latched stop: tracking deviation: yaw"), latched
+    at_s = float(latched.rsplit("detected at t = ", 1)[1].split(" s")[0])
+    speeds = truth(result["bag"])
+    speed_at = speeds[int(round(at_s * 400)) * 2_500_000][2]
+    assert speed_at > 1.0, (at_s, speed_at)                          # at speed, not at the start
+    last = None
+    for _, _, _, msg in read_bag(result["bag"], topics={"/diagnostics"}):
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:
+                last = float(values["last_torque_t"])
+    assert last is not None and at_s - 0.0025 - 1e-9 <= last < at_s, (last, at_s)
+    rest = at_s + speed_at / 3.0 + 0.5                                # the drives' quick-stop ramp, 3 m/s^2
+    if rest < 4.0:
+        assert max(v[2] for t, v in speeds.items() if t >= rest * 1e9) < 0.05

@@ -85,6 +85,20 @@ def test_magnet_fixes_lost_on_the_bus_are_not_recording_losses():
     assert bag_losses(report, dict(missing_magnet=13)) == (2, 13)
 
 
+def test_samples_a_late_realtime_tick_stepped_unpublished_are_not_recording_losses():
+    """A realtime tick one period late steps two samples and publishes the newer: the sample in
+    between misses on every topic of the sample (the simulator counts it, and it is counted late);
+    a gap beyond that is still the recording's."""
+    from agv_bringup.metrics import bag_losses
+    topics = ("/clock", "/agv/imu", "/agv/joint_states", "/agv/state_estimate", "/agv/actuator_command")
+    report = {t: dict(received=4470, missing=1) for t in topics}
+    report["/agv/reference"] = dict(received=4472, missing=0)
+    assert bag_losses(report, dict(unpublished=1)) == (0, 5)
+    assert bag_losses(report, {}) == (5, 0)
+    report["/agv/imu"]["missing"] = 3
+    assert bag_losses(report, dict(unpublished=1)) == (2, 5)
+
+
 @pytest.mark.parametrize("argv, layout", [
     (["j_turn"], "chain"),                                      # the default: the chain in one process
     (["j_turn", "--mode", "realtime"], "chain"),

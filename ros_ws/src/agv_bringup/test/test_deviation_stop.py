@@ -57,7 +57,7 @@ def test_a_deviation_beyond_the_limit_stops_the_vehicle_and_fails_the_run(tmp_pa
     assert code == 3, err
     last = err[-1]
     assert "COMPLETED WITH FAULTS" in last and "dia_node: latched stop: tracking deviation" in last, last
-    assert f"(limit {LIMIT_DEG:.1f} deg)" in last, last
+    assert f"(limit {LIMIT_DEG:.3g} deg)" in last, last
     latched_at = float(re.search(r"detected at t = ([0-9.]+) s", last).group(1))
     commands, status, truth = bag_after_the_latch(bag)
     # Every sample from the latch on is a stop, every one before it was not (the latch holds).

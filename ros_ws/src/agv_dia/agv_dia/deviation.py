@@ -82,7 +82,7 @@ class DeviationStop:
         if lim.position > 0.0 and d.position > lim.position:
             return f"position {d.position:.3f} m off the reference (limit {lim.position:.3f} m)"
         if lim.yaw > 0.0 and d.yaw > lim.yaw:
-            return f"yaw {math.degrees(d.yaw):.1f} deg off the reference (limit {math.degrees(lim.yaw):.1f} deg)"
+            return f"yaw {math.degrees(d.yaw):.3g} deg off the reference (limit {math.degrees(lim.yaw):.3g} deg)"
         return None
 
     def update(self, stamp_ns: int, tracking_error) -> bool:

@@ -48,7 +48,7 @@ def test_the_yaw_limit_acts_on_the_wrapped_heading_error():
     spun = tracking_error(0.0, (0.0, 0.0, 0.0), (0.0, 0.0, math.radians(-12.0)))
     for k in range(50, 58):
         stop.update(ns(k), spun)
-    assert stop.latched and "yaw 12.0 deg off the reference (limit 10.0 deg)" in stop.cause
+    assert stop.latched and "yaw 12 deg off the reference (limit 10 deg)" in stop.cause
 
 
 def test_the_tracking_error_is_the_position_in_the_path_frame():

@@ -139,7 +139,7 @@ class PlantSimNode(Node):
         self.last_valid_stamp = None        # stamp of the sample the last valid command answered
         self.hold_mode = False
         self.counts = dict(steps=0, rejected=0, past=0, future=0, late=0, missing=0, timeouts=0,
-                           overruns=0, republished=0, stops=0)
+                           overruns=0, republished=0, stops=0, unpublished=0)
         self.stopping = False
         self.stop_reason: str | None = None     # why the vehicle is being stopped (said once)
         self.grid = RealtimeGrid(params.control.sample_time)   # realtime: the wall-clock grid
@@ -426,6 +426,9 @@ class PlantSimNode(Node):
                                        f"{steps} catch-up steps: skipped ({self.counts['overruns']} so far)")
             self.grid.anchor(now, self.k - 1)
         if steps:
+            # the samples stepped on the way (a late tick) were never published: no sensors, no
+            # command, nothing in the bag for them (each is counted late above)
+            self.counts["unpublished"] += steps - 1
             self.publish_sample()
 
     def lead_in_answered(self) -> None:

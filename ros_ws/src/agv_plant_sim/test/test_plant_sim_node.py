@@ -157,8 +157,9 @@ def command_for(k: int, dt_ns: int, torque: float = 1.0):
 
 
 def test_realtime_mode_keeps_wall_time_on_late_ticks():
-    """A late timer tick steps the samples the wall clock asks for (catch-up, zero-order hold);
-    beyond MAX_CATCH_UP the rest are counted as overruns and the clock is re-anchored."""
+    """A late timer tick steps the samples the wall clock asks for (catch-up, zero-order hold)
+    and publishes the newest (the ones in between are counted unpublished); beyond MAX_CATCH_UP the
+    rest are counted as overruns and the clock is re-anchored."""
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
     try:
@@ -170,10 +171,12 @@ def test_realtime_mode_keeps_wall_time_on_late_ticks():
         sim.on_realtime_tick()                      # no answer within command_timeout: the clock starts
         assert sim.k == 1 and sim.started
         time.sleep(4.5 * dt)
-        k0, before = sim.k, time.monotonic()
+        k0, before, unpublished = sim.k, time.monotonic(), sim.counts["unpublished"]
         sim.on_realtime_tick()                      # late by a few samples: caught up
         due = sim.grid.due(before)
         assert sim.k >= min(due, k0 + sim.MAX_CATCH_UP) >= 5
+        # only the newest of them was published: the ones stepped on the way are counted
+        assert sim.counts["unpublished"] - unpublished == sim.k - k0 - 1 >= 3
         time.sleep(40 * dt)
         k0, before = sim.k, time.monotonic()
         behind = sim.grid.due(before) - k0
