@@ -416,13 +416,18 @@ class DiaNode(Node):
             self.tracking.reset()
             self.diag.ok(f"deviation stop released: {cause}", latched="", latched_at=-1.0)
             self.get_logger().info(f"reset: {response.message}")
-        else:
+        elif cause is not None:
             self.get_logger().warn(f"reset: {response.message}")
         self.diag.publish(force=True)
         return response
 
     def publish_hold(self, stamp_ns: int) -> None:
-        """The safe hold of a sample that failed: counted, said, published."""
+        """The safe hold of a sample that failed: counted, said, published. While the deviation
+        stop is latched, the stop's references instead (an estimate that did not come must not
+        release the vehicle side from its stop for a sample)."""
+        if self.deviation.latched:
+            self.publish_stop(stamp_ns, self.rest_check[0])
+            return
         self.holds += 1
         self.diag.values["safe_holds"] = self.holds
         self.diag.progress_ns = stamp_ns

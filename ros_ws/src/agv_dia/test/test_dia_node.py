@@ -289,11 +289,13 @@ def test_a_deviation_beyond_the_limit_latches_the_stop_until_a_reset_at_rest():
             ref.acceleration_preview = [0.0, 0.0, 0.0]
             est = typed(testing.odometry(stamp, "world", "base_link", [x - behind, 0.0, 0.0], [speed, 0.0, 0.0]),
                         Odometry)
-            n = len(got["wheel"])
             pubs[1].publish(est)
             pubs[0].publish(ref)
-            assert testing.spin_until(ex, lambda: len(got["wheel"]) > n and len(got["status"]) > n, 3.0)
-            return got["wheel"][-1], got["status"][-1]
+
+            def answer(key):
+                return [m for m in got[key] if m.header.stamp.nanosec == stamp]
+            assert testing.spin_until(ex, lambda: answer("wheel") and answer("status"), 3.0)
+            return answer("wheel")[-1], answer("status")[-1]
 
         for k in range(5):
             wheel, status = sample(k, 0.01)
@@ -311,16 +313,26 @@ def test_a_deviation_beyond_the_limit_latches_the_stop_until_a_reset_at_rest():
         assert "position 0.300 m" in values["latched"] and float(values["latched_at"]) == pytest.approx(0.0125)
         wheel, status = sample(6, 0.0)                       # on the reference again: still stopped
         assert wheel.stop and status.stop_latched and h.node.holds == 0
+        # A reference whose estimate never comes (while the next one does): answered with the stop,
+        # not with a safe hold that the servos would send as MODE_RUN.
+        for k in (7, 8):
+            ref = ReferenceState()
+            ref.header.stamp = ns_to_stamp(k * 2_500_000)
+            ref.pose, ref.velocity = [5.0 * k * 0.0025, 0.0, 0.0], [5.0, 0.0, 0.0]
+            pubs[0].publish(ref)
+        assert testing.spin_until(ex, lambda: any(w.header.stamp.nanosec == 7 * 2_500_000 for w in got["wheel"]), 3.0)
+        stale = [w for w in got["wheel"] if w.header.stamp.nanosec == 7 * 2_500_000][-1]
+        assert stale.stop and h.node.holds == 0 and h.node.stale == 1
         done, why = _reset(h)
         assert not done and "not at rest" in why
-        wheel, _ = sample(7, 0.3, speed=0.0)
+        wheel, _ = sample(9, 0.3, speed=0.0)
         done, why = _reset(h)
         assert not done and "still position 0.300 m" in why
-        wheel, _ = sample(8, 0.0, speed=0.0)
+        wheel, _ = sample(10, 0.0, speed=0.0)
         assert wheel.stop
         done, why = _reset(h)
         assert done and "released" in why
-        wheel, status = sample(9, 0.0, speed=0.0)
+        wheel, status = sample(11, 0.0, speed=0.0)
         assert not wheel.stop and not status.stop_latched and h.node.deviation.latches == 1
     finally:
         h.close()
