@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, field
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3
+HOLDS_ENDED_S = 0.6     # a safe-hold counter that has not risen this long (over two 4 Hz heartbeats): ended
 
 
 @dataclass
@@ -35,6 +36,7 @@ class NodeHealth:
     values: dict = field(default_factory=dict)
     holds: int = 0
     holds_since: float | None = None   # wall time the current run of safe holds began
+    holds_rose: float | None = None    # wall time the safe-hold counter last rose
 
     def progress(self) -> float | None:
         try:
@@ -118,7 +120,10 @@ class LivenessMonitor:
         holds = int(float(values.get("safe_holds", h.holds) or 0))
         if holds > h.holds:
             h.holds_since = h.holds_since or now
-        elif level == OK:
+            h.holds_rose = now
+        elif level == OK or (h.holds_rose is not None and now - h.holds_rose > HOLDS_ENDED_S):
+            # recovered, or no safe hold for a while although the node still reports a fault (a
+            # latched stop keeps its ERROR): that run of safe holds is over
             h.holds_since = None
         h.holds = holds
         if node == self.simulator:

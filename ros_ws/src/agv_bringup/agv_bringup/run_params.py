@@ -224,10 +224,11 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         if node not in params:
             raise RunError(f"override for unknown node '{node}'{closest(node, params)}")
         params[node].update(check_node_parameters(node, values, specs[node], "override"))
-    lead_in = params.get("plant_sim_node", {}).get("realtime_lead_in_samples")
+    vehicle_side = params.get("plant_sim_node", params.get("hw_bridge_node", {}))
+    lead_in = vehicle_side.get("realtime_lead_in_samples")
     if opts.mode == "realtime" and "dia_node" in params and lead_in is not None:
-        # The DIA never sheds a sample of the simulator's lead-in, which the simulator waits for,
-        # however long the run's files make it.
+        # The DIA never sheds a sample of the simulator's (or the bridge's) lead-in, which the
+        # vehicle side waits for, however long the run's files make it.
         params["dia_node"]["shed_after_samples"] = int(lead_in)
     if opts.rate:
         at_rate(params, specs, opts.rate, run_dir)

@@ -100,6 +100,26 @@ def test_a_safe_hold_that_does_not_recover_fails_the_run():
     assert m.holds() == {"dia_node": 100}
 
 
+def test_safe_holds_that_stopped_rising_under_a_latched_stop_do_not_fail_the_run():
+    """A realtime bridge run: the DIA made 32 safe holds at the start, then latched its deviation
+    stop, which keeps its status at ERROR. The holds no longer rise, so the run is not failed as
+    "in its safe hold" (it was, 1.5 s later, before)."""
+    m, clock = monitor()
+    for k in range(3):
+        clock.t += 0.25
+        beat(m, 0.3 * k)
+        m.on_status("agv_dia", ERROR, "safe hold: state estimate missing or stale",
+                    {"safe_holds": str(10 * (k + 1)), "progress_s": str(0.3 * k)})
+    reasons = []
+    for k in range(3, 12):
+        clock.t += 0.25
+        beat(m, 0.3 * k)
+        m.on_status("agv_dia", ERROR, "deviation stop latched: tracking deviation: position 0.537 m",
+                    {"safe_holds": "30", "progress_s": str(0.3 * k), "latched": "tracking deviation"})
+        reasons.append(m.check())
+    assert reasons == [None] * 9, reasons
+
+
 def test_realtime_lost_control_is_reported_with_the_culprit():
     m, clock = monitor(lockstep=False)
     clock.t += 0.25

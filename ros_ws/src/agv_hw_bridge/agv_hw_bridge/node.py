@@ -46,6 +46,10 @@ PARAMS = (
               "first (a frame missing after that is lost)", "s", 0.0005, 10.0),
     ParamSpec("command_timeout", 0.5, "lockstep: wall time to wait for a command before the sample is "
               "offered again", "s", 0.001, 3600.0),
+    ParamSpec("realtime_lead_in_samples", 8, "realtime: the first samples, each SYNCed once the command of the "
+              "one before is written (or after command_timeout), before the SYNC goes on the wall clock: the "
+              "control chain's first passes are not paced (the vehicle stands, its drives at zero torque)", "",
+              0, 1000),
     ParamSpec("stale_samples", 4, "realtime: no command for more than this many samples stops the drives", "",
               1, 1000),
     ParamSpec("magnet_rate", 100.0, "magnet-grid fix rate (for the bus budget)", "Hz", 0.1, 1000.0),
@@ -118,6 +122,9 @@ class HwBridgeNode(Node):
         self.counts = dict(republished=0, dropped=0, bad_messages=0)
         self.create_timer(0.05, self.on_watchdog)
         self.grid = RealtimeGrid(self.dt)           # realtime: sample k's slot on the wall clock
+        self.lead_in_left = 0 if self.lockstep else p["realtime_lead_in_samples"]
+        self.lead_in_offered = None                 # realtime: wall time the lead-in's sample went out
+        self.lead_in_began = None
         if not self.lockstep:
             self.create_timer(self.dt, self.on_tick)
 
@@ -131,10 +138,13 @@ class HwBridgeNode(Node):
 
     def sample(self, advance: int = 1) -> bool:
         """SYNC (``advance`` sample slots on), the drives' answers, the fault checks, then the
-        sample's messages; True when the control chain can answer it."""
+        sample's messages; True when the control chain can answer it. The realtime lead-in waits
+        for the answers as lockstep does (the vehicle's first answers are not paced either)."""
         b = self.bridge
         b.begin_sample(advance)
-        b.wait_for_answers(self.answer_timeout, burst_s=self.p["answer_burst_timeout"] if self.lockstep else None)
+        paced = self.lockstep or self.lead_in_left > 0
+        b.wait_for_answers(self.p["answer_timeout"] if paced else self.answer_timeout,
+                           burst_s=self.p["answer_burst_timeout"] if paced else None)
         was_latched = b.latched
         joints, sensors = b.collect()
         newly_latched = b.latched and not was_latched
@@ -232,6 +242,33 @@ class HwBridgeNode(Node):
         self.waiting_since = None
         if self.lockstep and not self.finished():
             self.cycle()
+        elif self.lead_in_left > 0 and msg.stamp_ns == b.stamp_ns:
+            self.lead_in_answered()
+
+    def lead_in_sample(self) -> None:
+        """Realtime lead-in: the next sample's SYNC now (its answers waited for as in lockstep). A
+        sample the chain cannot answer (a joint state withheld) passes at once and uses up one of
+        the lead-in's samples; the wall clock takes over when they are used up."""
+        while True:
+            self.lead_in_offered = time.monotonic()
+            self.lead_in_began = self.lead_in_began or self.lead_in_offered
+            if self.sample() or self.finished():
+                return
+            self.lead_in_left -= 1
+            if self.lead_in_left <= 0:
+                self.lead_in_left = 0
+                return
+
+    def lead_in_answered(self) -> None:
+        """The lead-in's current sample has its command: the next one at once, or, after the last,
+        the SYNC goes on the wall clock from the next tick."""
+        self.lead_in_left -= 1
+        if self.lead_in_left > 0 and not self.finished():
+            self.lead_in_sample()
+            return
+        self.lead_in_left = 0
+        self.log.info(f"realtime SYNC on the wall clock from now: {self.p['realtime_lead_in_samples']} lead-in "
+                      f"samples answered in {1e3 * (time.monotonic() - self.lead_in_began):.0f} ms")
 
     # --- timers and services --------------------------------------------------------------------
     def on_watchdog(self) -> None:
@@ -242,6 +279,8 @@ class HwBridgeNode(Node):
                 self.log.info(f"cycling started ({self.p['time_mode']})")
                 if self.lockstep:
                     self.cycle()
+                elif self.lead_in_left > 0:
+                    self.lead_in_sample()
             return
         self.say_state()
         if self.lockstep and self.waiting_since is not None and not self.done and \
@@ -261,6 +300,12 @@ class HwBridgeNode(Node):
             return
         b = self.bridge
         now = time.monotonic()
+        if self.lead_in_left > 0:
+            if self.lead_in_offered is None or now - self.lead_in_offered <= self.p["command_timeout"]:
+                return                             # the lead-in: SYNC as the commands come
+            self.log.warn(f"realtime lead-in: no command for t = {b.stamp_ns * 1e-9:.4f} s within "
+                          f"{self.p['command_timeout']} s: the SYNC goes on the wall clock anyway")
+            self.lead_in_left = 0
         if self.grid.origin is None:
             self.grid.anchor(now, b.k + 1)
         slot = self.grid.due(now) - 1

@@ -8,6 +8,7 @@
     answer_timeout: 0.2                 # lockstep: wall time to wait for the drives' answers to a SYNC (realtime: 0.4 of the sample period) [s]
     answer_burst_timeout: 0.025         # lockstep: wall time the rest of a SYNC's answers may take after the first (a frame missing after that is lost) [s]
     command_timeout: 0.5                # lockstep: wall time to wait for a command before the sample is offered again [s]
+    realtime_lead_in_samples: 8         # realtime: the first samples, each SYNCed once the command of the one before is written (or after command_timeout), before the SYNC goes on the wall clock: the control chain's first passes are not paced (the vehicle stands, its drives at zero torque)
     stale_samples: 4                    # realtime: no command for more than this many samples stops the drives
     magnet_rate: 100.0                  # magnet-grid fix rate (for the bus budget) [Hz]
     gyro_variance: 2.5e-05              # yaw-rate variance published with the IMU [rad^2/s^2]

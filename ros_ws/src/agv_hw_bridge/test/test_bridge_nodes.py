@@ -117,3 +117,45 @@ def test_lockstep_cycles_with_the_chain_and_latches_a_drive_fault(graph):
     answer_until(h, 175)
     assert bridge.bridge.latched is None
     assert all(d.state == cia402.State.OPERATION_ENABLED for d in emulator.emulator.drives)
+
+
+def test_realtime_starts_with_a_lead_in_paced_by_the_commands():
+    """Realtime: the first 8 samples are each SYNCed once the command of the one before is written
+    (the chain's first passes are slow; on the wall clock the vehicle's first samples went out
+    unanswered, with a quick stop for "no command yet"), then the SYNC goes on the wall clock and no
+    longer waits. Without commands in the first 0.3 s only sample 0 went out (the wall clock would
+    have made 120)."""
+    n = next(_runs)
+    channels = [f"traction=agv_node_test_{n}_t", f"steer=agv_node_test_{n}_s"]
+    holder = {}
+
+    def make(ctx):
+        holder["emulator"] = VehicleEmulatorNode(context=ctx, parameter_overrides=[
+            Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels)])
+        return HwBridgeNode(context=ctx, parameter_overrides=[
+            Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
+            Parameter("time_mode", value="realtime")])
+    h = NodeHarness(make, outputs={"js": (JointState, topics.JOINT_STATES, qos.CONTROL)},
+                    inputs={"cmd": (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)})
+    try:
+        def stamps():
+            return [js.header.stamp.sec * 10**9 + js.header.stamp.nanosec for js in h.got["js"]]
+
+        def spin(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                h.ex.spin_once(timeout_sec=0.005)
+        end = time.monotonic() + 10.0
+        while not stamps() and time.monotonic() < end:
+            h.ex.spin_once(timeout_sec=0.01)
+        spin(0.3)
+        assert stamps() == [0]                                # waits for the command of sample 0
+        assert h.node.lead_in_left == 8
+        answer_until(h, 8, torque=0.0)
+        spin(0.2)                                             # no more commands: the wall clock goes on
+        got = stamps()
+        assert got[:8] == [k * 2_500_000 for k in range(8)], got[:10]
+        assert h.node.lead_in_left == 0 and len(got) >= 8 + 20, len(got)
+    finally:
+        h.close()
+        holder["emulator"].destroy_node()
