@@ -115,8 +115,6 @@ def layout_of(args) -> str:
 LAYOUT_TEXT = {"separate": ", one process per node", "chain": ", control chain in one process",
                "composed": ", composed (one process)"}
 REALTIME_TOLERANCE = 0.001   # a realtime run with more samples late, missing or skipped completed with faults
-OFF_PATH_M = 0.5             # a run whose vehicle went further from its path completed with faults (the
-                             # DIA's default deviation_stop_position: a run with the stop set off still says it)
 
 
 def vehicle_side_losses(plant_counts: dict) -> str:
@@ -135,6 +133,7 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
     ``plot_failed_timing`` a failed realtime run still plots its per-sample timing."""
     from agv_bringup.graph import GraphRun, RunError
     from agv_bringup import metrics
+    from agv_dia.deviation import DeviationLimits
     from agv_bringup.run_params import TIMING_LOG
     from agv_common.latency import load_timeline
     run = GraphRun(opts, ROOT)
@@ -167,9 +166,12 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
         missing = unexplained + never_published
         if unexplained:
             problems.append(f"{unexplained} samples missing in the bag (lost, or not published by a node)")
-        if figures["max_cross_track_error_m"] > OFF_PATH_M:
+        # further off its path than the DIA's default deviation limit: completed with faults, also
+        # when a run's files set the stop off
+        off_path_m = DeviationLimits().position
+        if figures["max_cross_track_error_m"] > off_path_m:
             problems.append(f"the vehicle went {figures['max_cross_track_error_m']:.2f} m off its path "
-                            f"(more than {OFF_PATH_M} m)")
+                            f"(more than {off_path_m} m)")
         rows += [("max / RMS position error", f"{figures['max_position_error_m']:.3f} / "
                                               f"{figures['rms_position_error_m']:.3f} m"),
                  ("max / RMS yaw error", f"{figures['max_yaw_error_deg']:.2f} / {figures['rms_yaw_error_deg']:.2f} deg"),

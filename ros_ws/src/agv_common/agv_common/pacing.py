@@ -27,7 +27,7 @@ import math
 
 
 class RecorderPacer:
-    def __init__(self, window_s: float, give_up_s: float = 2.0):
+    def __init__(self, window_s: float, give_up_s: float = 1.0):
         if not (math.isfinite(window_s) and window_s >= 0.0):
             raise ValueError(f"recorder window {window_s} s must be finite and >= 0 (0: never wait)")
         if not (math.isfinite(give_up_s) and give_up_s > 0.0):

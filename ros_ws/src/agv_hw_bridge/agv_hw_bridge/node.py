@@ -267,8 +267,8 @@ class HwBridgeNode(Node):
             self.lead_in_sample()
             return
         self.lead_in_left = 0
-        self.log.info(f"realtime SYNC on the wall clock from now: {self.p['realtime_lead_in_samples']} lead-in "
-                      f"samples answered in {1e3 * (time.monotonic() - self.lead_in_began):.0f} ms")
+        self.log.info(f"realtime SYNC on the wall clock from now: the lead-in of {self.p['realtime_lead_in_samples']} "
+                      f"samples took {1e3 * (time.monotonic() - self.lead_in_began):.0f} ms")
 
     # --- timers and services --------------------------------------------------------------------
     def on_watchdog(self) -> None:

@@ -123,7 +123,7 @@ class PlantSimNode(Node):
         gn, an, mn, myn = p["gyro_noise"], p["accel_noise"], p["magnet_noise"], p["magnet_yaw_noise"]
         self.sensor_variances = (gn * gn, an * an, np.diag([mn * mn, mn * mn, myn * myn]))
         self.create_service(ResetPlant, topics.RESET_PLANT, self.on_reset)
-        self.pacer = RecorderPacer(p["recorder_window"], give_up_s=1.0)
+        self.pacer = RecorderPacer(p["recorder_window"])
         self.held_for_recorder = False          # lockstep: sample k stepped, not yet published
         if p["time_mode"] == "lockstep" and p["recorder_window"] > 0.0:
             wire.subscribe_decoded(self, Clock, topics.RECORDER_PROGRESS, self.on_recorder_progress, qos.CLOCK,
