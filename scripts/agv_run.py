@@ -213,6 +213,10 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
         if timing.exists():
             from agv_bringup import timeline
             f = timeline.figures(load_timeline(timing))
+            if opts.plant != "sim" and f["vehicle_p50_us"] >= 0:
+                rows.append(("  ... SYNC to joint states / to command", f"p50 {f['vehicle_p50_us']} / "
+                             f"{f['chain_p50_us']} us, p99 {f['vehicle_p99_us']} / {f['chain_p99_us']} us "
+                             "(the drives' answers, then the control chain)"))
             if f["late"]:
                 rows.append(("late episodes", f"{timeline.episodes_text(f)} (RT budget {timeline.rt_throttle_budget()})"))
             rows.append(("per-sample timing", str(timing)))

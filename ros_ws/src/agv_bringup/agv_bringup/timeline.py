@@ -33,7 +33,8 @@ def rt_throttle_budget() -> str:
 
 def figures(tl: dict) -> dict:
     """Samples that went out, late, unanswered (went out, no answer); latency p50/p99/max [us] of
-    the answered; the late episodes
+    the answered, and p50/p99 of its two parts, the vehicle side's (sent to published) and the
+    control chain's (published to answered); the late episodes
     (late samples closer than EPISODE_GAP_S in wall time), the longest [s], and how their starts
     fall in the monotonic clock's second: the share in the densest PHASE_WINDOW_S-wide window
     (NaN below MIN_EPISODES; a spread gives about PHASE_WINDOW_S, once-a-second throttling near 1)."""
@@ -48,6 +49,10 @@ def figures(tl: dict) -> dict:
         p50, p99 = np.percentile(answered, (50, 99))
         out.update(latency_p50_us=int(round(1e6 * p50)), latency_p99_us=int(round(1e6 * p99)),
                    latency_max_us=int(round(1e6 * answered.max())))
+    for part in ("vehicle", "chain"):
+        values = tl[f"{part}_s"][np.isfinite(tl[f"{part}_s"])] if f"{part}_s" in tl else np.empty(0)
+        p50, p99 = np.percentile(values, (50, 99)) if len(values) else (-1e-6, -1e-6)
+        out[f"{part}_p50_us"], out[f"{part}_p99_us"] = int(round(1e6 * p50)), int(round(1e6 * p99))
     starts, ends = late_episodes(tl)
     out.update(episodes=len(starts), longest_episode_s=float((ends - starts).max()) if len(starts) else 0.0)
     if len(starts) >= MIN_EPISODES:

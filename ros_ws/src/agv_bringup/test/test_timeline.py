@@ -78,3 +78,14 @@ def test_the_episodes_in_words():
     assert one.startswith("1, the longest 24") and "second" not in one        # one episode: no phase
     ten = timeline.episodes_text(timeline.figures(synthetic([(100.0 + k + 0.95, 0.03) for k in range(10)])))
     assert ten == "10, the longest 28 ms; 100 % of them start within the same 100 ms of the second"
+
+
+def test_the_figures_split_the_latency_where_the_vehicle_side_published():
+    tl = synthetic([], seconds=1.0)
+    assert timeline.figures(tl)["vehicle_p50_us"] == -1          # no split in the file: said as none
+    tl["vehicle_s"] = np.full(len(tl["sent_s"]), 0.0007)
+    tl["chain_s"] = tl["latency_s"] - tl["vehicle_s"]
+    f = timeline.figures(tl)
+    assert (f["vehicle_p50_us"], f["vehicle_p99_us"]) == (700, 700)
+    assert (f["chain_p50_us"], f["chain_p99_us"]) == (500, 500)
+    assert f["latency_p50_us"] == 1200

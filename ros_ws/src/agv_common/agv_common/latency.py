@@ -61,7 +61,9 @@ class LatencyRecorder:
 class SampleTimeline:
     """Sample by sample, a realtime run's timing for a plot or a later look: when sample k's sensors
     went out, when the command answering it came back (NaN: never) and whether the step from k had
-    to take an older, held command (late). Sample k is row k (stamp k * sample period): nothing to
+    to take an older, held command (late). A vehicle side whose sensors take a while to come (the
+    bridge: SYNC out, then the drives' answers) also marks when the sample's messages were
+    published, which splits the latency into the vehicle's part and the control chain's. Sample k is row k (stamp k * sample period): nothing to
     look up. The rows grow by doubling up to ``max_samples`` (4 MB a million samples; at 400 Hz
     about 42 minutes); later samples are counted in ``dropped`` only."""
 
@@ -77,10 +79,12 @@ class SampleTimeline:
 
     def _alloc(self, n: int) -> None:
         old = getattr(self, "sent_s", None)
-        sent, answered, late = np.full(n, np.nan), np.full(n, np.nan), np.zeros(n, bool)
+        sent, published, answered = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+        late = np.zeros(n, bool)
         if old is not None:
-            sent[:len(old)], answered[:len(old)], late[:len(old)] = self.sent_s, self.answered_s, self.late
-        self.sent_s, self.answered_s, self.late = sent, answered, late
+            m = len(old)
+            sent[:m], published[:m], answered[:m], late[:m] = self.sent_s, self.published_s, self.answered_s, self.late
+        self.sent_s, self.published_s, self.answered_s, self.late = sent, published, answered, late
 
     def _row(self, k: int) -> int:
         """Row of sample ``k``, -1 when it is not kept (negative, or beyond max_samples)."""
@@ -100,6 +104,12 @@ class SampleTimeline:
         if i >= 0 and math.isnan(self.sent_s[i]):
             self.sent_s[i] = now
 
+    def published(self, k: int, now: float) -> None:
+        """Sample ``k``'s messages went out to the control chain at ``now`` [s] (the first time counts)."""
+        i = self._row(k)
+        if i >= 0 and math.isnan(self.published_s[i]):
+            self.published_s[i] = now
+
     def answered(self, k: int, now: float) -> None:
         """The command answering sample ``k`` came at ``now`` [s] (the first answer counts)."""
         i = self._row(k)
@@ -113,11 +123,11 @@ class SampleTimeline:
             self.late[i] = True
 
     def save(self, path) -> None:
-        """The rows as an .npz: sample_time [s], sent_s and answered_s (monotonic wall time [s], NaN
-        where none), late (bool), dropped (samples not kept), label."""
+        """The rows as an .npz: sample_time [s], sent_s, published_s and answered_s (monotonic wall
+        time [s], NaN where none), late (bool), dropped (samples not kept), label."""
         n = self.count
-        np.savez(path, sample_time=self.sample_time, sent_s=self.sent_s[:n], answered_s=self.answered_s[:n],
-                 late=self.late[:n], dropped=self.dropped, label=self.label)
+        np.savez(path, sample_time=self.sample_time, sent_s=self.sent_s[:n], published_s=self.published_s[:n],
+                 answered_s=self.answered_s[:n], late=self.late[:n], dropped=self.dropped, label=self.label)
 
 
     def save_once(self, path, log) -> None:
@@ -136,13 +146,20 @@ class SampleTimeline:
 
 def load_timeline(path) -> dict:
     """A saved :class:`SampleTimeline` as arrays: the saved fields plus ``latency_s`` (answered
-    - sent, NaN where either is missing) and ``wall_s`` (the time each sample went out, from the
-    first that did)."""
+    - sent, NaN where either is missing), ``vehicle_s`` (published - sent) and ``chain_s``
+    (answered - published), and ``wall_s`` (the time each sample went out, from the first that
+    did). A vehicle side that does not mark its publishing (the simulator publishes as it sends)
+    has published_s = sent_s."""
     with np.load(path) as f:
         out = {k: f[k] for k in f.files}
     out["sample_time"] = float(out["sample_time"])
     out["label"] = str(out.get("label", "sensors out to command"))
     out["latency_s"] = out["answered_s"] - out["sent_s"]
+    published = out.get("published_s")
+    if published is None or not np.isfinite(published).any():
+        published = out["published_s"] = out["sent_s"].copy()
+    out["vehicle_s"] = published - out["sent_s"]
+    out["chain_s"] = out["answered_s"] - published
     sent = out["sent_s"]
     first = sent[np.isfinite(sent)]
     out["wall_s"] = sent - (first[0] if len(first) else 0.0)

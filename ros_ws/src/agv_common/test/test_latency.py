@@ -96,3 +96,30 @@ def test_the_timeline_is_saved_once_and_a_failed_write_is_said_not_raised(tmp_pa
     other = SampleTimeline(0.0025)
     other.save_once(tmp_path / "t.npz", log)
     assert log.lines[1][0] == "info" and (tmp_path / "t.npz").exists()
+
+
+def test_the_latency_splits_at_the_publishing_into_the_vehicle_and_the_chain(tmp_path):
+    """The bridge marks when a sample's messages went out: SYNC to that is the drives' answers,
+    the rest the control chain's. A timeline without the mark (the simulator's, an older file) puts
+    all of it on the chain."""
+    from agv_common.latency import SampleTimeline, load_timeline
+    tl = SampleTimeline(0.0025)
+    for k in range(4):
+        tl.sent(k, 1.0 + 0.0025 * k)
+        tl.published(k, 1.0006 + 0.0025 * k)
+        tl.published(k, 1.0019 + 0.0025 * k)        # published again (lockstep's repeat): the first counts
+        if k != 2:
+            tl.answered(k, 1.0014 + 0.0025 * k)
+    tl.save(tmp_path / "bridge.npz")
+    back = load_timeline(tmp_path / "bridge.npz")
+    np.testing.assert_allclose(back["vehicle_s"], 0.0006, atol=1e-12)
+    np.testing.assert_allclose(back["chain_s"][[0, 1, 3]], 0.0008, atol=1e-12)
+    assert np.isnan(back["chain_s"][2])
+    np.testing.assert_allclose(back["vehicle_s"] + back["chain_s"], back["latency_s"], atol=1e-12)
+
+    sim = SampleTimeline(0.0025)
+    sim.sent(0, 2.0)
+    sim.answered(0, 2.0009)
+    sim.save(tmp_path / "sim.npz")
+    back = load_timeline(tmp_path / "sim.npz")
+    assert back["vehicle_s"][0] == 0.0 and abs(back["chain_s"][0] - 0.0009) < 1e-12

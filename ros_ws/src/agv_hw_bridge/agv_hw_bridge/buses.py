@@ -1,13 +1,23 @@
 """Opening the vehicle's buses with python-can (no ROS): ``socketcan`` on a vehicle (channels such as
-can0), ``udp_multicast`` between processes on one machine (channel ``GROUP:PORT``: each bus its own
+can0), ``udp_multicast`` between processes (channel ``GROUP:PORT[@INTERFACE]``: each bus its own
 multicast group or port, and each run its own, so runs on one host do not hear each other),
-``virtual`` within one process."""
+``virtual`` within one process.
+
+A udp_multicast bus stays on this machine unless its channel names a network interface: its
+datagrams go over the loopback interface, not out of the host's network card (python-can's own
+choice, the default route). That keeps the test buses off the network, and it is cheaper: on a
+virtual machine a datagram sent out of the network card cost 27-30 us of the sender's CPU, 2-3
+times the loopback's. ``@eth0`` carries a bus between two hosts."""
 
 from __future__ import annotations
 
 import random
+import ctypes
+import errno
+import ipaddress
 import select
 import socket
+import struct
 import time
 
 import can
@@ -68,6 +78,98 @@ def free_bus_ports(count: int, rng: random.Random | None = None, attempts: int =
     raise CanConfigError(f"no {count} free consecutive UDP ports found in {attempts} tries")
 
 
+LOCAL_INTERFACE = "lo"
+
+
+def parse_multicast_channel(channel: str) -> tuple:
+    """(group, port, network interface) of a udp_multicast channel ``GROUP:PORT[@INTERFACE]``
+    (interface: ``lo`` when none is named); CanConfigError when it is not one."""
+    address, _, interface = channel.partition("@")
+    group, _, port = address.rpartition(":")
+    group = group.strip("[]")                      # an IPv6 group may come as [ff15::1]:PORT
+    try:
+        is_multicast = ipaddress.ip_address(group).is_multicast
+    except ValueError:
+        is_multicast = False
+    if not is_multicast or not port.isdigit() or not 0 < int(port) < 65536 or (interface == "" and "@" in channel):
+        raise CanConfigError(f"udp_multicast channel '{channel}' must be GROUP:PORT[@INTERFACE] with a multicast "
+                             "group (a real vehicle's buses: --can-interface socketcan)")
+    return group, int(port), interface or LOCAL_INTERFACE
+
+
+SO_ATTACH_FILTER = 26                     # Linux <asm-generic/socket.h>
+SKF_NET_OFF = -0x100000                   # classic BPF: offsets from the network (IP) header
+BPF_LD_W_ABS, BPF_JEQ_K, BPF_RET_K = 0x20, 0x15, 0x06
+
+
+def drop_own_datagrams(sock: socket.socket, source: str) -> bool:
+    """Attach a socket filter that drops the datagrams sent from ``source`` (IPv4) before they are
+    queued; False when the kernel refuses it (the frames are then read and ignored, as before).
+
+    Why: a multicast datagram is looped back to every member on the host, its sender too. A bus of
+    python-can does not hear its own frames (``receive_own_messages`` is False, as on socketcan),
+    but the udp_multicast interface does: the vehicle emulator read back each of the 20 frames it
+    had just sent, 10-20 us each, on the CPU the control chain was about to need."""
+    address = int.from_bytes(socket.inet_aton(source), "big")     # classic BPF loads are big-endian
+    program = struct.pack("HBBI" * 4,
+                          BPF_LD_W_ABS, 0, 0, (SKF_NET_OFF + 12) & 0xFFFFFFFF,   # the IPv4 source address
+                          BPF_JEQ_K, 0, 1, address,                              # ours: to the drop
+                          BPF_RET_K, 0, 0, 0,                                    # drop
+                          BPF_RET_K, 0, 0, 0xFFFFFFFF)                           # keep all of it
+    buffer = ctypes.create_string_buffer(program)
+    fprog = struct.pack("@HP", 4, ctypes.addressof(buffer))    # struct sock_fprog (the kernel copies it)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
+    except OSError:
+        return False
+    return True
+
+
+def bind_multicast_interface(bus: can.BusABC, group: str, interface: str, rng: random.Random | None = None) -> str:
+    """Send and receive ``bus``'s datagrams on the network ``interface`` (python-can joins the group
+    on the default route's interface and sends there); returns what was done. On the loopback
+    interface (IPv4) the bus sends from an address of its own in 127.0.0.0/8 and drops what comes
+    from it: it does not hear its own frames. Set through a duplicate of the bus's public file
+    descriptor: socket options belong to the socket, not to the descriptor."""
+    try:
+        index = socket.if_nametoindex(interface)
+    except OSError as exc:
+        raise CanConfigError(f"no network interface '{interface}' for the udp_multicast group {group}") from exc
+    ip = ipaddress.ip_address(group)
+    family = socket.AF_INET6 if ip.version == 6 else socket.AF_INET
+    sock = socket.fromfd(bus.fileno(), family, socket.SOCK_DGRAM)
+    said = f"{group} on {interface}"
+    try:
+        if ip.version == 6:
+            sock.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_MULTICAST_IF, index)
+            _join(sock, socket.IPPROTO_IPV6, socket.IPV6_JOIN_GROUP, ip.packed + struct.pack("@I", index))
+            return said
+        source = "0.0.0.0"                         # the interface's own address
+        if interface == LOCAL_INTERFACE:
+            rng = rng or random.Random()
+            source = f"127.{rng.randint(1, 254)}.{rng.randint(0, 255)}.{rng.randint(1, 254)}"
+        # struct ip_mreqn: group, source address, interface index
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF,
+                        ip.packed + socket.inet_aton(source) + struct.pack("@i", index))
+        _join(sock, socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP,
+              ip.packed + socket.inet_aton("0.0.0.0") + struct.pack("@i", index))
+        if source != "0.0.0.0":
+            said += f", sending from {source}" + (", own frames dropped" if drop_own_datagrams(sock, source) else "")
+        return said
+    except OSError as exc:
+        raise CanConfigError(f"cannot put the udp_multicast group {group} on '{interface}': {exc}") from exc
+    finally:
+        sock.close()
+
+
+def _join(sock: socket.socket, level: int, option: int, request: bytes) -> None:
+    try:
+        sock.setsockopt(level, option, request)
+    except OSError as exc:
+        if exc.errno != errno.EADDRINUSE:          # already a member there (the default route's interface)
+            raise
+
+
 def open_buses(cfg: CanVehicleConfig, interface: str) -> dict:
     """{bus name: an open python-can bus} for every bus of ``cfg``."""
     if interface not in INTERFACES:
@@ -76,18 +178,21 @@ def open_buses(cfg: CanVehicleConfig, interface: str) -> dict:
     try:
         for name, bus in cfg.buses.items():
             if interface == "udp_multicast":
-                group, _, port = bus.channel.rpartition(":")
-                if not group or not port.isdigit():
-                    raise CanConfigError(f"bus {name}: udp_multicast channel '{bus.channel}' must be GROUP:PORT "
-                                         "(a real vehicle's buses: --can-interface socketcan)")
-                buses[name] = can.Bus(interface=interface, channel=group, port=int(port), fd=False)
+                try:
+                    group, port, network_interface = parse_multicast_channel(bus.channel)
+                except CanConfigError as exc:
+                    raise CanConfigError(f"bus {name}: {exc}") from None
+                buses[name] = can.Bus(interface=interface, channel=group, port=port, fd=False)
+                bind_multicast_interface(buses[name], group, network_interface)
             elif interface == "socketcan":
                 buses[name] = can.Bus(interface=interface, channel=bus.channel, bitrate=bus.bitrate)
             else:
                 buses[name] = can.Bus(interface=interface, channel=bus.channel)
-    except (can.CanError, OSError) as exc:
+    except (can.CanError, OSError, CanConfigError) as exc:
         for b in buses.values():
             b.shutdown()
+        if isinstance(exc, CanConfigError):
+            raise
         raise CanConfigError(f"cannot open CAN bus '{name}' ({interface} {cfg.buses[name].channel}): {exc}") from exc
     return buses
 

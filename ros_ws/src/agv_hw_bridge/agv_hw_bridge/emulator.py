@@ -235,6 +235,7 @@ class VehicleEmulator:
         self.sample = None
         self.motor_torques = (np.zeros(4), np.zeros(4))
         self.on_sample = None                                 # called after each step with the emulator
+        self.on_answered = None                               # called once the step's frames are out
         self._nmt_code = {name: code for code, name in canopen.nmt.NMT_STATES.items()}
         self._receiving = threading.Event()
         self.receive_errors = 0
@@ -367,6 +368,8 @@ class VehicleEmulator:
             beat = self.heartbeat_due()
             for b in live:
                 self.answer(b, frames, beat)
+            if self.on_answered is not None:    # after the answers: not on the bridge's critical path
+                self.on_answered(self)
 
     def heartbeat_due(self) -> bool:
         """A heartbeat period's worth of sample slots since the last one (every drive's heartbeat

@@ -78,6 +78,7 @@ class VehicleEmulatorNode(Node):
                           wire.WirePublisher(self, PlantStateMsg, topics.PLANT_STATE, self.loop_qos.publish),
                           wire.OdometryEncoder(topics.WORLD_FRAME, topics.BODY_FRAME))
         self.emulator.on_sample = self.on_sample
+        self.emulator.on_answered = self.on_answered
         self.receive_errors_said = 0
         self.emulator.start()
         self.create_timer(0.25, self.on_timer)
@@ -86,11 +87,16 @@ class VehicleEmulatorNode(Node):
                                + (f"; faults {p['inject']}" if self.faults else ""))
 
     def on_sample(self, emulator: VehicleEmulator) -> None:
-        """After each step (the emulator's receive thread): the fault schedule, the ground truth."""
+        """After each step, before its answers (the emulator's receive thread): the fault schedule."""
         t_ns = (emulator.samples - 1) * self.dt_ns
         while self.faults and self.faults[0][0] * 1e9 <= t_ns + 1:
             _, fault, arg = self.faults.pop(0)
             self.get_logger().warn(f"t = {t_ns * 1e-9:.4f} s: injecting {emulator.inject(fault, arg)}")
+
+    def on_answered(self, emulator: VehicleEmulator) -> None:
+        """After each step's answers are on the bus: the ground truth (tests), off the bridge's
+        critical path (two messages cost some 100 us, which the drives' answers need not wait for)."""
+        t_ns = (emulator.samples - 1) * self.dt_ns
         if self.truth is not None:
             truth, state_pub, enc = self.truth
             st, out = emulator.plant.state, emulator.plant.outputs

@@ -183,6 +183,8 @@ class HwBridgeNode(Node):
         for pub, data in self.offered:
             pub.publish_bytes(data)
         self.waiting_since = time.monotonic()
+        if self.bridge.timeline is not None:
+            self.bridge.timeline.published(self.bridge.k, self.waiting_since)
 
     def say_state(self, force: bool = False) -> None:
         b = self.bridge

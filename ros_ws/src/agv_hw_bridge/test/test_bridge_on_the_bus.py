@@ -15,7 +15,7 @@ import pytest
 
 from agv_hw_bridge import cia402
 from agv_hw_bridge.bridge import MODE_HOLD, MODE_RUN, BringUpError, HardwareBridge
-from agv_hw_bridge.buses import free_bus_ports
+from agv_hw_bridge.buses import bind_multicast_interface, free_bus_ports, parse_multicast_channel
 from agv_hw_bridge.can_config import load_can_config
 from agv_hw_bridge.emulator import EmulatorSettings, VehicleEmulator
 from agv_plant_sim.sensors import SensorSettings
@@ -27,9 +27,12 @@ _channels = itertools.count()
 
 
 def open_bus(interface: str, channel: str) -> can.BusABC:
+    """One bus as the nodes open it: on udp_multicast over the loopback, not hearing itself."""
     if interface == "udp_multicast":
-        group, _, port = channel.rpartition(":")
-        return can.Bus(interface=interface, channel=group, port=int(port), fd=False)
+        group, port, network_interface = parse_multicast_channel(channel)
+        bus = can.Bus(interface=interface, channel=group, port=port, fd=False)
+        bind_multicast_interface(bus, group, network_interface)
+        return bus
     return can.Bus(interface=interface, channel=channel)
 
 
@@ -382,5 +385,30 @@ def test_pre_mapped_drives_come_up_on_their_own_mapping_and_one_that_lacks_an_ob
         with pytest.raises(BringUpError, match=r"steer_2R \(node 8 on bus steer\): the PDOs must carry position, "
                                                r"velocity and statusword"):
             r.bridge.bring_up()
+    finally:
+        r.close()
+
+
+def test_the_ground_truth_goes_out_after_the_samples_answers_are_on_the_bus():
+    """The emulator's ground truth (two ROS messages in the node) is not on the bridge's critical
+    path: the hook after the answers sees every TPDO of the sample on the bus; the fault hook
+    before them comes first, so an injected fault is in the same sample's frames."""
+    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)))
+    try:
+        r.bridge.bring_up()
+        r.drain_rpdos()
+        order, tpdos_at_answered = [], []
+
+        def on_answered(emulator):
+            order.append("answered")
+            frames = [m.arbitration_id for bus in r.monitor.values() for m in iter(lambda bus=bus: bus.recv(0.0), None)]
+            tpdos_at_answered.append(sum(0x181 <= f <= 0x1FF or 0x281 <= f <= 0x2FF for f in frames))
+
+        r.emulator.on_sample = lambda emulator: order.append("sample")
+        r.emulator.on_answered = on_answered
+        for _ in range(5):
+            r.step(drive=np.full(4, 1.0))
+        assert order == ["sample", "answered"] * 5
+        assert tpdos_at_answered == [2 * len(CONFIG.drives)] * 5
     finally:
         r.close()

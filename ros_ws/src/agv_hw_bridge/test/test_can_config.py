@@ -123,7 +123,7 @@ def test_bus_channels_that_cannot_be_opened_are_named_before_anything_starts():
     assert channels_from(["", "steer=vcan1"], cfg) == {"steer": "vcan1"}
     # The configuration's own channels are a vehicle's (can0, can1): on udp_multicast they are refused
     # with the hint a user who meant the real vehicle needs.
-    with pytest.raises(CanConfigError, match=r"bus traction: udp_multicast channel 'can0' must be GROUP:PORT "
+    with pytest.raises(CanConfigError, match=r"bus traction: udp_multicast channel 'can0' must be GROUP:PORT\[@INTERFACE\] with a multicast group "
                                              r"\(a real vehicle's buses: --can-interface socketcan\)"):
         open_buses(cfg, "udp_multicast")
     with pytest.raises(CanConfigError, match="CAN interface 'kvaser' is not one of socketcan, udp_multicast, virtual"):
