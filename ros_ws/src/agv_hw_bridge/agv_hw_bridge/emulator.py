@@ -7,7 +7,9 @@ Each drive is a canopen LocalNode: its SDO server answers the bridge's configura
 (controlword + target torque) is latched, and on SYNC it answers with its TPDOs (the mapping the
 bridge wrote by SDO). The physics steps once per sample: when the SYNC of a new sample has come on
 every bus that is up (each bus's SYNC follows that bus's RPDOs, so every command of the sample is
-in), the drives' torques are applied for one step and every bus is answered. The first SYNC
+in), the drives' torques are applied for one step and every bus is answered. The step is taken
+ahead once every drive has the sample's RPDO (the SYNC then only reports it) and taken back if a
+drive's input changes before the SYNC, so the outcome is the same either way. The first SYNC
 reports the initial state. Heartbeats go out on the SYNC clock (every heartbeat period's worth of
 samples), so lockstep runs stay deterministic.
 
@@ -59,6 +61,7 @@ class EmulatorSettings:
     initial_velocity: tuple = (0.0, 0.0, 0.0)
     quick_stop_deceleration: float = 5.0    # [m/s^2] the drives' own quick-stop ramp
     seed: int = 1                            # frame-loss draws
+    speculative_step: bool = True            # step once the sample's RPDOs are in, not on the SYNC
 
 
 class _DriveNode(canopen.LocalNode):
@@ -100,6 +103,8 @@ class EmulatedDrive:
         self.sample_index = -1             # the emulator's current sample
         self.on_bus = True                 # False while its bus is off
         self.last_torque_sample = None     # the sample of the last RPDO with a non-zero target torque
+        self.rpdo_fresh = False            # an RPDO came since the last SYNC was answered
+        self.on_input = None               # called with the drive after each RPDO it takes
 
     # --- the object dictionary ------------------------------------------------------------------
     def on_read(self, index, subindex, od):
@@ -119,6 +124,16 @@ class EmulatedDrive:
     @property
     def statusword(self) -> int:
         return cia402.statusword_of(self.state)
+
+    @property
+    def takes_rpdos(self) -> bool:
+        """Its RPDO is mapped and it is operational on a bus that is up: a sample's RPDO is due."""
+        return self.pdo_loaded and self.on_bus and self.node.nmt.state == "OPERATIONAL"
+
+    def inputs(self) -> tuple:
+        """What the torque it applies depends on, besides the plant's state."""
+        return (self.state, self.controlword, self.target_permille, self.mode, self.node.nmt.state,
+                self.pdo_loaded, self.on_bus)
 
     def apply_controlword(self, word: int) -> None:
         previous, self.controlword = self.controlword, word
@@ -142,6 +157,9 @@ class EmulatedDrive:
             self.last_torque_sample = self.sample_index
         if cia402.OBJ_CONTROLWORD in values:
             self.apply_controlword(values[cia402.OBJ_CONTROLWORD])
+        self.rpdo_fresh = True
+        if self.on_input is not None:
+            self.on_input(self)
 
     def load_pdo_mapping(self) -> None:
         """Read the PDO mapping the bridge wrote (or the EDS defaults) from the drive's own dictionary."""
@@ -220,6 +238,12 @@ class VehicleEmulator:
             self.networks[name] = net
         for d in cfg.drives:
             self.drives.append(EmulatedDrive(d, str(cfg.eds_path), self.networks[d.bus]))
+        if settings.speculative_step:
+            for d in self.drives:
+                d.on_input = self.on_drive_input
+        self.speculation = None               # (inputs, what the step changed) of a step taken ahead
+        self.speculated = 0                   # steps taken ahead and kept
+        self.respeculated = 0                 # steps taken ahead, then taken back (the inputs changed)
         for name, net in self.networks.items():
             net.subscribe(cfg.sync_cob_id, lambda cob, data, ts, bus=name: self.on_sync(bus, data))
         self.heartbeat_every = max(1, int(round(cfg.heartbeat_period * vehicle.control.sample_rate)))
@@ -368,6 +392,8 @@ class VehicleEmulator:
             beat = self.heartbeat_due()
             for b in live:
                 self.answer(b, frames, beat)
+            for d in self.drives:
+                d.rpdo_fresh = False
             if self.on_answered is not None:    # after the answers: not on the bridge's critical path
                 self.on_answered(self)
 
@@ -380,33 +406,91 @@ class VehicleEmulator:
         self.last_heartbeat = now - now % self.heartbeat_every      # on the heartbeat's own grid
         return True
 
-    def advance(self, slots: int = 1) -> None:
-        """``slots`` samples on: the drives' torques for that many steps (not before the first
-        report; the torques held, the quick-stop ramp the drives' own), then the sensors; a magnet
-        fix of a slot in between is not sent."""
+    def refresh_drives(self) -> None:
+        """Each drive's bus state, and its PDO mapping once it is operational (the bridge wrote it)."""
         for d in self.drives:
             d.on_bus = self.bus_up(d.cfg.bus)
             if d.node.nmt.state == "OPERATIONAL" and not d.pdo_loaded:
                 d.load_pdo_mapping()
             elif d.node.nmt.state != "OPERATIONAL":
                 d.pdo_loaded = False
+
+    def step_inputs(self) -> tuple:
+        """Everything a step depends on besides the plant's and the sensors' state."""
+        return tuple(d.inputs() for d in self.drives), tuple(sorted(self.bus_off_until.items())), self.samples
+
+    def on_drive_input(self, drive: EmulatedDrive) -> None:
+        """A drive took an RPDO. Once every drive that takes them has had the sample's, the physics
+        steps at once, ahead of the SYNC, so that the SYNC is answered without waiting for the step
+        (150-180 us on the critical path of a realtime run here). The step is kept if nothing it
+        depends on changes before the SYNC; otherwise it is taken back: by an RPDO that changes an
+        input (a second write in the sample: the next step ahead waits for all of it), or at the
+        SYNC (a fault, an SDO write), which then steps as usual."""
+        with self.lock:
+            if self.speculation is not None:
+                if self.speculation[0] == self.step_inputs():
+                    return                         # the same again (a quick stop written twice)
+                self.take_back()
+                for d in self.drives:
+                    d.rpdo_fresh = d is drive
+            if self.samples == 0 or not all(d.rpdo_fresh for d in self.drives if d.takes_rpdos):
+                return
+            self.refresh_drives()
+            inputs = self.step_inputs()
+            before = self.snapshot()
+            self.step_once()
+            self.speculation = (inputs, self.snapshot())
+            self.restore(before)           # until the SYNC, the vehicle is the one last reported
+
+    def snapshot(self) -> tuple:
+        return self.plant.snapshot(), self.sensors.snapshot(), self.motor_torques, self.sample
+
+    def restore(self, snapshot: tuple) -> None:
+        plant, sensors, self.motor_torques, self.sample = snapshot
+        self.plant.restore(plant)
+        self.sensors.restore(sensors)
+
+    def take_back(self) -> None:
+        """Drop the step taken ahead (the vehicle was never moved to it)."""
+        self.speculation = None
+        self.respeculated += 1
+
+    def step_once(self) -> None:
+        """One sample slot of physics: the drives' torques (held; the quick-stop ramp the drives'
+        own), then the sensors."""
         st = self.plant.state
+        stop_drive, stop_steer = controlled_stop_torques(st.omega, st.delta_rate, self.stop_torque)
+        drive, steer = np.zeros(4), np.zeros(4)
+        for d in self.drives:
+            w = d.cfg.wheel
+            if d.cfg.kind == "drive":
+                drive[w] = d.motor_torque(stop_drive[w])
+            else:
+                steer[w] = d.motor_torque(stop_steer[w])
+        self.motor_torques = (drive, steer)
+        self.plant.step(drive, steer)
+        self.sample = self.sensors.sample(self.plant.state, self.plant.outputs)
+
+    def advance(self, slots: int = 1) -> None:
+        """``slots`` samples on: the drives' torques for that many steps (not before the first
+        report), then the sensors; a magnet fix of a slot in between is not sent. A step taken
+        ahead for this SYNC stands if it was for one slot and its inputs are unchanged."""
+        self.refresh_drives()
+        ahead = False
+        if self.speculation is not None:
+            if slots == 1 and self.speculation[0] == self.step_inputs():
+                self.restore(self.speculation[1])
+                self.speculation = None
+                self.speculated += 1
+                ahead = True
+            else:
+                self.take_back()
         if self.samples == 0:
             slots = 1                      # the first SYNC reports the initial state
-            self.sample = self.sensors.sample(st, self.plant.outputs)
-        else:
+            self.sample = self.sensors.sample(self.plant.state, self.plant.outputs)
+        elif not ahead:
             for _ in range(slots):
-                stop_drive, stop_steer = controlled_stop_torques(st.omega, st.delta_rate, self.stop_torque)
-                drive, steer = np.zeros(4), np.zeros(4)
-                for d in self.drives:
-                    w = d.cfg.wheel
-                    if d.cfg.kind == "drive":
-                        drive[w] = d.motor_torque(stop_drive[w])
-                    else:
-                        steer[w] = d.motor_torque(stop_steer[w])
-                self.motor_torques = (drive, steer)
-                self.plant.step(drive, steer)
-                self.sample = self.sensors.sample(self.plant.state, self.plant.outputs)
+                self.step_once()
         s = self.sample
         for d in self.drives:
             d.sample_index = self.samples + slots - 1

@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import time
 
 import can
 import numpy as np
@@ -412,3 +413,57 @@ def test_the_ground_truth_goes_out_after_the_samples_answers_are_on_the_bus():
         assert tpdos_at_answered == [2 * len(CONFIG.drives)] * 5
     finally:
         r.close()
+
+
+def _scripted_run(speculative: bool) -> tuple:
+    """A lockstep script over the paths a step's inputs take: torques, MODE_HOLD (quick stop), a
+    drive fault and its reset, a bus-off, a second RPDO written after the sample's command. Returns
+    (joint states, plant states, the emulator)."""
+    settings = EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0), speculative_step=speculative)
+    r = Rig(settings, sensors=SensorSettings(noise=True))
+    joints, states = [], []
+    try:
+        r.bridge.bring_up()
+        for k in range(160):
+            drive = np.full(4, 2.0 + np.sin(0.1 * k))
+            steer = np.full(4, 0.2 * np.cos(0.07 * k))
+            mode = MODE_HOLD if 40 <= k < 50 else MODE_RUN
+            # Inputs that change between the sample's RPDOs and the SYNC, with no RPDO of their own
+            # (once the emulator has taken the RPDOs: its receive threads are its own).
+            if k in (71, 91, 121):
+                e, deadline = r.emulator, time.monotonic() + 2.0
+                while time.monotonic() < deadline and not (
+                        e.speculation is not None if speculative else all(d.rpdo_fresh for d in e.drives if d.takes_rpdos)):
+                    time.sleep(0.001)
+                assert speculative is (e.speculation is not None), k
+            if k == 71:
+                r.emulator.inject("drive_fault", "drive_2L")
+            if k == 91:
+                r.emulator.clear("drive_fault", "drive_2L")
+                r.bridge.reset()
+            if k == 121:
+                r.emulator.inject("bus_off", "0.01:steer")
+            j, _, _ = r.step(drive, steer, mode)
+            if k % 3 == 2 and r.bridge.latched is None:          # a second write in the same sample
+                b = r.bridge
+                for link in b.links:
+                    b.write(link, cia402.ENABLE_OPERATION, link.cfg.scaling.torque_permille(1.5 if link.cfg.kind == "drive" else 0.0))
+            joints.append(None if j is None else np.concatenate([j.wheel_angle, j.omega, j.delta, j.delta_rate]))
+            states.append(r.emulator.plant.state.vector.copy())
+        return joints, states, r.emulator
+    finally:
+        r.close()
+
+
+def test_a_step_taken_ahead_gives_the_same_vehicle_as_a_step_on_the_sync():
+    """The emulator steps once every drive has the sample's RPDO, before the SYNC; a drive input
+    that changes after that (a second RPDO, a fault, a reset) takes the step back. Either way the
+    vehicle is the one stepped on the SYNC, bit for bit, with noise on."""
+    ahead_joints, ahead_states, ahead = _scripted_run(True)
+    sync_joints, sync_states, on_sync = _scripted_run(False)
+    assert ahead.speculated > 50 and ahead.respeculated > 20       # both paths were taken
+    assert on_sync.speculated == on_sync.respeculated == 0
+    for a, b in zip(ahead_joints, sync_joints):
+        assert (a is None and b is None) or np.array_equal(a, b)
+    for a, b in zip(ahead_states, sync_states):
+        assert np.array_equal(a, b)

@@ -207,6 +207,15 @@ class Plant:
         self.time += self.dt
         return self.outputs
 
+    def snapshot(self) -> tuple:
+        """What :meth:`step` changes, to :meth:`restore` (a step taken ahead and then not wanted)."""
+        return self.state.vector.copy(), self._out.copy(), self.mu.copy(), self.time
+
+    def restore(self, snapshot: tuple) -> None:
+        """Back to a :meth:`snapshot` (in place: views of the state stay valid)."""
+        vector, out, mu, self.time = snapshot
+        self.state.vector[:], self._out[:], self.mu[:] = vector, out, mu
+
     def set_friction(self, mu_scale) -> None:
         """The plant's own friction per wheel from now on (a live parameter; patches stay on top)."""
         self.base_mu[:] = mu_scale

@@ -69,6 +69,15 @@ class Sensors:
         self.decimation = max(1, int(round(control_rate / settings.magnet_rate)))
         self.k = 0
 
+    def snapshot(self) -> tuple:
+        """What :meth:`sample` changes (the sample counter, the noise generators), to :meth:`restore`."""
+        return self.k, tuple(rng.bit_generator.state for rng in (self.encoder_rng, self.imu_rng, self.magnet_rng))
+
+    def restore(self, snapshot: tuple) -> None:
+        self.k, states = snapshot
+        for rng, state in zip((self.encoder_rng, self.imu_rng, self.magnet_rng), states):
+            rng.bit_generator.state = state
+
     def _n(self, rng, sigma, size=None):
         if not self.settings.noise or sigma == 0.0:
             return np.zeros(size) if size else 0.0
