@@ -37,7 +37,7 @@ from agv_common.latency import LatencyRecorder, SampleTimeline
 
 from . import cia402
 from .buses import BusReader
-from .can_config import CanVehicleConfig, DriveConfig
+from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig
 from .pdo_codec import PdoCodec, PdoCodecError
 
 log = logging.getLogger("agv_hw_bridge")
@@ -45,7 +45,7 @@ log = logging.getLogger("agv_hw_bridge")
 PAPER_SAMPLES = 2                 # a missing drive answer stands in with the previous value this long
 HEARTBEAT_PERIODS = 3             # heartbeats missed before the stop is latched
 MODE_RUN, MODE_HOLD = 0, 1        # agv_msgs/ActuatorCommand modes
-SYNC_COUNTER_MAX = 240            # CiA 301 SYNC counter 1..240
+SYNC_COUNTER_MAX = SYNC_COUNTER_OVERFLOW   # CiA 301 SYNC counter 1..240
 NOTIFIER_CYCLE_S = 0.1            # a bus's receive thread looks up this often: it stops within it
 
 
@@ -63,6 +63,8 @@ class DriveLink:
     velocity_counts: int | None = None
     statusword: int | None = None
     tpdos: dict = field(default_factory=dict)      # TPDO number -> PdoCodec of its mapping
+    tpdo_every: dict = field(default_factory=dict)  # TPDO number -> (every n-th SYNC, SYNC start value)
+    expected: set = field(default_factory=set)     # the TPDOs due in the current sample
     rpdo: PdoCodec | None = None
     answered: set = field(default_factory=set)     # the TPDOs of the current sample that came
     status_fresh: bool = False                     # the statusword came in the current sample
@@ -74,8 +76,13 @@ class DriveLink:
 
     @property
     def answered_all(self) -> bool:
-        """Every TPDO of the current sample came."""
-        return len(self.answered) == len(self.tpdos)
+        """Every TPDO due in the current sample came."""
+        return self.expected <= self.answered
+
+    def due(self, counter: int) -> set:
+        """The TPDOs the drive sends on the SYNC with ``counter``: transmission type n sends on the
+        SYNC whose counter is the SYNC start value, then on every n-th."""
+        return {n for n, (every, start) in self.tpdo_every.items() if every == 1 or (counter - start) % every == 0}
 
 
 @dataclass(frozen=True)
@@ -222,6 +229,8 @@ class HardwareBridge:
                     for index in objects:
                         pdo_map.add_variable(index)
                     pdo_map.cob_id, pdo_map.trans_type, pdo_map.enabled = cob + cfg.node_id, 1, True
+                    if pdo_map is node.tpdo[2]:       # the statusword: every n-th SYNC from counter 1
+                        pdo_map.trans_type, pdo_map.sync_start_value = pdo.tpdo2_every_samples, 1
                     pdo_map.save()
             self._sdo(link, "the PDO mapping", save_mapping)
         self.compile_pdos(link)
@@ -248,8 +257,32 @@ class HardwareBridge:
             raise BringUpError(f"{self.where(link)}: the PDOs must carry position, velocity and statusword "
                                f"(TPDOs: {sorted(carried)}) and controlword and target torque "
                                f"(RPDO: {list(link.rpdo.indices)})")
+        for n in link.tpdos:
+            link.tpdo_every[n] = self.transmission(link, n)
         for n, codec in link.tpdos.items():
             node.tpdo[n].add_callback(lambda m, link=link, n=n, codec=codec: self.on_tpdo(link, n, codec, m.data))
+
+    def transmission(self, link: DriveLink, n: int) -> tuple:
+        """(every n-th SYNC, SYNC start value) of the drive's TPDO ``n``, read from the drive (its
+        own configuration when pre-mapped); BringUpError when the bridge cannot tell on which SYNCs
+        it comes."""
+        record = 0x1800 + n - 1
+        trans_type = self._sdo(link, f"TPDO{n} transmission type 0x{record:04X}:02",
+                               lambda: link.node.sdo[record][2].raw)
+        if not 1 <= trans_type <= SYNC_COUNTER_OVERFLOW:
+            raise BringUpError(f"{self.where(link)}: TPDO{n} has transmission type {trans_type}; the bridge "
+                               f"needs a synchronous one (1-{SYNC_COUNTER_OVERFLOW}: on every n-th SYNC)")
+        if trans_type == 1:
+            return 1, 1
+        try:
+            start = link.node.sdo[record][6].raw
+        except (KeyError, canopen.SdoAbortedError):
+            start = 0
+        if not 1 <= start <= SYNC_COUNTER_OVERFLOW or SYNC_COUNTER_OVERFLOW % trans_type:
+            raise BringUpError(f"{self.where(link)}: TPDO{n} comes on every {trans_type}th SYNC with SYNC start "
+                               f"value {start}; the bridge needs a start value of 1-{SYNC_COUNTER_OVERFLOW} and a "
+                               f"transmission type that divides {SYNC_COUNTER_OVERFLOW} to tell which SYNCs carry it")
+        return trans_type, start
 
     def enable(self, link: DriveLink) -> None:
         """Fault reset, shutdown, switch on, enable operation (by SDO), each within state_timeout."""
@@ -341,6 +374,7 @@ class HardwareBridge:
             self.timeline.mark_late(self.k)       # the drives go on with an older command over sample k
         with self.cond:
             self.k += advance
+            counter = self.k % SYNC_COUNTER_MAX + 1
             self.counts["samples"] += 1
             self.counts["overruns"] += advance - 1
             for link in self.links:
@@ -348,6 +382,7 @@ class HardwareBridge:
                     link.last_heartbeat_sample = self.k    # heartbeats are due from the first sample on
             for link in self.links:
                 link.answered.clear()
+                link.expected = link.due(counter)
                 link.status_fresh = False
             self.imu = None
             # A fix still here came after its sample was collected, a position still here lost its
@@ -355,7 +390,6 @@ class HardwareBridge:
             if self.magnet is not None or self.magnet_position is not None:
                 self.counts["missing_magnet"] += 1
             self.magnet = self.magnet_position = None
-        counter = self.k % SYNC_COUNTER_MAX + 1
         now = time.monotonic()
         self.latency.sent(self.k * self.dt_ns, now)
         if self.timeline is not None:

@@ -47,7 +47,7 @@ def bus_loads(cfg: CanVehicleConfig, sample_rate: float, magnet_rate: float) -> 
     for name, bus in cfg.buses.items():
         frames = [(1.0, DLC["sync"])]
         for _ in cfg.on_bus(name):
-            frames += [(1.0, DLC["tpdo1"]), (1.0, DLC["tpdo2"]), (1.0, DLC["rpdo1"]),
+            frames += [(1.0, DLC["tpdo1"]), (1.0 / cfg.pdo.tpdo2_every_samples, DLC["tpdo2"]), (1.0, DLC["rpdo1"]),
                        (heartbeat_per_sample, DLC["heartbeat"])]
         if cfg.sensor_bus["imu"] == name:
             frames.append((1.0, DLC["imu"]))

@@ -85,11 +85,15 @@ class DriveConfig:
     scaling: DriveScaling
 
 
+SYNC_COUNTER_OVERFLOW = 240             # the SYNC counter runs 1..240 (CiA 301, 0x1019)
+
+
 @dataclass(frozen=True)
 class PdoIds:
     tpdo1_cob_base: int
     tpdo2_cob_base: int
     rpdo1_cob_base: int
+    tpdo2_every_samples: int = 1        # TPDO2 (statusword + torque actual) on every n-th SYNC
 
 
 @dataclass(frozen=True)
@@ -202,8 +206,13 @@ def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehic
         drives.append(DriveConfig(name, kind, WHEEL_ORDER.index(wheel), node_id, bus,
                                   DriveScaling(gear_ratio=gear[kind], torque_limit=limit[kind], direction=direction,
                                                **classes[kind])))
+    every = int(_number(raw["pdo"], "tpdo2_every_samples", "pdo", 1, SYNC_COUNTER_OVERFLOW, True)) \
+        if "tpdo2_every_samples" in raw["pdo"] else 1
+    if SYNC_COUNTER_OVERFLOW % every:
+        raise CanConfigError(f"pdo: 'tpdo2_every_samples' = {every} must divide the SYNC counter's "
+                             f"{SYNC_COUNTER_OVERFLOW} (the same samples every lap of the counter)")
     pdo = PdoIds(**{k: int(_number(raw["pdo"], k, "pdo", 0x180, 0x57F, True))
-                    for k in ("tpdo1_cob_base", "tpdo2_cob_base", "rpdo1_cob_base")})
+                    for k in ("tpdo1_cob_base", "tpdo2_cob_base", "rpdo1_cob_base")}, tpdo2_every_samples=every)
     sensor_bus = {}
     for sensor in SENSORS:
         bus = raw["sensors"].get(sensor)

@@ -94,6 +94,7 @@ class EmulatedDrive:
         self.heartbeat_alive = True
         self.pdo_loaded = False
         self.tpdos: list = []              # PdoCodec of each enabled TPDO (the mapping the bridge wrote)
+        self.tpdo_every: list = []         # (every n-th SYNC, SYNC start value) of each
         self.unmodelled: tuple = ()        # objects the TPDOs carry that the emulator does not model (sent as 0)
         self.bad_rpdos = 0                 # RPDOs that do not fit the mapping
         self.position_counts = 0
@@ -169,12 +170,25 @@ class EmulatedDrive:
             if pdo.enabled:
                 codec = PdoCodec(pdo)
                 pdo.add_callback(lambda m, codec=codec: self.on_rpdo(codec, m.data))
-        self.tpdos = [PdoCodec(pdo) for pdo in self.node.tpdo.map.values() if pdo.enabled]
+        enabled = [pdo for pdo in self.node.tpdo.map.values() if pdo.enabled]
+        self.tpdos = [PdoCodec(pdo) for pdo in enabled]
+        self.tpdo_every = [self.transmission(pdo) for pdo in enabled]
         self.unmodelled = tuple(sorted({i for codec in self.tpdos for i in codec.indices} - set(MODELLED_OBJECTS)))
         if self.unmodelled:
             log.warning("%s: its TPDOs carry %s, which the emulator does not model: sent as 0", self.cfg.name,
                         ", ".join(f"0x{i:04X}" for i in self.unmodelled))
         self.pdo_loaded = True
+
+    @staticmethod
+    def transmission(pdo) -> tuple:
+        """(every n-th SYNC, SYNC start value) of a TPDO as its communication record says
+        (transmission types 1-240 are synchronous; the others are sent on every SYNC here)."""
+        every = pdo.trans_type if pdo.trans_type and 1 <= pdo.trans_type <= SYNC_COUNTER_MAX else 1
+        try:
+            start = pdo.com_record[6].raw
+        except (KeyError, canopen.SdoAbortedError):
+            start = 0
+        return every, start
 
     # --- faults ---------------------------------------------------------------------------------
     def fault(self) -> None:
@@ -202,15 +216,19 @@ class EmulatedDrive:
         self.velocity_counts = self.scaling.velocity_counts(joint_rate)
         self.torque_permille = self.scaling.torque_permille(motor_torque)
 
-    def transmit(self, send) -> None:
-        """The TPDOs of this sample, through ``send(cob_id, data)`` (which may lose them)."""
+    def transmit(self, send, counter: int | None) -> None:
+        """The TPDOs due on the SYNC with ``counter`` (a TPDO of transmission type n on the SYNC whose
+        counter is its SYNC start value and on every n-th after; with no start value, or a SYNC
+        without a counter, on every SYNC), through ``send(cob_id, data)`` (which may lose them)."""
         if not self.pdo_loaded or self.node.nmt.state != "OPERATIONAL":
             return
         values = {cia402.OBJ_POSITION_ACTUAL: self.position_counts, cia402.OBJ_VELOCITY_ACTUAL: self.velocity_counts,
                   cia402.OBJ_STATUSWORD: self.statusword, cia402.OBJ_TORQUE_ACTUAL: self.torque_permille}
         for index in self.unmodelled:
             values[index] = 0
-        for codec in self.tpdos:
+        for codec, (every, start) in zip(self.tpdos, self.tpdo_every):
+            if every > 1 and start and counter is not None and (counter - start) % every:
+                continue
             send(codec.cob_id, codec.pack(values))
 
 
@@ -249,6 +267,7 @@ class VehicleEmulator:
         self.heartbeat_every = max(1, int(round(cfg.heartbeat_period * vehicle.control.sample_rate)))
         self.sync_seen = {name: None for name in buses}       # the last SYNC counter per bus
         self.stepped_for = None                               # the counter the physics last stepped for
+        self.sync_counter = None                              # the counter of the SYNC being answered
         self.samples = 0                                      # sample slots reported (the SYNC counter's)
         self.last_heartbeat: int | None = None                # the sample of the last heartbeats
         self.frame_loss = 0.0
@@ -385,6 +404,7 @@ class VehicleEmulator:
             # missed, and the vehicle moved on meanwhile, holding its torques).
             slots = 1 if self.stepped_for is None or counter is None else (counter - self.stepped_for) % SYNC_COUNTER_MAX
             self.stepped_for = counter
+            self.sync_counter = counter
             self.advance(slots)
             if self.on_sample is not None:
                 self.on_sample(self)
@@ -532,7 +552,7 @@ class VehicleEmulator:
                     self.send(bus, cob, data)
         for d in self.drives:
             if d.cfg.bus == bus:
-                d.transmit(lambda cob, data, b=bus: self.send(b, cob, data))
+                d.transmit(lambda cob, data, b=bus: self.send(b, cob, data), self.sync_counter)
         if heartbeat:
             for d in self.drives:
                 if d.cfg.bus == bus and d.heartbeat_alive and d.node.nmt.state != "INITIALISING":

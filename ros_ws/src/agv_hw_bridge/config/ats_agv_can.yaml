@@ -40,10 +40,12 @@ drives:                          # the eight CiA 402 drives, named <class>_<whee
   steer_2L: {node_id: 7, bus: steer, direction: 1}
   steer_2R: {node_id: 8, bus: steer, direction: 1}
 
-pdo:                             # COB-id bases (+ node id); all PDOs synchronous (transmission type 1)
-  tpdo1_cob_base: 0x180          # position actual (0x6064) + velocity actual (0x606C)
+pdo:                             # COB-id bases (+ node id); synchronous PDOs
+  tpdo1_cob_base: 0x180          # position actual (0x6064) + velocity actual (0x606C): every SYNC
   tpdo2_cob_base: 0x280          # statusword (0x6041) + torque actual (0x6077)
-  rpdo1_cob_base: 0x200          # controlword (0x6040) + target torque (0x6071)
+  tpdo2_every_samples: 4         # TPDO2 on every 4th SYNC (transmission type 4, SYNC start value 1;
+                                 # a divisor of 240); a fault also comes at once by EMCY
+  rpdo1_cob_base: 0x200          # controlword (0x6040) + target torque (0x6071): every SYNC
 
 eds: agv_drive.eds               # the drives' object dictionary (relative to this file)
 dbc: agv_sensors.dbc             # the sensor frames (relative to this file)

@@ -57,6 +57,7 @@ class Rig:
                                      VEHICLE.control.sample_time)
         self.monitor = {b: open_bus(interface, c) for b, c in channels.items()}
         self.seen = []
+        self.frames = []                   # the ids of every frame the monitor saw (cleared by the tests)
         self.bridge.rpdo_log = []
         self.emulator.start()
         self.bridge.connect()
@@ -71,6 +72,7 @@ class Rig:
         """Take what the monitor saw (after every sample: a socket's buffer does not hold a run)."""
         for bus, m in self.monitor.items():
             while (msg := m.recv(timeout=0.0)) is not None:
+                self.frames.append(msg.arbitration_id)
                 if 0x201 <= msg.arbitration_id <= 0x27F:
                     cw = int.from_bytes(msg.data[0:2], "little")
                     tq = int.from_bytes(msg.data[2:4], "little", signed=True)
@@ -334,7 +336,7 @@ def test_an_emulated_drive_sends_an_object_it_does_not_model_as_zero(rig):
     d.load_pdo_mapping()
     assert d.unmodelled == (0x603F,)
     sent = []
-    d.transmit(lambda cob, data: sent.append((cob, data)))
+    d.transmit(lambda cob, data: sent.append((cob, data)), 1)        # counter 1: TPDO2 is due
     assert sent[-1] == (d.node.tpdo[2].cob_id, cia402.statusword_of(d.state).to_bytes(2, "little") + bytes(2))
 
 
@@ -403,14 +405,15 @@ def test_the_ground_truth_goes_out_after_the_samples_answers_are_on_the_bus():
         def on_answered(emulator):
             order.append("answered")
             frames = [m.arbitration_id for bus in r.monitor.values() for m in iter(lambda bus=bus: bus.recv(0.0), None)]
-            tpdos_at_answered.append(sum(0x181 <= f <= 0x1FF or 0x281 <= f <= 0x2FF for f in frames))
+            due = len(CONFIG.drives) * (1 + ((emulator.sync_counter - 1) % CONFIG.pdo.tpdo2_every_samples == 0))
+            tpdos_at_answered.append(sum(0x181 <= f <= 0x1FF or 0x281 <= f <= 0x2FF for f in frames) - due)
 
         r.emulator.on_sample = lambda emulator: order.append("sample")
         r.emulator.on_answered = on_answered
         for _ in range(5):
             r.step(drive=np.full(4, 1.0))
         assert order == ["sample", "answered"] * 5
-        assert tpdos_at_answered == [2 * len(CONFIG.drives)] * 5
+        assert tpdos_at_answered == [0] * 5                # every TPDO due in the sample was on the bus
     finally:
         r.close()
 
@@ -467,3 +470,47 @@ def test_a_step_taken_ahead_gives_the_same_vehicle_as_a_step_on_the_sync():
         assert (a is None and b is None) or np.array_equal(a, b)
     for a, b in zip(ahead_states, sync_states):
         assert np.array_equal(a, b)
+
+
+def test_the_statusword_comes_on_every_fourth_sync_and_its_absence_between_is_no_loss(rig):
+    """TPDO2 (statusword + torque actual) has transmission type 4 with SYNC start value 1: the
+    drives send it on SYNC counters 1, 5, 9, ... only, and the bridge expects it only then. TPDO1
+    comes on every SYNC. A TPDO2 lost on its SYNC is a missing answer like any other."""
+    assert CONFIG.pdo.tpdo2_every_samples == 4
+    link = rig.bridge.links[0]
+    assert link.tpdo_every == {1: (1, 1), 2: (4, 1)}
+    seen = []
+    for _ in range(24):
+        rig.frames.clear()
+        rig.step(drive=np.full(4, 1.0))
+        counter = rig.bridge.k % 240 + 1
+        frames = rig.frames
+        seen.append((counter, sum(0x181 <= f <= 0x1FF for f in frames), sum(0x281 <= f <= 0x2FF for f in frames)))
+    for counter, tpdo1, tpdo2 in seen:
+        assert tpdo1 == len(CONFIG.drives)
+        assert tpdo2 == (len(CONFIG.drives) if (counter - 1) % 4 == 0 else 0), (counter, tpdo2)
+    assert rig.bridge.counts["missing_answers"] == 0
+    # A drive in FAULT without an EMCY (one that does not send it) is seen by its next statusword,
+    # within 4 samples, and latches the stop.
+    while (rig.bridge.k + 1) % 4 != 1:                   # the next SYNC (counter k + 2) carries no TPDO2
+        rig.step(drive=np.full(4, 1.0))
+    rig.emulator.drive("steer_1R").state = cia402.State.FAULT
+    k0 = rig.bridge.k
+    while rig.bridge.latched is None and rig.bridge.k < k0 + 8:
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched == "steer_1R: drive in FAULT" and 1 < rig.bridge.k - k0 <= 4
+
+
+def test_a_drive_whose_statusword_comes_on_unknown_syncs_is_refused_by_name():
+    """Pre-mapped drives keep their own transmission types; one whose TPDO2 comes on every n-th
+    SYNC without a SYNC start value would be missing on SYNCs the bridge cannot tell: refused."""
+    pre_mapped = dataclasses.replace(CONFIG, pre_mapped=True)
+    r = Rig(bridge_cfg=pre_mapped)
+    try:
+        drive = r.emulator.drive("drive_1R")
+        drive.node.sdo[0x1801][2].raw = 4                # its own configuration: type 4, start value 0
+        with pytest.raises(BringUpError, match=r"drive_1R \(node 2 on bus traction\): TPDO2 comes on every 4th "
+                                               r"SYNC with SYNC start value 0"):
+            r.bridge.bring_up()
+    finally:
+        r.close()

@@ -37,12 +37,27 @@ def test_frame_lengths_with_worst_case_stuffing():
 def test_the_default_configuration_fits_its_two_buses():
     cfg = load_can_config(DEFAULT, VEHICLE)
     loads = {b.bus: b for b in check_budget(cfg, VEHICLE.control.sample_rate, 100.0)}
-    # traction: SYNC (1 B), per drive TPDO1 (8 B) + TPDO2 (4 B) + RPDO1 (4 B) + a heartbeat every
-    # 4 samples (1 B), and the IMU (8 B), at 400 samples/s on 1 Mbit/s.
-    traction = 65 + 4 * (135 + 95 + 95 + 65 / 4) + 135
+    # traction: SYNC (1 B), per drive TPDO1 (8 B) + TPDO2 (4 B) on every 4th SYNC + RPDO1 (4 B) + a
+    # heartbeat every 4 samples (1 B), and the IMU (8 B), at 400 samples/s on 1 Mbit/s.
+    assert cfg.pdo.tpdo2_every_samples == 4
+    traction = 65 + 4 * (135 + 95 / 4 + 95 + 65 / 4) + 135
     assert loads["traction"].bits_per_sample == pytest.approx(traction)
     assert loads["traction"].load == pytest.approx(traction * 400 / 1e6)
     assert max(b.load for b in loads.values()) < 0.70
+
+
+def test_the_statusword_rate_must_divide_the_sync_counter(tmp_path):
+    def every(n):
+        return lambda raw: raw["pdo"].__setitem__("tpdo2_every_samples", n)
+    assert load_can_config(edited(tmp_path, every(1)), VEHICLE).pdo.tpdo2_every_samples == 1
+    with pytest.raises(CanConfigError, match="'tpdo2_every_samples' = 7 must divide the SYNC counter's 240"):
+        load_can_config(edited(tmp_path, every(7)), VEHICLE)
+    with pytest.raises(CanConfigError, match=r"'tpdo2_every_samples' = 0 must be within \[1, 240\]"):
+        load_can_config(edited(tmp_path, every(0)), VEHICLE)
+    # One frame per drive and sample less on each bus than with the statusword on every SYNC.
+    loads4 = {b.bus: b for b in bus_loads(load_can_config(edited(tmp_path, every(4)), VEHICLE), 400.0, 100.0)}
+    loads1 = {b.bus: b for b in bus_loads(load_can_config(edited(tmp_path, every(1)), VEHICLE), 400.0, 100.0)}
+    assert loads1["traction"].frames_per_sample - loads4["traction"].frames_per_sample == pytest.approx(4 * 0.75)
 
 
 def test_one_bus_for_all_eight_drives_is_refused(tmp_path):
@@ -54,7 +69,7 @@ def test_one_bus_for_all_eight_drives_is_refused(tmp_path):
             raw["drives"][name]["node_id"] = 12 + i
         raw["sensors"]["magnet_grid"] = "traction"
     cfg = load_can_config(edited(tmp_path, one_bus), VEHICLE)
-    assert max(b.load for b in bus_loads(cfg, 400.0, 100.0)) > 1.0
+    assert max(b.load for b in bus_loads(cfg, 400.0, 100.0)) > 0.9
     with pytest.raises(BusBudgetError, match="bus traction: .* above the 70 % budget .*separate buses"):
         check_budget(cfg, 400.0, 100.0)
 
