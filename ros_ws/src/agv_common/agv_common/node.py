@@ -7,6 +7,7 @@ description, range), so ranges are enforced by rclpy at declaration and the pack
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import time
@@ -319,6 +320,9 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
         executor = make_executor()
         for node in nodes:
             executor.add_node(node)
+        frozen, took = freeze_startup_objects()
+        from rclpy.logging import get_logger
+        get_logger("agv").debug(f"{frozen} objects of the start-up frozen (the collection took {1e3 * took:.0f} ms)")
         spin_until_shutdown(executor, should_stop=stop)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
@@ -344,6 +348,21 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
             os._exit(code)
         stop.disarm()
     return code
+
+
+def freeze_startup_objects() -> tuple:
+    """Collect once, then put every object alive after start-up out of the cyclic collector's
+    reach (``gc.freeze``). Why: a node's process holds some hundred thousand objects of rclpy,
+    canopen, cantools, numba and its own, all long-lived, and a full collection walks every one of
+    them. In the vehicle emulator that took 98-101 ms, twice in an 11 s realtime run: 40 samples
+    unanswered, its heartbeats missed, and the bridge latched a stop. Objects made later (the
+    samples' own) are still collected; the frozen ones are never garbage in a node's life.
+    Returns (objects frozen, the collection's time [s])."""
+    t0 = time.perf_counter()
+    gc.collect()
+    took = time.perf_counter() - t0
+    gc.freeze()
+    return gc.get_freeze_count(), took
 
 
 def close_node(node) -> None:
