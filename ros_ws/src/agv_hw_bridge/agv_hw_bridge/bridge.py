@@ -279,8 +279,8 @@ class HardwareBridge:
         except (KeyError, canopen.SdoAbortedError):
             start = 0
         if not 1 <= start <= SYNC_COUNTER_OVERFLOW or SYNC_COUNTER_OVERFLOW % trans_type:
-            raise BringUpError(f"{self.where(link)}: TPDO{n} comes on every {trans_type}th SYNC with SYNC start "
-                               f"value {start}; the bridge needs a start value of 1-{SYNC_COUNTER_OVERFLOW} and a "
+            raise BringUpError(f"{self.where(link)}: TPDO{n} comes on every n-th SYNC (n = {trans_type}) with SYNC "
+                               f"start value {start}; the bridge needs a start value of 1-{SYNC_COUNTER_OVERFLOW} and a "
                                f"transmission type that divides {SYNC_COUNTER_OVERFLOW} to tell which SYNCs carry it")
         return trans_type, start
 

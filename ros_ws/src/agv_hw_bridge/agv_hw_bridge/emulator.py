@@ -260,8 +260,8 @@ class VehicleEmulator:
             for d in self.drives:
                 d.on_input = self.on_drive_input
         self.speculation = None               # (inputs, what the step changed) of a step taken ahead
-        self.speculated = 0                   # steps taken ahead and kept
-        self.respeculated = 0                 # steps taken ahead, then taken back (the inputs changed)
+        self.steps_ahead_kept = 0             # steps taken ahead and kept
+        self.steps_ahead_dropped = 0          # steps taken ahead, then dropped (an input changed)
         for name, net in self.networks.items():
             net.subscribe(cfg.sync_cob_id, lambda cob, data, ts, bus=name: self.on_sync(bus, data))
         self.heartbeat_every = max(1, int(round(cfg.heartbeat_period * vehicle.control.sample_rate)))
@@ -473,7 +473,7 @@ class VehicleEmulator:
     def take_back(self) -> None:
         """Drop the step taken ahead (the vehicle was never moved to it)."""
         self.speculation = None
-        self.respeculated += 1
+        self.steps_ahead_dropped += 1
 
     def step_once(self) -> None:
         """One sample slot of physics: the drives' torques (held; the quick-stop ramp the drives'
@@ -501,7 +501,7 @@ class VehicleEmulator:
             if slots == 1 and self.speculation[0] == self.step_inputs():
                 self.restore(self.speculation[1])
                 self.speculation = None
-                self.speculated += 1
+                self.steps_ahead_kept += 1
                 ahead = True
             else:
                 self.take_back()

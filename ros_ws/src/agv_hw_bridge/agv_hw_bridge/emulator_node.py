@@ -113,7 +113,8 @@ class VehicleEmulatorNode(Node):
         values = dict(sim_time=max(e.samples - 1, 0) * self.dt_ns * 1e-9, samples=e.samples,
                       frames_lost=e.frames_lost, faults_pending=len(self.faults),
                       last_torque_t=max(last) * self.dt_ns * 1e-9 if last else -1.0,
-                      receive_errors=e.receive_errors, bad_rpdos=sum(d.bad_rpdos for d in e.drives))
+                      receive_errors=e.receive_errors, bad_rpdos=sum(d.bad_rpdos for d in e.drives),
+                      steps_ahead_kept=e.steps_ahead_kept, steps_ahead_dropped=e.steps_ahead_dropped)
         faulted = [n for n, s in states.items() if s == "FAULT"]
         if e.receive_errors > self.receive_errors_said:
             self.receive_errors_said = e.receive_errors

@@ -464,8 +464,8 @@ def test_a_step_taken_ahead_gives_the_same_vehicle_as_a_step_on_the_sync():
     vehicle is the one stepped on the SYNC, bit for bit, with noise on."""
     ahead_joints, ahead_states, ahead = _scripted_run(True)
     sync_joints, sync_states, on_sync = _scripted_run(False)
-    assert ahead.speculated > 50 and ahead.respeculated > 20       # both paths were taken
-    assert on_sync.speculated == on_sync.respeculated == 0
+    assert ahead.steps_ahead_kept > 50 and ahead.steps_ahead_dropped > 20     # both paths were taken
+    assert on_sync.steps_ahead_kept == on_sync.steps_ahead_dropped == 0
     for a, b in zip(ahead_joints, sync_joints):
         assert (a is None and b is None) or np.array_equal(a, b)
     for a, b in zip(ahead_states, sync_states):
@@ -509,8 +509,8 @@ def test_a_drive_whose_statusword_comes_on_unknown_syncs_is_refused_by_name():
     try:
         drive = r.emulator.drive("drive_1R")
         drive.node.sdo[0x1801][2].raw = 4                # its own configuration: type 4, start value 0
-        with pytest.raises(BringUpError, match=r"drive_1R \(node 2 on bus traction\): TPDO2 comes on every 4th "
-                                               r"SYNC with SYNC start value 0"):
+        with pytest.raises(BringUpError, match=r"drive_1R \(node 2 on bus traction\): TPDO2 comes on every n-th "
+                                               r"SYNC \(n = 4\) with SYNC start value 0"):
             r.bridge.bring_up()
     finally:
         r.close()
