@@ -42,8 +42,9 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--can-interface", choices=("udp_multicast", "socketcan"), default="udp_multicast",
                     help="--plant bridge: python-can interface (socketcan on a vehicle)")
     ap.add_argument("--can-channel", action="append", default=[], metavar="BUS=CHANNEL",
-                    help="--plant bridge: the channel of a bus, e.g. traction=can0 (repeatable; default: a "
-                         "udp_multicast pair of the run's own, or the CAN configuration's with --no-emulator)")
+                    help="--plant bridge: the channel of a bus, e.g. traction=can0, or on udp_multicast "
+                         "traction=GROUP:PORT[@INTERFACE] (repeatable; default: a udp_multicast pair of the "
+                         "run's own on this host, or the CAN configuration's with --no-emulator)")
     ap.add_argument("--layout", choices=("separate", "chain", "composed"), default=None,
                     help="the processes: chain (the default) = the control chain (estimator, DIA, servos) in "
                          "one process, the topics between them handed over by a direct call, the simulator, "
