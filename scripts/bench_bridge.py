@@ -76,7 +76,7 @@ def main() -> int:
               f"({vehicle.control.sample_time * SAMPLES / wall:.2f}x real time)")
         print(f"CPU per sample: bridge {1e6 * cpu[0] / SAMPLES:.0f} us, emulator {1e6 * cpu[1] / SAMPLES:.0f} us "
               f"(the sample period is {1e6 * vehicle.control.sample_time:.0f} us)")
-        print(f"SYNC to all 16 TPDOs: p50 {1e6 * np.percentile(latency, 50):.0f} us, "
+        print(f"SYNC to all TPDOs due (8 every SYNC, 8 more on every 4th): p50 {1e6 * np.percentile(latency, 50):.0f} us, "
               f"p99 {1e6 * np.percentile(latency, 99):.0f} us; missing answers {bridge.counts['missing_answers']}")
         return 0
     finally:
