@@ -14,7 +14,7 @@ from collections import namedtuple
 import numba
 import numpy as np
 
-from agv_vehicle._kernels import _tyre, cholesky, corner_velocity, relax, relaxation_rate, to_wheel_plane
+from agv_vehicle._kernels import _tyre, cholesky, corner_velocity, relax, to_wheel_plane
 
 N = 7
 X, Y, PSI, VX, VY, R, BG = range(N)
@@ -242,7 +242,7 @@ def friction_rows(vx, vy, r, omega, delta, fz, start, dt, geometry, kappa_t, alp
             kappa_t[i] = (omega[i] * g.wheel_radius - vwx) / d
             alpha_t[i] = -vwy / d
         else:
-            rate = relaxation_rate(vwx, g.relaxation_length, g.v_floor)
+            rate = abs(vwx) / g.relaxation_length
             kappa_t[i] = relax(kappa_t[i], (omega[i] * g.wheel_radius - vwx) / g.relaxation_length, rate, dt)
             alpha_t[i] = relax(alpha_t[i], -vwy / g.relaxation_length, rate, dt)
         kappa, alpha = kappa_t[i], alpha_t[i]

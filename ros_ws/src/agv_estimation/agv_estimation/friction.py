@@ -140,7 +140,7 @@ class FrictionEstimator:
         self._friction_rows = BoundKernel(_kernels.friction_rows)
         # compile (or load) the kernels now, not in the first sample
         kinematics.advance_transient_slips(np.zeros(4), np.zeros(4), np.zeros(4), np.ones(4), np.zeros(4),
-                                           1.0, 1.0, 0.5, sample_time)
+                                           1.0, 1.0, sample_time)
         for start in (True, False):
             self._friction_rows(0.0, 0.0, 0.0, np.zeros(4), np.zeros(4), np.ones(4), start, sample_time,
                                    self.geometry, np.zeros(4), np.zeros(4), np.zeros(2), 0.5, np.empty((3, 2)))
@@ -189,7 +189,7 @@ class FrictionEstimator:
                 omega, vwx, vwy, m.wheel_radius, m.v_floor))
         else:                                  # the tyres' lag, as the simulator integrates it
             kinematics.advance_transient_slips(self.kappa_t, self.alpha_t, omega, vwx, vwy, m.wheel_radius,
-                                               self.relaxation_length, m.v_floor, self.dt)
+                                               self.relaxation_length, self.dt)
         kappa, alpha = self.kappa_t, self.alpha_t
         fz = self.loads(ax, ay)
         f = m.tyre.forces(kappa, alpha, fz, 1.0)

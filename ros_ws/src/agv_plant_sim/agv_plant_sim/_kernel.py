@@ -8,7 +8,7 @@ import math
 import numba
 import numpy as np
 
-from agv_vehicle._kernels import _tyre, corner_velocity, relax as _relax, relaxation_rate, to_wheel_plane
+from agv_vehicle._kernels import _tyre, corner_velocity, relax as _relax, to_wheel_plane
 
 # State vector layout: scalars, then per-wheel blocks of four (wheel order [1L, 1R, 2L, 2R]) that
 # start at the *0 offsets; the kernel reads s[OMEGA0 + i] (numba folds the module constants).
@@ -54,8 +54,7 @@ P_YW = 37            # ... y
 P_LT_AX = 41
 P_LT_AY = 47
 LT_A11, LT_A12, LT_A21, LT_A22, LT_B1, LT_B2 = range(6)
-P_VFLOOR = 53        # the slip speed floor of the transient-slip law [m/s]
-N_PARAMS = 54
+N_PARAMS = 53
 
 
 @numba.njit(cache=True)
@@ -86,8 +85,8 @@ def advance(s, u_d, u_s, substeps, p, coeffs, mu, out):
             cd, sd = math.cos(s[DELTA0 + i]), math.sin(s[DELTA0 + i])
             vcx, vcy = corner_velocity(vx, vy, r, xw, yw)
             vwx, vwy = to_wheel_plane(vcx, vcy, cd, sd)
-            # Transient slips: sigma x' + max(|v_wx|, v_floor) x = (omega Re - v_wx) resp. (-v_wy).
-            rate = relaxation_rate(vwx, p[P_SIGMA], p[P_VFLOOR])
+            # Transient slips: sigma x' + |v_wx| x = (omega Re - v_wx) resp. (-v_wy).
+            rate = abs(vwx) / p[P_SIGMA]
             s[KAPPA0 + i] = _relax(s[KAPPA0 + i], (omega * re - vwx) / p[P_SIGMA], rate, h)
             s[ALPHA0 + i] = _relax(s[ALPHA0 + i], -vwy / p[P_SIGMA], rate, h)
             fz = max(p[P_FZ_STATIC + i] + p[P_DFZ_DAX + i] * ax_f + p[P_DFZ_DAY + i] * ay_f, 0.0)

@@ -153,7 +153,6 @@ class Plant:
         pv[K.P_TRAVEL], pv[K.P_TRAIL] = st.travel_limit, st.pneumatic_trail
         pv[K.P_ALIGN] = 1.0 if settings.self_aligning else 0.0
         pv[K.P_SIGMA], pv[K.P_MASS], pv[K.P_IZ] = m.params.tyre.relaxation_length, m.mass, m.yaw_inertia
-        pv[K.P_VFLOOR] = m.v_floor
         pv[K.P_DECAY_D] = math.exp(-self.h / d.motor_time_constant)
         pv[K.P_DECAY_S] = math.exp(-self.h / st.motor_time_constant)
         pv[K.P_RR_EPS], pv[K.P_H] = settings.rolling_speed_eps, self.h

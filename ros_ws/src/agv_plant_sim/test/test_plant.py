@@ -236,31 +236,3 @@ def test_floor_patches_are_validated_with_the_format():
     for bad in ("1,0,0,1=0.5", "0,1,0,1=5", "0,1,0=0.5", "0,1,0,1=x", "0,1,0,1=0.5@3,1"):
         with pytest.raises(ValueError, match="floor patch"):
             FloorPatch.parse(bad)
-
-
-def test_a_stop_that_begins_in_a_slide_comes_to_rest_on_its_tyres():
-    """The controlled stop (drives braking, steering held) from a slide on a 0.3 floor: the vehicle
-    is at rest within 3 s and stays there. The transient slip's rate is floored at the slip speed
-    floor; with a floor near zero (the law before) the tyres at rest are undamped springs and the
-    vehicle still rocks at several cm/s after 6 s."""
-    import dataclasses
-    from agv_plant_sim.plant import controlled_stop_motor_torque, controlled_stop_torques
-    base = load_vehicle_params(None)
-
-    def stop_from_slide(v_floor):
-        params = dataclasses.replace(base, kinematics=dataclasses.replace(base.kinematics, slip_speed_floor=v_floor))
-        plant = Plant(params, PlantSettings(mu_scale=(0.3,) * 4))
-        plant.reset((0.0, 0.0, 0.0), (2.0, 1.0, 0.5))
-        stop = controlled_stop_motor_torque(params, 3.0)
-        speeds = []
-        for _ in range(2400):                                     # 6 s
-            st = plant.state
-            plant.step(*controlled_stop_torques(st.omega, st.delta_rate, stop))
-            speeds.append(float(np.hypot(*plant.state.body_velocity[:2])))
-        t = params.control.sample_time * np.arange(1, 2401)
-        return np.array(speeds), t
-
-    speeds, t = stop_from_slide(base.kinematics.slip_speed_floor)
-    assert speeds[t > 3.0].max() < 0.005 and speeds[-1] < 1e-3
-    rocking, _ = stop_from_slide(1e-3)
-    assert rocking[t > 3.0].max() > 0.02

@@ -73,31 +73,18 @@ def corner_velocity(vx, vy, r, x, y):
 def relax(x, u, rate, h):
     """Exact update of x' = u - rate * x over h (constant u, rate); finite for rate -> 0. The
     transient slip of a tyre (relaxation length sigma): sigma x' + |v_wx| x = s, so u = s / sigma
-    and rate = |v_wx| / sigma, |v_wx| floored (relaxation_rate; the simulator's substeps, the
-    estimator's samples)."""
+    and rate = |v_wx| / sigma (the simulator's substeps, the estimator's samples)."""
     if rate * h > 1e-9:
         return x * math.exp(-rate * h) - u * math.expm1(-rate * h) / rate
     return x + u * h
 
 
-@numba.njit(cache=True, inline="always")
-def relaxation_rate(vwx, sigma, v_floor):
-    """The rate max(|v_wx|, v_floor) / sigma of the transient-slip law: the speed is floored as in
-    the slip denominators. Without the floor a tyre at rest is an undamped spring (its deflection
-    sigma x integrates the slip speed and never relaxes): after a stop that began in a slide the
-    vehicle rocked on its tyres at up to 1.1 m/s, +-0.15 m. With it the deflection relaxes over
-    sigma / v_floor (0.4 s with the default 0.2 m and 0.5 m/s), and the steady state at rest is the
-    floored slip. Above v_floor nothing changes. The one implementation the simulator and the
-    estimator use."""
-    return max(abs(vwx), v_floor) / sigma
-
-
 @numba.njit(cache=True)
-def transient_slips(kappa, alpha, omega, vwx, vwy, wheel_radius, sigma, v_floor, h):
+def transient_slips(kappa, alpha, omega, vwx, vwy, wheel_radius, sigma, h):
     """Advance the transient slips ``kappa``, ``alpha`` (4,) in place over ``h`` by the
     relaxation-length law of the simulator."""
     for i in range(kappa.size):
-        rate = relaxation_rate(vwx[i], sigma, v_floor)
+        rate = abs(vwx[i]) / sigma
         kappa[i] = relax(kappa[i], (omega[i] * wheel_radius - vwx[i]) / sigma, rate, h)
         alpha[i] = relax(alpha[i], -vwy[i] / sigma, rate, h)
 

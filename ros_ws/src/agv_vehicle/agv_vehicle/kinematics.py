@@ -87,10 +87,8 @@ def steady_state_slips(omega, vwx, vwy, wheel_radius: float, v_floor: float):
     return (np.asarray(omega, float) * wheel_radius - vwx) / d, -np.asarray(vwy, float) / d
 
 
-def advance_transient_slips(kappa, alpha, omega, vwx, vwy, wheel_radius: float, sigma: float, v_floor: float,
-                            h: float) -> None:
+def advance_transient_slips(kappa, alpha, omega, vwx, vwy, wheel_radius: float, sigma: float, h: float) -> None:
     """The tyres' transient slips (relaxation length ``sigma``) advanced in place over ``h``:
-    sigma x' + max(|v_wx|, v_floor) x = (omega Re - v_wx) resp. (-v_wy), as the simulator
-    integrates them."""
+    sigma x' + |v_wx| x = (omega Re - v_wx) resp. (-v_wy), as the simulator integrates them."""
     _kernels.transient_slips(kappa, alpha, np.asarray(omega, float), np.asarray(vwx, float),
-                             np.asarray(vwy, float), float(wheel_radius), float(sigma), float(v_floor), float(h))
+                             np.asarray(vwy, float), float(wheel_radius), float(sigma), float(h))
