@@ -354,9 +354,10 @@ def freeze_startup_objects() -> tuple:
     """Collect once, then put every object alive after start-up out of the cyclic collector's
     reach (``gc.freeze``). Why: a node's process holds some hundred thousand objects of rclpy,
     canopen, cantools, numba and its own, all long-lived, and a full collection walks every one of
-    them. In the vehicle emulator that took 98-101 ms, twice in an 11 s realtime run: 40 samples
-    unanswered, its heartbeats missed, and the bridge latched a stop. Objects made later (the
-    samples' own) are still collected; the frozen ones are never garbage in a node's life.
+    them: gc.callbacks in the vehicle emulator measured full collections of 94-101 ms. Before the
+    freeze, 3 of 5 realtime bridge runs latched a lost heartbeat at 1.2-2.3 s (the emulator silent
+    for 13 samples); after it, none of 20. Objects made later (the samples' own) are still
+    collected; the frozen ones are never garbage in a node's life.
     Returns (objects frozen, the collection's time [s])."""
     t0 = time.perf_counter()
     gc.collect()
