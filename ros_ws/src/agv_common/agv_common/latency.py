@@ -63,9 +63,10 @@ class SampleTimeline:
     went out, when the command answering it came back (NaN: never) and whether the step from k had
     to take an older, held command (late). A vehicle side whose sensors take a while to come (the
     bridge: SYNC out, then the drives' answers) also marks when the sample's messages were
-    published, which splits the latency into the vehicle's part and the control chain's. Sample k is row k (stamp k * sample period): nothing to
-    look up. The rows grow by doubling up to ``max_samples`` (4 MB a million samples; at 400 Hz
-    about 42 minutes); later samples are counted in ``dropped`` only."""
+    published, which splits the latency into the vehicle's part and the control chain's. Sample k
+    is row k (stamp k * sample period): nothing to look up. The rows grow by doubling up to
+    ``max_samples`` (4 MB a million samples; at 400 Hz about 42 minutes); later samples are counted
+    in ``dropped`` only."""
 
     def __init__(self, sample_time: float, max_samples: int = 1_000_000, label: str = "sensors out to command"):
         """``label`` names the latency measured (the plot's axis)."""

@@ -37,7 +37,7 @@ from agv_common.latency import LatencyRecorder, SampleTimeline
 
 from . import cia402
 from .buses import BusReader
-from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig
+from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig, tpdo_due
 from .pdo_codec import PdoCodec, PdoCodecError
 
 log = logging.getLogger("agv_hw_bridge")
@@ -45,7 +45,6 @@ log = logging.getLogger("agv_hw_bridge")
 PAPER_SAMPLES = 2                 # a missing drive answer stands in with the previous value this long
 HEARTBEAT_PERIODS = 3             # heartbeats missed before the stop is latched
 MODE_RUN, MODE_HOLD = 0, 1        # agv_msgs/ActuatorCommand modes
-SYNC_COUNTER_MAX = SYNC_COUNTER_OVERFLOW   # CiA 301 SYNC counter 1..240
 NOTIFIER_CYCLE_S = 0.1            # a bus's receive thread looks up this often: it stops within it
 
 
@@ -80,9 +79,8 @@ class DriveLink:
         return self.expected <= self.answered
 
     def due(self, counter: int) -> set:
-        """The TPDOs the drive sends on the SYNC with ``counter``: transmission type n sends on the
-        SYNC whose counter is the SYNC start value, then on every n-th."""
-        return {n for n, (every, start) in self.tpdo_every.items() if every == 1 or (counter - start) % every == 0}
+        """The TPDOs the drive sends on the SYNC with ``counter``."""
+        return {n for n, (every, start) in self.tpdo_every.items() if tpdo_due(counter, every, start)}
 
 
 @dataclass(frozen=True)
@@ -374,7 +372,7 @@ class HardwareBridge:
             self.timeline.mark_late(self.k)       # the drives go on with an older command over sample k
         with self.cond:
             self.k += advance
-            counter = self.k % SYNC_COUNTER_MAX + 1
+            counter = self.k % SYNC_COUNTER_OVERFLOW + 1
             self.counts["samples"] += 1
             self.counts["overruns"] += advance - 1
             for link in self.links:

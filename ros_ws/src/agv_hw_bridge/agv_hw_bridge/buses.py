@@ -11,10 +11,10 @@ times the loopback's. ``@eth0`` carries a bus between two hosts."""
 
 from __future__ import annotations
 
-import random
 import ctypes
 import errno
 import ipaddress
+import random
 import select
 import socket
 import struct

@@ -88,6 +88,13 @@ class DriveConfig:
 SYNC_COUNTER_OVERFLOW = 240             # the SYNC counter runs 1..240 (CiA 301, 0x1019)
 
 
+def tpdo_due(counter: int | None, every: int, start: int) -> bool:
+    """A synchronous TPDO of transmission type ``every`` and SYNC start value ``start`` goes out
+    with the SYNC carrying ``counter``: on the SYNC whose counter is the start value, then on every
+    ``every``-th. Type 1, no start value (0) or a SYNC without a counter: on every SYNC."""
+    return every <= 1 or not start or counter is None or (counter - start) % every == 0
+
+
 @dataclass(frozen=True)
 class PdoIds:
     tpdo1_cob_base: int

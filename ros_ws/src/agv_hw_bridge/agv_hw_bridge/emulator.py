@@ -37,9 +37,9 @@ from agv_plant_sim.sensors import SensorSettings, Sensors
 from agv_vehicle import VehicleParams
 
 from . import cia402
-from .bridge import NOTIFIER_CYCLE_S, SYNC_COUNTER_MAX
+from .bridge import NOTIFIER_CYCLE_S
 from .buses import BusReader
-from .can_config import CanVehicleConfig, DriveConfig
+from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig, tpdo_due
 from .pdo_codec import PdoCodec, PdoCodecError
 
 log = logging.getLogger("agv_hw_bridge.emulator")
@@ -183,7 +183,7 @@ class EmulatedDrive:
     def transmission(pdo) -> tuple:
         """(every n-th SYNC, SYNC start value) of a TPDO as its communication record says
         (transmission types 1-240 are synchronous; the others are sent on every SYNC here)."""
-        every = pdo.trans_type if pdo.trans_type and 1 <= pdo.trans_type <= SYNC_COUNTER_MAX else 1
+        every = pdo.trans_type if pdo.trans_type and 1 <= pdo.trans_type <= SYNC_COUNTER_OVERFLOW else 1
         try:
             start = pdo.com_record[6].raw
         except (KeyError, canopen.SdoAbortedError):
@@ -217,9 +217,8 @@ class EmulatedDrive:
         self.torque_permille = self.scaling.torque_permille(motor_torque)
 
     def transmit(self, send, counter: int | None) -> None:
-        """The TPDOs due on the SYNC with ``counter`` (a TPDO of transmission type n on the SYNC whose
-        counter is its SYNC start value and on every n-th after; with no start value, or a SYNC
-        without a counter, on every SYNC), through ``send(cob_id, data)`` (which may lose them)."""
+        """The TPDOs due on the SYNC with ``counter`` (can_config.tpdo_due), through
+        ``send(cob_id, data)`` (which may lose them)."""
         if not self.pdo_loaded or self.node.nmt.state != "OPERATIONAL":
             return
         values = {cia402.OBJ_POSITION_ACTUAL: self.position_counts, cia402.OBJ_VELOCITY_ACTUAL: self.velocity_counts,
@@ -227,9 +226,8 @@ class EmulatedDrive:
         for index in self.unmodelled:
             values[index] = 0
         for codec, (every, start) in zip(self.tpdos, self.tpdo_every):
-            if every > 1 and start and counter is not None and (counter - start) % every:
-                continue
-            send(codec.cob_id, codec.pack(values))
+            if tpdo_due(counter, every, start):
+                send(codec.cob_id, codec.pack(values))
 
 
 class VehicleEmulator:
@@ -266,8 +264,7 @@ class VehicleEmulator:
             net.subscribe(cfg.sync_cob_id, lambda cob, data, ts, bus=name: self.on_sync(bus, data))
         self.heartbeat_every = max(1, int(round(cfg.heartbeat_period * vehicle.control.sample_rate)))
         self.sync_seen = {name: None for name in buses}       # the last SYNC counter per bus
-        self.stepped_for = None                               # the counter the physics last stepped for
-        self.sync_counter = None                              # the counter of the SYNC being answered
+        self.stepped_for = None                               # the counter of the SYNC last stepped for and answered
         self.samples = 0                                      # sample slots reported (the SYNC counter's)
         self.last_heartbeat: int | None = None                # the sample of the last heartbeats
         self.frame_loss = 0.0
@@ -402,9 +399,8 @@ class VehicleEmulator:
                 return                     # wait for the SYNC of the sample on every bus that is up
             # The counter says how many sample slots passed (realtime: the bridge skips the slots it
             # missed, and the vehicle moved on meanwhile, holding its torques).
-            slots = 1 if self.stepped_for is None or counter is None else (counter - self.stepped_for) % SYNC_COUNTER_MAX
+            slots = 1 if self.stepped_for is None or counter is None else (counter - self.stepped_for) % SYNC_COUNTER_OVERFLOW
             self.stepped_for = counter
-            self.sync_counter = counter
             self.advance(slots)
             if self.on_sample is not None:
                 self.on_sample(self)
@@ -552,7 +548,7 @@ class VehicleEmulator:
                     self.send(bus, cob, data)
         for d in self.drives:
             if d.cfg.bus == bus:
-                d.transmit(lambda cob, data, b=bus: self.send(b, cob, data), self.sync_counter)
+                d.transmit(lambda cob, data, b=bus: self.send(b, cob, data), self.stepped_for)
         if heartbeat:
             for d in self.drives:
                 if d.cfg.bus == bus and d.heartbeat_alive and d.node.nmt.state != "INITIALISING":

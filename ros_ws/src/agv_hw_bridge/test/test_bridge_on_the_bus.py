@@ -405,7 +405,7 @@ def test_the_ground_truth_goes_out_after_the_samples_answers_are_on_the_bus():
         def on_answered(emulator):
             order.append("answered")
             frames = [m.arbitration_id for bus in r.monitor.values() for m in iter(lambda bus=bus: bus.recv(0.0), None)]
-            due = len(CONFIG.drives) * (1 + ((emulator.sync_counter - 1) % CONFIG.pdo.tpdo2_every_samples == 0))
+            due = len(CONFIG.drives) * (1 + ((emulator.stepped_for - 1) % CONFIG.pdo.tpdo2_every_samples == 0))
             tpdos_at_answered.append(sum(0x181 <= f <= 0x1FF or 0x281 <= f <= 0x2FF for f in frames) - due)
 
         r.emulator.on_sample = lambda emulator: order.append("sample")
