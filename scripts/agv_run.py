@@ -65,6 +65,10 @@ def parser(prog="scripts/agv run"):
                     help="nodes under SCHED_FIFO (plant, estimator, DIA, servos; the trajectory and then the "
                          "recorder below them), the critical path pinned to the CPUs in turn: auto = when "
                          "permitted (root or CAP_SYS_NICE), realtime = required, default = never")
+    ap.add_argument("--cpu-idle", choices=("auto", "poll", "sleep"), default="auto",
+                    help="--mode realtime: idle CPUs poll instead of sleeping while the run lasts (a PM QoS "
+                         "wake-up latency of 0 us on /dev/cpu_dma_latency): auto = with SCHED_FIFO, when "
+                         "permitted (root), poll = required, sleep = never")
     return ap
 
 
@@ -97,7 +101,7 @@ def options_from_args(args):
                       plant_mu=plant_mu, floor_patches=tuple(p for p in patches if p), params_file=args.params,
                       bag=args.bag, record=not args.no_record,
                       force=args.force, settle=args.settle, layout=layout_of(args),
-                      scheduling=args.scheduling, plant=args.plant, inject=tuple(args.inject),
+                      scheduling=args.scheduling, cpu_idle=args.cpu_idle, plant=args.plant, inject=tuple(args.inject),
                       emulator=not args.no_emulator, can_interface=args.can_interface,
                       can_channels=tuple(args.can_channel), split=args.split, measure_hops=args.measure_hops,
                       rate=args.rate, run_dir=args.run_dir)
@@ -151,7 +155,8 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
         problems.append(result["latched_stop"])
     rows = [("manoeuvre", run.trajectory.name),
             ("mode", opts.mode + LAYOUT_TEXT[opts.layout]
-             + (", SCHED_FIFO, critical path pinned" if run.realtime else "")),
+             + (", SCHED_FIFO, critical path pinned" if run.realtime else "")
+             + (", idle CPUs polling" if result.get("cpu_polling") else "")),
             ("simulated / wall time", f"{result['sim_time']:.2f} s / {result['wall']:.2f} s"),
             ("real-time factor", f"{result['rtf']:.2f}"),
             ("CPU time taken by the host (steal)", f"{100 * result['steal']:.0f} % of the machine's CPU time"),

@@ -24,11 +24,19 @@ its DDS receive threads with it. At normal priority beside a busy process of nor
 realtime run's monitor heard nothing from the simulator for 1.0 s while the recorder (SCHED_FIFO
 20) received the simulator's diagnostics at most 0.5 s apart, and it stopped the run as "not
 responding".
+
+In realtime, the CPUs are also asked not to sleep between samples (``CpuWakeLatency``: a PM QoS
+request of 0 us on /dev/cpu_dma_latency, as cyclictest and tuned's latency profiles make): an idle
+CPU then polls instead of halting, and a wake-up sent to it is taken at once. On this virtual
+machine a halted vCPU took up to 2 ms to wake for the emulator's SYNC (a kernel trace of a late
+sample: the bridge sent the SYNC at 172.7 ms, the emulator on the other, idle CPU ran at 174.7 ms).
+It costs the CPUs' idle power (a vCPU that polls is busy for the host).
 """
 
 from __future__ import annotations
 
 import os
+import struct
 import threading
 
 CHAIN_PRIORITY = 40
@@ -156,3 +164,58 @@ def _restore(before: list) -> None:
 def watch_from_above():
     """``watch_at`` one above the chain (the monitor in lockstep, the fault injector)."""
     return watch_at(CHAIN_PRIORITY + 1)
+
+
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+
+
+class CpuWakeLatency:
+    """A PM QoS request that caps how long any CPU takes to wake from idle, held while this object
+    is open (the kernel drops it when the file is closed, also when the process dies: nothing is
+    left behind). 0 us: the idle CPUs poll. ``effective_us()`` reads the machine's current cap."""
+
+    def __init__(self, latency_us: int = 0, device: str = CPU_LATENCY_DEVICE):
+        if not 0 <= latency_us < 2 ** 31:
+            raise ValueError(f"a CPU wake-up latency of {latency_us} us is outside [0, 2^31)")
+        self.latency_us = int(latency_us)
+        self.device = device
+        self._fd = os.open(device, os.O_RDWR)
+        try:
+            os.write(self._fd, struct.pack("=i", self.latency_us))
+        except OSError:
+            os.close(self._fd)
+            raise
+
+    @property
+    def held(self) -> bool:
+        return self._fd is not None
+
+    def effective_us(self) -> int:
+        """The cap in force on the machine now (every holder's smallest request) [us]."""
+        return read_cpu_wake_latency(self.device)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_cpu_wake_latency(device: str = CPU_LATENCY_DEVICE) -> int:
+    """The machine's CPU wake-up latency cap [us] (2000000000 when nobody asks for one)."""
+    with open(device, "rb") as fh:
+        return struct.unpack("=i", fh.read(4))[0]
+
+
+def hold_cpu_wake_latency(latency_us: int = 0, device: str = CPU_LATENCY_DEVICE):
+    """(holder, None), or (None, why not) when the request cannot be made (no such device, or not
+    permitted: it needs root)."""
+    try:
+        return CpuWakeLatency(latency_us, device), None
+    except OSError as exc:
+        return None, f"{device}: {exc.strerror or exc}"

@@ -170,6 +170,7 @@ class RunOptions:
     split: bool = False           # vehicle and desk nodes on two hosts (network namespaces) joined by a link
     measure_hops: bool = False    # report the per-hop DDS latency of every subscription (on with split)
     scheduling: str = "auto"      # control chain under SCHED_FIFO: auto (when allowed) | realtime | default
+    cpu_idle: str = "auto"        # realtime: idle CPUs poll (auto: with SCHED_FIFO, when allowed) | poll | sleep
     duration: float = 0.0         # > 0: stop at this simulated time instead of the manoeuvre's end
     startup_timeout: float = 60.0
     stall_timeout: float = 1.5    # lockstep: no progress for this long (wall) fails the run
@@ -217,6 +218,8 @@ class RunOptions:
              "the virtual CAN interface stays within one process: the bridge and the emulator are two"),
             (self.scheduling in ("auto", "realtime", "default"),
              f"scheduling '{self.scheduling}' is not one of auto, realtime, default"),
+            (self.cpu_idle in ("auto", "poll", "sleep"), f"CPU idle '{self.cpu_idle}' is not one of auto, poll, sleep"),
+            (self.cpu_idle != "poll" or self.mode == "realtime", "--cpu-idle poll is for --mode realtime"),
             (len(self.wheel_mu) == 4 and all(0.05 <= mu <= 3.0 for mu in self.wheel_mu),
              f"plant mu {self.plant_mu} must be one value or four, each within [0.05, 3]"),
             (0.0 <= self.settle <= 60.0, f"settle {self.settle} s must be within [0, 60] s"),

@@ -14,8 +14,10 @@ import pytest
 
 from agv_bringup.spec import GRAPH
 from agv_bringup.procstat import machine_cpu_times, steal_share
-from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, RECORDER_PRIORITY, WATCH_PRIORITY, chain_cpus,
-                                    demote_to_default, pin_to_cpu, promote_to_realtime, thread_name)
+from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, CPU_LATENCY_DEVICE, RECORDER_PRIORITY,
+                                    WATCH_PRIORITY, CpuWakeLatency, chain_cpus, demote_to_default,
+                                    hold_cpu_wake_latency, pin_to_cpu, promote_to_realtime,
+                                    read_cpu_wake_latency, thread_name)
 
 
 def _policies(pid: int) -> set:
@@ -195,3 +197,35 @@ def test_the_monitor_and_its_receive_threads_are_raised_and_restored():
 
 def test_the_monitor_sits_below_the_chain_and_above_the_trajectory():
     assert AHEAD_PRIORITY < WATCH_PRIORITY < CHAIN_PRIORITY
+
+
+def _writable(path: str) -> bool:
+    return os.path.exists(path) and os.access(path, os.W_OK)
+
+
+@pytest.mark.skipif(not _writable(CPU_LATENCY_DEVICE), reason=f"{CPU_LATENCY_DEVICE} is missing or not writable "
+                    "here (a PM QoS request needs root)")
+def test_a_cpu_wake_latency_request_holds_while_open_and_ends_with_its_process():
+    """The machine's cap is the request while it is held, and back to what it was once it is closed,
+    also when its holder is killed (the kernel drops the request with the file)."""
+    before = read_cpu_wake_latency()
+    with CpuWakeLatency(0) as held:
+        assert held.held and held.effective_us() == 0
+    assert not held.held and read_cpu_wake_latency() == before
+    code = ("import sys, time; from agv_bringup.scheduling import CpuWakeLatency\n"
+            "h = CpuWakeLatency(0); print('held', flush=True); time.sleep(30)\n")
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "held"
+        assert read_cpu_wake_latency() == 0
+    finally:
+        child.kill()
+        child.wait()
+    assert read_cpu_wake_latency() == before
+
+
+def test_a_cpu_wake_latency_request_that_cannot_be_made_says_why(tmp_path):
+    holder, why = hold_cpu_wake_latency(0, device=str(tmp_path / "no_such_device"))
+    assert holder is None and "no_such_device" in why
+    with pytest.raises(ValueError):
+        CpuWakeLatency(-1, device=str(tmp_path / "x"))
