@@ -27,7 +27,7 @@ from .liveness import LivenessMonitor, parse_links
 from .processes import NodeProcesses
 from .procstat import machine_cpu_times, steal_share
 from .run_params import RunError, build_trajectory, node_parameters
-from .scheduling import WATCH_PRIORITY, hold_cpu_wake_latency, watch_at, watch_from_above
+from .scheduling import WATCH_PRIORITY, watch_at, watch_from_above
 from .spec import GRAPH, NodeSpec, RunInterrupted, RunOptions, chain_of, graph_of, process_groups
 
 __all__ = ["GRAPH", "GraphRun", "NodeSpec", "RunError", "RunInterrupted", "RunOptions"]
@@ -109,21 +109,6 @@ class GraphRun:
                  "default priority (as the two hosts of a split run share its CPUs)")
         return "default"
 
-    def hold_cpu_idle(self):
-        """Realtime: the idle CPUs poll while the run lasts (agv_bringup.scheduling.CpuWakeLatency),
-        with SCHED_FIFO (auto) or required (poll); the holder, or None."""
-        want = self.opts.cpu_idle
-        if self.opts.mode != "realtime" or want == "sleep" or (want == "auto" and not self.realtime):
-            return None
-        holder, why = hold_cpu_wake_latency(0)
-        if holder is None:
-            if want == "poll":
-                raise RunError(f"--cpu-idle poll: the CPUs cannot be kept from sleeping ({why}; it needs root)")
-            self.say(f"idle CPUs sleep between samples ({why})")
-            return None
-        self.say(f"idle CPUs poll while the run lasts (PM QoS wake-up latency {holder.effective_us()} us)")
-        return holder
-
     # --- the run ---------------------------------------------------------------------------------
     def run(self) -> dict:
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -201,7 +186,7 @@ class GraphRun:
                 # it took a simulator that was running for one not responding.
                 lockstep = self.opts.mode == "lockstep"
                 restore_scheduling = watch_from_above() if lockstep else watch_at(WATCH_PRIORITY)
-            cpu_wake = self.hold_cpu_idle()
+            cpu_wake = self.processes.keep_cpus_awake(self.opts.cpu_idle, self.opts.mode, self.realtime)
             future = start_client.call_async(Trigger.Request())
             while not future.done():
                 self.check_alive()

@@ -16,7 +16,8 @@ from agv_common.paths import node_executable
 
 from .procstat import process_cpu_seconds
 from .run_params import RunError
-from .scheduling import chain_cpus, demote_to_default, pin_to_cpu, promote_to_realtime, run_priority
+from .scheduling import (chain_cpus, demote_to_default, hold_cpu_wake_latency, pin_to_cpu, promote_to_realtime,
+                         run_priority)
 from .spec import STOP_GRACE_S
 
 
@@ -103,6 +104,21 @@ class NodeProcesses:
             self.say("real-time scheduling not permitted (needs root or CAP_SYS_NICE): every node at the "
                      "default priority (the real-time factor is lower)")
         return realtime
+
+    def keep_cpus_awake(self, cpu_idle: str, mode: str, realtime: bool):
+        """Realtime: the idle CPUs poll while the run lasts (agv_bringup.scheduling.CpuWakeLatency),
+        with SCHED_FIFO (``cpu_idle`` auto) or required (poll); the holder (the caller closes it), or
+        None."""
+        if mode != "realtime" or cpu_idle == "sleep" or (cpu_idle == "auto" and not realtime):
+            return None
+        holder, why = hold_cpu_wake_latency(0)
+        if holder is None:
+            if cpu_idle == "poll":
+                raise RunError(f"--cpu-idle poll: the CPUs cannot be kept from sleeping ({why}; it needs root)")
+            self.say(f"idle CPUs sleep between samples ({why})")
+            return None
+        self.say(f"idle CPUs poll while the run lasts (PM QoS wake-up latency {holder.effective_us()} us)")
+        return holder
 
     def check_alive(self) -> None:
         """RunError naming the first node that died, with the tail of its log."""

@@ -115,25 +115,20 @@ def test_realtime_runs_shed_late_samples_but_never_the_lead_in_and_lockstep_none
 def test_the_idle_cpus_poll_only_in_realtime_and_a_required_poll_that_cannot_be_had_fails(tmp_path, monkeypatch):
     """--cpu-idle: auto asks for polling with SCHED_FIFO in realtime only, sleep never; poll
     without the permission is an error naming the device, auto then says the CPUs sleep."""
-    import agv_bringup.graph as graph
+    import agv_bringup.processes as processes
     asked = []
 
     def fake_hold(latency_us):
         asked.append(latency_us)
         return None, "/dev/cpu_dma_latency: Permission denied"
-    monkeypatch.setattr(graph, "hold_cpu_wake_latency", fake_hold)
-
-    def run_of(**kw):
-        run = GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), quiet=True, **kw), ROOT)
-        run.realtime = True              # as if SCHED_FIFO had been granted
-        return run
-    assert run_of().hold_cpu_idle() is None and asked == []                   # lockstep
-    assert run_of(mode="realtime", cpu_idle="sleep").hold_cpu_idle() is None and asked == []
-    run = run_of(mode="realtime")
-    run.realtime = False
-    assert run.hold_cpu_idle() is None and asked == []                         # auto without SCHED_FIFO
-    assert run_of(mode="realtime").hold_cpu_idle() is None and asked == [0]   # auto: asked, refused, sleeps
+    monkeypatch.setattr(processes, "hold_cpu_wake_latency", fake_hold)
+    run = GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), quiet=True), ROOT)
+    keep = run.processes.keep_cpus_awake
+    assert keep("auto", "lockstep", True) is None and asked == []
+    assert keep("sleep", "realtime", True) is None and asked == []
+    assert keep("auto", "realtime", False) is None and asked == []           # auto without SCHED_FIFO
+    assert keep("auto", "realtime", True) is None and asked == [0]            # asked, refused: the CPUs sleep
     with pytest.raises(RunError, match="cpu_dma_latency"):
-        run_of(mode="realtime", cpu_idle="poll").hold_cpu_idle()
+        keep("poll", "realtime", True)
     with pytest.raises(RunError, match="realtime"):
-        run_of(cpu_idle="poll")
+        RunOptions(manoeuvre="lane_change", cpu_idle="poll")
