@@ -129,6 +129,11 @@ def vehicle_side_losses(plant_counts: dict) -> str:
         parts.append("magnet-grid fixes lost on the CAN bus")
     if int(plant_counts.get("unpublished", 0)):
         parts.append(f"{plant_counts['unpublished']} samples stepped on a late realtime tick (counted late)")
+    slots, unanswered = int(plant_counts.get("unsynced_slots", 0)), int(plant_counts.get("unanswered", 0))
+    if slots:
+        parts.append(f"{slots} sample slot{'s' * (slots != 1)} without a SYNC (counted skipped)")
+    if unanswered:
+        parts.append(f"{unanswered} sample{'s' * (unanswered != 1)} the control chain did not answer (counted missing)")
     return ", ".join(parts)
 
 

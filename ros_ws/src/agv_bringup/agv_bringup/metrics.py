@@ -205,23 +205,33 @@ def realtime_samples(counts: dict) -> dict:
     return dict(steps=steps, late=late, missing=missing, skipped=skipped, off=off, off_pct=100.0 * off / steps)
 
 
+# The control chain's outputs from the DIA on: a sample the chain does not answer (the DIA shed it,
+# realtime) has none of them.
+CHAIN_OUTPUTS = (topics.WHEEL_REFERENCES, topics.DIA_STATUS, topics.ACTUATOR_COMMAND, topics.SERVO_STATUS)
+
+
 def bag_losses(report: dict, plant_counts: dict) -> tuple:
-    """(messages missing in the bag that nothing accounts for, those the vehicle side never
-    published). Not the recording's losses:
+    """(messages missing in the bag that nothing accounts for, those never published). Not the
+    recording's losses, each counted where it happened and capped by what the bag misses:
     - the magnet-grid fixes the hardware bridge counted as incomplete (a loss of the vehicle's bus,
       counted there);
     - the samples the realtime simulator stepped on a late tick without publishing them
       (``unpublished``: every topic of the sample misses them; they are counted late, in the
-      realtime figures)."""
+      realtime figures);
+    - the sample slots the realtime bridge passed without a SYNC (``unsynced_slots``: every topic of
+      the slot misses them; counted skipped);
+    - the samples the bridge got no command for (``unanswered``: the DIA shed them; the chain's
+      outputs miss them; counted missing)."""
     magnet = int(report.get(topics.MAGNET_GRID, {}).get("missing", 0))
     on_bus = min(magnet, int(plant_counts.get("missing_magnet", 0)))
-    unpublished = int(plant_counts.get("unpublished", 0))
+    every_topic = int(plant_counts.get("unpublished", 0)) + int(plant_counts.get("unsynced_slots", 0))
+    unanswered = int(plant_counts.get("unanswered", 0))
     missing, never_published = 0, on_bus
     for topic, r in report.items():
         m = int(r["missing"]) - (on_bus if topic == topics.MAGNET_GRID else 0)
-        skipped = min(m, unpublished)
-        missing += m - skipped
-        never_published += skipped
+        explained = min(m, every_topic + (unanswered if topic in CHAIN_OUTPUTS else 0))
+        missing += m - explained
+        never_published += explained
     return missing, never_published
 
 

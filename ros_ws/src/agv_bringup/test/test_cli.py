@@ -85,6 +85,23 @@ def test_magnet_fixes_lost_on_the_bus_are_not_recording_losses():
     assert bag_losses(report, dict(missing_magnet=13)) == (2, 13)
 
 
+def test_samples_the_bridge_skipped_or_got_no_command_for_are_not_recording_losses():
+    """A realtime bridge run: a slot without a SYNC misses on every topic of the slot, a sample the
+    DIA shed (no command came for it) on the chain's outputs only; a gap beyond those, or one of
+    the chain's inputs, is still the recording's."""
+    from agv_bringup.metrics import CHAIN_OUTPUTS, bag_losses
+    inputs = ("/clock", "/agv/imu", "/agv/joint_states", "/agv/state_estimate")
+    report = {t: dict(received=4470, missing=1) for t in inputs}
+    report.update({t: dict(received=4468, missing=3) for t in CHAIN_OUTPUTS})
+    counts = dict(unsynced_slots=1, unanswered=2)
+    assert bag_losses(report, counts) == (0, 4 + 4 * 3)
+    assert bag_losses(report, dict(unsynced_slots=1)) == (4 * 2, 4 + 4)
+    assert bag_losses(report, dict(unanswered=2)) == (4 + 4, 4 * 2)        # a shed sample has its inputs
+    report["/agv/joint_states"]["missing"] = 2
+    assert bag_losses(report, counts) == (1, 4 + 4 * 3)
+    assert bag_losses(report, dict(unsynced_slots=1, unanswered=9)) == (1, 4 + 4 * 3)   # capped by the bag
+
+
 def test_samples_a_late_realtime_tick_stepped_unpublished_are_not_recording_losses():
     """A realtime tick one period late steps two samples and publishes the newer: the sample in
     between misses on every topic of the sample (the simulator counts it, and it is counted late);

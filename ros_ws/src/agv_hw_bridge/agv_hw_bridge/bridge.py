@@ -608,9 +608,11 @@ class HardwareBridge:
         return None
 
     def samples_without_command(self) -> int:
-        """Samples that passed without a command of their own, on time or late (the current sample,
-        whose command may still come, is not counted)."""
-        return max(0, self.counts["samples"] - 1 - self.counts["commands"])
+        """Samples that passed without a command of their own, on time or late (the current sample
+        is not counted while its command may still come). Every command accepted answers a sample
+        of its own (hw_bridge_node refuses an older or repeated stamp)."""
+        current_answered = self.last_command_k is not None and self.last_command_k >= self.k
+        return max(0, self.counts["samples"] - (0 if current_answered else 1) - self.counts["commands"])
 
     def latency_us(self) -> tuple:
         """(p50, p99) of the SYNC-to-command latency [us] over the last samples ((-1, -1): none yet)."""

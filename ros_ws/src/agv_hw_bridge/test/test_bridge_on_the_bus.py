@@ -268,6 +268,11 @@ def test_a_late_command_is_written_and_counted_and_a_sample_without_one_is_missi
     assert {tq for bus, node, cw, tq in rig.drain_rpdos() if bus == "traction"} == {50, -50}   # 1.5 of 30 N m
     b.begin_sample()                                    # sample 3: sample 2 passed without a command
     assert b.samples_without_command() == 1
+    b.wait_for_answers(0.2)
+    b.collect()
+    assert b.command(b.stamp_ns, np.zeros(4), np.zeros(4), MODE_RUN) is None
+    assert b.samples_without_command() == 1             # sample 3 answered: still sample 2 alone (the
+    #                                                     count at a run's end, its last sample answered)
     tl = b.timeline
     assert tl.count == 4 and np.isfinite(tl.sent_s[:4]).all()
     assert tl.late[:3].tolist() == [False, True, True]
