@@ -68,7 +68,8 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--cpu-idle", choices=("auto", "poll", "sleep"), default="auto",
                     help="--mode realtime: idle CPUs poll instead of sleeping while the run lasts (a PM QoS "
                          "wake-up latency of 0 us on /dev/cpu_dma_latency): auto = with SCHED_FIFO, when "
-                         "permitted (root), poll = required, sleep = never")
+                         "permitted (root), but not on a virtual machine (its host takes a polling vCPU "
+                         "away), poll = required (a VM whose host is busy), sleep = never")
     return ap
 
 

@@ -16,8 +16,8 @@ from agv_common.paths import node_executable
 
 from .procstat import process_cpu_seconds
 from .run_params import RunError
-from .scheduling import (chain_cpus, demote_to_default, hold_cpu_wake_latency, pin_to_cpu, promote_to_realtime,
-                         run_priority)
+from .scheduling import (chain_cpus, demote_to_default, hold_cpu_wake_latency, on_virtual_machine, pin_to_cpu,
+                         promote_to_realtime, run_priority)
 from .spec import STOP_GRACE_S
 
 
@@ -107,9 +107,13 @@ class NodeProcesses:
 
     def keep_cpus_awake(self, cpu_idle: str, mode: str, realtime: bool):
         """Realtime: the idle CPUs poll while the run lasts (agv_bringup.scheduling.CpuWakeLatency),
-        with SCHED_FIFO (``cpu_idle`` auto) or required (poll); the holder (the caller closes it), or
-        None."""
+        with SCHED_FIFO off a virtual machine (``cpu_idle`` auto) or required (poll); the holder (the
+        caller closes it), or None."""
         if mode != "realtime" or cpu_idle == "sleep" or (cpu_idle == "auto" and not realtime):
+            return None
+        if cpu_idle == "auto" and on_virtual_machine():
+            self.say("idle CPUs sleep between samples: a virtual machine (its host takes a polling vCPU "
+                     "away; --cpu-idle poll when the host is busy)")
             return None
         holder, why = hold_cpu_wake_latency(0)
         if holder is None:

@@ -25,12 +25,16 @@ realtime run's monitor heard nothing from the simulator for 1.0 s while the reco
 20) received the simulator's diagnostics at most 0.5 s apart, and it stopped the run as "not
 responding".
 
-In realtime, the CPUs are also asked not to sleep between samples (``CpuWakeLatency``: a PM QoS
-request of 0 us on /dev/cpu_dma_latency, as cyclictest and tuned's latency profiles make): an idle
-CPU then polls instead of halting, and a wake-up sent to it is taken at once. On this virtual
-machine a halted vCPU took up to 2 ms to wake for the emulator's SYNC (a kernel trace of a late
-sample: the bridge sent the SYNC at 172.7 ms, the emulator on the other, idle CPU ran at 174.7 ms).
-It costs the CPUs' idle power (a vCPU that polls is busy for the host).
+In realtime on a real computer, the CPUs are also asked not to sleep between samples
+(``CpuWakeLatency``: a PM QoS request of 0 us on /dev/cpu_dma_latency, as cyclictest and tuned's
+latency profiles make): an idle CPU then polls instead of halting, and a wake-up sent to it is
+taken at once. It costs the CPUs' idle power. On a virtual machine it is a trade (``--cpu-idle``
+chooses; auto sleeps there): a halted vCPU took up to 2 ms to wake for the emulator's SYNC (a
+kernel trace of a late sample: the bridge sent the SYNC at 172.7 ms, the emulator on the other,
+idle CPU ran at 174.7 ms), but a polling vCPU is busy for the host, which then takes it away for
+2.5-3.2 ms at a time. Measured here, realtime bridge J-turns alternating the two: with the host
+idle, 4 samples off in 14 runs sleeping against 22 polling; with the host busy, polling had fewer
+late samples in 9 of 10 pairs (e.g. 0.56 % against 40.8 %).
 """
 
 from __future__ import annotations
@@ -210,6 +214,15 @@ def read_cpu_wake_latency(device: str = CPU_LATENCY_DEVICE) -> int:
     """The machine's CPU wake-up latency cap [us] (2000000000 when nobody asks for one)."""
     with open(device, "rb") as fh:
         return struct.unpack("=i", fh.read(4))[0]
+
+
+def on_virtual_machine(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """True when the CPUs say they run under a hypervisor (the x86 ``hypervisor`` flag)."""
+    try:
+        with open(cpuinfo) as fh:
+            return any(line.startswith("flags") and " hypervisor" in line for line in fh)
+    except OSError:
+        return False
 
 
 def hold_cpu_wake_latency(latency_us: int = 0, device: str = CPU_LATENCY_DEVICE):

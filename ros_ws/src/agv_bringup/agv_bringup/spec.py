@@ -170,7 +170,7 @@ class RunOptions:
     split: bool = False           # vehicle and desk nodes on two hosts (network namespaces) joined by a link
     measure_hops: bool = False    # report the per-hop DDS latency of every subscription (on with split)
     scheduling: str = "auto"      # control chain under SCHED_FIFO: auto (when allowed) | realtime | default
-    cpu_idle: str = "auto"        # realtime: idle CPUs poll (auto: with SCHED_FIFO, when allowed) | poll | sleep
+    cpu_idle: str = "auto"        # realtime: idle CPUs poll (auto: with SCHED_FIFO, not on a VM) | poll | sleep
     duration: float = 0.0         # > 0: stop at this simulated time instead of the manoeuvre's end
     startup_timeout: float = 60.0
     stall_timeout: float = 1.5    # lockstep: no progress for this long (wall) fails the run

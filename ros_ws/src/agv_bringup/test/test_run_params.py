@@ -122,13 +122,16 @@ def test_the_idle_cpus_poll_only_in_realtime_and_a_required_poll_that_cannot_be_
         asked.append(latency_us)
         return None, "/dev/cpu_dma_latency: Permission denied"
     monkeypatch.setattr(processes, "hold_cpu_wake_latency", fake_hold)
+    monkeypatch.setattr(processes, "on_virtual_machine", lambda: False)
     run = GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), quiet=True), ROOT)
     keep = run.processes.keep_cpus_awake
     assert keep("auto", "lockstep", True) is None and asked == []
     assert keep("sleep", "realtime", True) is None and asked == []
     assert keep("auto", "realtime", False) is None and asked == []           # auto without SCHED_FIFO
     assert keep("auto", "realtime", True) is None and asked == [0]            # asked, refused: the CPUs sleep
+    monkeypatch.setattr(processes, "on_virtual_machine", lambda: True)
+    assert keep("auto", "realtime", True) is None and asked == [0]            # a VM: auto does not ask
     with pytest.raises(RunError, match="cpu_dma_latency"):
-        keep("poll", "realtime", True)
+        keep("poll", "realtime", True)                                        # poll asks on a VM too
     with pytest.raises(RunError, match="realtime"):
         RunOptions(manoeuvre="lane_change", cpu_idle="poll")

@@ -16,8 +16,8 @@ from agv_bringup.spec import GRAPH
 from agv_bringup.procstat import machine_cpu_times, steal_share
 from agv_bringup.scheduling import (AHEAD_PRIORITY, CHAIN_PRIORITY, CPU_LATENCY_DEVICE, RECORDER_PRIORITY,
                                     WATCH_PRIORITY, CpuWakeLatency, chain_cpus, demote_to_default,
-                                    hold_cpu_wake_latency, pin_to_cpu, promote_to_realtime,
-                                    read_cpu_wake_latency, thread_name)
+                                    hold_cpu_wake_latency, on_virtual_machine, pin_to_cpu,
+                                    promote_to_realtime, read_cpu_wake_latency, thread_name)
 
 
 def _policies(pid: int) -> set:
@@ -229,3 +229,11 @@ def test_a_cpu_wake_latency_request_that_cannot_be_made_says_why(tmp_path):
     assert holder is None and "no_such_device" in why
     with pytest.raises(ValueError):
         CpuWakeLatency(-1, device=str(tmp_path / "x"))
+
+
+def test_a_virtual_machine_is_told_by_the_hypervisor_flag(tmp_path):
+    vm, metal = tmp_path / "vm", tmp_path / "metal"
+    vm.write_text("processor\t: 0\nflags\t\t: fpu vme sse2 hypervisor avx\n")
+    metal.write_text("processor\t: 0\nflags\t\t: fpu vme sse2 avx\n")
+    assert on_virtual_machine(str(vm)) and not on_virtual_machine(str(metal))
+    assert not on_virtual_machine(str(tmp_path / "none"))
