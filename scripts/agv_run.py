@@ -135,6 +135,9 @@ def vehicle_side_losses(plant_counts: dict) -> str:
         parts.append(f"{slots} sample slot{'s' * (slots != 1)} without a SYNC (counted skipped)")
     if unanswered:
         parts.append(f"{unanswered} sample{'s' * (unanswered != 1)} the control chain did not answer (counted missing)")
+    withheld = int(plant_counts.get("withheld", 0))
+    if withheld:
+        parts.append(f"{withheld} joint state{'s' * (withheld != 1)} withheld (a drive silent for more than 2 samples)")
     return ", ".join(parts)
 
 

@@ -208,6 +208,9 @@ def realtime_samples(counts: dict) -> dict:
 # The control chain's outputs from the DIA on: a sample the chain does not answer (the DIA shed it,
 # realtime) has none of them.
 CHAIN_OUTPUTS = (topics.WHEEL_REFERENCES, topics.DIA_STATUS, topics.ACTUATOR_COMMAND, topics.SERVO_STATUS)
+# A joint state the bridge withheld (a drive silent for more than 2 samples) and what the estimator
+# makes of it.
+JOINT_STATE_AND_ESTIMATE = (topics.JOINT_STATES, topics.STATE_ESTIMATE, topics.FRICTION_ESTIMATE)
 
 
 def bag_losses(report: dict, plant_counts: dict) -> tuple:
@@ -220,16 +223,20 @@ def bag_losses(report: dict, plant_counts: dict) -> tuple:
       realtime figures);
     - the sample slots the realtime bridge passed without a SYNC (``unsynced_slots``: every topic of
       the slot misses them; counted skipped);
-    - the samples the bridge got no command for (``unanswered``: the DIA shed them; the chain's
-      outputs miss them; counted missing)."""
+    - the samples the bridge got no command for (``unanswered``: the DIA shed them, or had no
+      estimate; the chain's outputs miss them; counted missing);
+    - the joint states the bridge withheld (``withheld``: a drive silent for more than 2 samples;
+      the joint states and the estimates miss them)."""
     magnet = int(report.get(topics.MAGNET_GRID, {}).get("missing", 0))
     on_bus = min(magnet, int(plant_counts.get("missing_magnet", 0)))
     every_topic = int(plant_counts.get("unpublished", 0)) + int(plant_counts.get("unsynced_slots", 0))
     unanswered = int(plant_counts.get("unanswered", 0))
+    withheld = int(plant_counts.get("withheld", 0))
     missing, never_published = 0, on_bus
     for topic, r in report.items():
         m = int(r["missing"]) - (on_bus if topic == topics.MAGNET_GRID else 0)
-        explained = min(m, every_topic + (unanswered if topic in CHAIN_OUTPUTS else 0))
+        explained = min(m, every_topic + (unanswered if topic in CHAIN_OUTPUTS else 0)
+                        + (withheld if topic in JOINT_STATE_AND_ESTIMATE else 0))
         missing += m - explained
         never_published += explained
     return missing, never_published

@@ -100,6 +100,10 @@ def test_samples_the_bridge_skipped_or_got_no_command_for_are_not_recording_loss
     report["/agv/joint_states"]["missing"] = 2
     assert bag_losses(report, counts) == (1, 4 + 4 * 3)
     assert bag_losses(report, dict(unsynced_slots=1, unanswered=9)) == (1, 4 + 4 * 3)   # capped by the bag
+    # a joint state withheld: it and the estimate miss, the chain's outputs are unanswered
+    report = {t: dict(received=4471, missing=1) for t in ("/agv/joint_states", "/agv/state_estimate", "/agv/imu")}
+    report.update({t: dict(received=4471, missing=1) for t in CHAIN_OUTPUTS})
+    assert bag_losses(report, dict(withheld=1, unanswered=1)) == (1, 2 + 4)      # the IMU's gap is a loss
 
 
 def test_samples_a_late_realtime_tick_stepped_unpublished_are_not_recording_losses():
