@@ -191,12 +191,13 @@ class HwBridgeNode(Node):
         if not (force or self.diag.due()):
             return
         p50, p99 = b.latency_us()
+        unanswered = b.samples_without_command()
         values = dict(sim_time=b.stamp_ns * 1e-9, latched=b.latched or "", sync_to_command_p50_us=p50,
                       sync_to_command_p99_us=p99,
                       latched_at=b.latched_at_ns * 1e-9 if b.latched else -1.0,
-                      missing=b.samples_without_command(), steps=b.k + 1, **b.counts, **self.counts,
+                      missing=unanswered, steps=b.k + 1, **b.counts, **self.counts,
                       # for the run's bag accounting (agv_bringup.metrics.bag_losses)
-                      unanswered=b.samples_without_command(), unsynced_slots=b.counts["overruns"])
+                      unanswered=unanswered, unsynced_slots=b.counts["overruns"])
         self.diag.progress_ns = b.stamp_ns
         if self.done:                        # said to the runner even when latched (the values say it)
             (self.diag.error if b.latched else self.diag.ok)("finished", **values)
