@@ -34,7 +34,7 @@ kernel trace of a late sample: the bridge sent the SYNC at 172.7 ms, the emulato
 idle CPU ran at 174.7 ms), but a polling vCPU is busy for the host, which then takes it away for
 2.5-3.2 ms at a time. Measured here, realtime bridge J-turns alternating the two: with the host
 idle, 4 samples off in 14 runs sleeping against 22 polling; with the host busy, polling had fewer
-late samples in 9 of 10 pairs (e.g. 0.56 % against 40.8 %).
+late samples in 9 of 10 pairs (e.g. 0.58 % against 40.85 %).
 """
 
 from __future__ import annotations
