@@ -223,8 +223,8 @@ def bag_losses(report: dict, plant_counts: dict) -> tuple:
       realtime figures);
     - the sample slots the realtime bridge passed without a SYNC (``unsynced_slots``: every topic of
       the slot misses them; counted skipped);
-    - the samples the bridge got no command for (``unanswered``: the DIA shed them, or had no
-      estimate; the chain's outputs miss them; counted missing);
+    - the samples sent out that got no command (``unanswered``: the DIA shed them, or had no
+      estimate; the chain's outputs miss them; the bridge counts them missing, the simulator late);
     - the joint states the bridge withheld (``withheld``: a drive silent for more than 2 samples;
       the joint states and the estimates miss them)."""
     magnet = int(report.get(topics.MAGNET_GRID, {}).get("missing", 0))

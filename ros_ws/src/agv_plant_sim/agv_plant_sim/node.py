@@ -139,7 +139,9 @@ class PlantSimNode(Node):
         self.last_valid_stamp = None        # stamp of the sample the last valid command answered
         self.hold_mode = False
         self.counts = dict(steps=0, rejected=0, past=0, future=0, late=0, missing=0, timeouts=0,
-                           overruns=0, republished=0, stops=0, unpublished=0)
+                           overruns=0, republished=0, stops=0, unpublished=0,
+                           published=0, answered=0)   # distinct samples sent out / given a command of their own
+        self.last_published_k = None
         self.stopping = False
         self.stop_reason: str | None = None     # why the vehicle is being stopped (said once)
         self.grid = RealtimeGrid(params.control.sample_time)   # realtime: the wall-clock grid
@@ -165,6 +167,9 @@ class PlantSimNode(Node):
         trajectory), then ground truth and the plant state (only recorded)."""
         t_ns = self.k * self.dt_ns
         st, out = self.plant.state, self.plant.outputs
+        if self.last_published_k != self.k:
+            self.last_published_k = self.k
+            self.counts["published"] += 1
         if self.last_sample is None or self.last_sample[0] != self.k:   # a re-offer keeps its noise
             self.last_sample = (self.k, self.sensors.sample(st, out))
         s = self.last_sample[1]
@@ -227,6 +232,8 @@ class PlantSimNode(Node):
                     self.timeline.answered(stamp // self.dt_ns, now)
             self.hold_mode = msg["mode"] == ActuatorCommand.MODE_HOLD
             self.last_valid = (drive, steer)
+            if self.last_valid_stamp is None or stamp > self.last_valid_stamp:
+                self.counts["answered"] += 1
             self.last_valid_stamp = stamp
         except MessageError as exc:
             self.reject_command(exc)
@@ -346,12 +353,21 @@ class PlantSimNode(Node):
         self.diag.progress_ns = self.k * self.dt_ns
         self.say_state(force=announce)
 
+    def unanswered(self) -> int:
+        """Samples sent out that got no command of their own (realtime: the DIA shed them; the
+        simulator held the last command and counted them late). The current sample is not counted
+        while its command may still come. For the run's bag accounting."""
+        current_answered = self.last_valid_stamp is not None and self.last_valid_stamp >= self.k * self.dt_ns
+        pending = self.last_published_k == self.k and not current_answered    # sent out, may still come
+        c = self.counts
+        return max(0, c["published"] - c["answered"] - int(pending))
+
     def say_state(self, force: bool = False) -> None:
         """The diagnostic of the current state (at most 1 Hz unless forced): running, or the
         controlled stop and its reason (ERROR when commands were lost, WARN on MODE_HOLD)."""
         if not force and not self.diag.due():
             return
-        values = dict(sim_time=self.k * self.dt_ns * 1e-9, **self.counts)
+        values = dict(sim_time=self.k * self.dt_ns * 1e-9, unanswered=self.unanswered(), **self.counts)
         if not self.lockstep:
             values.update(self.latency.summary())
         if not self.stopping or self.stop_reason == "no command yet":

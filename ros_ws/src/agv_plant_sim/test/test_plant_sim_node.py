@@ -322,3 +322,33 @@ def test_live_friction_takes_the_floor_away_at_a_sample_boundary():
         assert h.node.live.changes == 1 and list(h.node.plant.mu) == [0.3] * 4
     finally:
         h.close()
+
+
+def test_realtime_counts_the_samples_sent_out_that_no_command_answered():
+    """A sample the control chain never answers (the DIA shed it) is counted late by the simulator,
+    which holds the last command, and unanswered for the run's bag accounting. The current sample
+    is not unanswered while its command may still come, and a command sent again counts once."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        sim = realtime_sim(ctx, command_timeout=5.0, lead_in=2)
+        sim.on_realtime_tick()
+        for k in range(2):                          # the lead-in: each sample answered at once
+            sim.on_command(command_for(k, sim.dt_ns))
+        assert sim.unanswered() == 0 and sim.counts["published"] == 2
+        sim.on_realtime_tick()                      # the clock starts: sample 2 offered
+        assert sim.unanswered() == 0                # its command may still come
+        start = sim.k
+        while sim.k < start + 3:                    # samples on, none answered
+            time.sleep(0.5 * sim.dt_ns * 1e-9)
+            sim.on_realtime_tick()
+        sent_since = sim.counts["published"] - 2    # the samples sent out after the lead-in
+        assert sent_since >= 2                      # sample 2 and the current one at least
+        assert sim.unanswered() == sent_since - 1   # all of them but the current one
+        assert sim.counts["late"] >= sim.unanswered()
+        sim.on_command(command_for(sim.k, sim.dt_ns))       # the current one answered
+        sim.on_command(command_for(sim.k, sim.dt_ns))       # ... and sent again
+        assert sim.unanswered() == sent_since - 1 and sim.counts["answered"] == 3
+        sim.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
