@@ -27,6 +27,13 @@ def truth(bag) -> dict:
     return out
 
 
+def speed_at(speeds: dict, t_s: float) -> float:
+    """The ground-truth speed of the first sample at or after ``t_s``: a sample whose drive answers
+    did not come in time (the bridge papers them, the emulator publishes no truth for it) has none,
+    as at t = 0.0025 s in one fresh-clone run of the whole suite."""
+    return next(v[2] for t, v in sorted(speeds.items()) if t >= t_s * 1e9 - 1e3)
+
+
 def run(tmp, name, **kw):
     opts = RunOptions(manoeuvre="lane_change", bag=str(tmp / f"{name}_bag"), run_dir=str(tmp / f"{name}_run"),
                       quiet=True, **kw)
@@ -57,7 +64,7 @@ def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_r
     assert result["latched_stop"] and "drive_2R" in result["latched_stop"], result
     assert "detected at t = 1.0000 s" in result["latched_stop"], result["latched_stop"]
     speeds = truth(result["bag"])
-    at = lambda s: speeds[int(round(s * 400)) * 2_500_000][2]      # noqa: E731
+    at = lambda s: speed_at(speeds, s)                                 # noqa: E731
     assert at(0.99) > 5.0, at(0.99)                                  # 22 km/h when the drive fails
     assert at(3.0) < 0.05, at(3.0)                                   # at rest within 2 s of the fault
     # What reached the drives: the emulator's last RPDO with a non-zero target torque answered a
@@ -84,8 +91,8 @@ def test_a_deviation_stop_reaches_the_drives_as_a_quick_stop(tmp_path):
     assert latched and latched.startswith("dia_node: latched stop: tracking deviation: yaw"), latched
     at_s = float(latched.rsplit("detected at t = ", 1)[1].split(" s")[0])
     speeds = truth(result["bag"])
-    speed_at = speeds[int(round(at_s * 400)) * 2_500_000][2]
-    assert speed_at > 1.0, (at_s, speed_at)                          # at speed, not at the start
+    speed = speed_at(speeds, at_s)
+    assert speed > 1.0, (at_s, speed)                                # at speed, not at the start
     last = None
     for _, _, _, msg in read_bag(result["bag"], topics={"/diagnostics"}):
         for st in msg.status:
@@ -93,6 +100,6 @@ def test_a_deviation_stop_reaches_the_drives_as_a_quick_stop(tmp_path):
             if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:
                 last = float(values["last_torque_t"])
     assert last is not None and at_s - 0.0025 - 1e-9 <= last < at_s, (last, at_s)
-    rest = at_s + speed_at / 3.0 + 0.5                                # the drives' quick-stop ramp, 3 m/s^2
+    rest = at_s + speed / 3.0 + 0.5                                   # the drives' quick-stop ramp, 3 m/s^2
     if rest < 4.0:
         assert max(v[2] for t, v in speeds.items() if t >= rest * 1e9) < 0.05
