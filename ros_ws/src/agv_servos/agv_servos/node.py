@@ -79,7 +79,7 @@ class ServoNode(Node):
         self.joints_arrived: dict[int, float] = {}   # stamp -> wall time its joint state came
         self.last_ref_ns = None
         self.last_command = None            # (stamp, fields) of the newest command sent
-        self.rejected_stamps: set = set()   # stamps whose references were rejected before their joints came
+        self.rejected_stamps: dict = {}     # {stamp: why} of references rejected before their joints came
         self.counts = dict(commands=0, holds=0, stops=0, resent=0, rejected_references=0, rejected_joint_states=0)
         self.create_timer(0.01, self.on_timer)
 
@@ -130,9 +130,9 @@ class ServoNode(Node):
             self.reject("references", "wheel references", exc)
             answered = self.sync.last_matched_ns
             if answered is None or stamp > answered:
-                self.rejected_stamps.add(stamp)
+                self.rejected_stamps[stamp] = str(exc)
             return
-        self.rejected_stamps.discard(stamp)       # a valid one came: it wins
+        self.rejected_stamps.pop(stamp, None)     # a valid one came: it wins
         self.last_ref_ns = stamp
         self.sync.add("references", stamp, refs)
 
@@ -218,7 +218,11 @@ class ServoNode(Node):
             if self.guard.throttle.due("hold"):
                 self.get_logger().warn(f"no wheel references for t = {stamp * 1e-9:.4f} s within "
                                        f"{self.p['reference_timeout']} s: safe hold ({self.counts['holds']} so far)")
-            self.diag.warn("safe hold: references stale", **self.counts)
+            why = self.rejected_stamps.get(stamp)
+            if why is not None:                    # the sample's own references were refused: say why
+                self.diag.error(f"safe hold: wheel references rejected: {why}", **self.counts)
+            else:
+                self.diag.warn("safe hold: references stale", **self.counts)
         elif stop:
             # The tracking controller latched a controlled stop: the vehicle side brakes to rest on
             # MODE_HOLD; the torques are the safe hold's (wheels to the rolling speed, steer held).
@@ -252,7 +256,7 @@ class ServoNode(Node):
         self.counts["commands"] += 1
         for old in [s for s in self.joints_arrived if s <= stamp]:
             del self.joints_arrived[old]
-        self.rejected_stamps = {s for s in self.rejected_stamps if s > stamp}
+        self.rejected_stamps = {s: why for s, why in self.rejected_stamps.items() if s > stamp}
         self.diag.values["safe_holds"] = self.counts["holds"]
         self.diag.publish()
 
