@@ -215,11 +215,12 @@ class ServoNode(Node):
         if hold:
             out = self.bank.hold(joints["omega"], joints["delta"], joints["delta_rate"])
             self.counts["holds"] += 1
+            why = self.rejected_stamps.get(stamp)       # the sample's own references were refused
             if self.guard.throttle.due("hold"):
-                self.get_logger().warn(f"no wheel references for t = {stamp * 1e-9:.4f} s within "
-                                       f"{self.p['reference_timeout']} s: safe hold ({self.counts['holds']} so far)")
-            why = self.rejected_stamps.get(stamp)
-            if why is not None:                    # the sample's own references were refused: say why
+                cause = f"wheel references rejected ({why})" if why is not None else \
+                    f"no wheel references within {self.p['reference_timeout']} s"
+                self.get_logger().warn(f"t = {stamp * 1e-9:.4f} s: {cause}: safe hold ({self.counts['holds']} so far)")
+            if why is not None:
                 self.diag.error(f"safe hold: wheel references rejected: {why}", **self.counts)
             else:
                 self.diag.warn("safe hold: references stale", **self.counts)
