@@ -11,6 +11,7 @@ beyond-limit torque in /agv/actuator_command) and how long the detection took.
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import random
@@ -107,8 +108,14 @@ class Injector:
         self._thread.start()
 
     def stop(self) -> None:
+        """Its thread ends, and its DDS objects are released now rather than at some later garbage
+        collection: until then Fast DDS keeps the ports it wrote to mapped, and the port files of
+        the node a case killed could not be swept (1 left in each of 3 runs of stop_dia)."""
         self._stop.set()
         self._thread.join(timeout=5.0)
+        self._pubs.clear()
+        self.node = None
+        gc.collect()
 
     def publish(self, topic: str, msg) -> None:
         from agv_common import qos
@@ -160,9 +167,11 @@ class Injector:
                         self.action(self)
                     except Exception as exc:     # reported in the table, never a silent pass
                         self.error = f"{type(exc).__name__}: {exc}"
+            ex.shutdown()
             self.node.destroy_node()
         finally:
             rclpy.try_shutdown(context=ctx)
+            ctx.destroy()
 
 
 def send_hostile(kind: str, repeat: int = 1, interval_s: float = 0.0):
@@ -326,6 +335,8 @@ def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
     except RunError as exc:
         failure = str(exc).splitlines()[0]
     inj.stop()
+    # The injector mapped the killed node's port while the runner swept: its turn now.
+    run.processes.port_sweep.sweep()
     os.environ.pop("AGV_ROS_DOMAIN_ID", None)
     out.inputs = inj.sent
     if inj.fired_wall is not None and failure and run.failed_at is not None:

@@ -230,6 +230,7 @@ class GraphRun:
             if cpu_wake is not None:
                 cpu_wake.close()
             rclpy.try_shutdown(context=ctx)
+            ctx.destroy()        # the monitor's DDS participant closes before the port files are swept
             self.cpu = self.processes.cpu_seconds()
             self.machine_end = machine_cpu_times()
             self.processes.shutdown(at_once=failure is not None)

@@ -18,6 +18,7 @@ from .procstat import process_cpu_seconds
 from .run_params import RunError
 from .scheduling import (chain_cpus, demote_to_default, hold_cpu_wake_latency, on_virtual_machine, pin_to_cpu,
                          promote_to_realtime, run_priority)
+from .shm import PortFileSweep
 from .spec import STOP_GRACE_S
 
 
@@ -38,6 +39,7 @@ class NodeProcesses:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.exit_codes: dict[str, int | None] = {}
+        self.port_sweep = PortFileSweep()     # the Fast DDS port files its killed nodes leave
 
     def start(self, groups, params: dict, prefix_of=None) -> None:
         """Write each node's parameter file and start each process of ``groups``
@@ -140,13 +142,17 @@ class NodeProcesses:
         """SIGINT to every node at once (the recorder last, after the others have stopped, so it
         gets everything they published), bounded wait, then kill. At once: a node stopped late would
         see its inputs end and answer them as missing. After a failure or an interrupt the recorder
-        stops with the others (the whole run is down within 2 s)."""
+        stops with the others (the whole run is down within 2 s). Then the Fast DDS port files a
+        killed node left are removed (agv_bringup.shm.PortFileSweep)."""
         if at_once:
             self._stop(list(self.procs), STOP_GRACE_S)
-            return
-        self._stop([n for n in self.procs if n != "recorder_node"], STOP_GRACE_S)
-        if "recorder_node" in self.procs:
-            self._stop(["recorder_node"], STOP_GRACE_S)
+        else:
+            self._stop([n for n in self.procs if n != "recorder_node"], STOP_GRACE_S)
+            if "recorder_node" in self.procs:
+                self._stop(["recorder_node"], STOP_GRACE_S)
+        removed = self.port_sweep.sweep()
+        if removed:
+            self.say(f"removed {removed} shared-memory port files of killed processes (agv_bringup.shm)")
 
     def _stop(self, names: list, grace: float) -> None:
         for name in names:

@@ -1,51 +1,88 @@
-"""The test session's clean-up of Fast DDS port files (the root conftest.py): a port file that came
-during the session and no live process maps is removed; one a live process maps, or one from before
-the session, is left alone."""
+"""The clean-up of Fast DDS port files (agv_bringup.shm, used by the runner and by the test
+session's conftest.py): a port file that came after the sweep started and no live process maps is
+removed; one a live process maps, one from before, or one just created is left alone. A SIGTERM to
+the test session runs the clean-up of the running test and of the session."""
 
-import importlib.util
 import os
+import signal
 import subprocess
 import sys
+import textwrap
+import time
 from pathlib import Path
 
-import pytest
+from agv_bringup.shm import PortFileSweep, mapped_shm_files, port_files
 
-ROOT_CONFTEST = Path(__file__).resolve().parents[4] / "conftest.py"
-
-
-@pytest.fixture
-def cleanup():
-    spec = importlib.util.spec_from_file_location("agv_root_conftest", ROOT_CONFTEST)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+ROOT = Path(__file__).resolve().parents[4]
 
 
-def test_orphaned_port_files_go_and_held_ones_stay(cleanup, tmp_path):
-    if not os.path.isdir(cleanup.SHM):
-        pytest.skip("no /dev/shm here")
-    tag = 90000 + os.getpid() % 9000
-    before, orphan, mutex, held = (f"fastrtps_port{tag}{i}" for i in ("0", "1", "1_mutex", "2"))
-    mutex = "sem." + mutex
-    paths = {name: Path(cleanup.SHM) / name for name in (before, orphan, mutex, held)}
-    holder = None
+def test_orphaned_port_files_go_and_held_young_and_older_ones_stay(tmp_path):
+    shm = str(tmp_path)
+    before, orphan, mutex, held, young = ("fastrtps_port70", "fastrtps_port71", "sem.fastrtps_port71_mutex",
+                                          "fastrtps_port72", "fastrtps_port73")
+    other = "some_other_segment"
+    paths = {name: tmp_path / name for name in (before, orphan, mutex, held, young, other)}
+    paths[before].write_bytes(bytes(4096))
+    sweep = PortFileSweep(shm, min_age_s=0.5)                      # the run starts here
+    for name in (orphan, mutex, held, other):
+        paths[name].write_bytes(bytes(4096))
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import mmap, sys, time; f = open(sys.argv[1], 'r+b'); "
+         "m = mmap.mmap(f.fileno(), 4096); print('mapped', flush=True); time.sleep(60)", str(paths[held])],
+        stdout=subprocess.PIPE, text=True)
     try:
-        paths[before].write_bytes(bytes(4096))
-        cleanup._ports_before.update(cleanup.port_files())         # the session starts here
-        for name in (orphan, mutex, held):
-            paths[name].write_bytes(bytes(4096))
-        holder = subprocess.Popen(
-            [sys.executable, "-c", "import mmap, sys, time; f = open(sys.argv[1], 'r+b'); "
-             "m = mmap.mmap(f.fileno(), 4096); print('mapped', flush=True); time.sleep(60)", str(paths[held])],
-            stdout=subprocess.PIPE, text=True)
         assert holder.stdout.readline().strip() == "mapped"
-        assert held in cleanup.mapped_shm_files()
-        assert cleanup.remove_orphaned_port_files() >= 2
+        assert held in mapped_shm_files(shm)
+        assert port_files(shm) == {before, orphan, mutex, held}
+        time.sleep(0.6)
+        paths[young].write_bytes(bytes(4096))                       # created just now: not yet mapped
+        assert sweep.orphans() == [orphan, mutex]
+        assert sweep.sweep() == 2
         assert not paths[orphan].exists() and not paths[mutex].exists()
-        assert paths[held].exists() and paths[before].exists()
+        assert all(paths[n].exists() for n in (before, held, young, other))
     finally:
-        if holder is not None:
-            holder.kill()
-            holder.wait()
-        for p in paths.values():
-            p.unlink(missing_ok=True)
+        holder.kill()
+        holder.wait()
+    time.sleep(0.6)
+    assert sweep.sweep() == 2                                        # the holder is gone, the young one aged
+    assert not paths[held].exists() and not paths[young].exists() and paths[before].exists()
+
+
+def test_a_sigterm_to_the_test_session_runs_the_clean_ups(tmp_path):
+    """pytest under the repository's conftest.py gets SIGTERM while a test sleeps: the test's
+    finally block and the session's end (the shared-memory line) run, the session stops there
+    (the next test does not run) and the exit status is non-zero."""
+    marker = tmp_path / "marker"
+    test_file = tmp_path / "test_sleeps.py"
+    test_file.write_text(textwrap.dedent(f"""
+        import time
+        from pathlib import Path
+
+        def test_sleeps():
+            Path({str(marker)!r}).write_text("started")
+            try:
+                time.sleep(60)
+            finally:
+                Path({str(marker)!r}).write_text("cleaned up")
+
+        def test_after():
+            Path({str(marker)!r}).write_text("the next test ran")
+        """))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
+                             "--rootdir", str(tmp_path), str(test_file)],     # the repository's conftest as a plugin
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while not (marker.exists() and marker.read_text() == "started"):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read() if proc.poll() else ""
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert marker.read_text() == "cleaned up", out
+    assert "shared memory" in out, out
+    assert proc.returncode != 0, out

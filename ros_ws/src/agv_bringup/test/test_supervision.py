@@ -101,11 +101,17 @@ def test_a_node_that_rejects_every_input_fails_a_lockstep_run_within_two_seconds
 
 
 def test_a_stopped_dia_is_named_within_two_seconds(tmp_path):
+    """... and the runner, which has to kill the stopped node, removes the Fast DDS port files the
+    killed process could not (agv_bringup.shm)."""
     from agv_bringup.faults import FaultCase, run_case, send_signal
+    from agv_bringup.shm import PortFileSweep
+    sweep = PortFileSweep()
     out = run_case(FaultCase("stop_dia", action=send_signal("dia_node", signal.SIGSTOP),
                              expect_failure="dia_node is not responding"), ROOT, tmp_path)
     assert out.passed, out
     assert out.detect_s <= 2.0, out.detect_s
+    time.sleep(sweep.min_age_s)
+    assert sweep.orphans() == [], "port files left behind"
 
 
 def plant_recorder_waits(bag) -> int:
