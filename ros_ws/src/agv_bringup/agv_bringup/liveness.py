@@ -138,7 +138,9 @@ class LivenessMonitor:
             elif level == OK:
                 self.lost_control_at = None          # commands came back: a stop of a few samples
             if self._ref is not None and self.sim_time - self._ref[1] >= self.min_advance:
-                self._ref = (now, self.sim_time)
+                # dated by the step itself (its age when the status was sent), not by its news
+                age = min(max(float(values.get("progress_age_s", 0.0) or 0.0), 0.0), self.stall_s)
+                self._ref = (max(now - age, self._ref[0]), self.sim_time)
 
     def silent(self, now: float) -> list:
         return [(n, now - h.last_beat) for n, h in self.nodes.items()

@@ -63,6 +63,32 @@ def test_a_stopped_node_is_named_within_two_seconds():
     assert "dia_node is not responding" in reason
 
 
+def test_a_lockstep_stall_is_dated_from_the_last_step_not_from_its_news():
+    """The simulator's last step came 0.24 s before the heartbeat that reported it (its
+    progress_age_s): the stall time runs from the step, so the run fails 1.5 s after it and not
+    1.74 s after; a heartbeat with no age (an older node) dates it at its arrival."""
+    for age, fails_after in ((0.24, 1.5), (None, 1.74)):
+        m, clock = monitor()
+        clock.t += 0.25
+        step_wall = clock.t - 0.24
+        values = {"sim_time": "0.3", "progress_s": "0.3"}
+        if age is not None:
+            values["progress_age_s"] = f"{age:.3f}"
+        m.on_status("agv_plant_sim", OK, "running", values)
+        t0 = clock.t
+        while clock.t - step_wall < fails_after - 0.02:
+            clock.t += 0.01
+            for node in CHAIN[1:]:
+                m.on_status(STATUS[node], OK, "ok", {"progress_s": "0.3"})
+            later = {"sim_time": "0.3", "progress_s": "0.3"}
+            if age is not None:
+                later["progress_age_s"] = f"{clock.t - step_wall:.3f}"
+            m.on_status("agv_plant_sim", OK, "running", later)
+            assert m.check() is None, (age, clock.t - t0)
+        clock.t = step_wall + fails_after + 0.02
+        assert m.check() is not None and "no progress in lockstep" in m.check()
+
+
 def test_a_node_that_rejects_its_inputs_is_named_with_its_message():
     m, clock = monitor()
     reason = None

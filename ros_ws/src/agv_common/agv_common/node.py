@@ -165,10 +165,25 @@ class Diagnostics:
         self.message = "ok"
         self._unsent = False                    # a status was set since the last publication
         self.values: dict = {}
-        self.progress_ns: int | None = None     # newest sample stamp the node produced output for
+        self._progress_ns: int | None = None    # newest sample stamp the node produced output for
+        self._progress_wall_ns = 0              # when it last advanced (monotonic)
         if heartbeat_s:
             self._heartbeat_ns = int(heartbeat_s * 1e9)
             node.create_timer(heartbeat_s, self._beat)
+
+    @property
+    def progress_ns(self) -> int | None:
+        """The newest sample stamp the node produced output for. Each status also says how long
+        ago it last advanced (``progress_age_s``), so the runner dates a lockstep stall from the
+        last step itself rather than from the heartbeat that brought the news up to 0.25 s later
+        (a stopped DIA was named 1.65-1.95 s after it stopped, against a 1.5 s stall time)."""
+        return self._progress_ns
+
+    @progress_ns.setter
+    def progress_ns(self, stamp_ns: int | None) -> None:
+        if stamp_ns != self._progress_ns:
+            self._progress_ns = stamp_ns
+            self._progress_wall_ns = time.monotonic_ns()
 
     def set(self, level: int, message: str, **values) -> None:
         """The node's status from now on. A more severe status that has not been sent yet stays
@@ -227,8 +242,9 @@ class Diagnostics:
         status = DiagnosticStatus(level=self.level, name=self._name, message=self.message,
                                   hardware_id="ats_agv")
         values = dict(self.values)
-        if self.progress_ns is not None:
-            values["progress_s"] = f"{self.progress_ns * 1e-9:.4f}"
+        if self._progress_ns is not None:
+            values["progress_s"] = f"{self._progress_ns * 1e-9:.4f}"
+            values["progress_age_s"] = f"{(self._last_any_ns - self._progress_wall_ns) * 1e-9:.3f}"
         status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()

@@ -209,6 +209,33 @@ def test_an_unsent_error_is_not_hidden_by_a_later_ok():
         rclpy.try_shutdown(context=ctx)
 
 
+def test_each_status_says_how_long_ago_the_progress_last_advanced():
+    import time
+
+    import rclpy
+
+    from agv_common.node import Diagnostics
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = rclpy.create_node("diag_age_probe", context=ctx)
+        sent = []
+        diag = Diagnostics(node, "probe", heartbeat_s=None)
+        diag._pub.publish = lambda msg: sent.append({kv.key: kv.value for kv in msg.status[0].values})
+        diag.progress_ns = 2_500_000
+        time.sleep(0.2)
+        diag.progress_ns = 2_500_000                 # the same stamp again is no progress
+        diag.publish(force=True)
+        assert sent[-1]["progress_s"] == "0.0025"
+        assert 0.2 <= float(sent[-1]["progress_age_s"]) < 1.0
+        diag.progress_ns = 5_000_000
+        diag.publish(force=True)
+        assert sent[-1]["progress_s"] == "0.0050" and float(sent[-1]["progress_age_s"]) < 0.2
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
 SHM = "/dev/shm"
 
 
