@@ -62,4 +62,4 @@ def pytest_sessionfinish(session, exitstatus):
     lines = [line.strip() for line in out.stdout.splitlines() if line.strip()]
     removed = _sweep.sweep()
     say("shared memory after the tests (fastdds shm clean): " + "; ".join(lines[-3:])
-        + f"; {removed} port files of this session's killed processes removed")
+        + f"; {removed} port files this session's processes left removed")

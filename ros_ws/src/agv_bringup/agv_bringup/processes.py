@@ -39,7 +39,7 @@ class NodeProcesses:
         self.procs: dict[str, subprocess.Popen] = {}
         self.logs: dict[str, Path] = {}
         self.exit_codes: dict[str, int | None] = {}
-        self.port_sweep = PortFileSweep()     # the Fast DDS port files its killed nodes leave
+        self.port_sweep = PortFileSweep()     # the Fast DDS port files its nodes leave
 
     def start(self, groups, params: dict, prefix_of=None) -> None:
         """Write each node's parameter file and start each process of ``groups``
@@ -142,8 +142,9 @@ class NodeProcesses:
         """SIGINT to every node at once (the recorder last, after the others have stopped, so it
         gets everything they published), bounded wait, then kill. At once: a node stopped late would
         see its inputs end and answer them as missing. After a failure or an interrupt the recorder
-        stops with the others (the whole run is down within 2 s). Then the Fast DDS port files a
-        killed node left are removed (agv_bringup.shm.PortFileSweep)."""
+        stops with the others (the whole run is down within 2 s). Then the Fast DDS port files the
+        nodes left (a killed node, or one that ended on an exception or a signal's default action)
+        are removed (agv_bringup.shm.PortFileSweep)."""
         if at_once:
             self._stop(list(self.procs), STOP_GRACE_S)
         else:
@@ -152,7 +153,7 @@ class NodeProcesses:
                 self._stop(["recorder_node"], STOP_GRACE_S)
         removed = self.port_sweep.sweep()
         if removed:
-            self.say(f"removed {removed} shared-memory port files of killed processes (agv_bringup.shm)")
+            self.say(f"removed {removed} shared-memory port files the run's processes left (agv_bringup.shm)")
 
     def _stop(self, names: list, grace: float) -> None:
         for name in names:

@@ -103,3 +103,53 @@ def test_a_deviation_stop_reaches_the_drives_as_a_quick_stop(tmp_path):
     rest = at_s + speed / 3.0 + 0.5                                   # the drives' quick-stop ramp, 3 m/s^2
     if rest < 4.0:
         assert max(v[2] for t, v in speeds.items() if t >= rest * 1e9) < 0.05
+
+
+def _no_emulator_run(tmp_path, **kw):
+    """``scripts/agv run --plant bridge --no-emulator`` (a real vehicle) as the runner does it; the
+    RunError it ends with (None: it did not fail), and how long it took."""
+    import time
+
+    from agv_bringup.graph import RunError
+    opts = RunOptions(manoeuvre="lane_change", plant="bridge", emulator=False, record=False, force=True,
+                      run_dir=str(tmp_path / "run"), quiet=True,
+                      overrides={"hw_bridge_node": {"bring_up_timeout": 1.0}}, **kw)
+    run = GraphRun(opts, ROOT)
+    t0 = time.monotonic()
+    try:
+        run.run()
+    except RunError as exc:
+        return str(exc), time.monotonic() - t0, run
+    return None, time.monotonic() - t0, run
+
+
+def test_a_real_vehicle_run_with_no_vehicle_on_the_bus_fails_naming_the_first_drive(tmp_path):
+    """--no-emulator on a bus nobody answers on (a vehicle switched off, the wrong channel): the
+    bridge asks for the bring-up timeout, then the run fails with the drive that did not answer and
+    why, and every process of the run has left (none killed)."""
+    from agv_hw_bridge.buses import free_bus_ports
+    port = free_bus_ports(2)
+    error, took, run = _no_emulator_run(tmp_path, can_channels=(f"traction=239.74.163.2:{port}",
+                                                                f"steer=239.74.163.2:{port + 1}"))
+    assert error is not None, "the run did not fail"
+    assert "hw_bridge_node" in error and "drive_1L" in error and "does not answer SDO" in error, error
+    assert took < 60.0, took
+    assert all(c is not None for c in run.processes.exit_codes.values()), run.processes.exit_codes
+    assert run.processes.exit_codes.get("hw_bridge_node") not in (None, 0), run.processes.exit_codes
+    # canopen's own line for each SDO it gave up on (two a second) comes through the node's
+    # logger at most once per 5 s (agv_hw_bridge.ros_logging)
+    log = run.processes.logs["hw_bridge_node"].read_text()
+    assert 1 <= log.count("Transfer aborted by client") <= 1, log
+    assert "[hw_bridge_node]: canopen.sdo.client: Transfer aborted" in log, log
+
+
+def test_a_real_vehicle_run_whose_can_bus_cannot_be_opened_names_the_bus(tmp_path):
+    """--no-emulator --can-interface socketcan with the configuration's channels (can0, can1): on
+    a machine without them (no CAN in its kernel, as here, or no such interface) the run fails
+    naming the bus, the interface and the channel, not with a stack trace of python-can's."""
+    if Path("/sys/class/net/can0").exists():
+        pytest.skip("this machine has a can0: a real bus, which the test must not drive")
+    error, took, run = _no_emulator_run(tmp_path, can_interface="socketcan")
+    assert error is not None, "the run did not fail"
+    assert "cannot open CAN bus 'traction' (socketcan can0)" in error, error
+    assert run.processes.exit_codes.get("hw_bridge_node") not in (None, 0), run.processes.exit_codes

@@ -26,6 +26,7 @@ from agv_vehicle import load_vehicle_params
 from .buses import INTERFACES, channels_from, open_buses
 from .can_config import load_can_config
 from .emulator import FAULTS, EmulatorSettings, VehicleEmulator
+from .ros_logging import route_to_ros, unroute
 
 _SHARED = ("vehicle_params_file", "mu_scale", "floor_patches", "integration_step", "initial_pose", "initial_velocity", "sensor_noise", "seed",
            "wheel_speed_noise", "steer_angle_noise", "steer_rate_noise", "gyro_noise", "gyro_bias", "accel_noise",
@@ -59,6 +60,7 @@ class VehicleEmulatorNode(Node):
     def __init__(self, **kwargs):
         super().__init__("vehicle_emulator", **kwargs)
         p = declare_params(self, PARAMS)
+        self.log_routes = route_to_ros(self.get_logger())
         vehicle = load_vehicle_params(p["vehicle_params_file"] or None)
         cfg = load_can_config(p["bridge_params_file"] or None, vehicle)
         cfg = cfg.with_channels(channels_from(p["can_channels"], cfg))
@@ -126,7 +128,10 @@ class VehicleEmulatorNode(Node):
         self.diag.publish()
 
     def destroy_node(self):
-        self.emulator.stop()
+        try:
+            self.emulator.stop()
+        finally:
+            unroute(self.log_routes)
         return super().destroy_node()
 
 

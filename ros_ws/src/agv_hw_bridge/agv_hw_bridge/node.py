@@ -32,6 +32,7 @@ from .bridge import BringUpError, HardwareBridge
 from .bus_budget import check_budget
 from .buses import INTERFACES, channels_from, open_buses
 from .can_config import load_can_config
+from .ros_logging import route_to_ros, unroute
 
 PARAMS = (
     ParamSpec("time_mode", "lockstep", "lockstep: SYNC once the command is written; realtime: SYNC on a timer",
@@ -76,6 +77,7 @@ class HwBridgeNode(Node):
         cfg = load_can_config(p["bridge_params_file"] or None, vehicle)
         cfg = cfg.with_channels(channels_from(p["can_channels"], cfg))
         self.log = self.get_logger()
+        self.log_routes = route_to_ros(self.log)     # canopen's SDO aborts and the core's latches, here
         for load in check_budget(cfg, vehicle.control.sample_rate, p["magnet_rate"]):
             self.log.info(load.line())
         self.lockstep = p["time_mode"] == "lockstep"
@@ -346,6 +348,7 @@ class HwBridgeNode(Node):
             self.bridge.write_quick_stop()         # leaving: the drives stop, they are not left running
         finally:
             self.bridge.disconnect()
+            unroute(self.log_routes)
         return super().destroy_node()
 
 
