@@ -78,6 +78,27 @@ def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_r
     assert last is not None and 0.9 < last < 1.0, last
 
 
+def test_a_drive_whose_safe_torque_off_opens_latches_a_stop_and_the_vehicle_comes_to_rest(tmp_path):
+    """--inject drive_disabled:steer_1R@1.0 (its enable input opens: SWITCH ON DISABLED, no EMCY):
+    the bridge latches at its next statusword (4 samples at most), the run reports it with the
+    drive's name, no torque target reaches the bus after it, and the vehicle is at rest 2 s on."""
+    result = run(tmp_path, "disabled", duration=3.5, plant="bridge", inject=("drive_disabled:steer_1R@1.0",))
+    latched = result["latched_stop"]
+    assert latched and latched.startswith("latched stop: steer_1R: dropped out of OPERATION ENABLED without an "
+                                          "EMCY"), result             # the vehicle's stop first (the DIA's may follow)
+    at_s = float(latched.split("detected at t = ", 1)[1].split(" s")[0])
+    assert 1.0 <= at_s <= 1.0 + 4 * 0.0025 + 1e-9, at_s
+    speeds = truth(result["bag"])
+    assert speed_at(speeds, 0.99) > 5.0 and speed_at(speeds, 3.0) < 0.05
+    last = None
+    for _, _, _, msg in read_bag(result["bag"], topics={"/diagnostics"}):
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:
+                last = float(values["last_torque_t"])
+    assert last is not None and 0.99 < last < at_s, (last, at_s)
+
+
 def test_a_deviation_stop_reaches_the_drives_as_a_quick_stop(tmp_path):
     """The DIA's path-deviation stop with the bridge in the simulator's place: the servos' MODE_HOLD
     becomes a CiA 402 quick stop on the bus. The lane change starts at 6.1 m/s, and a yaw limit of

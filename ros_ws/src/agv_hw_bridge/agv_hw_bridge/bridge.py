@@ -15,8 +15,10 @@ chain's answer and writes the RPDOs (controlword + target torque).
 What bad input and faults get:
 - a command that is stale (none for more than ``stale_samples``), non-finite, of the wrong length,
   outside the motor limits or of an unknown mode: not written; quick stop; an error naming it;
-- a drive in fault (EMCY or statusword), a heartbeat missed for 3 periods, a bus error (error
-  frame, bus-off, failed send): every drive to quick stop in the same sample, and the stop is
+- a drive in fault (EMCY or statusword), a drive that leaves OPERATION ENABLED without one (its
+  enable input or safe torque off: it is told to enable and its statusword says otherwise for
+  longer than ``state_timeout``), a heartbeat missed for 3 periods, a bus error (error frame,
+  bus-off, failed send): every drive to quick stop in the same sample, and the stop is
   **latched**: MODE_RUN commands do not release it, ``reset`` does once the cause has cleared.
 """
 
@@ -44,6 +46,7 @@ log = logging.getLogger("agv_hw_bridge")
 
 PAPER_SAMPLES = 2                 # a missing drive answer stands in with the previous value this long
 HEARTBEAT_PERIODS = 3             # heartbeats missed before the stop is latched
+REENABLE_S = 0.025                # QUICK STOP ACTIVE to OPERATION ENABLED takes a drive at most this
 MODE_RUN, MODE_HOLD = 0, 1        # agv_msgs/ActuatorCommand modes
 NOTIFIER_CYCLE_S = 0.1            # a bus's receive thread looks up this often: it stops within it
 
@@ -72,6 +75,8 @@ class DriveLink:
     last_heartbeat_sample: int | None = None
     emcy: list = field(default_factory=list)
     unwrapped_counts: float | None = None  # the position counter unwrapped across INT32 roll-over
+    controlword: int | None = None        # the controlword written last
+    enabled_by: int = 0                   # told to enable: the sample it must show OPERATION ENABLED by
 
     @property
     def answered_all(self) -> bool:
@@ -134,6 +139,12 @@ class HardwareBridge:
             self.networks[d.bus].add_node(node)
             self.links.append(DriveLink(d, node))
         self.heartbeat_samples = max(1, int(round(cfg.heartbeat_period / sample_time)))
+        # A drive told to enable gets this long to show OPERATION ENABLED: state_timeout when it is
+        # switched on (a real drive releasing its brake takes tens of ms), REENABLE_S back from
+        # QUICK STOP ACTIVE (its power stage stayed on). After that, any other state is a drive
+        # that dropped out.
+        self.enable_samples = max(1, int(math.ceil(cfg.state_timeout / sample_time)))
+        self.reenable_samples = max(1, int(math.ceil(REENABLE_S / sample_time)))
         self.torque_limits = {link.cfg.kind: link.cfg.scaling.torque_limit for link in self.links}   # motor [N m]
         self.k = -1                               # the current sample
         self.imu = None
@@ -300,6 +311,7 @@ class HardwareBridge:
                     raise BringUpError(f"{self.where(link)} did not reach {want.value} within "
                                        f"{self.cfg.state_timeout} s (it is in {state.value if state else 'no state'})")
                 time.sleep(0.005)
+        link.controlword, link.enabled_by = cia402.ENABLE_OPERATION, -1     # enabled: watched from now on
 
     # --- receiving (the cycle's thread once the drives are up; before, the buses' receive threads)
     def on_tpdo(self, link: DriveLink, number: int, codec: PdoCodec, data) -> None:
@@ -501,6 +513,11 @@ class HardwareBridge:
                         self.k - link.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples:
                     cause = (f"{link.cfg.name}: heartbeat lost (none for {self.k - link.last_heartbeat_sample} "
                              f"samples, {HEARTBEAT_PERIODS} periods allowed)")
+                elif link.status_fresh and state != cia402.State.OPERATION_ENABLED and \
+                        link.controlword == cia402.ENABLE_OPERATION and self.k > link.enabled_by:
+                    shows = state.value if state else f"statusword 0x{link.statusword:04X}"
+                    cause = (f"{link.cfg.name}: dropped out of OPERATION ENABLED without an EMCY (it shows "
+                             f"{shows}: its enable input, safe torque off, or its power stage)")
                 if cause:
                     break
             if cause is None and self.bus_errors:
@@ -542,6 +559,10 @@ class HardwareBridge:
 
     # --- writing --------------------------------------------------------------------------------
     def write(self, link: DriveLink, controlword: int, permille: int) -> None:
+        if controlword == cia402.ENABLE_OPERATION and link.controlword != controlword:
+            back = link.controlword == cia402.QUICK_STOP
+            link.enabled_by = self.k + (self.reenable_samples if back else self.enable_samples)
+        link.controlword = controlword
         data = link.rpdo.pack({cia402.OBJ_CONTROLWORD: controlword, cia402.OBJ_TARGET_TORQUE: permille})
         if self.rpdo_log is not None:
             self.rpdo_log.append((self.k, link.cfg.name, controlword, permille))

@@ -14,9 +14,11 @@ reports the initial state. Heartbeats go out on the SYNC clock (every heartbeat 
 samples), so lockstep runs stay deterministic.
 
 Faults (``inject``): ``drive_fault`` (EMCY + the drive in FAULT until cleared and reset),
-``heartbeat_loss`` (the drive's heartbeat stops), ``frame_loss`` (each frame the vehicle sends is
-lost with a probability), ``bus_off`` (an error frame, then the bus is silent for a while),
-``sensor_freeze`` (a sensor repeats its last frame).
+``drive_disabled`` (the drive's enable input opens, as safe torque off does: it drops to SWITCH
+ON DISABLED without an EMCY and stays there until cleared), ``heartbeat_loss`` (the drive's
+heartbeat stops), ``frame_loss`` (each frame the vehicle sends is lost with a probability),
+``bus_off`` (an error frame, then the bus is silent for a while), ``sensor_freeze`` (a sensor
+repeats its last frame).
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ log = logging.getLogger("agv_hw_bridge.emulator")
 EMCY_OVERCURRENT = 0x2310          # CiA 301 error code of an injected drive fault
 ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
 CAN_ERR_BUSOFF = 0x00000040        # Linux CAN error class of a bus-off (error frame identifier)
-FAULTS = ("drive_fault", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
+FAULTS = ("drive_fault", "drive_disabled", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
 MODELLED_OBJECTS = (cia402.OBJ_POSITION_ACTUAL, cia402.OBJ_VELOCITY_ACTUAL, cia402.OBJ_STATUSWORD,
                     cia402.OBJ_TORQUE_ACTUAL)          # what a TPDO of an emulated drive can carry
 
@@ -90,6 +92,7 @@ class EmulatedDrive:
         self.target_permille = 0
         self.mode = 0
         self.fault_active = False          # the cause of an injected fault is present
+        self.enable_input_open = False     # its enable input (safe torque off) is open: no power stage
         self.error_code = 0
         self.heartbeat_alive = True
         self.pdo_loaded = False
@@ -140,6 +143,9 @@ class EmulatedDrive:
         previous, self.controlword = self.controlword, word
         if self.state == cia402.State.FAULT and self.fault_active:
             return                         # the cause is still there: a reset does not clear it
+        if self.enable_input_open and self.state != cia402.State.FAULT:
+            self.state = cia402.State.SWITCH_ON_DISABLED
+            return                         # no power stage: it cannot be switched on
         self.state = cia402.next_state(self.state, word, previous)
         if self.state == cia402.State.SWITCH_ON_DISABLED and previous & cia402.FAULT_RESET:
             self.error_code = 0
@@ -199,6 +205,13 @@ class EmulatedDrive:
 
     def clear_fault(self) -> None:
         self.fault_active = False
+
+    def open_enable_input(self) -> None:
+        """Safe torque off: the power stage goes, the drive drops to SWITCH ON DISABLED (no EMCY:
+        for many drives this is an operating state, not a fault) and the motor is free."""
+        self.enable_input_open = True
+        if self.state != cia402.State.FAULT:
+            self.state = cia402.State.SWITCH_ON_DISABLED
 
     # --- one sample -----------------------------------------------------------------------------
     def motor_torque(self, stop_torque: float) -> float:
@@ -325,6 +338,9 @@ class VehicleEmulator:
             if fault == "drive_fault":
                 self.drive(arg).fault()
                 return f"{arg}: fault (EMCY 0x{EMCY_OVERCURRENT:04X})"
+            if fault == "drive_disabled":
+                self.drive(arg).open_enable_input()
+                return f"{arg}: enable input open (safe torque off): SWITCH ON DISABLED, no EMCY"
             if fault == "heartbeat_loss":
                 self.drive(arg).heartbeat_alive = False
                 return f"{arg}: heartbeat stopped"
@@ -360,6 +376,8 @@ class VehicleEmulator:
         with self.lock:
             if fault == "drive_fault":
                 self.drive(arg).clear_fault()
+            elif fault == "drive_disabled":
+                self.drive(arg).enable_input_open = False
             elif fault == "heartbeat_loss":
                 self.drive(arg).heartbeat_alive = True
             elif fault == "frame_loss":

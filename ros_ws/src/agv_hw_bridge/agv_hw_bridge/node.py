@@ -149,10 +149,7 @@ class HwBridgeNode(Node):
                            burst_s=self.p["answer_burst_timeout"] if paced else None)
         was_latched = b.latched
         joints, sensors = b.collect()
-        newly_latched = b.latched and not was_latched
-        if newly_latched:
-            self.log.error(f"latched stop at t = {b.stamp_ns * 1e-9:.4f} s: {b.latched}; every drive in quick stop "
-                           "until /agv/bridge/reset")
+        newly_latched = b.latched and not was_latched      # the core said it (agv_hw_bridge.ros_logging)
         if joints is not None and joints.papered and self.throttle.due("papered"):
             self.log.warn(f"no answer from {', '.join(joints.papered)} at t = {b.stamp_ns * 1e-9:.4f} s: previous "
                           f"value ({b.counts['missing_answers']} missing so far)")

@@ -193,6 +193,67 @@ def test_a_drive_fault_quick_stops_every_drive_in_the_same_sample_and_latches(ri
     assert any(tq != 0 for *_, tq in rig.drain_rpdos())
 
 
+def test_a_drive_that_drops_out_of_operation_enabled_without_an_emcy_latches_a_stop(rig):
+    """Safe torque off on one drive (its enable input opens): it drops to SWITCH ON DISABLED with no
+    EMCY and its motor goes free while the other seven would go on driving. The bridge latches a
+    quick stop of all eight at the drive's next statusword (every 4th SYNC), names the drive and
+    what it shows, and writes no torque after it. A reset while the input is still open releases
+    the latch, the drive does not come back within state_timeout, and the stop latches again;
+    once the input has closed a reset brings all eight back."""
+    for _ in range(20):
+        rig.step(drive=np.full(4, 3.0))
+    rig.drain_rpdos()
+    rig.emulator.inject("drive_disabled", "steer_2L")
+    k0 = rig.bridge.k
+    while rig.bridge.latched is None and rig.bridge.k < k0 + 20:
+        rig.step(drive=np.full(4, 3.0))
+    k_latch = rig.bridge.k
+    assert rig.bridge.latched == ("steer_2L: dropped out of OPERATION ENABLED without an EMCY (it shows SWITCH ON "
+                                  "DISABLED: its enable input, safe torque off, or its power stage)"), rig.bridge.latched
+    assert 1 <= k_latch - k0 <= 4, (k0, k_latch)                      # the next statusword
+    frames = rig.drain_rpdos()
+    assert {(bus, node) for bus, node, cw, tq in frames if cw == cia402.QUICK_STOP and tq == 0} == \
+        {(d.bus, d.node_id) for d in CONFIG.drives}
+    for _ in range(40):
+        rig.step(drive=np.full(4, 3.0))                               # MODE_RUN does not release it
+    assert all(tq == 0 for k, _, _, tq in rig.bridge.rpdo_log if k >= k_latch)
+    assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())
+    disabled = rig.emulator.drive("steer_2L")
+    assert disabled.state == cia402.State.SWITCH_ON_DISABLED and rig.emulator.drive("drive_1L").state == \
+        cia402.State.QUICK_STOP_ACTIVE
+    assert rig.bridge.reset()[0]
+    k_reset = rig.bridge.k
+    while rig.bridge.latched is None and rig.bridge.k < k_reset + rig.bridge.enable_samples + 20:
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched and "steer_2L: dropped out" in rig.bridge.latched
+    assert rig.bridge.k - k_reset > rig.bridge.enable_samples             # given state_timeout to come up
+    rig.emulator.clear("drive_disabled", "steer_2L")
+    assert rig.bridge.reset()[0]
+    for _ in range(rig.bridge.enable_samples + 8):
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched is None
+    assert all(d.state == cia402.State.OPERATION_ENABLED for d in rig.emulator.drives)
+
+
+def test_a_drive_back_from_a_quick_stop_is_watched_after_a_short_grace(rig):
+    """MODE_HOLD (a quick stop the chain asked for), then MODE_RUN: the drives come back from QUICK
+    STOP ACTIVE at once and nothing latches; one whose enable input opened during the hold does not
+    come back and is named within the short re-enable grace, not state_timeout."""
+    for _ in range(8):
+        rig.step(drive=np.full(4, 1.0), mode=MODE_HOLD)
+    for _ in range(rig.bridge.reenable_samples + 8):
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched is None
+    for _ in range(8):
+        rig.step(mode=MODE_HOLD)
+    rig.emulator.inject("drive_disabled", "drive_1R")
+    k0 = rig.bridge.k
+    while rig.bridge.latched is None and rig.bridge.k < k0 + 100:
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched and rig.bridge.latched.startswith("drive_1R: dropped out of OPERATION ENABLED")
+    assert rig.bridge.k - k0 <= rig.bridge.reenable_samples + 5, rig.bridge.k - k0
+
+
 def test_a_lost_heartbeat_latches_after_three_periods(rig):
     rig.step()
     rig.emulator.inject("heartbeat_loss", "steer_1R")
