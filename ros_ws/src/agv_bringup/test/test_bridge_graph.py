@@ -34,6 +34,18 @@ def speed_at(speeds: dict, t_s: float) -> float:
     return next(v[2] for t, v in sorted(speeds.items()) if t >= t_s * 1e9 - 1e3)
 
 
+def last_torque_t(bag) -> float | None:
+    """The sample time of the last RPDO with a non-zero target torque the emulator took (its
+    diagnostics; not in its first heartbeats): what reached the drives, not what the bridge logged."""
+    last = None
+    for _, _, _, msg in read_bag(bag, topics={"/diagnostics"}):
+        for st in msg.status:
+            values = {kv.key: kv.value for kv in st.values}
+            if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:
+                last = float(values["last_torque_t"])
+    return last
+
+
 def run(tmp, name, **kw):
     opts = RunOptions(manoeuvre="lane_change", bag=str(tmp / f"{name}_bag"), run_dir=str(tmp / f"{name}_run"),
                       quiet=True, **kw)
@@ -69,12 +81,7 @@ def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_r
     assert at(3.0) < 0.05, at(3.0)                                   # at rest within 2 s of the fault
     # What reached the drives: the emulator's last RPDO with a non-zero target torque answered a
     # sample before the one the fault was detected in.
-    last = None
-    for _, _, _, msg in read_bag(result["bag"], topics={"/diagnostics"}):
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:     # not in its first heartbeats
-                last = float(values["last_torque_t"])
+    last = last_torque_t(result["bag"])
     assert last is not None and 0.9 < last < 1.0, last
 
 
@@ -90,12 +97,7 @@ def test_a_drive_whose_safe_torque_off_opens_latches_a_stop_and_the_vehicle_come
     assert 1.0 <= at_s <= 1.0 + 4 * 0.0025 + 1e-9, at_s
     speeds = truth(result["bag"])
     assert speed_at(speeds, 0.99) > 5.0 and speed_at(speeds, 3.0) < 0.05
-    last = None
-    for _, _, _, msg in read_bag(result["bag"], topics={"/diagnostics"}):
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:
-                last = float(values["last_torque_t"])
+    last = last_torque_t(result["bag"])
     assert last is not None and 0.99 < last < at_s, (last, at_s)
 
 
@@ -114,12 +116,7 @@ def test_a_deviation_stop_reaches_the_drives_as_a_quick_stop(tmp_path):
     speeds = truth(result["bag"])
     speed = speed_at(speeds, at_s)
     assert speed > 1.0, (at_s, speed)                                # at speed, not at the start
-    last = None
-    for _, _, _, msg in read_bag(result["bag"], topics={"/diagnostics"}):
-        for st in msg.status:
-            values = {kv.key: kv.value for kv in st.values}
-            if st.name == "agv_vehicle_emulator" and "last_torque_t" in values:
-                last = float(values["last_torque_t"])
+    last = last_torque_t(result["bag"])
     assert last is not None and at_s - 0.0025 - 1e-9 <= last < at_s, (last, at_s)
     rest = at_s + speed / 3.0 + 0.5                                   # the drives' quick-stop ramp, 3 m/s^2
     if rest < 4.0:

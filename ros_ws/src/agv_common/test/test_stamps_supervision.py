@@ -179,12 +179,10 @@ def test_a_process_blocked_holding_the_interpreter_lock_is_ended_by_the_kernel_a
     assert "Thread" in stacks and "<string>" in stacks          # where it hung, in its log
 
 
-def test_an_unsent_error_is_not_hidden_by_a_later_ok():
-    """Diagnostics are rate-limited: an ERROR set between two publications (one rejected
-    message) goes out with the next one even when the next sample sets OK; after it is sent, the
-    status follows the node again."""
+@pytest.fixture
+def diag_probe():
+    """(Diagnostics of a node of its own, the statuses it sent): its publisher replaced by a list."""
     import rclpy
-    from diagnostic_msgs.msg import DiagnosticStatus
 
     from agv_common.node import Diagnostics
     ctx = rclpy.Context()
@@ -194,46 +192,43 @@ def test_an_unsent_error_is_not_hidden_by_a_later_ok():
         sent = []
         diag = Diagnostics(node, "probe", heartbeat_s=None)
         diag._pub.publish = lambda msg: sent.append(msg.status[0])
-        diag.ok("tracking")
-        diag.publish()
-        diag.error("wheel references rejected: NaN", rejected=1)
-        diag.ok("tracking", rejected=1)
-        diag.publish(force=True)
-        assert sent[-1].level == DiagnosticStatus.ERROR and "rejected" in sent[-1].message
-        assert {kv.key: kv.value for kv in sent[-1].values}["rejected"] == "1"
-        diag.ok("tracking")
-        diag.publish(force=True)
-        assert sent[-1].level == DiagnosticStatus.OK
+        yield diag, sent
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
 
 
-def test_each_status_says_how_long_ago_the_progress_last_advanced():
+def test_an_unsent_error_is_not_hidden_by_a_later_ok(diag_probe):
+    """Diagnostics are rate-limited: an ERROR set between two publications (one rejected
+    message) goes out with the next one even when the next sample sets OK; after it is sent, the
+    status follows the node again."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    diag, sent = diag_probe
+    diag.ok("tracking")
+    diag.publish()
+    diag.error("wheel references rejected: NaN", rejected=1)
+    diag.ok("tracking", rejected=1)
+    diag.publish(force=True)
+    assert sent[-1].level == DiagnosticStatus.ERROR and "rejected" in sent[-1].message
+    assert {kv.key: kv.value for kv in sent[-1].values}["rejected"] == "1"
+    diag.ok("tracking")
+    diag.publish(force=True)
+    assert sent[-1].level == DiagnosticStatus.OK
+
+
+def test_each_status_says_how_long_ago_the_progress_last_advanced(diag_probe):
     import time
-
-    import rclpy
-
-    from agv_common.node import Diagnostics
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    try:
-        node = rclpy.create_node("diag_age_probe", context=ctx)
-        sent = []
-        diag = Diagnostics(node, "probe", heartbeat_s=None)
-        diag._pub.publish = lambda msg: sent.append({kv.key: kv.value for kv in msg.status[0].values})
-        diag.progress_ns = 2_500_000
-        time.sleep(0.2)
-        diag.progress_ns = 2_500_000                 # the same stamp again is no progress
-        diag.publish(force=True)
-        assert sent[-1]["progress_s"] == "0.0025"
-        assert 0.2 <= float(sent[-1]["progress_age_s"]) < 1.0
-        diag.progress_ns = 5_000_000
-        diag.publish(force=True)
-        assert sent[-1]["progress_s"] == "0.0050" and float(sent[-1]["progress_age_s"]) < 0.2
-        node.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    diag, sent = diag_probe
+    values = lambda: {kv.key: kv.value for kv in sent[-1].values}     # noqa: E731
+    diag.progress_ns = 2_500_000
+    time.sleep(0.2)
+    diag.progress_ns = 2_500_000                 # the same stamp again is no progress
+    diag.publish(force=True)
+    assert values()["progress_s"] == "0.0025"
+    assert 0.2 <= float(values()["progress_age_s"]) < 1.0
+    diag.progress_ns = 5_000_000
+    diag.publish(force=True)
+    assert values()["progress_s"] == "0.0050" and float(values()["progress_age_s"]) < 0.2
 
 
 SHM = "/dev/shm"

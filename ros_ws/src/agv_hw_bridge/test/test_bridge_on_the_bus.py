@@ -84,6 +84,13 @@ class Rig:
         out, self.seen = self.seen, []
         return out
 
+    def step_until_latched(self, samples: int, drive=np.zeros(4)) -> int:
+        """Samples (at most ``samples``) until the bridge latches; how many were taken."""
+        k0 = self.bridge.k
+        while self.bridge.latched is None and self.bridge.k < k0 + samples:
+            self.step(drive=drive)
+        return self.bridge.k - k0
+
     def step(self, drive=np.zeros(4), steer=np.zeros(4), mode=MODE_RUN):
         b = self.bridge
         b.begin_sample()
@@ -204,13 +211,11 @@ def test_a_drive_that_drops_out_of_operation_enabled_without_an_emcy_latches_a_s
         rig.step(drive=np.full(4, 3.0))
     rig.drain_rpdos()
     rig.emulator.inject("drive_disabled", "steer_2L")
-    k0 = rig.bridge.k
-    while rig.bridge.latched is None and rig.bridge.k < k0 + 20:
-        rig.step(drive=np.full(4, 3.0))
+    took = rig.step_until_latched(20, drive=np.full(4, 3.0))
     k_latch = rig.bridge.k
     assert rig.bridge.latched == ("steer_2L: dropped out of OPERATION ENABLED without an EMCY (it shows SWITCH ON "
                                   "DISABLED: its enable input, safe torque off, or its power stage)"), rig.bridge.latched
-    assert 1 <= k_latch - k0 <= 4, (k0, k_latch)                      # the next statusword
+    assert 1 <= took <= 4, took                                       # the next statusword
     frames = rig.drain_rpdos()
     assert {(bus, node) for bus, node, cw, tq in frames if cw == cia402.QUICK_STOP and tq == 0} == \
         {(d.bus, d.node_id) for d in CONFIG.drives}
@@ -222,11 +227,9 @@ def test_a_drive_that_drops_out_of_operation_enabled_without_an_emcy_latches_a_s
     assert disabled.state == cia402.State.SWITCH_ON_DISABLED and rig.emulator.drive("drive_1L").state == \
         cia402.State.QUICK_STOP_ACTIVE
     assert rig.bridge.reset()[0]
-    k_reset = rig.bridge.k
-    while rig.bridge.latched is None and rig.bridge.k < k_reset + rig.bridge.enable_samples + 20:
-        rig.step(drive=np.full(4, 1.0))
+    took = rig.step_until_latched(rig.bridge.enable_samples + 20, drive=np.full(4, 1.0))
     assert rig.bridge.latched and "steer_2L: dropped out" in rig.bridge.latched
-    assert rig.bridge.k - k_reset > rig.bridge.enable_samples             # given state_timeout to come up
+    assert took > rig.bridge.enable_samples                           # given state_timeout to come up
     rig.emulator.clear("drive_disabled", "steer_2L")
     assert rig.bridge.reset()[0]
     for _ in range(rig.bridge.enable_samples + 8):
@@ -247,22 +250,18 @@ def test_a_drive_back_from_a_quick_stop_is_watched_after_a_short_grace(rig):
     for _ in range(8):
         rig.step(mode=MODE_HOLD)
     rig.emulator.inject("drive_disabled", "drive_1R")
-    k0 = rig.bridge.k
-    while rig.bridge.latched is None and rig.bridge.k < k0 + 100:
-        rig.step(drive=np.full(4, 1.0))
+    took = rig.step_until_latched(100, drive=np.full(4, 1.0))
     assert rig.bridge.latched and rig.bridge.latched.startswith("drive_1R: dropped out of OPERATION ENABLED")
-    assert rig.bridge.k - k0 <= rig.bridge.reenable_samples + 5, rig.bridge.k - k0
+    assert took <= rig.bridge.reenable_samples + 5, took
 
 
 def test_a_lost_heartbeat_latches_after_three_periods(rig):
     rig.step()
     rig.emulator.inject("heartbeat_loss", "steer_1R")
-    k0 = rig.bridge.k
-    while rig.bridge.latched is None and rig.bridge.k < k0 + 40:
-        rig.step(drive=np.full(4, 1.0))
+    took = rig.step_until_latched(40, drive=np.full(4, 1.0))
     period = rig.bridge.heartbeat_samples
     assert rig.bridge.latched and "steer_1R: heartbeat lost" in rig.bridge.latched
-    assert 3 * period < rig.bridge.k - k0 <= 4 * period + 1
+    assert 3 * period < took <= 4 * period + 1
     rig.drain_rpdos()
     rig.step(drive=np.full(4, 1.0))
     assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())
