@@ -35,7 +35,8 @@ def parser(prog="scripts/agv run"):
                          "emulator behind it on a CAN bus (udp_multicast)")
     ap.add_argument("--inject", action="append", default=[], metavar="FAULT@T",
                     help="--plant bridge: a fault the emulator injects at sample time T: drive_fault:WHEEL, "
-                         "drive_disabled:WHEEL (safe torque off), heartbeat_loss:WHEEL, frame_loss:P, "
+                         "drive_disabled:WHEEL (safe torque off), drive_reboot:WHEEL, heartbeat_loss:WHEEL, "
+                         "frame_loss:P, "
                          "bus_off:SECONDS, sensor_freeze:imu|magnet_grid "
                          "(WHEEL a drive such as drive_2R or steer_1L); repeatable")
     ap.add_argument("--no-emulator", action="store_true",

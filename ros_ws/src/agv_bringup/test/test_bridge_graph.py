@@ -85,20 +85,37 @@ def test_a_drive_fault_latches_a_stop_the_run_reports_and_the_vehicle_comes_to_r
     assert last is not None and 0.9 < last < 1.0, last
 
 
-def test_a_drive_whose_safe_torque_off_opens_latches_a_stop_and_the_vehicle_comes_to_rest(tmp_path):
-    """--inject drive_disabled:steer_1R@1.0 (its enable input opens: SWITCH ON DISABLED, no EMCY):
-    the bridge latches at its next statusword (4 samples at most), the run reports it with the
-    drive's name, no torque target reaches the bus after it, and the vehicle is at rest 2 s on."""
-    result = run(tmp_path, "disabled", duration=3.5, plant="bridge", inject=("drive_disabled:steer_1R@1.0",))
-    latched = result["latched_stop"]
-    assert latched and latched.startswith("latched stop: steer_1R: dropped out of OPERATION ENABLED without an "
-                                          "EMCY"), result             # the vehicle's stop first (the DIA's may follow)
+@pytest.mark.parametrize("fault, cause, within", [
+    ("drive_disabled", "dropped out of OPERATION ENABLED without an EMCY", 4),   # its next statusword
+    ("drive_reboot", "booted again (its boot-up frame), not OPERATIONAL", 0),   # its boot-up frame
+])
+def test_a_drive_that_stops_driving_without_an_emcy_latches_a_stop(tmp_path, fault, cause, within):
+    """Safe torque off (its enable input opens: SWITCH ON DISABLED, no EMCY), or a reboot (boot-up
+    frame, PRE-OPERATIONAL: no PDOs), of steer_1R at t = 1.0 s of a lockstep lane change: the bridge
+    latches within ``within`` samples and the run names it first, and no torque target reaches the
+    bus after it. With safe torque off the run completes and the vehicle is at rest 2 s on. The
+    rebooted drive sends no joint angles, so the bridge withholds the joint states, the estimate
+    goes stale and the runner ends the run (exit 1) once the DIA has held for 1.5 s; the drives stay
+    in their latched quick stop."""
+    from agv_bringup.graph import RunError
+    opts = RunOptions(manoeuvre="lane_change", bag=str(tmp_path / "bag"), run_dir=str(tmp_path / "run"), quiet=True,
+                      duration=3.5, plant="bridge", inject=(f"{fault}:steer_1R@1.0",))
+    try:
+        result = GraphRun(opts, ROOT).run()
+        latched, ended = result["latched_stop"], "completed"
+    except RunError as exc:
+        latched, ended = str(exc), "failed"
+    assert latched and latched.startswith(f"latched stop: steer_1R: {cause}"), latched   # the vehicle's first
     at_s = float(latched.split("detected at t = ", 1)[1].split(" s")[0])
-    assert 1.0 <= at_s <= 1.0 + 4 * 0.0025 + 1e-9, at_s
-    speeds = truth(result["bag"])
-    assert speed_at(speeds, 0.99) > 5.0 and speed_at(speeds, 3.0) < 0.05
-    last = last_torque_t(result["bag"])
+    assert 1.0 <= at_s <= 1.0 + within * 0.0025 + 1e-9, at_s
+    last = last_torque_t(tmp_path / "bag")
     assert last is not None and 0.99 < last < at_s, (last, at_s)
+    speeds = truth(tmp_path / "bag")
+    assert speed_at(speeds, 0.99) > 5.0
+    if fault == "drive_disabled":
+        assert ended == "completed" and speed_at(speeds, 3.0) < 0.05
+    else:
+        assert ended == "failed" and "dia_node has been in its safe hold" in latched, latched
 
 
 def test_a_deviation_stop_reaches_the_drives_as_a_quick_stop(tmp_path):

@@ -17,7 +17,8 @@ What bad input and faults get:
   outside the motor limits or of an unknown mode: not written; quick stop; an error naming it;
 - a drive in fault (EMCY or statusword), a drive that leaves OPERATION ENABLED without one (its
   enable input or safe torque off: it is told to enable and its statusword says otherwise for
-  longer than ``state_timeout``), a heartbeat missed for 3 periods, a bus error (error frame,
+  longer than ``state_timeout``), a drive whose heartbeat says it is not OPERATIONAL (it booted
+  again: its PDOs are off), a heartbeat missed for 3 periods, a bus error (error frame,
   bus-off, failed send): every drive to quick stop in the same sample, and the stop is
   **latched**: MODE_RUN commands do not release it, ``reset`` does once the cause has cleared.
 """
@@ -46,6 +47,7 @@ log = logging.getLogger("agv_hw_bridge")
 
 PAPER_SAMPLES = 2                 # a missing drive answer stands in with the previous value this long
 HEARTBEAT_PERIODS = 3             # heartbeats missed before the stop is latched
+NMT_OPERATIONAL = 5               # the heartbeat's state byte of an operational node
 REENABLE_S = 0.025                # QUICK STOP ACTIVE to OPERATION ENABLED takes a drive at most this
 MODE_RUN, MODE_HOLD = 0, 1        # agv_msgs/ActuatorCommand modes
 NOTIFIER_CYCLE_S = 0.1            # a bus's receive thread looks up this often: it stops within it
@@ -53,6 +55,13 @@ NOTIFIER_CYCLE_S = 0.1            # a bus's receive thread looks up this often: 
 
 class BringUpError(RuntimeError):
     """A drive did not come up; the message names it."""
+
+
+def nmt_said(state: int, rebooted: bool) -> str:
+    """What a drive's heartbeats said, in words (``state`` the last one's state byte)."""
+    if rebooted:
+        return "booted again (its boot-up frame)"
+    return f"its heartbeat says {canopen.nmt.NMT_STATES.get(state, f'state {state}')}"
 
 
 @dataclass
@@ -73,6 +82,8 @@ class DriveLink:
     missing_run: int = 0                  # consecutive samples without its answer
     missing_total: int = 0
     last_heartbeat_sample: int | None = None
+    nmt_state: int | None = None          # what its heartbeat says, since the drives started
+    rebooted: bool = False                # its boot-up frame came since the drives started
     emcy: list = field(default_factory=list)
     unwrapped_counts: float | None = None  # the position counter unwrapped across INT32 roll-over
     controlword: int | None = None        # the controlword written last
@@ -192,6 +203,8 @@ class HardwareBridge:
             net.nmt.state = "OPERATIONAL"          # broadcast: PDOs on
         for link in self.links:
             self.enable(link)
+        for link in self.links:
+            link.nmt_state, link.rebooted = None, False   # a heartbeat from before the start said PRE-OPERATIONAL
         said.append(f"{len(self.links)} drives in OPERATION ENABLED (cyclic synchronous torque)")
         self.reader = BusReader.take_over(self.networks, lambda bus, exc: self.on_bus_error(bus, f"receive failed: {exc}"))
         said.append("buses read in the cycle's thread" if self.reader else
@@ -244,7 +257,7 @@ class HardwareBridge:
             self._sdo(link, "the PDO mapping", save_mapping)
         self.compile_pdos(link)
         node.emcy.add_callback(lambda entry, link=link: self.on_emcy(link, entry))
-        node.nmt.add_heartbeat_callback(lambda state, link=link: self.on_heartbeat(link))
+        node.nmt.add_heartbeat_callback(lambda state, link=link: self.on_heartbeat(link, state))
         self._sdo(link, "modes of operation 0x6060", lambda: setattr(sdo[0x6060], "raw", cia402.MODE_CYCLIC_SYNC_TORQUE))
         self._sdo(link, "heartbeat time 0x1017",
                   lambda: setattr(sdo[0x1017], "raw", int(round(self.cfg.heartbeat_period * 1000))))
@@ -335,9 +348,11 @@ class HardwareBridge:
             if entry.code != 0:                     # 0x0000: error reset / no error
                 link.emcy.append(entry.code)
 
-    def on_heartbeat(self, link: DriveLink) -> None:
+    def on_heartbeat(self, link: DriveLink, state: int | None = None) -> None:
         with self.cond:
             link.last_heartbeat_sample = self.k
+            link.nmt_state = state
+            link.rebooted |= state == 0
 
     def on_bus_error(self, bus: str, what: str) -> None:
         with self.cond:
@@ -513,6 +528,9 @@ class HardwareBridge:
                         self.k - link.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples:
                     cause = (f"{link.cfg.name}: heartbeat lost (none for {self.k - link.last_heartbeat_sample} "
                              f"samples, {HEARTBEAT_PERIODS} periods allowed)")
+                elif link.rebooted or link.nmt_state not in (None, NMT_OPERATIONAL):
+                    said = nmt_said(link.nmt_state, link.rebooted)
+                    cause = f"{link.cfg.name}: {said}, not OPERATIONAL: its PDOs are off"
                 elif link.status_fresh and state != cia402.State.OPERATION_ENABLED and \
                         link.controlword == cia402.ENABLE_OPERATION and self.k > link.enabled_by:
                     shows = state.value if state else f"statusword 0x{link.statusword:04X}"
@@ -545,6 +563,10 @@ class HardwareBridge:
                 link.emcy.clear()
             stale = [lk.cfg.name for lk in self.links if lk.last_heartbeat_sample is None or
                      self.k - lk.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples]
+            booted = [lk.cfg.name for lk in self.links if lk.rebooted or lk.nmt_state not in (None, NMT_OPERATIONAL)]
+            if booted:
+                return False, (f"cause not cleared: {', '.join(booted)} not OPERATIONAL (a drive that booted again "
+                               "has lost its configuration: restart the bridge to bring it up)")
             recent_bus = [b for b, (k, _) in self.bus_errors.items() if self.k - k < 2 * self.heartbeat_samples]
             if stale or recent_bus:
                 return False, (f"cause not cleared: heartbeat missing from {stale}" if stale else

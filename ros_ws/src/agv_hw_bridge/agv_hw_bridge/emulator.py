@@ -15,9 +15,11 @@ samples), so lockstep runs stay deterministic.
 
 Faults (``inject``): ``drive_fault`` (EMCY + the drive in FAULT until cleared and reset),
 ``drive_disabled`` (the drive's enable input opens, as safe torque off does: it drops to SWITCH
-ON DISABLED without an EMCY and stays there until cleared), ``heartbeat_loss`` (the drive's
-heartbeat stops), ``frame_loss`` (each frame the vehicle sends is lost with a probability),
-``bus_off`` (an error frame, then the bus is silent for a while), ``sensor_freeze`` (a sensor
+ON DISABLED without an EMCY and stays there until cleared), ``drive_reboot`` (a power glitch: the
+drive boots again, sends its boot-up frame and stays PRE-OPERATIONAL, its heartbeat on and its
+PDOs off, until the bridge starts it), ``heartbeat_loss`` (the drive's heartbeat stops),
+``frame_loss`` (each frame the vehicle sends is lost with a probability), ``bus_off`` (an error
+frame, then the bus is silent for a while), ``sensor_freeze`` (a sensor
 repeats its last frame).
 """
 
@@ -49,7 +51,8 @@ log = logging.getLogger("agv_hw_bridge.emulator")
 EMCY_OVERCURRENT = 0x2310          # CiA 301 error code of an injected drive fault
 ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
 CAN_ERR_BUSOFF = 0x00000040        # Linux CAN error class of a bus-off (error frame identifier)
-FAULTS = ("drive_fault", "drive_disabled", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
+FAULTS = ("drive_fault", "drive_disabled", "drive_reboot", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
+NMT_ENTER_PRE_OPERATIONAL = 0x80    # the NMT command a booted node ends in by itself
 MODELLED_OBJECTS = (cia402.OBJ_POSITION_ACTUAL, cia402.OBJ_VELOCITY_ACTUAL, cia402.OBJ_STATUSWORD,
                     cia402.OBJ_TORQUE_ACTUAL)          # what a TPDO of an emulated drive can carry
 
@@ -151,8 +154,8 @@ class EmulatedDrive:
             self.error_code = 0
 
     def on_rpdo(self, codec: PdoCodec, data) -> None:
-        if not self.on_bus:
-            return                         # its bus is off: nothing reaches it
+        if not self.on_bus or self.node.nmt.state != "OPERATIONAL":
+            return                         # its bus is off, or its PDOs are (PRE-OPERATIONAL after a boot)
         try:
             values = codec.unpack(data)
         except PdoCodecError:
@@ -205,6 +208,19 @@ class EmulatedDrive:
 
     def clear_fault(self) -> None:
         self.fault_active = False
+
+    def reboot(self, send) -> None:
+        """A power glitch: the drive boots again. Its boot-up frame through ``send(cob_id, data)``,
+        then PRE-OPERATIONAL (heartbeat on, PDOs off) until an NMT start, SWITCH ON DISABLED, no
+        mode of operation; the motor is free."""
+        self.state = cia402.State.SWITCH_ON_DISABLED
+        self.mode = 0
+        self.controlword = 0
+        self.target_permille = 0
+        # the base class's command: the slave's own would start canopen's timer heartbeat, and
+        # the emulator sends its heartbeats on the SYNC clock
+        canopen.nmt.NmtBase.send_command(self.node.nmt, NMT_ENTER_PRE_OPERATIONAL)
+        send(0x700 + self.cfg.node_id, bytes([0]))
 
     def open_enable_input(self) -> None:
         """Safe torque off: the power stage goes, the drive drops to SWITCH ON DISABLED (no EMCY:
@@ -341,6 +357,10 @@ class VehicleEmulator:
             if fault == "drive_disabled":
                 self.drive(arg).open_enable_input()
                 return f"{arg}: enable input open (safe torque off): SWITCH ON DISABLED, no EMCY"
+            if fault == "drive_reboot":
+                drive = self.drive(arg)
+                drive.reboot(lambda cob, data: self.send(drive.cfg.bus, cob, data))
+                return f"{arg}: rebooted (boot-up frame, PRE-OPERATIONAL: PDOs off)"
             if fault == "heartbeat_loss":
                 self.drive(arg).heartbeat_alive = False
                 return f"{arg}: heartbeat stopped"

@@ -255,6 +255,31 @@ def test_a_drive_back_from_a_quick_stop_is_watched_after_a_short_grace(rig):
     assert took <= rig.bridge.reenable_samples + 5, took
 
 
+def test_a_drive_that_boots_again_latches_a_stop_and_a_reset_is_refused(rig):
+    """A power glitch reboots one drive: its boot-up frame, then heartbeats saying PRE-OPERATIONAL
+    and no PDOs. The bridge latches the quick stop of all eight in that sample, naming the drive; a
+    reset is refused (the drive lost its configuration: the bridge must be restarted)."""
+    for _ in range(20):
+        rig.step(drive=np.full(4, 3.0))
+    rig.drain_rpdos()
+    rig.emulator.inject("drive_reboot", "drive_1L")
+    took = rig.step_until_latched(10, drive=np.full(4, 3.0))
+    assert took == 1 and rig.bridge.latched == \
+        "drive_1L: booted again (its boot-up frame), not OPERATIONAL: its PDOs are off", (took, rig.bridge.latched)
+    frames = rig.drain_rpdos()
+    assert {(bus, node) for bus, node, cw, tq in frames if cw == cia402.QUICK_STOP and tq == 0} == \
+        {(d.bus, d.node_id) for d in CONFIG.drives}
+    for _ in range(40):
+        rig.step(drive=np.full(4, 3.0))
+    assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())
+    booted = rig.emulator.drive("drive_1L")
+    assert booted.node.nmt.state == "PRE-OPERATIONAL" and booted.motor_torque(0.0) == 0.0
+    assert rig.bridge.links[0].nmt_state == 127                       # its heartbeats go on
+    ok, message = rig.bridge.reset()
+    assert not ok and "drive_1L not OPERATIONAL" in message and "restart the bridge" in message
+    assert rig.bridge.latched
+
+
 def test_a_lost_heartbeat_latches_after_three_periods(rig):
     rig.step()
     rig.emulator.inject("heartbeat_loss", "steer_1R")
