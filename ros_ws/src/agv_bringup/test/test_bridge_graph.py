@@ -188,3 +188,37 @@ def test_a_real_vehicle_run_whose_can_bus_cannot_be_opened_names_the_bus(tmp_pat
     assert error is not None, "the run did not fail"
     assert "cannot open CAN bus 'traction' (socketcan can0)" in error, error
     assert run.processes.exit_codes.get("hw_bridge_node") not in (None, 0), run.processes.exit_codes
+
+
+def test_a_stopped_bridge_process_leaves_the_drives_stopping_by_themselves(tmp_path):
+    """SIGSTOP to hw_bridge_node at t = 1.0 s of a lockstep lane change at speed: no SYNC, RPDO or
+    heartbeat of the bridge's comes any more. Every emulated drive's consumer of the bridge's
+    heartbeat times out and it quick-stops by itself (EMCY 0x8130) instead of holding its last
+    torque; the runner then names the bridge as not responding."""
+    import os
+    import random
+    import signal as sig
+
+    from agv_bringup.faults import Injector, send_signal
+    from agv_bringup.graph import RunError
+    domain = str(random.randint(100, 200))
+    os.environ["AGV_ROS_DOMAIN_ID"] = domain
+    opts = RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path / "run"), quiet=True, force=True,
+                      duration=3.0, plant="bridge")
+    run = GraphRun(opts, ROOT)
+    inj = Injector(domain, 1.0, send_signal("hw_bridge_node", sig.SIGSTOP), procs=lambda: run.procs)
+    inj.start()
+    try:
+        with pytest.raises(RunError, match="hw_bridge_node is not responding"):
+            run.run()
+    finally:
+        inj.stop()
+        os.environ.pop("AGV_ROS_DOMAIN_ID", None)
+    assert inj.fired_wall is not None and not inj.error, inj.error
+    log = run.processes.logs["vehicle_emulator"].read_text()
+    stopped = [line for line in log.splitlines() if "quick stop by themselves" in line]
+    assert stopped, log[-2000:]
+    named = {name for line in stopped for name in
+             ("drive_1L", "drive_1R", "drive_2L", "drive_2R", "steer_1L", "steer_1R", "steer_2L", "steer_2R")
+             if name in line}
+    assert len(named) == 8, stopped

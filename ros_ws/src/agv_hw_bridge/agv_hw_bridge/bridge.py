@@ -48,6 +48,9 @@ log = logging.getLogger("agv_hw_bridge")
 PAPER_SAMPLES = 2                 # a missing drive answer stands in with the previous value this long
 HEARTBEAT_PERIODS = 3             # heartbeats missed before the stop is latched
 NMT_OPERATIONAL = 5               # the heartbeat's state byte of an operational node
+EMCY_MEANING = {0x8130: "it lost the bridge's heartbeat and stopped by itself",   # CiA 301 life guard / heartbeat
+                0x2310: "drive fault: overcurrent", 0x8110: "CAN overrun", 0x8120: "CAN error passive",
+                0x8140: "recovered from bus-off"}
 REENABLE_S = 0.025                # QUICK STOP ACTIVE to OPERATION ENABLED takes a drive at most this
 MODE_RUN, MODE_HOLD = 0, 1        # agv_msgs/ActuatorCommand modes
 NOTIFIER_CYCLE_S = 0.1            # a bus's receive thread looks up this often: it stops within it
@@ -178,6 +181,16 @@ class HardwareBridge:
         self.latency = LatencyRecorder()           # SYNC to the command of its sample written [s]
         self.timeline: SampleTimeline | None = None    # realtime, when asked for: per sample, for a plot
         self.rpdo_log: list | None = None         # tests: every (sample, drive, controlword, permille) written
+        # The bridge's own heartbeat, which the drives watch (cfg.master_heartbeat): sent by a thread
+        # of its own, so a lockstep wait for the chain is no silence; with ``master_stall_s`` set
+        # (realtime) it stops once the cycle has sent no SYNC for that long, so a hung cycle stops
+        # the drives too, not only a dead process.
+        self.master_stall_s: float | None = None
+        self.last_sync_wall: float | None = None
+        self.master_heartbeats = 0
+        self.master_heartbeats_withheld = 0
+        self._master_stop = threading.Event()
+        self._master_thread: threading.Thread | None = None
         self.reader: BusReader | None = None      # after bring-up: the buses read in the cycle's thread
         self.subscribe_sensors()
 
@@ -187,14 +200,52 @@ class HardwareBridge:
             net.connect()
 
     def disconnect(self) -> None:
-        """Stop receiving and close the buses."""
+        """Stop the heartbeat and receiving, and close the buses."""
+        self.stop_master_heartbeat()
         for net in self.networks.values():
             net.disconnect()
+
+    def start_master_heartbeat(self) -> None:
+        """Send the bridge's heartbeat (OPERATIONAL) on every bus every ``master_heartbeat.period``
+        until ``stop_master_heartbeat``."""
+        if self._master_thread is not None:
+            return
+        hb = self.cfg.master_heartbeat
+        self._master_stop.clear()
+
+        def beat():
+            next_t = time.monotonic()
+            withholding = False
+            while not self._master_stop.wait(max(0.0, next_t - time.monotonic())):
+                now = time.monotonic()
+                next_t = max(next_t + hb.period, now)      # after a stall of its own: on, no burst
+                stalled = self.master_stall_s is not None and self.last_sync_wall is not None and \
+                    now - self.last_sync_wall > self.master_stall_s
+                if stalled:
+                    if not withholding:
+                        log.error("the cycle sent no SYNC for %.3f s: the bridge's heartbeat is withheld and "
+                                  "the drives stop by themselves", now - self.last_sync_wall)
+                    withholding = True
+                    self.master_heartbeats_withheld += 1
+                    continue
+                withholding = False
+                for name in self.networks:
+                    self.send(name, 0x700 + hb.node_id, bytes([NMT_OPERATIONAL]))
+                self.master_heartbeats += 1
+        self._master_thread = threading.Thread(target=beat, name="master-heartbeat", daemon=True)
+        self._master_thread.start()
+
+    def stop_master_heartbeat(self) -> None:
+        self._master_stop.set()
+        if self._master_thread is not None:
+            self._master_thread.join(timeout=1.0)
+            self._master_thread = None
 
     def bring_up(self) -> list:
         """Configure and enable every drive; returns the lines said. BringUpError names a drive that
         does not answer, is not a CiA 402 drive, is scaled differently, or does not reach a state."""
         said = []
+        self.start_master_heartbeat()              # before a drive is told to watch it
         for net in self.networks.values():
             net.nmt.state = "PRE-OPERATIONAL"      # broadcast: configuration is by SDO
         for link in self.links:
@@ -261,6 +312,12 @@ class HardwareBridge:
         self._sdo(link, "modes of operation 0x6060", lambda: setattr(sdo[0x6060], "raw", cia402.MODE_CYCLIC_SYNC_TORQUE))
         self._sdo(link, "heartbeat time 0x1017",
                   lambda: setattr(sdo[0x1017], "raw", int(round(self.cfg.heartbeat_period * 1000))))
+        master = self.cfg.master_heartbeat
+        if master.consumer_time > 0:
+            entry = (master.node_id << 16) | int(round(master.consumer_time * 1000))
+            self._sdo(link, "consumer heartbeat time 0x1016 (the bridge's heartbeat, node "
+                      f"{master.node_id}; set master_heartbeat.consumer_time 0 for a drive without one)",
+                      lambda: setattr(sdo[0x1016][1], "raw", entry))
         return f"{self.where(link)}: CiA 402, rated torque {rated} N m, PDOs " + \
             ("pre-mapped" if self.cfg.pre_mapped else "mapped by SDO")
 
@@ -416,6 +473,7 @@ class HardwareBridge:
                 self.counts["missing_magnet"] += 1
             self.magnet = self.magnet_position = None
         now = time.monotonic()
+        self.last_sync_wall = now
         self.latency.sent(self.k * self.dt_ns, now)
         if self.timeline is not None:
             self.timeline.sent(self.k, now)
@@ -521,7 +579,8 @@ class HardwareBridge:
             for link in self.links:
                 state = cia402.state_of(link.statusword) if link.statusword is not None else None
                 if link.emcy:
-                    cause = f"{link.cfg.name}: EMCY 0x{link.emcy[-1]:04X} (drive fault)"
+                    code = link.emcy[-1]
+                    cause = f"{link.cfg.name}: EMCY 0x{code:04X} ({EMCY_MEANING.get(code, 'drive fault')})"
                 elif state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE) and link.status_fresh:
                     cause = f"{link.cfg.name}: drive in {state.value}"
                 elif link.last_heartbeat_sample is not None and \

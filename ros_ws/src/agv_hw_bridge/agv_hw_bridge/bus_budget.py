@@ -43,9 +43,10 @@ def bus_loads(cfg: CanVehicleConfig, sample_rate: float, magnet_rate: float) -> 
     """The load of every bus at ``sample_rate`` samples per second."""
     out = []
     heartbeat_per_sample = 1.0 / (cfg.heartbeat_period * sample_rate)
+    master_per_sample = 1.0 / (cfg.master_heartbeat.period * sample_rate)
     magnet_per_sample = min(1.0, magnet_rate / sample_rate)
     for name, bus in cfg.buses.items():
-        frames = [(1.0, DLC["sync"])]
+        frames = [(1.0, DLC["sync"]), (master_per_sample, DLC["heartbeat"])]      # the bridge's own
         for _ in cfg.on_bus(name):
             frames += [(1.0, DLC["tpdo1"]), (1.0 / cfg.pdo.tpdo2_every_samples, DLC["tpdo2"]), (1.0, DLC["rpdo1"]),
                        (heartbeat_per_sample, DLC["heartbeat"])]

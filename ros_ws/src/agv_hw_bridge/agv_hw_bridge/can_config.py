@@ -104,6 +104,17 @@ class PdoIds:
 
 
 @dataclass(frozen=True)
+class MasterHeartbeat:
+    """The bridge's own heartbeat (0x700 + ``node_id``, every ``period``), which each drive watches
+    (its consumer heartbeat time 0x1016): a drive that hears none for ``consumer_time`` stops by
+    itself (abort connection, 0x6007 = 3: quick stop) and sends EMCY 0x8130. ``consumer_time`` 0:
+    the drives are not told to watch (drives with a watchdog of their own)."""
+    node_id: int
+    period: float
+    consumer_time: float
+
+
+@dataclass(frozen=True)
 class CanVehicleConfig:
     buses: dict                     # name -> BusConfig
     drives: tuple                   # DriveConfig in DRIVE_NAMES order
@@ -117,6 +128,7 @@ class CanVehicleConfig:
     eds_path: Path
     dbc_path: Path
     sensor_bus: dict                # sensor -> bus name
+    master_heartbeat: MasterHeartbeat = MasterHeartbeat(0x7F, 0.010, 0.0)
 
     def drive(self, name: str) -> DriveConfig:
         for d in self.drives:
@@ -229,8 +241,22 @@ def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehic
     heartbeat = float(_number(raw, "heartbeat_period", "ats_agv_can", 0.001, 10.0))
     if abs(heartbeat * 1000.0 - round(heartbeat * 1000.0)) > 1e-9:
         raise CanConfigError(f"heartbeat_period {heartbeat} s must be whole milliseconds (0x1017)")
+    master = raw.get("master_heartbeat")
+    if not isinstance(master, dict):
+        raise CanConfigError("ats_agv_can: 'master_heartbeat' (node_id, period, consumer_time) is missing")
+    master = MasterHeartbeat(node_id=int(_number(master, "node_id", "master_heartbeat", 1, 127, True)),
+                             period=float(_number(master, "period", "master_heartbeat", 0.001, 1.0)),
+                             consumer_time=float(_number(master, "consumer_time", "master_heartbeat", 0.0, 10.0)))
+    if master.node_id in {d.node_id for d in drives}:
+        raise CanConfigError(f"master_heartbeat.node_id {master.node_id} is a drive's node id")
+    for what, t in (("period", master.period), ("consumer_time", master.consumer_time)):
+        if abs(t * 1000.0 - round(t * 1000.0)) > 1e-9:
+            raise CanConfigError(f"master_heartbeat.{what} {t} s must be whole milliseconds (0x1016)")
+    if master.consumer_time and master.consumer_time < 2 * master.period:
+        raise CanConfigError(f"master_heartbeat.consumer_time {master.consumer_time} s must be 0 or at least two "
+                             f"periods ({2 * master.period} s): one late heartbeat would stop the drives")
     cfg = CanVehicleConfig(
-        buses=buses, drives=tuple(drives), pdo=pdo,
+        buses=buses, drives=tuple(drives), pdo=pdo, master_heartbeat=master,
         sync_cob_id=int(_number(raw, "sync_cob_id", "ats_agv_can", 0x01, 0x7FF, True)),
         heartbeat_period=heartbeat,
         sdo_timeout=float(_number(raw, "sdo_timeout", "ats_agv_can", 0.01, 10.0)),

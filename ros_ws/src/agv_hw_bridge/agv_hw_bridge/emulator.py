@@ -49,6 +49,9 @@ from .pdo_codec import PdoCodec, PdoCodecError
 log = logging.getLogger("agv_hw_bridge.emulator")
 
 EMCY_OVERCURRENT = 0x2310          # CiA 301 error code of an injected drive fault
+EMCY_HEARTBEAT = 0x8130            # CiA 301: life guard or heartbeat error (the master's heartbeat lost)
+ERROR_REGISTER_COMMUNICATION = 0x10    # 0x1001 bit 4: communication error
+CONSUMER_CHECK_S = 0.002           # how often the drives' heartbeat consumers look at the clock
 ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
 CAN_ERR_BUSOFF = 0x00000040        # Linux CAN error class of a bus-off (error frame identifier)
 FAULTS = ("drive_fault", "drive_disabled", "drive_reboot", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
@@ -96,6 +99,8 @@ class EmulatedDrive:
         self.mode = 0
         self.fault_active = False          # the cause of an injected fault is present
         self.enable_input_open = False     # its enable input (safe torque off) is open: no power stage
+        self.consumer = (0, 0.0)           # 0x1016 sub 1: (the master's node id, consumer time [s]; 0: off)
+        self.master_lost = False           # its consumer timed out (until the master is heard again)
         self.error_code = 0
         self.heartbeat_alive = True
         self.pdo_loaded = False
@@ -170,6 +175,21 @@ class EmulatedDrive:
         self.rpdo_fresh = True
         if self.on_input is not None:
             self.on_input(self)
+
+    def load_consumer(self) -> None:
+        """Its consumer heartbeat time (0x1016 sub 1, as the bridge wrote it): the master's node id
+        in bits 16-23, the time in ms in bits 0-15."""
+        entry = int(self.node.sdo[0x1016][1].raw)
+        self.consumer = ((entry >> 16) & 0x7F, (entry & 0xFFFF) / 1000.0)
+        self.master_lost = False
+
+    def abort_connection(self) -> None:
+        """Its consumer timed out: abort connection option 3 (0x6007), a quick stop, and EMCY 0x8130."""
+        self.master_lost = True
+        if self.state == cia402.State.OPERATION_ENABLED:
+            self.state = cia402.State.QUICK_STOP_ACTIVE
+        self.error_code = EMCY_HEARTBEAT
+        self.node.emcy.send(EMCY_HEARTBEAT, ERROR_REGISTER_COMMUNICATION)
 
     def load_pdo_mapping(self) -> None:
         """Read the PDO mapping the bridge wrote (or the EDS defaults) from the drive's own dictionary."""
@@ -310,11 +330,57 @@ class VehicleEmulator:
         self.receive_errors = 0
         self._receive_error_said = -math.inf
         self._receiver: threading.Thread | None = None
+        # The drives' heartbeat consumers (0x1016): when each drive last heard the master it names
+        self.master_heard: dict = {}                          # master node id -> monotonic time
+        for net in self.networks.values():
+            net.subscribe(0x700 + cfg.master_heartbeat.node_id,
+                          lambda cob, data, ts: self.on_master_heartbeat(cob - 0x700))
+        self._watching = threading.Event()
+        self._watcher: threading.Thread | None = None
+
+    def on_master_heartbeat(self, node_id: int) -> None:
+        self.master_heard[node_id] = time.monotonic()
+
+    def check_consumers(self, now: float | None = None) -> list:
+        """Each drive with a consumer time that has not heard its master for longer than that stops
+        by itself (abort connection); returns the drives that did now. A consumer watches from the
+        first heartbeat it hears (CiA 301), so a bridge still starting is no loss."""
+        now = time.monotonic() if now is None else now
+        stopped, driving = [], False
+        with self.lock:
+            for d in self.drives:
+                master, timeout = d.consumer
+                heard = self.master_heard.get(master)
+                if timeout <= 0 or heard is None or not d.pdo_loaded:
+                    continue
+                if now - heard > timeout:
+                    if not d.master_lost:
+                        driving |= d.state == cia402.State.OPERATION_ENABLED
+                        d.abort_connection()
+                        stopped.append(d.cfg.name)
+                elif d.master_lost:
+                    d.master_lost = False            # heard again: it stays stopped until re-enabled
+        if stopped:
+            # ERROR when a drive was driving; a bridge that left after its quick stop (every run's
+            # end) is said as a warning
+            (log.error if driving else log.warning)(
+                "%s: no heartbeat of the master's for longer than their consumer time: quick stop by themselves "
+                "(abort connection), EMCY 0x%04X", ", ".join(stopped), EMCY_HEARTBEAT)
+        return stopped
 
     def start(self) -> None:
         """Start receiving: one thread reads every bus (a thread per bus would contend with the other
         for the interpreter lock on every frame); python-can's receive threads, one per bus, when a bus
         cannot be waited on (the virtual bus)."""
+        self._watching.set()
+
+        def watch():
+            while self._watching.is_set():
+                self.check_consumers()
+                time.sleep(CONSUMER_CHECK_S)
+
+        self._watcher = threading.Thread(target=watch, name="vehicle emulator heartbeat consumers", daemon=True)
+        self._watcher.start()
         if not BusReader.readable(self.networks):
             for net in self.networks.values():
                 net.connect()
@@ -339,7 +405,11 @@ class VehicleEmulator:
             log.error("bus %s: a frame could not be read (%d so far): %s", bus, self.receive_errors, exc)
 
     def stop(self) -> None:
-        """Stop receiving and close the buses."""
+        """Stop the heartbeat consumers and receiving, and close the buses."""
+        self._watching.clear()
+        if self._watcher is not None:
+            self._watcher.join()
+            self._watcher = None
         if self._receiver is not None:
             self._receiving.clear()
             self._receiver.join()
@@ -466,6 +536,7 @@ class VehicleEmulator:
             d.on_bus = self.bus_up(d.cfg.bus)
             if d.node.nmt.state == "OPERATIONAL" and not d.pdo_loaded:
                 d.load_pdo_mapping()
+                d.load_consumer()
             elif d.node.nmt.state != "OPERATIONAL":
                 d.pdo_loaded = False
 

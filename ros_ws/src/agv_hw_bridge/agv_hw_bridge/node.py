@@ -53,6 +53,8 @@ PARAMS = (
               0, 1000),
     ParamSpec("stale_samples", 4, "realtime: no command for more than this many samples stops the drives", "",
               1, 1000),
+    ParamSpec("master_stall_timeout", 0.1, "realtime, once on the wall clock: the cycle sends no SYNC for this long "
+              "and the bridge's heartbeat is withheld, so the drives stop by themselves", "s", 0.005, 10.0),
     ParamSpec("magnet_rate", 100.0, "magnet-grid fix rate (for the bus budget)", "Hz", 0.1, 1000.0),
     ParamSpec("gyro_variance", 2.5e-5, "yaw-rate variance published with the IMU", "rad^2/s^2", 0.0, 1.0),
     ParamSpec("accel_variance", 2.5e-3, "acceleration variance published with the IMU", "m^2/s^4", 0.0, 100.0),
@@ -182,6 +184,8 @@ class HwBridgeNode(Node):
         for pub, data in self.offered:
             pub.publish_bytes(data)
         self.waiting_since = time.monotonic()
+        # every sample (not only with the 1 Hz status): the runner dates a lockstep stall by it
+        self.diag.progress_ns = self.bridge.stamp_ns
         if self.bridge.timeline is not None:
             self.bridge.timeline.published(self.bridge.k, self.waiting_since)
 
@@ -271,6 +275,7 @@ class HwBridgeNode(Node):
             self.lead_in_sample()
             return
         self.lead_in_left = 0
+        self.bridge.master_stall_s = self.p["master_stall_timeout"]     # a hung cycle stops the drives
         self.log.info(f"realtime SYNC on the wall clock from now: the lead-in of {self.p['realtime_lead_in_samples']} "
                       f"samples took {1e3 * (time.monotonic() - self.lead_in_began):.0f} ms")
 

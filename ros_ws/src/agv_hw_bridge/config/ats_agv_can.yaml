@@ -14,6 +14,12 @@ buses:                           # one entry per CAN bus; `channel` is overridde
 max_bus_load: 0.70               # the bridge refuses a configuration above this share of a bus
 sync_cob_id: 0x080               # the bridge is the SYNC producer (with a 1..240 counter)
 heartbeat_period: 0.010          # [s] written to each drive's 0x1017; 3 missed periods latch a stop
+master_heartbeat:                # the bridge's own heartbeat, which every drive watches
+  node_id: 0x7F                  # sent on 0x700 + node_id
+  period: 0.010                  # [s]
+  consumer_time: 0.100           # [s] written to each drive's 0x1016: a drive that hears no heartbeat of
+                                 # the bridge's for this long quick-stops by itself (0x6007 = 3) and sends
+                                 # EMCY 0x8130 (the bridge died or hangs); 0 = not written
 sdo_timeout: 0.5                 # [s] per SDO transfer at start-up
 state_timeout: 1.0               # [s] per CiA 402 state transition at start-up
 pre_mapped: false                # true: the drives already carry the PDO mapping below (no SDO writes)

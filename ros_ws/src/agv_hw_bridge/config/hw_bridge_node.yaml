@@ -10,6 +10,7 @@
     command_timeout: 0.5                # lockstep: wall time to wait for a command before the sample is offered again [s]
     realtime_lead_in_samples: 8         # realtime: the first samples, each SYNCed once the command of the one before is written (or after command_timeout), before the SYNC goes on the wall clock: the control chain's first passes are not paced (the vehicle stands, its drives at zero torque)
     stale_samples: 4                    # realtime: no command for more than this many samples stops the drives
+    master_stall_timeout: 0.1           # realtime, once on the wall clock: the cycle sends no SYNC for this long and the bridge's heartbeat is withheld, so the drives stop by themselves [s]
     magnet_rate: 100.0                  # magnet-grid fix rate (for the bus budget) [Hz]
     gyro_variance: 2.5e-05              # yaw-rate variance published with the IMU [rad^2/s^2]
     accel_variance: 0.0025              # acceleration variance published with the IMU [m^2/s^4]

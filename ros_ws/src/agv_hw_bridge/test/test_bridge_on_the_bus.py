@@ -280,6 +280,69 @@ def test_a_drive_that_boots_again_latches_a_stop_and_a_reset_is_refused(rig):
     assert rig.bridge.latched
 
 
+def emcy_codes(rig) -> dict:
+    """{node id: [EMCY error codes]} of the EMCY frames (0x080 + node) the monitor saw."""
+    out = {}
+    for bus, m in rig.monitor.items():
+        while (msg := m.recv(timeout=0.0)) is not None:
+            if 0x081 <= msg.arbitration_id <= 0x0FF:
+                out.setdefault(msg.arbitration_id - 0x80, []).append(int.from_bytes(msg.data[0:2], "little"))
+    return out
+
+
+def test_the_drives_stop_by_themselves_when_the_bridge_falls_silent(rig):
+    """The bridge dies (its heartbeat stops and no more SYNC or RPDO comes): every drive's consumer
+    of the bridge's heartbeat (0x1016, 100 ms) times out, and each goes to QUICK STOP ACTIVE on its
+    own and sends EMCY 0x8130, rather than holding its last torque target. A bridge that comes back
+    latches the stop for that EMCY, and a reset brings the drives back."""
+    for _ in range(20):
+        rig.step(drive=np.full(4, 3.0))
+    assert all(d.consumer == (CONFIG.master_heartbeat.node_id, 0.1) for d in rig.emulator.drives)
+    rig.drain_rpdos()
+    emcy_codes(rig)
+    rig.bridge.stop_master_heartbeat()
+    t0 = time.monotonic()
+    while not all(d.master_lost for d in rig.emulator.drives) and time.monotonic() - t0 < 1.0:
+        time.sleep(0.002)
+    took = time.monotonic() - t0
+    assert 0.09 < took < 0.3, took                               # the consumer time, 100 ms
+    assert all(d.state == cia402.State.QUICK_STOP_ACTIVE for d in rig.emulator.drives)
+    stop = 1.0
+    assert all(d.motor_torque(stop) == stop for d in rig.emulator.drives)   # the stop ramp, not the target
+    time.sleep(0.05)
+    codes = emcy_codes(rig)
+    assert {n for n, c in codes.items() if 0x8130 in c} == {d.node_id for d in CONFIG.drives}, codes
+    rig.bridge.start_master_heartbeat()
+    rig.step(drive=np.full(4, 3.0))
+    assert rig.bridge.latched and "EMCY 0x8130 (it lost the bridge's heartbeat and stopped by itself)" in \
+        rig.bridge.latched, rig.bridge.latched
+    assert rig.bridge.reset()[0]
+    for _ in range(8):
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched is None
+    assert all(d.state == cia402.State.OPERATION_ENABLED and not d.master_lost for d in rig.emulator.drives)
+
+
+def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(rig):
+    """Lockstep waits for the chain (here 0.3 s between two samples): the bridge's heartbeat goes on
+    and no drive stops. With the realtime stall limit set (the node sets it in realtime), a cycle that
+    sends no SYNC for longer withholds the heartbeat, and the drives stop by themselves although the
+    process is alive."""
+    rig.step(drive=np.full(4, 1.0))
+    time.sleep(0.3)
+    rig.step(drive=np.full(4, 1.0))
+    assert not any(d.master_lost for d in rig.emulator.drives) and rig.bridge.latched is None
+    assert rig.bridge.master_heartbeats_withheld == 0
+    rig.bridge.master_stall_s = 0.02
+    rig.step(drive=np.full(4, 1.0))
+    t0 = time.monotonic()
+    while not all(d.master_lost for d in rig.emulator.drives) and time.monotonic() - t0 < 1.0:
+        time.sleep(0.002)
+    assert all(d.master_lost for d in rig.emulator.drives)
+    assert 0.1 < time.monotonic() - t0 < 0.35                    # 20 ms stall + 100 ms consumer time
+    assert rig.bridge.master_heartbeats_withheld > 0
+
+
 def test_a_lost_heartbeat_latches_after_three_periods(rig):
     rig.step()
     rig.emulator.inject("heartbeat_loss", "steer_1R")

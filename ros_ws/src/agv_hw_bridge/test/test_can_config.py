@@ -37,10 +37,11 @@ def test_frame_lengths_with_worst_case_stuffing():
 def test_the_default_configuration_fits_its_two_buses():
     cfg = load_can_config(DEFAULT, VEHICLE)
     loads = {b.bus: b for b in check_budget(cfg, VEHICLE.control.sample_rate, 100.0)}
-    # traction: SYNC (1 B), per drive TPDO1 (8 B) + TPDO2 (4 B) on every 4th SYNC + RPDO1 (4 B) + a
-    # heartbeat every 4 samples (1 B), and the IMU (8 B), at 400 samples/s on 1 Mbit/s.
+    # traction: SYNC (1 B), the bridge's heartbeat every 4 samples (1 B), per drive TPDO1 (8 B) +
+    # TPDO2 (4 B) on every 4th SYNC + RPDO1 (4 B) + a heartbeat every 4 samples (1 B), and the IMU
+    # (8 B), at 400 samples/s on 1 Mbit/s.
     assert cfg.pdo.tpdo2_every_samples == 4
-    traction = 65 + 4 * (135 + 95 / 4 + 95 + 65 / 4) + 135
+    traction = 65 + 65 / 4 + 4 * (135 + 95 / 4 + 95 + 65 / 4) + 135
     assert loads["traction"].bits_per_sample == pytest.approx(traction)
     assert loads["traction"].load == pytest.approx(traction * 400 / 1e6)
     assert max(b.load for b in loads.values()) < 0.70
@@ -82,6 +83,10 @@ def test_one_bus_for_all_eight_drives_is_refused(tmp_path):
     (lambda r: r["drive_classes"]["steer"].update(rated_torque=0.001), "beyond the target torque range"),
     (lambda r: r.update(heartbeat_period=0.0105), "whole milliseconds"),
     (lambda r: r.update(dbc="nowhere.dbc"), "'dbc': .*nowhere.dbc does not exist"),
+    (lambda r: r["master_heartbeat"].update(node_id=3), "master_heartbeat.node_id 3 is a drive's node id"),
+    (lambda r: r["master_heartbeat"].update(consumer_time=0.015), "at least two periods"),
+    (lambda r: r["master_heartbeat"].update(period=0.0025), "whole milliseconds"),
+    (lambda r: r.pop("master_heartbeat"), "'master_heartbeat' .* is missing"),
 ])
 def test_inconsistent_configurations_are_named(tmp_path, edit, message):
     with pytest.raises(CanConfigError, match=message):
