@@ -133,11 +133,11 @@ def test_a_rate_out_of_range_is_refused_before_anything_starts(rate):
 
 
 def test_a_bridge_run_beyond_its_buses_is_refused_before_any_node_starts(tmp_path):
-    """At 800 Hz the default CAN buses would carry 99.8 % and 91.4 % of 1 Mbit/s: the run stops
+    """At 800 Hz the default CAN buses would carry 100.4 % and 92.0 % of 1 Mbit/s: the run stops
     while it sets up its parameters, naming both buses and what would fit."""
     from agv_bringup.graph import RunError
     opts = RunOptions(manoeuvre="lane_change", plant="bridge", rate=800.0, run_dir=str(tmp_path / "run"),
                       bag=str(tmp_path / "bag"), quiet=True)
-    with pytest.raises(RunError, match=r"hw_bridge_node: bus traction: .*99\.8 %.*bus steer: .*91\.4 %.*lower the control rate"):
+    with pytest.raises(RunError, match=r"hw_bridge_node: bus traction: .*100\.4 %.*bus steer: .*92\.0 %.*lower the control rate"):
         GraphRun(opts, ROOT)
     assert not (tmp_path / "run" / "hw_bridge_node.log").exists()

@@ -125,7 +125,7 @@ def test_cia402_bring_up_sequence_and_fault_reset():
 
 
 def test_the_default_buses_do_not_fit_800_hz_and_say_what_would():
-    """At 800 Hz the 1 Mbit/s buses carry twice the frames: 99.8 % and 91.4 %. They already separate
+    """At 800 Hz the 1 Mbit/s buses carry twice the frames: 100.4 % and 92.0 %. They already separate
     the traction and steer drives, so the error suggests the bitrate or the rate, not that."""
     cfg = load_can_config(DEFAULT, VEHICLE)
     with pytest.raises(BusBudgetError) as err:
