@@ -51,7 +51,8 @@ log = logging.getLogger("agv_hw_bridge.emulator")
 EMCY_OVERCURRENT = 0x2310          # CiA 301 error code of an injected drive fault
 EMCY_HEARTBEAT = 0x8130            # CiA 301: life guard or heartbeat error (the master's heartbeat lost)
 ERROR_REGISTER_COMMUNICATION = 0x10    # 0x1001 bit 4: communication error
-CONSUMER_CHECK_S = 0.002           # how often the drives' heartbeat consumers look at the clock
+CONSUMER_CHECK_S = 0.01            # how often the drives' heartbeat consumers look at the clock (a tenth of 100 ms;
+                                   # the thread shares the interpreter with the answers to the SYNC)
 ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
 CAN_ERR_BUSOFF = 0x00000040        # Linux CAN error class of a bus-off (error frame identifier)
 FAULTS = ("drive_fault", "drive_disabled", "drive_reboot", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")

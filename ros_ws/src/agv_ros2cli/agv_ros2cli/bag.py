@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 CLOCK_TOPIC = "/clock"
+ACK_TIMEOUT_S = 5.0     # play: how long the readers get to acknowledge the last messages
 
 
 class BagCommandError(ValueError):
@@ -126,12 +127,24 @@ def play(bag: str, opts: PlayOptions, log=print) -> int:
             total += _play_once(reader, sel, opts, pubs, clock_pub)
             if not opts.loop:
                 break
+        _wait_until_delivered(pubs, ACK_TIMEOUT_S, log)
         log(f"played {total} messages on {len(pubs)} topics")
         return 0
     finally:
         reader.close()
         node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _wait_until_delivered(pubs: dict, timeout_s: float, log) -> None:
+    """Every reliable reader has acknowledged what was played, before the publishers go: a player
+    that left at once after its last message lost it now and then (a replayed estimate was one short
+    in a fresh-clone suite: 799 of 800, the last sample's)."""
+    from rclpy.duration import Duration
+    late = [t for t, p in pubs.items() if not p.wait_for_all_acked(Duration(seconds=timeout_s))]
+    if late:
+        log(f"warning: not acknowledged within {timeout_s:.1f} s on {', '.join(late)}: those readers may miss "
+            "the last messages")
 
 
 def _wait_for_subscribers(pubs: dict, timeout_s: float, log) -> None:
