@@ -219,7 +219,11 @@ class HwBridgeNode(Node):
         if end > 0.0 and self.bridge.stamp_ns >= end * 1e9 and not self.done:
             self.done = True
             self.waiting_since = None
-            self.log.info(f"end_time {end:.3f} s reached: bridge finished")
+            # The cycle ends on purpose: the drives get a quick stop rather than keep the last
+            # torque target, and the heartbeat goes on (no stall) until the bridge leaves.
+            self.bridge.master_stall_s = None
+            self.bridge.write_quick_stop()
+            self.log.info(f"end_time {end:.3f} s reached: bridge finished (drives in quick stop)")
             self.save_timeline()
             self.say_state(force=True)
         return self.done

@@ -320,7 +320,11 @@ def test_the_drives_stop_by_themselves_when_the_bridge_falls_silent(rig):
     for _ in range(8):
         rig.step(drive=np.full(4, 1.0))
     assert rig.bridge.latched is None
-    assert all(d.state == cia402.State.OPERATION_ENABLED and not d.master_lost for d in rig.emulator.drives)
+    assert all(d.state == cia402.State.OPERATION_ENABLED for d in rig.emulator.drives)
+    t0 = time.monotonic()                             # the consumers look every 10 ms
+    while any(d.master_lost for d in rig.emulator.drives) and time.monotonic() - t0 < 1.0:
+        time.sleep(0.005)
+    assert not any(d.master_lost for d in rig.emulator.drives)
 
 
 def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(rig):
