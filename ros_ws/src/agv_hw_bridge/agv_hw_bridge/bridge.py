@@ -97,6 +97,11 @@ class DriveLink:
         """Every TPDO due in the current sample came."""
         return self.expected <= self.answered
 
+    @property
+    def not_operational(self) -> bool:
+        """It booted again, or its heartbeat says a state other than OPERATIONAL (its PDOs are off)."""
+        return self.rebooted or self.nmt_state not in (None, NMT_OPERATIONAL)
+
     def due(self, counter: int) -> set:
         """The TPDOs the drive sends on the SYNC with ``counter``."""
         return {n for n, (every, start) in self.tpdo_every.items() if tpdo_due(counter, every, start)}
@@ -587,7 +592,7 @@ class HardwareBridge:
                         self.k - link.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples:
                     cause = (f"{link.cfg.name}: heartbeat lost (none for {self.k - link.last_heartbeat_sample} "
                              f"samples, {HEARTBEAT_PERIODS} periods allowed)")
-                elif link.rebooted or link.nmt_state not in (None, NMT_OPERATIONAL):
+                elif link.not_operational:
                     said = nmt_said(link.nmt_state, link.rebooted)
                     cause = f"{link.cfg.name}: {said}, not OPERATIONAL: its PDOs are off"
                 elif link.status_fresh and state != cia402.State.OPERATION_ENABLED and \
@@ -622,7 +627,7 @@ class HardwareBridge:
                 link.emcy.clear()
             stale = [lk.cfg.name for lk in self.links if lk.last_heartbeat_sample is None or
                      self.k - lk.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples]
-            booted = [lk.cfg.name for lk in self.links if lk.rebooted or lk.nmt_state not in (None, NMT_OPERATIONAL)]
+            booted = [lk.cfg.name for lk in self.links if lk.not_operational]
             if booted:
                 return False, (f"cause not cleared: {', '.join(booted)} not OPERATIONAL (a drive that booted again "
                                "has lost its configuration: restart the bridge to bring it up)")

@@ -128,7 +128,7 @@ class CanVehicleConfig:
     eds_path: Path
     dbc_path: Path
     sensor_bus: dict                # sensor -> bus name
-    master_heartbeat: MasterHeartbeat = MasterHeartbeat(0x7F, 0.010, 0.0)
+    master_heartbeat: MasterHeartbeat
 
     def drive(self, name: str) -> DriveConfig:
         for d in self.drives:
@@ -165,6 +165,13 @@ def _number(raw: dict, key: str, where: str, lo: float, hi: float, integer: bool
     if not (math.isfinite(value) and lo <= value <= hi):
         raise CanConfigError(f"{where}: '{key}' = {value} must be within [{lo}, {hi}]")
     return value
+
+
+def _whole_ms(key: str, seconds: float, obj: str) -> float:
+    """``seconds``, or CanConfigError when the drives' ``obj`` (in ms) cannot hold it."""
+    if abs(seconds * 1000.0 - round(seconds * 1000.0)) > 1e-9:
+        raise CanConfigError(f"{key} {seconds} s must be whole milliseconds ({obj})")
+    return seconds
 
 
 def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehicleConfig:
@@ -238,9 +245,8 @@ def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehic
         if bus not in buses:
             raise CanConfigError(f"sensors.{sensor}: bus '{bus}' is not one of {', '.join(buses)}")
         sensor_bus[sensor] = bus
-    heartbeat = float(_number(raw, "heartbeat_period", "ats_agv_can", 0.001, 10.0))
-    if abs(heartbeat * 1000.0 - round(heartbeat * 1000.0)) > 1e-9:
-        raise CanConfigError(f"heartbeat_period {heartbeat} s must be whole milliseconds (0x1017)")
+    heartbeat = _whole_ms("heartbeat_period", float(_number(raw, "heartbeat_period", "ats_agv_can", 0.001, 10.0)),
+                          "0x1017")
     master = raw.get("master_heartbeat")
     if not isinstance(master, dict):
         raise CanConfigError("ats_agv_can: 'master_heartbeat' (node_id, period, consumer_time) is missing")
@@ -250,8 +256,7 @@ def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehic
     if master.node_id in {d.node_id for d in drives}:
         raise CanConfigError(f"master_heartbeat.node_id {master.node_id} is a drive's node id")
     for what, t in (("period", master.period), ("consumer_time", master.consumer_time)):
-        if abs(t * 1000.0 - round(t * 1000.0)) > 1e-9:
-            raise CanConfigError(f"master_heartbeat.{what} {t} s must be whole milliseconds (0x1016)")
+        _whole_ms(f"master_heartbeat.{what}", t, "0x1016")
     if master.consumer_time and master.consumer_time < 2 * master.period:
         raise CanConfigError(f"master_heartbeat.consumer_time {master.consumer_time} s must be 0 or at least two "
                              f"periods ({2 * master.period} s): one late heartbeat would stop the drives")
