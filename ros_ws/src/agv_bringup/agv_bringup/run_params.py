@@ -19,6 +19,7 @@ from agv_common.paths import find_installed
 
 
 REALTIME_READER_DEPTH = 4     # samples a loop subscription keeps in a realtime run
+EMULATOR_FREE_RUN_AFTER_S = 0.02   # realtime: the emulated vehicle moves on by itself after 8 samples without SYNC
 REALTIME_SHED_LATE_SAMPLES = 1.0   # the DIA skips a realtime sample that came this many periods late
 TIMING_LOG = "realtime_timing.npz"   # the simulator's or bridge's per-sample timing of a realtime run, in the run folder
 
@@ -213,6 +214,10 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         # (agv_common.deadline; a params file may set 0 to compute every sample).
         if "dia_node" in params:
             params["dia_node"]["shed_late_samples"] = REALTIME_SHED_LATE_SAMPLES
+        # The emulated vehicle does not wait for a bridge that stopped sending SYNC: it rolls on and
+        # its drives brake it once they miss the bridge's heartbeat, as a real one would.
+        if "vehicle_emulator" in params:
+            params["vehicle_emulator"]["free_run_after"] = EMULATOR_FREE_RUN_AFTER_S
         if run_dir is not None:
             sim["timing_log"] = str(Path(run_dir) / TIMING_LOG)
     if bag_path is not None and "recorder_node" in params:

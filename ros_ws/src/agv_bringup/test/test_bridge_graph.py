@@ -192,11 +192,14 @@ def test_a_real_vehicle_run_whose_can_bus_cannot_be_opened_names_the_bus(tmp_pat
     assert run.processes.exit_codes.get("hw_bridge_node") not in (None, 0), run.processes.exit_codes
 
 
-def test_a_stopped_bridge_process_leaves_the_drives_stopping_by_themselves(tmp_path):
-    """SIGSTOP to hw_bridge_node at t = 1.0 s of a lockstep lane change at speed: no SYNC, RPDO or
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_stopped_bridge_process_leaves_the_drives_stopping_by_themselves(tmp_path, mode):
+    """SIGSTOP to hw_bridge_node at t = 1.0 s of a lane change at speed: no SYNC, RPDO or
     heartbeat of the bridge's comes any more. Every emulated drive's consumer of the bridge's
     heartbeat times out and it quick-stops by itself (EMCY 0x8130) instead of holding its last
-    torque; the runner then names the bridge as not responding."""
+    torque; the runner then names the bridge as not responding. In realtime the vehicle does not
+    wait for the bridge: it moves on by the wall clock, braked by those drives (the physics of it
+    is test_bridge_on_the_bus's); in lockstep it waits where it is."""
     import os
     import random
     import signal as sig
@@ -206,7 +209,7 @@ def test_a_stopped_bridge_process_leaves_the_drives_stopping_by_themselves(tmp_p
     domain = str(random.randint(100, 200))
     os.environ["AGV_ROS_DOMAIN_ID"] = domain
     opts = RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path / "run"), quiet=True, force=True,
-                      duration=3.0, plant="bridge")
+                      duration=3.0, plant="bridge", mode=mode)
     run = GraphRun(opts, ROOT)
     inj = Injector(domain, 1.0, send_signal("hw_bridge_node", sig.SIGSTOP), procs=lambda: run.procs)
     inj.start()
@@ -224,3 +227,5 @@ def test_a_stopped_bridge_process_leaves_the_drives_stopping_by_themselves(tmp_p
              ("drive_1L", "drive_1R", "drive_2L", "drive_2R", "steer_1L", "steer_1R", "steer_2L", "steer_2R")
              if name in line}
     assert len(named) == 8, stopped
+    moved_on = [line for line in log.splitlines() if "moves on by the wall clock" in line]
+    assert bool(moved_on) == (mode == "realtime"), log[-2000:]

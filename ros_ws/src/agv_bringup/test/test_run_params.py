@@ -4,7 +4,7 @@ before any node starts, and the options refuse absurd values."""
 import pytest
 
 from agv_bringup.graph import GraphRun, RunOptions
-from agv_bringup.run_params import RunError
+from agv_bringup.run_params import EMULATOR_FREE_RUN_AFTER_S, RunError
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[4]
@@ -110,6 +110,16 @@ def test_realtime_runs_shed_late_samples_but_never_the_lead_in_and_lockstep_none
                               params_file=f), ROOT)
     assert run.params["dia_node"]["shed_late_samples"] == 0.0
     assert run.params["dia_node"]["shed_after_samples"] == 20
+
+
+def test_only_a_realtime_emulated_vehicle_moves_on_without_sync(tmp_path):
+    """Realtime: the emulated vehicle does not wait for a bridge that stopped sending SYNC (it
+    rolls on, and its drives brake it); lockstep: it steps on SYNC only."""
+    run = GraphRun(RunOptions(manoeuvre="lane_change", plant="bridge", record=False, run_dir=str(tmp_path)), ROOT)
+    assert run.params["vehicle_emulator"]["free_run_after"] == 0.0
+    run = GraphRun(RunOptions(manoeuvre="lane_change", plant="bridge", mode="realtime", record=False,
+                              run_dir=str(tmp_path)), ROOT)
+    assert run.params["vehicle_emulator"]["free_run_after"] == EMULATOR_FREE_RUN_AFTER_S > 0.0
 
 
 def test_the_idle_cpus_poll_only_in_realtime_and_a_required_poll_that_cannot_be_had_fails(tmp_path, monkeypatch):

@@ -307,8 +307,9 @@ class HardwareBridge:
                     for index in objects:
                         pdo_map.add_variable(index)
                     pdo_map.cob_id, pdo_map.trans_type, pdo_map.enabled = cob + cfg.node_id, 1, True
-                    if pdo_map is node.tpdo[2]:       # the statusword: every n-th SYNC from counter 1
-                        pdo_map.trans_type, pdo_map.sync_start_value = pdo.tpdo2_every_samples, 1
+                    if pdo_map is node.tpdo[2]:       # the statusword: every n-th SYNC, the drives of a bus in turn
+                        pdo_map.trans_type = pdo.tpdo2_every_samples
+                        pdo_map.sync_start_value = self.cfg.tpdo2_start_value(cfg)
                     pdo_map.save()
             self._sdo(link, "the PDO mapping", save_mapping)
         self.compile_pdos(link)

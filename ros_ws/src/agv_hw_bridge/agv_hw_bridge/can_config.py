@@ -139,6 +139,17 @@ class CanVehicleConfig:
     def on_bus(self, bus: str) -> tuple:
         return tuple(d for d in self.drives if d.bus == bus)
 
+    def place_on_bus(self, drive: DriveConfig) -> int:
+        """The drive's place among the drives of its bus (0, 1, ...)."""
+        return self.on_bus(drive.bus).index(drive)
+
+    def tpdo2_start_value(self, drive: DriveConfig) -> int:
+        """The SYNC start value of the drive's TPDO2 (every ``tpdo2_every_samples``-th SYNC): the
+        drives of a bus take turns, each on a SYNC of its own, so every sample carries the same
+        share of statuswords rather than all of them on one SYNC in four (that sample's answers
+        then take longest: 8 frames more on each bus, and on udp_multicast some 0.25 ms more)."""
+        return 1 + self.place_on_bus(drive) % self.pdo.tpdo2_every_samples
+
     def with_channels(self, channels: dict) -> "CanVehicleConfig":
         """The same configuration on other channels ({bus name: channel})."""
         buses = dict(self.buses)

@@ -11,7 +11,13 @@ in), the drives' torques are applied for one step and every bus is answered. The
 ahead once every drive has the sample's RPDO (the SYNC then only reports it) and taken back if a
 drive's input changes before the SYNC, so the outcome is the same either way. The first SYNC
 reports the initial state. Heartbeats go out on the SYNC clock (every heartbeat period's worth of
-samples), so lockstep runs stay deterministic.
+samples, each drive of a bus on a sample of its own), so lockstep runs stay deterministic.
+
+A real vehicle does not wait for its master. With ``free_run_after`` set (realtime runs), a vehicle
+that has heard no SYNC for that long moves on by the wall clock, a step per sample period, each
+drive applying what it holds: its last torque target until its heartbeat consumer stops it, then
+its quick-stop ramp. So a bridge that dies or hangs leaves a vehicle that rolls on and is braked
+by its drives, as it would be. Lockstep (0, the default) steps on SYNC only.
 
 Faults (``inject``): ``drive_fault`` (EMCY + the drive in FAULT until cleared and reset),
 ``drive_disabled`` (the drive's enable input opens, as safe torque off does: it drops to SWITCH
@@ -57,6 +63,9 @@ ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
 CAN_ERR_BUSOFF = 0x00000040        # Linux CAN error class of a bus-off (error frame identifier)
 FAULTS = ("drive_fault", "drive_disabled", "drive_reboot", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
 NMT_ENTER_PRE_OPERATIONAL = 0x80    # the NMT command a booted node ends in by itself
+AT_REST_SPEED = 0.01               # [m/s] a vehicle slower than this (and turning slower than AT_REST_YAW_RATE) is at rest
+AT_REST_YAW_RATE = 0.01            # [rad/s]
+AT_REST_HOLD_S = 0.1               # [s] ... for this long
 MODELLED_OBJECTS = (cia402.OBJ_POSITION_ACTUAL, cia402.OBJ_VELOCITY_ACTUAL, cia402.OBJ_STATUSWORD,
                     cia402.OBJ_TORQUE_ACTUAL)          # what a TPDO of an emulated drive can carry
 
@@ -71,6 +80,8 @@ class EmulatorSettings:
     quick_stop_deceleration: float = 5.0    # [m/s^2] the drives' own quick-stop ramp
     seed: int = 1                            # frame-loss draws
     speculative_step: bool = True            # step once the sample's RPDOs are in, not on the SYNC
+    free_run_after: float = 0.0              # [s] realtime: no SYNC for this long and the vehicle moves on by the
+                                             # wall clock (0: it steps on SYNC only, as lockstep needs)
 
 
 class _DriveNode(canopen.LocalNode):
@@ -104,6 +115,8 @@ class EmulatedDrive:
         self.master_lost = False           # its consumer timed out (until the master is heard again)
         self.error_code = 0
         self.heartbeat_alive = True
+        self.heartbeat_phase = 0           # its sample on the heartbeat grid (the emulator sets it)
+        self.last_heartbeat: int | None = None   # the sample of its last heartbeat
         self.pdo_loaded = False
         self.tpdos: list = []              # PdoCodec of each enabled TPDO (the mapping the bridge wrote)
         self.tpdo_every: list = []         # (every n-th SYNC, SYNC start value) of each
@@ -313,10 +326,15 @@ class VehicleEmulator:
         for name, net in self.networks.items():
             net.subscribe(cfg.sync_cob_id, lambda cob, data, ts, bus=name: self.on_sync(bus, data))
         self.heartbeat_every = max(1, int(round(cfg.heartbeat_period * vehicle.control.sample_rate)))
+        self.dt = vehicle.control.sample_time
+        self.last_step_wall: float | None = None              # monotonic time of the slot last stepped
+        self.free_run: dict | None = None                     # while moving on without SYNC: where it began
+        self.free_run_slots = 0                               # sample slots stepped without a SYNC, in all
         self.sync_seen = {name: None for name in buses}       # the last SYNC counter per bus
         self.stepped_for = None                               # the counter of the SYNC last stepped for and answered
         self.samples = 0                                      # sample slots reported (the SYNC counter's)
-        self.last_heartbeat: int | None = None                # the sample of the last heartbeats
+        for d in self.drives:     # each drive of a bus beats on a sample of its own, as free-running
+            d.heartbeat_phase = cfg.place_on_bus(d.cfg) % self.heartbeat_every   # producer timers would
         self.frame_loss = 0.0
         self.frames_lost = 0
         self.bus_off_until = {}                               # bus -> sample index it comes back at
@@ -377,7 +395,9 @@ class VehicleEmulator:
 
         def watch():
             while self._watching.is_set():
-                self.check_consumers()
+                now = time.monotonic()
+                self.move_on(now)              # the physics up to now, with what the drives held
+                self.check_consumers(now)
                 time.sleep(CONSUMER_CHECK_S)
 
         self._watcher = threading.Thread(target=watch, name="vehicle emulator heartbeat consumers", daemon=True)
@@ -411,6 +431,11 @@ class VehicleEmulator:
         if self._watcher is not None:
             self._watcher.join()
             self._watcher = None
+        run = self.free_run
+        if run is not None and not run["at_rest"]:
+            st = self.plant.state
+            log.warning("stopped with the vehicle still moving at %.2f m/s, %.2f s after its last SYNC",
+                        float(np.hypot(*st.body_velocity[:2])), (self.samples - 1 - run["sample"]) * self.dt)
         if self._receiver is not None:
             self._receiving.clear()
             self._receiver.join()
@@ -510,26 +535,94 @@ class VehicleEmulator:
             # missed, and the vehicle moved on meanwhile, holding its torques).
             slots = 1 if self.stepped_for is None or counter is None else (counter - self.stepped_for) % SYNC_COUNTER_OVERFLOW
             self.stepped_for = counter
+            if self.free_run is not None:
+                log.warning("SYNC again after %.3f s without: the vehicle steps on the bus's SYNC again",
+                            time.monotonic() - self.free_run["wall"])
+                self.free_run, slots = None, 1
             self.advance(slots)
+            self.last_step_wall = time.monotonic()
             if self.on_sample is not None:
                 self.on_sample(self)
             frames = self.sensor_frames()
-            beat = self.heartbeat_due()
+            beats = self.heartbeats_due()
             for b in live:
-                self.answer(b, frames, beat)
+                self.answer(b, frames, beats)
             for d in self.drives:
                 d.rpdo_fresh = False
             if self.on_answered is not None:    # after the answers: not on the bridge's critical path
                 self.on_answered(self)
 
-    def heartbeat_due(self) -> bool:
-        """A heartbeat period's worth of sample slots since the last one (every drive's heartbeat
-        goes out with the answers of that sample)."""
+    def move_on(self, now: float) -> int:
+        """Realtime (``free_run_after`` > 0): once no SYNC has come for that long, the vehicle goes
+        on by the wall clock, one step per sample period since the last step, the drives applying
+        what they hold (their last targets, or the quick-stop ramp once their heartbeat consumers
+        have stopped them), and the drives' heartbeats go on. Nothing is sent that a SYNC would
+        trigger. Returns the slots stepped. The first SYNC after it steps one slot from here."""
+        after = self.settings.free_run_after
+        if after <= 0.0:
+            return 0
+        with self.lock:
+            if self.last_step_wall is None or now - self.last_step_wall < after:
+                return 0
+            slots = int((now - self.last_step_wall) / self.dt)
+            if slots <= 0:
+                return 0
+            st = self.plant.state
+            if self.free_run is None:
+                self.free_run = dict(wall=self.last_step_wall, sample=self.samples - 1, x=st.pose[0], y=st.pose[1],
+                                     speed=float(np.hypot(*st.body_velocity[:2])), at_rest=False)
+                log.warning("t = %.4f s: no SYNC for %.0f ms: the vehicle moves on by the wall clock at %.2f m/s, each "
+                            "drive applying what it holds", self.free_run["sample"] * self.dt,
+                            1e3 * (now - self.last_step_wall), self.free_run["speed"])
+            self.stepped_for = None
+            self.advance(slots)
+            self.last_step_wall += slots * self.dt
+            self.free_run_slots += slots
+            if self.on_sample is not None:
+                self.on_sample(self)
+            beats = self.heartbeats_due()
+            for bus in self.networks:
+                if self.bus_up(bus):
+                    self.send_heartbeats(bus, beats)
+            if self.on_answered is not None:
+                self.on_answered(self)
+            self.say_when_at_rest()
+        return slots
+
+    def say_when_at_rest(self) -> None:
+        """Log once when a vehicle moving on without SYNC has come to rest (below AT_REST_SPEED and
+        AT_REST_YAW_RATE for AT_REST_HOLD_S: a tyre's compliance rocks it back once after the wheels
+        stop): how long after its last SYNC, and how far from where it was then."""
+        run, st = self.free_run, self.plant.state
+        if run["at_rest"]:
+            return
         now = self.samples - 1
-        if self.last_heartbeat is not None and now - self.last_heartbeat < self.heartbeat_every:
-            return False
-        self.last_heartbeat = now - now % self.heartbeat_every      # on the heartbeat's own grid
-        return True
+        if float(np.hypot(*st.body_velocity[:2])) > AT_REST_SPEED or abs(st.body_velocity[2]) > AT_REST_YAW_RATE:
+            run["calm_since"] = None
+            return
+        if run.get("calm_since") is None:
+            run["calm_since"], run["calm_pose"] = now, (float(st.pose[0]), float(st.pose[1]))
+        if (now - run["calm_since"]) * self.dt < AT_REST_HOLD_S:
+            return
+        run["at_rest"] = True
+        run["rest_after_s"] = (run["calm_since"] - run["sample"]) * self.dt
+        run["distance_m"] = float(np.hypot(run["calm_pose"][0] - run["x"], run["calm_pose"][1] - run["y"]))
+        log.warning("t = %.4f s: the vehicle is at rest, %.2f s and %.2f m after its last SYNC (from %.2f m/s)",
+                    run["calm_since"] * self.dt, run["rest_after_s"], run["distance_m"], run["speed"])
+
+    def heartbeats_due(self) -> set:
+        """The drives whose heartbeat goes out with this sample's answers: a heartbeat period's
+        worth of sample slots since the drive's last one (the first sample: every drive's), on the
+        drive's own phase of the grid. A sample of a bus then carries one drive's heartbeat rather
+        than all four on one sample in four."""
+        now = self.samples - 1
+        due = set()
+        for d in self.drives:
+            if d.last_heartbeat is not None and now - d.last_heartbeat < self.heartbeat_every:
+                continue
+            d.last_heartbeat = now - (now - d.heartbeat_phase) % self.heartbeat_every
+            due.add(d.cfg.name)
+        return due
 
     def refresh_drives(self) -> None:
         """Each drive's bus state, and its PDO mapping once it is operational (the bridge wrote it)."""
@@ -648,7 +741,7 @@ class VehicleEmulator:
         m = self.db.get_message_by_name(message)
         return m.frame_id, m.encode(signals, strict=False)
 
-    def answer(self, bus: str, sensor_frames: dict, heartbeat: bool) -> None:
+    def answer(self, bus: str, sensor_frames: dict, heartbeats: set) -> None:
         """The sample's frames on ``bus``: the sensor units first (they answer the SYNC at once; a
         bus keeps its order, so the bridge has them when the last drive has answered), the drives'
         TPDOs, the heartbeats that are due."""
@@ -659,7 +752,11 @@ class VehicleEmulator:
         for d in self.drives:
             if d.cfg.bus == bus:
                 d.transmit(lambda cob, data, b=bus: self.send(b, cob, data), self.stepped_for)
-        if heartbeat:
-            for d in self.drives:
-                if d.cfg.bus == bus and d.heartbeat_alive and d.node.nmt.state != "INITIALISING":
-                    self.send(bus, 0x700 + d.cfg.node_id, bytes([self._nmt_code[d.node.nmt.state]]))
+        self.send_heartbeats(bus, heartbeats)
+
+    def send_heartbeats(self, bus: str, heartbeats: set) -> None:
+        """The heartbeats of the drives named in ``heartbeats`` on ``bus`` (each drive's NMT state)."""
+        for d in self.drives:
+            if d.cfg.name in heartbeats and d.cfg.bus == bus and d.heartbeat_alive and \
+                    d.node.nmt.state != "INITIALISING":
+                self.send(bus, 0x700 + d.cfg.node_id, bytes([self._nmt_code[d.node.nmt.state]]))

@@ -37,6 +37,8 @@ PARAMS = tuple(replace(s, live=False) for s in SIM_PARAMS if s.name in _SHARED) 
     ParamSpec("can_channels", [""], "BUS=CHANNEL per bus ([''] = the CAN configuration's channels)"),
     ParamSpec("bridge_params_file", "", "the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)"),
     ParamSpec("quick_stop_deceleration", 5.0, "the drives' own quick-stop ramp", "m/s^2", 0.1, 10.0),
+    ParamSpec("free_run_after", 0.0, "realtime: no SYNC for this long and the vehicle moves on by the wall clock, "
+              "braked by its drives once they stop (0: it steps on SYNC only, as lockstep needs)", "s", 0.0, 1.0),
     ParamSpec("inject", [""], "faults to inject: FAULT[:ARG]@T (see the module doc)"),
     ParamSpec("publish_ground_truth", False, "tests only: publish /agv/sim/ground_truth and /agv/sim/plant_state"),
 )
@@ -69,7 +71,8 @@ class VehicleEmulatorNode(Node):
         settings = EmulatorSettings(integration_step=p["integration_step"], mu_scale=tuple(p["mu_scale"]),
                                     floor_patches=floor_patches_from(p["floor_patches"]),
                                     initial_pose=tuple(p["initial_pose"]), initial_velocity=tuple(p["initial_velocity"]),
-                                    quick_stop_deceleration=p["quick_stop_deceleration"], seed=p["seed"])
+                                    quick_stop_deceleration=p["quick_stop_deceleration"], seed=p["seed"],
+                                    free_run_after=p["free_run_after"])
         self.emulator = VehicleEmulator(vehicle, cfg, open_buses(cfg, p["can_interface"]), settings, sensors)
         self.dt_ns = int(round(vehicle.control.sample_time * 1e9))
         self.loop_qos = qos.for_rate(vehicle.control.sample_rate)
@@ -116,7 +119,8 @@ class VehicleEmulatorNode(Node):
                       frames_lost=e.frames_lost, faults_pending=len(self.faults),
                       last_torque_t=max(last) * self.dt_ns * 1e-9 if last else -1.0,
                       receive_errors=e.receive_errors, bad_rpdos=sum(d.bad_rpdos for d in e.drives),
-                      steps_ahead_kept=e.steps_ahead_kept, steps_ahead_dropped=e.steps_ahead_dropped)
+                      steps_ahead_kept=e.steps_ahead_kept, steps_ahead_dropped=e.steps_ahead_dropped,
+                      slots_without_sync=e.free_run_slots)
         faulted = [n for n, s in states.items() if s == "FAULT"]
         if e.receive_errors > self.receive_errors_said:
             self.receive_errors_said = e.receive_errors

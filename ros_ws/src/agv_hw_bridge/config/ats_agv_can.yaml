@@ -49,8 +49,8 @@ drives:                          # the eight CiA 402 drives, named <class>_<whee
 pdo:                             # COB-id bases (+ node id); synchronous PDOs
   tpdo1_cob_base: 0x180          # position actual (0x6064) + velocity actual (0x606C): every SYNC
   tpdo2_cob_base: 0x280          # statusword (0x6041) + torque actual (0x6077)
-  tpdo2_every_samples: 4         # TPDO2 on every 4th SYNC (transmission type 4, SYNC start value 1;
-                                 # a divisor of 240); a fault also comes at once by EMCY
+  tpdo2_every_samples: 4         # TPDO2 on every 4th SYNC (transmission type 4, a divisor of 240; the drives
+                                 # of a bus in turn: SYNC start values 1-4); a fault also comes at once by EMCY
   rpdo1_cob_base: 0x200          # controlword (0x6040) + target torque (0x6071): every SYNC
 
 eds: agv_drive.eds               # the drives' object dictionary (relative to this file)

@@ -22,5 +22,6 @@
     can_channels: [""]                  # BUS=CHANNEL per bus ([''] = the CAN configuration's channels)
     bridge_params_file: ""              # the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)
     quick_stop_deceleration: 5.0        # the drives' own quick-stop ramp [m/s^2]
+    free_run_after: 0.0                 # realtime: no SYNC for this long and the vehicle moves on by the wall clock, braked by its drives once they stop (0: it steps on SYNC only, as lockstep needs) [s]
     inject: [""]                        # faults to inject: FAULT[:ARG]@T (see the module doc)
     publish_ground_truth: false         # tests only: publish /agv/sim/ground_truth and /agv/sim/plant_state

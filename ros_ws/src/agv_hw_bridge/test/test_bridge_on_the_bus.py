@@ -17,8 +17,9 @@ import pytest
 from agv_hw_bridge import cia402
 from agv_hw_bridge.bridge import MODE_HOLD, MODE_RUN, BringUpError, HardwareBridge
 from agv_hw_bridge.buses import bind_multicast_interface, free_bus_ports, parse_multicast_channel
-from agv_hw_bridge.can_config import load_can_config
-from agv_hw_bridge.emulator import EmulatorSettings, VehicleEmulator
+from agv_hw_bridge.can_config import load_can_config, tpdo_due
+from agv_hw_bridge.emulator import AT_REST_SPEED, EmulatorSettings, VehicleEmulator
+from agv_plant_sim.plant import STOP_TAPER_OMEGA
 from agv_plant_sim.sensors import SensorSettings
 from agv_vehicle import load_vehicle_params
 
@@ -327,6 +328,72 @@ def test_the_drives_stop_by_themselves_when_the_bridge_falls_silent(rig):
     assert not any(d.master_lost for d in rig.emulator.drives)
 
 
+def test_a_vehicle_that_hears_no_sync_rolls_on_and_its_drives_brake_it_to_rest():
+    """Realtime (free_run_after): the bridge dies at 3 m/s and the vehicle does not wait for it. It
+    rolls on by the wall clock on the last torque targets (zero here) until the drives' consumers
+    of the bridge's heartbeat stop them (100 ms after the last one, looked at every 10 ms), then
+    their quick-stop ramp brakes it to rest. Time and distance are the first-principles ones: the
+    hold, slowed by rolling resistance alone (f_r g), then a constant deceleration a + f_r g (a the
+    drives' quick-stop setting) down to the speed where the stop torque tapers (STOP_TAPER_OMEGA
+    times the wheel radius, v_t), then an exponential tail down to the at-rest speed; the tyres'
+    compliance rocks the body back once after that (up to 0.1 s more). The drives' heartbeats go
+    on meanwhile; nothing a SYNC would trigger is sent."""
+    decel = 5.0
+    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0), quick_stop_deceleration=decel, free_run_after=0.02))
+    try:
+        r.bridge.bring_up()
+        for _ in range(20):
+            r.step()
+        e = r.emulator
+        v0 = float(np.hypot(*e.plant.state.body_velocity[:2]))
+        r.bridge.stop_master_heartbeat()              # the bridge dies: no SYNC, RPDO or heartbeat any more
+        r.frames.clear()
+        t0 = time.monotonic()
+        while not (e.free_run and e.free_run["at_rest"]) and time.monotonic() - t0 < 3.0:
+            time.sleep(0.01)
+            r.watch()
+        run = e.free_run
+        assert run is not None and run["at_rest"], run
+        assert all(d.state == cia402.State.QUICK_STOP_ACTIVE for d in e.drives)
+        assert abs(run["speed"] - v0) < 0.05
+        a_roll = VEHICLE.chassis.rolling_resistance * VEHICLE.chassis.gravity
+        a_brake = decel + a_roll
+        v_t = STOP_TAPER_OMEGA * VEHICLE.wheel.effective_radius
+        tau = v_t / a_brake
+        # The hold: 100 ms after the last heartbeat heard (up to 10 ms before the bridge died), seen
+        # within the consumers' 10 ms look, the physics caught up in 10 ms steps; at rest seen
+        # within 10 ms, after the rocking back.
+        for hold, late, bound in ((0.09, 0.0, min), (0.13, 0.11, max)):
+            v1 = v0 - a_roll * hold
+            t_rest = hold + (v1 - v_t) / a_brake + tau * math.log(v_t / AT_REST_SPEED) + late
+            d_rest = (v0 + v1) / 2.0 * hold + (v1 ** 2 - v_t ** 2) / (2.0 * a_brake) + tau * (v_t - AT_REST_SPEED)
+            if bound is min:
+                assert run["rest_after_s"] > 0.97 * t_rest and run["distance_m"] > 0.97 * d_rest, (run, t_rest, d_rest)
+            else:
+                assert run["rest_after_s"] < 1.03 * t_rest and run["distance_m"] < 1.03 * d_rest, (run, t_rest, d_rest)
+        beats = {f - 0x700 for f in r.frames if 0x701 <= f <= 0x77F} - {CONFIG.master_heartbeat.node_id}
+        assert beats == {d.node_id for d in CONFIG.drives}
+        assert not any(0x181 <= f <= 0x2FF for f in r.frames)      # nothing a SYNC would trigger
+    finally:
+        r.close()
+
+
+def test_in_lockstep_a_vehicle_without_sync_waits_where_it_is():
+    """free_run_after 0 (lockstep): the vehicle steps on SYNC only, so a bridge that pauses (the
+    control chain is slow) finds it where it left it, however long the pause."""
+    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)))
+    try:
+        r.bridge.bring_up()
+        for _ in range(5):
+            r.step()
+        e = r.emulator
+        pose, samples = e.plant.state.pose.copy(), e.samples
+        time.sleep(0.2)
+        assert e.samples == samples and np.array_equal(e.plant.state.pose, pose) and e.free_run is None
+    finally:
+        r.close()
+
+
 def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(rig):
     """Lockstep waits for the chain (here 0.3 s between two samples): the bridge's heartbeat goes on
     and no drive stops. With the realtime stall limit set (the node sets it in realtime), a cycle that
@@ -562,7 +629,8 @@ def test_the_ground_truth_goes_out_after_the_samples_answers_are_on_the_bus():
         def on_answered(emulator):
             order.append("answered")
             frames = [m.arbitration_id for bus in r.monitor.values() for m in iter(lambda bus=bus: bus.recv(0.0), None)]
-            due = len(CONFIG.drives) * (1 + ((emulator.stepped_for - 1) % CONFIG.pdo.tpdo2_every_samples == 0))
+            every = CONFIG.pdo.tpdo2_every_samples
+            due = sum(1 + tpdo_due(emulator.stepped_for, every, CONFIG.tpdo2_start_value(d)) for d in CONFIG.drives)
             tpdos_at_answered.append(sum(0x181 <= f <= 0x1FF or 0x281 <= f <= 0x2FF for f in frames) - due)
 
         r.emulator.on_sample = lambda emulator: order.append("sample")
@@ -630,26 +698,36 @@ def test_a_step_taken_ahead_gives_the_same_vehicle_as_a_step_on_the_sync():
 
 
 def test_the_statusword_comes_on_every_fourth_sync_and_its_absence_between_is_no_loss(rig):
-    """TPDO2 (statusword + torque actual) has transmission type 4 with SYNC start value 1: the
-    drives send it on SYNC counters 1, 5, 9, ... only, and the bridge expects it only then. TPDO1
+    """TPDO2 (statusword + torque actual) has transmission type 4, and the drives of a bus take
+    turns: SYNC start values 1, 2, 3, 4 in their order on the bus, so each drive sends it on every
+    4th SYNC counter from its own, the bridge expects it only then, and every SYNC carries one
+    statusword per bus. The drives' heartbeats take turns too (one per bus and sample). TPDO1
     comes on every SYNC. A TPDO2 lost on its SYNC is a missing answer like any other."""
     assert CONFIG.pdo.tpdo2_every_samples == 4
-    link = rig.bridge.links[0]
-    assert link.tpdo_every == {1: (1, 1), 2: (4, 1)}
+    for bus in CONFIG.buses:
+        assert [lk.tpdo_every for lk in rig.bridge.links if lk.cfg.bus == bus] == \
+            [{1: (1, 1), 2: (4, start)} for start in (1, 2, 3, 4)]
     seen = []
     for _ in range(24):
         rig.frames.clear()
         rig.step(drive=np.full(4, 1.0))
         counter = rig.bridge.k % 240 + 1
         frames = rig.frames
-        seen.append((counter, sum(0x181 <= f <= 0x1FF for f in frames), sum(0x281 <= f <= 0x2FF for f in frames)))
-    for counter, tpdo1, tpdo2 in seen:
-        assert tpdo1 == len(CONFIG.drives)
-        assert tpdo2 == (len(CONFIG.drives) if (counter - 1) % 4 == 0 else 0), (counter, tpdo2)
+        seen.append((counter, [f for f in frames if 0x181 <= f <= 0x1FF], [f - 0x280 for f in frames if 0x281 <= f <= 0x2FF],
+                     [f - 0x700 for f in frames if 0x701 <= f <= 0x77F and f != 0x700 + CONFIG.master_heartbeat.node_id]))
+    assert len(seen[0][3]) == len(CONFIG.drives)          # the first sample: every drive's heartbeat
+    for i, (counter, tpdo1, tpdo2, beats) in enumerate(seen):
+        assert len(tpdo1) == len(CONFIG.drives)
+        assert sorted(tpdo2) == sorted(d.node_id for d in CONFIG.drives
+                                       if (counter - CONFIG.tpdo2_start_value(d)) % 4 == 0), (counter, tpdo2)
+        assert len(tpdo2) == len(CONFIG.buses)
+        assert i == 0 or len(beats) == len(CONFIG.buses), (counter, beats)   # then one drive's per bus
+    assert sorted(n for _, _, _, beats in seen[1:5] for n in beats) == sorted(d.node_id for d in CONFIG.drives)
     assert rig.bridge.counts["missing_answers"] == 0
     # A drive in FAULT without an EMCY (one that does not send it) is seen by its next statusword,
     # within 4 samples, and latches the stop.
-    while (rig.bridge.k + 1) % 4 != 1:                   # the next SYNC (counter k + 2) carries no TPDO2
+    start = CONFIG.tpdo2_start_value(CONFIG.drive("steer_1R"))
+    while (rig.bridge.k + 1 - start) % 4 != 0:           # the next SYNC (counter k + 2) carries no TPDO2 of it
         rig.step(drive=np.full(4, 1.0))
     rig.emulator.drive("steer_1R").state = cia402.State.FAULT
     k0 = rig.bridge.k
