@@ -557,7 +557,9 @@ class VehicleEmulator:
         on by the wall clock, one step per sample period since the last step, the drives applying
         what they hold (their last targets, or the quick-stop ramp once their heartbeat consumers
         have stopped them), and the drives' heartbeats go on. Nothing is sent that a SYNC would
-        trigger. Returns the slots stepped. The first SYNC after it steps one slot from here."""
+        trigger, and ``on_answered`` (the ground truth of the tests, which mirrors the bridge's
+        samples) is not called. A vehicle at rest with no drive enabled stays so without being
+        stepped. Returns the slots that passed. The first SYNC after it steps one slot from here."""
         after = self.settings.free_run_after
         if after <= 0.0:
             return 0
@@ -568,14 +570,21 @@ class VehicleEmulator:
             if slots <= 0:
                 return 0
             st = self.plant.state
+            driving = any(d.state == cia402.State.OPERATION_ENABLED for d in self.drives)
             if self.free_run is None:
                 self.free_run = dict(wall=self.last_step_wall, sample=self.samples - 1, x=st.pose[0], y=st.pose[1],
-                                     speed=float(np.hypot(*st.body_velocity[:2])), at_rest=False)
-                log.warning("t = %.4f s: no SYNC for %.0f ms: the vehicle moves on by the wall clock at %.2f m/s, each "
-                            "drive applying what it holds", self.free_run["sample"] * self.dt,
-                            1e3 * (now - self.last_step_wall), self.free_run["speed"])
+                                     speed=float(np.hypot(*st.body_velocity[:2])), at_rest=False, driving=driving)
+                # a warning while drives are enabled; a run that ended with its drives in quick
+                # stop (every realtime run's end) is said as information
+                (log.warning if driving else log.info)(
+                    "t = %.4f s: no SYNC for %.0f ms: the vehicle moves on by the wall clock at %.2f m/s, each drive "
+                    "applying what it holds", self.free_run["sample"] * self.dt, 1e3 * (now - self.last_step_wall),
+                    self.free_run["speed"])
             self.stepped_for = None
-            self.advance(slots)
+            if self.free_run["at_rest"] and not driving:
+                self.samples += slots              # it stays at rest: time passes, nothing to step
+            else:
+                self.advance(slots)
             self.last_step_wall += slots * self.dt
             self.free_run_slots += slots
             if self.on_sample is not None:
@@ -584,8 +593,6 @@ class VehicleEmulator:
             for bus in self.networks:
                 if self.bus_up(bus):
                     self.send_heartbeats(bus, beats)
-            if self.on_answered is not None:
-                self.on_answered(self)
             self.say_when_at_rest()
         return slots
 
@@ -607,8 +614,9 @@ class VehicleEmulator:
         run["at_rest"] = True
         run["rest_after_s"] = (run["calm_since"] - run["sample"]) * self.dt
         run["distance_m"] = float(np.hypot(run["calm_pose"][0] - run["x"], run["calm_pose"][1] - run["y"]))
-        log.warning("t = %.4f s: the vehicle is at rest, %.2f s and %.2f m after its last SYNC (from %.2f m/s)",
-                    run["calm_since"] * self.dt, run["rest_after_s"], run["distance_m"], run["speed"])
+        (log.warning if run["driving"] else log.info)(
+            "t = %.4f s: the vehicle is at rest, %.2f s and %.2f m after its last SYNC (from %.2f m/s)",
+            run["calm_since"] * self.dt, run["rest_after_s"], run["distance_m"], run["speed"])
 
     def heartbeats_due(self) -> set:
         """The drives whose heartbeat goes out with this sample's answers: a heartbeat period's

@@ -53,8 +53,8 @@ class RosLogHandler(logging.Handler):
 
 
 def route_to_ros(ros_logger, library_period_s: float = 5.0) -> list:
-    """Route the CAN libraries' logging (throttled) and the bridge cores' logging (not) to
-    ``ros_logger``, in place of Python's last-resort print to stderr; a handler this function
+    """Route the CAN libraries' logging (throttled) and the bridge cores' logging (not, from INFO
+    up) to ``ros_logger``, in place of Python's last-resort print to stderr; a handler this function
     installed before on the same logger is replaced. Returns the (logger, handler) pairs."""
     pairs = []
     for names, period in ((LIBRARIES, library_period_s), (OWN, 0.0)):
@@ -65,6 +65,8 @@ def route_to_ros(ros_logger, library_period_s: float = 5.0) -> list:
             handler = RosLogHandler(ros_logger, period)
             logger.addHandler(handler)
             logger.propagate = False
+            if period == 0.0 and logger.level == logging.NOTSET:
+                logger.setLevel(logging.INFO)       # the cores' information reaches the node's log too
             pairs.append((logger, handler))
     return pairs
 
@@ -75,3 +77,5 @@ def unroute(pairs: list) -> None:
         logger.removeHandler(handler)
         if not any(isinstance(h, RosLogHandler) for h in logger.handlers):
             logger.propagate = True
+            if logger.name in OWN and logger.level == logging.INFO:
+                logger.setLevel(logging.NOTSET)
