@@ -1,5 +1,7 @@
 """The CAN bus budget of one control sample (no ROS): the frames each bus carries per sample and the
-share of the bus they take at its bitrate, with the worst-case bit stuffing of a CAN 2.0A frame.
+share of the bus they take at its bitrate, with the worst-case bit stuffing of a CAN 2.0A frame,
+and the worst sample on the wire: how long after the SYNC the last answer can come (the realtime
+bridge waits at least that long for its answers) and how long the RPDOs take.
 
 A classic data frame with an 11-bit identifier and n data bytes is 44 + 8 n bits, of which
 34 + 8 n are subject to stuffing (at most one stuff bit per 4 after the first), plus the 3-bit
@@ -35,8 +37,49 @@ class BusLoad:
                 f"= {100.0 * self.load:.1f} % of {self.bitrate / 1000:.0f} kbit/s")
 
 
+@dataclass(frozen=True)
+class BusCycle:
+    """The worst sample of one bus on the wire [s]: from the start of the SYNC to the end of the
+    last answer the bridge waits for, and the RPDOs it writes back."""
+    bus: str
+    answers_s: float
+    rpdos_s: float
+
+    def line(self, period_s: float) -> str:
+        return (f"bus {self.bus}: answers within {1e3 * self.answers_s:.2f} ms of the SYNC, RPDOs "
+                f"{1e3 * self.rpdos_s:.2f} ms (worst case on the wire): {1e3 * (period_s - self.answers_s - self.rpdos_s):.2f} "
+                f"ms of the {1e3 * period_s:.2f} ms sample left for the control chain")
+
+
 class BusBudgetError(ValueError):
     pass
+
+
+def bus_cycles(cfg: CanVehicleConfig) -> list:
+    """The worst sample of every bus on the wire (bus_cycle)."""
+    return [bus_cycle(cfg, name) for name in cfg.buses]
+
+
+def bus_cycle(cfg: CanVehicleConfig, bus: str) -> BusCycle:
+    """The worst sample of ``bus``: CAN arbitrates by identifier, so after the SYNC the sensor
+    frames (0x110-0x121) go first, then the drives' TPDO1s (0x180 + node), then the TPDO2s due on
+    the busiest SYNC (the drives' SYNC start values: one per bus when they take turns, all of them
+    on one SYNC in four when they do not), and the heartbeats (0x700 + node) after those. A frame
+    already on the wire is not pre-empted: one 8-byte frame more. The RPDOs (0x200 + node) and the
+    bridge's own heartbeat follow the command."""
+    drives = cfg.on_bus(bus)
+    every = cfg.pdo.tpdo2_every_samples
+    busiest = max(sum(1 for d in drives if every <= 1 or (phase - cfg.tpdo2_start_value(d)) % every == 0)
+                  for phase in range(1, every + 1))
+    bits = frame_bits(DLC["sync"]) + frame_bits(8)                     # the SYNC, a frame on the wire
+    if cfg.sensor_bus["imu"] == bus:
+        bits += frame_bits(DLC["imu"])
+    if cfg.sensor_bus["magnet_grid"] == bus:
+        bits += frame_bits(DLC["magnet_position"]) + frame_bits(DLC["magnet_heading"])
+    bits += len(drives) * frame_bits(DLC["tpdo1"]) + busiest * frame_bits(DLC["tpdo2"])
+    rpdo_bits = len(drives) * frame_bits(DLC["rpdo1"]) + frame_bits(DLC["heartbeat"])
+    bitrate = cfg.buses[bus].bitrate
+    return BusCycle(bus, bits / bitrate, rpdo_bits / bitrate)
 
 
 def bus_loads(cfg: CanVehicleConfig, sample_rate: float, magnet_rate: float) -> list:
@@ -61,13 +104,21 @@ def bus_loads(cfg: CanVehicleConfig, sample_rate: float, magnet_rate: float) -> 
 
 
 def check_budget(cfg: CanVehicleConfig, sample_rate: float, magnet_rate: float) -> list:
-    """The loads, or BusBudgetError naming each bus above ``cfg.max_bus_load``."""
+    """The loads, or BusBudgetError naming each bus above ``cfg.max_bus_load`` and each whose worst
+    sample (answers and RPDOs, bus_cycle) does not fit in the sample period."""
     loads = bus_loads(cfg, sample_rate, magnet_rate)
+    period = 1.0 / sample_rate
     over = [b for b in loads if b.load > cfg.max_bus_load]
-    if over:
+    long = [c for c in bus_cycles(cfg) if c.answers_s + c.rpdos_s >= period]
+    if over or long:
         remedies = ["raise the bitrate", f"lower the control rate ({sample_rate:g} Hz)"]
-        if any(len({d.kind for d in cfg.on_bus(b.bus)}) == 2 for b in over):   # both kinds on one bus
+        names = {b.bus for b in over} | {c.bus for c in long}
+        if any(len({d.kind for d in cfg.on_bus(name)}) == 2 for name in names):   # both kinds on one bus
             remedies.insert(0, "put the traction and steer drives on separate buses")
-        raise BusBudgetError("; ".join(b.line() for b in over) + f": above the {100 * cfg.max_bus_load:.0f} % "
-                             f"budget ({', or '.join(remedies)})")
+        said = []
+        if over:
+            said.append("; ".join(b.line() for b in over) + f": above the {100 * cfg.max_bus_load:.0f} % budget")
+        if long:
+            said.append("; ".join(c.line(period) for c in long) + ": the cycle does not fit in the sample")
+        raise BusBudgetError("; ".join(said) + f" ({', or '.join(remedies)})")
     return loads

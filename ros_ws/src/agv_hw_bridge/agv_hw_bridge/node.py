@@ -29,10 +29,12 @@ from agv_plant_sim.realtime import RealtimeGrid
 from agv_vehicle import load_vehicle_params
 
 from .bridge import BringUpError, HardwareBridge
-from .bus_budget import check_budget
+from .bus_budget import bus_cycles, check_budget
 from .buses import INTERFACES, channels_from, open_buses
 from .can_config import load_can_config
 from .ros_logging import route_to_ros, unroute
+
+REALTIME_ANSWER_SHARE = 0.4      # realtime: of the sample period, the wait for the drives' answers to a SYNC
 
 PARAMS = (
     ParamSpec("time_mode", "lockstep", "lockstep: SYNC once the command is written; realtime: SYNC on a timer",
@@ -42,7 +44,8 @@ PARAMS = (
     ParamSpec("bridge_params_file", "", "the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)"),
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
     ParamSpec("answer_timeout", 0.2, "lockstep: wall time to wait for the drives' answers to a SYNC "
-              "(realtime: 0.4 of the sample period)", "s", 0.0005, 10.0),
+              "(realtime: 0.4 of the sample period, or the worst case of the answers on the wire if longer)",
+              "s", 0.0005, 10.0),
     ParamSpec("answer_burst_timeout", 0.025, "lockstep: wall time the rest of a SYNC's answers may take after the "
               "first (a frame missing after that is lost)", "s", 0.0005, 10.0),
     ParamSpec("command_timeout", 0.5, "lockstep: wall time to wait for a command before the sample is "
@@ -84,8 +87,14 @@ class HwBridgeNode(Node):
             self.log.info(load.line())
         self.lockstep = p["time_mode"] == "lockstep"
         self.dt = vehicle.control.sample_time
+        cycles = bus_cycles(cfg)
+        for cycle in cycles:
+            self.log.info(cycle.line(self.dt))
         self.loop_qos = qos.for_rate(vehicle.control.sample_rate, p["reader_depth"])
-        self.answer_timeout = p["answer_timeout"] if self.lockstep else 0.4 * self.dt
+        # Realtime: a share of the period, but never less than the answers can take on the wire
+        # (an answer still on the bus is not missing).
+        self.answer_timeout = p["answer_timeout"] if self.lockstep else \
+            max(REALTIME_ANSWER_SHARE * self.dt, max(c.answers_s for c in cycles))
         self.bridge = HardwareBridge(cfg, open_buses(cfg, p["can_interface"]), self.dt, p["stale_samples"])
         self.bridge.connect()
         if p["timing_log"] and not self.lockstep:

@@ -5,7 +5,7 @@
     can_channels: [""]                  # BUS=CHANNEL per bus ([''] = the CAN configuration's channels)
     bridge_params_file: ""              # the vehicle's CAN configuration ('' = agv_hw_bridge's ats_agv_can.yaml)
     vehicle_params_file: ""             # vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)
-    answer_timeout: 0.2                 # lockstep: wall time to wait for the drives' answers to a SYNC (realtime: 0.4 of the sample period) [s]
+    answer_timeout: 0.2                 # lockstep: wall time to wait for the drives' answers to a SYNC (realtime: 0.4 of the sample period, or the worst case of the answers on the wire if longer) [s]
     answer_burst_timeout: 0.025         # lockstep: wall time the rest of a SYNC's answers may take after the first (a frame missing after that is lost) [s]
     command_timeout: 0.5                # lockstep: wall time to wait for a command before the sample is offered again [s]
     realtime_lead_in_samples: 8         # realtime: the first samples, each SYNCed once the command of the one before is written (or after command_timeout), before the SYNC goes on the wall clock: the control chain's first passes are not paced (the vehicle stands, its drives at zero torque)

@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from agv_hw_bridge import cia402
-from agv_hw_bridge.bus_budget import BusBudgetError, bus_loads, check_budget, frame_bits
+from agv_hw_bridge.bus_budget import BusBudgetError, bus_cycles, bus_loads, check_budget, frame_bits
 from agv_hw_bridge.can_config import DRIVE_NAMES, CanConfigError, load_can_config
 from agv_vehicle import load_vehicle_params
 
@@ -47,6 +47,25 @@ def test_the_default_configuration_fits_its_two_buses():
     assert max(b.load for b in loads.values()) < 0.70
 
 
+def test_the_worst_sample_on_the_wire_and_the_realtime_answer_wait():
+    """After a SYNC (1 B) and a frame already on the wire (8 B), the sensors (0x110-0x121) and the
+    TPDO1s (0x180 + node) win the arbitration over the TPDO2s, and those over the heartbeats. With
+    the drives of a bus taking turns (start values 1-4) one TPDO2 per bus and SYNC is due: traction
+    65 + 135 + 135 (IMU) + 4 x 135 + 95 bits, steer the magnet fix (135 + 105) in place of the IMU,
+    at 1 Mbit/s. With one start value for all it was 3 x 95 bits more on every 4th SYNC: 1.26 and
+    1.36 ms, past the 1.0 ms (0.4 of the period) the realtime bridge waited on a real bus."""
+    cfg = load_can_config(DEFAULT, VEHICLE)
+    cycles = {c.bus: c for c in bus_cycles(cfg)}
+    assert cycles["traction"].answers_s == pytest.approx((65 + 135 + 135 + 4 * 135 + 95) * 1e-6)      # 0.97 ms
+    assert cycles["steer"].answers_s == pytest.approx((65 + 135 + 135 + 105 + 4 * 135 + 95) * 1e-6)   # 1.075 ms
+    assert cycles["steer"].rpdos_s == pytest.approx((4 * 95 + 65) * 1e-6)
+    every = cfg.pdo.tpdo2_every_samples
+    assert [sum((c - cfg.tpdo2_start_value(d)) % every == 0 for d in cfg.on_bus("steer")) for c in range(1, 5)] == [1] * 4
+    # The realtime bridge waits for the answers at least as long as they can take on the wire.
+    from agv_hw_bridge.node import REALTIME_ANSWER_SHARE
+    assert max(c.answers_s for c in cycles.values()) > REALTIME_ANSWER_SHARE * VEHICLE.control.sample_time
+
+
 def test_the_statusword_rate_must_divide_the_sync_counter(tmp_path):
     def every(n):
         return lambda raw: raw["pdo"].__setitem__("tpdo2_every_samples", n)
@@ -71,7 +90,8 @@ def test_one_bus_for_all_eight_drives_is_refused(tmp_path):
         raw["sensors"]["magnet_grid"] = "traction"
     cfg = load_can_config(edited(tmp_path, one_bus), VEHICLE)
     assert max(b.load for b in bus_loads(cfg, 400.0, 100.0)) > 0.9
-    with pytest.raises(BusBudgetError, match="bus traction: .* above the 70 % budget .*separate buses"):
+    with pytest.raises(BusBudgetError, match="bus traction: .* above the 70 % budget; bus traction: answers within "
+                                             "1.84 ms .* the cycle does not fit in the sample .*separate buses"):
         check_budget(cfg, 400.0, 100.0)
 
 
