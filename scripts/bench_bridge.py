@@ -14,7 +14,7 @@ import numpy as np
 
 from agv_bringup.procstat import process_cpu_seconds
 from agv_hw_bridge.bridge import HardwareBridge
-from agv_hw_bridge.bus_budget import check_budget
+from agv_hw_bridge.bus_budget import bus_cycles, check_budget
 from agv_hw_bridge.buses import free_bus_ports, open_buses
 from agv_hw_bridge.can_config import load_can_config
 from agv_vehicle import load_vehicle_params
@@ -43,6 +43,8 @@ def main() -> int:
     cfg = load_can_config(None, vehicle).with_channels(channels)
     for load in check_budget(cfg, vehicle.control.sample_rate, 100.0):
         print(load.line())
+    for cycle in bus_cycles(cfg):
+        print(cycle.line(vehicle.control.sample_time))
     emulator = subprocess.Popen([sys.executable, "-c", EMULATOR] + [f"{k}={v}" for k, v in channels.items()],
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     bridge = None
@@ -76,7 +78,7 @@ def main() -> int:
               f"({vehicle.control.sample_time * SAMPLES / wall:.2f}x real time)")
         print(f"CPU per sample: bridge {1e6 * cpu[0] / SAMPLES:.0f} us, emulator {1e6 * cpu[1] / SAMPLES:.0f} us "
               f"(the sample period is {1e6 * vehicle.control.sample_time:.0f} us)")
-        print(f"SYNC to all TPDOs due (8 every SYNC, 8 more on every 4th): p50 {1e6 * np.percentile(latency, 50):.0f} us, "
+        print(f"SYNC to all TPDOs due (TPDO1 of all 8 and one TPDO2 per bus on every SYNC): p50 {1e6 * np.percentile(latency, 50):.0f} us, "
               f"p99 {1e6 * np.percentile(latency, 99):.0f} us; missing answers {bridge.counts['missing_answers']}")
         return 0
     finally:
