@@ -12,14 +12,21 @@ For each run it prints what the simulator counted and measured:
 - the machine's own wake-up lateness during the run (agv_bringup.jitter: a probe per CPU above
   the chain's priority, waking every millisecond), so a late sample can be told from a stalled
   machine;
+- the machine's speed before and after the run: how long a fixed loop of 10^7 Python additions
+  takes in a process of its own (0.5-0.6 s on this VM when its host is quiet). A host that slows
+  the vCPUs (a slow spell) shows there and not in the wake-ups: the probes need little CPU, the
+  loop needs all of it;
 - the late episodes from the simulator's per-sample timing (agv_bringup.timeline): how many, the
   longest, and whether they start at one phase of the second (the kernel's RT throttling). The
   timing plot of every run goes to runs/bench_realtime_<time>/ (AGV_BENCH_PLOTS=0: none).
 
 Configurations: 400 Hz in separate processes (the default), with the control chain in one process,
-all composed in one process, 800 Hz, and 400 Hz beside a CPU hog (one busy process of our own at the default priority,
-stopped by its PID at the end, also on an interrupt). Run: scripts/agv bench realtime (about 8
-minutes; AGV_BENCH_REPEATS=N runs per configuration instead of 5).
+all composed in one process, 800 Hz, 400 Hz beside a CPU hog (one busy process of our own at the
+default priority, stopped by its PID at the end, also on an interrupt), and the hardware bridge
+with the vehicle emulator in the simulator's place (udp_multicast; its counts are the bridge's:
+commands late, missing, slots without a SYNC, and SYNC to command). Run: scripts/agv bench realtime
+(about 9 minutes; AGV_BENCH_REPEATS=N runs per configuration instead of 5; AGV_BENCH_CONFIGS=bridge
+or any comma-separated words: only the configurations whose name has one of them).
 """
 
 import os
@@ -32,7 +39,7 @@ import time
 from pathlib import Path
 
 from agv_bringup import metrics, timeline
-from agv_bringup.graph import GraphRun, RunError, RunOptions
+from agv_bringup.graph import GraphRun, RunError, RunInterrupted, RunOptions
 from agv_bringup.jitter import JitterProbes
 from agv_bringup.run_params import TIMING_LOG
 from agv_common.latency import load_timeline
@@ -49,7 +56,14 @@ CONFIGS = (
     ("800 Hz, control chain in one process", dict(rate=800.0, layout="chain"), False),
     ("400 Hz, separate processes, one CPU hog beside", dict(), True),
     ("400 Hz, control chain in one process, one CPU hog beside", dict(layout="chain"), True),
+    ("400 Hz, hardware bridge + emulator, control chain in one process", dict(plant="bridge", layout="chain"), False),
 )
+ONLY = [w.strip() for w in os.environ.get("AGV_BENCH_CONFIGS", "").split(",") if w.strip()]
+
+
+def chosen(configs=CONFIGS, only=ONLY) -> tuple:
+    """The configurations whose name has one of the words of ``only`` (all when it is empty)."""
+    return tuple(c for c in configs if not only or any(w in c[0] for w in only))
 
 
 class CpuHog:
@@ -69,16 +83,31 @@ class CpuHog:
 def one_run(tmp: Path, k: int, **options) -> dict:
     opts = RunOptions(manoeuvre="j_turn", mode="realtime", quiet=True, force=True, run_dir=str(tmp / f"run{k}"),
                       bag=str(tmp / f"bag{k}"), **options)
+    before = machine_speed()
     with JitterProbes() as probes:
         result = GraphRun(opts, ROOT).run()
+    after = machine_speed()
     c = result["plant_counts"]
     figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
     timing = Path(result["run_dir"]) / TIMING_LOG
-    return dict(metrics.realtime_samples(c), p50=c.get("command_latency_p50_us", -1),
-                p99=c.get("command_latency_p99_us", -1), max=c.get("command_latency_max_us", -1), dia_p99=figures.get("dia_solve_us_p99", float("nan")),
+    # the simulator's command latency, or the bridge's SYNC to command (it keeps no maximum)
+    p50 = c.get("command_latency_p50_us", c.get("sync_to_command_p50_us", -1))
+    p99 = c.get("command_latency_p99_us", c.get("sync_to_command_p99_us", -1))
+    return dict(metrics.realtime_samples(c), p50=p50, p99=p99, max=c.get("command_latency_max_us", -1),
+                dia_p99=figures.get("dia_solve_us_p99", float("nan")),
                 position=figures["max_position_error_m"], steal=100.0 * result["steal"], machine=probes.summary(),
-                holds=sum(result["safe_holds"].values()),
+                holds=sum(result["safe_holds"].values()), speed=(before, after),
                 timing=timing if timing.exists() else None)
+
+
+SPEED_LOOP = "import time\nt = time.perf_counter()\ns = 0\nfor i in range(10 ** 7):\n    s += i\nprint(time.perf_counter() - t)"
+
+
+def machine_speed() -> float:
+    """Seconds a fixed loop of 10^7 Python additions takes in a process of its own (normal
+    priority): how much CPU a process gets from the machine now."""
+    out = subprocess.run([sys.executable, "-c", SPEED_LOOP], capture_output=True, text=True, check=True)
+    return float(out.stdout.strip())
 
 
 def episodes_line(timing) -> str:
@@ -93,13 +122,17 @@ def main() -> int:
     machine itself stalls more (its wake-up counts say so) falls on every configuration alike."""
     # SIGTERM unwinds like SIGINT, so the hog and the run's nodes are stopped on the way out.
     signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
-    shares = {name: [] for name, _, _ in CONFIGS}
+    configs = chosen()
+    if not configs:
+        print(f"no configuration's name has any of {ONLY}: {', '.join(name for name, _, _ in CONFIGS)}")
+        return 2
+    shares = {name: [] for name, _, _ in configs}
     failed = dict.fromkeys(shares, 0)
     plots = ROOT / "runs" / time.strftime("bench_realtime_%Y%m%d-%H%M%S") if PLOTS else None
     with tempfile.TemporaryDirectory(prefix="agv_bench_realtime_") as tmp:
         k = 0
         for attempt in range(1, REPEATS + 1):
-            for name, options, hog in CONFIGS:
+            for name, options, hog in configs:
                 k += 1
                 try:
                     if hog:
@@ -107,6 +140,8 @@ def main() -> int:
                             r = one_run(Path(tmp), k, **options)
                     else:
                         r = one_run(Path(tmp), k, **options)
+                except RunInterrupted:             # Ctrl-C or SIGTERM: the benchmark stops, it is no failed run
+                    raise
                 except RunError as exc:            # measured too: the loop did not hold at this rate
                     failed[name] += 1
                     print(f"{name}, run {attempt}/{REPEATS} FAILED: {str(exc).splitlines()[0]}", flush=True)
@@ -117,7 +152,8 @@ def main() -> int:
                       f"{r['p50']} / {r['p99']} / {r['max']} us; DIA solve p99 {r['dia_p99']:.0f} us; "
                       f"max position error {1000 * r['position']:.1f} mm; safe holds {r['holds']}; "
                       f"host steal {r['steal']:.0f} %", flush=True)
-                print(f"    the machine's own wake-ups meanwhile: {r['machine']}", flush=True)
+                print(f"    the machine's own wake-ups meanwhile: {r['machine']}; its speed (a fixed loop) "
+                      f"{r['speed'][0]:.2f} s before, {r['speed'][1]:.2f} s after", flush=True)
                 print(f"    {episodes_line(r['timing'])}", flush=True)
                 if plots is not None and r["timing"] is not None:
                     png = timeline.plot(r["timing"], plots / f"run{k:02d}_timing.png",

@@ -20,6 +20,8 @@ import subprocess
 import sys
 import time
 
+from agv_common.supervision import die_with_parent
+
 from .scheduling import CHAIN_PRIORITY
 
 THRESHOLDS_US = (500, 1000, 2000)
@@ -59,7 +61,8 @@ class JitterProbes:
         for cpu in cpus:
             self.procs[cpu] = subprocess.Popen(
                 [sys.executable, "-m", "agv_bringup.jitter", "--cpu", str(cpu), "--seconds", str(self.seconds_max),
-                 "--until-signal"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+                 "--until-signal", "--parent", str(os.getpid())], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                text=True,
                 start_new_session=True)
         return self
 
@@ -92,7 +95,12 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--until-signal", action="store_true", help="stop at SIGUSR1 (or after --seconds)")
+    ap.add_argument("--parent", type=int, default=None,
+                    help="exit when this process dies (the one that started the probe: a killed benchmark "
+                         "leaves no probe running for the rest of its --seconds)")
     args = ap.parse_args(argv)
+    if args.parent is not None:
+        die_with_parent(args.parent, "the probe's parent")
     cpus = [args.cpu] if args.cpu is not None else sorted(os.sched_getaffinity(0))
     if len(cpus) > 1:      # one process per CPU: each pinned
         with JitterProbes() as probes:

@@ -30,3 +30,42 @@ def test_probes_report_per_cpu_and_leave_nothing_behind():
 
 def test_merge_of_no_seconds_reads_empty():
     assert jitter._merge([])["wakeups"] == 0
+
+
+def test_probes_whose_parent_is_killed_leave_too():
+    """A benchmark killed with SIGKILL (no __exit__) leaves no probe running for its hour: each
+    probe dies with the process that started it (parent-death signal)."""
+    import signal
+    import subprocess
+    import sys
+    code = ("import sys, time\nfrom agv_bringup import jitter\np = jitter.JitterProbes().__enter__()\n"
+            "print(' '.join(str(q.pid) for q in p.procs.values()), flush=True)\ntime.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        pids = [int(v) for v in parent.stdout.readline().split()]
+        assert pids
+        time.sleep(0.5)
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 5.0
+        alive = pids
+        while alive and time.monotonic() < deadline:
+            time.sleep(0.05)
+            alive = [pid for pid in pids if _alive(pid)]
+        assert not alive, alive
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+        for pid in pids if "pids" in dir() else []:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
+def _alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie of a parent that is gone is reaped by init)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
