@@ -96,7 +96,7 @@ def one_run(tmp: Path, k: int, **options) -> dict:
     return dict(metrics.realtime_samples(c), p50=p50, p99=p99, max=c.get("command_latency_max_us", -1),
                 dia_p99=figures.get("dia_solve_us_p99", float("nan")),
                 position=figures["max_position_error_m"], steal=100.0 * result["steal"], machine=probes.summary(),
-                holds=sum(result["safe_holds"].values()), speed=(before, after),
+                holds=sum(result["safe_holds"].values()), speed=(before, after), latched=result["latched_stop"],
                 timing=timing if timing.exists() else None)
 
 
@@ -152,6 +152,8 @@ def main() -> int:
                       f"{r['p50']} / {r['p99']} / {r['max']} us; DIA solve p99 {r['dia_p99']:.0f} us; "
                       f"max position error {1000 * r['position']:.1f} mm; safe holds {r['holds']}; "
                       f"host steal {r['steal']:.0f} %", flush=True)
+                if r["latched"]:                   # the vehicle side stopped the vehicle: that explains the error
+                    print(f"    {r['latched']}", flush=True)
                 print(f"    the machine's own wake-ups meanwhile: {r['machine']}; its speed (a fixed loop) "
                       f"{r['speed'][0]:.2f} s before, {r['speed'][1]:.2f} s after", flush=True)
                 print(f"    {episodes_line(r['timing'])}", flush=True)
