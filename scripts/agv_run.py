@@ -149,10 +149,13 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
     ``plot_failed_timing`` a failed realtime run still plots its per-sample timing."""
     from agv_bringup.graph import GraphRun, RunError
     from agv_bringup import metrics
+    from agv_bringup.procstat import machine_speed
     from agv_dia.deviation import DeviationLimits
     from agv_bringup.run_params import TIMING_LOG
     from agv_common.latency import load_timeline
     run = GraphRun(opts, ROOT)
+    # realtime: how fast the machine is around the run (a slow host slows the vCPUs without steal)
+    speed_before = machine_speed() if opts.mode == "realtime" else None
     try:
         result = run.run()
     except RunError:
@@ -171,6 +174,8 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
             ("simulated / wall time", f"{result['sim_time']:.2f} s / {result['wall']:.2f} s"),
             ("real-time factor", f"{result['rtf']:.2f}"),
             ("CPU time taken by the host (steal)", f"{100 * result['steal']:.0f} % of the machine's CPU time"),
+            *([("machine speed (a loop of 10^7 additions)", f"{speed_before:.2f} s before, {machine_speed():.2f} s after "
+                "(the longer, the slower the machine)")] if speed_before is not None else []),
             ("CPU per node (share of one core)", ", ".join(f"{n.replace('_node', '')} {100 * c:.0f} %"
                                                           for n, c in result["cpu_share"].items()))]
     figures = {}

@@ -41,6 +41,7 @@ from pathlib import Path
 from agv_bringup import metrics, timeline
 from agv_bringup.graph import GraphRun, RunError, RunInterrupted, RunOptions
 from agv_bringup.jitter import JitterProbes
+from agv_bringup.procstat import machine_speed
 from agv_bringup.run_params import TIMING_LOG
 from agv_common.latency import load_timeline
 
@@ -98,16 +99,6 @@ def one_run(tmp: Path, k: int, **options) -> dict:
                 position=figures["max_position_error_m"], steal=100.0 * result["steal"], machine=probes.summary(),
                 holds=sum(result["safe_holds"].values()), speed=(before, after), latched=result["latched_stop"],
                 timing=timing if timing.exists() else None)
-
-
-SPEED_LOOP = "import time\nt = time.perf_counter()\ns = 0\nfor i in range(10 ** 7):\n    s += i\nprint(time.perf_counter() - t)"
-
-
-def machine_speed() -> float:
-    """Seconds a fixed loop of 10^7 Python additions takes in a process of its own (normal
-    priority): how much CPU a process gets from the machine now."""
-    out = subprocess.run([sys.executable, "-c", SPEED_LOOP], capture_output=True, text=True, check=True)
-    return float(out.stdout.strip())
 
 
 def episodes_line(timing) -> str:

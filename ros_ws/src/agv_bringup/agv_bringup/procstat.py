@@ -1,9 +1,27 @@
-"""CPU accounting from /proc (Linux): the machine's steal time and each process's CPU seconds."""
+"""CPU accounting from /proc (Linux): the machine's steal time and each process's CPU seconds, and
+the machine's speed now (a fixed loop, timed)."""
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
+
+SPEED_LOOP = "import time\nt = time.perf_counter()\ns = 0\nfor i in range(10 ** 7):\n    s += i\nprint(time.perf_counter() - t)"
+
+
+def machine_speed() -> float:
+    """Seconds a fixed loop of 10^7 Python additions takes in a process of its own, at normal
+    priority: how much CPU a process gets from the machine now (NaN when it cannot be run). A
+    virtual machine whose host is busy slows its vCPUs without reporting steal time: it shows here
+    (on the project's 2-core VM 0.5-0.6 s with the host quiet, 1.1-1.25 s in a slow spell)."""
+    try:
+        out = subprocess.run([sys.executable, "-c", SPEED_LOOP], capture_output=True, text=True, check=True,
+                             timeout=60.0)
+        return float(out.stdout.strip())
+    except (OSError, subprocess.SubprocessError, ValueError):
+        return float("nan")
 
 
 def machine_cpu_times() -> list | None:

@@ -237,3 +237,17 @@ def test_a_virtual_machine_is_told_by_the_hypervisor_flag(tmp_path):
     metal.write_text("processor\t: 0\nflags\t\t: fpu vme sse2 avx\n")
     assert on_virtual_machine(str(vm)) and not on_virtual_machine(str(metal))
     assert not on_virtual_machine(str(tmp_path / "none"))
+
+
+def test_the_machine_speed_is_the_loops_own_time_or_nan_when_it_cannot_run(monkeypatch):
+    """machine_speed times the loop in a process of its own and reads back what that process
+    measured (a positive, finite number of seconds); a Python that cannot be started gives NaN, not
+    an exception in the middle of a run's summary."""
+    import math
+    import sys
+
+    from agv_bringup import procstat
+    seconds = procstat.machine_speed()
+    assert math.isfinite(seconds) and seconds > 0.0
+    monkeypatch.setattr(sys, "executable", "/nonexistent/python")
+    assert math.isnan(procstat.machine_speed())
