@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .can_config import CanVehicleConfig
+from .can_config import CanVehicleConfig, tpdo_due
 
 DLC = dict(sync=1, tpdo1=8, tpdo2=4, rpdo1=4, heartbeat=1, imu=8, magnet_position=8, magnet_heading=5)
 
@@ -69,8 +69,8 @@ def bus_cycle(cfg: CanVehicleConfig, bus: str) -> BusCycle:
     bridge's own heartbeat follow the command."""
     drives = cfg.on_bus(bus)
     every = cfg.pdo.tpdo2_every_samples
-    busiest = max(sum(1 for d in drives if every <= 1 or (phase - cfg.tpdo2_start_value(d)) % every == 0)
-                  for phase in range(1, every + 1))
+    busiest = max(sum(tpdo_due(counter, every, cfg.tpdo2_start_value(d)) for d in drives)
+                  for counter in range(1, every + 1))
     bits = frame_bits(DLC["sync"]) + frame_bits(8)                     # the SYNC, a frame on the wire
     if cfg.sensor_bus["imu"] == bus:
         bits += frame_bits(DLC["imu"])
