@@ -11,6 +11,7 @@ import gc
 import os
 import sys
 import time
+import zlib
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -147,19 +148,34 @@ class Throttle:
         return True
 
 
+def diagnostics_phase_s(name: str, period_s: float) -> float:
+    """Where in each period of the monotonic clock the node called ``name`` publishes its status:
+    a phase of its own, spread by a hash of the name (stable from run to run and host to host).
+
+    Why: every node used to publish one period after its first sample, so all of them built and
+    sent their statuses in the same sample of each second, 0.2-0.8 ms of CPU each (measured in a
+    realtime bridge run), on the CPUs the next sample needed. The late samples of a realtime run
+    then came in a burst at each whole second (8 of 9 episodes in one 100 ms phase window)."""
+    return (zlib.crc32(name.encode()) % 1000) / 1000.0 * period_s
+
+
 class Diagnostics:
-    """Publishes a DiagnosticArray for one node at most every ``period_s`` (and on demand), and a
-    heartbeat every ``heartbeat_s`` from a timer: the graph runner tells a hung or stopped node (no
+    """Publishes a DiagnosticArray for one node once a period ``period_s``, in a phase of the
+    monotonic clock's period of its own (``diagnostics_phase_s``; and on demand), and a heartbeat
+    every ``heartbeat_s`` from a timer: the graph runner tells a hung or stopped node (no
     heartbeat) from one that is alive but makes no progress (heartbeat, ``progress_s`` behind)."""
 
     HEARTBEAT_S = 0.25
 
-    def __init__(self, node, name: str, period_s: float = 1.0, heartbeat_s: float | None = HEARTBEAT_S):
+    def __init__(self, node, name: str, period_s: float = 1.0, heartbeat_s: float | None = HEARTBEAT_S,
+                 phase_s: float | None = None):
         self._node = node
         self._name = name
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
         self._period_ns = int(period_s * 1e9)
-        self._last_ns = None
+        phase = diagnostics_phase_s(name, period_s) if phase_s is None else phase_s
+        self._phase_ns = int(round(phase * 1e9)) % self._period_ns
+        self._next_ns = None                    # when the next rate-limited status is due (None: at once)
         self._last_any_ns = None
         self.level = DiagnosticStatus.OK
         self.message = "ok"
@@ -205,7 +221,13 @@ class Diagnostics:
 
     def due(self) -> bool:
         """True when the next ``publish()`` would send (a node builds its values only then)."""
-        return self._last_ns is None or not 0 <= time.monotonic_ns() - self._last_ns < self._period_ns
+        return self._next_ns is None or time.monotonic_ns() >= self._next_ns
+
+    def next_slot_ns(self, now_ns: int) -> int:
+        """The node's first phase after half a period from ``now_ns``: the rate-limited statuses
+        come half a period to a period and a half apart (one a period on average), on the phase."""
+        earliest = now_ns + self._period_ns // 2
+        return earliest + (self._phase_ns - earliest) % self._period_ns
 
     def _beat(self) -> None:
         """The heartbeat: publish unless something was published within the last period (it does
@@ -233,7 +255,7 @@ class Diagnostics:
     def publish(self, force: bool = False) -> None:
         if not force and not self.due():
             return
-        self._last_ns = time.monotonic_ns()
+        self._next_ns = self.next_slot_ns(time.monotonic_ns())
         self._send()
 
     def _send(self) -> None:

@@ -231,6 +231,53 @@ def test_each_status_says_how_long_ago_the_progress_last_advanced(diag_probe):
     assert values()["progress_s"] == "0.0050" and float(values()["progress_age_s"]) < 0.2
 
 
+def test_the_rate_limited_statuses_come_once_a_period_on_the_nodes_own_phase(diag_probe, monkeypatch):
+    """Polled every sample (2.5 ms) for 10 s of a fake monotonic clock: the first status at once,
+    then one a second, each within a sample after the node's phase of the second; a forced one
+    in between does not bring the next closer than half a period."""
+    import agv_common.node as node_module
+    diag, sent = diag_probe
+    diag._phase_ns = 300_000_000
+    clock = {"ns": 50_000_000_000 + 123_000_000}
+    monkeypatch.setattr(node_module.time, "monotonic_ns", lambda: clock["ns"])
+    times = []
+    for _ in range(4000):
+        before = len(sent)
+        diag.publish()
+        if len(sent) > before:
+            times.append(clock["ns"])
+        clock["ns"] += 2_500_000
+    assert times[0] == 50_123_000_000
+    assert len(times) == 10                        # 50.123, then 51.3 ... 59.3
+    for t in times[1:]:
+        assert 0 <= (t - 300_000_000) % 1_000_000_000 < 2_500_000
+    assert all(abs((b - a) - 1_000_000_000) <= 2_500_000 for a, b in zip(times[1:], times[2:]))
+    clock["ns"] = 61_200_000_000                   # just before the phase: a forced status ...
+    diag.publish(force=True)
+    clock["ns"] = 61_300_000_000
+    assert not diag.due()                          # ... and the phase 0.1 s later is skipped
+    clock["ns"] = 62_300_000_000
+    assert diag.due()
+
+
+def test_the_nodes_of_the_stack_publish_their_statuses_in_phases_apart():
+    """Every node's status has its own phase of the second, at least 10 ms (4 samples) from any
+    other's: their 0.2-0.8 ms of CPU each do not land on one sample. The names are the ones the
+    nodes of the workspace give their Diagnostics (a node added later is checked too)."""
+    import pathlib
+    import re
+
+    from agv_common.node import diagnostics_phase_s
+    src = pathlib.Path(__file__).resolve().parents[2]
+    names = set()
+    for path in src.glob("*/*/*.py"):
+        names.update(re.findall(r'Diagnostics\(self, "(\w+)"', path.read_text()))
+    assert {"agv_dia", "agv_hw_bridge", "agv_vehicle_emulator", "agv_recorder"} <= names, names
+    phases = sorted(diagnostics_phase_s(n, 1.0) for n in names)
+    gaps = [b - a for a, b in zip(phases, phases[1:])] + [1.0 + phases[0] - phases[-1]]
+    assert min(gaps) >= 0.010, dict(zip(sorted(names, key=lambda n: diagnostics_phase_s(n, 1.0)), phases))
+
+
 SHM = "/dev/shm"
 
 

@@ -169,7 +169,8 @@ class HwBridgeNode(Node):
                            "samples in a row")
         self.offered = self.encode(joints, sensors)
         self.publish_offered()
-        self.say_state(force=bool(newly_latched))
+        if self.lockstep or newly_latched:     # realtime: the 1 Hz status waits for the RPDOs (on_command)
+            self.say_state(force=bool(newly_latched))
         answerable = joints is not None and sensors.imu is not None
         if not answerable:
             self.waiting_since = None
@@ -263,8 +264,12 @@ class HwBridgeNode(Node):
         self.waiting_since = None
         if self.lockstep and not self.finished():
             self.cycle()
-        elif self.lead_in_left > 0 and msg.stamp_ns == b.stamp_ns:
+            return
+        if self.lead_in_left > 0 and msg.stamp_ns == b.stamp_ns:
             self.lead_in_answered()
+        # Realtime: the rate-limited status (0.2-0.7 ms of this CPU) once the sample's RPDOs are
+        # out, in the time to the next SYNC, rather than between the joint states and the command.
+        self.say_state()
 
     def lead_in_sample(self) -> None:
         """Realtime lead-in: the next sample's SYNC now (its answers waited for as in lockstep). A
@@ -304,7 +309,9 @@ class HwBridgeNode(Node):
                 elif self.lead_in_left > 0:
                     self.lead_in_sample()
             return
-        self.say_state()
+        # realtime: not while a command that can still be on time is awaited (on_command says it then)
+        if self.lockstep or self.waiting_since is None or time.monotonic() - self.waiting_since > self.dt:
+            self.say_state()
         if self.lockstep and self.waiting_since is not None and not self.done and \
                 time.monotonic() - self.waiting_since > self.p["command_timeout"]:
             self.counts["republished"] += 1

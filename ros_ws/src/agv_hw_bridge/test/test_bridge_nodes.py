@@ -156,6 +156,22 @@ def test_realtime_starts_with_a_lead_in_paced_by_the_commands():
         got = stamps()
         assert got[:8] == [k * 2_500_000 for k in range(8)], got[:10]
         assert h.node.lead_in_left == 0 and len(got) >= 8 + 20, len(got)
+        # The rate-limited status: never while a command that can still be on time is awaited
+        # (between the joint states and the RPDOs it took 0.2-0.7 ms of the bridge's CPU).
+        node, said = h.node, []
+        publish = node.diag.publish
+
+        def recording(force=False):
+            if force or node.diag.due():
+                waited = None if node.waiting_since is None else time.monotonic() - node.waiting_since
+                said.append((force, waited))
+            publish(force)
+        node.diag.publish = recording
+        node.diag._next_ns = None                             # due now
+        answer_until(h, 8 + 20 + 400, torque=0.0, timeout=20.0)
+        regular = [waited for force, waited in said if not force]
+        assert regular, said
+        assert all(waited is None or waited > node.dt for waited in regular), said
     finally:
         h.close()
         holder["emulator"].destroy_node()

@@ -51,7 +51,7 @@ def test_publishes_one_reference_per_clock_tick_then_holds(ros, lookahead):
     for k in range(ticks):
         clock.publish(Clock(clock=ns_to_stamp(k * 2_500_000)))
         assert spin_until(ex, lambda: len(got) == k + 1 + lookahead, timeout=2.0)
-    node.diag._last_ns = None             # the repeated tick also builds the diagnostic
+    node.diag._next_ns = None             # the repeated tick also builds the diagnostic
     clock.publish(Clock(clock=ns_to_stamp((ticks - 1) * 2_500_000)))    # a repeated tick: nothing new
     spin_until(ex, lambda: len(got) > ticks + lookahead, timeout=0.3)
     n = ticks + lookahead
