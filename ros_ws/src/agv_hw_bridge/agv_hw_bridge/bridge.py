@@ -589,8 +589,7 @@ class HardwareBridge:
                     cause = f"{link.cfg.name}: EMCY 0x{code:04X} ({EMCY_MEANING.get(code, 'drive fault')})"
                 elif state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE) and link.status_fresh:
                     cause = f"{link.cfg.name}: drive in {state.value}"
-                elif link.last_heartbeat_sample is not None and \
-                        self.k - link.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples:
+                elif self.heartbeat_lost(link):
                     cause = (f"{link.cfg.name}: heartbeat lost (none for {self.k - link.last_heartbeat_sample} "
                              f"samples, {HEARTBEAT_PERIODS} periods allowed)")
                 elif link.not_operational:
@@ -609,6 +608,12 @@ class HardwareBridge:
         if cause and not self.latched:
             self.latch(cause)
 
+    def heartbeat_lost(self, link: DriveLink) -> bool:
+        """The drive's heartbeat went unheard for more than HEARTBEAT_PERIODS of its periods (a drive
+        not heard yet is not lost: its heartbeats are due from the first sample on)."""
+        return link.last_heartbeat_sample is not None and \
+            self.k - link.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples
+
     def latch(self, cause: str) -> None:
         self.latched = cause
         self.latched_at_ns = self.stamp_ns
@@ -626,8 +631,7 @@ class HardwareBridge:
                 return True, "nothing latched"
             for link in self.links:
                 link.emcy.clear()
-            stale = [lk.cfg.name for lk in self.links if lk.last_heartbeat_sample is None or
-                     self.k - lk.last_heartbeat_sample > HEARTBEAT_PERIODS * self.heartbeat_samples]
+            stale = [lk.cfg.name for lk in self.links if lk.last_heartbeat_sample is None or self.heartbeat_lost(lk)]
             booted = [lk.cfg.name for lk in self.links if lk.not_operational]
             if booted:
                 return False, (f"cause not cleared: {', '.join(booted)} not OPERATIONAL (a drive that booted again "
