@@ -25,6 +25,12 @@ from agv_vehicle import load_vehicle_params
 
 VEHICLE = load_vehicle_params(None)
 CONFIG = load_can_config(None, VEHICLE)
+# A rig's bridge gives the drives a consumer time of 1 s for its heartbeat, not the vehicle's
+# 100 ms: a test of another path must not have its drives stop by themselves when the host holds
+# the test's process for 100 ms (seen once, in a fresh clone's CI on a slow host: the safe-torque-off
+# test latched "drive_1L: EMCY 0x8130" after its reset). The tests of the consumer run on CONFIG.
+PATIENT = dataclasses.replace(CONFIG, master_heartbeat=dataclasses.replace(CONFIG.master_heartbeat,
+                                                                            consumer_time=1.0))
 _channels = itertools.count()
 
 
@@ -42,7 +48,7 @@ class Rig:
     """Bridge and emulator on buses of their own; ``monitor`` sees every frame (a bus monitor)."""
 
     def __init__(self, settings=EmulatorSettings(), sensors=SensorSettings(noise=False), skip_drive=None,
-                 interface="virtual", bridge_cfg=CONFIG):
+                 interface="virtual", bridge_cfg=PATIENT):
         n = next(_channels)
         if interface == "udp_multicast":
             port = free_bus_ports(len(CONFIG.buses))
@@ -102,11 +108,24 @@ class Rig:
         return joints, sensors, refused
 
 
-@pytest.fixture(params=["virtual", "udp_multicast"])
-def rig(request):
-    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)), interface=request.param)
+def _rig(interface: str, bridge_cfg):
+    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)), interface=interface, bridge_cfg=bridge_cfg)
     r.bridge.bring_up()
     r.drain_rpdos()
+    return r
+
+
+@pytest.fixture(params=["virtual", "udp_multicast"])
+def rig(request):
+    r = _rig(request.param, PATIENT)
+    yield r
+    r.close()
+
+
+@pytest.fixture(params=["virtual", "udp_multicast"])
+def strict_rig(request):
+    """A rig whose drives watch the bridge's heartbeat with the vehicle's consumer time (100 ms)."""
+    r = _rig(request.param, CONFIG)
     yield r
     r.close()
 
@@ -291,11 +310,12 @@ def emcy_codes(rig) -> dict:
     return out
 
 
-def test_the_drives_stop_by_themselves_when_the_bridge_falls_silent(rig):
+def test_the_drives_stop_by_themselves_when_the_bridge_falls_silent(strict_rig):
     """The bridge dies (its heartbeat stops and no more SYNC or RPDO comes): every drive's consumer
     of the bridge's heartbeat (0x1016, 100 ms) times out, and each goes to QUICK STOP ACTIVE on its
     own and sends EMCY 0x8130, rather than holding its last torque target. A bridge that comes back
     latches the stop for that EMCY, and a reset brings the drives back."""
+    rig = strict_rig
     for _ in range(20):
         rig.step(drive=np.full(4, 3.0))
     assert all(d.consumer == (CONFIG.master_heartbeat.node_id, 0.1) for d in rig.emulator.drives)
@@ -339,7 +359,8 @@ def test_a_vehicle_that_hears_no_sync_rolls_on_and_its_drives_brake_it_to_rest()
     compliance rocks the body back once after that (up to 0.1 s more). The drives' heartbeats go
     on meanwhile; nothing a SYNC would trigger is sent."""
     decel = 5.0
-    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0), quick_stop_deceleration=decel, free_run_after=0.02))
+    r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0), quick_stop_deceleration=decel, free_run_after=0.02),
+            bridge_cfg=CONFIG)
     try:
         r.bridge.bring_up()
         for _ in range(20):
@@ -394,11 +415,12 @@ def test_in_lockstep_a_vehicle_without_sync_waits_where_it_is():
         r.close()
 
 
-def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(rig):
+def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(strict_rig):
     """Lockstep waits for the chain (here 0.3 s between two samples): the bridge's heartbeat goes on
     and no drive stops. With the realtime stall limit set (the node sets it in realtime), a cycle that
     sends no SYNC for longer withholds the heartbeat, and the drives stop by themselves although the
     process is alive."""
+    rig = strict_rig
     rig.step(drive=np.full(4, 1.0))
     time.sleep(0.3)
     rig.step(drive=np.full(4, 1.0))
@@ -596,7 +618,7 @@ def test_a_sync_that_skips_slots_moves_the_vehicle_on_by_them(rig):
 def test_pre_mapped_drives_come_up_on_their_own_mapping_and_one_that_lacks_an_object_is_named():
     """pre_mapped: the bridge writes no mapping and takes the drives' own (the EDS defaults, the same
     as the one it would write); a drive whose TPDOs do not carry the statusword is refused by name."""
-    pre_mapped = dataclasses.replace(CONFIG, pre_mapped=True)
+    pre_mapped = dataclasses.replace(PATIENT, pre_mapped=True)
     r = Rig(EmulatorSettings(initial_velocity=(3.0, 0.0, 0.0)), bridge_cfg=pre_mapped)
     try:
         r.bridge.bring_up()
@@ -739,7 +761,7 @@ def test_the_statusword_comes_on_every_fourth_sync_and_its_absence_between_is_no
 def test_a_drive_whose_statusword_comes_on_unknown_syncs_is_refused_by_name():
     """Pre-mapped drives keep their own transmission types; one whose TPDO2 comes on every n-th
     SYNC without a SYNC start value would be missing on SYNCs the bridge cannot tell: refused."""
-    pre_mapped = dataclasses.replace(CONFIG, pre_mapped=True)
+    pre_mapped = dataclasses.replace(PATIENT, pre_mapped=True)
     r = Rig(bridge_cfg=pre_mapped)
     try:
         drive = r.emulator.drive("drive_1R")
