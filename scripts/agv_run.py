@@ -178,9 +178,10 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
                 "(the longer, the slower the machine)")] if speed_before is not None else []),
             ("CPU per node (share of one core)", ", ".join(f"{n.replace('_node', '')} {100 * c:.0f} %"
                                                           for n, c in result["cpu_share"].items()))]
-    figures = {}
+    figures, log = {}, None
     if result["bag"]:
-        figures = metrics.summary(metrics.aligned(metrics.series_from_bag(result["bag"])))
+        log = metrics.aligned(metrics.series_from_bag(result["bag"]))
+        figures = metrics.summary(log)
         rep = metrics.recorder_report(result["bag"])
         received = sum(r["received"] for r in rep.values())
         plant_counts = result.get("plant_counts", {})
@@ -234,13 +235,19 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
         timing = Path(result["run_dir"]) / TIMING_LOG
         if timing.exists():
             from agv_bringup import timeline
-            f = timeline.figures(load_timeline(timing))
+            tl = load_timeline(timing)
+            f = timeline.figures(tl)
             if opts.plant != "sim" and f["vehicle_p50_us"] >= 0:
                 rows.append(("  ... SYNC to joint states / to command", f"p50 {f['vehicle_p50_us']} / "
                              f"{f['chain_p50_us']} us, p99 {f['vehicle_p99_us']} / {f['chain_p99_us']} us "
                              "(the drives' answers, then the control chain)"))
             if f["late"]:
                 rows.append(("late episodes", f"{timeline.episodes_text(f)} (RT budget {timeline.rt_throttle_budget()})"))
+            work = None if log is None or not f["late"] else timeline.work_rate_around_late(
+                tl, (log["dia_t"] / tl["sample_time"]).round().astype(int), log["solve_us"], log["iterations"],
+                log["fallback"])
+            if work is not None:
+                rows.append(("DIA time per Newton iteration", timeline.work_rate_text(work)))
             rows.append(("per-sample timing", str(timing)))
         if rt["off"] > REALTIME_TOLERANCE * rt["steps"]:
             problems.append(f"{rt['off']} of {rt['steps']} samples late, missing or skipped "

@@ -48,7 +48,8 @@ def series_from_bag(path) -> dict:
         elif topic == "/agv/dia/status":
             out["dia"][t] = (np.array(msg.model_error), np.array(msg.accel_reference), msg.solve_time_us,
                              np.array(msg.tracking_error), msg.fallback_used, msg.safe_hold, msg.saturated,
-                             bool(getattr(msg, "stop_latched", False)))     # (a bag from before the field)
+                             bool(getattr(msg, "stop_latched", False)),     # (a bag from before the field)
+                             int(msg.iterations))
         elif topic == "/agv/wheel_references":
             out["wheel"][t] = (np.array(msg.kappa), np.array(msg.alpha), np.array(msg.delta))
         elif topic == "/clock":
@@ -74,7 +75,9 @@ def aligned(series: dict):
     ds = sorted(series["dia"])
     log["model_error"] = np.array([series["dia"][s][0] for s in ds]).reshape(-1, 3)
     log["accel_reference"] = np.array([series["dia"][s][1] for s in ds]).reshape(-1, 3)
+    log["dia_t"] = np.array(ds, float) * 1e-9
     log["solve_us"] = np.array([series["dia"][s][2] for s in ds])
+    log["iterations"] = np.array([series["dia"][s][8] for s in ds], int)
     log["fallback"] = np.array([series["dia"][s][4] for s in ds], bool)
     log["safe_hold"] = np.array([series["dia"][s][5] for s in ds], bool)
     log["saturated"] = np.array([series["dia"][s][6] for s in ds], bool)

@@ -71,6 +71,50 @@ def episodes_text(f: dict) -> str:
     return f"{f['episodes']}, the longest {1e3 * f['longest_episode_s']:.0f} ms{phase}"
 
 
+NEAR_LATE_SAMPLES = 2       # a sample this close to a late or unanswered one is "around" it
+MIN_ITERATION_SAMPLES = 20  # fewer solved samples in either group say nothing
+
+
+def work_rate_around_late(tl: dict, dia_samples, solve_us, iterations, fallback) -> dict | None:
+    """The DIA's solve time per Newton iteration [us], p50, in the samples within NEAR_LATE_SAMPLES
+    of a late or unanswered one (``around``) and in the others (``on_time``), and their ratio;
+    None without late samples or with too few solved samples in either group.
+
+    Why: a solve's iteration is the same work whatever the timing, so the ratio says whether the
+    machine itself ran slower when the samples came late (a host that slows the vCPU or takes it
+    away does not show as steal here), or whether it ran as fast and the stack had more to do.
+    ``dia_samples``: the sample index (stamp / sample time) of each DIA status; samples solved by
+    the QP fallback (other work per iteration) and those without a solve are left out."""
+    late = tl["late"] | (np.isfinite(tl["sent_s"]) & np.isnan(tl["answered_s"]))
+    if not late.any():
+        return None
+    near = np.zeros(len(late), bool)
+    for shift in range(-NEAR_LATE_SAMPLES, NEAR_LATE_SAMPLES + 1):
+        lo, hi = max(0, shift), len(late) + min(0, shift)
+        near[lo:hi] |= late[lo - shift:hi - shift]
+    k = np.asarray(dia_samples, int)
+    solve_us, iterations = np.asarray(solve_us, float), np.asarray(iterations, float)
+    use = (k >= 0) & (k < len(late)) & (solve_us > 0) & (iterations > 0) & ~np.asarray(fallback, bool)
+    per_iteration = solve_us[use] / iterations[use]
+    around = near[k[use]]
+    if around.sum() < MIN_ITERATION_SAMPLES or (~around).sum() < MIN_ITERATION_SAMPLES:
+        return None
+    on_time_us, around_us = float(np.median(per_iteration[~around])), float(np.median(per_iteration[around]))
+    return {"on_time_us": on_time_us, "around_us": around_us, "ratio": around_us / on_time_us,
+            "around_samples": int(around.sum())}
+
+
+SLOWER_MACHINE_RATIO = 1.15  # the same work taking this much longer or more: a slower machine
+
+
+def work_rate_text(w: dict) -> str:
+    said = (f"the same work took {w['ratio']:.2f}x as long: the machine ran slower then"
+            if w["ratio"] >= SLOWER_MACHINE_RATIO else
+            f"{w['ratio']:.2f}x: the machine ran as fast, not what made them late")
+    return (f"p50 {w['on_time_us']:.0f} us on time, {w['around_us']:.0f} us within {NEAR_LATE_SAMPLES} samples of "
+            f"a late one ({said})")
+
+
 def late_episodes(tl: dict) -> tuple[np.ndarray, np.ndarray]:
     """(start, end) monotonic wall times [s] of the runs of late samples, a run broken by a gap of
     more than EPISODE_GAP_S between two late samples' sensors going out."""

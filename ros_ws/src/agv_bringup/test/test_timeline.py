@@ -45,6 +45,33 @@ def test_a_single_stall_is_one_episode_and_says_nothing_of_a_phase():
     assert np.isnan(f["episode_phase_share"])
 
 
+def test_the_dias_time_per_iteration_around_late_samples_says_whether_the_machine_ran_slower():
+    """Late samples where each Newton iteration took twice as long (a slower machine): ratio 2. The
+    window reaches NEAR_LATE_SAMPLES either side of a late sample; QP-fallback samples (other work)
+    and samples without a solve are left out; as fast around the late ones: ratio 1; no late
+    sample: nothing to say."""
+    tl = synthetic([(103.0, 0.025), (107.0, 0.025)])           # 10 late samples each
+    n = len(tl["late"])
+    k = np.arange(n)
+    iterations = np.where(k % 3 == 0, 3, 2)
+    per_iteration = np.full(n, 40.0)
+    late = np.flatnonzero(tl["late"])
+    around = np.unique(np.clip(np.concatenate([late + d for d in range(-2, 3)]), 0, n - 1))
+    per_iteration[around] = 80.0
+    fallback = np.zeros(n, bool)
+    fallback[::50] = True
+    solve = per_iteration * iterations
+    solve[fallback] = 5000.0                                   # the QP's time: not an iteration's
+    solve[7] = 0.0                                             # a safe hold: no solve
+    w = timeline.work_rate_around_late(tl, k, solve, iterations, fallback)
+    assert w["on_time_us"] == 40.0 and w["around_us"] == 80.0 and w["ratio"] == 2.0
+    assert w["around_samples"] == len(around) - fallback[around].sum() == 26       # 2 x 14, 2 fallbacks
+    assert "took 2.00x as long: the machine ran slower" in timeline.work_rate_text(w)
+    same = timeline.work_rate_around_late(tl, k, np.full(n, 90.0), np.full(n, 2), np.zeros(n, bool))
+    assert same["ratio"] == 1.0 and "1.00x: the machine ran as fast" in timeline.work_rate_text(same)
+    assert timeline.work_rate_around_late(synthetic([]), k, solve, iterations, fallback) is None
+
+
 def test_the_densest_window_wraps_around_the_second():
     share, start = timeline.densest_window(np.array([0.98, 0.99, 0.01, 0.5]), 0.05)
     assert share == 0.75 and start == 0.98
