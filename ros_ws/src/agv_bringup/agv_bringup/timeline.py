@@ -104,6 +104,15 @@ def work_rate_around_late(tl: dict, dia_samples, solve_us, iterations, fallback)
             "around_samples": int(around.sum())}
 
 
+def work_rate_of_run(tl: dict, log: dict | None) -> dict | None:
+    """:func:`work_rate_around_late` of a run, from its timeline and its bag's log
+    (agv_bringup.metrics.aligned); None without DIA statuses."""
+    if log is None or not len(log.get("dia_t", ())):
+        return None
+    return work_rate_around_late(tl, (log["dia_t"] / tl["sample_time"]).round().astype(int), log["solve_us"],
+                                 log["iterations"], log["fallback"])
+
+
 SLOWER_MACHINE_RATIO = 1.15  # the same work taking this much longer or more: a slower machine
 
 

@@ -70,6 +70,10 @@ def test_the_dias_time_per_iteration_around_late_samples_says_whether_the_machin
     same = timeline.work_rate_around_late(tl, k, np.full(n, 90.0), np.full(n, 2), np.zeros(n, bool))
     assert same["ratio"] == 1.0 and "1.00x: the machine ran as fast" in timeline.work_rate_text(same)
     assert timeline.work_rate_around_late(synthetic([]), k, solve, iterations, fallback) is None
+    # a run's: the DIA statuses' stamps [s] to the timeline's sample indices
+    log = {"dia_t": k * TS, "solve_us": solve, "iterations": iterations, "fallback": fallback}
+    assert timeline.work_rate_of_run(tl, log) == w
+    assert timeline.work_rate_of_run(tl, None) is None
 
 
 def test_the_densest_window_wraps_around_the_second():
