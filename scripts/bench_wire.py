@@ -6,6 +6,8 @@
 2. Two processes, real DDS: a ping-pong of nav_msgs/Odometry (the state estimate) through typed
    and raw subscriptions; round-trip time and the pinger's CPU per round trip (one delivery and
    one publication).
+3. A log line of a node: rclpy's logger against agv_common.quick_log (the console output goes to
+   /dev/null meanwhile; /rosout is published in both).
 Run: scripts/agv bench wire
 """
 
@@ -117,6 +119,31 @@ def ping_pong(mode: str) -> None:
         peer.wait(timeout=10)
 
 
+def log_lines(n: int = 2000) -> None:
+    import os
+
+    import rclpy
+
+    from agv_common.quick_log import QuickLoggingNode
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = QuickLoggingNode("bench_log_line", context=ctx)
+    quick, plain = node.get_logger(), node._logger
+    text = "no answer from drive_1L, drive_1R at t = 7.0150 s: previous value (1022 missing so far)"
+    saved = os.dup(2)
+    with open(os.devnull, "w") as null:
+        os.dup2(null.fileno(), 2)
+        try:
+            rclpy_us = min(timeit.repeat(lambda: plain.warn(text), number=n, repeat=3)) / n * 1e6
+            quick_us = min(timeit.repeat(lambda: quick.warn(text), number=n, repeat=3)) / n * 1e6
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+    print(f"a log line (WARN): rclpy's logger {rclpy_us:.0f} us, agv_common.quick_log {quick_us:.1f} us")
+
+
 def wire_to_typed(codec, msg):
     from rclpy.serialization import deserialize_message
     return deserialize_message(codec.encode(msg), codec.ros_cls)
@@ -126,3 +153,4 @@ if __name__ == "__main__":
     codecs()
     ping_pong("typed")
     ping_pong("raw")
+    log_lines()

@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import json
 
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from agv_common import qos, topics, wire
 from agv_common.node import Diagnostics, ParamSpec, Throttle, declare_params, run_node
+from agv_common.quick_log import QuickLoggingNode
 from agv_common.stamps import StampWindow
 from agv_vehicle import load_vehicle_params
 
@@ -100,7 +100,7 @@ class TopicStats:
         return int(round((self.last - self.first) / self.period_ns)) + 1
 
 
-class RecorderNode(Node):
+class RecorderNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("recorder_node", **kwargs)
         p = declare_params(self, PARAMS)

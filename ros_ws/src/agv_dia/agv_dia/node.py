@@ -16,7 +16,6 @@ import time
 
 import numpy as np
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from agv_common import qos, topics, wire
@@ -24,6 +23,7 @@ from agv_common.conversions import MessageError, finite_array, odometry_to_array
 from agv_common.deadline import LateSampleShedder
 from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, LiveParameters, ParamSpec,
                              declare_params, run_node)
+from agv_common.quick_log import QuickLoggingNode
 from agv_common.sync import StampedScales, StampSynchronizer
 from agv_msgs.msg import DiaStatus, FrictionEstimate, ReferenceState, WheelReferences
 from agv_vehicle import FRICTION_SCALE_BOUNDS, PlausibilityLimits, VehicleModel, load_vehicle_params, wheel_friction
@@ -87,7 +87,7 @@ PARAMS = (
 )
 
 
-class DiaNode(Node):
+class DiaNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("dia_node", **kwargs)
         p = declare_params(self, PARAMS)

@@ -19,13 +19,13 @@ import math
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays, planar_pose_of
 from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, LiveParameters, ParamSpec,
                              declare_params, run_node)
+from agv_common.quick_log import QuickLoggingNode
 from agv_common.sync import StampSynchronizer
 from agv_msgs.msg import FrictionEstimate
 from agv_vehicle import PlausibilityLimits, VehicleModel, load_vehicle_params
@@ -65,7 +65,7 @@ PARAMS = (
 )
 
 
-class EstimatorNode(Node):
+class EstimatorNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("estimator_node", **kwargs)
         p = declare_params(self, PARAMS)

@@ -13,10 +13,10 @@ from dataclasses import replace
 
 from geometry_msgs.msg import PoseWithCovarianceStamped  # noqa: F401  (message types load with rclpy)
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 
 from agv_common import qos, topics, wire
 from agv_common.node import Diagnostics, ParamSpec, declare_params, run_node
+from agv_common.quick_log import QuickLoggingNode
 from agv_msgs.msg import PlantState as PlantStateMsg
 from agv_plant_sim.node import PARAMS as SIM_PARAMS
 from agv_plant_sim.plant import floor_patches_from
@@ -58,7 +58,7 @@ def parse_faults(entries) -> list:
     return sorted(out)
 
 
-class VehicleEmulatorNode(Node):
+class VehicleEmulatorNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("vehicle_emulator", **kwargs)
         p = declare_params(self, PARAMS)

@@ -14,7 +14,6 @@ import time
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
@@ -23,6 +22,7 @@ from agv_common import qos, topics, wire
 from agv_common.node import (READER_DEPTH, Diagnostics, ParamSpec, Throttle, declare_params,
                              run_node)
 from agv_common.latency import SampleTimeline
+from agv_common.quick_log import QuickLoggingNode
 from agv_common.wheels import JOINT_NAMES
 from agv_msgs.msg import ActuatorCommand
 from agv_plant_sim.realtime import RealtimeGrid
@@ -73,7 +73,7 @@ PARAMS = (
 )
 
 
-class HwBridgeNode(Node):
+class HwBridgeNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("hw_bridge_node", **kwargs)
         p = declare_params(self, PARAMS)

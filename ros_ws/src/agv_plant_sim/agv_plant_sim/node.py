@@ -18,7 +18,6 @@ import time
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu, JointState
 from std_srvs.srv import Trigger
@@ -27,6 +26,7 @@ from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array
 from agv_common.latency import LatencyRecorder, SampleTimeline
 from agv_common.pacing import RecorderPacer
+from agv_common.quick_log import QuickLoggingNode
 from agv_common.wheels import JOINT_NAMES
 from agv_common.node import (READER_DEPTH, Diagnostics, LiveParameters, ParamSpec, Throttle,
                              declare_params, run_node)
@@ -88,7 +88,7 @@ PARAMS = (
 )
 
 
-class PlantSimNode(Node):
+class PlantSimNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("plant_sim_node", **kwargs)
         p = declare_params(self, PARAMS)

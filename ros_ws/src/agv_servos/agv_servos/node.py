@@ -14,11 +14,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import MessageError, finite_array, joint_state_to_arrays
+from agv_common.quick_log import QuickLoggingNode
 from agv_common.sync import StampSynchronizer
 from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, LiveParameters, ParamSpec,
                              declare_params, run_node)
@@ -49,7 +49,7 @@ PARAMS = (
 )
 
 
-class ServoNode(Node):
+class ServoNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("servo_node", **kwargs)
         p = declare_params(self, PARAMS)

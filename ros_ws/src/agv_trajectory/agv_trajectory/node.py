@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from agv_common import qos, topics, wire
@@ -24,6 +23,7 @@ from agv_common.node import (READER_DEPTH, Diagnostics, InputGuard, ParamSpec, d
 from agv_msgs.msg import FrictionEstimate, ReferenceState
 from agv_msgs.srv import StartManoeuvre
 
+from agv_common.quick_log import QuickLoggingNode
 from agv_common.sync import StampedScales
 from agv_vehicle import FRICTION_SCALE_BOUNDS, VehicleModel, load_vehicle_params
 from agv_vehicle.envelope import ForceEnvelope
@@ -84,7 +84,7 @@ def build_trajectory(p: dict, dt: float, manoeuvre: str | None = None, csv_path:
     return generate(name, dt, **options).shifted(p["initial_pose"])
 
 
-class TrajectoryNode(Node):
+class TrajectoryNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("trajectory_node", **kwargs)
         self.p = declare_params(self, PARAMS)

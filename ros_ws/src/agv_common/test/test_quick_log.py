@@ -1,0 +1,84 @@
+"""QuickLogger: the stack's nodes say their lines through rcutils with the caller taken from the
+calling frame (rclpy's own lookup cost 330-440 us a line here), the same name, severity, function,
+file and line as rclpy's logger would give; rclpy's filters still key by the real call site."""
+
+import inspect
+
+import pytest
+
+
+@pytest.fixture
+def said(monkeypatch):
+    """(a QuickLoggingNode's logger, the lines that reached rcutils by either path)."""
+    import rclpy
+    from rclpy.impl import rcutils_logger
+    from rclpy.logging import LoggingSeverity
+
+    from agv_common import quick_log
+    lines = []
+
+    def record(severity, name, message, function, file_path, line):
+        lines.append((int(severity), name, message, function, file_path, line))
+    monkeypatch.setattr(quick_log, "rcutils_log", record)
+    monkeypatch.setattr(rcutils_logger._rclpy, "rclpy_logging_rcutils_log", record)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    try:
+        node = quick_log.QuickLoggingNode("quick_log_probe", context=ctx)
+        node.get_logger().set_level(LoggingSeverity.INFO)     # rcutils keeps a level by name, across tests
+        yield node, lines
+        node.get_logger().set_level(LoggingSeverity.INFO)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+def line_before() -> int:
+    """The line before the caller's."""
+    return inspect.currentframe().f_back.f_lineno - 1
+
+
+def test_a_line_reaches_rcutils_with_its_callers_place(said):
+    from rclpy.logging import LoggingSeverity
+    node, lines = said
+    log = node.get_logger()
+    assert node.get_logger() is log                    # one wrapper per node
+    log.warn("no answer from drive_1L")
+    warned = line_before()
+    log.error("latched")
+    errored = line_before()
+    function = "test_a_line_reaches_rcutils_with_its_callers_place"
+    assert lines == [(int(LoggingSeverity.WARN), "quick_log_probe", "no answer from drive_1L", function, __file__, warned),
+                     (int(LoggingSeverity.ERROR), "quick_log_probe", "latched", function, __file__, errored)]
+    node._logger.info("from rclpy's logger")           # rclpy's own lookup gives the same place
+    assert lines[-1][3:] == (function, __file__, line_before())
+
+
+def test_below_the_loggers_level_nothing_is_said(said):
+    from rclpy.logging import LoggingSeverity
+    node, lines = said
+    log = node.get_logger()
+    log.set_level(LoggingSeverity.WARN)               # the wrapped logger's own methods pass through
+    assert log.info("quiet") is False and log.debug("quieter") is False
+    assert log.warning("heard") is True and log.fatal("heard too") is True
+    assert [m for _, _, m, *_ in lines] == ["heard", "heard too"]
+
+
+def test_rclpys_filters_key_by_the_real_call_site(said):
+    node, lines = said
+    log = node.get_logger()
+    for _ in range(5):
+        log.info("once here", once=True)
+    for _ in range(5):
+        log.warn("skip the first here", skip_first=True)  # other filters at another place: no clash
+    assert [m for _, _, m, *_ in lines] == ["once here"] + ["skip the first here"] * 4
+    assert {f for _, _, _, f, *_ in lines} == {"test_rclpys_filters_key_by_the_real_call_site"}
+
+
+def test_a_child_logger_is_quick_too(said):
+    from agv_common.quick_log import QuickLogger
+    node, lines = said
+    child = node.get_logger().get_child("cycle")
+    assert isinstance(child, QuickLogger)
+    child.info("from the child")
+    assert lines[-1][1] == "quick_log_probe.cycle" and lines[-1][2] == "from the child"
