@@ -82,3 +82,18 @@ def test_a_child_logger_is_quick_too(said):
     assert isinstance(child, QuickLogger)
     child.info("from the child")
     assert lines[-1][1] == "quick_log_probe.cycle" and lines[-1][2] == "from the child"
+
+
+def test_every_node_class_of_the_workspace_logs_quickly():
+    """Every node class in the workspace's packages derives from QuickLoggingNode, a new one too
+    (the runner's monitor and the tools make plain nodes with rclpy.create_node: not on the loop)."""
+    import pathlib
+    import re
+    src = pathlib.Path(__file__).resolve().parents[2]
+    bases = {}
+    for path in src.glob("*/*/*.py"):
+        for name, base in re.findall(r"^class (\w+)\(((?:rclpy\.node\.)?\w*Node)\):", path.read_text(), re.M):
+            bases[f"{path.parent.name}.{name}"] = base
+    assert {"agv_dia.DiaNode", "agv_hw_bridge.HwBridgeNode", "agv_bringup.RecorderNode"} <= set(bases), bases
+    plain = {name: base for name, base in bases.items() if base != "QuickLoggingNode" and name != "agv_common.QuickLoggingNode"}
+    assert not plain, plain
