@@ -58,8 +58,7 @@ class QuickLogger:
     def warning(self, message, **kwargs) -> bool:
         return self._say(message, LoggingSeverity.WARN, kwargs)
 
-    def warn(self, message, **kwargs) -> bool:
-        return self._say(message, LoggingSeverity.WARN, kwargs)
+    warn = warning
 
     def error(self, message, **kwargs) -> bool:
         return self._say(message, LoggingSeverity.ERROR, kwargs)
