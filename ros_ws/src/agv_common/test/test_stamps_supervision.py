@@ -285,6 +285,26 @@ def _shm_segments() -> set:
     return {f for f in os.listdir(SHM) if f.startswith("fastrtps_")}
 
 
+def _in_use(names: set) -> set:
+    """Those of the /dev/shm ``names`` that a live process maps or holds open: not left behind (the
+    test process's own DDS participants may make a segment while the probe runs; seen once, on a
+    slow host: fastrtps_port7001)."""
+    paths = {os.path.join(SHM, n): n for n in names}
+    used = set()
+    for pid in (p for p in os.listdir("/proc") if p.isdigit()):
+        try:
+            with open(f"/proc/{pid}/maps") as maps:
+                used.update(paths[line.split(None, 5)[5].strip()] for line in maps
+                            if line.count(" ") >= 5 and line.split(None, 5)[-1].strip() in paths)
+            for fd in os.listdir(f"/proc/{pid}/fd"):
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if target in paths:
+                    used.add(paths[target])
+        except (OSError, IndexError):
+            continue                               # gone meanwhile, or not ours to read
+    return used
+
+
 @pytest.mark.skipif(not os.path.isdir(SHM), reason="no /dev/shm on this machine")
 @pytest.mark.skipif(os.environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") != "rmw_fastrtps_cpp",
                     reason="the shared-memory segments checked are Fast DDS's")
@@ -322,4 +342,5 @@ def test_a_supervised_node_process_leaves_no_shared_memory_behind():
             node.kill()
             node.wait()
     left = made & _shm_segments()
+    left -= _in_use(left)                 # the probe is gone: a segment still in use is another's
     assert not left, f"left in {SHM}: {sorted(left)}"

@@ -65,6 +65,7 @@ class Rig:
         self.monitor = {b: open_bus(interface, c) for b, c in channels.items()}
         self.seen = []
         self.frames = []                   # the ids of every frame the monitor saw (cleared by the tests)
+        self.bus_frames = {b: [] for b in channels}   # the same per bus, in the bus's order
         self.bridge.rpdo_log = []
         self.emulator.start()
         self.bridge.connect()
@@ -80,6 +81,7 @@ class Rig:
         for bus, m in self.monitor.items():
             while (msg := m.recv(timeout=0.0)) is not None:
                 self.frames.append(msg.arbitration_id)
+                self.bus_frames[bus].append(msg.arbitration_id)
                 if 0x201 <= msg.arbitration_id <= 0x27F:
                     cw = int.from_bytes(msg.data[0:2], "little")
                     tq = int.from_bytes(msg.data[2:4], "little", signed=True)
@@ -729,12 +731,26 @@ def test_the_statusword_comes_on_every_fourth_sync_and_its_absence_between_is_no
     for bus in CONFIG.buses:
         assert [lk.tpdo_every for lk in rig.bridge.links if lk.cfg.bus == bus] == \
             [{1: (1, 1), 2: (4, start)} for start in (1, 2, 3, 4)]
-    seen = []
+    for frames in rig.bus_frames.values():
+        frames.clear()
+    k0 = rig.bridge.k + 1
     for _ in range(24):
-        rig.frames.clear()
         rig.step(drive=np.full(4, 1.0))
-        counter = rig.bridge.k % 240 + 1
-        frames = rig.frames
+    time.sleep(0.05)                       # the last sample's heartbeats, sent after its TPDOs
+    rig.watch()
+    # A sample's frames: those after its SYNC on each bus, up to that bus's next SYNC (a heartbeat
+    # the monitor read only after the bridge had its answers still counts for its own sample).
+    samples = [[] for _ in range(24)]
+    for frames in rig.bus_frames.values():
+        k = -1
+        for f in frames:
+            if f == CONFIG.sync_cob_id:
+                k += 1
+            elif 0 <= k < 24:
+                samples[k].append(f)
+    seen = []
+    for i, frames in enumerate(samples):
+        counter = (k0 + i) % 240 + 1
         seen.append((counter, [f for f in frames if 0x181 <= f <= 0x1FF], [f - 0x280 for f in frames if 0x281 <= f <= 0x2FF],
                      [f - 0x700 for f in frames if 0x701 <= f <= 0x77F and f != 0x700 + CONFIG.master_heartbeat.node_id]))
     assert len(seen[0][3]) == len(CONFIG.drives)          # the first sample: every drive's heartbeat
