@@ -134,8 +134,8 @@ def log_lines(n: int = 2000) -> None:
     with open(os.devnull, "w") as null:
         os.dup2(null.fileno(), 2)
         try:
-            rclpy_us = min(timeit.repeat(lambda: plain.warn(text), number=n, repeat=3)) / n * 1e6
-            quick_us = min(timeit.repeat(lambda: quick.warn(text), number=n, repeat=3)) / n * 1e6
+            rclpy_us = per_call_us(lambda: plain.warn(text), n)
+            quick_us = per_call_us(lambda: quick.warn(text), n)
         finally:
             os.dup2(saved, 2)
             os.close(saved)

@@ -88,10 +88,8 @@ def work_rate_around_late(tl: dict, dia_samples, solve_us, iterations, fallback)
     late = tl["late"] | (np.isfinite(tl["sent_s"]) & np.isnan(tl["answered_s"]))
     if not late.any():
         return None
-    near = np.zeros(len(late), bool)
-    for shift in range(-NEAR_LATE_SAMPLES, NEAR_LATE_SAMPLES + 1):
-        lo, hi = max(0, shift), len(late) + min(0, shift)
-        near[lo:hi] |= late[lo - shift:hi - shift]
+    reach = np.convolve(late, np.ones(2 * NEAR_LATE_SAMPLES + 1))      # "full": NEAR_LATE_SAMPLES more each side
+    near = reach[NEAR_LATE_SAMPLES:NEAR_LATE_SAMPLES + len(late)] > 0
     k = np.asarray(dia_samples, int)
     solve_us, iterations = np.asarray(solve_us, float), np.asarray(iterations, float)
     use = (k >= 0) & (k < len(late)) & (solve_us > 0) & (iterations > 0) & ~np.asarray(fallback, bool)

@@ -167,14 +167,12 @@ class Diagnostics:
 
     HEARTBEAT_S = 0.25
 
-    def __init__(self, node, name: str, period_s: float = 1.0, heartbeat_s: float | None = HEARTBEAT_S,
-                 phase_s: float | None = None):
+    def __init__(self, node, name: str, period_s: float = 1.0, heartbeat_s: float | None = HEARTBEAT_S):
         self._node = node
         self._name = name
         self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
         self._period_ns = int(period_s * 1e9)
-        phase = diagnostics_phase_s(name, period_s) if phase_s is None else phase_s
-        self._phase_ns = int(round(phase * 1e9)) % self._period_ns
+        self._phase_ns = int(round(diagnostics_phase_s(name, period_s) * 1e9)) % self._period_ns
         self._next_ns = None                    # when the next rate-limited status is due (None: at once)
         self._last_any_ns = None
         self.level = DiagnosticStatus.OK

@@ -74,7 +74,7 @@ class QuickLoggingNode(Node):
     """An rclpy Node whose ``get_logger()`` is a :class:`QuickLogger` (the stack's nodes)."""
 
     def get_logger(self):
-        quick = self.__dict__.get("_quick_logger")
-        if quick is None or quick._logger is not self._logger:
-            quick = self.__dict__["_quick_logger"] = QuickLogger(self._logger)
+        quick = getattr(self, "_quick_logger", None)
+        if quick is None:
+            quick = self._quick_logger = QuickLogger(self._logger)
         return quick
