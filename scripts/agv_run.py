@@ -203,9 +203,12 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
                  ("time lost to the governor", f"{figures.get('reference_lag_s', 0.0):.2f} s"),
                  ("peak |kappa| (tyre peak)", f"{figures.get('max_kappa', 0):.4f} ({figures.get('kappa_peak', 0.06):.2f})"),
                  ("peak |alpha| (tyre peak)", f"{figures.get('max_alpha_deg', 0):.2f} deg ({figures.get('alpha_peak_deg', 7):.1f} deg)"),
-                 ("DIA model error p1/p2/yaw", " / ".join(f"{v:.2f}" for v in figures.get("dia_model_error_pct", [])) + " % of the reference"),
-                 ("  ... where U is not saturated", " / ".join(f"{v:.2f}" for v in figures.get("dia_model_error_pct_unsaturated", []))
-                  + f" % ({figures.get('dia_saturated_pct', 0):.1f} % of samples saturated)"),
+                 ("DIA model error p1/p2/yaw", metrics.model_error_text(figures.get("dia_model_error_max", []),
+                                                                      figures.get("dia_model_error_pct", []))),
+                 ("  ... where U is not saturated",
+                  metrics.model_error_text(figures.get("dia_model_error_max_unsaturated", []),
+                                           figures.get("dia_model_error_pct_unsaturated", []))
+                  + f" ({figures.get('dia_saturated_pct', 0):.1f} % of samples saturated)"),
                  ("DIA solve time p50 / p99", f"{figures.get('dia_solve_us_p50', 0):.0f} / {figures.get('dia_solve_us_p99', 0):.0f} us"),
                  ("estimator RMS position error", f"{100 * figures.get('estimate_rms_position_error_m', 0):.2f} cm"),
                  ("recorded messages (missing)", f"{received} ({missing}"

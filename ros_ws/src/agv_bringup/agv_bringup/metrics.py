@@ -146,6 +146,29 @@ def allocation_error_in(log: dict, t0: float, t1: float) -> list:
     return [float(100 * e[0] / translation), float(100 * e[1] / translation), float(100 * e[2] / yaw)]
 
 
+# Below this peak of an axis's acceleration reference (m/s^2, rad/s^2) the axis had nothing to
+# follow, and its model error is not given as a share of the reference: a run stopped in the J-turn's
+# straight start had p2 and yaw references of 0, and a floor of 1e-9 made that 7.7e10 %.
+REFERENCE_PEAK_FLOOR = 0.01
+
+
+def model_error_of(model_error, reference_peak) -> tuple:
+    """(max |model error| per axis, the same in % of the axis's reference peak): NaN for an axis
+    whose reference peak is below REFERENCE_PEAK_FLOOR."""
+    worst = np.abs(np.asarray(model_error, float)).max(axis=0)
+    peak = np.asarray(reference_peak, float)
+    pct = np.where(peak >= REFERENCE_PEAK_FLOOR, 100 * worst / np.maximum(peak, REFERENCE_PEAK_FLOOR), np.nan)
+    return [float(v) for v in worst], [float(v) for v in pct]
+
+
+def model_error_text(worst, pct) -> str:
+    """'1.13 / 0.20 / 2.86 % of the reference', an axis without a reference as its absolute error."""
+    units = ("m/s^2", "m/s^2", "rad/s^2")
+    parts = [f"{p:.2f} %" if math.isfinite(p) else f"{w:.3g} {u} (no reference)"
+             for w, p, u in zip(worst, pct, units)]
+    return " / ".join(parts) + " of the reference"
+
+
 def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict:
     """Tracking, side slip, slips, DIA model error and solve time of a run."""
     pos = np.hypot(*(log["ref_pose"][:, :2] - log["truth_pose"][:, :2]).T)
@@ -169,13 +192,13 @@ def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict
         out["max_alpha_deg"] = float(np.degrees(np.arctan(np.abs(log["alpha"]).max())))
         out["kappa_peak"], out["alpha_peak_deg"] = mu_peak_slip[0], math.degrees(math.atan(mu_peak_slip[1]))
     if len(log.get("model_error", [])):
-        ref = np.maximum(np.abs(log["accel_reference"]).max(axis=0), 1e-9)
-        out["dia_model_error_pct"] = [float(v) for v in 100 * np.abs(log["model_error"]).max(axis=0) / ref]
+        peak = np.abs(log["accel_reference"]).max(axis=0)
+        out["dia_model_error_max"], out["dia_model_error_pct"] = model_error_of(log["model_error"], peak)
         if "saturated" in log and (~log["saturated"]).any():
             # Where the command was within the achievable range: the allocation's own error.
             free = ~log["saturated"]
-            out["dia_model_error_pct_unsaturated"] = [
-                float(v) for v in 100 * np.abs(log["model_error"][free]).max(axis=0) / ref]
+            out["dia_model_error_max_unsaturated"], out["dia_model_error_pct_unsaturated"] = \
+                model_error_of(log["model_error"][free], peak)
             out["dia_saturated_pct"] = float(100 * np.mean(log["saturated"]))
         # the samples the DIA solved: a safe hold or a latched stop is answered without a solve
         unsolved = np.zeros(len(log["solve_us"]), bool)
