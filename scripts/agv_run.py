@@ -246,7 +246,7 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
                              "(the drives' answers, then the control chain)"))
             if f["late"]:
                 rows.append(("late episodes", f"{timeline.episodes_text(f)} (RT budget {timeline.rt_throttle_budget()})"))
-            work = timeline.work_rate_of_run(tl, log) if f["late"] else None
+            work = timeline.work_rate_of_run(tl, log)     # None without late or unanswered samples
             if work is not None:
                 rows.append(("DIA time per Newton iteration", timeline.work_rate_text(work)))
             rows.append(("per-sample timing", str(timing)))

@@ -92,7 +92,8 @@ def one_run(tmp: Path, k: int, **options) -> dict:
     log = metrics.aligned(metrics.series_from_bag(result["bag"]))
     figures = metrics.summary(log)
     timing = Path(result["run_dir"]) / TIMING_LOG
-    work = timeline.work_rate_of_run(load_timeline(timing), log) if timing.exists() else None
+    tl = load_timeline(timing) if timing.exists() else None
+    work = timeline.work_rate_of_run(tl, log) if tl is not None else None
     # the simulator's command latency, or the bridge's SYNC to command (it keeps no maximum)
     p50 = c.get("command_latency_p50_us", c.get("sync_to_command_p50_us", -1))
     p99 = c.get("command_latency_p99_us", c.get("sync_to_command_p99_us", -1))
@@ -100,14 +101,14 @@ def one_run(tmp: Path, k: int, **options) -> dict:
                 dia_p99=figures.get("dia_solve_us_p99", float("nan")),
                 position=figures["max_position_error_m"], steal=100.0 * result["steal"], machine=probes.summary(),
                 holds=sum(result["safe_holds"].values()), speed=(before, after), latched=result["latched_stop"],
-                timing=timing if timing.exists() else None, work=work)
+                timeline=tl, work=work)
 
 
-def episodes_line(timing) -> str:
-    """The late episodes of a run's per-sample timing, as one line."""
-    if timing is None:
+def episodes_line(tl) -> str:
+    """The late episodes of a run's per-sample timeline, as one line."""
+    if tl is None:
         return "no per-sample timing"
-    return "late episodes: " + timeline.episodes_text(timeline.figures(load_timeline(timing)))
+    return "late episodes: " + timeline.episodes_text(timeline.figures(tl))
 
 
 def main() -> int:
@@ -149,11 +150,11 @@ def main() -> int:
                     print(f"    {r['latched']}", flush=True)
                 print(f"    the machine's own wake-ups meanwhile: {r['machine']}; its speed (a fixed loop) "
                       f"{r['speed'][0]:.2f} s before, {r['speed'][1]:.2f} s after", flush=True)
-                print(f"    {episodes_line(r['timing'])}", flush=True)
+                print(f"    {episodes_line(r['timeline'])}", flush=True)
                 if r["work"] is not None:
                     print(f"    DIA time per Newton iteration: {timeline.work_rate_text(r['work'])}", flush=True)
-                if plots is not None and r["timing"] is not None:
-                    png = timeline.plot(r["timing"], plots / f"run{k:02d}_timing.png",
+                if plots is not None and r["timeline"] is not None:
+                    png = timeline.plot(r["timeline"], plots / f"run{k:02d}_timing.png",
                                         title=f"{name}, run {attempt}: {r['off_pct']:.2f} % late, missing or skipped")
                     print(f"    timing plot {png}", flush=True)
     print("summary:")

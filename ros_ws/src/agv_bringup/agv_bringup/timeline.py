@@ -146,14 +146,15 @@ def densest_window(phases: np.ndarray, width: float) -> tuple[float, float]:
     return float(counts[best]) / n, float(p[best])
 
 
-def plot(path, out_png, title: str = "") -> Path:
+def plot(timing, out_png, title: str = "") -> Path:
     """Latency per sample against the run's wall time (the one-sample deadline drawn, the late
-    samples marked), late samples per 0.1 s, and the late samples by phase within the second."""
+    samples marked), late samples per 0.1 s, and the late samples by phase within the second.
+    ``timing``: the run's timing file, or its timeline as load_timeline gave it."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    tl = load_timeline(path)
+    tl = timing if isinstance(timing, dict) else load_timeline(timing)
     f = figures(tl)
     ts = tl["sample_time"]
     wall, lat, late = tl["wall_s"], 1e3 * tl["latency_s"], tl["late"]

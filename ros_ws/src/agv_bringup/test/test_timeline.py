@@ -93,6 +93,9 @@ def test_the_plot_is_written(tmp_path):
     tl.save(tmp_path / "t.npz")
     png = timeline.plot(tmp_path / "t.npz", tmp_path / "plots" / "timing.png")
     assert png.exists() and png.stat().st_size > 10_000
+    from agv_common.latency import load_timeline       # a timeline loaded once (bench realtime) plots alike
+    again = timeline.plot(load_timeline(tmp_path / "t.npz"), tmp_path / "plots" / "again.png")
+    assert again.stat().st_size > 10_000
 
 
 def test_skipped_slots_are_not_samples_nor_unanswered():
