@@ -40,6 +40,7 @@ from agv_common.latency import LatencyRecorder, SampleTimeline
 
 from . import cia402
 from .buses import BusReader
+from .can_peer import talking_to
 from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig, tpdo_due
 from .pdo_codec import PdoCodec, PdoCodecError
 
@@ -269,7 +270,8 @@ class HardwareBridge:
 
     def _sdo(self, link: DriveLink, what: str, action):
         try:
-            return action()
+            with talking_to(self.where(link)):         # canopen's own lines about it name the drive
+                return action()
         except canopen.SdoCommunicationError as exc:
             raise BringUpError(f"{self.where(link)} does not answer SDO ({what}): {exc}") from exc
         except canopen.SdoAbortedError as exc:

@@ -7,13 +7,17 @@ a bridge that waits for a vehicle still booting asks twice a second, and its log
 in 30 s around its own 6 throttled "waiting for the vehicle" lines. A library's message comes at
 most once per ``period_s`` per message template, and the next one that is let through says how
 many were held back. The bridge's cores log only what they throttle themselves, once per event (a
-latched stop, its release), and none of it is held back."""
+latched stop, its release), and none of it is held back. A library line logged while a core talks
+to a named node (agv_hw_bridge.can_peer.talking_to) names that node, and each node's lines are
+throttled apart: one silent drive does not hide another."""
 
 from __future__ import annotations
 
 import logging
 
 from agv_common.node import Throttle
+
+from .can_peer import current_peer
 
 LIBRARIES = ("canopen", "can")      # loggers of the field's CAN libraries
 OWN = ("agv_hw_bridge",)            # the bridge's and the emulator's cores
@@ -31,7 +35,8 @@ class RosLogHandler(logging.Handler):
         self.held_back: dict = {}
 
     def emit(self, record: logging.LogRecord) -> None:
-        key = (record.name, str(record.msg))
+        peer = current_peer()
+        key = (record.name, str(record.msg), peer)
         if self.throttle is not None and not self.throttle.due(key):
             self.held_back[key] = self.held_back.get(key, 0) + 1
             return
@@ -39,6 +44,8 @@ class RosLogHandler(logging.Handler):
             text = f"{record.name}: {record.getMessage()}"
         except Exception:                       # a library's bad format arguments: say it as it is
             text = f"{record.name}: {record.msg} {record.args}"
+        if peer is not None and not record.name.startswith(OWN):
+            text += f" (talking to {peer})"
         held = self.held_back.pop(key, 0)
         if held:
             text += f" ({held} more like it held back since the last)"

@@ -144,12 +144,26 @@ def test_bring_up_enables_every_drive_in_cyclic_synchronous_torque(rig):
 
 
 def test_a_drive_that_is_not_on_the_bus_is_named():
+    """In the error, and in canopen's own lines about the SDO it gave up on (which name no node)."""
+    from agv_hw_bridge.ros_logging import route_to_ros, unroute
+
+    class Lines:
+        def __init__(self):
+            self.said = []
+        debug = info = warning = error = lambda self, text: self.said.append(text)
+
+    lines = Lines()
+    pairs = route_to_ros(lines, library_period_s=0.0)
     r = Rig(skip_drive="steer_2L")
     try:
         with pytest.raises(BringUpError, match=r"steer_2L \(node 7 on bus steer\) does not answer SDO"):
             r.bridge.bring_up()
     finally:
         r.close()
+        unroute(pairs)
+    sdo = [text for text in lines.said if text.startswith("canopen.sdo.client")]     # (the emulator is the server)
+    assert sdo and all(text.endswith("(talking to steer_2L (node 7 on bus steer))") for text in sdo), sdo
+    assert any("Transfer aborted by client with code 0x05040000" in text for text in sdo)
 
 
 @pytest.mark.parametrize("index, value, message", [

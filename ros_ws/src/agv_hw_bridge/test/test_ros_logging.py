@@ -4,6 +4,7 @@ for the period and counted in the next line let through; the bridge's own lines 
 import logging
 import time
 
+from agv_hw_bridge.can_peer import current_peer, talking_to
 from agv_hw_bridge.ros_logging import RosLogHandler, route_to_ros, unroute
 
 
@@ -67,3 +68,27 @@ def test_a_bad_format_from_a_library_is_said_not_raised():
     record = logging.LogRecord("can", logging.WARNING, __file__, 1, "bus %s %d", ("x",), None)
     handler.emit(record)
     assert ros.lines and ros.lines[0][1].startswith("can: bus %s %d")
+
+
+def test_a_library_line_names_the_node_it_was_about_and_each_node_is_throttled_apart():
+    ros = FakeRosLogger()
+    pairs = route_to_ros(ros, library_period_s=10.0)
+    sdo, core = logging.getLogger("canopen.sdo.client"), logging.getLogger("agv_hw_bridge")
+    try:
+        with talking_to("drive_2R (node 4 on bus traction)"):
+            sdo.error("Transfer aborted by client with code 0x%08X", 0x05040000)
+            sdo.error("Transfer aborted by client with code 0x%08X", 0x05040000)     # held back
+            with talking_to("steer_1L (node 5 on bus steer)"):
+                assert current_peer() == "steer_1L (node 5 on bus steer)"
+                sdo.error("Transfer aborted by client with code 0x%08X", 0x05040000)  # another drive: said
+            core.error("latched stop: %s", "drive_2R in FAULT")      # the bridge's own lines name it themselves
+        sdo.error("Transfer aborted by client with code 0x%08X", 0x05040000)          # about no node: said
+        assert current_peer() is None
+    finally:
+        unroute(pairs)
+    assert [text for _, text in ros.lines] == [
+        "canopen.sdo.client: Transfer aborted by client with code 0x05040000 "
+        "(talking to drive_2R (node 4 on bus traction))",
+        "canopen.sdo.client: Transfer aborted by client with code 0x05040000 (talking to steer_1L (node 5 on bus steer))",
+        "agv_hw_bridge: latched stop: drive_2R in FAULT",
+        "canopen.sdo.client: Transfer aborted by client with code 0x05040000"]
