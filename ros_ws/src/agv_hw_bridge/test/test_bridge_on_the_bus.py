@@ -87,6 +87,14 @@ class Rig:
                     tq = int.from_bytes(msg.data[2:4], "little", signed=True)
                     self.seen.append((bus, msg.arbitration_id - 0x200, cw, tq))
 
+    def settle(self) -> None:
+        """Wait until the emulator has answered the sample in full: its heartbeats go out after the
+        TPDOs the bridge waits for, and a host that holds the emulator's thread in between (seen in
+        CI on a slow host: a bus's four heartbeats of a sample after its next SYNC) moves them into
+        the next sample on the wire."""
+        with self.emulator.lock:
+            pass
+
     def drain_rpdos(self) -> list:
         """(bus, node id, controlword, target torque) of every RPDO the monitor saw since last time."""
         self.watch()
@@ -750,7 +758,8 @@ def test_the_statusword_comes_on_every_fourth_sync_and_its_absence_between_is_no
     k0 = rig.bridge.k + 1
     for _ in range(24):
         rig.step(drive=np.full(4, 1.0))
-    time.sleep(0.05)                       # the last sample's heartbeats, sent after its TPDOs
+        rig.settle()                       # each sample's heartbeats out before the next SYNC
+    time.sleep(0.05)                       # and on the monitor's socket
     rig.watch()
     # A sample's frames: those after its SYNC on each bus, up to that bus's next SYNC (a heartbeat
     # the monitor read only after the bridge had its answers still counts for its own sample).
