@@ -11,7 +11,7 @@ setup(
         (f"share/{package_name}", ["package.xml"]),
         (f"share/{package_name}/config", ["config/hw_bridge_node.yaml", "config/vehicle_emulator.yaml",
                                           "config/ats_agv_can.yaml", "config/agv_drive.eds",
-                                          "config/agv_sensors.dbc"]),
+                                          "config/agv_sensors.dbc", "config/sign_check.yaml"]),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
@@ -20,5 +20,6 @@ setup(
     description="Bridge to the real ATS/AGV over CANopen (CiA 402 drives, DBC sensors) and its vehicle emulator.",
     license="Apache-2.0",
     entry_points={"console_scripts": ["hw_bridge_node = agv_hw_bridge.node:main",
-                                      "vehicle_emulator = agv_hw_bridge.emulator_node:main"]},
+                                      "vehicle_emulator = agv_hw_bridge.emulator_node:main",
+                                      "sign_check = agv_hw_bridge.sign_check_node:main"]},
 )

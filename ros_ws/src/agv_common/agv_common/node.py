@@ -332,6 +332,13 @@ def spin_until_shutdown(executor, context=None, should_stop: Callable[[], bool] 
             break
 
 
+def done_exit_code(node) -> int | None:
+    """The exit code of a node whose job has ended (its ``done_exit_code``), None for one that works
+    on (every node of the loop)."""
+    code = getattr(node, "done_exit_code", None)
+    return code if isinstance(code, int) and not isinstance(code, bool) else None
+
+
 def run_node(node_factory: Callable[[], Any], args=None) -> int:
     """Standard main() of one node: :func:`run_nodes` with one factory."""
     return run_nodes([node_factory], args)
@@ -342,7 +349,8 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
     reverse order and shut down; returns an exit code (1 when a node failed to start, e.g. a
     parameter outside its range). Started by the graph runner, the process dies with it
     (agv_common.supervision); it leaves within ``supervision.STOP_GRACE_S`` of SIGTERM, cleanly or
-    by the watchdog."""
+    by the watchdog. A node with a job that ends (a tool such as the sign check) sets its
+    ``done_exit_code`` (None while it works): the spin then ends, with that exit code."""
     supervisor = follow_supervisor()
     dump_stacks_on_request()
     stop = StopFlag()
@@ -359,7 +367,8 @@ def run_nodes(node_factories: Sequence[Callable[[], Any]], args=None) -> int:
         frozen, took = freeze_startup_objects()
         from rclpy.logging import get_logger
         get_logger("agv").debug(f"{frozen} objects of the start-up frozen (the collection took {1e3 * took:.0f} ms)")
-        spin_until_shutdown(executor, should_stop=stop)
+        spin_until_shutdown(executor, should_stop=lambda: stop() or any(done_exit_code(n) is not None for n in nodes))
+        code = max((done_exit_code(n) for n in nodes if done_exit_code(n) is not None), default=0)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # a startup failure: say what and exit non-zero, no traceback spam

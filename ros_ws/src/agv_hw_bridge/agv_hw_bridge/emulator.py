@@ -82,6 +82,7 @@ class EmulatorSettings:
     speculative_step: bool = True            # step once the sample's RPDOs are in, not on the SYNC
     free_run_after: float = 0.0              # [s] realtime: no SYNC for this long and the vehicle moves on by the
                                              # wall clock (0: it steps on SYNC only, as lockstep needs)
+    wheels_off_ground: bool = False          # the vehicle on stands, as for its first power-up and sign check
 
 
 class _DriveNode(canopen.LocalNode):
@@ -302,7 +303,8 @@ class VehicleEmulator:
         self.vehicle = vehicle
         self.settings = settings
         self.plant = Plant(vehicle, PlantSettings(integration_step=settings.integration_step, mu_scale=tuple(settings.mu_scale),
-                                                  floor_patches=tuple(settings.floor_patches)))
+                                                  floor_patches=tuple(settings.floor_patches),
+                                                  wheels_off_ground=settings.wheels_off_ground))
         self.plant.reset(settings.initial_pose, settings.initial_velocity)
         self.sensors = Sensors(sensors, vehicle.control.sample_rate)
         self.stop_torque = controlled_stop_motor_torque(vehicle, settings.quick_stop_deceleration)

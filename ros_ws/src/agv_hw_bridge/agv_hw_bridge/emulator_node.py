@@ -41,6 +41,8 @@ PARAMS = tuple(replace(s, live=False) for s in SIM_PARAMS if s.name in _SHARED) 
               "braked by its drives once they stop (0: it steps on SYNC only, as lockstep needs)", "s", 0.0, 1.0),
     ParamSpec("inject", [""], "faults to inject: FAULT[:ARG]@T (see the module doc)"),
     ParamSpec("publish_ground_truth", False, "tests only: publish /agv/sim/ground_truth and /agv/sim/plant_state"),
+    ParamSpec("wheels_off_ground", False, "the vehicle on stands (no wheel load: the wheels turn freely, the body "
+              "stays put), as for a first power-up and its sign check"),
 )
 
 
@@ -72,7 +74,7 @@ class VehicleEmulatorNode(QuickLoggingNode):
                                     floor_patches=floor_patches_from(p["floor_patches"]),
                                     initial_pose=tuple(p["initial_pose"]), initial_velocity=tuple(p["initial_velocity"]),
                                     quick_stop_deceleration=p["quick_stop_deceleration"], seed=p["seed"],
-                                    free_run_after=p["free_run_after"])
+                                    free_run_after=p["free_run_after"], wheels_off_ground=p["wheels_off_ground"])
         self.emulator = VehicleEmulator(vehicle, cfg, open_buses(cfg, p["can_interface"]), settings, sensors)
         self.dt_ns = int(round(vehicle.control.sample_time * 1e9))
         self.loop_qos = qos.for_rate(vehicle.control.sample_rate)

@@ -25,3 +25,4 @@
     free_run_after: 0.0                 # realtime: no SYNC for this long and the vehicle moves on by the wall clock, braked by its drives once they stop (0: it steps on SYNC only, as lockstep needs) [s]
     inject: [""]                        # faults to inject: FAULT[:ARG]@T (see the module doc)
     publish_ground_truth: false         # tests only: publish /agv/sim/ground_truth and /agv/sim/plant_state
+    wheels_off_ground: false            # the vehicle on stands (no wheel load: the wheels turn freely, the body stays put), as for a first power-up and its sign check

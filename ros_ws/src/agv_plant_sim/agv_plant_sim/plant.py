@@ -81,6 +81,8 @@ class PlantSettings:
     rolling_speed_eps: float = 0.5           # [rad/s] smoothing of the rolling-resistance sign
     self_aligning: bool = False              # add the pneumatic-trail aligning moment
     floor_patches: tuple = ()                # FloorPatch, a later one over an earlier one
+    wheels_off_ground: bool = False          # the vehicle on stands (a first power-up): no wheel load, so
+    #                                          no tyre force, no rolling resistance, and the body stays put
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.integration_step) and 1e-6 <= self.integration_step <= 0.01):
@@ -156,9 +158,10 @@ class Plant:
         pv[K.P_DECAY_D] = math.exp(-self.h / d.motor_time_constant)
         pv[K.P_DECAY_S] = math.exp(-self.h / st.motor_time_constant)
         pv[K.P_RR_EPS], pv[K.P_H] = settings.rolling_speed_eps, self.h
-        pv[K.P_FZ_STATIC:K.P_FZ_STATIC + 4] = m.fz_static
-        pv[K.P_DFZ_DAX:K.P_DFZ_DAX + 4] = m.dfz_dax
-        pv[K.P_DFZ_DAY:K.P_DFZ_DAY + 4] = m.dfz_day
+        on_ground = 0.0 if settings.wheels_off_ground else 1.0
+        pv[K.P_FZ_STATIC:K.P_FZ_STATIC + 4] = on_ground * m.fz_static
+        pv[K.P_DFZ_DAX:K.P_DFZ_DAX + 4] = on_ground * m.dfz_dax
+        pv[K.P_DFZ_DAY:K.P_DFZ_DAY + 4] = on_ground * m.dfz_day
         pv[K.P_XW:K.P_XW + 4], pv[K.P_YW:K.P_YW + 4] = m.x_w, m.y_w
         pv[K.P_LT_AX:K.P_LT_AX + 6] = np.concatenate([lt.ax_a.ravel(), lt.ax_b])   # A11 A12 A21 A22 B1 B2
         pv[K.P_LT_AY:K.P_LT_AY + 6] = np.concatenate([lt.ay_a.ravel(), lt.ay_b])
@@ -183,7 +186,7 @@ class Plant:
         v[K.OMEGA] = vwx / self.model.wheel_radius
         self.state = PlantState(v)
         self._out[:] = 0.0
-        self._out[K.OUT_FZ] = self.model.fz_static
+        self._out[K.OUT_FZ] = self._p[K.P_FZ_STATIC:K.P_FZ_STATIC + 4]
 
     @property
     def outputs(self) -> PlantOutputs:

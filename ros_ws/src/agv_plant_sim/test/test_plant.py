@@ -236,3 +236,29 @@ def test_floor_patches_are_validated_with_the_format():
     for bad in ("1,0,0,1=0.5", "0,1,0,1=5", "0,1,0=0.5", "0,1,0,1=x", "0,1,0,1=0.5@3,1"):
         with pytest.raises(ValueError, match="floor patch"):
             FloorPatch.parse(bad)
+
+
+def test_on_stands_a_wheel_spins_up_as_its_own_inertia_says_and_the_body_stays_put(params):
+    """wheels_off_ground (a first power-up, the sign check): no wheel load, so no tyre force and no
+    rolling resistance; a drive torque T at the motor turns the wheel as J w' = i T - B w alone, and
+    a steer torque the steer as Js d'' = i_s T_s - B_s d'."""
+    plant = Plant(params, PlantSettings(wheels_off_ground=True))
+    w, d, st = params.wheel, params.drive, params.steer
+    drive, steer = np.array([4.5, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 0.0, 0.5])
+    n = 80                                         # 0.2 s
+    for _ in range(n):
+        out = plant.step(drive, steer)
+    t = n * plant.dt
+    assert np.all(out.fz == 0.0) and np.all(out.fx == 0.0) and np.all(out.fy == 0.0)
+    assert np.allclose(plant.state.pose, 0.0) and np.allclose(plant.state.body_velocity, 0.0)
+    # first principles, with the motor's first-order lag (time constant tau_m) on the torque:
+    # w(t) = (iT/B) (1 - e^{-t/tau}) convolved with the lag, tau = J/B
+    tau, tau_m = w.inertia / w.viscous_friction, d.motor_time_constant
+    top = d.gear_ratio * drive[0] / w.viscous_friction
+    omega = top * (1 - (tau * math.exp(-t / tau) - tau_m * math.exp(-t / tau_m)) / (tau - tau_m))
+    assert plant.state.omega[0] == pytest.approx(omega, rel=0.01)
+    assert np.allclose(plant.state.omega[1:], 0.0) and np.allclose(plant.state.delta[:3], 0.0)
+    tau_s, tau_sm = st.inertia / st.viscous_friction, st.motor_time_constant
+    rate = st.gear_ratio * steer[3] / st.viscous_friction * (
+        1 - (tau_s * math.exp(-t / tau_s) - tau_sm * math.exp(-t / tau_sm)) / (tau_s - tau_sm))
+    assert plant.state.delta_rate[3] == pytest.approx(rate, rel=0.01)

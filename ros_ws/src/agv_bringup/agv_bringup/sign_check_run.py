@@ -1,0 +1,134 @@
+"""``scripts/agv sign-check``: the bridge and the sign check (agv_hw_bridge.sign_check) started
+together, with the vehicle emulator on stands unless the vehicle is real, supervised as a run's
+nodes are: each dies with this process, SIGINT/SIGTERM stop all of them, and the exit status is the
+check's (0 passed, 1 failed, 128 + the signal when stopped). The check's lines are shown as they
+come; the nodes' logs and parameter files are kept in the run folder."""
+
+from __future__ import annotations
+
+import os
+import random
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from agv_common.paths import node_executable
+from agv_common.supervision import SUPERVISOR_ENV
+
+from .processes import NodeProcesses
+
+CHECK = "sign_check"
+BRIDGE = "hw_bridge_node"
+EMULATOR = "vehicle_emulator"
+SAID = f"[{CHECK}]:"               # the check's own lines in its log (rcutils' console format)
+
+
+@dataclass(frozen=True)
+class SignCheckOptions:
+    emulator: bool = True                  # False: a real vehicle on the buses
+    can_interface: str = "udp_multicast"
+    can_channels: tuple = ()               # "BUS=CHANNEL"; (): a bus pair of the run's own (emulator)
+    bridge_params: str = ""                # the vehicle's CAN configuration ('' = the package's)
+    emulator_params: str | None = None     # the emulated vehicle's (None: the bridge's)
+    mode: str = ""                         # lockstep | realtime; '': lockstep with the emulator, else realtime
+    joints: tuple = ()                     # (): all eight
+    torque_share: float = 0.1
+    run_dir: str = ""
+    timeout: float = 180.0                 # the whole check, from the start of the nodes [s]
+
+
+class SignCheckRun:
+    def __init__(self, opts: SignCheckOptions, root: Path, say=print):
+        self.opts = opts
+        self.say = say
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        self.run_dir = Path(opts.run_dir) if opts.run_dir else root / "runs" / f"{stamp}_sign_check"
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.mode = opts.mode or ("lockstep" if opts.emulator else "realtime")
+        self.env = dict(os.environ)
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
+        self.env[SUPERVISOR_ENV] = str(os.getpid())
+        self.processes = NodeProcesses(self.run_dir, self.env, say)
+        self.interrupted: int | None = None
+
+    def parameters(self) -> dict:
+        o = self.opts
+        channels = list(o.can_channels)
+        if not channels and o.emulator:
+            from agv_hw_bridge.buses import free_bus_ports
+            port = free_bus_ports(2)         # a bus pair of the run's own: runs beside do not cross-talk
+            channels = [f"traction=239.74.163.3:{port}", f"steer=239.74.163.3:{port + 1}"]
+        channels = channels or [""]
+        bus = dict(can_interface=o.can_interface, can_channels=channels)
+        params = {BRIDGE: dict(bus, bridge_params_file=o.bridge_params, time_mode=self.mode, autostart=True),
+                  CHECK: dict(joints=list(o.joints) or [""], torque_share=float(o.torque_share))}
+        if o.emulator:
+            vehicle = o.bridge_params if o.emulator_params is None else o.emulator_params
+            params[EMULATOR] = dict(bus, bridge_params_file=vehicle, wheels_off_ground=True)
+        return params
+
+    def run(self) -> int:
+        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            return self._run()
+        finally:
+            self.processes.shutdown(at_once=True)
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+
+    def _on_signal(self, signum, frame) -> None:
+        self.interrupted = signum
+
+    def _run(self) -> int:
+        params = self.parameters()
+        (self.run_dir / "params").mkdir(exist_ok=True)
+        where = "the vehicle emulator on stands" if self.opts.emulator else "the vehicle"
+        self.say(f"[agv sign-check] {where}, {self.mode}, {self.opts.can_interface}; logs in {self.run_dir}")
+        if not self.opts.emulator:
+            self.say("[agv sign-check] the wheels must be off the ground and the emergency stop in reach")
+        for name in (EMULATOR, BRIDGE, CHECK):
+            if name not in params:
+                continue
+            pfile = self.run_dir / "params" / f"{name}.yaml"
+            pfile.write_text(yaml.safe_dump({name: {"ros__parameters": params[name]}}))
+            self.processes.launch(name, [node_executable("agv_hw_bridge", name), "--ros-args", "--params-file",
+                                         str(pfile)])
+        check = self.processes.procs[CHECK]
+        shown = 0
+        deadline = time.monotonic() + self.opts.timeout
+        while True:
+            shown = self.show_new_lines(shown)
+            code = check.poll()
+            if code is not None:
+                self.show_new_lines(shown, final=True)
+                return code
+            if self.interrupted is not None:
+                self.say(f"[agv sign-check] stopped by signal {self.interrupted}")
+                return 128 + self.interrupted
+            for name, proc in self.processes.procs.items():
+                if name != CHECK and proc.poll() is not None:
+                    tail = "\n    ".join(self.processes.logs[name].read_text().splitlines()[-5:])
+                    self.say(f"[agv sign-check] FAILED: {name} ended (exit {proc.returncode}); log "
+                             f"{self.processes.logs[name]}:\n    {tail}")
+                    return 1
+            if time.monotonic() > deadline:
+                self.say(f"[agv sign-check] FAILED: not finished within {self.opts.timeout:.0f} s")
+                return 1
+            time.sleep(0.05)
+
+    def show_new_lines(self, shown: int, final: bool = False) -> int:
+        """Print the check's lines its log got since ``shown`` of them; returns how many there are."""
+        try:
+            text = self.processes.logs[CHECK].read_text()
+        except OSError:
+            return shown
+        lines = text.splitlines()
+        complete = lines if final or text.endswith("\n") else lines[:-1]   # the last may still be written
+        for line in complete[shown:]:
+            if SAID in line:
+                self.say(f"[sign check] {line.split(SAID, 1)[1].strip()}")
+        return max(shown, len(complete))

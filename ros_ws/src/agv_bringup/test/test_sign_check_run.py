@@ -1,0 +1,95 @@
+"""scripts/agv sign-check end to end: the emulator on stands, the bridge and the check as processes
+on udp_multicast; the exit status is the check's, a wrong CAN configuration fails it by name, and
+SIGTERM stops every node it started."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[4]
+SCRIPT = ROOT / "scripts" / "agv_sign_check.py"
+CAN_CONFIG = ROOT / "ros_ws" / "src" / "agv_hw_bridge" / "config" / "ats_agv_can.yaml"
+
+
+def _supervised_by(pid: int) -> list:
+    """Live processes whose environment names ``pid`` as their supervisor (the run's nodes)."""
+    out = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            env = Path(f"/proc/{entry}/environ").read_bytes().split(b"\0")
+            state = Path(f"/proc/{entry}/stat").read_text().split(") ")[1].split()[0]
+        except OSError:
+            continue
+        if f"AGV_SUPERVISOR_PID={pid}".encode() in env and state != "Z":
+            out.append(int(entry))
+    return out
+
+
+def sign_check(tmp_path, *args, timeout=240):
+    return subprocess.run([sys.executable, str(SCRIPT), "--run-dir", str(tmp_path / "run"), *args],
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_the_emulator_on_stands_passes_and_its_nodes_are_configured_so(tmp_path):
+    out = sign_check(tmp_path, "--joints", "drive_2R,steer_1L")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
+    assert "[sign check] sign check passed: 2 of 2 joints move the way they are pushed" in out.stdout
+    assert "pushing drive_2R with 4.50 N m at the motor: the rear-right wheel must turn forward" in out.stdout
+    params = yaml.safe_load((tmp_path / "run" / "params" / "vehicle_emulator.yaml").read_text())
+    assert params["vehicle_emulator"]["ros__parameters"]["wheels_off_ground"] is True
+    bridge = yaml.safe_load((tmp_path / "run" / "params" / "hw_bridge_node.yaml").read_text())
+    assert bridge["hw_bridge_node"]["ros__parameters"]["time_mode"] == "lockstep"
+    assert out.stdout.rstrip().endswith("[agv sign-check] PASSED (exit status 0)")
+
+
+def test_a_wrong_can_configuration_fails_by_name(tmp_path):
+    cfg = yaml.safe_load(CAN_CONFIG.read_text())
+    cfg["drive_classes"]["steer"]["encoder_counts_per_rev"] *= 4
+    cfg["drive_classes"]["steer"]["velocity_counts_per_rev"] *= 4
+    for key in ("eds", "dbc"):
+        cfg[key] = str(CAN_CONFIG.parent / cfg[key])
+    wrong = tmp_path / "wrong.yaml"
+    wrong.write_text(yaml.safe_dump(cfg))
+    out = sign_check(tmp_path, "--joints", "steer_2R", "--bridge-params", str(wrong), "--emulator-params", "")
+    assert out.returncode == 1, out.stdout[-3000:]
+    assert "steer_2R: scale off" in out.stdout and "[sign check] sign check FAILED: steer_2R" in out.stdout
+
+
+def test_bad_options_are_refused_before_anything_starts(tmp_path):
+    out = sign_check(tmp_path, "--joints", "wheel_9X")
+    assert out.returncode == 2 and "unknown joints wheel_9X" in out.stderr
+    out = sign_check(tmp_path, "--torque-share", "0.9")
+    assert out.returncode == 2 and "--torque-share 0.9 must be within 0.01-0.5" in out.stderr
+    out = sign_check(tmp_path, "--no-emulator", "--emulator-params", "")
+    assert out.returncode == 2 and "--emulator-params needs the emulator" in out.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_sigterm_stops_every_node_it_started(tmp_path):
+    runner = subprocess.Popen([sys.executable, str(SCRIPT), "--run-dir", str(tmp_path / "run")],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    nodes = []
+    try:
+        deadline = time.monotonic() + 120
+        for line in runner.stdout:
+            if "pushing" in line or time.monotonic() > deadline:
+                break
+        nodes = _supervised_by(runner.pid)
+        assert len(nodes) == 3, nodes                  # emulator, bridge, check
+        t0 = time.monotonic()
+        runner.send_signal(signal.SIGTERM)
+        assert runner.wait(timeout=15) == 128 + signal.SIGTERM
+        while _supervised_by(runner.pid) and time.monotonic() - t0 < 5.0:
+            time.sleep(0.05)
+        assert not _supervised_by(runner.pid)
+    finally:
+        for pid in _supervised_by(runner.pid):
+            os.kill(pid, signal.SIGKILL)
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()

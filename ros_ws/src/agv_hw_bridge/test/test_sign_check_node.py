@@ -1,0 +1,90 @@
+"""sign_check against hw_bridge_node and a vehicle_emulator on stands (wheels off the ground), over
+DDS and a virtual CAN bus in lockstep: a vehicle configured right passes; a bridge whose CAN
+configuration has the steer motors' encoder counts wrong fails naming those joints and the factor,
+and leaves every drive in quick stop with no torque target on the bus."""
+
+from __future__ import annotations
+
+import itertools
+import time
+from pathlib import Path
+
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+
+from agv_common import qos, topics
+from agv_common.testing import NodeHarness, check_config
+from agv_hw_bridge import cia402
+from agv_hw_bridge.emulator_node import VehicleEmulatorNode
+from agv_hw_bridge.node import HwBridgeNode
+from agv_hw_bridge.sign_check import JOINTS, OK, SCALE
+from agv_hw_bridge.sign_check_node import PARAMS, SignCheckNode
+
+CONFIG = Path(__file__).resolve().parent.parent / "config"
+_runs = itertools.count()
+
+
+def test_config_keys_match_declared_parameters():
+    check_config(CONFIG / "sign_check.yaml", PARAMS)
+
+
+def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0):
+    """The check on the stands; returns (its node, the emulator node) after it finished."""
+    n = next(_runs)
+    channels = [f"traction=agv_sign_{n}_t", f"steer=agv_sign_{n}_s"]
+    held = {}
+
+    def make(ctx):
+        held["emulator"] = VehicleEmulatorNode(context=ctx, parameter_overrides=[
+            Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
+            Parameter("wheels_off_ground", value=True)])
+        return HwBridgeNode(context=ctx, parameter_overrides=[
+            Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
+            Parameter("bridge_params_file", value=bridge_params_file)])
+    h = NodeHarness(make, outputs={"diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)}, inputs={})
+    check = SignCheckNode(context=h.ctx, parameter_overrides=[Parameter("joints", value=list(joints))])
+    h.ex.add_node(check)
+    try:
+        end = time.monotonic() + timeout
+        while check.done_exit_code is None and time.monotonic() < end:
+            h.ex.spin_once(timeout_sec=0.01)
+        for _ in range(50):                 # a few more samples: the hold reaches the drives
+            h.ex.spin_once(timeout_sec=0.01)
+        rpdos = [(d.cfg.name, d.controlword, d.target_permille) for d in held["emulator"].emulator.drives]
+        states = [d.state for d in held["emulator"].emulator.drives]
+        return check, rpdos, states
+    finally:
+        check.destroy_node()
+        h.close()
+        held["emulator"].destroy_node()
+
+
+def test_a_vehicle_on_stands_configured_right_passes():
+    check, rpdos, states = run_check()
+    assert check.done_exit_code == 0
+    assert {v.joint: v.verdict for v in check.check.verdicts} == dict.fromkeys(JOINTS, OK)
+    # the emulator is the vehicle parameters' physics: every push as the parameters say
+    assert all(0.6 < v.scale < 1.4 for v in check.check.verdicts), [v.scale for v in check.check.verdicts]
+    assert all(s == cia402.State.QUICK_STOP_ACTIVE for s in states)     # left in quick stop
+    assert all(torque == 0 for _, _, torque in rpdos)
+
+
+def test_encoder_counts_wrong_in_the_bridges_configuration_are_named_with_the_factor(tmp_path):
+    cfg = yaml.safe_load((CONFIG / "ats_agv_can.yaml").read_text())
+    steer = cfg["drive_classes"]["steer"]     # the drives count 65536 a revolution; the file says 4x that
+    steer["encoder_counts_per_rev"] *= 4
+    steer["velocity_counts_per_rev"] *= 4
+    for key in ("eds", "dbc"):
+        cfg[key] = str(CONFIG / cfg[key])
+    wrong = tmp_path / "wrong_counts.yaml"
+    wrong.write_text(yaml.safe_dump(cfg))
+    check, rpdos, states = run_check(str(wrong), joints=("drive_1L", "steer_1L", "steer_2R"))
+    assert check.done_exit_code == 1
+    got = {v.joint: v for v in check.check.verdicts}
+    assert got["drive_1L"].verdict == OK and got["steer_1L"].verdict == got["steer_2R"].verdict == SCALE
+    assert 0.15 < got["steer_1L"].scale < 0.35 and "encoder counts" in got["steer_1L"].detail
+    assert check.check.report()[-1] == "sign check FAILED: steer_1L, steer_2R"
+    # what reaches the drives after it: quick stop, no torque
+    assert all(s == cia402.State.QUICK_STOP_ACTIVE for s in states)
+    assert all(torque == 0 and controlword == cia402.QUICK_STOP for _, controlword, torque in rpdos), rpdos
