@@ -28,6 +28,10 @@ def parser(prog="scripts/agv sign-check"):
                     help="default lockstep with the emulator, realtime with a real vehicle")
     ap.add_argument("--joints", default="", metavar="J,J,...",
                     help=f"the joints to push, in order (default all: {','.join(JOINTS)})")
+    ap.add_argument("--ground", action="store_true",
+                    help="the ground check (after the one on stands): all four drives pushed forward together, the "
+                         "vehicle on the ground rolls a few centimetres; a wheel reading against the others and "
+                         "the IMU has the wrong direction in the CAN configuration")
     ap.add_argument("--torque-share", type=float, default=0.1,
                     help="the push, a share of each motor's torque limit (0.01-0.5)")
     ap.add_argument("--run-dir", default="", metavar="DIR", help="logs and parameters (default runs/<time>_sign_check)")
@@ -48,6 +52,8 @@ def main(argv=None) -> int:
     for name, value in (("--bridge-params", args.bridge_params), ("--emulator-params", args.emulator_params)):
         if value and not Path(value).is_file():
             parser().error(f"{name} {value}: no such file")
+    if args.ground and joints:
+        parser().error("--ground pushes all four drives together: no --joints")
     if args.emulator_params is not None and args.no_emulator:
         parser().error("--emulator-params needs the emulator (not --no-emulator)")
     interface = args.can_interface or ("socketcan" if args.no_emulator else "udp_multicast")
@@ -56,7 +62,7 @@ def main(argv=None) -> int:
                             bridge_params=str(Path(args.bridge_params).resolve()) if args.bridge_params else "",
                             emulator_params=(str(Path(args.emulator_params).resolve()) if args.emulator_params
                                              else args.emulator_params),
-                            mode=args.mode or "", joints=joints, torque_share=args.torque_share,
+                            mode=args.mode or "", joints=joints, torque_share=args.torque_share, ground=args.ground,
                             run_dir=args.run_dir, timeout=args.timeout)
     code = SignCheckRun(opts, ROOT, say=lambda text: print(text, flush=True)).run()
     print(f"[agv sign-check] {'PASSED' if code == 0 else 'FAILED'} (exit status {code})", flush=True)

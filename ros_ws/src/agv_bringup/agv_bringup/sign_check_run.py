@@ -36,6 +36,7 @@ class SignCheckOptions:
     mode: str = ""                         # lockstep | realtime; '': lockstep with the emulator, else realtime
     joints: tuple = ()                     # (): all eight
     torque_share: float = 0.1
+    ground: bool = False                   # the ground check: all drives forward together, on the ground
     run_dir: str = ""
     timeout: float = 180.0                 # the whole check, from the start of the nodes [s]
 
@@ -65,10 +66,10 @@ class SignCheckRun:
         channels = channels or [""]
         bus = dict(can_interface=o.can_interface, can_channels=channels)
         params = {BRIDGE: dict(bus, bridge_params_file=o.bridge_params, time_mode=self.mode, autostart=True),
-                  CHECK: dict(joints=list(o.joints) or [""], torque_share=float(o.torque_share))}
+                  CHECK: dict(joints=list(o.joints) or [""], torque_share=float(o.torque_share), ground=o.ground)}
         if o.emulator:
             vehicle = o.bridge_params if o.emulator_params is None else o.emulator_params
-            params[EMULATOR] = dict(bus, bridge_params_file=vehicle, wheels_off_ground=True)
+            params[EMULATOR] = dict(bus, bridge_params_file=vehicle, wheels_off_ground=not o.ground)
         return params
 
     def run(self) -> int:
@@ -86,10 +87,13 @@ class SignCheckRun:
     def _run(self) -> int:
         params = self.parameters()
         (self.run_dir / "params").mkdir(exist_ok=True)
-        where = "the vehicle emulator on stands" if self.opts.emulator else "the vehicle"
+        on = "on the ground" if self.opts.ground else "on stands"
+        where = f"the vehicle emulator {on}" if self.opts.emulator else "the vehicle"
         self.say(f"[agv sign-check] {where}, {self.mode}, {self.opts.can_interface}; logs in {self.run_dir}")
         if not self.opts.emulator:
-            self.say("[agv sign-check] the wheels must be off the ground and the emergency stop in reach")
+            self.say("[agv sign-check] " + ("the vehicle on the ground with a metre clear ahead" if self.opts.ground
+                                            else "the wheels must be off the ground")
+                     + ", the emergency stop in reach")
         for name in (EMULATOR, BRIDGE, CHECK):
             if name not in params:
                 continue

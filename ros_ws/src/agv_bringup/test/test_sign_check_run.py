@@ -47,6 +47,14 @@ def test_the_emulator_on_stands_passes_and_its_nodes_are_configured_so(tmp_path)
     assert out.stdout.rstrip().endswith("[agv sign-check] PASSED (exit status 0)")
 
 
+def test_the_ground_check_against_the_emulator_on_the_ground(tmp_path):
+    out = sign_check(tmp_path, "--ground")
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
+    assert "[sign check] ground check passed: 5 of 5 agree that the vehicle rolled forward" in out.stdout
+    params = yaml.safe_load((tmp_path / "run" / "params" / "vehicle_emulator.yaml").read_text())
+    assert params["vehicle_emulator"]["ros__parameters"]["wheels_off_ground"] is False
+
+
 def test_a_wrong_can_configuration_fails_by_name(tmp_path):
     cfg = yaml.safe_load(CAN_CONFIG.read_text())
     cfg["drive_classes"]["steer"]["encoder_counts_per_rev"] *= 4
@@ -65,6 +73,8 @@ def test_bad_options_are_refused_before_anything_starts(tmp_path):
     assert out.returncode == 2 and "unknown joints wheel_9X" in out.stderr
     out = sign_check(tmp_path, "--torque-share", "0.9")
     assert out.returncode == 2 and "--torque-share 0.9 must be within 0.01-0.5" in out.stderr
+    out = sign_check(tmp_path, "--ground", "--joints", "drive_1L")
+    assert out.returncode == 2 and "--ground pushes all four drives together" in out.stderr
     out = sign_check(tmp_path, "--no-emulator", "--emulator-params", "")
     assert out.returncode == 2 and "--emulator-params needs the emulator" in out.stderr
     assert not (tmp_path / "run").exists()

@@ -42,6 +42,10 @@ check's: a loop closed over a reading whose sign is wrong (what the check is the
 the joint on instead of braking it, and a steer left to coast from 5 rad/s turns about 3 rad on its
 viscous friction alone. A drive's quick stop runs on its own encoder and knows no sign of ours.
 
+The ground check (``GroundCheck``) comes after it, on the ground: all four drives pushed forward
+together, each rolling wheel's reading and the IMU's judged against the others, which finds the
+``direction`` the check on stands cannot.
+
 All torques are at the motor shaft (ActuatorCommand's convention), the responses in the joint's
 frame (wheel forward, steer to the left positive). Wheel order [1L, 1R, 2L, 2R]."""
 
@@ -61,6 +65,7 @@ JOINTS = DRIVES + STEERS      # the drives' names in the CAN configuration, in t
 OK, REVERSED, NO_RESPONSE, OTHER_JOINT, SCALE, INTERRUPTED, ABORTED = (
     "ok", "reversed", "no response", "another joint moved", "scale off", "interrupted", "aborted")
 ONSET_SHARE = 0.1             # a joint has started to move once it moved this share of its min response
+IMU = "imu"                   # the ground check's verdict on the IMU's forward axis
 CORNERS = dict(zip(WHEEL_ORDER, ("front-left", "front-right", "rear-left", "rear-right")))
 EXPECTED = {"drive": "turn forward", "steer": "steer to the left (counter-clockwise seen from above)"}
 
@@ -153,8 +158,13 @@ class JointVerdict:
     delay_s: float = float("nan")      # the joint started to move this much later than they say
     push_s: float = 0.0
     detail: str = ""
+    rolled: bool = False               # a ground check's: the response is the vehicle's speed gained [m/s]
 
     def line(self) -> str:
+        if self.rolled and self.verdict != ABORTED:
+            what = "its speed" if self.joint == IMU else "rolled"
+            return f"{self.joint}: {self.verdict} ({what} {self.response:+.3f} m/s in {self.push_s:.3f} s)" + \
+                (f"; {self.detail}" if self.detail else "")
         unit = "rad/s" if self.joint.startswith("drive") else "rad"
         what = "wheel speed" if self.joint.startswith("drive") else "steer angle"
         head = f"{self.joint}: {self.verdict}"
@@ -174,6 +184,7 @@ class JointSample:
     wheel_speed: np.ndarray
     steer_angle: np.ndarray
     steer_rate: np.ndarray
+    accel_x: float = float("nan")      # the IMU's forward acceleration of the sample [m/s^2] (ground check)
 
 
 @dataclass
@@ -199,17 +210,23 @@ class SignCheck:
     ended: str = ""                    # why the check ended early ("" when it did not)
     said: list = field(default_factory=list)   # lines to show as they come (a push begins, a verdict)
 
+    TITLE = "sign check"
+    PASSED = "joints move the way they are pushed"
+
     def __post_init__(self) -> None:
-        unknown = [j for j in self.joints if j not in JOINTS]
-        if unknown or not self.joints:
-            raise ValueError(f"sign check: unknown joints {unknown}; the joints are {', '.join(JOINTS)}")
-        self._todo = list(self.joints)
+        self._todo = self._plan()                    # the pushes still to make
         self._push: _Push | None = None
         self._resting_since: float | None = None     # the rest phase began
         self._calm_since: float | None = None        # every joint at rest since
         self._attempts = 0                           # the current joint's pushes cut short
         self._first: JointSample | None = None
         self._push_torque = self.settings.torque_share * self.joints_of.torque_limit
+
+    def _plan(self) -> list:
+        unknown = [j for j in self.joints if j not in JOINTS]
+        if unknown or not self.joints:
+            raise ValueError(f"sign check: unknown joints {unknown}; the joints are {', '.join(JOINTS)}")
+        return list(self.joints)
 
     # --- the torques --------------------------------------------------------------------------------
     def step(self, js: JointSample) -> tuple[np.ndarray, np.ndarray, bool]:
@@ -249,17 +266,20 @@ class SignCheck:
         first = self._first is js                     # at the start the vehicle stands: no stop to settle
         self._calm_since = (self._calm_since if self._calm_since is not None else js.t) if at_rest else None
         if at_rest and (first or js.t - self._calm_since >= s.rest_settle_s - 1e-9):
-            joint = self._todo[0]
-            self._push = _Push(JOINTS.index(joint), js, js.t)
             self._resting_since = self._calm_since = None
-            self.said.append(f"t = {js.t:.3f} s: pushing {joint} with {self._push_torque[self._push.index]:.2f} N m at "
-                             f"the motor: {what_must_move(joint)} (if it goes the other way, flip the sign of its "
-                             "direction in the CAN configuration; if another wheel moves, the node ids are swapped)")
+            self._begin_push(js)
         elif js.t - self._resting_since > s.rest_timeout:
             moving = [f"{DRIVES[k]} {v:+.2f} rad/s" for k, v in enumerate(js.wheel_speed) if abs(v) >= s.rest_wheel_speed]
             moving += [f"{STEERS[k]} {v:+.3f} rad/s" for k, v in enumerate(js.steer_rate) if abs(v) >= s.rest_steer_rate]
             self._end(f"not at rest {s.rest_timeout} s after the last push, in quick stop: {', '.join(moving)} "
                       "(a drive that turns with no torque asked, or does not stop)")
+
+    def _begin_push(self, js: JointSample) -> None:
+        joint = self._todo[0]
+        self._push = _Push(JOINTS.index(joint), js, js.t)
+        self.said.append(f"t = {js.t:.3f} s: pushing {joint} with {self._push_torque[self._push.index]:.2f} N m at "
+                         f"the motor: {what_must_move(joint)} (if it goes the other way, flip the sign of its "
+                         "direction in the CAN configuration; if another wheel moves, the node ids are swapped)")
 
     def _pushing(self, js: JointSample, torque: np.ndarray) -> np.ndarray:
         s, push = self.settings, self._push
@@ -347,7 +367,7 @@ class SignCheck:
 
     def _end(self, why: str) -> None:
         self.ended = why
-        self.said.append(f"sign check ended: {why}")
+        self.said.append(f"{self.TITLE} ended: {why}")
         for joint in self._todo:
             self.verdicts.append(JointVerdict(joint, ABORTED, detail=why))
         self._todo, self._push, self.done = [], None, True
@@ -365,9 +385,101 @@ class SignCheck:
         """The lines of the result, one per joint, and a last one with the verdict."""
         lines = [v.line() for v in self.verdicts]
         if self.passed:
-            lines.append(f"sign check passed: {len(self.verdicts)} of {len(self.verdicts)} joints move the way "
-                         "they are pushed")
+            lines.append(f"{self.TITLE} passed: {len(self.verdicts)} of {len(self.verdicts)} {self.PASSED}")
         else:
             bad = [v.joint for v in self.verdicts if v.verdict != OK]
-            lines.append(f"sign check FAILED: {', '.join(bad)}" + (f" (ended: {self.ended})" if self.ended else ""))
+            lines.append(f"{self.TITLE} FAILED: {', '.join(bad)}" + (f" (ended: {self.ended})" if self.ended else ""))
         return lines
+
+
+@dataclass(frozen=True)
+class GroundCheckSettings:
+    push_s: float = 0.6                # longest push of all four drives [s]
+    stop_speed: float = 0.3            # [m/s] the push ends once the vehicle (the wheels' mean) is this fast
+    min_speed: float = 0.05            # [m/s] less than this gained is no motion
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"ground check: {name} must be a positive number, got {value}")
+        if self.min_speed >= self.stop_speed:
+            raise ValueError("ground check: min_speed must be below stop_speed")
+
+
+@dataclass
+class GroundCheck(SignCheck):
+    """The check on the ground: all four drives pushed forward together, the vehicle rolls a few
+    centimetres. Rolling, a wheel turns with the vehicle whatever its own drive does, so its reading
+    says which way the vehicle went as every other wheel's and the IMU's do. A wheel whose reading
+    goes against the others has the wrong ``direction`` in the CAN configuration: the one fault the
+    check on stands cannot see. The IMU's forward acceleration, integrated over the push, is judged
+    the same way. The others' verdict is the majority of the five (four wheels, the IMU); with no
+    majority the directions cannot be told apart and the check fails saying so."""
+    wheel_radius: float = 0.26         # [m] the vehicle parameters' effective radius
+    ground: GroundCheckSettings = field(default_factory=GroundCheckSettings)
+
+    TITLE = "ground check"
+    PASSED = "agree that the vehicle rolled forward"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._speed_gain = 0.0            # the IMU's forward speed gained over the push [m/s]
+        self._last_t: float | None = None
+
+    def _plan(self) -> list:
+        self.joints = DRIVES + (IMU,)     # what is judged; one push of all drives together
+        return ["all drives"]
+
+    def _begin_push(self, js: JointSample) -> None:
+        self._push = _Push(-1, js, js.t)
+        self._speed_gain, self._last_t = 0.0, js.t
+        self.said.append(f"t = {js.t:.3f} s: pushing all four drives forward with {self._push_torque[0]:.2f} N m each: "
+                         f"the vehicle must roll forward, slowly (up to {self.ground.stop_speed} m/s)")
+
+    def _pushing(self, js: JointSample, torque: np.ndarray) -> np.ndarray:
+        push = self._push
+        if math.isfinite(js.accel_x):
+            self._speed_gain += js.accel_x * (js.t - self._last_t)
+        self._last_t = js.t
+        gained = (js.wheel_speed - push.start.wheel_speed) * self.wheel_radius
+        if np.abs(gained).mean() >= self.ground.stop_speed or js.t - push.t0 >= self.ground.push_s - 1e-9:
+            self._judge_ground(push, js, gained)
+            return torque                                   # this sample: quick stop
+        torque[:4] = self._push_torque[:4]
+        return torque
+
+    def _judge_ground(self, push: _Push, js: JointSample, gained: np.ndarray) -> None:
+        g, elapsed = self.ground, js.t - push.t0
+        readings = list(gained) + [self._speed_gain]
+        names = DRIVES + (IMU,)
+        moving = [v for v in readings if abs(v) >= g.min_speed]
+        forward, backward = sum(v > 0 for v in moving), sum(v < 0 for v in moving)
+        self._push = None
+        said = ", ".join(f"{n} {v:+.3f} m/s" for n, v in zip(names, readings))
+        if not math.isfinite(self._speed_gain):
+            self._end(f"no IMU acceleration in the joint states' samples ({said})")
+            return
+        if forward + backward < 3 or forward == backward:
+            why = ("the vehicle did not move" if forward + backward < 3 else
+                   "the wheels and the IMU split evenly on which way the vehicle went")
+            self._end(f"{why} in {elapsed:.3f} s of the push ({said}): brakes, too little torque, or the "
+                      "wheels off the ground")
+            return
+        went = 1.0 if forward > backward else -1.0
+        for name, v in zip(names, readings):
+            verdict = JointVerdict(name, OK, response=float(v), push_s=elapsed, rolled=True)
+            if abs(v) < g.min_speed:
+                verdict.verdict, verdict.detail = NO_RESPONSE, f"{v:+.3f} m/s while the vehicle rolled"
+            elif np.sign(v) != went:
+                verdict.verdict = REVERSED
+                verdict.detail = (f"{v:+.3f} m/s while the others say the vehicle went "
+                                  f"{'forward' if went > 0 else 'backward'}: " +
+                                  ("the IMU's forward axis is reversed (its mounting, or the sign of AccelX in the "
+                                   "DBC)" if name == IMU else
+                                   f"flip the sign of {name}'s direction in the CAN configuration"))
+            elif went < 0:
+                verdict.verdict = REVERSED
+                verdict.detail = "the vehicle went backward when every drive was pushed forward"
+            self.verdicts.append(verdict)
+            self.said.append(verdict.line())
+        self._todo, self.done = [], True

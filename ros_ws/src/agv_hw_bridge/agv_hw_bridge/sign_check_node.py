@@ -1,5 +1,6 @@
-"""sign_check: push each joint of a vehicle on stands and say whether it moves the way it is pushed
-(rclpy shell over agv_hw_bridge.sign_check).
+"""sign_check: push each joint of a vehicle on stands and say whether it moves the way it is pushed;
+with ``ground``, on the ground, all four drives pushed forward together and each wheel's reading
+and the IMU's judged against the others (rclpy shell over agv_hw_bridge.sign_check).
 
 Run it in place of the control chain, beside hw_bridge_node (a real vehicle, its wheels off the
 ground) or beside the bridge and a vehicle_emulator with ``wheels_off_ground``. It answers every
@@ -18,7 +19,7 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
-from sensor_msgs.msg import JointState
+from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics, wire
 from agv_common.conversions import joint_state_to_arrays
@@ -29,10 +30,18 @@ from agv_msgs.msg import ActuatorCommand
 from agv_vehicle import load_vehicle_params
 from agv_vehicle.limits import PlausibilityLimits
 
-from .sign_check import JOINTS, JointDynamics, JointSample, SignCheck, SignCheckSettings
+from .sign_check import (JOINTS, GroundCheck, GroundCheckSettings, JointDynamics, JointSample, SignCheck,
+                         SignCheckSettings)
 
-_D = SignCheckSettings()
+_D, _G = SignCheckSettings(), GroundCheckSettings()
 PARAMS = (
+    ParamSpec("ground", False, "the ground check: all four drives pushed forward together, the vehicle on the "
+              "ground rolls a few centimetres; each wheel's reading and the IMU's judged against the others"),
+    ParamSpec("ground_push_s", _G.push_s, "ground check: longest push", "s", 0.05, 3.0),
+    ParamSpec("ground_stop_speed", _G.stop_speed, "ground check: the push ends at this vehicle speed", "m/s",
+              0.05, 2.0),
+    ParamSpec("ground_min_speed", _G.min_speed, "ground check: a reading that gained less moved not", "m/s",
+              0.005, 1.0),
     ParamSpec("joints", [""], f"the joints to push, in this order ([''] = all: {', '.join(JOINTS)})"),
     ParamSpec("torque_share", _D.torque_share, "the push, a share of the motor's torque limit", "", 0.01, 0.5),
     ParamSpec("push_s", _D.push_s, "longest push of a joint", "s", 0.01, 2.0),
@@ -71,8 +80,13 @@ class SignCheckNode(QuickLoggingNode):
         p = declare_params(self, PARAMS)
         self.p = p
         vehicle = load_vehicle_params(p["vehicle_params_file"] or None)
-        self.check = SignCheck(JointDynamics.from_params(vehicle), SignCheckSettings(**{k: p[k] for k in SETTINGS}),
-                               tuple(j for j in p["joints"] if j) or JOINTS)
+        dynamics, settings = JointDynamics.from_params(vehicle), SignCheckSettings(**{k: p[k] for k in SETTINGS})
+        if p["ground"]:
+            self.check = GroundCheck(dynamics, settings, wheel_radius=vehicle.wheel.effective_radius,
+                                     ground=GroundCheckSettings(p["ground_push_s"], p["ground_stop_speed"],
+                                                                p["ground_min_speed"]))
+        else:
+            self.check = SignCheck(dynamics, settings, tuple(j for j in p["joints"] if j) or JOINTS)
         self.limits = PlausibilityLimits.from_params(vehicle)
         self.loop_qos = qos.for_rate(vehicle.control.sample_rate, p["reader_depth"])
         self.log = self.get_logger()
@@ -81,12 +95,17 @@ class SignCheckNode(QuickLoggingNode):
         wire.subscribe_decoded(self, JointState, topics.JOINT_STATES, self.on_joint_state, self.loop_qos.control,
                                lambda exc: self.end(f"joint states that do not decode: {exc}"))
         self.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, self.on_diagnostics, qos.DIAGNOSTICS_READER)
+        self.accel_x: dict = {}            # stamp -> the IMU's forward acceleration (ground check)
+        if p["ground"]:
+            wire.subscribe_decoded(self, Imu, topics.IMU, self.on_imu, self.loop_qos.control,
+                                   lambda exc: self.end(f"IMU messages that do not decode: {exc}"))
         self.last = None                   # (stamp, command fields) of the newest answer
         self.started = time.monotonic()
         self.last_joint_state = None       # wall time of the newest joint state
         self.done_exit_code: int | None = None   # the check is over and said: run_nodes ends the spin
         self.create_timer(0.05, self.on_timer)
-        self.log.info(f"sign check of {', '.join(self.check.joints)}: wheels off the ground, the emergency stop in "
+        where = ("on the ground, a metre clear ahead" if p["ground"] else "wheels off the ground")
+        self.log.info(f"{self.check.TITLE} of {', '.join(self.check.joints)}: {where}, the emergency stop in "
                       f"reach; pushes of {100 * p['torque_share']:.0f} % of each motor's torque limit")
 
     def on_joint_state(self, msg) -> None:
@@ -105,9 +124,20 @@ class SignCheckNode(QuickLoggingNode):
             self.end(f"joint states rejected: {exc}")
             self.answer(stamp, np.zeros(4), np.zeros(4), ActuatorCommand.MODE_HOLD)
             return
-        drive, steer, hold = self.check.step(JointSample(stamp * 1e-9, j["omega"], j["delta"], j["delta_rate"]))
+        accel = self.accel_x.pop(stamp, self.accel_x[max(self.accel_x)] if self.accel_x else float("nan"))
+        for old in [k for k in self.accel_x if k < stamp]:
+            del self.accel_x[old]
+        drive, steer, hold = self.check.step(JointSample(stamp * 1e-9, j["omega"], j["delta"], j["delta_rate"],
+                                                         accel_x=accel))
         self.say()
         self.answer(stamp, drive, steer, ActuatorCommand.MODE_HOLD if hold else ActuatorCommand.MODE_RUN)
+
+    def on_imu(self, msg) -> None:
+        accel = float(msg["linear_acceleration.x"])
+        if not np.isfinite(accel) or abs(accel) > self.limits.acceleration:
+            self.end(f"IMU acceleration {accel} m/s^2 rejected (beyond {self.limits.acceleration:.1f} m/s^2)")
+            return
+        self.accel_x[msg.stamp_ns] = accel
 
     def answer(self, stamp: int, drive, steer, mode: int) -> None:
         self.last = (stamp, dict(drive_torque=np.asarray(drive, float), steer_torque=np.asarray(steer, float),
@@ -141,7 +171,7 @@ class SignCheckNode(QuickLoggingNode):
 
     def say(self) -> None:
         for line in self.check.said:
-            (self.log.error if line.startswith("sign check ended") else self.log.info)(line)
+            (self.log.error if " ended: " in line else self.log.info)(line)
         self.check.said.clear()
 
     def finish(self) -> None:

@@ -1,6 +1,10 @@
 # sign_check: each joint of a vehicle on stands pushed in turn (agv_hw_bridge.sign_check).
 /**:
   ros__parameters:
+    ground: false                       # the ground check: all four drives pushed forward together, the vehicle on the ground rolls a few centimetres; each wheel's reading and the IMU's judged against the others
+    ground_push_s: 0.6                  # ground check: longest push [s]
+    ground_stop_speed: 0.3              # ground check: the push ends at this vehicle speed [m/s]
+    ground_min_speed: 0.05              # ground check: a reading that gained less moved not [m/s]
     joints: [""]                        # the joints to push, in this order ([''] = all: drive_1L, drive_1R, drive_2L, drive_2R, steer_1L, steer_1R, steer_2L, steer_2R)
     torque_share: 0.1                   # the push, a share of the motor's torque limit
     push_s: 0.2                         # longest push of a joint [s]

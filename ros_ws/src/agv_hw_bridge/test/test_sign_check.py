@@ -10,8 +10,9 @@ import re
 import numpy as np
 import pytest
 
-from agv_hw_bridge.sign_check import (ABORTED, INTERRUPTED, JOINTS, NO_RESPONSE, OK, OTHER_JOINT, REVERSED, SCALE,
-                                      JointDynamics, JointSample, SignCheck, SignCheckSettings, what_must_move)
+from agv_hw_bridge.sign_check import (ABORTED, DRIVES, IMU, INTERRUPTED, JOINTS, NO_RESPONSE, OK, OTHER_JOINT, REVERSED,
+                                      SCALE, GroundCheck, JointDynamics, JointSample, SignCheck, SignCheckSettings,
+                                      what_must_move)
 from agv_plant_sim.plant import controlled_stop_motor_torque, controlled_stop_torques
 from agv_vehicle import load_vehicle_params
 
@@ -230,3 +231,62 @@ def test_a_push_cut_short_is_pushed_again_and_judged_interrupted_when_it_keeps_h
     check, _, _ = run(params, StandsVehicle(params, stopped_pushes=100), joints=("steer_1L",))
     assert [v.verdict for v in check.verdicts] == [INTERRUPTED] and not check.passed
     assert "3 pushes cut short" in check.verdicts[0].detail
+
+
+class GroundVehicle:
+    """The vehicle on the ground, rolling straight: four wheels on one body (each wheel turning with
+    it: m v' = sum(i T_k) / Re, the wheels' inertia and the rolling resistance left out), each
+    wheel's drive pushing the way its mounting makes it, and the IMU's forward axis."""
+
+    def __init__(self, params, mounting=np.ones(4), imu_sign=1.0, braked=False):
+        self.mass, self.re, self.gear = params.chassis.mass, params.wheel.effective_radius, params.drive.gear_ratio
+        self.mounting, self.imu_sign, self.braked = np.asarray(mounting, float), imu_sign, braked
+        self.v, self.a, self.t = 0.0, 0.0, 0.0
+
+    def step(self, drive, steer, quick_stop):
+        force = 0.0 if quick_stop or self.braked else float(np.sum(self.mounting * drive) * self.gear / self.re)
+        brake = -np.sign(self.v) * min(abs(self.v) / DT, 5.0) * self.mass if quick_stop else 0.0
+        self.a = (force + brake) / self.mass
+        self.v += self.a * DT
+        self.t += DT
+
+    def sample(self) -> JointSample:
+        speed = self.mounting * self.v / self.re        # a wrong mounting reads the rolling wheel backward
+        return JointSample(self.t, speed, np.zeros(4), np.zeros(4), accel_x=self.imu_sign * self.a)
+
+
+def ground_run(params, vehicle):
+    check = GroundCheck(JointDynamics.from_params(params), wheel_radius=params.wheel.effective_radius)
+    for _ in range(2000):
+        if check.done:
+            break
+        drive, steer, hold = check.step(vehicle.sample())
+        vehicle.step(drive, steer, hold)
+    return check, {v.joint: v.verdict for v in check.verdicts}
+
+
+def test_on_the_ground_every_wheel_and_the_imu_agree_that_the_vehicle_rolled_forward(params):
+    check, got = ground_run(params, GroundVehicle(params))
+    assert got == dict.fromkeys(DRIVES + (IMU,), OK) and check.passed
+    # first principles: four pushes of 4.5 N m at the motor, i = 10, on 487 kg: 0.355 m/s^2
+    speed = check.verdicts[-1].response
+    assert speed == pytest.approx(4 * 4.5 * 10 / 0.26 / 487 * check.verdicts[-1].push_s, rel=0.02)
+    assert check.report()[-1] == "ground check passed: 5 of 5 agree that the vehicle rolled forward"
+
+
+def test_on_the_ground_a_direction_wrong_in_the_configuration_is_named(params):
+    # drive_1R's direction wrong in the YAML: its motor pushes backward and its rolling wheel reads backward
+    check, got = ground_run(params, GroundVehicle(params, mounting=[1, -1, 1, 1]))
+    assert got["drive_1R"] == REVERSED and sum(v == OK for v in got.values()) == 4
+    line = next(v for v in check.verdicts if v.joint == "drive_1R").line()
+    assert "flip the sign of drive_1R's direction in the CAN configuration" in line and "rolled -" in line
+    # the IMU mounted backward
+    check, got = ground_run(params, GroundVehicle(params, imu_sign=-1.0))
+    assert got[IMU] == REVERSED and "IMU's forward axis is reversed" in check.verdicts[-1].detail
+
+
+def test_on_the_ground_a_vehicle_that_does_not_move_or_splits_is_not_judged(params):
+    check, _ = ground_run(params, GroundVehicle(params, braked=True))
+    assert not check.passed and "the vehicle did not move" in check.ended
+    check, _ = ground_run(params, GroundVehicle(params, mounting=[1, -1, 1, -1]))     # net force 0
+    assert not check.passed and "did not move" in check.ended

@@ -18,7 +18,7 @@ from agv_common.testing import NodeHarness, check_config
 from agv_hw_bridge import cia402
 from agv_hw_bridge.emulator_node import VehicleEmulatorNode
 from agv_hw_bridge.node import HwBridgeNode
-from agv_hw_bridge.sign_check import JOINTS, OK, SCALE
+from agv_hw_bridge.sign_check import DRIVES, IMU, JOINTS, OK, REVERSED, SCALE
 from agv_hw_bridge.sign_check_node import PARAMS, SignCheckNode
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
@@ -29,8 +29,9 @@ def test_config_keys_match_declared_parameters():
     check_config(CONFIG / "sign_check.yaml", PARAMS)
 
 
-def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0):
-    """The check on the stands; returns (its node, the emulator node) after it finished."""
+def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0, ground: bool = False):
+    """The check on the stands (or ``ground``: the ground check, the vehicle on the ground); returns
+    its node, each drive's (name, controlword, torque target) and CiA 402 state after it finished."""
     n = next(_runs)
     channels = [f"traction=agv_sign_{n}_t", f"steer=agv_sign_{n}_s"]
     held = {}
@@ -38,12 +39,13 @@ def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0
     def make(ctx):
         held["emulator"] = VehicleEmulatorNode(context=ctx, parameter_overrides=[
             Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
-            Parameter("wheels_off_ground", value=True)])
+            Parameter("wheels_off_ground", value=not ground)])
         return HwBridgeNode(context=ctx, parameter_overrides=[
             Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
             Parameter("bridge_params_file", value=bridge_params_file)])
     h = NodeHarness(make, outputs={"diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)}, inputs={})
-    check = SignCheckNode(context=h.ctx, parameter_overrides=[Parameter("joints", value=list(joints))])
+    check = SignCheckNode(context=h.ctx, parameter_overrides=[Parameter("joints", value=list(joints)),
+                                                              Parameter("ground", value=ground)])
     h.ex.add_node(check)
     try:
         end = time.monotonic() + timeout
@@ -88,3 +90,32 @@ def test_encoder_counts_wrong_in_the_bridges_configuration_are_named_with_the_fa
     # what reaches the drives after it: quick stop, no torque
     assert all(s == cia402.State.QUICK_STOP_ACTIVE for s in states)
     assert all(torque == 0 and controlword == cia402.QUICK_STOP for _, controlword, torque in rpdos), rpdos
+
+
+def wrong_config(tmp_path, change) -> str:
+    cfg = yaml.safe_load((CONFIG / "ats_agv_can.yaml").read_text())
+    change(cfg)
+    for key in ("eds", "dbc"):
+        cfg[key] = str(CONFIG / cfg[key])
+    path = tmp_path / "wrong.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return str(path)
+
+
+def test_on_the_ground_a_direction_wrong_in_the_bridges_configuration_is_named(tmp_path):
+    """The one fault the check on stands cannot see: the mirrored motor of drive_1R not mirrored in
+    the bridge's YAML (the emulated vehicle has it right). On the ground its rolling wheel reads
+    backward while the other three and the IMU say forward."""
+    check, _, states = run_check(ground=True)
+    assert check.done_exit_code == 0 and {v.joint: v.verdict for v in check.check.verdicts} == \
+        dict.fromkeys(DRIVES + (IMU,), OK)
+
+    def flip(cfg):
+        cfg["drives"]["drive_1R"]["direction"] *= -1
+    check, rpdos, states = run_check(wrong_config(tmp_path, flip), ground=True)
+    assert check.done_exit_code == 1
+    got = {v.joint: v for v in check.check.verdicts}
+    assert got["drive_1R"].verdict == REVERSED and got["drive_1R"].response < -0.05
+    assert all(got[j].verdict == OK for j in ("drive_1L", "drive_2L", "drive_2R", IMU))
+    assert check.check.report()[-1] == "ground check FAILED: drive_1R"
+    assert all(s == cia402.State.QUICK_STOP_ACTIVE for s in states) and all(t == 0 for _, _, t in rpdos)
