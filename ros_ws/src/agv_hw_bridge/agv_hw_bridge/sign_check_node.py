@@ -5,9 +5,9 @@ and the IMU's judged against the others (rclpy shell over agv_hw_bridge.sign_che
 Run it in place of the control chain, beside hw_bridge_node (a real vehicle, its wheels off the
 ground) or beside the bridge and a vehicle_emulator with ``wheels_off_ground``. It answers every
 /agv/joint_states sample with an /agv/actuator_command (MODE_RUN with the push, or MODE_HOLD: the
-drives' quick stop between pushes), prints
-each push before it starts (the wheel that must move, and how) and each joint's verdict, and ends
-with exit status 0 when every joint moved the way it was pushed, 1 otherwise. A stop the bridge
+drives' quick stop between pushes), prints each push before it starts (the wheel that must move,
+and how) and each joint's verdict, and ends with exit status 0 when every joint moved the way it
+was pushed, 1 otherwise. A stop the bridge
 latches, joint states that stop coming, or joint states beyond the vehicle's physics end the check
 at once: the node then answers with MODE_HOLD until it leaves, and the bridge's stale-command rule
 stops the drives after that.
@@ -22,8 +22,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import Imu, JointState
 
 from agv_common import qos, topics, wire
-from agv_common.conversions import joint_state_to_arrays
-from agv_common.conversions import MessageError
+from agv_common.conversions import MessageError, joint_state_to_arrays
 from agv_common.node import READER_DEPTH, Diagnostics, ParamSpec, declare_params, run_node
 from agv_common.quick_log import QuickLoggingNode
 from agv_msgs.msg import ActuatorCommand
