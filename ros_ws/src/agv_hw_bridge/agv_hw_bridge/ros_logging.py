@@ -72,7 +72,7 @@ def route_to_ros(ros_logger, library_period_s: float = 5.0) -> list:
             handler = RosLogHandler(ros_logger, period)
             logger.addHandler(handler)
             logger.propagate = False
-            if period == 0.0 and logger.level == logging.NOTSET:
+            if names is OWN and logger.level == logging.NOTSET:
                 logger.setLevel(logging.INFO)       # the cores' information reaches the node's log too
             pairs.append((logger, handler))
     return pairs

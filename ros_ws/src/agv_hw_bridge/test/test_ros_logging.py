@@ -92,3 +92,19 @@ def test_a_library_line_names_the_node_it_was_about_and_each_node_is_throttled_a
         "canopen.sdo.client: Transfer aborted by client with code 0x05040000 (talking to steer_1L (node 5 on bus steer))",
         "agv_hw_bridge: latched stop: drive_2R in FAULT",
         "canopen.sdo.client: Transfer aborted by client with code 0x05040000"]
+
+
+def test_library_lines_unthrottled_keep_the_librarys_own_level():
+    """route_to_ros with the libraries' throttle off (0 s) used to lower canopen's and python-can's
+    level to INFO as it does the bridge's own (and unroute left it there): every SDO transfer's INFO
+    line reached the node's log, and the next test's process saw them too."""
+    before = {name: logging.getLogger(name).level for name in ("canopen", "can")}
+    ros = FakeRosLogger()
+    pairs = route_to_ros(ros, library_period_s=0.0)
+    try:
+        logging.getLogger("canopen.sdo.server").info("Expedited upload for 0x%04X:%02X", 0x1000, 0)
+        logging.getLogger("canopen.sdo.client").error("Transfer aborted by client with code 0x%08X", 0x05040000)
+        assert [level for level, _ in ros.lines] == ["error"]
+    finally:
+        unroute(pairs)
+    assert {name: logging.getLogger(name).level for name in ("canopen", "can")} == before
