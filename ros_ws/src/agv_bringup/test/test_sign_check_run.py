@@ -80,6 +80,16 @@ def test_bad_options_are_refused_before_anything_starts(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def test_no_vehicle_on_the_buses_fails_naming_the_bus(tmp_path):
+    """A real vehicle's check with buses that cannot be opened (no SocketCAN interface of that name):
+    the bridge's own line, not a hang until the timeout."""
+    out = sign_check(tmp_path, "--no-emulator", "--can-interface", "socketcan", "--can-channel", "traction=agvnone0",
+                     "--can-channel", "steer=agvnone1", timeout=120)
+    assert out.returncode == 1, out.stdout[-3000:]
+    assert "FAILED: hw_bridge_node ended (exit 1)" in out.stdout and "cannot open CAN bus" in out.stdout
+    assert "the wheels must be off the ground, the emergency stop in reach" in out.stdout
+
+
 def test_sigterm_stops_every_node_it_started(tmp_path):
     runner = subprocess.Popen([sys.executable, str(SCRIPT), "--run-dir", str(tmp_path / "run")],
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
