@@ -55,6 +55,7 @@ class SignCheckRun:
         self.env[SUPERVISOR_ENV] = str(os.getpid())
         self.processes = NodeProcesses(self.run_dir, self.env, say)
         self.interrupted: int | None = None
+        self.traces = self.run_dir / "sign_check_traces.npz"   # the check writes them at its end
 
     def parameters(self) -> dict:
         o = self.opts
@@ -66,7 +67,8 @@ class SignCheckRun:
         channels = channels or [""]
         bus = dict(can_interface=o.can_interface, can_channels=channels)
         params = {BRIDGE: dict(bus, bridge_params_file=o.bridge_params, time_mode=self.mode, autostart=True),
-                  CHECK: dict(joints=list(o.joints) or [""], torque_share=float(o.torque_share), ground=o.ground)}
+                  CHECK: dict(joints=list(o.joints) or [""], torque_share=float(o.torque_share), ground=o.ground,
+                              trace_file=str(self.traces))}
         if o.emulator:
             vehicle = o.bridge_params if o.emulator_params is None else o.emulator_params
             params[EMULATOR] = dict(bus, bridge_params_file=vehicle, wheels_off_ground=not o.ground)
@@ -109,6 +111,7 @@ class SignCheckRun:
             code = check.poll()
             if code is not None:
                 self.show_new_lines(shown, final=True)
+                self.plot()
                 return code
             if self.interrupted is not None:
                 self.say(f"[agv sign-check] stopped by signal {self.interrupted}")
@@ -123,6 +126,16 @@ class SignCheckRun:
                 self.say(f"[agv sign-check] FAILED: not finished within {self.opts.timeout:.0f} s")
                 return 1
             time.sleep(0.05)
+
+    def plot(self) -> None:
+        """plots/sign_check.png of the pushes, when the check wrote its traces."""
+        if not self.traces.exists():
+            return
+        from .sign_check_plot import plot
+        try:
+            self.say(f"[agv sign-check] plot {plot(self.traces, self.run_dir / 'plots' / 'sign_check.png')}")
+        except (OSError, ValueError, KeyError) as exc:
+            self.say(f"[agv sign-check] the pushes could not be plotted from {self.traces}: {exc}")
 
     def show_new_lines(self, shown: int, final: bool = False) -> int:
         """Print the check's lines its log got since ``shown`` of them; returns how many there are."""

@@ -45,6 +45,8 @@ def test_the_emulator_on_stands_passes_and_its_nodes_are_configured_so(tmp_path)
     bridge = yaml.safe_load((tmp_path / "run" / "params" / "hw_bridge_node.yaml").read_text())
     assert bridge["hw_bridge_node"]["ros__parameters"]["time_mode"] == "lockstep"
     assert out.stdout.rstrip().endswith("[agv sign-check] PASSED (exit status 0)")
+    png = tmp_path / "run" / "plots" / "sign_check.png"          # each push against the parameters' curve
+    assert png.stat().st_size > 20_000 and f"plot {png}" in out.stdout
 
 
 def test_the_ground_check_against_the_emulator_on_the_ground(tmp_path):
@@ -53,6 +55,7 @@ def test_the_ground_check_against_the_emulator_on_the_ground(tmp_path):
     assert "[sign check] ground check passed: 5 of 5 agree that the vehicle rolled forward" in out.stdout
     params = yaml.safe_load((tmp_path / "run" / "params" / "vehicle_emulator.yaml").read_text())
     assert params["vehicle_emulator"]["ros__parameters"]["wheels_off_ground"] is False
+    assert (tmp_path / "run" / "plots" / "sign_check.png").stat().st_size > 20_000
 
 
 def test_a_wrong_can_configuration_fails_by_name(tmp_path):

@@ -159,6 +159,9 @@ class JointVerdict:
     push_s: float = 0.0
     detail: str = ""
     rolled: bool = False               # a ground check's: the response is the vehicle's speed gained [m/s]
+    trace: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # rows (s into the push, the
+    #                                    response so far, what the vehicle parameters make of the push: NaN
+    #                                    where they say nothing), for the plot
 
     def line(self) -> str:
         if self.rolled and self.verdict != ABORTED:
@@ -194,6 +197,7 @@ class _Push:
     t0: float
     onset: float | None = None         # when the joint had moved ONSET_SHARE of its min response
     fastest: float = 0.0               # the most |rate| it had in the push
+    trace: list = field(default_factory=list)   # (s into the push, [the responses so far])
 
 
 @dataclass
@@ -291,6 +295,7 @@ class SignCheck:
         else:
             moved, rate = js.steer_angle[k - 4] - push.start.steer_angle[k - 4], abs(js.steer_rate[k - 4])
             enough, least, slack = abs(moved) >= s.stop_steer_travel, s.min_steer_response, 2 * s.rest_steer_rate
+        push.trace.append((elapsed, [moved]))
         if push.onset is None and abs(moved) >= ONSET_SHARE * least:
             push.onset = js.t
         push.fastest = max(push.fastest, rate)
@@ -348,12 +353,16 @@ class SignCheck:
             v.delay_s = float(onset - push.t0 - onset_model)
             expected = dyn.response(k, torque, max(js.t - onset + onset_model, 0.0))
             v.scale = float(change[k] / expected) if expected > 0 else math.inf
+            v.trace = np.array([(t, r[0], dyn.response(k, torque, max(push.t0 + t - onset + onset_model, 0.0)))
+                                for t, r in push.trace])
             if not 1.0 / s.scale_tolerance <= v.scale <= s.scale_tolerance:
                 v.verdict = SCALE
                 unit = "rad/s" if k < 4 else "rad"
                 v.detail = (f"{v.scale:.2f} times the {expected:.3f} {unit} the vehicle parameters give (inertia, "
                             "friction, gear): the encoder counts or velocity counts per revolution or the gear "
                             "ratio in the configuration, or those parameters, are off")
+        if not len(v.trace):
+            v.trace = np.array([(t, r[0], math.nan) for t, r in push.trace]).reshape(-1, 3)
         self._push = None
         self._record(v)
 
@@ -442,6 +451,7 @@ class GroundCheck(SignCheck):
             self._speed_gain += js.accel_x * (js.t - self._last_t)
         self._last_t = js.t
         gained = (js.wheel_speed - push.start.wheel_speed) * self.wheel_radius
+        push.trace.append((js.t - push.t0, list(gained) + [self._speed_gain]))
         if np.abs(gained).mean() >= self.ground.stop_speed or js.t - push.t0 >= self.ground.push_s - 1e-9:
             self._judge_ground(push, js, gained)
             return torque                                   # this sample: quick stop
@@ -466,8 +476,9 @@ class GroundCheck(SignCheck):
                       "wheels off the ground")
             return
         went = 1.0 if forward > backward else -1.0
-        for name, v in zip(names, readings):
-            verdict = JointVerdict(name, OK, response=float(v), push_s=elapsed, rolled=True)
+        for n, (name, v) in enumerate(zip(names, readings)):
+            verdict = JointVerdict(name, OK, response=float(v), push_s=elapsed, rolled=True,
+                                   trace=np.array([(t, r[n], math.nan) for t, r in push.trace]).reshape(-1, 3))
             if abs(v) < g.min_speed:
                 verdict.verdict, verdict.detail = NO_RESPONSE, f"{v:+.3f} m/s while the vehicle rolled"
             elif np.sign(v) != went:
@@ -483,3 +494,13 @@ class GroundCheck(SignCheck):
             self.verdicts.append(verdict)
             self.said.append(verdict.line())
         self._todo, self.done = [], True
+
+
+def save_traces(check: SignCheck, path) -> None:
+    """Each verdict's trace (``trace_<joint>``), verdict and line into an .npz for the plot."""
+    arrays = {f"trace_{v.joint}": v.trace for v in check.verdicts}
+    arrays["joints"] = np.array([v.joint for v in check.verdicts])
+    arrays["verdicts"] = np.array([v.verdict for v in check.verdicts])
+    arrays["rolled"] = np.array([v.rolled for v in check.verdicts])
+    arrays["title"] = np.array(check.report()[-1])
+    np.savez(path, **arrays)

@@ -30,7 +30,7 @@ from agv_vehicle import load_vehicle_params
 from agv_vehicle.limits import PlausibilityLimits
 
 from .sign_check import (JOINTS, GroundCheck, GroundCheckSettings, JointDynamics, JointSample, SignCheck,
-                         SignCheckSettings)
+                         SignCheckSettings, save_traces)
 
 _D, _G = SignCheckSettings(), GroundCheckSettings()
 PARAMS = (
@@ -68,6 +68,8 @@ PARAMS = (
               0.05, 60.0),
     ParamSpec("start_timeout", 30.0, "no joint state at all for this long: the check fails", "s", 0.1, 600.0),
     ParamSpec("vehicle_params_file", "", "vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)"),
+    ParamSpec("trace_file", "", "write each push's response and the parameters' curve to this .npz at the end, "
+              "for the plot ('' = none)"),
     READER_DEPTH,
 )
 SETTINGS = tuple(SignCheckSettings.__dataclass_fields__)
@@ -178,6 +180,11 @@ class SignCheckNode(QuickLoggingNode):
         (self.log.info if self.check.passed else self.log.error)(self.check.report()[-1])
         (self.diag.ok if self.check.passed else self.diag.error)(self.check.report()[-1])
         self.diag.publish(force=True)
+        if self.p["trace_file"]:
+            try:
+                save_traces(self.check, self.p["trace_file"])
+            except OSError as exc:
+                self.log.error(f"the pushes' traces could not be written to {self.p['trace_file']}: {exc}")
         self.done_exit_code = 0 if self.check.passed else 1
 
 

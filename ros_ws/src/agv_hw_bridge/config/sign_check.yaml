@@ -23,4 +23,5 @@
     joint_state_timeout: 1.0            # once started, no joint state for this long ends the check [s]
     start_timeout: 30.0                 # no joint state at all for this long: the check fails [s]
     vehicle_params_file: ""             # vehicle parameter YAML ('' = agv_vehicle's ats_agv.yaml)
+    trace_file: ""                      # write each push's response and the parameters' curve to this .npz at the end, for the plot ('' = none)
     reader_depth: 0                     # samples each loop subscription keeps (0: five seconds of samples, what lockstep needs; realtime runs keep a few: a node that fell behind answers the newest samples and drops the stale ones instead of working through a backlog)

@@ -121,6 +121,11 @@ def test_a_vehicle_wired_right_passes_within_the_push_and_ends_at_rest(params):
     assert np.abs(vehicle.angle[4:]).max() < s.abort_steer_travel
     lines = check.report()
     assert lines[-1] == "sign check passed: 8 of 8 joints move the way they are pushed"
+    # each verdict keeps its push for the plot: the response, sample by sample, on the parameters' curve
+    for v in check.verdicts:
+        assert v.trace.shape == (round(v.push_s / DT) + 1, 3)
+        assert np.allclose(v.trace[-1, 1], v.response) and np.allclose(v.trace[:, 1], v.trace[:, 2],
+                                                                       atol=0.1 * abs(v.response))
 
 
 def test_every_push_is_announced_with_the_wheel_that_must_move(params):
