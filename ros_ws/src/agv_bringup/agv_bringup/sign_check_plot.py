@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-UNITS = {"drive": ("wheel speed gained", "rad/s"), "steer": ("steer angle turned", "rad")}
+UNITS = {"drive": ("wheel speed gained", "rad/s"), "steer": ("steer turned, the push's way", "rad")}
 
 
 def plot(traces, out_png) -> Path:

@@ -39,7 +39,7 @@ def test_the_emulator_on_stands_passes_and_its_nodes_are_configured_so(tmp_path)
     out = sign_check(tmp_path, "--joints", "drive_2R,steer_1L")
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
     assert "[sign check] sign check passed: 2 of 2 joints move the way they are pushed" in out.stdout
-    assert "pushing drive_2R with 4.50 N m at the motor: the rear-right wheel must turn forward" in out.stdout
+    assert "pushing drive_2R with +4.50 N m at the motor: the rear-right wheel must turn forward" in out.stdout
     params = yaml.safe_load((tmp_path / "run" / "params" / "vehicle_emulator.yaml").read_text())
     assert params["vehicle_emulator"]["ros__parameters"]["wheels_off_ground"] is True
     bridge = yaml.safe_load((tmp_path / "run" / "params" / "hw_bridge_node.yaml").read_text())

@@ -67,13 +67,14 @@ OK, REVERSED, NO_RESPONSE, OTHER_JOINT, SCALE, INTERRUPTED, ABORTED = (
 ONSET_SHARE = 0.1             # a joint has started to move once it moved this share of its min response
 IMU = "imu"                   # the ground check's verdict on the IMU's forward axis
 CORNERS = dict(zip(WHEEL_ORDER, ("front-left", "front-right", "rear-left", "rear-right")))
-EXPECTED = {"drive": "turn forward", "steer": "steer to the left (counter-clockwise seen from above)"}
+EXPECTED = {("drive", 1): "turn forward", ("steer", 1): "steer to the left (counter-clockwise seen from above)",
+            ("steer", -1): "steer to the right (clockwise seen from above)"}
 
 
-def what_must_move(joint: str) -> str:
-    """'the front-left wheel must turn forward' for drive_1L."""
+def what_must_move(joint: str, sign: int = 1) -> str:
+    """'the front-left wheel must turn forward' for drive_1L (a push of ``sign``)."""
     kind, wheel = joint.split("_")
-    return f"the {CORNERS[wheel]} wheel must {EXPECTED[kind]}"
+    return f"the {CORNERS[wheel]} wheel must {EXPECTED[(kind, sign)]}"
 
 
 @dataclass(frozen=True)
@@ -159,6 +160,7 @@ class JointVerdict:
     push_s: float = 0.0
     detail: str = ""
     rolled: bool = False               # a ground check's: the response is the vehicle's speed gained [m/s]
+    push_sign: int = 1                 # the push's direction (a steer is pushed towards its centre)
     trace: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))   # rows (s into the push, the
     #                                    response so far, what the vehicle parameters make of the push: NaN
     #                                    where they say nothing), for the plot
@@ -172,7 +174,8 @@ class JointVerdict:
         what = "wheel speed" if self.joint.startswith("drive") else "steer angle"
         head = f"{self.joint}: {self.verdict}"
         if self.verdict in (OK, REVERSED, SCALE):
-            head += f" ({what} {self.response:+.3f} {unit} after a positive push of {self.push_s:.3f} s"
+            push = "positive" if self.push_sign > 0 else "negative"
+            head += f" ({what} {self.response:+.3f} {unit} after a {push} push of {self.push_s:.3f} s"
             if math.isfinite(self.scale):
                 head += f", {self.scale:.2f} x the parameters, onset {1e3 * self.delay_s:+.0f} ms against them"
             head += ")"
@@ -195,6 +198,7 @@ class _Push:
     index: int                         # into JOINTS
     start: JointSample
     t0: float
+    sign: int = 1                      # +1, or -1 for a steer left of its centre: pushed back towards it
     onset: float | None = None         # when the joint had moved ONSET_SHARE of its min response
     fastest: float = 0.0               # the most |rate| it had in the push
     trace: list = field(default_factory=list)   # (s into the push, [the responses so far])
@@ -280,20 +284,24 @@ class SignCheck:
 
     def _begin_push(self, js: JointSample) -> None:
         joint = self._todo[0]
-        self._push = _Push(JOINTS.index(joint), js, js.t)
-        self.said.append(f"t = {js.t:.3f} s: pushing {joint} with {self._push_torque[self._push.index]:.2f} N m at "
-                         f"the motor: {what_must_move(joint)} (if it goes the other way, flip the sign of its "
+        k = JOINTS.index(joint)
+        # A steer is pushed towards its centre: checks run again and again do not walk it to its travel end.
+        sign = -1 if k >= 4 and js.steer_angle[k - 4] > 0.0 else 1
+        self._push = _Push(k, js, js.t, sign=sign)
+        self.said.append(f"t = {js.t:.3f} s: pushing {joint} with {sign * self._push_torque[k]:+.2f} N m at "
+                         f"the motor: {what_must_move(joint, sign)} (if it goes the other way, flip the sign of its "
                          "direction in the CAN configuration; if another wheel moves, the node ids are swapped)")
 
     def _pushing(self, js: JointSample, torque: np.ndarray) -> np.ndarray:
         s, push = self.settings, self._push
         k = push.index
         elapsed = js.t - push.t0
-        if k < 4:
-            moved, rate = js.wheel_speed[k] - push.start.wheel_speed[k], abs(js.wheel_speed[k])
+        if k < 4:        # what moved is counted in the push's direction
+            moved, rate = push.sign * (js.wheel_speed[k] - push.start.wheel_speed[k]), abs(js.wheel_speed[k])
             enough, least, slack = abs(moved) >= s.stop_wheel_speed, s.min_wheel_response, 2 * s.rest_wheel_speed
         else:
-            moved, rate = js.steer_angle[k - 4] - push.start.steer_angle[k - 4], abs(js.steer_rate[k - 4])
+            moved = push.sign * (js.steer_angle[k - 4] - push.start.steer_angle[k - 4])
+            rate = abs(js.steer_rate[k - 4])
             enough, least, slack = abs(moved) >= s.stop_steer_travel, s.min_steer_response, 2 * s.rest_steer_rate
         push.trace.append((elapsed, [moved]))
         if push.onset is None and abs(moved) >= ONSET_SHARE * least:
@@ -305,7 +313,7 @@ class SignCheck:
         if enough or elapsed >= s.push_s - 1e-9:
             self._judge(push, js, elapsed)
             return torque
-        torque[k] = self._push_torque[k]
+        torque[k] = push.sign * self._push_torque[k]
         return torque
 
     def _cut_short(self, push: _Push, js: JointSample, rate: float) -> None:
@@ -327,9 +335,9 @@ class SignCheck:
         change = np.concatenate([js.wheel_speed - push.start.wheel_speed, js.steer_angle - push.start.steer_angle])
         scale = np.array([s.min_wheel_response] * 4 + [s.min_steer_response] * 4)
         strength = np.abs(change) / scale
-        k, most = push.index, int(np.argmax(strength))
+        k, most, sign = push.index, int(np.argmax(strength)), push.sign
         joint = JOINTS[k]
-        v = JointVerdict(joint, OK, response=float(change[k]), moved=JOINTS[most], push_s=elapsed)
+        v = JointVerdict(joint, OK, response=float(change[k]), moved=JOINTS[most], push_s=elapsed, push_sign=sign)
         if strength[most] < 1.0:
             v.verdict = NO_RESPONSE
             v.detail = (f"no joint moved by more than {s.min_wheel_response} rad/s or {s.min_steer_response} rad in "
@@ -340,7 +348,7 @@ class SignCheck:
             unit = "rad/s" if most < 4 else "rad"
             v.detail = (f"{JOINTS[most]} moved ({change[most]:+.3f} {unit}) when {joint} was pushed: the command of "
                         "one and the reading of the other are crossed (PDO mapping, joint order)")
-        elif change[k] < 0:
+        elif sign * change[k] < 0:
             v.verdict = REVERSED
             v.detail = (f"{joint}'s torque and its reading disagree in sign: set the drive's polarity (0x607E) or "
                         "its encoder direction (the CAN configuration's direction flips both and cannot fix it)")
@@ -352,7 +360,7 @@ class SignCheck:
             onset = push.onset if push.onset is not None else push.t0 + onset_model
             v.delay_s = float(onset - push.t0 - onset_model)
             expected = dyn.response(k, torque, max(js.t - onset + onset_model, 0.0))
-            v.scale = float(change[k] / expected) if expected > 0 else math.inf
+            v.scale = float(sign * change[k] / expected) if expected > 0 else math.inf
             v.trace = np.array([(t, r[0], dyn.response(k, torque, max(push.t0 + t - onset + onset_model, 0.0)))
                                 for t, r in push.trace])
             if not 1.0 / s.scale_tolerance <= v.scale <= s.scale_tolerance:

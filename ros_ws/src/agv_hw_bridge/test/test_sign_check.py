@@ -134,8 +134,8 @@ def test_every_push_is_announced_with_the_wheel_that_must_move(params):
     tail = " (if it goes the other way, flip the sign of its direction in the CAN configuration; if another " \
         "wheel moves, the node ids are swapped)"
     assert [p.split(": ", 1)[1] for p in pushes] == [
-        "pushing drive_2R with 4.50 N m at the motor: the rear-right wheel must turn forward" + tail,
-        "pushing steer_1L with 0.50 N m at the motor: the front-left wheel must steer to the left "
+        "pushing drive_2R with +4.50 N m at the motor: the rear-right wheel must turn forward" + tail,
+        "pushing steer_1L with +0.50 N m at the motor: the front-left wheel must steer to the left "
         "(counter-clockwise seen from above)" + tail]
     assert what_must_move("drive_1L") == "the front-left wheel must turn forward"
 
@@ -295,3 +295,25 @@ def test_on_the_ground_a_vehicle_that_does_not_move_or_splits_is_not_judged(para
     assert not check.passed and "the vehicle did not move" in check.ended
     check, _ = ground_run(params, GroundVehicle(params, mounting=[1, -1, 1, -1]))     # net force 0
     assert not check.passed and "did not move" in check.ended
+
+
+def test_a_steer_left_of_centre_is_pushed_back_towards_it(params):
+    """Checks run again and again must not walk a steer to its travel end: one at +0.5 rad is pushed
+    to the right, and judged the same way (a reading reversed against its torque too)."""
+    vehicle = StandsVehicle(params)
+    vehicle.angle[JOINTS.index("steer_1R")] = 0.5
+    check, commands, _ = run(params, vehicle, joints=("steer_1R", "steer_2L"))
+    assert check.passed
+    right, left = check.verdicts
+    assert right.push_sign == -1 and right.response < -0.25 and left.push_sign == 1 and left.response > 0.25
+    assert commands[:, JOINTS.index("steer_1R")].min() < 0 <= commands[:, JOINTS.index("steer_1R")].max() + 1e-12
+    assert vehicle.angle[JOINTS.index("steer_1R")] < 0.5 - 0.25
+    assert "after a negative push" in right.line() and right.scale == pytest.approx(1.0, abs=0.08)
+    assert "must steer to the right (clockwise seen from above)" in next(line for line in check.said
+                                                                         if "pushing steer_1R" in line)
+    sign = np.ones(8)
+    sign[JOINTS.index("steer_1R")] = -1.0
+    vehicle = StandsVehicle(params, reading_sign=sign)
+    vehicle.angle[JOINTS.index("steer_1R")] = -0.5          # it reads +0.5: pushed to the right, and turns left
+    check, _, _ = run(params, vehicle, joints=("steer_1R",))
+    assert check.verdicts[0].push_sign == -1 and check.verdicts[0].verdict == REVERSED
