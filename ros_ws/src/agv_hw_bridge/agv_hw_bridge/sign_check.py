@@ -484,6 +484,9 @@ class GroundCheck(SignCheck):
                       "wheels off the ground")
             return
         went = 1.0 if forward > backward else -1.0
+        imu = readings[-1]
+        imu_agrees = abs(imu) >= g.min_speed and np.sign(imu) == went > 0
+        tolerance = self.settings.scale_tolerance
         for n, (name, v) in enumerate(zip(names, readings)):
             verdict = JointVerdict(name, OK, response=float(v), push_s=elapsed, rolled=True,
                                    trace=np.array([(t, r[n], math.nan) for t, r in push.trace]).reshape(-1, 3))
@@ -499,6 +502,11 @@ class GroundCheck(SignCheck):
             elif went < 0:
                 verdict.verdict = REVERSED
                 verdict.detail = "the vehicle went backward when every drive was pushed forward"
+            elif name != IMU and imu_agrees and not 1.0 / tolerance <= v / imu <= tolerance:
+                # a rolling wheel is as fast as the body it carries: its speed against the IMU's
+                verdict.verdict = SCALE
+                verdict.detail = (f"{v / imu:.2f} times the {imu:+.3f} m/s the IMU gained: the velocity counts per "
+                                  "revolution or the gear ratio in the configuration, or the wheel radius, are off")
             self.verdicts.append(verdict)
             self.said.append(verdict.line())
         self._todo, self.done = [], True

@@ -243,9 +243,10 @@ class GroundVehicle:
     it: m v' = sum(i T_k) / Re, the wheels' inertia and the rolling resistance left out), each
     wheel's drive pushing the way its mounting makes it, and the IMU's forward axis."""
 
-    def __init__(self, params, mounting=np.ones(4), imu_sign=1.0, braked=False):
+    def __init__(self, params, mounting=np.ones(4), imu_sign=1.0, braked=False, reading_scale=np.ones(4)):
         self.mass, self.re, self.gear = params.chassis.mass, params.wheel.effective_radius, params.drive.gear_ratio
         self.mounting, self.imu_sign, self.braked = np.asarray(mounting, float), imu_sign, braked
+        self.reading_scale = np.asarray(reading_scale, float)
         self.v, self.a, self.t = 0.0, 0.0, 0.0
 
     def step(self, drive, steer, quick_stop):
@@ -256,7 +257,7 @@ class GroundVehicle:
         self.t += DT
 
     def sample(self) -> JointSample:
-        speed = self.mounting * self.v / self.re        # a wrong mounting reads the rolling wheel backward
+        speed = self.reading_scale * self.mounting * self.v / self.re   # a wrong mounting reads it backward
         return JointSample(self.t, speed, np.zeros(4), np.zeros(4), accel_x=self.imu_sign * self.a)
 
 
@@ -317,3 +318,11 @@ def test_a_steer_left_of_centre_is_pushed_back_towards_it(params):
     vehicle.angle[JOINTS.index("steer_1R")] = -0.5          # it reads +0.5: pushed to the right, and turns left
     check, _, _ = run(params, vehicle, joints=("steer_1R",))
     assert check.verdicts[0].push_sign == -1 and check.verdicts[0].verdict == REVERSED
+
+
+def test_on_the_ground_a_wheel_reading_at_the_wrong_scale_is_named_against_the_imu(params):
+    # drive_2L's velocity counts per revolution 4x too small in the YAML: it reads 4x too fast
+    check, got = ground_run(params, GroundVehicle(params, reading_scale=[1, 1, 4, 1]))
+    assert got["drive_2L"] == SCALE and sum(v == OK for v in got.values()) == 4
+    v = next(v for v in check.verdicts if v.joint == "drive_2L")
+    assert "4.00 times the" in v.detail and "m/s the IMU gained" in v.detail
