@@ -168,7 +168,22 @@ def test_realtime_starts_with_a_lead_in_paced_by_the_commands():
             publish(force)
         node.diag.publish = recording
         node.diag._next_ns = None                             # due now
-        answer_until(h, 8 + 20 + 400, torque=0.0, timeout=20.0)
+        # Answer the samples from now on, one second's worth after the first regular status. (Counting
+        # the joint states received before too, as answer_until does, ended this at once on a slow
+        # host: the wall clock had made them all while the test's process was held, and no status
+        # was due in the no time the loop then took.)
+        answered, first_status, end = set(stamps()), None, time.monotonic() + 20.0
+        while time.monotonic() < end and (first_status is None or time.monotonic() < first_status + 1.0):
+            h.ex.spin_once(timeout_sec=0.005)
+            for stamp in stamps():
+                if stamp not in answered:
+                    answered.add(stamp)
+                    c = ActuatorCommand()
+                    c.header.stamp = ns_to_stamp(stamp)
+                    c.drive_torque, c.steer_torque, c.mode = [0.0] * 4, [0.0] * 4, ActuatorCommand.MODE_RUN
+                    h.pubs["cmd"].publish(c)
+            if first_status is None and any(not force for force, _ in said):
+                first_status = time.monotonic()
         regular = [waited for force, waited in said if not force]
         assert regular, said
         assert all(waited is None or waited > node.dt for waited in regular), said
