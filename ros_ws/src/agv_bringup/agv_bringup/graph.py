@@ -13,18 +13,16 @@ ends the run with a :class:`RunError` naming it and the cause (agv_bringup.liven
 from __future__ import annotations
 
 import os
-import random
 import signal
 import time
 from pathlib import Path
 
 from agv_common import hops
-from agv_common.supervision import SUPERVISOR_ENV
 
 from . import monitor, split_run
 from .hop_report import format_rows, hop_rows
 from .liveness import LivenessMonitor, parse_links
-from .processes import NodeProcesses
+from .processes import NodeProcesses, run_environment
 from .procstat import machine_cpu_times, steal_share
 from .run_params import RunError, build_trajectory, node_parameters
 from .scheduling import WATCH_PRIORITY, watch_at, watch_from_above
@@ -49,10 +47,7 @@ class GraphRun:
                 raise RunError(f"bag directory {self.bag_path} exists already (use --force to overwrite)")
         self.params = node_parameters(opts, self.nodes(), self.trajectory, self.bag_path, self.run_dir)
         self.end_time = opts.duration if opts.duration > 0 else self.trajectory.duration + opts.settle
-        self.env = dict(os.environ)
-        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
-        self.env[SUPERVISOR_ENV] = str(os.getpid())
+        self.env = run_environment()
         if opts.split:
             split_run.prepare_environment(self.env)
         if opts.split or opts.measure_hops:

@@ -5,6 +5,7 @@ detection, CPU accounting and the bounded shutdown (SIGINT, wait, kill)."""
 from __future__ import annotations
 
 import os
+import random
 import signal
 import subprocess
 import time
@@ -13,6 +14,7 @@ from pathlib import Path
 import yaml
 
 from agv_common.paths import node_executable
+from agv_common.supervision import SUPERVISOR_ENV
 
 from .procstat import process_cpu_seconds
 from .run_params import RunError
@@ -27,6 +29,17 @@ from .spec import STOP_GRACE_S
 # call into the DDS library held the interpreter lock); agv_common.supervision. A node the runner
 # had to kill (-SIGKILL) did not.
 LEFT_BY_ITSELF = (0, -signal.SIGINT, 128 + signal.SIGINT, -signal.SIGALRM)
+
+
+def run_environment() -> dict:
+    """The environment of a run's node processes: this process's, DDS discovery on this machine
+    (unless set), a domain of the run's own (``AGV_ROS_DOMAIN_ID``, else drawn from 1-99) and this
+    process as the nodes' supervisor (they die with it: agv_common.supervision)."""
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
+    env[SUPERVISOR_ENV] = str(os.getpid())
+    return env
 
 
 class NodeProcesses:

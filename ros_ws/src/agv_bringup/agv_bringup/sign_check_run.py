@@ -6,8 +6,6 @@ come; the nodes' logs and parameter files are kept in the run folder."""
 
 from __future__ import annotations
 
-import os
-import random
 import signal
 import time
 from dataclasses import dataclass
@@ -16,9 +14,8 @@ from pathlib import Path
 import yaml
 
 from agv_common.paths import node_executable
-from agv_common.supervision import SUPERVISOR_ENV
 
-from .processes import NodeProcesses
+from .processes import NodeProcesses, run_environment
 
 CHECK = "sign_check"
 BRIDGE = "hw_bridge_node"
@@ -49,10 +46,7 @@ class SignCheckRun:
         self.run_dir = Path(opts.run_dir) if opts.run_dir else root / "runs" / f"{stamp}_sign_check"
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.mode = opts.mode or ("lockstep" if opts.emulator else "realtime")
-        self.env = dict(os.environ)
-        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        self.env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
-        self.env[SUPERVISOR_ENV] = str(os.getpid())
+        self.env = run_environment()
         self.processes = NodeProcesses(self.run_dir, self.env, say)
         self.interrupted: int | None = None
         self.traces = self.run_dir / "sign_check_traces.npz"   # the check writes them at its end

@@ -195,7 +195,7 @@ class JointSample:
 
 @dataclass
 class _Push:
-    index: int                         # into JOINTS
+    index: int                         # into JOINTS (-1: all four drives, the ground check)
     start: JointSample
     t0: float
     sign: int = 1                      # +1, or -1 for a steer left of its centre: pushed back towards it
@@ -485,7 +485,7 @@ class GroundCheck(SignCheck):
             return
         went = 1.0 if forward > backward else -1.0
         imu = readings[-1]
-        imu_agrees = abs(imu) >= g.min_speed and np.sign(imu) == went > 0
+        imu_agrees = went > 0 and imu >= g.min_speed        # the IMU says forward, as the majority does
         tolerance = self.settings.scale_tolerance
         for n, (name, v) in enumerate(zip(names, readings)):
             verdict = JointVerdict(name, OK, response=float(v), push_s=elapsed, rolled=True,

@@ -62,6 +62,16 @@ def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0
         held["emulator"].destroy_node()
 
 
+def wrong_config(tmp_path, change) -> str:
+    cfg = yaml.safe_load((CONFIG / "ats_agv_can.yaml").read_text())
+    change(cfg)
+    for key in ("eds", "dbc"):
+        cfg[key] = str(CONFIG / cfg[key])
+    path = tmp_path / "wrong.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    return str(path)
+
+
 def test_a_vehicle_on_stands_configured_right_passes():
     check, rpdos, states = run_check()
     assert check.done_exit_code == 0
@@ -73,15 +83,11 @@ def test_a_vehicle_on_stands_configured_right_passes():
 
 
 def test_encoder_counts_wrong_in_the_bridges_configuration_are_named_with_the_factor(tmp_path):
-    cfg = yaml.safe_load((CONFIG / "ats_agv_can.yaml").read_text())
-    steer = cfg["drive_classes"]["steer"]     # the drives count 65536 a revolution; the file says 4x that
-    steer["encoder_counts_per_rev"] *= 4
-    steer["velocity_counts_per_rev"] *= 4
-    for key in ("eds", "dbc"):
-        cfg[key] = str(CONFIG / cfg[key])
-    wrong = tmp_path / "wrong_counts.yaml"
-    wrong.write_text(yaml.safe_dump(cfg))
-    check, rpdos, states = run_check(str(wrong), joints=("drive_1L", "steer_1L", "steer_2R"))
+    def four_times_the_counts(cfg):           # the drives count 65536 a revolution; the file says 4x that
+        cfg["drive_classes"]["steer"]["encoder_counts_per_rev"] *= 4
+        cfg["drive_classes"]["steer"]["velocity_counts_per_rev"] *= 4
+    wrong = wrong_config(tmp_path, four_times_the_counts)
+    check, rpdos, states = run_check(wrong, joints=("drive_1L", "steer_1L", "steer_2R"))
     assert check.done_exit_code == 1
     got = {v.joint: v for v in check.check.verdicts}
     assert got["drive_1L"].verdict == OK and got["steer_1L"].verdict == got["steer_2R"].verdict == SCALE
@@ -90,16 +96,6 @@ def test_encoder_counts_wrong_in_the_bridges_configuration_are_named_with_the_fa
     # what reaches the drives after it: quick stop, no torque
     assert all(s == cia402.State.QUICK_STOP_ACTIVE for s in states)
     assert all(torque == 0 and controlword == cia402.QUICK_STOP for _, controlword, torque in rpdos), rpdos
-
-
-def wrong_config(tmp_path, change) -> str:
-    cfg = yaml.safe_load((CONFIG / "ats_agv_can.yaml").read_text())
-    change(cfg)
-    for key in ("eds", "dbc"):
-        cfg[key] = str(CONFIG / cfg[key])
-    path = tmp_path / "wrong.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return str(path)
 
 
 def test_on_the_ground_a_direction_wrong_in_the_bridges_configuration_is_named(tmp_path):
