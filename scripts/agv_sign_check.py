@@ -34,6 +34,9 @@ def parser(prog="scripts/agv sign-check"):
                          "the IMU has the wrong direction in the CAN configuration")
     ap.add_argument("--torque-share", type=float, default=0.1,
                     help="the push, a share of each motor's torque limit (0.01-0.5)")
+    ap.add_argument("--scheduling", choices=("auto", "realtime", "default"), default="auto",
+                    help="the nodes under SCHED_FIFO once up: auto (in realtime, when allowed), realtime (required: "
+                         "it needs root or CAP_SYS_NICE), default (normal priority)")
     ap.add_argument("--run-dir", default="", metavar="DIR", help="logs and parameters (default runs/<time>_sign_check)")
     ap.add_argument("--timeout", type=float, default=180.0, help="the whole check [s]")
     return ap
@@ -63,7 +66,7 @@ def main(argv=None) -> int:
                             emulator_params=(str(Path(args.emulator_params).resolve()) if args.emulator_params
                                              else args.emulator_params),
                             mode=args.mode or "", joints=joints, torque_share=args.torque_share, ground=args.ground,
-                            run_dir=args.run_dir, timeout=args.timeout)
+                            run_dir=args.run_dir, timeout=args.timeout, scheduling=args.scheduling)
     code = SignCheckRun(opts, ROOT, say=lambda text: print(text, flush=True)).run()
     print(f"[agv sign-check] {'PASSED' if code == 0 else 'FAILED'} (exit status {code})", flush=True)
     return code

@@ -2,7 +2,12 @@
 together, with the vehicle emulator on stands unless the vehicle is real, supervised as a run's
 nodes are: each dies with this process, SIGINT/SIGTERM stop all of them, and the exit status is the
 check's (0 passed, 1 failed, 128 + the signal when stopped). The check's lines are shown as they
-come; the nodes' logs and parameter files are kept in the run folder."""
+come; the nodes' logs and parameter files are kept in the run folder.
+
+In realtime (a real vehicle's check) the nodes run under SCHED_FIFO at the control chain's priority,
+pinned as a run's bridge and emulator are, once the bridge cycles and the check has started: the
+check's pushes are then not cut short by whatever else the computer runs (a push cut short is
+pushed again, three times at most). Before that they import and configure at normal priority."""
 
 from __future__ import annotations
 
@@ -16,11 +21,19 @@ import yaml
 from agv_common.paths import node_executable
 
 from .processes import NodeProcesses, run_environment
+from .run_params import RunError
+from .scheduling import CHAIN_PRIORITY
+from .spec import BRIDGE_PLANT, NodeSpec, ProcessGroup
 
 CHECK = "sign_check"
 BRIDGE = "hw_bridge_node"
 EMULATOR = "vehicle_emulator"
 SAID = f"[{CHECK}]:"               # the check's own lines in its log (rcutils' console format)
+CYCLING = "cycling started"        # the bridge's line once its drives are up and it sends SYNC
+# The check answers the bridge's joint states as the control chain does: at the chain's priority, on
+# the other CPU than the bridge's (with the emulator, which waits for the command it answers).
+CHECK_SPEC = NodeSpec(CHECK, "agv_hw_bridge", CHECK, "agv_hw_bridge.sign_check_node", "agv_sign_check",
+                      CHAIN_PRIORITY, 1)
 
 
 @dataclass(frozen=True)
@@ -36,6 +49,7 @@ class SignCheckOptions:
     ground: bool = False                   # the ground check: all drives forward together, on the ground
     run_dir: str = ""
     timeout: float = 180.0                 # the whole check, from the start of the nodes [s]
+    scheduling: str = "auto"               # auto: SCHED_FIFO in realtime when allowed | realtime | default
 
 
 class SignCheckRun:
@@ -47,9 +61,12 @@ class SignCheckRun:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.mode = opts.mode or ("lockstep" if opts.emulator else "realtime")
         self.env = run_environment()
-        self.processes = NodeProcesses(self.run_dir, self.env, say)
+        self.processes = NodeProcesses(self.run_dir, self.env, lambda text: say(f"[agv sign-check] {text}"))
         self.interrupted: int | None = None
+        self.check_started = False         # the check said its first line (its node is up)
+        self.scheduled = False             # the scheduling was settled (SCHED_FIFO or not)
         self.traces = self.run_dir / "sign_check_traces.npz"   # the check writes them at its end
+        self.traces.unlink(missing_ok=True)                      # not an earlier check's (--run-dir again)
 
     def parameters(self) -> dict:
         o = self.opts
@@ -71,11 +88,14 @@ class SignCheckRun:
     def run(self) -> int:
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            return self._run()
+            code = self._run()
         finally:
             self.processes.shutdown(at_once=True)
             for s, handler in previous.items():
                 signal.signal(s, handler)
+        if self.interrupted is None:
+            self.plot()                    # after the nodes: the bridge does not hold the drives meanwhile
+        return code
 
     def _on_signal(self, signum, frame) -> None:
         self.interrupted = signum
@@ -105,11 +125,15 @@ class SignCheckRun:
             code = check.poll()
             if code is not None:
                 self.show_new_lines(shown, final=True)
-                self.plot()
                 return code
             if self.interrupted is not None:
                 self.say(f"[agv sign-check] stopped by signal {self.interrupted}")
                 return 128 + self.interrupted
+            try:
+                self.schedule_when_up()
+            except RunError as exc:
+                self.say(f"[agv sign-check] FAILED: {exc}")
+                return 1
             for name, proc in self.processes.procs.items():
                 if name != CHECK and proc.poll() is not None:
                     tail = "\n    ".join(self.processes.logs[name].read_text().splitlines()[-5:])
@@ -120,6 +144,29 @@ class SignCheckRun:
                 self.say(f"[agv sign-check] FAILED: not finished within {self.opts.timeout:.0f} s")
                 return 1
             time.sleep(0.05)
+
+    def scheduling(self) -> str:
+        """The option's, where auto is SCHED_FIFO (when allowed) in realtime only: a lockstep check
+        waits for every answer and has no deadline to keep."""
+        if self.opts.scheduling == "auto" and self.mode != "realtime":
+            return "default"
+        return self.opts.scheduling
+
+    def schedule_when_up(self) -> None:
+        """Once the bridge cycles and the check has started (every node imported and configured at
+        normal priority), the nodes under SCHED_FIFO and pinned (NodeProcesses.schedule), once;
+        RunError when --scheduling realtime is not permitted."""
+        if self.scheduled or not self.check_started:
+            return
+        try:
+            if CYCLING not in self.processes.logs[BRIDGE].read_text():
+                return
+        except OSError:
+            return
+        self.scheduled = True
+        groups = [ProcessGroup(spec.name, (spec,)) for spec in (*BRIDGE_PLANT, CHECK_SPEC)
+                  if spec.name in self.processes.procs]
+        self.processes.schedule(groups, self.scheduling(), lockstep=self.mode == "lockstep")
 
     def plot(self) -> None:
         """plots/sign_check.png of the pushes, when the check wrote its traces."""
@@ -141,5 +188,6 @@ class SignCheckRun:
         complete = lines if final or text.endswith("\n") else lines[:-1]   # the last may still be written
         for line in complete[shown:]:
             if SAID in line:
+                self.check_started = True
                 self.say(f"[sign check] {line.split(SAID, 1)[1].strip()}")
         return max(shown, len(complete))

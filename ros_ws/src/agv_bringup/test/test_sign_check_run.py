@@ -2,6 +2,7 @@
 on udp_multicast; the exit status is the check's, a wrong CAN configuration fails it by name, and
 SIGTERM stops every node it started."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -9,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[4]
@@ -30,6 +32,22 @@ def _supervised_by(pid: int) -> list:
     return out
 
 
+@contextlib.contextmanager
+def running(tmp_path, *args):
+    """The sign-check runner as a process of the test's, its output a text pipe; it and the nodes it
+    supervises are killed at the end if they are still there."""
+    runner = subprocess.Popen([sys.executable, str(SCRIPT), "--run-dir", str(tmp_path / "run"), *args],
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        yield runner
+    finally:
+        for pid in _supervised_by(runner.pid):
+            os.kill(pid, signal.SIGKILL)
+        if runner.poll() is None:
+            runner.kill()
+            runner.wait()
+
+
 def sign_check(tmp_path, *args, timeout=240):
     return subprocess.run([sys.executable, str(SCRIPT), "--run-dir", str(tmp_path / "run"), *args],
                           capture_output=True, text=True, timeout=timeout)
@@ -44,6 +62,7 @@ def test_the_emulator_on_stands_passes_and_its_nodes_are_configured_so(tmp_path)
     assert params["vehicle_emulator"]["ros__parameters"]["wheels_off_ground"] is True
     bridge = yaml.safe_load((tmp_path / "run" / "params" / "hw_bridge_node.yaml").read_text())
     assert bridge["hw_bridge_node"]["ros__parameters"]["time_mode"] == "lockstep"
+    assert "SCHED_FIFO" not in out.stdout                      # lockstep: no deadline, normal priority
     assert out.stdout.rstrip().endswith("[agv sign-check] PASSED (exit status 0)")
     png = tmp_path / "run" / "plots" / "sign_check.png"          # each push against the parameters' curve
     assert png.stat().st_size > 20_000 and f"plot {png}" in out.stdout
@@ -94,10 +113,7 @@ def test_no_vehicle_on_the_buses_fails_naming_the_bus(tmp_path):
 
 
 def test_sigterm_stops_every_node_it_started(tmp_path):
-    runner = subprocess.Popen([sys.executable, str(SCRIPT), "--run-dir", str(tmp_path / "run")],
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    nodes = []
-    try:
+    with running(tmp_path) as runner:
         deadline = time.monotonic() + 120
         for line in runner.stdout:
             if "pushing" in line or time.monotonic() > deadline:
@@ -110,9 +126,53 @@ def test_sigterm_stops_every_node_it_started(tmp_path):
         while _supervised_by(runner.pid) and time.monotonic() - t0 < 5.0:
             time.sleep(0.05)
         assert not _supervised_by(runner.pid)
-    finally:
-        for pid in _supervised_by(runner.pid):
-            os.kill(pid, signal.SIGKILL)
-        if runner.poll() is None:
-            runner.kill()
-            runner.wait()
+
+
+def _node_policies(runner_pid: int) -> dict:
+    """{node executable: scheduling policy of its main thread} of the runner's live nodes."""
+    out = {}
+    for pid in _supervised_by(runner_pid):
+        try:
+            name = Path(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[1].decode()).name
+            out[name] = os.sched_getscheduler(pid)
+        except (OSError, IndexError):
+            continue
+    return out
+
+
+def test_a_realtime_check_runs_its_nodes_under_sched_fifo_once_they_are_up(tmp_path):
+    """Realtime (a real vehicle's mode): each node under SCHED_FIFO once the bridge cycles and the
+    check has started, seen on the processes themselves; where that is not permitted, the run says
+    so and goes on at normal priority."""
+    lines, seen = [], {}
+    with running(tmp_path, "--mode", "realtime", "--joints", "drive_1L") as runner:
+        deadline = time.monotonic() + 120
+        for line in runner.stdout:
+            lines.append(line)
+            if "pushing drive_1L" in line:
+                break
+            assert time.monotonic() < deadline, "".join(lines)
+        while runner.poll() is None and time.monotonic() < deadline:
+            for name, policy in _node_policies(runner.pid).items():
+                seen.setdefault(name, set()).add(policy)
+            time.sleep(0.01)
+        lines += runner.stdout.readlines()
+        assert runner.wait(timeout=30) == 0, "".join(lines)
+    text = "".join(lines)
+    nodes = {"vehicle_emulator", "hw_bridge_node", "sign_check"}
+    if "real-time scheduling not permitted" in text:
+        assert all(seen.get(n, {os.SCHED_OTHER}) == {os.SCHED_OTHER} for n in nodes), seen
+        pytest.skip("SCHED_FIFO is not permitted here (needs root or CAP_SYS_NICE): the run said so and went on")
+    assert "SCHED_FIFO priorities: vehicle_emulator 40, hw_bridge_node 40, sign_check 40" in text, text
+    assert nodes <= set(seen) and all(os.SCHED_FIFO in seen[n] for n in nodes), seen
+    assert text.index("[sign check] sign check of") < text.index("SCHED_FIFO priorities")
+
+
+def test_sched_fifo_is_asked_for_in_realtime_only_unless_the_option_says(tmp_path):
+    from agv_bringup.sign_check_run import SignCheckOptions, SignCheckRun
+    run = SignCheckRun(SignCheckOptions(run_dir=str(tmp_path / "run")), ROOT, say=lambda text: None)
+    assert run.mode == "lockstep" and run.scheduling() == "default"
+    realtime = SignCheckRun(SignCheckOptions(run_dir=str(tmp_path / "rt"), mode="realtime"), ROOT, say=lambda t: None)
+    assert realtime.scheduling() == "auto"
+    forced = SignCheckRun(SignCheckOptions(run_dir=str(tmp_path / "f"), scheduling="realtime"), ROOT, say=lambda t: None)
+    assert forced.scheduling() == "realtime"
