@@ -20,6 +20,8 @@ def pytest_configure(config):
     files behind (30 files of one suite stopped mid-run)."""
     import signal
 
+    config.addinivalue_line("markers", "inject(*faults): the vehicle emulator's fault schedule of a node test")
+
     def stop(signum, frame):
         session = getattr(config, "_agv_session", None)
         if session is not None:

@@ -36,8 +36,8 @@ def parser(prog="scripts/agv run"):
     ap.add_argument("--inject", action="append", default=[], metavar="FAULT@T",
                     help="--plant bridge: a fault the emulator injects at sample time T: drive_fault:WHEEL, "
                          "drive_disabled:WHEEL (safe torque off), drive_reboot:WHEEL, heartbeat_loss:WHEEL, "
-                         "frame_loss:P, "
-                         "bus_off:SECONDS, sensor_freeze:imu|magnet_grid "
+                         "frame_loss:P, bus_off:SECONDS[:BUS], bit_errors:P[:BUS] (error frames the bus "
+                         "recovers from), sensor_freeze:imu|magnet_grid "
                          "(WHEEL a drive such as drive_2R or steer_1L); repeatable")
     ap.add_argument("--no-emulator", action="store_true",
                     help="--plant bridge: a real vehicle is on the bus (no emulator, no ground truth)")
@@ -220,6 +220,8 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
         c = result.get("plant_counts", {})
         rows.append(("CAN: answers missing / withheld", f"{c.get('missing_answers', '?')} drive answers, "
                      f"{c.get('missing_imu', '?')} IMU frames / {c.get('withheld', '?')} joint states"))
+        rows.append(("CAN: error frames recovered from", f"{c.get('bus_disturbances', '?')} (no stop; a failed bus "
+                     "latches)"))
         rows.append(("SYNC to command p50 / p99", f"{c.get('sync_to_command_p50_us', '?')} / "
                      f"{c.get('sync_to_command_p99_us', '?')} us"))
     if opts.mode == "realtime":

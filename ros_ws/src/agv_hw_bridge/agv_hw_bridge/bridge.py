@@ -18,9 +18,13 @@ What bad input and faults get:
 - a drive in fault (EMCY or statusword), a drive that leaves OPERATION ENABLED without one (its
   enable input or safe torque off: it is told to enable and its statusword says otherwise for
   longer than ``state_timeout``), a drive whose heartbeat says it is not OPERATIONAL (it booted
-  again: its PDOs are off), a heartbeat missed for 3 periods, a bus error (error frame,
-  bus-off, failed send): every drive to quick stop in the same sample, and the stop is
-  **latched**: MODE_RUN commands do not release it, ``reset`` does once the cause has cleared.
+  again: its PDOs are off), a heartbeat missed for 3 periods, a bus that failed (bus-off, an
+  error-passive or overflowing controller, no acknowledgement, a failed send: the error frames
+  that agv_hw_bridge.can_errors says stop): every drive to quick stop in the same sample, and the
+  stop is **latched**: MODE_RUN commands do not release it, ``reset`` does once the cause has
+  cleared;
+- an error frame of a disturbance the bus recovered from (a bit error the controller retransmitted
+  over, the warning level): counted (``bus_disturbances``) and said, no stop.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from agv_common.latency import LatencyRecorder, SampleTimeline
 
 from . import cia402
 from .buses import BusReader
+from .can_errors import classify
 from .can_peer import talking_to
 from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig, tpdo_due
 from .pdo_codec import PdoCodec, PdoCodecError
@@ -130,7 +135,11 @@ class _ErrorFrames(can.Listener):
 
     def on_message_received(self, msg: can.Message) -> None:
         if msg.is_error_frame:
-            self.bridge.on_bus_error(self.bus, "bus-off" if msg.arbitration_id & 0x40 else "error frame")
+            frame = classify(msg.arbitration_id, msg.data)
+            if frame.stop:
+                self.bridge.on_bus_error(self.bus, frame.what)
+            else:
+                self.bridge.on_bus_disturbance(self.bus, frame.what)
 
     def stop(self) -> None:
         pass
@@ -173,6 +182,7 @@ class HardwareBridge:
         self.latched: str | None = None           # the cause of a latched stop
         self.latched_at_ns: int | None = None
         self.bus_errors: dict = {}                # bus -> (sample, what) of its last error
+        self.bus_disturbed: dict = {}             # bus -> (sample, what) of its last recovered error
         self.stop_reason: str | None = None       # an unlatched quick stop (bad or missing commands)
         self.last_command_k: int | None = None
         self.enabling: list = []                  # controlwords still to send after a reset
@@ -180,7 +190,8 @@ class HardwareBridge:
                            missing_imu=0, quick_stops=0, latches=0, bus_errors=0, emcy=0, bad_frames=0,
                            late=0,                # late: written after the SYNC of the next sample
                            overruns=0,            # realtime: sample slots that passed without a SYNC
-                           missing_magnet=0)      # magnet-grid fixes with a frame lost: not published
+                           missing_magnet=0,      # magnet-grid fixes with a frame lost: not published
+                           bus_disturbances=0)    # error frames of errors the bus recovered from
         self.last_imu = None
         self.imu_missing_run = 0
         self.last_command_stamp_ns: int | None = None
@@ -423,6 +434,11 @@ class HardwareBridge:
         with self.cond:
             self.counts["bus_errors"] += 1
             self.bus_errors[bus] = (self.k, what)
+
+    def on_bus_disturbance(self, bus: str, what: str) -> None:
+        with self.cond:
+            self.counts["bus_disturbances"] += 1
+            self.bus_disturbed[bus] = (self.k, what)
 
     def on_sensor(self, cob_id: int, data: bytes, timestamp: float = 0.0) -> None:
         with self.cond:

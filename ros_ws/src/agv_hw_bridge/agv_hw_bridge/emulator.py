@@ -25,8 +25,9 @@ ON DISABLED without an EMCY and stays there until cleared), ``drive_reboot`` (a 
 drive boots again, sends its boot-up frame and stays PRE-OPERATIONAL, its heartbeat on and its
 PDOs off, until the bridge starts it), ``heartbeat_loss`` (the drive's heartbeat stops),
 ``frame_loss`` (each frame the vehicle sends is lost with a probability), ``bus_off`` (an error
-frame, then the bus is silent for a while), ``sensor_freeze`` (a sensor
-repeats its last frame).
+frame, then the bus is silent for a while), ``bit_errors`` (in each sample, with a probability, an
+error frame of a bit error the controllers recovered from: no frame is lost), ``sensor_freeze`` (a
+sensor repeats its last frame).
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ from agv_vehicle import VehicleParams
 from . import cia402
 from .bridge import NOTIFIER_CYCLE_S
 from .buses import BusReader
+from .can_errors import CAN_ERR_BUSERROR, CAN_ERR_BUSOFF, CAN_ERR_PROT
 from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig, tpdo_due
 from .pdo_codec import PdoCodec, PdoCodecError
 
@@ -60,8 +62,11 @@ ERROR_REGISTER_COMMUNICATION = 0x10    # 0x1001 bit 4: communication error
 CONSUMER_CHECK_S = 0.01            # how often the drives' heartbeat consumers look at the clock (a tenth of 100 ms;
                                    # the thread shares the interpreter with the answers to the SYNC)
 ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
-CAN_ERR_BUSOFF = 0x00000040        # Linux CAN error class of a bus-off (error frame identifier)
-FAULTS = ("drive_fault", "drive_disabled", "drive_reboot", "heartbeat_loss", "frame_loss", "bus_off", "sensor_freeze")
+FAULTS = ("drive_fault", "drive_disabled", "drive_reboot", "heartbeat_loss", "frame_loss", "bus_off", "bit_errors",
+          "sensor_freeze")
+# The error frame of a bit error that the controllers recovered from (the frame was sent again):
+# protocol violation + bus error, a single bit error (data[2]) in the data field (data[3] 0x0A).
+BIT_ERROR_ID, BIT_ERROR_DATA = CAN_ERR_PROT | CAN_ERR_BUSERROR, bytes([0, 0, 0x01, 0x0A, 0, 0, 0, 0])
 NMT_ENTER_PRE_OPERATIONAL = 0x80    # the NMT command a booted node ends in by itself
 AT_REST_SPEED = 0.01               # [m/s] a vehicle slower than this (and turning slower than AT_REST_YAW_RATE) is at rest
 AT_REST_YAW_RATE = 0.01            # [rad/s]
@@ -339,6 +344,8 @@ class VehicleEmulator:
             d.heartbeat_phase = cfg.place_on_bus(d.cfg) % self.heartbeat_every   # producer timers would
         self.frame_loss = 0.0
         self.frames_lost = 0
+        self.bit_errors = {}                                  # bus -> probability of a bit error a sample
+        self.bit_errors_sent = 0
         self.bus_off_until = {}                               # bus -> sample index it comes back at
         self.frozen = {}                                      # sensor -> the frames it repeats
         self.last_sensor_frames = {}
@@ -474,8 +481,7 @@ class VehicleEmulator:
                 if bus not in self.networks:
                     raise ValueError(f"no bus '{bus}' (buses: {', '.join(self.networks)})")
                 samples = int(math.ceil(float(seconds) * self.vehicle.control.sample_rate))
-                self.networks[bus].bus.send(can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True,
-                                                        is_extended_id=False, dlc=8, data=bytes(8)))
+                self.send_error_frame(bus, CAN_ERR_BUSOFF, bytes(8))
                 self.bus_off_until[bus] = self.samples + samples
                 for d in self.drives:          # the drives lose the bus: abort connection (0x6007 = 3)
                     if d.cfg.bus == bus:
@@ -483,6 +489,17 @@ class VehicleEmulator:
                         if d.state == cia402.State.OPERATION_ENABLED:
                             d.state = cia402.State.QUICK_STOP_ACTIVE
                 return f"bus {bus} off for {samples} samples (its drives in quick stop)"
+            if fault == "bit_errors":
+                value, _, bus = arg.partition(":")
+                p = float(value)
+                if not 0.0 <= p <= 1.0:
+                    raise ValueError(f"bit error probability {p} must be within [0, 1]")
+                buses = [bus] if bus else list(self.networks)
+                for b in buses:
+                    if b not in self.networks:
+                        raise ValueError(f"no bus '{b}' (buses: {', '.join(self.networks)})")
+                    self.bit_errors[b] = p
+                return f"bit errors with probability {p:g} a sample on {', '.join(buses)} (recovered: no frame lost)"
             if fault == "sensor_freeze":
                 if arg not in ("imu", "magnet_grid"):
                     raise ValueError(f"sensor_freeze takes imu or magnet_grid, not '{arg}'")
@@ -500,6 +517,8 @@ class VehicleEmulator:
                 self.drive(arg).heartbeat_alive = True
             elif fault == "frame_loss":
                 self.frame_loss = 0.0
+            elif fault == "bit_errors":
+                self.bit_errors.clear()
             elif fault == "sensor_freeze":
                 self.frozen.pop(arg, None)
 
@@ -754,7 +773,10 @@ class VehicleEmulator:
     def answer(self, bus: str, sensor_frames: dict, heartbeats: set) -> None:
         """The sample's frames on ``bus``: the sensor units first (they answer the SYNC at once; a
         bus keeps its order, so the bridge has them when the last drive has answered), the drives'
-        TPDOs, the heartbeats that are due."""
+        TPDOs, the heartbeats that are due; first, with ``bit_errors``, perhaps an error frame."""
+        if self.bit_errors.get(bus, 0.0) > 0.0 and self.rng.random() < self.bit_errors[bus]:
+            self.send_error_frame(bus, BIT_ERROR_ID, BIT_ERROR_DATA)
+            self.bit_errors_sent += 1
         for sensor, frames in sensor_frames.items():
             if self.cfg.sensor_bus[sensor] == bus:
                 for cob, data in frames:
@@ -763,6 +785,11 @@ class VehicleEmulator:
             if d.cfg.bus == bus:
                 d.transmit(lambda cob, data, b=bus: self.send(b, cob, data), self.stepped_for)
         self.send_heartbeats(bus, heartbeats)
+
+    def send_error_frame(self, bus: str, can_id: int, data: bytes) -> None:
+        """An error frame on ``bus`` as SocketCAN reports one (``can_id``: its error classes)."""
+        self.networks[bus].bus.send(can.Message(arbitration_id=can_id, is_error_frame=True, is_extended_id=False,
+                                                dlc=8, data=data))
 
     def send_heartbeats(self, bus: str, heartbeats: set) -> None:
         """The heartbeats of the drives named in ``heartbeats`` on ``bus`` (each drive's NMT state)."""

@@ -4,7 +4,8 @@ simulator's ground-truth topics so the same bag checks work with and without the
 
 Faults are scheduled with ``inject``: "FAULT[:ARG]@T" at the vehicle's sample time T, e.g.
 "drive_fault:drive_2R@3.0", "heartbeat_loss:steer_1L@2.0", "frame_loss:0.01@0.0",
-"bus_off:0.2@4.0" (optionally ":BUS" after the seconds), "sensor_freeze:imu@1.0".
+"bus_off:0.2@4.0" (optionally ":BUS" after the seconds), "bit_errors:0.05@1.0" (optionally ":BUS"),
+"sensor_freeze:imu@1.0".
 """
 
 from __future__ import annotations

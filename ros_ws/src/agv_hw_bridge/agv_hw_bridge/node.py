@@ -35,6 +35,7 @@ from .can_config import load_can_config
 from .ros_logging import route_to_ros, unroute
 
 REALTIME_ANSWER_SHARE = 0.4      # realtime: of the sample period, the wait for the drives' answers to a SYNC
+DISTURBED_FOR_S = 2.0            # the status says WARN this long after a bus's last recovered error [s]
 
 PARAMS = (
     ParamSpec("time_mode", "lockstep", "lockstep: SYNC once the command is written; realtime: SYNC on a timer",
@@ -115,6 +116,8 @@ class HwBridgeNode(QuickLoggingNode):
                 self.bridge.disconnect()
                 raise
         self.throttle = Throttle(1.0)
+        self.disturbances_said = 0          # the bridge's bus_disturbances count at the last line about them
+        self.disturbed_since_k = -1         # ... and its sample: the line names the buses disturbed since
         self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, self.loop_qos.publish)
         self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, self.loop_qos.publish)
         self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, self.loop_qos.publish)
@@ -164,6 +167,7 @@ class HwBridgeNode(QuickLoggingNode):
         if joints is not None and joints.papered and self.throttle.due("papered"):
             self.log.warn(f"no answer from {', '.join(joints.papered)} at t = {b.stamp_ns * 1e-9:.4f} s: previous "
                           f"value ({b.counts['missing_answers']} missing so far)")
+        self.say_disturbances()
         if joints is None and self.throttle.due("withheld"):
             self.log.error(f"joint state of t = {b.stamp_ns * 1e-9:.4f} s withheld: a drive missed more than 2 "
                            "samples in a row")
@@ -175,6 +179,18 @@ class HwBridgeNode(QuickLoggingNode):
         if not answerable:
             self.waiting_since = None
         return answerable
+
+    def say_disturbances(self) -> None:
+        """A line (at most one a second) when error frames of errors the bus recovered from came."""
+        b = self.bridge
+        if b.counts["bus_disturbances"] > self.disturbances_said and self.throttle.due("disturbed"):
+            self.disturbances_said = b.counts["bus_disturbances"]
+            with b.cond:                    # the buses' reader adds to it
+                disturbed = dict(b.bus_disturbed)
+            said = "; ".join(f"bus {bus}: {what}" for bus, (k, what) in disturbed.items() if k >= self.disturbed_since_k)
+            self.disturbed_since_k = b.k
+            self.log.warn(f"{said} at t = {b.stamp_ns * 1e-9:.4f} s: recovered by the controllers, no stop "
+                          f"({self.disturbances_said} error frames so far)")
 
     def encode(self, joints, sensors) -> list:
         t_ns, enc, out = self.bridge.stamp_ns, self.encoders, []
@@ -212,6 +228,8 @@ class HwBridgeNode(QuickLoggingNode):
                       # for the run's bag accounting (agv_bringup.metrics.bag_losses)
                       unanswered=unanswered, unsynced_slots=b.counts["overruns"])
         self.diag.progress_ns = b.stamp_ns
+        with b.cond:
+            disturbed = dict(b.bus_disturbed)
         if self.done:                        # said to the runner even when latched (the values say it)
             (self.diag.error if b.latched else self.diag.ok)("finished", **values)
         elif b.latched:
@@ -220,6 +238,9 @@ class HwBridgeNode(QuickLoggingNode):
             self.diag.warn("controlled stop: MODE_HOLD (drives in quick stop)", **values)
         elif b.stop_reason and b.stop_reason != "no command yet":     # as the simulator says it
             self.diag.error(f"controlled stop: {b.stop_reason} (drives in quick stop)", **values)
+        elif any((b.k - k) * self.dt < DISTURBED_FOR_S for k, _ in disturbed.values()):
+            self.diag.warn("running; the bus is disturbed: " + "; ".join(
+                f"{bus}: {what}" for bus, (_, what) in disturbed.items()), **values)
         else:
             self.diag.ok("running", **values)
         self.diag.publish(force=force)

@@ -42,7 +42,11 @@ def test_fault_schedule_is_parsed_and_bad_entries_are_named():
 
 
 @pytest.fixture
-def graph():
+def graph(request):
+    """The bridge node beside the emulator node (its faults: the test's ``inject`` mark, else a drive
+    fault of drive_2R at 0.2 s)."""
+    mark = request.node.get_closest_marker("inject")
+    inject = list(mark.args) if mark else ["drive_fault:drive_2R@0.2"]
     n = next(_runs)
     channels = [f"traction=agv_node_test_{n}_t", f"steer=agv_node_test_{n}_s"]
     holder = {}
@@ -51,7 +55,7 @@ def graph():
         holder["emulator"] = VehicleEmulatorNode(context=ctx, parameter_overrides=[
             Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
             Parameter("initial_velocity", value=[2.0, 0.0, 0.0]),
-            Parameter("inject", value=["drive_fault:drive_2R@0.2"])])
+            Parameter("inject", value=inject)])
         return HwBridgeNode(context=ctx, parameter_overrides=[
             Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels)])
     h = NodeHarness(make, outputs={"js": (JointState, topics.JOINT_STATES, qos.CONTROL),
@@ -116,6 +120,30 @@ def test_lockstep_cycles_with_the_chain_and_latches_a_drive_fault(graph):
     assert future.result().success
     answer_until(h, 175)
     assert bridge.bridge.latched is None
+    assert all(d.state == cia402.State.OPERATION_ENABLED for d in emulator.emulator.drives)
+
+
+def _bridge_statuses(h) -> list:
+    return [st for d in h.got["diag"] for st in d.status if st.name == "agv_hw_bridge"]
+
+
+@pytest.mark.inject("bit_errors:1.0:steer@0.05")
+def test_error_frames_the_bus_recovered_from_are_said_and_the_drives_drive_on(graph):
+    """An error frame of a bit error in every sample of the steer bus from 0.05 s: the bridge goes
+    on, says it (WARN, with the count) and stops nothing."""
+    h, emulator = graph
+    samples, end = 120, time.monotonic() + 5.0
+    answer_until(h, samples)
+    while not any(st.level == DiagnosticStatus.WARN for st in _bridge_statuses(h)) and time.monotonic() < end:
+        samples += 20                      # the status comes once a second (wall time)
+        answer_until(h, samples)
+    warned = [st for st in _bridge_statuses(h) if st.level == DiagnosticStatus.WARN]
+    assert warned, [(st.level, st.message) for st in _bridge_statuses(h)]
+    assert warned[-1].message == ("running; the bus is disturbed: steer: protocol violation (single bit error; "
+                                  "location 0x0A); bus error")
+    count = int(next(kv.value for kv in warned[-1].values if kv.key == "bus_disturbances"))
+    assert count > 0 and emulator.emulator.bit_errors_sent >= count
+    assert h.node.bridge.latched is None and h.node.bridge.counts["bus_errors"] == 0
     assert all(d.state == cia402.State.OPERATION_ENABLED for d in emulator.emulator.drives)
 
 

@@ -487,6 +487,37 @@ def test_bus_off_latches_and_frame_loss_is_counted_without_a_stop(rig):
     assert rig.bridge.latched and "bus traction: bus-off" in rig.bridge.latched
 
 
+def test_error_frames_of_a_recovered_bus_are_counted_and_a_failed_bus_latches(rig):
+    """Bit errors the controllers recovered from (the emulator's ``bit_errors``): the drives keep
+    their torques, every error frame is counted, no stop. Then the bus's controller goes error
+    passive: a latched stop naming it, a quick stop in every RPDO of the next sample, and a reset
+    refused while the bus's last error is recent."""
+    rig.emulator.inject("bit_errors", "0.5:traction")
+    for _ in range(200):
+        rig.step(drive=np.full(4, 1.0))
+    rig.settle()
+    rig.step(drive=np.full(4, 1.0))
+    b = rig.bridge
+    sent = rig.emulator.bit_errors_sent
+    assert b.latched is None and 70 <= sent <= 130                  # 201 samples at 0.5
+    assert b.counts["bus_disturbances"] == sent and b.counts["bus_errors"] == 0
+    assert b.bus_disturbed["traction"][1] == "protocol violation (single bit error; location 0x0A); bus error"
+    rpdos = rig.drain_rpdos()
+    assert rpdos and all(cw == cia402.ENABLE_OPERATION for *_, cw, _ in rpdos)
+    assert {tq for bus, _, _, tq in rpdos if bus == "traction"} != {0}
+    rig.emulator.clear("bit_errors")
+    rig.monitor["traction"].send(can.Message(arbitration_id=0x004, is_error_frame=True, is_extended_id=False,
+                                             data=bytes([0, 0x20, 0, 0, 0, 0, 128, 0])))
+    took = rig.step_until_latched(3, drive=np.full(4, 1.0))
+    assert b.latched == "bus traction: controller error passive (transmit errors over 127)" and took <= 2
+    rig.drain_rpdos()
+    rig.step(drive=np.full(4, 1.0))
+    rpdos = rig.drain_rpdos()
+    assert len(rpdos) == 8 and all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rpdos)
+    ok, message = b.reset()
+    assert not ok and "bus errors on ['traction']" in message
+
+
 def test_bad_and_missing_commands_stop_the_drives_without_latching(rig):
     rig.step()
     b = rig.bridge
