@@ -13,9 +13,10 @@ from pathlib import Path
 import pytest
 import yaml
 
+from agv_hw_bridge.testing import changed_can_config
+
 ROOT = Path(__file__).resolve().parents[4]
 SCRIPT = ROOT / "scripts" / "agv_sign_check.py"
-CAN_CONFIG = ROOT / "ros_ws" / "src" / "agv_hw_bridge" / "config" / "ats_agv_can.yaml"
 
 
 def _supervised_by(pid: int) -> list:
@@ -78,14 +79,11 @@ def test_the_ground_check_against_the_emulator_on_the_ground(tmp_path):
 
 
 def test_a_wrong_can_configuration_fails_by_name(tmp_path):
-    cfg = yaml.safe_load(CAN_CONFIG.read_text())
-    cfg["drive_classes"]["steer"]["encoder_counts_per_rev"] *= 4
-    cfg["drive_classes"]["steer"]["velocity_counts_per_rev"] *= 4
-    for key in ("eds", "dbc"):
-        cfg[key] = str(CAN_CONFIG.parent / cfg[key])
-    wrong = tmp_path / "wrong.yaml"
-    wrong.write_text(yaml.safe_dump(cfg))
-    out = sign_check(tmp_path, "--joints", "steer_2R", "--bridge-params", str(wrong), "--emulator-params", "")
+    def four_times_the_steer_counts(cfg):
+        cfg["drive_classes"]["steer"]["encoder_counts_per_rev"] *= 4
+        cfg["drive_classes"]["steer"]["velocity_counts_per_rev"] *= 4
+    wrong = changed_can_config(tmp_path / "wrong.yaml", four_times_the_steer_counts)
+    out = sign_check(tmp_path, "--joints", "steer_2R", "--bridge-params", wrong, "--emulator-params", "")
     assert out.returncode == 1, out.stdout[-3000:]
     assert "steer_2R: scale off" in out.stdout and "[sign check] sign check FAILED: steer_2R" in out.stdout
 

@@ -181,6 +181,10 @@ class Diagnostics:
         self.values: dict = {}
         self._progress_ns: int | None = None    # newest sample stamp the node produced output for
         self._progress_wall_ns = 0              # when it last advanced (monotonic)
+        # (level, name, message, hardware_id, values) of the parts of what the node runs that have a
+        # status of their own (the bridge's drives), sent after the node's own with each rate-limited
+        # or forced publication (the 4 Hz heartbeat carries the node's own only)
+        self.parts: list = []
         if heartbeat_s:
             self._heartbeat_ns = int(heartbeat_s * 1e9)
             node.create_timer(heartbeat_s, self._beat)
@@ -254,9 +258,9 @@ class Diagnostics:
         if not force and not self.due():
             return
         self._next_ns = self.next_slot_ns(time.monotonic_ns())
-        self._send()
+        self._send(with_parts=True)
 
-    def _send(self) -> None:
+    def _send(self, with_parts: bool = False) -> None:
         self._last_any_ns = time.monotonic_ns()
         self._unsent = False
         status = DiagnosticStatus(level=self.level, name=self._name, message=self.message,
@@ -269,6 +273,10 @@ class Diagnostics:
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = [status]
+        if with_parts:
+            msg.status += [DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                                            values=[KeyValue(key=str(k), value=str(v)) for k, v in part.items()])
+                           for level, name, message, hardware_id, part in self.parts]
         self._pub.publish(msg)
 
 

@@ -90,6 +90,7 @@ class DriveLink:
     status_fresh: bool = False                     # the statusword came in the current sample
     missing_run: int = 0                  # consecutive samples without its answer
     missing_total: int = 0
+    last_missing_k: int | None = None     # the last sample it did not answer
     last_heartbeat_sample: int | None = None
     nmt_state: int | None = None          # what its heartbeat says, since the drives started
     rebooted: bool = False                # its boot-up frame came since the drives started
@@ -111,6 +112,19 @@ class DriveLink:
     def due(self, counter: int) -> set:
         """The TPDOs the drive sends on the SYNC with ``counter``."""
         return {n for n, (every, start) in self.tpdo_every.items() if tpdo_due(counter, every, start)}
+
+
+LEVEL_OK, LEVEL_WARN, LEVEL_ERROR = 0, 1, 2      # the levels of diagnostic_msgs/DiagnosticStatus
+
+
+@dataclass(frozen=True)
+class DriveStatus:
+    """One drive's diagnostic status (agv_hw_bridge.bridge.HardwareBridge.drive_statuses)."""
+    drive: str
+    hardware_id: str                      # where it is: "traction bus, node 1"
+    level: int                            # LEVEL_OK / LEVEL_WARN / LEVEL_ERROR
+    message: str
+    values: dict
 
 
 @dataclass(frozen=True)
@@ -550,6 +564,7 @@ class HardwareBridge:
                     continue
                 link.missing_run += 1
                 link.missing_total += 1
+                link.last_missing_k = self.k
                 self.counts["missing_answers"] += 1
                 if link.missing_run > PAPER_SAMPLES or link.position_counts is None or link.statusword is None:
                     withheld = True
@@ -601,30 +616,66 @@ class HardwareBridge:
         cause = None
         with self.cond:
             for link in self.links:
-                state = cia402.state_of(link.statusword) if link.statusword is not None else None
-                if link.emcy:
-                    code = link.emcy[-1]
-                    cause = f"{link.cfg.name}: EMCY 0x{code:04X} ({EMCY_MEANING.get(code, 'drive fault')})"
-                elif state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE) and link.status_fresh:
-                    cause = f"{link.cfg.name}: drive in {state.value}"
-                elif self.heartbeat_lost(link):
-                    cause = (f"{link.cfg.name}: heartbeat lost (none for {self.k - link.last_heartbeat_sample} "
-                             f"samples, {HEARTBEAT_PERIODS} periods allowed)")
-                elif link.not_operational:
-                    said = nmt_said(link.nmt_state, link.rebooted)
-                    cause = f"{link.cfg.name}: {said}, not OPERATIONAL: its PDOs are off"
-                elif link.status_fresh and state != cia402.State.OPERATION_ENABLED and \
-                        link.controlword == cia402.ENABLE_OPERATION and self.k > link.enabled_by:
-                    shows = state.value if state else f"statusword 0x{link.statusword:04X}"
-                    cause = (f"{link.cfg.name}: dropped out of OPERATION ENABLED without an EMCY (it shows "
-                             f"{shows}: its enable input, safe torque off, or its power stage)")
-                if cause:
+                fault = self.drive_fault(link)
+                if fault:
+                    cause = f"{link.cfg.name}: {fault}"
                     break
             if cause is None and self.bus_errors:
                 bus, (k, what) = next(iter(self.bus_errors.items()))
                 cause = f"bus {bus}: {what}"
         if cause and not self.latched:
             self.latch(cause)
+
+    def drive_fault(self, link: DriveLink) -> str | None:
+        """What is wrong with the drive in this sample, in words (None: nothing): its EMCY, FAULT in
+        its statusword, its heartbeat lost, not OPERATIONAL, or out of OPERATION ENABLED while told
+        to be in it. The caller holds ``cond``."""
+        state = cia402.state_of(link.statusword) if link.statusword is not None else None
+        if link.emcy:
+            code = link.emcy[-1]
+            return f"EMCY 0x{code:04X} ({EMCY_MEANING.get(code, 'drive fault')})"
+        if state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE) and link.status_fresh:
+            return f"drive in {state.value}"
+        if self.heartbeat_lost(link):
+            return (f"heartbeat lost (none for {self.k - link.last_heartbeat_sample} samples, {HEARTBEAT_PERIODS} "
+                    "periods allowed)")
+        if link.not_operational:
+            return f"{nmt_said(link.nmt_state, link.rebooted)}, not OPERATIONAL: its PDOs are off"
+        if link.status_fresh and state != cia402.State.OPERATION_ENABLED and \
+                link.controlword == cia402.ENABLE_OPERATION and self.k > link.enabled_by:
+            shows = state.value if state else f"statusword 0x{link.statusword:04X}"
+            return (f"dropped out of OPERATION ENABLED without an EMCY (it shows {shows}: its enable input, "
+                    "safe torque off, or its power stage)")
+        return None
+
+    def drive_statuses(self, recent_samples: int) -> list:
+        """One DriveStatus a drive, for its own diagnostic status: ERROR with what ``drive_fault``
+        says (or a FAULT its last statusword showed), WARN when an answer of its was missing within
+        the last ``recent_samples``, else OK; the message leads with its CiA 402 state."""
+        out = []
+        with self.cond:
+            for link in self.links:
+                state = cia402.state_of(link.statusword) if link.statusword is not None else None
+                shown = state.value if state else ("no statusword yet" if link.statusword is None else
+                                                   f"statusword 0x{link.statusword:04X}")
+                fault = self.drive_fault(link)
+                if fault is None and state in (cia402.State.FAULT, cia402.State.FAULT_REACTION_ACTIVE):
+                    fault = f"drive in {state.value}"
+                recent_missing = link.last_missing_k is not None and self.k - link.last_missing_k < recent_samples
+                level, message = ((LEVEL_ERROR, f"{shown}: {fault}") if fault else
+                                  (LEVEL_WARN, f"{shown}: answers missing ({link.missing_total} so far)")
+                                  if recent_missing else (LEVEL_OK, shown))
+                heard = link.last_heartbeat_sample
+                values = dict(bus=link.cfg.bus, node_id=link.cfg.node_id, state=shown,
+                              statusword="" if link.statusword is None else f"0x{link.statusword:04X}",
+                              controlword="" if link.controlword is None else f"0x{link.controlword:04X}",
+                              nmt=canopen.nmt.NMT_STATES.get(link.nmt_state, "") if link.nmt_state is not None else "",
+                              heartbeat_age_s=-1.0 if heard is None else round((self.k - heard) * self.dt_ns * 1e-9, 4),
+                              missing_answers=link.missing_total,
+                              last_emcy=f"0x{link.emcy[-1]:04X}" if link.emcy else "")
+                out.append(DriveStatus(link.cfg.name, f"{link.cfg.bus} bus, node {link.cfg.node_id}", level, message,
+                                       values))
+        return out
 
     def heartbeat_lost(self, link: DriveLink) -> bool:
         """The drive's heartbeat went unheard for more than HEARTBEAT_PERIODS of its periods (a drive

@@ -36,6 +36,7 @@ from .ros_logging import route_to_ros, unroute
 
 REALTIME_ANSWER_SHARE = 0.4      # realtime: of the sample period, the wait for the drives' answers to a SYNC
 DISTURBED_FOR_S = 2.0            # the status says WARN this long after a bus's last recovered error [s]
+DRIVE_WARN_S = 2.0               # a drive's own status says WARN this long after an answer of its was missing [s]
 
 PARAMS = (
     ParamSpec("time_mode", "lockstep", "lockstep: SYNC once the command is written; realtime: SYNC on a timer",
@@ -228,6 +229,8 @@ class HwBridgeNode(QuickLoggingNode):
                       # for the run's bag accounting (agv_bringup.metrics.bag_losses)
                       unanswered=unanswered, unsynced_slots=b.counts["overruns"])
         self.diag.progress_ns = b.stamp_ns
+        self.diag.parts = [(bytes([d.level]), f"agv_hw_bridge: {d.drive}", d.message, d.hardware_id, d.values)
+                           for d in b.drive_statuses(int(round(DRIVE_WARN_S / self.dt)))]
         with b.cond:
             disturbed = dict(b.bus_disturbed)
         if self.done:                        # said to the runner even when latched (the values say it)

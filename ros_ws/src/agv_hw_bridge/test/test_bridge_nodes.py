@@ -23,6 +23,7 @@ from agv_common.testing import NodeHarness, check_config
 from agv_hw_bridge import cia402
 from agv_hw_bridge.emulator_node import PARAMS as EMULATOR_PARAMS, VehicleEmulatorNode, parse_faults
 from agv_hw_bridge.node import PARAMS as BRIDGE_PARAMS, HwBridgeNode
+from agv_hw_bridge.testing import changed_can_config
 from agv_msgs.msg import ActuatorCommand
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
@@ -41,12 +42,21 @@ def test_fault_schedule_is_parsed_and_bad_entries_are_named():
         parse_faults(["melt_down@1.0"])
 
 
+def patient(cfg: dict) -> None:
+    """The drives give the bridge's heartbeat 1 s, not the vehicle's 100 ms: both nodes, the test's
+    probe and the buses' threads share one interpreter here, and a test held that long now and then
+    (its drives stopped by themselves, EMCY 0x8130, at 0.65 s of a run meant to go on). The tests of
+    the consumer are the bus rig's (test_bridge_on_the_bus)."""
+    cfg["master_heartbeat"]["consumer_time"] = 1.0
+
+
 @pytest.fixture
-def graph(request):
+def graph(request, tmp_path):
     """The bridge node beside the emulator node (its faults: the test's ``inject`` mark, else a drive
     fault of drive_2R at 0.2 s)."""
     mark = request.node.get_closest_marker("inject")
     inject = list(mark.args) if mark else ["drive_fault:drive_2R@0.2"]
+    can_yaml = changed_can_config(tmp_path / "patient.yaml", patient)
     n = next(_runs)
     channels = [f"traction=agv_node_test_{n}_t", f"steer=agv_node_test_{n}_s"]
     holder = {}
@@ -54,10 +64,11 @@ def graph(request):
     def make(ctx):
         holder["emulator"] = VehicleEmulatorNode(context=ctx, parameter_overrides=[
             Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
-            Parameter("initial_velocity", value=[2.0, 0.0, 0.0]),
+            Parameter("bridge_params_file", value=can_yaml), Parameter("initial_velocity", value=[2.0, 0.0, 0.0]),
             Parameter("inject", value=inject)])
         return HwBridgeNode(context=ctx, parameter_overrides=[
-            Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels)])
+            Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
+            Parameter("bridge_params_file", value=can_yaml)])
     h = NodeHarness(make, outputs={"js": (JointState, topics.JOINT_STATES, qos.CONTROL),
                                    "imu": (Imu, topics.IMU, qos.CONTROL),
                                    "clock": (Clock, topics.CLOCK, qos.CONTROL),
@@ -108,6 +119,14 @@ def test_lockstep_cycles_with_the_chain_and_latches_a_drive_fault(graph):
     while not latched_said() and time.monotonic() < end:
         h.ex.spin_once(timeout_sec=0.05)
     assert latched_said()
+    # each drive's own status beside the bridge's: the faulted one ERROR, the others in quick stop
+    parts = {st.name: st for d in h.got["diag"] for st in d.status if st.name.startswith("agv_hw_bridge: ")}
+    assert set(parts) == {f"agv_hw_bridge: {d.cfg.name}" for d in emulator.emulator.drives}
+    faulted = parts["agv_hw_bridge: drive_2R"]
+    assert faulted.level == DiagnosticStatus.ERROR and "EMCY 0x2310" in faulted.message
+    assert faulted.hardware_id == "traction bus, node 4"
+    assert {kv.key: kv.value for kv in faulted.values}["last_emcy"] == "0x2310"
+    assert parts["agv_hw_bridge: steer_1L"].level == DiagnosticStatus.OK
     # MODE_RUN commands after the latch: every drive stays in quick stop (or in FAULT).
     assert all(d.state in (cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT) for d in emulator.emulator.drives)
     client = h.probe.create_client(Trigger, topics.RESET_BRIDGE)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from agv_hw_bridge import cia402
-from agv_hw_bridge.bridge import MODE_HOLD, MODE_RUN, BringUpError, HardwareBridge
+from agv_hw_bridge.bridge import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, MODE_HOLD, MODE_RUN, BringUpError, HardwareBridge
 from agv_hw_bridge.buses import bind_multicast_interface, free_bus_ports, parse_multicast_channel
 from agv_hw_bridge.can_config import load_can_config, tpdo_due
 from agv_hw_bridge.emulator import AT_REST_SPEED, EmulatorSettings, VehicleEmulator
@@ -461,12 +461,23 @@ def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(
 
 
 def test_a_lost_heartbeat_latches_after_three_periods(rig):
-    rig.step()
+    for _ in range(4):                                  # the statusword comes on every 4th SYNC
+        rig.step()
+    assert {(d.drive, d.level, d.message) for d in rig.bridge.drive_statuses(400)} == {
+        (name, LEVEL_OK, "OPERATION ENABLED") for name in (d.name for d in CONFIG.drives)}
     rig.emulator.inject("heartbeat_loss", "steer_1R")
-    took = rig.step_until_latched(40, drive=np.full(4, 1.0))
+    heard = next(lk for lk in rig.bridge.links if lk.cfg.name == "steer_1R").last_heartbeat_sample
+    since_heard = rig.bridge.k - heard + rig.step_until_latched(40, drive=np.full(4, 1.0))
     period = rig.bridge.heartbeat_samples
     assert rig.bridge.latched and "steer_1R: heartbeat lost" in rig.bridge.latched
-    assert 3 * period < took <= 4 * period + 1
+    assert since_heard == 3 * period + 1                # the first sample more than 3 periods on
+    for _ in range(4):                                  # the drives' statuswords show the quick stop
+        rig.step(drive=np.full(4, 1.0))
+    statuses = {d.drive: d for d in rig.bridge.drive_statuses(400)}      # each drive's own status
+    lost = statuses.pop("steer_1R")
+    assert lost.level == LEVEL_ERROR and lost.message.startswith("QUICK STOP ACTIVE: heartbeat lost (none for ")
+    assert lost.hardware_id == "steer bus, node 6" and lost.values["heartbeat_age_s"] > 3 * period * 0.0025
+    assert all(d.level == LEVEL_OK and d.message == "QUICK STOP ACTIVE" for d in statuses.values())
     rig.drain_rpdos()
     rig.step(drive=np.full(4, 1.0))
     assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())
@@ -480,6 +491,10 @@ def test_bus_off_latches_and_frame_loss_is_counted_without_a_stop(rig):
         joints, _, _ = rig.step(drive=np.full(4, 1.0))
     assert rig.bridge.latched is None
     assert rig.emulator.frames_lost > 0 and rig.bridge.counts["missing_answers"] > 0
+    statuses = rig.bridge.drive_statuses(400)       # a lost answer within the last second: WARN
+    assert sum(d.values["missing_answers"] for d in statuses) == rig.bridge.counts["missing_answers"]
+    assert {d.level for d in statuses if d.values["missing_answers"]} == {LEVEL_WARN}
+    assert all(d.message.startswith("OPERATION ENABLED: answers missing (") for d in statuses if d.level)
     rig.emulator.clear("frame_loss")
     rig.emulator.inject("bus_off", "0.1")
     rig.step()

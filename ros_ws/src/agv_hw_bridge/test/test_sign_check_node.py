@@ -9,7 +9,6 @@ import itertools
 import time
 from pathlib import Path
 
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 
@@ -20,6 +19,7 @@ from agv_hw_bridge.emulator_node import VehicleEmulatorNode
 from agv_hw_bridge.node import HwBridgeNode
 from agv_hw_bridge.sign_check import DRIVES, IMU, JOINTS, OK, REVERSED, SCALE
 from agv_hw_bridge.sign_check_node import PARAMS, SignCheckNode
+from agv_hw_bridge.testing import changed_can_config
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 _runs = itertools.count()
@@ -63,13 +63,7 @@ def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0
 
 
 def wrong_config(tmp_path, change) -> str:
-    cfg = yaml.safe_load((CONFIG / "ats_agv_can.yaml").read_text())
-    change(cfg)
-    for key in ("eds", "dbc"):
-        cfg[key] = str(CONFIG / cfg[key])
-    path = tmp_path / "wrong.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    return str(path)
+    return changed_can_config(tmp_path / "wrong.yaml", change)
 
 
 def test_a_vehicle_on_stands_configured_right_passes():
