@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from agv_hw_bridge.testing import changed_can_config
+from agv_hw_bridge.can_config import write_changed_config
 
 ROOT = Path(__file__).resolve().parents[4]
 SCRIPT = ROOT / "scripts" / "agv_sign_check.py"
@@ -82,7 +82,7 @@ def test_a_wrong_can_configuration_fails_by_name(tmp_path):
     def four_times_the_steer_counts(cfg):
         cfg["drive_classes"]["steer"]["encoder_counts_per_rev"] *= 4
         cfg["drive_classes"]["steer"]["velocity_counts_per_rev"] *= 4
-    wrong = changed_can_config(tmp_path / "wrong.yaml", four_times_the_steer_counts)
+    wrong = write_changed_config(tmp_path / "wrong.yaml", four_times_the_steer_counts)
     out = sign_check(tmp_path, "--joints", "steer_2R", "--bridge-params", wrong, "--emulator-params", "")
     assert out.returncode == 1, out.stdout[-3000:]
     assert "steer_2R: scale off" in out.stdout and "[sign check] sign check FAILED: steer_2R" in out.stdout

@@ -351,8 +351,28 @@ class HardwareBridge:
             self._sdo(link, "consumer heartbeat time 0x1016 (the bridge's heartbeat, node "
                       f"{master.node_id}; set master_heartbeat.consumer_time 0 for a drive without one)",
                       lambda: setattr(sdo[0x1016][1], "raw", entry))
-        return f"{self.where(link)}: CiA 402, rated torque {rated} N m, PDOs " + \
+        said = f"{self.where(link)}: CiA 402, rated torque {rated} N m, PDOs " + \
             ("pre-mapped" if self.cfg.pre_mapped else "mapped by SDO")
+        return said + self.check_travel(link)
+
+    def check_travel(self, link: DriveLink) -> str:
+        """A steer's angle at start-up, read by SDO: within its travel (what is said of it), or
+        BringUpError. Beyond it, the configuration's zero (``zero_position_counts``) is not this
+        vehicle's or the encoder lost its position, and every steer angle the bridge would publish
+        would be off by the same: the servos would drive the wheel against its end stop."""
+        s = link.cfg.scaling
+        if not math.isfinite(s.angle_limit):
+            return ""
+        counts = self._sdo(link, "position actual 0x6064", lambda: link.node.sdo[cia402.OBJ_POSITION_ACTUAL].raw)
+        angle = s.joint_angle(counts)
+        if abs(angle) > s.angle_limit:
+            raise BringUpError(
+                f"{self.where(link)} stands at {math.degrees(angle):+.1f} deg (position actual {counts} counts, "
+                f"zero_position_counts {s.zero_counts}), beyond its travel (+-{math.degrees(s.angle_limit):.0f} deg "
+                "with the margin): the zero in the CAN configuration is not this vehicle's (scripts/agv steer-zero "
+                "measures it), or the encoder lost its position (a steer without an absolute encoder is homed "
+                "before the bridge starts)")
+        return f", at {math.degrees(angle):+.1f} deg"
 
     def compile_pdos(self, link: DriveLink) -> None:
         """The codecs of the drive's PDO mapping, and its TPDOs' callbacks; BringUpError when the

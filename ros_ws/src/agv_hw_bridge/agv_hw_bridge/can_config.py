@@ -18,6 +18,7 @@ import yaml
 
 from agv_common.wheels import WHEEL_ORDER
 from agv_vehicle import VehicleParams
+from agv_vehicle.limits import PlausibilityLimits
 
 DRIVE_CLASSES = ("drive", "steer")            # the joint each class of motor turns: wheel spin, steer axis
 CLASS_KEYS = {"drive": "traction", "steer": "steer"}   # their names in the YAML's drive_classes
@@ -40,7 +41,8 @@ class BusConfig:
 
 @dataclass(frozen=True)
 class DriveScaling:
-    """SI <-> CiA 402 units of one drive: joint = direction * motor / gear."""
+    """SI <-> CiA 402 units of one drive: joint = direction * motor / gear, the joint's angle
+    counted from ``zero_counts`` (a steer's position actual when its wheel points straight ahead)."""
 
     gear_ratio: float               # joint torque = gear * motor torque; motor angle = gear * joint angle
     encoder_counts_per_rev: int
@@ -48,9 +50,13 @@ class DriveScaling:
     rated_torque: float             # [N m] motor
     torque_limit: float             # [N m] motor (the vehicle parameters)
     direction: int                  # +1 or -1
+    zero_counts: int = 0            # position actual (0x6064) at the joint's zero
+    angle_limit: float = math.inf   # [rad] a steer beyond this is implausible (its travel + margin)
 
-    def joint_angle(self, counts: int) -> float:
-        return self.direction * counts * 2.0 * math.pi / (self.encoder_counts_per_rev * self.gear_ratio)
+    def joint_angle(self, counts: float) -> float:
+        """The joint angle of a position actual (unwrapped across the counter's roll-over)."""
+        return self.direction * (counts - self.zero_counts) * 2.0 * math.pi / (self.encoder_counts_per_rev *
+                                                                                self.gear_ratio)
 
     def joint_rate(self, counts_per_s: int) -> float:
         return self.direction * counts_per_s * 2.0 * math.pi / (self.velocity_counts_per_rev * self.gear_ratio)
@@ -58,7 +64,7 @@ class DriveScaling:
     def position_counts(self, joint_angle: float) -> int:
         """Position actual of a joint angle, wrapped into INTEGER32 as a drive's counter wraps."""
         motor_revs = self.direction * float(joint_angle) * self.gear_ratio / (2.0 * math.pi)
-        counts = int(round(motor_revs * self.encoder_counts_per_rev))
+        counts = int(round(motor_revs * self.encoder_counts_per_rev)) + self.zero_counts
         return (counts + 2**31) % 2**32 - 2**31
 
     def velocity_counts(self, joint_rate: float) -> int:
@@ -185,6 +191,19 @@ def _whole_ms(key: str, seconds: float, obj: str) -> float:
     return seconds
 
 
+def write_changed_config(path: str | Path, change, source: str | Path | None = None) -> str:
+    """Write the CAN configuration ``source`` (None: the package's) with ``change(raw mapping)``
+    applied to ``path``, its EDS and DBC named by absolute path (they stay where they were); the
+    comments are not kept. Returns the path as a string."""
+    source = Path(source) if source else default_config_path()
+    raw = yaml.safe_load(source.read_text())
+    change(raw)
+    for key in ("eds", "dbc"):
+        raw[key] = str((source.parent / raw[key]).resolve())
+    Path(path).write_text(yaml.safe_dump(raw, sort_keys=False))
+    return str(path)
+
+
 def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehicleConfig:
     """The validated configuration of ``path`` (None: the default), with the vehicle's gear
     ratios and motor torque limits; CanConfigError names what is wrong."""
@@ -206,6 +225,8 @@ def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehic
                                                                           1_000_000, True)))
     gear = {"drive": vehicle.drive.gear_ratio, "steer": vehicle.steer.gear_ratio}
     limit = {"drive": vehicle.drive.motor_torque_limit, "steer": vehicle.steer.motor_torque_limit}
+    # a steer's angle beyond its travel is implausible, as the stack's input checks have it
+    angle_limit = {"drive": math.inf, "steer": PlausibilityLimits.from_params(vehicle).steer_angle}
     classes = {}
     for kind, key in CLASS_KEYS.items():
         c = raw["drive_classes"].get(key)
@@ -240,9 +261,14 @@ def load_can_config(path: str | Path | None, vehicle: VehicleParams) -> CanVehic
         if direction not in (1, -1):
             raise CanConfigError(f"{where}: direction must be 1 or -1, got {direction!r}")
         kind, wheel = name.split("_")
+        zero = 0
+        if "zero_position_counts" in d:
+            if kind != "steer":
+                raise CanConfigError(f"{where}: 'zero_position_counts' is a steer's (a wheel's angle has no zero)")
+            zero = int(_number(d, "zero_position_counts", where, -2**31, 2**31 - 1, True))
         drives.append(DriveConfig(name, kind, WHEEL_ORDER.index(wheel), node_id, bus,
                                   DriveScaling(gear_ratio=gear[kind], torque_limit=limit[kind], direction=direction,
-                                               **classes[kind])))
+                                               zero_counts=zero, angle_limit=angle_limit[kind], **classes[kind])))
     every = int(_number(raw["pdo"], "tpdo2_every_samples", "pdo", 1, SYNC_COUNTER_OVERFLOW, True)) \
         if "tpdo2_every_samples" in raw["pdo"] else 1
     if SYNC_COUNTER_OVERFLOW % every:

@@ -324,6 +324,10 @@ class VehicleEmulator:
             self.networks[name] = net
         for d in cfg.drives:
             self.drives.append(EmulatedDrive(d, str(cfg.eds_path), self.networks[d.bus]))
+        st = self.plant.state               # the encoders read where the joints are from power-up on
+        for d in self.drives:
+            w = d.cfg.wheel
+            d.report(st.wheel_angle[w] if d.cfg.kind == "drive" else st.delta[w], 0.0, 0.0)
         if settings.speculative_step:
             for d in self.drives:
                 d.on_input = self.on_drive_input

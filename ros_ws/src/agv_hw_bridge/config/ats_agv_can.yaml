@@ -37,6 +37,8 @@ drive_classes:                   # scaling of each kind of motor
 drives:                          # the eight CiA 402 drives, named <class>_<wheel>, wheel order 1L 1R 2L 2R
   # direction: +1 when motor-positive turns the joint positive (wheel forward, steer to the left);
   # the right traction motors are mounted mirrored.
+  # zero_position_counts (steers, optional, default 0): the position actual (0x6064) with the wheel
+  # pointing straight ahead, the steer angle's zero; measure it with `scripts/agv steer-zero`.
   drive_1L: {node_id: 1, bus: traction, direction: 1}
   drive_1R: {node_id: 2, bus: traction, direction: -1}
   drive_2L: {node_id: 3, bus: traction, direction: 1}

@@ -21,9 +21,9 @@ from agv_common import qos, topics
 from agv_common.conversions import ns_to_stamp
 from agv_common.testing import NodeHarness, check_config
 from agv_hw_bridge import cia402
+from agv_hw_bridge.can_config import write_changed_config
 from agv_hw_bridge.emulator_node import PARAMS as EMULATOR_PARAMS, VehicleEmulatorNode, parse_faults
 from agv_hw_bridge.node import PARAMS as BRIDGE_PARAMS, HwBridgeNode
-from agv_hw_bridge.testing import changed_can_config
 from agv_msgs.msg import ActuatorCommand
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
@@ -56,7 +56,7 @@ def graph(request, tmp_path):
     fault of drive_2R at 0.2 s)."""
     mark = request.node.get_closest_marker("inject")
     inject = list(mark.args) if mark else ["drive_fault:drive_2R@0.2"]
-    can_yaml = changed_can_config(tmp_path / "patient.yaml", patient)
+    can_yaml = write_changed_config(tmp_path / "patient.yaml", patient)
     n = next(_runs)
     channels = [f"traction=agv_node_test_{n}_t", f"steer=agv_node_test_{n}_s"]
     holder = {}

@@ -17,7 +17,7 @@ import pytest
 from agv_hw_bridge import cia402
 from agv_hw_bridge.bridge import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, MODE_HOLD, MODE_RUN, BringUpError, HardwareBridge
 from agv_hw_bridge.buses import bind_multicast_interface, free_bus_ports, parse_multicast_channel
-from agv_hw_bridge.can_config import load_can_config, tpdo_due
+from agv_hw_bridge.can_config import load_can_config, tpdo_due, write_changed_config
 from agv_hw_bridge.emulator import AT_REST_SPEED, EmulatorSettings, VehicleEmulator
 from agv_plant_sim.plant import STOP_TAPER_OMEGA
 from agv_plant_sim.sensors import SensorSettings
@@ -48,14 +48,14 @@ class Rig:
     """Bridge and emulator on buses of their own; ``monitor`` sees every frame (a bus monitor)."""
 
     def __init__(self, settings=EmulatorSettings(), sensors=SensorSettings(noise=False), skip_drive=None,
-                 interface="virtual", bridge_cfg=PATIENT):
+                 interface="virtual", bridge_cfg=PATIENT, emulator_cfg=CONFIG):
         n = next(_channels)
         if interface == "udp_multicast":
             port = free_bus_ports(len(CONFIG.buses))
             channels = {name: f"239.74.163.7:{port + i}" for i, name in enumerate(CONFIG.buses)}
         else:
             channels = {name: f"agv_test_{n}_{name}" for name in CONFIG.buses}
-        self.emulator = VehicleEmulator(VEHICLE, CONFIG, {b: open_bus(interface, c) for b, c in channels.items()},
+        self.emulator = VehicleEmulator(VEHICLE, emulator_cfg, {b: open_bus(interface, c) for b, c in channels.items()},
                                         settings, sensors)
         if skip_drive:                 # a drive that is not on the bus: remove its node from the emulator
             d = self.emulator.drive(skip_drive)
@@ -172,6 +172,49 @@ def test_a_drive_that_is_not_on_the_bus_is_named():
     sdo = [text for text in lines.said if text.startswith("canopen.sdo.client")]     # (the emulator is the server)
     assert sdo and all(text.endswith("(talking to steer_2L (node 7 on bus steer))") for text in sdo), sdo
     assert any("Transfer aborted by client with code 0x05040000" in text for text in sdo)
+
+
+def patient(cfg):
+    """``cfg`` with the rig's patient drives (PATIENT's heartbeat consumer time)."""
+    return dataclasses.replace(cfg, master_heartbeat=PATIENT.master_heartbeat)
+
+
+def test_a_steer_reads_its_angle_from_its_zero_and_one_beyond_its_travel_is_refused(tmp_path):
+    """A vehicle whose steer encoders read 1e6, -2e6, 123 and 2^31 - 100 counts with the wheels
+    straight (zero_position_counts): a bridge configured with those zeros reads every steer at 0
+    and says so at start-up. One configured without them reads steer_1L at the 1e6 counts' angle
+    (109.9 deg, within the travel: the servos would hold the wheel there), and refuses to start
+    on steer_2R, which it reads 4118 rad (235930 deg) away."""
+    zeros = {"steer_1L": 1_000_000, "steer_1R": -2_000_000, "steer_2L": 123, "steer_2R": 2**31 - 100}
+
+    def zeroed(raw, names=tuple(zeros)):
+        for name in names:
+            raw["drives"][name]["zero_position_counts"] = zeros[name]
+
+    def configured(name, names):
+        return patient(load_can_config(write_changed_config(tmp_path / name, lambda raw: zeroed(raw, names)), VEHICLE))
+    vehicle = load_can_config(write_changed_config(tmp_path / "vehicle.yaml", zeroed), VEHICLE)
+
+    def brought_up(bridge_cfg):
+        """The steer_1L line of the bring-up and the joint states of the 4th sample."""
+        r = Rig(bridge_cfg=bridge_cfg, emulator_cfg=vehicle)
+        try:
+            said = [line for line in r.bridge.bring_up() if "steer_1L" in line][0]
+            for _ in range(4):
+                joints, _, _ = r.step()
+            assert r.emulator.plant.state.delta.tolist() == [0.0] * 4             # all straight ahead
+            return said, joints
+        finally:
+            r.close()
+    said, joints = brought_up(patient(vehicle))
+    assert said.endswith("PDOs mapped by SDO, at +0.0 deg") and np.abs(joints.delta).max() < 1e-5
+    said, joints = brought_up(configured("no1l.yaml", ("steer_1R", "steer_2L", "steer_2R")))
+    per_rad = 65536 * VEHICLE.steer.gear_ratio / (2 * math.pi)
+    assert said.endswith(", at +109.9 deg") and joints.delta[0] == pytest.approx(1_000_000 / per_rad, abs=1e-5)
+    assert np.abs(joints.delta[1:]).max() < 1e-5
+    with pytest.raises(BringUpError, match=r"steer_2R \(node 8 on bus steer\) stands at \+235929.6 deg \(position actual "
+                                           r"2147483548 counts, zero_position_counts 0\), beyond its travel \(\+-356"):
+        brought_up(configured("no2r.yaml", ("steer_1R", "steer_2L")))
 
 
 @pytest.mark.parametrize("index, value, message", [

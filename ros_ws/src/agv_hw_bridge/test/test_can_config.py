@@ -7,11 +7,10 @@ import math
 from pathlib import Path
 
 import pytest
-import yaml
 
 from agv_hw_bridge import cia402
 from agv_hw_bridge.bus_budget import BusBudgetError, bus_cycles, bus_loads, check_budget, frame_bits
-from agv_hw_bridge.can_config import DRIVE_NAMES, CanConfigError, load_can_config
+from agv_hw_bridge.can_config import DRIVE_NAMES, CanConfigError, load_can_config, write_changed_config
 from agv_vehicle import load_vehicle_params
 
 VEHICLE = load_vehicle_params(None)
@@ -19,13 +18,7 @@ DEFAULT = Path(__file__).resolve().parent.parent / "config" / "ats_agv_can.yaml"
 
 
 def edited(tmp_path, edit):
-    raw = yaml.safe_load(DEFAULT.read_text())
-    edit(raw)
-    for name in ("agv_drive.eds", "agv_sensors.dbc"):
-        (tmp_path / name).write_bytes((DEFAULT.parent / name).read_bytes())
-    path = tmp_path / "can.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    return path
+    return write_changed_config(tmp_path / "can.yaml", edit, DEFAULT)
 
 
 def test_frame_lengths_with_worst_case_stuffing():
@@ -107,6 +100,9 @@ def test_one_bus_for_all_eight_drives_is_refused(tmp_path):
     (lambda r: r["master_heartbeat"].update(consumer_time=0.015), "at least two periods"),
     (lambda r: r["master_heartbeat"].update(period=0.0025), "whole milliseconds"),
     (lambda r: r.pop("master_heartbeat"), "'master_heartbeat' .* is missing"),
+    (lambda r: r["drives"]["drive_2L"].update(zero_position_counts=10), "'zero_position_counts' is a steer's"),
+    (lambda r: r["drives"]["steer_2L"].update(zero_position_counts=1.5), "'zero_position_counts' = 1.5 must be an int"),
+    (lambda r: r["drives"]["steer_2L"].update(zero_position_counts=2**31), "must be within"),
 ])
 def test_inconsistent_configurations_are_named(tmp_path, edit, message):
     with pytest.raises(CanConfigError, match=message):
@@ -125,6 +121,26 @@ def test_scaling_round_trips_and_wraps_like_a_drive_counter():
     far = 2**31 * 2 * math.pi / (65536 * 10) + 1.0       # past the INT32 range of the counter
     assert -2**31 <= right.position_counts(far) < 2**31
     assert [d.name for d in cfg.drives] == list(DRIVE_NAMES)
+
+
+def test_a_steers_zero_is_where_its_angle_is_counted_from(tmp_path):
+    """zero_position_counts: the position actual at which the steer points straight ahead. The
+    angle is counted from there in both directions of the mapping, across the counter's roll-over,
+    and a steer is implausible beyond its travel with the stack's margin (350 + 5.7 deg)."""
+    def zeros(raw):
+        raw["drives"]["steer_1L"]["zero_position_counts"] = 1_000_000
+        raw["drives"]["steer_2R"]["zero_position_counts"] = 2**31 - 100      # the roll-over next to it
+    cfg = load_can_config(edited(tmp_path, zeros), VEHICLE)
+    s1, s2, plain = (cfg.drive(n).scaling for n in ("steer_1L", "steer_2R", "steer_1R"))
+    per_rad = 65536 * VEHICLE.steer.gear_ratio / (2 * math.pi)          # counts per joint radian
+    assert s1.joint_angle(1_000_000) == 0.0 and s1.position_counts(0.0) == 1_000_000
+    assert s1.joint_angle(1_000_000 + per_rad) == pytest.approx(1.0)
+    assert s1.joint_angle(s1.position_counts(-0.7)) == pytest.approx(-0.7, abs=1e-6)
+    assert s2.position_counts(0.01) < 0                                   # the counter wrapped ...
+    assert s2.position_counts(0.01) == s2.position_counts(0.0) + round(0.01 * per_rad) - 2**32
+    assert plain.zero_counts == 0 and plain.joint_angle(0) == 0.0
+    assert math.degrees(s1.angle_limit) == pytest.approx(350.0 + math.degrees(0.1))
+    assert cfg.drive("drive_1L").scaling.angle_limit == math.inf
 
 
 def test_cia402_bring_up_sequence_and_fault_reset():

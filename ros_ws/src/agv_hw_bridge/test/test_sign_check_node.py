@@ -15,11 +15,11 @@ from rclpy.parameter import Parameter
 from agv_common import qos, topics
 from agv_common.testing import NodeHarness, check_config
 from agv_hw_bridge import cia402
+from agv_hw_bridge.can_config import write_changed_config
 from agv_hw_bridge.emulator_node import VehicleEmulatorNode
 from agv_hw_bridge.node import HwBridgeNode
 from agv_hw_bridge.sign_check import DRIVES, IMU, JOINTS, OK, REVERSED, SCALE
 from agv_hw_bridge.sign_check_node import PARAMS, SignCheckNode
-from agv_hw_bridge.testing import changed_can_config
 
 CONFIG = Path(__file__).resolve().parent.parent / "config"
 _runs = itertools.count()
@@ -63,7 +63,7 @@ def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0
 
 
 def wrong_config(tmp_path, change) -> str:
-    return changed_can_config(tmp_path / "wrong.yaml", change)
+    return write_changed_config(tmp_path / "wrong.yaml", change)
 
 
 def test_a_vehicle_on_stands_configured_right_passes():
