@@ -42,6 +42,12 @@ def pytest_sessionstart(session):
     _sweep = PortFileSweep()
 
 
+import pytest  # noqa: E402  (after the environment above)
+
+
+# Last: after pytest's own sessionfinish has torn down the session's and modules' fixtures, whose
+# DDS participants otherwise still hold their port files when they are swept.
+@pytest.hookimpl(trylast=True)
 def pytest_sessionfinish(session, exitstatus):
     """Fast DDS's shared-memory segments of the processes the fault tests kill on purpose (SIGKILL
     leaves them no chance to clean up) are removed by Fast DDS's own tool, which takes only the

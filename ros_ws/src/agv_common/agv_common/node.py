@@ -181,10 +181,6 @@ class Diagnostics:
         self.values: dict = {}
         self._progress_ns: int | None = None    # newest sample stamp the node produced output for
         self._progress_wall_ns = 0              # when it last advanced (monotonic)
-        # (level, name, message, hardware_id, values) of the parts of what the node runs that have a
-        # status of their own (the bridge's drives), sent after the node's own with each rate-limited
-        # or forced publication (the 4 Hz heartbeat carries the node's own only)
-        self.parts: list = []
         if heartbeat_s:
             self._heartbeat_ns = int(heartbeat_s * 1e9)
             node.create_timer(heartbeat_s, self._beat)
@@ -258,9 +254,20 @@ class Diagnostics:
         if not force and not self.due():
             return
         self._next_ns = self.next_slot_ns(time.monotonic_ns())
-        self._send(with_parts=True)
+        self._send()
 
-    def _send(self, with_parts: bool = False) -> None:
+    def publish_part(self, level: bytes, name: str, message: str, hardware_id: str, values: dict) -> None:
+        """The status of a part of what the node runs (one of the bridge's drives), in an array of
+        its own: a node with several sends them one a sample, each a fraction of its own status's
+        cost, rather than all in one (measured: 95 us for the bridge's status, 264 us with its eight
+        drives'). ROS diagnostics keeps the newest status of each name, whichever array brought it."""
+        msg = DiagnosticArray()
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        msg.status = [DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
+                                       values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])]
+        self._pub.publish(msg)
+
+    def _send(self) -> None:
         self._last_any_ns = time.monotonic_ns()
         self._unsent = False
         status = DiagnosticStatus(level=self.level, name=self._name, message=self.message,
@@ -273,10 +280,6 @@ class Diagnostics:
         msg = DiagnosticArray()
         msg.header.stamp = self._node.get_clock().now().to_msg()
         msg.status = [status]
-        if with_parts:
-            msg.status += [DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                                            values=[KeyValue(key=str(k), value=str(v)) for k, v in part.items()])
-                           for level, name, message, hardware_id, part in self.parts]
         self._pub.publish(msg)
 
 

@@ -33,6 +33,7 @@ def echo_process():
 def test_messages_round_trip_between_processes(echo_process):
     ctx = rclpy.Context()
     rclpy.init(context=ctx)
+    node = None
     try:
         node = rclpy.create_node("agv_roundtrip_test", context=ctx)
         ex = SingleThreadedExecutor(context=ctx)
@@ -61,4 +62,8 @@ def test_messages_round_trip_between_processes(echo_process):
         for i, type_name in enumerate(TYPES):
             assert message_fields(received[i]) == message_fields(sent[i]), type_name
     finally:
+        # the node first: a context shut down with its node alive keeps the DDS participant to the
+        # process's end, and the suite's sweep (conftest) then cannot remove its port files
+        if node is not None:
+            node.destroy_node()
         rclpy.try_shutdown(context=ctx)

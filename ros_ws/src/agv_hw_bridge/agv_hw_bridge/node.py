@@ -119,6 +119,7 @@ class HwBridgeNode(QuickLoggingNode):
         self.throttle = Throttle(1.0)
         self.disturbances_said = 0          # the bridge's bus_disturbances count at the last line about them
         self.disturbed_since_k = -1         # ... and its sample: the line names the buses disturbed since
+        self.drive_parts: list = []         # the drives' statuses still to send (agv_common.node.Diagnostics.publish_part)
         self.pub_clock = wire.WirePublisher(self, Clock, topics.CLOCK, self.loop_qos.publish)
         self.pub_joint = wire.WirePublisher(self, JointState, topics.JOINT_STATES, self.loop_qos.publish)
         self.pub_imu = wire.WirePublisher(self, Imu, topics.IMU, self.loop_qos.publish)
@@ -219,6 +220,8 @@ class HwBridgeNode(QuickLoggingNode):
     def say_state(self, force: bool = False) -> None:
         b = self.bridge
         if not (force or self.diag.due()):
+            if self.drive_parts:            # the drives' own statuses, one a sample after the bridge's
+                self.diag.publish_part(*self.drive_parts.pop(0))
             return
         p50, p99 = b.latency_us()
         unanswered = b.samples_without_command()
@@ -229,8 +232,8 @@ class HwBridgeNode(QuickLoggingNode):
                       # for the run's bag accounting (agv_bringup.metrics.bag_losses)
                       unanswered=unanswered, unsynced_slots=b.counts["overruns"])
         self.diag.progress_ns = b.stamp_ns
-        self.diag.parts = [(bytes([d.level]), f"agv_hw_bridge: {d.drive}", d.message, d.hardware_id, d.values)
-                           for d in b.drive_statuses(int(round(DRIVE_WARN_S / self.dt)))]
+        self.drive_parts = [(bytes([d.level]), f"agv_hw_bridge: {d.drive}", d.message, d.hardware_id, d.values)
+                            for d in b.drive_statuses(int(round(DRIVE_WARN_S / self.dt)))]
         with b.cond:
             disturbed = dict(b.bus_disturbed)
         if self.done:                        # said to the runner even when latched (the values say it)

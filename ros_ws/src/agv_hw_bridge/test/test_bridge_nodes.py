@@ -79,6 +79,11 @@ def graph(request, tmp_path):
     holder["emulator"].destroy_node()
 
 
+def samples_seen(h) -> int:
+    """The joint-state samples the probe has had so far (answer_until answers until that many)."""
+    return len({js.header.stamp.sec * 10**9 + js.header.stamp.nanosec for js in h.got["js"]})
+
+
 def answer_until(h, samples, torque=1.0, timeout=30.0):
     answered = set()
     end = time.monotonic() + timeout
@@ -119,7 +124,15 @@ def test_lockstep_cycles_with_the_chain_and_latches_a_drive_fault(graph):
     while not latched_said() and time.monotonic() < end:
         h.ex.spin_once(timeout_sec=0.05)
     assert latched_said()
-    # each drive's own status beside the bridge's: the faulted one ERROR, the others in quick stop
+    # MODE_RUN commands after the latch: every drive stays in quick stop (or in FAULT).
+    assert all(d.state in (cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT) for d in emulator.emulator.drives)
+    # each drive's own status after the bridge's, one a sample: the faulted one ERROR, the others in
+    # quick stop (MODE_RUN commands go on meanwhile)
+    answer_until(h, samples_seen(h) + 12)
+    end = time.monotonic() + 2.0
+    while time.monotonic() < end and not sum(st.name.startswith("agv_hw_bridge: ") for d in h.got["diag"]
+                                             for st in d.status) >= 8:
+        h.ex.spin_once(timeout_sec=0.05)
     parts = {st.name: st for d in h.got["diag"] for st in d.status if st.name.startswith("agv_hw_bridge: ")}
     assert set(parts) == {f"agv_hw_bridge: {d.cfg.name}" for d in emulator.emulator.drives}
     faulted = parts["agv_hw_bridge: drive_2R"]
@@ -127,8 +140,6 @@ def test_lockstep_cycles_with_the_chain_and_latches_a_drive_fault(graph):
     assert faulted.hardware_id == "traction bus, node 4"
     assert {kv.key: kv.value for kv in faulted.values}["last_emcy"] == "0x2310"
     assert parts["agv_hw_bridge: steer_1L"].level == DiagnosticStatus.OK
-    # MODE_RUN commands after the latch: every drive stays in quick stop (or in FAULT).
-    assert all(d.state in (cia402.State.QUICK_STOP_ACTIVE, cia402.State.FAULT) for d in emulator.emulator.drives)
     client = h.probe.create_client(Trigger, topics.RESET_BRIDGE)
     assert client.wait_for_service(timeout_sec=5.0)
     emulator.emulator.clear("drive_fault", "drive_2R")
@@ -137,7 +148,7 @@ def test_lockstep_cycles_with_the_chain_and_latches_a_drive_fault(graph):
     while not future.done() and time.monotonic() < end:
         h.ex.spin_once(timeout_sec=0.01)
     assert future.result().success
-    answer_until(h, 175)
+    answer_until(h, samples_seen(h) + 15)                # 15 samples after the reset
     assert bridge.bridge.latched is None
     assert all(d.state == cia402.State.OPERATION_ENABLED for d in emulator.emulator.drives)
 
@@ -151,11 +162,10 @@ def test_error_frames_the_bus_recovered_from_are_said_and_the_drives_drive_on(gr
     """An error frame of a bit error in every sample of the steer bus from 0.05 s: the bridge goes
     on, says it (WARN, with the count) and stops nothing."""
     h, emulator = graph
-    samples, end = 120, time.monotonic() + 5.0
-    answer_until(h, samples)
+    end = time.monotonic() + 5.0
+    answer_until(h, 120)
     while not any(st.level == DiagnosticStatus.WARN for st in _bridge_statuses(h)) and time.monotonic() < end:
-        samples += 20                      # the status comes once a second (wall time)
-        answer_until(h, samples)
+        answer_until(h, samples_seen(h) + 20)           # the status comes once a second (wall time)
     warned = [st for st in _bridge_statuses(h) if st.level == DiagnosticStatus.WARN]
     assert warned, [(st.level, st.message) for st in _bridge_statuses(h)]
     assert warned[-1].message == ("running; the bus is disturbed: steer: protocol violation (single bit error; "
