@@ -13,24 +13,11 @@ from pathlib import Path
 import pytest
 import yaml
 
+from agv_common.testing import supervised_by
 from agv_hw_bridge.can_config import write_changed_config
 
 ROOT = Path(__file__).resolve().parents[4]
 SCRIPT = ROOT / "scripts" / "agv_sign_check.py"
-
-
-def _supervised_by(pid: int) -> list:
-    """Live processes whose environment names ``pid`` as their supervisor (the run's nodes)."""
-    out = []
-    for entry in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            env = Path(f"/proc/{entry}/environ").read_bytes().split(b"\0")
-            state = Path(f"/proc/{entry}/stat").read_text().split(") ")[1].split()[0]
-        except OSError:
-            continue
-        if f"AGV_SUPERVISOR_PID={pid}".encode() in env and state != "Z":
-            out.append(int(entry))
-    return out
 
 
 @contextlib.contextmanager
@@ -42,7 +29,7 @@ def running(tmp_path, *args):
     try:
         yield runner
     finally:
-        for pid in _supervised_by(runner.pid):
+        for pid in supervised_by(runner.pid):
             os.kill(pid, signal.SIGKILL)
         if runner.poll() is None:
             runner.kill()
@@ -116,20 +103,20 @@ def test_sigterm_stops_every_node_it_started(tmp_path):
         for line in runner.stdout:
             if "pushing" in line or time.monotonic() > deadline:
                 break
-        nodes = _supervised_by(runner.pid)
+        nodes = supervised_by(runner.pid)
         assert len(nodes) == 3, nodes                  # emulator, bridge, check
         t0 = time.monotonic()
         runner.send_signal(signal.SIGTERM)
         assert runner.wait(timeout=15) == 128 + signal.SIGTERM
-        while _supervised_by(runner.pid) and time.monotonic() - t0 < 5.0:
+        while supervised_by(runner.pid) and time.monotonic() - t0 < 5.0:
             time.sleep(0.05)
-        assert not _supervised_by(runner.pid)
+        assert not supervised_by(runner.pid)
 
 
 def _node_policies(runner_pid: int) -> dict:
     """{node executable: scheduling policy of its main thread} of the runner's live nodes."""
     out = {}
-    for pid in _supervised_by(runner_pid):
+    for pid in supervised_by(runner_pid):
         try:
             name = Path(Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[1].decode()).name
             out[name] = os.sched_getscheduler(pid)

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from agv_common.testing import supervised_by
+
 ROOT = Path(__file__).resolve().parents[4]
 
 
@@ -24,21 +26,6 @@ def _descendants_alive(pids):
         except (ProcessLookupError, FileNotFoundError):
             pass
     return alive
-
-
-def _node_pids(runner_pid):
-    """Processes whose environment names ``runner_pid`` as their supervisor."""
-    out = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            env = Path(f"/proc/{entry}/environ").read_bytes()
-        except OSError:
-            continue
-        if f"AGV_SUPERVISOR_PID={runner_pid}".encode() in env.split(b"\0"):
-            out.append(int(entry))
-    return out
 
 
 def start_runner_until_ready(cwd, *args, timeout: float = 90.0) -> subprocess.Popen:
@@ -64,7 +51,7 @@ def test_the_runner_stopped_by_a_signal_leaves_no_process_behind(tmp_path, sig):
     nodes = []
     try:
         time.sleep(1.0)
-        nodes = _node_pids(runner.pid)
+        nodes = supervised_by(runner.pid)
         assert len(nodes) == 3, nodes          # simulator, trajectory, control chain (the default layout)
         t0 = time.monotonic()
         runner.send_signal(sig)

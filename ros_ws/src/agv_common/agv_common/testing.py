@@ -1,10 +1,12 @@
-"""Helpers for tests over real DDS: random message filling, field-by-field comparison, and the
-wire messages the nodes publish built from their encoders (to feed a node in a test)."""
+"""Helpers for tests over real DDS: random message filling, field-by-field comparison, the wire
+messages the nodes publish built from their encoders (to feed a node in a test), and the node
+processes a runner supervises."""
 
 from __future__ import annotations
 
 import functools
 import importlib
+import os
 
 import numpy as np
 
@@ -118,6 +120,25 @@ class NodeHarness:
         self.node.destroy_node()
         self.probe.destroy_node()
         rclpy.try_shutdown(context=self.ctx)
+
+
+def supervised_by(pid: int) -> list:
+    """The live processes (zombies left out) whose environment names ``pid`` as their supervisor:
+    the node processes a runner started (agv_common.supervision)."""
+    from .supervision import SUPERVISOR_ENV
+    mark = f"{SUPERVISOR_ENV}={pid}".encode()
+    out = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{entry}/environ", "rb") as fh:
+                env = fh.read().split(b"\0")
+            with open(f"/proc/{entry}/stat") as fh:
+                state = fh.read().split(") ")[1].split()[0]
+        except (OSError, IndexError):
+            continue
+        if mark in env and state != "Z":
+            out.append(int(entry))
+    return out
 
 
 def check_config(config_path, specs) -> None:
