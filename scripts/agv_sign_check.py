@@ -45,6 +45,7 @@ def parser(prog="scripts/agv sign-check"):
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
     from agv_bringup.sign_check_run import SignCheckOptions, SignCheckRun
+    from agv_hw_bridge.can_config import config_files_problem
     from agv_hw_bridge.sign_check import JOINTS
     joints = tuple(j.strip() for j in args.joints.split(",") if j.strip())
     unknown = [j for j in joints if j not in JOINTS]
@@ -52,13 +53,11 @@ def main(argv=None) -> int:
         parser().error(f"unknown joints {', '.join(unknown)}; the joints are {', '.join(JOINTS)}")
     if not 0.01 <= args.torque_share <= 0.5:
         parser().error(f"--torque-share {args.torque_share} must be within 0.01-0.5")
-    for name, value in (("--bridge-params", args.bridge_params), ("--emulator-params", args.emulator_params)):
-        if value and not Path(value).is_file():
-            parser().error(f"{name} {value}: no such file")
+    problem = config_files_problem(args.bridge_params, args.emulator_params, emulator=not args.no_emulator)
+    if problem:
+        parser().error(problem)
     if args.ground and joints:
         parser().error("--ground pushes all four drives together: no --joints")
-    if args.emulator_params is not None and args.no_emulator:
-        parser().error("--emulator-params needs the emulator (not --no-emulator)")
     interface = args.can_interface or ("socketcan" if args.no_emulator else "udp_multicast")
     opts = SignCheckOptions(emulator=not args.no_emulator, can_interface=interface,
                             can_channels=tuple(args.can_channel),

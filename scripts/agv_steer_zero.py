@@ -32,16 +32,15 @@ def parser(prog="scripts/agv steer-zero"):
 
 def main(argv=None) -> int:
     args = parser().parse_args(argv)
-    for name, value in (("--bridge-params", args.bridge_params), ("--emulator-params", args.emulator_params)):
-        if value and not Path(value).is_file():
-            parser().error(f"{name} {value}: no such file")
-    if args.emulator_params is not None and args.no_emulator:
-        parser().error("--emulator-params needs the emulator (not --no-emulator)")
+    from agv_hw_bridge.can_config import (CanConfigError, config_files_problem, default_config_path,
+                                          load_can_config, write_changed_config)
+    problem = config_files_problem(args.bridge_params, args.emulator_params, emulator=not args.no_emulator)
+    if problem:
+        parser().error(problem)
     import canopen
     import yaml
 
     from agv_hw_bridge.buses import channels_from, open_buses
-    from agv_hw_bridge.can_config import CanConfigError, default_config_path, load_can_config, write_changed_config
     from agv_hw_bridge.steer_zero import SteerZeroError, read_steer_zeros, with_zeros, yaml_lines
     from agv_vehicle import load_vehicle_params
 

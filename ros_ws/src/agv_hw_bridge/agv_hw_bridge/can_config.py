@@ -191,6 +191,17 @@ def _whole_ms(key: str, seconds: float, obj: str) -> float:
     return seconds
 
 
+def config_files_problem(bridge_params: str, emulator_params: str | None, emulator: bool) -> str | None:
+    """What is wrong with a bring-up tool's ``--bridge-params`` / ``--emulator-params`` (None:
+    nothing): a file that is not there, or the emulator's configuration without an emulator."""
+    for name, value in (("--bridge-params", bridge_params), ("--emulator-params", emulator_params)):
+        if value and not Path(value).is_file():
+            return f"{name} {value}: no such file"
+    if emulator_params is not None and not emulator:
+        return "--emulator-params needs the emulator (not --no-emulator)"
+    return None
+
+
 def write_changed_config(path: str | Path, change, source: str | Path | None = None) -> str:
     """Write the CAN configuration ``source`` (None: the package's) with ``change(raw mapping)``
     applied to ``path``, its EDS and DBC named by absolute path (they stay where they were); the
