@@ -176,9 +176,8 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
     else:
         # The vehicle on a CAN bus of the run's own (udp_multicast between the two processes, a
         # multicast port per bus and run, so runs on one host do not hear each other).
-        from agv_hw_bridge.buses import free_bus_ports
-        port = free_bus_ports(2)
-        channels = list(opts.can_channels) or [f"traction=239.74.163.2:{port}", f"steer=239.74.163.2:{port + 1}"]
+        from agv_hw_bridge.buses import own_bus_channels
+        channels = list(opts.can_channels) or own_bus_channels("239.74.163.2")
         if "vehicle_emulator" in params:
             params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0,
                                               can_interface=opts.can_interface, can_channels=channels,

@@ -72,9 +72,8 @@ class SignCheckRun:
         o = self.opts
         channels = list(o.can_channels)
         if not channels and o.emulator:
-            from agv_hw_bridge.buses import free_bus_ports
-            port = free_bus_ports(2)         # a bus pair of the run's own: runs beside do not cross-talk
-            channels = [f"traction=239.74.163.3:{port}", f"steer=239.74.163.3:{port + 1}"]
+            from agv_hw_bridge.buses import own_bus_channels
+            channels = own_bus_channels("239.74.163.3")   # a bus pair of the run's own: runs beside do not cross-talk
         channels = channels or [""]
         bus = dict(can_interface=o.can_interface, can_channels=channels)
         params = {BRIDGE: dict(bus, bridge_params_file=o.bridge_params, time_mode=self.mode, autostart=True),

@@ -78,6 +78,13 @@ def free_bus_ports(count: int, rng: random.Random | None = None, attempts: int =
     raise CanConfigError(f"no {count} free consecutive UDP ports found in {attempts} tries")
 
 
+def own_bus_channels(group: str, buses=("traction", "steer")) -> list:
+    """"BUS=GROUP:PORT" of each of ``buses`` on consecutive free ports (free_bus_ports): the
+    udp_multicast buses of a run of its own, which runs beside it do not hear."""
+    port = free_bus_ports(len(buses))
+    return [f"{bus}={group}:{port + i}" for i, bus in enumerate(buses)]
+
+
 LOCAL_INTERFACE = "lo"
 
 

@@ -47,3 +47,11 @@ def test_no_room_outside_the_ephemeral_range_is_said(tmp_path, monkeypatch):
     monkeypatch.setattr(buses, "EPHEMERAL_RANGE_FILE", str(wide))
     with pytest.raises(CanConfigError, match="no room for 2 udp_multicast ports"):
         buses.free_bus_ports(2)
+
+
+def test_a_runs_own_channels_are_its_buses_on_consecutive_ports_of_the_group():
+    channels = buses.own_bus_channels("239.74.163.9")
+    assert [c.split("=")[0] for c in channels] == ["traction", "steer"]
+    ports = [int(c.rsplit(":", 1)[1]) for c in channels]
+    assert ports[1] == ports[0] + 1 and all(c.split("=")[1].startswith("239.74.163.9:") for c in channels)
+    assert buses.own_bus_channels("239.74.163.9", ("a", "b", "c"))[2].startswith("c=239.74.163.9:")
