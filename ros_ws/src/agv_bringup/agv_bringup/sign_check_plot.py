@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agv_common.wheels import WHEEL_ORDER
+
 UNITS = {"drive": ("wheel speed gained", "rad/s"), "steer": ("steer turned, the push's way", "rad")}
 
 
@@ -38,7 +40,7 @@ def plot(traces, out_png) -> Path:
             ax.set_visible(False)
         for joint, verdict in zip(joints, verdicts):
             kind, wheel = joint.split("_")
-            ax = axs[0 if kind == "drive" else 1]["1L 1R 2L 2R".split().index(wheel)]
+            ax = axs[0 if kind == "drive" else 1][WHEEL_ORDER.index(wheel)]
             ax.set_visible(True)
             tr = data[f"trace_{joint}"]
             if len(tr):
