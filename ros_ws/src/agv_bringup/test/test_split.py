@@ -87,12 +87,13 @@ def children_of(pid: int) -> list:
 def test_a_split_runner_stopped_by_a_signal_leaves_nothing_behind(tmp_path, sig):
     """The split run's own process (agv_bringup.split_run) holds the nodes and the namespaces: it
     takes a forwarded SIGTERM, and the parent-death SIGTERM when the runner is killed."""
-    from test_supervision import _descendants_alive, _node_pids, start_runner_until_ready
+    from agv_common.testing import supervised_by
+    from test_supervision import _descendants_alive, start_runner_until_ready
     runner = start_runner_until_ready(tmp_path, "eight_track", "--split", "--no-record")
     nodes, inner = [], []
     try:
         inner = children_of(runner.pid)
-        nodes = [n for c in inner for n in _node_pids(c)]
+        nodes = [n for c in inner for n in supervised_by(c)]
         namespaces = [ns for c in inner for ns in our_namespaces(c)]
         assert len(inner) == 1 and len(nodes) == 5 and len(namespaces) == 2, (inner, nodes, namespaces)
         t0 = time.monotonic()
