@@ -47,6 +47,10 @@ def parser(prog="scripts/agv run"):
                     help="--plant bridge: the channel of a bus, e.g. traction=can0, or on udp_multicast "
                          "traction=GROUP:PORT[@INTERFACE] (repeatable; default: a udp_multicast pair of the "
                          "run's own on this host, or the CAN configuration's with --no-emulator)")
+    ap.add_argument("--bridge-params", default="", metavar="FILE.yaml",
+                    help="--plant bridge: the vehicle's CAN configuration (node ids, buses, scaling, steer "
+                         "zeros; default: agv_hw_bridge's config/ats_agv_can.yaml), for the bridge and the "
+                         "emulated vehicle alike")
     ap.add_argument("--layout", choices=("separate", "chain", "composed"), default=None,
                     help="the processes: chain (the default) = the control chain (estimator, DIA, servos) in "
                          "one process, the topics between them handed over by a direct call, the simulator, "
@@ -99,6 +103,10 @@ def options_from_args(args):
         raise RunError(f"--settle {args.settle} must be within [0, 60] s")
     if args.params and not Path(args.params).is_file():
         raise RunError(f"--params {args.params}: no such file")
+    from agv_hw_bridge.can_config import config_files_problem
+    problem = config_files_problem(args.bridge_params, None, emulator=not args.no_emulator)
+    if problem:
+        raise RunError(problem)
     return RunOptions(manoeuvre=target if not csv else "", csv_path=csv, mode=args.mode,
                       closed_loop=not args.open_loop, slip_compensation=not args.no_slip_compensation,
                       plant_mu=plant_mu, floor_patches=tuple(p for p in patches if p), params_file=args.params,
@@ -106,7 +114,8 @@ def options_from_args(args):
                       force=args.force, settle=args.settle, layout=layout_of(args),
                       scheduling=args.scheduling, cpu_idle=args.cpu_idle, plant=args.plant, inject=tuple(args.inject),
                       emulator=not args.no_emulator, can_interface=args.can_interface,
-                      can_channels=tuple(args.can_channel), split=args.split, measure_hops=args.measure_hops,
+                      can_channels=tuple(args.can_channel), bridge_params=args.bridge_params,
+                      split=args.split, measure_hops=args.measure_hops,
                       rate=args.rate, run_dir=args.run_dir)
 
 

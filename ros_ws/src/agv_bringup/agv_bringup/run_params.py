@@ -174,19 +174,24 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
                    mu_scale=opts.wheel_mu, floor_patches=list(opts.floor_patches) or [""],
                    end_time=end_time)
     else:
-        # The vehicle on a CAN bus of the run's own (udp_multicast between the two processes, a
-        # multicast port per bus and run, so runs on one host do not hear each other).
-        from agv_hw_bridge.buses import own_bus_channels
-        channels = list(opts.can_channels) or own_bus_channels("239.74.163.2")
+        # The emulated vehicle on a CAN bus of the run's own (udp_multicast between the two
+        # processes, a multicast port per bus and run, so runs on one host do not hear each other);
+        # a real one (or socketcan) on the channels named, over its CAN configuration's.
+        from agv_hw_bridge.buses import run_bus_channels
+        sim = params["hw_bridge_node"]
+        if opts.bridge_params:
+            sim["bridge_params_file"] = str(Path(opts.bridge_params).resolve())
+        _, cfg = _can_config_of("hw_bridge_node", sim)
+        channels = run_bus_channels(opts.can_interface, opts.can_channels, "vehicle_emulator" in params,
+                                    "239.74.163.2", tuple(cfg.buses))
         if "vehicle_emulator" in params:
             params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0,
                                               can_interface=opts.can_interface, can_channels=channels,
                                               mu_scale=opts.wheel_mu, publish_ground_truth=True,
                                               floor_patches=list(opts.floor_patches) or [""],
                                               inject=list(opts.inject) or [""])
-        elif not opts.can_channels:
-            channels = [""]                  # a real vehicle: the channels of its CAN configuration
-        sim = params["hw_bridge_node"]
+            if opts.bridge_params:          # the emulated vehicle is the one the configuration describes
+                params["vehicle_emulator"]["bridge_params_file"] = sim["bridge_params_file"]
         sim.update(time_mode=opts.mode, can_interface=opts.can_interface, can_channels=channels, autostart=False,
                    end_time=end_time)
     params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
@@ -240,21 +245,54 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         check_node_parameters(node, values, specs[node], f"parameters of {node}")
     if "hw_bridge_node" in params:
         check_bus_budget(params["hw_bridge_node"])
+        check_bus_channels(params["hw_bridge_node"])
+    if "vehicle_emulator" in params:
+        check_fault_schedule(params["vehicle_emulator"])
     return params
+
+
+def _can_config_of(node: str, values: dict):
+    """(vehicle parameters, CAN configuration) that the node with these parameters will load;
+    RunError naming the node when either is wrong."""
+    from agv_hw_bridge.can_config import CanConfigError, load_can_config
+    from agv_vehicle import ParameterError, load_vehicle_params
+    try:
+        vehicle = load_vehicle_params(values.get("vehicle_params_file") or None)
+        return vehicle, load_can_config(values.get("bridge_params_file") or None, vehicle)
+    except (CanConfigError, ParameterError) as exc:
+        raise RunError(f"{node}: {exc}") from None
 
 
 def check_bus_budget(bridge: dict) -> None:
     """The bridge's CAN configuration at the run's rate fits its buses, checked before any node
     starts (the bridge refuses it too, but only once the graph is up)."""
     from agv_hw_bridge.bus_budget import BusBudgetError, check_budget
-    from agv_hw_bridge.can_config import CanConfigError, load_can_config
-    from agv_vehicle import ParameterError, load_vehicle_params
+    vehicle, cfg = _can_config_of("hw_bridge_node", bridge)
     try:
-        vehicle = load_vehicle_params(bridge.get("vehicle_params_file") or None)
-        cfg = load_can_config(bridge.get("bridge_params_file") or None, vehicle)
         check_budget(cfg, vehicle.control.sample_rate, float(bridge.get("magnet_rate", 100.0)))
-    except (BusBudgetError, CanConfigError, ParameterError) as exc:
+    except BusBudgetError as exc:
         raise RunError(f"hw_bridge_node: {exc}") from None
+
+
+def check_bus_channels(bridge: dict) -> None:
+    """The bridge's channels can be opened on this machine: on socketcan, a kernel with SocketCAN
+    and each bus's interface there (a real vehicle's first error, said before any node starts)."""
+    from agv_hw_bridge.buses import bus_channels_problem
+    _, cfg = _can_config_of("hw_bridge_node", bridge)
+    problem = bus_channels_problem(bridge.get("can_interface", ""), cfg, bridge.get("can_channels", []))
+    if problem:
+        raise RunError(problem)
+
+
+def check_fault_schedule(emulator: dict) -> None:
+    """Every fault the emulator is to inject names a drive, a bus, a sensor or a value its vehicle
+    has, checked before any node starts: the emulator would refuse it only once it is up."""
+    from agv_hw_bridge.fault_schedule import parse_faults
+    _, cfg = _can_config_of("vehicle_emulator", emulator)
+    try:
+        parse_faults(emulator.get("inject", []), (d.name for d in cfg.drives), cfg.buses)
+    except ValueError as exc:
+        raise RunError(f"--inject: {exc}") from None
 
 
 def at_rate(params: dict, specs: dict, rate: float, run_dir: Path | None) -> None:

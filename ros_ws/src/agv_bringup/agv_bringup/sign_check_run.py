@@ -70,11 +70,9 @@ class SignCheckRun:
 
     def parameters(self) -> dict:
         o = self.opts
-        channels = list(o.can_channels)
-        if not channels and o.emulator:
-            from agv_hw_bridge.buses import own_bus_channels
-            channels = own_bus_channels("239.74.163.3")   # a bus pair of the run's own: runs beside do not cross-talk
-        channels = channels or [""]
+        from agv_hw_bridge.buses import run_bus_channels
+        # On udp_multicast with the emulator, a bus pair of the run's own: runs beside do not cross-talk.
+        channels = run_bus_channels(o.can_interface, o.can_channels, o.emulator, "239.74.163.3")
         bus = dict(can_interface=o.can_interface, can_channels=channels)
         params = {BRIDGE: dict(bus, bridge_params_file=o.bridge_params, time_mode=self.mode, autostart=True),
                   CHECK: dict(joints=list(o.joints) or [""], torque_share=float(o.torque_share), ground=o.ground,
@@ -83,6 +81,18 @@ class SignCheckRun:
             vehicle = o.bridge_params if o.emulator_params is None else o.emulator_params
             params[EMULATOR] = dict(bus, bridge_params_file=vehicle, wheels_off_ground=not o.ground)
         return params
+
+    @staticmethod
+    def buses_problem(bridge: dict) -> str | None:
+        """Why the bridge's buses cannot be opened here (agv_hw_bridge.buses.bus_channels_problem)."""
+        from agv_hw_bridge.buses import bus_channels_problem
+        from agv_hw_bridge.can_config import CanConfigError, load_can_config
+        from agv_vehicle import ParameterError, load_vehicle_params
+        try:
+            cfg = load_can_config(bridge["bridge_params_file"] or None, load_vehicle_params())
+        except (CanConfigError, ParameterError) as exc:
+            return str(exc)
+        return bus_channels_problem(bridge["can_interface"], cfg, bridge["can_channels"])
 
     def run(self) -> int:
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -101,6 +111,10 @@ class SignCheckRun:
 
     def _run(self) -> int:
         params = self.parameters()
+        problem = self.buses_problem(params[BRIDGE])
+        if problem:
+            self.say(f"[agv sign-check] FAILED before any node started: {problem}")
+            return 1
         (self.run_dir / "params").mkdir(exist_ok=True)
         on = "on the ground" if self.opts.ground else "on stands"
         where = f"the vehicle emulator {on}" if self.opts.emulator else "the vehicle"

@@ -159,6 +159,7 @@ class RunOptions:
     emulator: bool = True         # --plant bridge: the vehicle emulator on the bus (False: a real vehicle)
     can_interface: str = "udp_multicast"   # --plant bridge: python-can interface
     can_channels: tuple = ()      # --plant bridge: "BUS=CHANNEL" ((): a bus pair of the run's own)
+    bridge_params: str = ""       # --plant bridge: the vehicle's CAN configuration ("": agv_hw_bridge's)
     params_file: str = ""
     bag: str = ""
     record: bool = True
@@ -212,6 +213,10 @@ class RunOptions:
             (not (self.split and self.layout != "separate"),
              "--split puts the nodes on two hosts, each in its own process (--layout separate)"),
             (self.emulator or not self.inject, "faults are injected by the vehicle emulator (not with --no-emulator)"),
+            (self.plant == "bridge" or not self.bridge_params,
+             "--bridge-params is the hardware bridge's CAN configuration: --plant bridge"),
+            (self.plant == "bridge" or not self.can_channels,
+             "--can-channel is a bus of the hardware bridge: --plant bridge"),
             (self.can_interface in ("udp_multicast", "socketcan", "virtual"),
              f"CAN interface '{self.can_interface}' is not udp_multicast, socketcan or virtual"),
             (self.can_interface != "virtual" or not self.emulator,

@@ -180,16 +180,29 @@ def test_a_real_vehicle_run_with_no_vehicle_on_the_bus_fails_naming_the_first_dr
     assert "[hw_bridge_node]: canopen.sdo.client: Transfer aborted" in log, log
 
 
-def test_a_real_vehicle_run_whose_can_bus_cannot_be_opened_names_the_bus(tmp_path):
+def test_a_real_vehicle_run_whose_can_bus_cannot_be_opened_is_refused_before_any_node_starts(tmp_path):
     """--no-emulator --can-interface socketcan with the configuration's channels (can0, can1): on
-    a machine without them (no CAN in its kernel, as here, or no such interface) the run fails
-    naming the bus, the interface and the channel, not with a stack trace of python-can's."""
+    a machine without them (no SocketCAN in its kernel, as here, or no such interface) the run is
+    refused before a process starts, saying which and what to do, not with python-can's "[Errno 97]
+    Address family not supported by protocol" from a node that died; so is an emulated run on
+    socketcan, whose buses are the configuration's interfaces, never a multicast group."""
     if Path("/sys/class/net/can0").exists():
         pytest.skip("this machine has a can0: a real bus, which the test must not drive")
-    error, took, run = _no_emulator_run(tmp_path, can_interface="socketcan")
-    assert error is not None, "the run did not fail"
-    assert "cannot open CAN bus 'traction' (socketcan can0)" in error, error
-    assert run.processes.exit_codes.get("hw_bridge_node") not in (None, 0), run.processes.exit_codes
+    from agv_bringup.graph import RunError
+    from agv_hw_bridge.buses import socketcan_problem
+    expected = socketcan_problem(["can0"])
+    assert expected and ("kernel has no SocketCAN" in expected or "no network interface 'can0'" in expected)
+    for emulator in (False, True):
+        with pytest.raises(RunError) as refused:
+            GraphRun(RunOptions(manoeuvre="lane_change", plant="bridge", emulator=emulator, record=False,
+                                run_dir=str(tmp_path / f"run{emulator}"), quiet=True, can_interface="socketcan"), ROOT)
+        assert str(refused.value) == f"--can-interface socketcan: {expected}", refused.value
+    with pytest.raises(RunError, match="no network interface 'vcan7'|kernel has no SocketCAN"):
+        GraphRun(RunOptions(manoeuvre="lane_change", plant="bridge", emulator=False, record=False, quiet=True,
+                            run_dir=str(tmp_path / "run"), can_interface="socketcan",
+                            can_channels=("traction=vcan7",)), ROOT)
+    started = [log for name in ("runFalse", "runTrue", "run") for log in (tmp_path / name).glob("*.log")]
+    assert not started, started
 
 
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])

@@ -145,3 +145,45 @@ def test_the_idle_cpus_poll_only_in_realtime_and_a_required_poll_that_cannot_be_
         keep("poll", "realtime", True)                                        # poll asks on a VM too
     with pytest.raises(RunError, match="realtime"):
         RunOptions(manoeuvre="lane_change", cpu_idle="poll")
+
+
+@pytest.mark.parametrize("entry,said", [
+    ("drive_fault:drive_9X@3", "drive_fault takes a drive, not 'drive_9X'"),
+    ("frame_loss:1.5@1", "frame loss probability 1.5 must be within [0, 1]"),
+    ("bus_off:-1@2", "bus-off duration -1 s must be within (0, 60] s"),
+])
+def test_a_fault_the_emulated_vehicle_cannot_take_is_refused_before_any_node_starts(tmp_path, entry, said):
+    """These three ran: the emulator met the entry at its sample time, the CAN library logged it,
+    and the run completed without the fault, 3 samples missing in its bag."""
+    with pytest.raises(RunError) as refused:
+        GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), plant="bridge",
+                            inject=("frame_loss:0.01@0", entry)), ROOT)
+    assert str(refused.value).startswith(f"--inject: fault '{entry}': {said}"), refused.value
+    assert not list(tmp_path.glob("*.log"))
+
+
+def test_the_vehicles_can_configuration_reaches_the_bridge_and_the_emulated_vehicle(tmp_path):
+    """--bridge-params: the steer zeros and node ids of the user's file (steer-zero writes one) go
+    to the bridge and to the emulator behind it; refused without the bridge or when not there."""
+    import sys
+    from agv_hw_bridge.can_config import default_config_path, write_changed_config
+
+    def zero_steer_1l(raw):
+        raw["drives"]["steer_1L"]["zero_position_counts"] = 1000
+    mine = write_changed_config(tmp_path / "my_vehicle_can.yaml", zero_steer_1l)
+    run = GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), plant="bridge",
+                              bridge_params=mine), ROOT)
+    assert run.params["hw_bridge_node"]["bridge_params_file"] == mine
+    assert run.params["vehicle_emulator"]["bridge_params_file"] == mine
+    default = GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), plant="bridge"), ROOT)
+    assert default.params["hw_bridge_node"].get("bridge_params_file", "") in ("", str(default_config_path()))
+    with pytest.raises(RunError, match="--bridge-params is the hardware bridge's CAN configuration: --plant bridge"):
+        RunOptions(manoeuvre="lane_change", bridge_params=mine)
+    sys.path.insert(0, str(ROOT / "scripts"))
+    import agv_run
+    with pytest.raises(RunError, match=r"^--bridge-params /nonexistent/can.yaml: no such file$"):
+        agv_run.options_from_args(agv_run.parser().parse_args(
+            ["lane_change", "--plant", "bridge", "--bridge-params", "/nonexistent/can.yaml"]))
+    opts = agv_run.options_from_args(agv_run.parser().parse_args(
+        ["lane_change", "--plant", "bridge", "--bridge-params", mine]))
+    assert opts.bridge_params == mine

@@ -88,13 +88,16 @@ def test_bad_options_are_refused_before_anything_starts(tmp_path):
 
 
 def test_no_vehicle_on_the_buses_fails_naming_the_bus(tmp_path):
-    """A real vehicle's check with buses that cannot be opened (no SocketCAN interface of that name):
-    the bridge's own line, not a hang until the timeout."""
+    """A real vehicle's check with buses that cannot be opened (no SocketCAN in the kernel, or no
+    interface of that name): said before any node starts, not a hang until the timeout, nor a
+    bridge that died on python-can's "[Errno 97]"."""
+    from agv_hw_bridge.buses import socketcan_problem
     out = sign_check(tmp_path, "--no-emulator", "--can-interface", "socketcan", "--can-channel", "traction=agvnone0",
                      "--can-channel", "steer=agvnone1", timeout=120)
     assert out.returncode == 1, out.stdout[-3000:]
-    assert "FAILED: hw_bridge_node ended (exit 1)" in out.stdout and "cannot open CAN bus" in out.stdout
-    assert "the wheels must be off the ground, the emergency stop in reach" in out.stdout
+    expected = socketcan_problem(["agvnone0", "agvnone1"])
+    assert f"FAILED before any node started: --can-interface socketcan: {expected}" in out.stdout, out.stdout
+    assert not list((tmp_path / "run").glob("*.log")), "a node was started"
 
 
 def test_sigterm_stops_every_node_it_started(tmp_path):

@@ -19,6 +19,7 @@ import select
 import socket
 import struct
 import time
+from pathlib import Path
 
 import can
 
@@ -83,6 +84,53 @@ def own_bus_channels(group: str, buses=("traction", "steer")) -> list:
     udp_multicast buses of a run of its own, which runs beside it do not hear."""
     port = free_bus_ports(len(buses))
     return [f"{bus}={group}:{port + i}" for i, bus in enumerate(buses)]
+
+
+def run_bus_channels(interface: str, entries, emulator: bool, group: str, buses=("traction", "steer")) -> list:
+    """The "BUS=CHANNEL" entries a run hands its bridge (and its emulator): on udp_multicast with
+    an emulator, a bus pair of the run's own (own_bus_channels) with the named ``entries`` over it;
+    otherwise the named ones over the CAN configuration's channels ([""]: all of its own). A
+    socketcan run's buses are interfaces of the machine (can0, vcan0), never a multicast group."""
+    entries = [e for e in entries if e]
+    if interface == "udp_multicast" and emulator:
+        return own_bus_channels(group, buses) + entries       # channels_from: a later entry wins
+    return entries or [""]
+
+
+SYS_CLASS_NET = Path("/sys/class/net")
+
+
+def socketcan_problem(channels, sys_class_net: Path = SYS_CLASS_NET) -> str | None:
+    """Why SocketCAN buses on ``channels`` cannot open on this machine (None: they can be tried):
+    a kernel without SocketCAN, or an interface that does not exist. Said before anything starts,
+    in place of python-can's "[Errno 97] Address family not supported by protocol"."""
+    family = getattr(socket, "AF_CAN", None)
+    if family is None:
+        return "this Python has no SocketCAN (socket.AF_CAN): socketcan needs Linux"
+    try:
+        socket.socket(family, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError as exc:
+        return (f"this machine's kernel has no SocketCAN ({exc.strerror}): a vehicle computer needs the can "
+                "and can_raw modules and its CAN adapter's driver; without a vehicle use udp_multicast")
+    for channel in channels:
+        if not (Path(sys_class_net) / channel).exists():
+            return (f"no network interface '{channel}' on this machine (`ip -details link show type can` lists "
+                    f"the CAN ones): bring it up first, e.g. `ip link set {channel} up type can bitrate 1000000`")
+    return None
+
+
+def bus_channels_problem(interface: str, cfg: CanVehicleConfig, entries) -> str | None:
+    """Why ``cfg``'s buses, on the channels the "BUS=CHANNEL" ``entries`` name over its own, cannot
+    be opened with ``interface`` on this machine (None: they can be tried). A bring-up tool says it
+    before it starts a node; on socketcan, socketcan_problem."""
+    try:
+        cfg = cfg.with_channels(channels_from(entries, cfg))
+    except CanConfigError as exc:
+        return str(exc)
+    if interface != "socketcan":
+        return None
+    problem = socketcan_problem(b.channel for b in cfg.buses.values())
+    return f"--can-interface socketcan: {problem}" if problem else None
 
 
 LOCAL_INTERFACE = "lo"
@@ -192,6 +240,9 @@ def open_buses(cfg: CanVehicleConfig, interface: str) -> dict:
                 buses[name] = can.Bus(interface=interface, channel=group, port=port, fd=False)
                 bind_multicast_interface(buses[name], group, network_interface)
             elif interface == "socketcan":
+                problem = socketcan_problem([bus.channel])
+                if problem:
+                    raise CanConfigError(f"bus {name}: {problem}")
                 buses[name] = can.Bus(interface=interface, channel=bus.channel, bitrate=bus.bitrate)
             else:
                 buses[name] = can.Bus(interface=interface, channel=bus.channel)

@@ -52,6 +52,7 @@ from .bridge import NOTIFIER_CYCLE_S
 from .buses import BusReader
 from .can_errors import CAN_ERR_BUSERROR, CAN_ERR_BUSOFF, CAN_ERR_PROT
 from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig, tpdo_due
+from .fault_schedule import bus_off_seconds, check_fault, probability
 from .pdo_codec import PdoCodec, PdoCodecError
 
 log = logging.getLogger("agv_hw_bridge.emulator")
@@ -62,8 +63,6 @@ ERROR_REGISTER_COMMUNICATION = 0x10    # 0x1001 bit 4: communication error
 CONSUMER_CHECK_S = 0.01            # how often the drives' heartbeat consumers look at the clock (a tenth of 100 ms;
                                    # the thread shares the interpreter with the answers to the SYNC)
 ERROR_REGISTER_CURRENT = 0x02      # 0x1001 bit 1: current
-FAULTS = ("drive_fault", "drive_disabled", "drive_reboot", "heartbeat_loss", "frame_loss", "bus_off", "bit_errors",
-          "sensor_freeze")
 # The error frame of a bit error that the controllers recovered from (the frame was sent again):
 # protocol violation + bus error, a single bit error (data[2]) in the data field (data[3] 0x0A).
 BIT_ERROR_ID, BIT_ERROR_DATA = CAN_ERR_PROT | CAN_ERR_BUSERROR, bytes([0, 0, 0x01, 0x0A, 0, 0, 0, 0])
@@ -458,7 +457,9 @@ class VehicleEmulator:
 
     # --- faults ---------------------------------------------------------------------------------
     def inject(self, fault: str, arg: str = "") -> str:
-        """Inject ``fault`` (one of FAULTS) with its argument; returns what was done."""
+        """Inject ``fault`` (one of fault_schedule.FAULTS) with its argument; returns what was done. ValueError,
+        with nothing done, for an argument this vehicle cannot take (fault_schedule.check_fault)."""
+        check_fault(fault, arg, (d.cfg.name for d in self.drives), self.networks)
         with self.lock:
             if fault == "drive_fault":
                 self.drive(arg).fault()
@@ -474,17 +475,12 @@ class VehicleEmulator:
                 self.drive(arg).heartbeat_alive = False
                 return f"{arg}: heartbeat stopped"
             if fault == "frame_loss":
-                p = float(arg)
-                if not 0.0 <= p <= 1.0:
-                    raise ValueError(f"frame loss probability {p} must be within [0, 1]")
-                self.frame_loss = p
-                return f"frame loss {p:g}"
+                self.frame_loss = probability(arg, "frame loss probability")
+                return f"frame loss {self.frame_loss:g}"
             if fault == "bus_off":
                 seconds, _, bus = arg.partition(":")
                 bus = bus or next(iter(self.networks))
-                if bus not in self.networks:
-                    raise ValueError(f"no bus '{bus}' (buses: {', '.join(self.networks)})")
-                samples = int(math.ceil(float(seconds) * self.vehicle.control.sample_rate))
+                samples = int(math.ceil(bus_off_seconds(seconds) * self.vehicle.control.sample_rate))
                 self.send_error_frame(bus, CAN_ERR_BUSOFF, bytes(8))
                 self.bus_off_until[bus] = self.samples + samples
                 for d in self.drives:          # the drives lose the bus: abort connection (0x6007 = 3)
@@ -495,21 +491,14 @@ class VehicleEmulator:
                 return f"bus {bus} off for {samples} samples (its drives in quick stop)"
             if fault == "bit_errors":
                 value, _, bus = arg.partition(":")
-                p = float(value)
-                if not 0.0 <= p <= 1.0:
-                    raise ValueError(f"bit error probability {p} must be within [0, 1]")
+                p = probability(value, "bit error probability")
                 buses = [bus] if bus else list(self.networks)
                 for b in buses:
-                    if b not in self.networks:
-                        raise ValueError(f"no bus '{b}' (buses: {', '.join(self.networks)})")
                     self.bit_errors[b] = p
                 return f"bit errors with probability {p:g} a sample on {', '.join(buses)} (recovered: no frame lost)"
-            if fault == "sensor_freeze":
-                if arg not in ("imu", "magnet_grid"):
-                    raise ValueError(f"sensor_freeze takes imu or magnet_grid, not '{arg}'")
-                self.frozen[arg] = self.last_sensor_frames.get(arg, [])
-                return f"{arg} frozen"
-            raise ValueError(f"unknown fault '{fault}' (faults: {', '.join(FAULTS)})")
+            # sensor_freeze (check_fault let nothing else through)
+            self.frozen[arg] = self.last_sensor_frames.get(arg, [])
+            return f"{arg} frozen"
 
     def clear(self, fault: str, arg: str = "") -> None:
         with self.lock:

@@ -26,7 +26,8 @@ from agv_vehicle import load_vehicle_params
 
 from .buses import INTERFACES, channels_from, open_buses
 from .can_config import load_can_config
-from .emulator import FAULTS, EmulatorSettings, VehicleEmulator
+from .emulator import EmulatorSettings, VehicleEmulator
+from .fault_schedule import parse_faults
 from .ros_logging import route_to_ros, unroute
 
 _SHARED = ("vehicle_params_file", "mu_scale", "floor_patches", "integration_step", "initial_pose", "initial_velocity", "sensor_noise", "seed",
@@ -47,20 +48,6 @@ PARAMS = tuple(replace(s, live=False) for s in SIM_PARAMS if s.name in _SHARED) 
 )
 
 
-def parse_faults(entries) -> list:
-    """[(sample time, fault, argument)] sorted by time; ValueError names a malformed entry."""
-    out = []
-    for entry in entries:
-        if not entry:
-            continue
-        what, sep, at = entry.rpartition("@")
-        fault, _, arg = what.partition(":")
-        if not sep or fault not in FAULTS:
-            raise ValueError(f"fault '{entry}' must be FAULT[:ARG]@T with FAULT one of {', '.join(FAULTS)}")
-        out.append((float(at), fault, arg))
-    return sorted(out)
-
-
 class VehicleEmulatorNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("vehicle_emulator", **kwargs)
@@ -69,7 +56,7 @@ class VehicleEmulatorNode(QuickLoggingNode):
         vehicle = load_vehicle_params(p["vehicle_params_file"] or None)
         cfg = load_can_config(p["bridge_params_file"] or None, vehicle)
         cfg = cfg.with_channels(channels_from(p["can_channels"], cfg))
-        self.faults = parse_faults(p["inject"])
+        self.faults = parse_faults(p["inject"], (d.name for d in cfg.drives), cfg.buses)
         sensors = sensor_settings_from(p)
         settings = EmulatorSettings(integration_step=p["integration_step"], mu_scale=tuple(p["mu_scale"]),
                                     floor_patches=floor_patches_from(p["floor_patches"]),
@@ -97,9 +84,9 @@ class VehicleEmulatorNode(QuickLoggingNode):
     def on_sample(self, emulator: VehicleEmulator) -> None:
         """After each step, before its answers (the emulator's receive thread): the fault schedule."""
         t_ns = (emulator.samples - 1) * self.dt_ns
-        while self.faults and self.faults[0][0] * 1e9 <= t_ns + 1:
-            _, fault, arg = self.faults.pop(0)
-            self.get_logger().warn(f"t = {t_ns * 1e-9:.4f} s: injecting {emulator.inject(fault, arg)}")
+        while self.faults and self.faults[0].at * 1e9 <= t_ns + 1:
+            due = self.faults.pop(0)
+            self.get_logger().warn(f"t = {t_ns * 1e-9:.4f} s: injecting {emulator.inject(due.fault, due.arg)}")
 
     def on_answered(self, emulator: VehicleEmulator) -> None:
         """After each step's answers are on the bus: the ground truth (tests), off the bridge's

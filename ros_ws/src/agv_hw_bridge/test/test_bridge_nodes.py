@@ -22,7 +22,7 @@ from agv_common.conversions import ns_to_stamp
 from agv_common.testing import NodeHarness, check_config
 from agv_hw_bridge import cia402
 from agv_hw_bridge.can_config import write_changed_config
-from agv_hw_bridge.emulator_node import PARAMS as EMULATOR_PARAMS, VehicleEmulatorNode, parse_faults
+from agv_hw_bridge.emulator_node import PARAMS as EMULATOR_PARAMS, VehicleEmulatorNode
 from agv_hw_bridge.node import PARAMS as BRIDGE_PARAMS, HwBridgeNode
 from agv_msgs.msg import ActuatorCommand
 
@@ -33,13 +33,6 @@ _runs = itertools.count()
 def test_config_keys_match_declared_parameters():
     check_config(CONFIG / "hw_bridge_node.yaml", BRIDGE_PARAMS)
     check_config(CONFIG / "vehicle_emulator.yaml", EMULATOR_PARAMS)
-
-
-def test_fault_schedule_is_parsed_and_bad_entries_are_named():
-    assert parse_faults(["", "frame_loss:0.01@0.0", "drive_fault:drive_2R@3.0", "bus_off:0.2:steer@1.5"]) == [
-        (0.0, "frame_loss", "0.01"), (1.5, "bus_off", "0.2:steer"), (3.0, "drive_fault", "drive_2R")]
-    with pytest.raises(ValueError, match="melt_down@1.0"):
-        parse_faults(["melt_down@1.0"])
 
 
 def patient(cfg: dict) -> None:

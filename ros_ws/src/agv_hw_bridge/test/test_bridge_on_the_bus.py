@@ -545,6 +545,33 @@ def test_bus_off_latches_and_frame_loss_is_counted_without_a_stop(rig):
     assert rig.bridge.latched and "bus traction: bus-off" in rig.bridge.latched
 
 
+@pytest.mark.parametrize("fault,arg,said", [
+    ("drive_fault", "drive_9X", "drive_fault takes a drive, not 'drive_9X'"),
+    ("frame_loss", "1.5", "frame loss probability 1.5 must be within [0, 1]"),
+    ("bus_off", "-1", "bus-off duration -1 s must be within (0, 60] s"),
+    ("bus_off", "0.1:chassis", "no bus 'chassis' (buses: traction, steer)"),
+    ("bit_errors", "nan", "bit error probability nan is not finite"),
+    ("sensor_freeze", "lidar", "sensor_freeze takes imu or magnet_grid, not 'lidar'"),
+])
+def test_a_fault_the_vehicle_cannot_take_is_refused_with_nothing_done(rig, fault, arg, said):
+    """A fault injected directly with a bad argument: ValueError saying what is wrong, and the bus
+    carries on as before (no error frame, no drive stopped, the same answers)."""
+    for _ in range(5):
+        rig.step(drive=np.full(4, 1.0))
+    rig.drain_rpdos()
+    with pytest.raises(ValueError) as refused:
+        rig.emulator.inject(fault, arg)
+    assert str(refused.value).startswith(said), refused.value
+    e = rig.emulator
+    assert e.frame_loss == 0.0 and not e.bus_off_until and not e.bit_errors and not e.frozen
+    for _ in range(5):
+        rig.step(drive=np.full(4, 1.0))
+    assert rig.bridge.latched is None and rig.bridge.counts["missing_answers"] == 0
+    rpdos = rig.drain_rpdos()
+    assert len(rpdos) == 40 and all(cw != cia402.QUICK_STOP for *_, cw, _ in rpdos), rpdos
+    assert sum(tq != 0 for *_, tq in rpdos) == 20, rpdos             # the four drives' torques, as asked
+
+
 def test_error_frames_of_a_recovered_bus_are_counted_and_a_failed_bus_latches(rig):
     """Bit errors the controllers recovered from (the emulator's ``bit_errors``): the drives keep
     their torques, every error frame is counted, no stop. Then the bus's controller goes error

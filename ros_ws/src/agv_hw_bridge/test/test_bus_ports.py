@@ -55,3 +55,52 @@ def test_a_runs_own_channels_are_its_buses_on_consecutive_ports_of_the_group():
     ports = [int(c.rsplit(":", 1)[1]) for c in channels]
     assert ports[1] == ports[0] + 1 and all(c.split("=")[1].startswith("239.74.163.9:") for c in channels)
     assert buses.own_bus_channels("239.74.163.9", ("a", "b", "c"))[2].startswith("c=239.74.163.9:")
+
+
+def test_a_runs_channels_are_its_own_pair_only_on_udp_multicast_with_an_emulator():
+    """The emulated vehicle on udp_multicast gets a pair of the run's own, a named channel over it;
+    on socketcan, or with a real vehicle, the named channels over the configuration's own ([""]).
+    A socketcan run once got the multicast pair and died on "[Errno 97]"."""
+    own = buses.run_bus_channels("udp_multicast", (), True, "239.74.163.9")
+    assert [c.split("=")[0] for c in own] == ["traction", "steer"] and all("239.74.163.9:" in c for c in own)
+    named = buses.run_bus_channels("udp_multicast", ("steer=239.1.2.3:5000",), True, "239.74.163.9")
+    assert named[-1] == "steer=239.1.2.3:5000" and len(named) == 3    # channels_from: the last entry wins
+    assert buses.run_bus_channels("socketcan", (), True, "239.74.163.9") == [""]
+    assert buses.run_bus_channels("socketcan", ("traction=vcan0", ""), True, "g") == ["traction=vcan0"]
+    assert buses.run_bus_channels("udp_multicast", (), False, "g") == [""]
+    assert buses.run_bus_channels("udp_multicast", (), True, "239.74.163.9", ("can",))[0].startswith("can=")
+
+
+class _Refused:
+    def __init__(self, *args):
+        raise OSError(97, "Address family not supported by protocol")
+
+
+class _Opens:
+    def __init__(self, *args):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_socketcan_that_cannot_open_is_said_before_python_can_tries(tmp_path, monkeypatch):
+    """A kernel without SocketCAN, and an interface that is not there, each get a line saying what
+    to do; the bus is not tried (open_buses raises the same words)."""
+    from agv_hw_bridge.can_config import load_can_config
+    from agv_vehicle import load_vehicle_params
+    monkeypatch.setattr(socket, "AF_CAN", 29, raising=False)
+    monkeypatch.setattr(socket, "CAN_RAW", 1, raising=False)
+    monkeypatch.setattr(socket, "socket", _Refused)
+    problem = buses.socketcan_problem(["can0"])
+    assert problem.startswith("this machine's kernel has no SocketCAN (Address family not supported by protocol)")
+    cfg = load_can_config(None, load_vehicle_params())
+    with pytest.raises(CanConfigError, match=r"^bus traction: this machine's kernel has no SocketCAN"):
+        buses.open_buses(cfg, "socketcan")
+    monkeypatch.setattr(socket, "socket", _Opens)
+    (tmp_path / "can0").mkdir()
+    assert buses.socketcan_problem(["can0"], tmp_path) is None
+    problem = buses.socketcan_problem(["can0", "can1"], tmp_path)
+    assert problem.startswith("no network interface 'can1' on this machine") and "ip link set can1 up" in problem
+    monkeypatch.delattr(socket, "AF_CAN")
+    assert "no SocketCAN (socket.AF_CAN)" in buses.socketcan_problem(["can0"], tmp_path)

@@ -52,7 +52,8 @@ def test_a_vehicle_not_on_the_bus_is_named(tmp_path):
     assert "FAILED: steer_1L (node 5 on bus steer) does not answer SDO (position actual 0x6064)" in out.stdout
     out = steer_zero_run("--no-emulator", "--can-interface", "socketcan", "--can-channel", "steer=agvnone1",
                          "--can-channel", "traction=agvnone0")
-    assert out.returncode == 1 and "FAILED: cannot open CAN bus" in out.stdout, out.stdout
+    from agv_hw_bridge.buses import socketcan_problem
+    assert out.returncode == 1 and f"FAILED: bus traction: {socketcan_problem(['agvnone0'])}" in out.stdout, out.stdout
 
 
 def test_bad_options_are_refused(tmp_path):
