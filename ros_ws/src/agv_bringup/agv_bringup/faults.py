@@ -335,8 +335,8 @@ def run_case(case: FaultCase, root: Path, work: Path) -> FaultOutcome:
     except RunError as exc:
         failure = str(exc).splitlines()[0]
     inj.stop()
-    # The injector mapped the killed node's port while the runner swept: its turn now.
-    run.processes.port_sweep.sweep()
+    # The injector mapped the killed node's port and data segment while the runner swept: their turn now.
+    run.processes.port_sweep.sweep_when_released()
     os.environ.pop("AGV_ROS_DOMAIN_ID", None)
     out.inputs = inj.sent
     if inj.fired_wall is not None and failure and run.failed_at is not None:

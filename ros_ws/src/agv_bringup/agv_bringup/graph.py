@@ -144,6 +144,7 @@ class GraphRun:
         cpu_wake = None
         state = {"err": 0.0, "recorder": [], "hops": {}, "diagnostics": 0}
         failure = None
+        mon = None
         try:
             mon = rclpy.create_node("agv_run_monitor", context=ctx)
             ex = SingleThreadedExecutor(context=ctx)
@@ -214,7 +215,6 @@ class GraphRun:
                 self.hops = hop_rows(state["hops"], links, self.host_of)
                 for line in format_rows(self.hops, self.host_of):
                     self.say("hop latency " + line)
-            mon.destroy_node()
         except RunError as exc:
             failure = exc
             self.failed_at = time.monotonic()
@@ -224,6 +224,8 @@ class GraphRun:
             restore_scheduling()
             if cpu_wake is not None:
                 cpu_wake.close()
+            if mon is not None:  # also on a failure: a context shut down with its node alive leaves
+                mon.destroy_node()  # the node's DDS participant and its port file behind
             rclpy.try_shutdown(context=ctx)
             ctx.destroy()        # the monitor's DDS participant closes before the port files are swept
             self.cpu = self.processes.cpu_seconds()

@@ -157,16 +157,17 @@ class NodeProcesses:
         see its inputs end and answer them as missing. After a failure or an interrupt the recorder
         stops with the others (the whole run is down within 2 s). Then the Fast DDS port files the
         nodes left (a killed node, or one that ended on an exception or a signal's default action)
-        are removed (agv_bringup.shm.PortFileSweep)."""
+        and data segments are removed (agv_bringup.shm.PortFileSweep)."""
         if at_once:
             self._stop(list(self.procs), STOP_GRACE_S)
         else:
             self._stop([n for n in self.procs if n != "recorder_node"], STOP_GRACE_S)
             if "recorder_node" in self.procs:
                 self._stop(["recorder_node"], STOP_GRACE_S)
-        removed = self.port_sweep.sweep()
+        removed = self.port_sweep.sweep(wait_for_young=True)   # every node of the run has gone
         if removed:
-            self.say(f"removed {removed} shared-memory port files the run's processes left (agv_bringup.shm)")
+            self.say(f"removed {removed} Fast DDS shared-memory files (ports, segments) the run's processes left "
+                     "(agv_bringup.shm)")
 
     def _stop(self, names: list, grace: float) -> None:
         for name in names:

@@ -86,3 +86,49 @@ def test_a_sigterm_to_the_test_session_runs_the_clean_ups(tmp_path):
     assert marker.read_text() == "cleaned up", out
     assert "shared memory" in out, out
     assert proc.returncode != 0, out
+
+
+def test_at_a_runs_end_a_young_orphan_is_waited_for_and_a_young_held_one_stays(tmp_path):
+    """A node killed while it started leaves a port file a moment old: the run's last sweep waits
+    until it can be judged and removes it; one a live process maps by then stays."""
+    shm = str(tmp_path)
+    sweep = PortFileSweep(shm, min_age_s=0.5)
+    orphan, held = tmp_path / "fastrtps_port80", tmp_path / "fastrtps_port81"
+    orphan.write_bytes(bytes(4096))
+    held.write_bytes(bytes(4096))
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import mmap, sys, time; f = open(sys.argv[1], 'r+b'); "
+         "m = mmap.mmap(f.fileno(), 4096); print('mapped', flush=True); time.sleep(60)", str(held)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "mapped"
+        assert sweep.sweep() == 0 and orphan.exists()                 # too young to judge, without a wait
+        assert sweep.sweep(wait_for_young=True) == 1
+        assert not orphan.exists() and held.exists()
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+def test_a_killed_participants_data_segment_and_its_lock_file_go_with_it(tmp_path):
+    """A node killed while it started leaves its data segment (0.5 MB) and the lock file beside it,
+    which no process maps even while the segment lives: both go once the segment is unmapped, and a
+    live participant's lock file stays with its segment."""
+    shm = str(tmp_path)
+    sweep = PortFileSweep(shm, min_age_s=0.2)
+    dead, live = "fastrtps_440d39c2d1721f8f", "fastrtps_c81d861bc4652379"
+    for name in (dead, dead + "_el", live, live + "_el", "fastrtps_notasegment"):
+        (tmp_path / name).write_bytes(bytes(4096) if not name.endswith("_el") else b"")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import mmap, sys, time; f = open(sys.argv[1], 'r+b'); "
+         "m = mmap.mmap(f.fileno(), 4096); print('mapped', flush=True); time.sleep(60)", str(tmp_path / live)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "mapped"
+        time.sleep(0.3)
+        assert sweep.orphans() == [dead, dead + "_el"]
+        assert sweep.sweep() == 2
+        assert {p.name for p in tmp_path.iterdir()} == {live, live + "_el", "fastrtps_notasegment"}
+    finally:
+        holder.kill()
+        holder.wait()

@@ -101,6 +101,30 @@ def test_a_stopped_dia_is_named_within_two_seconds(tmp_path):
     assert sweep.orphans() == [], "port files left behind"
 
 
+def test_a_node_that_dies_at_start_up_leaves_no_shared_memory_behind(tmp_path):
+    """The emulator refuses its channel while the others are still starting: the runner names it,
+    stops the rest (some mid-way through creating their publishers, killed) and leaves no Fast DDS
+    file: neither its monitor's port (its node used to outlive a failed run's context), nor a
+    killed node's data segment or its port created a moment before the kill. Three such runs left
+    31 files before."""
+    from agv_bringup.graph import GraphRun, RunError, RunOptions
+    from agv_bringup.shm import PortFileSweep, dds_files, mapped_shm_files
+    sweep = PortFileSweep()
+    before = dds_files()
+    params = tmp_path / "bad_emulator.yaml"
+    params.write_text('vehicle_emulator:\n  ros__parameters:\n    can_channels: ["traction=foo"]\n')
+    run = GraphRun(RunOptions(manoeuvre="j_turn", plant="bridge", record=False, run_dir=str(tmp_path / "run"),
+                              quiet=True, params_file=str(params)), ROOT)
+    died = r"(?s)node 'vehicle_emulator' died \(exit code 1\).*udp_multicast channel 'foo'"
+    with pytest.raises(RunError, match=died):
+        run.run()
+    assert all(code is not None for code in run.processes.exit_codes.values()), run.processes.exit_codes
+    assert sweep.orphans() == [], "files left behind"
+    left = sorted(dds_files() - before)
+    held = set(mapped_shm_files())
+    assert all(name in held or name.removesuffix("_el") in held for name in left), (left, "not held by a live process")
+
+
 def plant_recorder_waits(bag) -> int:
     from agv_bringup.bag import read_bag
     waits = 0
