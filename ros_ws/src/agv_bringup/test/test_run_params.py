@@ -187,3 +187,10 @@ def test_the_vehicles_can_configuration_reaches_the_bridge_and_the_emulated_vehi
     opts = agv_run.options_from_args(agv_run.parser().parse_args(
         ["lane_change", "--plant", "bridge", "--bridge-params", mine]))
     assert opts.bridge_params == mine
+
+
+def test_a_bus_channel_the_bridge_could_not_open_is_refused_before_any_node_starts(tmp_path):
+    with pytest.raises(RunError, match=r"^bus traction: udp_multicast channel '239.1.1.1:70000' must be"):
+        GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), plant="bridge",
+                            can_channels=("traction=239.1.1.1:70000",)), ROOT)
+    assert not list(tmp_path.glob("*.log"))

@@ -122,9 +122,16 @@ def socketcan_problem(channels, sys_class_net: Path = SYS_CLASS_NET) -> str | No
 def bus_channels_problem(interface: str, cfg: CanVehicleConfig, entries) -> str | None:
     """Why ``cfg``'s buses, on the channels the "BUS=CHANNEL" ``entries`` name over its own, cannot
     be opened with ``interface`` on this machine (None: they can be tried). A bring-up tool says it
-    before it starts a node; on socketcan, socketcan_problem."""
+    before it starts a node: a bus the configuration lacks, a udp_multicast channel that is not
+    GROUP:PORT, on socketcan socketcan_problem."""
     try:
         cfg = cfg.with_channels(channels_from(entries, cfg))
+        if interface == "udp_multicast":
+            for bus in cfg.buses.values():
+                try:
+                    parse_multicast_channel(bus.channel)
+                except CanConfigError as exc:
+                    raise CanConfigError(f"bus {bus.name}: {exc}") from None
     except CanConfigError as exc:
         return str(exc)
     if interface != "socketcan":

@@ -85,6 +85,7 @@ def check_fault(fault: str, arg: str, drives, buses) -> None:
 def parse_faults(entries, drives, buses) -> list:
     """[ScheduledFault] sorted by time from "FAULT[:ARG]@T" strings (empty ones skipped), each
     checked on a vehicle of ``drives`` and ``buses``; ValueError names the entry and its fault."""
+    drives, buses = tuple(drives), tuple(buses)       # each entry is checked against them
     out = []
     for entry in entries:
         if not entry:

@@ -104,3 +104,20 @@ def test_socketcan_that_cannot_open_is_said_before_python_can_tries(tmp_path, mo
     assert problem.startswith("no network interface 'can1' on this machine") and "ip link set can1 up" in problem
     monkeypatch.delattr(socket, "AF_CAN")
     assert "no SocketCAN (socket.AF_CAN)" in buses.socketcan_problem(["can0"], tmp_path)
+
+
+def test_a_bus_channel_that_cannot_be_opened_is_said_before_a_node_starts():
+    """The bring-up tools ask before they start a node: an unknown bus, a udp_multicast channel
+    that is not GROUP:PORT (the bridge died on port 70000 once the graph was up), fine ones pass."""
+    from agv_hw_bridge.can_config import load_can_config
+    from agv_vehicle import load_vehicle_params
+    cfg = load_can_config(None, load_vehicle_params())
+    own = buses.own_bus_channels("239.74.163.9")
+    assert buses.bus_channels_problem("udp_multicast", cfg, own) is None
+    assert buses.bus_channels_problem("udp_multicast", cfg, own + ["traction=239.1.1.1:70000"]).startswith(
+        "bus traction: udp_multicast channel '239.1.1.1:70000' must be GROUP:PORT[@INTERFACE]")
+    assert buses.bus_channels_problem("udp_multicast", cfg, ["traction=can0"]).startswith(
+        "bus traction: udp_multicast channel 'can0' must be")
+    assert buses.bus_channels_problem("virtual", cfg, ["chassis=x"]) == (
+        "no bus 'chassis' to put on channel 'x' (buses: traction, steer)")
+    assert buses.bus_channels_problem("virtual", cfg, [""]) is None

@@ -12,7 +12,8 @@ BUSES = ("traction", "steer")
 
 
 def parse(*entries):
-    return parse_faults(entries, DRIVE_NAMES, BUSES)
+    """As the runner and the node call it: the names as generators, read once."""
+    return parse_faults(entries, (name for name in DRIVE_NAMES), (bus for bus in BUSES))
 
 
 def test_a_schedule_is_sorted_by_time_with_its_arguments_as_written():
@@ -24,6 +25,8 @@ def test_a_schedule_is_sorted_by_time_with_its_arguments_as_written():
                   "heartbeat_loss:steer_2R@1", "frame_loss:1@1", "bus_off:60@1", "bit_errors:0:traction@1",
                   "sensor_freeze:magnet_grid@1")
     assert {f.fault for f in every} == set(FAULTS)
+    twice = parse("drive_fault:drive_2R@3", "drive_fault:drive_2R@3.5", "bus_off:0.1:steer@4", "bus_off:0.1:steer@5")
+    assert [f.at for f in twice] == [3.0, 3.5, 4.0, 5.0]
 
 
 @pytest.mark.parametrize("entry,said", [
