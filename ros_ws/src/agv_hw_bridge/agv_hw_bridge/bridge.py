@@ -417,8 +417,15 @@ class HardwareBridge:
         return trans_type, start
 
     def enable(self, link: DriveLink) -> None:
-        """Fault reset, shutdown, switch on, enable operation (by SDO), each within state_timeout."""
+        """Target torque 0, then fault reset, shutdown, switch on, enable operation (by SDO), each
+        within state_timeout.
+
+        Why the target first: a drive keeps its target torque (0x6071) from the last RPDO it had,
+        a bridge's that was killed too, and in cyclic synchronous torque it applies it the moment it
+        is in OPERATION ENABLED, before any SYNC. The old torques would be on the wheels until the
+        first sample, which a bridge started before the control chain does not send."""
         sdo = link.node.sdo
+        self._sdo(link, "target torque 0x6071", lambda: setattr(sdo[cia402.OBJ_TARGET_TORQUE], "raw", 0))
         state = cia402.state_of(self._sdo(link, "statusword 0x6041", lambda: sdo[0x6041].raw))
         if state == cia402.State.FAULT:
             self._sdo(link, "fault reset", lambda: setattr(sdo[0x6040], "raw", 0))

@@ -151,6 +151,33 @@ def test_bring_up_enables_every_drive_in_cyclic_synchronous_torque(rig):
     assert all((net.notifier is None) == readable for net in rig.bridge.networks.values())
 
 
+@pytest.mark.parametrize("interface", ["virtual", "udp_multicast"])
+def test_a_drive_holding_an_old_torque_target_is_enabled_at_zero_torque(interface):
+    """A bridge that was killed leaves each drive's target torque (0x6071) at its last RPDO: the
+    drives stop by their heartbeat consumer, but keep the value. In cyclic synchronous torque a
+    drive applies its target as soon as it is in OPERATION ENABLED, before any SYNC or RPDO, so the
+    next bridge's bring-up would have put the old torques on the wheels until its first sample (a
+    bridge started by hand waits for the control chain: indefinitely). The bridge writes 0 by SDO
+    before it enables a drive, and none becomes enabled with another target."""
+    rig = Rig(EmulatorSettings(), interface=interface)
+    try:
+        enabled_with = []
+        for d in rig.emulator.drives:
+            d.target_permille = 400 if d.cfg.kind == "drive" else -300     # the last bridge's last RPDO
+            d.mode = cia402.MODE_CYCLIC_SYNC_TORQUE
+
+            def watched(word, d=d, apply=d.apply_controlword):
+                apply(word)
+                if d.state == cia402.State.OPERATION_ENABLED:
+                    enabled_with.append((d.cfg.name, d.target_permille))
+            d.apply_controlword = watched
+        rig.bridge.bring_up()
+        assert sorted(enabled_with) == sorted((d.cfg.name, 0) for d in rig.emulator.drives), enabled_with
+        assert all(d.motor_torque(stop_torque=0.0) == 0.0 for d in rig.emulator.drives)
+    finally:
+        rig.close()
+
+
 def test_a_drive_that_is_not_on_the_bus_is_named():
     """In the error, and in canopen's own lines about the SDO it gave up on (which name no node)."""
     from agv_hw_bridge.ros_logging import route_to_ros, unroute
