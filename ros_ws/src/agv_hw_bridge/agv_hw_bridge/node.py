@@ -217,6 +217,23 @@ class HwBridgeNode(QuickLoggingNode):
         if self.bridge.timeline is not None:
             self.bridge.timeline.published(self.bridge.k, self.waiting_since)
 
+    def say_waiting(self, readers: int, writers: int) -> None:
+        """Before the first SYNC: what the bridge waits for, in its status (1 Hz) and its log (every
+        10 s). The drives are enabled, at zero torque, and no SYNC goes out meanwhile. A bridge started
+        by hand without the control chain used to say nothing at all."""
+        if not self.start_requested:
+            what = f"a call of {topics.START_BRIDGE}"
+        else:
+            what = " and ".join(need for need, missing in (
+                (f"a subscriber of {topics.JOINT_STATES}", readers < 1),
+                (f"a publisher of {topics.ACTUATOR_COMMAND} (the control chain)", writers < 1)) if missing)
+        message = f"not cycling yet: waiting for {what}"
+        self.log.info(f"{message}; the drives are enabled at zero torque, no SYNC is sent",
+                      throttle_duration_sec=10.0)
+        if self.diag.due():
+            self.diag.ok(message, joint_state_subscribers=readers, actuator_command_publishers=writers)
+            self.diag.publish()
+
     def say_state(self, force: bool = False) -> None:
         b = self.bridge
         if not (force or self.diag.due()):
@@ -327,8 +344,10 @@ class HwBridgeNode(QuickLoggingNode):
     # --- timers and services --------------------------------------------------------------------
     def on_watchdog(self) -> None:
         if not self.started:
-            if self.start_requested and self.count_subscribers(topics.JOINT_STATES) >= 1 and \
-                    self.count_publishers(topics.ACTUATOR_COMMAND) >= 1:
+            readers, writers = self.count_subscribers(topics.JOINT_STATES), self.count_publishers(topics.ACTUATOR_COMMAND)
+            if not (self.start_requested and readers >= 1 and writers >= 1):
+                self.say_waiting(readers, writers)
+            else:
                 self.started = True
                 self.log.info(f"cycling started ({self.p['time_mode']})")
                 if self.lockstep:

@@ -19,7 +19,7 @@ from std_srvs.srv import Trigger
 
 from agv_common import qos, topics
 from agv_common.conversions import ns_to_stamp
-from agv_common.testing import NodeHarness, check_config
+from agv_common.testing import NodeHarness, check_config, spin_until
 from agv_hw_bridge import cia402
 from agv_hw_bridge.can_config import write_changed_config
 from agv_hw_bridge.emulator_node import PARAMS as EMULATOR_PARAMS, VehicleEmulatorNode
@@ -43,12 +43,10 @@ def patient(cfg: dict) -> None:
     cfg["master_heartbeat"]["consumer_time"] = 1.0
 
 
-@pytest.fixture
-def graph(request, tmp_path):
-    """The bridge node beside the emulator node (its faults: the test's ``inject`` mark, else a drive
-    fault of drive_2R at 0.2 s)."""
-    mark = request.node.get_closest_marker("inject")
-    inject = list(mark.args) if mark else ["drive_fault:drive_2R@0.2"]
+def bridge_beside_emulator(tmp_path, inject, chain=True):
+    """(harness, emulator node): the bridge node beside the emulator node on virtual buses of their
+    own; the probe takes the joint states, IMU, clock and diagnostics and, as the control chain
+    (``chain``), publishes the actuator commands."""
     can_yaml = write_changed_config(tmp_path / "patient.yaml", patient)
     n = next(_runs)
     channels = [f"traction=agv_node_test_{n}_t", f"steer=agv_node_test_{n}_s"]
@@ -66,10 +64,43 @@ def graph(request, tmp_path):
                                    "imu": (Imu, topics.IMU, qos.CONTROL),
                                    "clock": (Clock, topics.CLOCK, qos.CONTROL),
                                    "diag": (DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)},
-                    inputs={"cmd": (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)})
-    yield h, holder["emulator"]
-    h.close()
-    holder["emulator"].destroy_node()
+                    inputs={"cmd": (ActuatorCommand, topics.ACTUATOR_COMMAND, qos.CONTROL)} if chain else {})
+    return h, holder["emulator"]
+
+
+@pytest.fixture
+def graph(request, tmp_path):
+    """The bridge node beside the emulator node (its faults: the test's ``inject`` mark, else a drive
+    fault of drive_2R at 0.2 s)."""
+    mark = request.node.get_closest_marker("inject")
+    h, emulator = bridge_beside_emulator(tmp_path, list(mark.args) if mark else ["drive_fault:drive_2R@0.2"])
+    try:
+        yield h, emulator
+    finally:
+        h.close()
+        emulator.destroy_node()
+
+
+def test_a_bridge_without_the_control_chain_says_what_it_waits_for_and_sends_no_sync(tmp_path):
+    """Started by hand before the chain (or without it), the bridge used to say nothing: its status
+    now says what it waits for, and no SYNC goes out (no joint state, no clock)."""
+    h, emulator = bridge_beside_emulator(tmp_path, [""], chain=False)
+    try:
+        def waiting():
+            return [st for a in h.got["diag"] for st in a.status if st.name == "agv_hw_bridge"
+                    and st.message.startswith("not cycling yet")]
+        spin_until(h.ex, lambda: waiting(), 20.0)
+        said = waiting()
+        assert said, [st.message for a in h.got["diag"] for st in a.status]
+        assert said[-1].message == ("not cycling yet: waiting for a publisher of /agv/actuator_command "
+                                    "(the control chain)")
+        assert said[-1].level == DiagnosticStatus.OK
+        assert {kv.key: kv.value for kv in said[-1].values}["actuator_command_publishers"] == "0"
+        assert not h.got["js"] and not h.got["clock"]
+        assert emulator.emulator.samples == 0                            # no SYNC reached the vehicle
+    finally:
+        h.close()
+        emulator.destroy_node()
 
 
 def samples_seen(h) -> int:
