@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
+import signal
 import sys
 import time
 from pathlib import Path
@@ -580,6 +581,17 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as exc:
         print(f"ros2 {args.command}: {exc}", file=sys.stderr)
         return 1
+    except Exception as exc:
+        if shut_down_by_signal(exc):
+            return 128 + signal.SIGTERM
+        raise
+
+
+def shut_down_by_signal(exc: BaseException) -> bool:
+    """rclpy's signal handler shut the context down under a verb that was spinning (SIGTERM, as
+    `timeout` and supervisors send it): the verb ends quietly, as on Ctrl-C, not with a traceback."""
+    executors = sys.modules.get("rclpy.executors")
+    return executors is not None and isinstance(exc, executors.ExternalShutdownException)
 
 
 if __name__ == "__main__":

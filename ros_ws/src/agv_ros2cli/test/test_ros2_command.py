@@ -96,6 +96,24 @@ def test_pub_reaches_an_echo():
                 p.wait()
 
 
+def test_a_verb_stopped_by_sigterm_ends_quietly():
+    """`timeout 10 ros2 topic echo ...` on a topic nobody publishes: SIGTERM shuts rclpy's context
+    down under the spinning verb, which used to end with a traceback of ExternalShutdownException."""
+    echo = subprocess.Popen([*ROS2, "topic", "echo", "/agv_cli_silent", "std_msgs/msg/String"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(3.0)                          # past discovery: spinning on the subscription
+        assert echo.poll() is None
+        echo.send_signal(signal.SIGTERM)
+        out, err = echo.communicate(timeout=15)
+        assert echo.returncode == 128 + signal.SIGTERM, (echo.returncode, err)
+        assert "Traceback" not in err, err
+    finally:
+        if echo.poll() is None:
+            echo.kill()
+            echo.wait()
+
+
 def test_packages_interfaces_bags_and_unknown_commands(tmp_path):
     assert "agv_dia dia_node" in ros2("pkg", "executables", "agv_dia").stdout
     assert "agv_hw_bridge" in ros2("pkg", "list").stdout.split()
