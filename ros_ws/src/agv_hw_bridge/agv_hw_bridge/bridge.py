@@ -302,6 +302,24 @@ class HardwareBridge:
         except canopen.SdoAbortedError as exc:
             raise BringUpError(f"{self.where(link)} refused {what}: {exc}") from exc
 
+    def _set_option(self, link: DriveLink, index: int, what: str, value: int, why: str) -> None:
+        """Write ``value`` to the drive's ``index`` by SDO. A drive that refuses the write (some
+        keep these objects read-only) is accepted when it already holds ``value``; otherwise
+        BringUpError names the drive, the object, what it holds and ``why`` it matters."""
+        sdo = link.node.sdo
+        try:
+            with talking_to(self.where(link)):
+                sdo[index].raw = value
+            return
+        except canopen.SdoCommunicationError as exc:
+            raise BringUpError(f"{self.where(link)} does not answer SDO ({what} 0x{index:04X}): {exc}") from exc
+        except canopen.SdoAbortedError as exc:
+            refused = exc
+        held = self._sdo(link, f"{what} 0x{index:04X}", lambda: sdo[index].raw)
+        if held != value:
+            raise BringUpError(f"{self.where(link)} refused {what} 0x{index:04X} = {value} ({refused}) and holds "
+                               f"{held}: {why}; set it with the drive's own tool")
+
     def where(self, link: DriveLink) -> str:
         return f"{link.cfg.name} (node {link.cfg.node_id} on bus {link.cfg.bus})"
 
@@ -343,6 +361,13 @@ class HardwareBridge:
         node.emcy.add_callback(lambda entry, link=link: self.on_emcy(link, entry))
         node.nmt.add_heartbeat_callback(lambda state, link=link: self.on_heartbeat(link, state))
         self._sdo(link, "modes of operation 0x6060", lambda: setattr(sdo[0x6060], "raw", cia402.MODE_CYCLIC_SYNC_TORQUE))
+        # What the drive does by itself when the bridge falls silent or its bus goes off: the
+        # drives' own quick stop is the stack's last line (a dead or hung bridge), so it is set
+        # here, not left to the drive's factory value (often 0, no action: the last torque stays).
+        self._set_option(link, cia402.OBJ_ABORT_CONNECTION_OPTION, "abort connection option code",
+                         cia402.ABORT_QUICK_STOP, "a drive that loses the bridge must quick-stop by itself")
+        self._set_option(link, cia402.OBJ_QUICK_STOP_OPTION, "quick stop option code", cia402.QUICK_STOP_STAY,
+                         "a quick stop must ramp down and stay in QUICK STOP ACTIVE, which the bridge resets from")
         self._sdo(link, "heartbeat time 0x1017",
                   lambda: setattr(sdo[0x1017], "raw", int(round(self.cfg.heartbeat_period * 1000))))
         master = self.cfg.master_heartbeat

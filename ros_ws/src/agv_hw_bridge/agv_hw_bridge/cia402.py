@@ -9,6 +9,13 @@ from enum import Enum
 
 MODE_CYCLIC_SYNC_TORQUE = 10     # 0x6060 modes of operation: cyclic synchronous torque (CST)
 
+# What a drive does when it loses its master (heartbeat consumer timeout, bus-off): 0x6007 abort
+# connection option code. Many drives ship with 0 (no action) or 1 (fault); the stack needs 3.
+OBJ_ABORT_CONNECTION_OPTION = 0x6007
+ABORT_NO_ACTION, ABORT_FAULT, ABORT_DISABLE_VOLTAGE, ABORT_QUICK_STOP = 0, 1, 2, 3
+OBJ_QUICK_STOP_OPTION = 0x605A
+QUICK_STOP_STAY = 6              # 0x605A: slow down on the quick-stop ramp, stay in QUICK STOP ACTIVE
+
 # The objects of the cyclic exchange (CiA 402 part 2), by index
 OBJ_CONTROLWORD = 0x6040
 OBJ_STATUSWORD = 0x6041

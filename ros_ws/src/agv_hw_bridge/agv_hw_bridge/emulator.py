@@ -203,12 +203,25 @@ class EmulatedDrive:
         self.master_lost = False
 
     def abort_connection(self) -> None:
-        """Its consumer timed out: abort connection option 3 (0x6007), a quick stop, and EMCY 0x8130."""
+        """Its consumer timed out: what its abort connection option (0x6007) says, and EMCY 0x8130."""
         self.master_lost = True
-        if self.state == cia402.State.OPERATION_ENABLED:
-            self.state = cia402.State.QUICK_STOP_ACTIVE
+        self.lose_connection()
         self.error_code = EMCY_HEARTBEAT
         self.node.emcy.send(EMCY_HEARTBEAT, ERROR_REGISTER_COMMUNICATION)
+
+    def lose_connection(self) -> None:
+        """The connection to the master is lost (its heartbeat, or the bus): as 0x6007 says, with
+        the option the bridge wrote or the dictionary's default. 0: no action (the last target
+        torque stays on the motor), 1: fault, 2: disable voltage (the motor is free), 3: quick stop."""
+        option = int(self.node.sdo[cia402.OBJ_ABORT_CONNECTION_OPTION].raw)
+        if self.state != cia402.State.OPERATION_ENABLED or option == cia402.ABORT_NO_ACTION:
+            return
+        if option == cia402.ABORT_FAULT:
+            self.state = cia402.State.FAULT
+        elif option == cia402.ABORT_DISABLE_VOLTAGE:
+            self.state = cia402.State.SWITCH_ON_DISABLED
+        else:
+            self.state = cia402.State.QUICK_STOP_ACTIVE
 
     def load_pdo_mapping(self) -> None:
         """Read the PDO mapping the bridge wrote (or the EDS defaults) from the drive's own dictionary."""
@@ -483,12 +496,11 @@ class VehicleEmulator:
                 samples = int(math.ceil(bus_off_seconds(seconds) * self.vehicle.control.sample_rate))
                 self.send_error_frame(bus, CAN_ERR_BUSOFF, bytes(8))
                 self.bus_off_until[bus] = self.samples + samples
-                for d in self.drives:          # the drives lose the bus: abort connection (0x6007 = 3)
+                for d in self.drives:          # the drives lose the bus: their abort connection option
                     if d.cfg.bus == bus:
                         d.on_bus = False
-                        if d.state == cia402.State.OPERATION_ENABLED:
-                            d.state = cia402.State.QUICK_STOP_ACTIVE
-                return f"bus {bus} off for {samples} samples (its drives in quick stop)"
+                        d.lose_connection()
+                return f"bus {bus} off for {samples} samples (its drives as their abort connection option says)"
             if fault == "bit_errors":
                 value, _, bus = arg.partition(":")
                 p = probability(value, "bit error probability")

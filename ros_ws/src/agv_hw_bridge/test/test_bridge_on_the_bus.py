@@ -11,6 +11,7 @@ import math
 import time
 
 import can
+import canopen
 import numpy as np
 import pytest
 
@@ -440,6 +441,68 @@ def test_the_drives_stop_by_themselves_when_the_bridge_falls_silent(strict_rig):
     while any(d.master_lost for d in rig.emulator.drives) and time.monotonic() - t0 < 1.0:
         time.sleep(0.005)
     assert not any(d.master_lost for d in rig.emulator.drives)
+
+
+def _od_value(drive, index: int) -> int:
+    return int(drive.node.sdo[index].raw)
+
+
+def test_bring_up_sets_what_a_drive_does_when_it_loses_the_bridge():
+    """Drives whose factory values are "no action" on a lost connection (0x6007 = 0) and "quick
+    stop, then switch on disabled" (0x605A = 2) come up with 3 (quick stop) and 6 (stay in QUICK
+    STOP ACTIVE): the stop a dead bridge relies on is the bridge's setting, not the drive's."""
+    rig = Rig(EmulatorSettings())
+    try:
+        for d in rig.emulator.drives:
+            d.node.sdo[cia402.OBJ_ABORT_CONNECTION_OPTION].raw = cia402.ABORT_NO_ACTION
+            d.node.sdo[cia402.OBJ_QUICK_STOP_OPTION].raw = 2
+        rig.bridge.bring_up()
+        assert {_od_value(d, cia402.OBJ_ABORT_CONNECTION_OPTION) for d in rig.emulator.drives} == {cia402.ABORT_QUICK_STOP}
+        assert {_od_value(d, cia402.OBJ_QUICK_STOP_OPTION) for d in rig.emulator.drives} == {cia402.QUICK_STOP_STAY}
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("holds,accepted", [(cia402.ABORT_QUICK_STOP, True), (cia402.ABORT_NO_ACTION, False)])
+def test_a_drive_that_keeps_its_abort_option_read_only_is_taken_only_when_it_holds_quick_stop(holds, accepted):
+    rig = Rig(EmulatorSettings())
+    try:
+        d = rig.emulator.drive("steer_2L")
+        d.node.sdo[cia402.OBJ_ABORT_CONNECTION_OPTION].raw = holds
+
+        def read_only(index, subindex, od, data):
+            if index == cia402.OBJ_ABORT_CONNECTION_OPTION:
+                raise canopen.SdoAbortedError(0x06010002)        # attempt to write a read only object
+        d.node.add_write_callback(read_only)
+        if accepted:
+            rig.bridge.bring_up()
+            return
+        with pytest.raises(BringUpError) as refused:
+            rig.bridge.bring_up()
+        assert str(refused.value).startswith("steer_2L (node 7 on bus steer) refused abort connection option code "
+                                             "0x6007 = 3 (Code 0x06010002, Attempt to write a read only object) "
+                                             "and holds 0: a drive that loses the bridge must quick-stop by itself")
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("option,state,torque", [
+    (cia402.ABORT_NO_ACTION, cia402.State.OPERATION_ENABLED, "target"),
+    (cia402.ABORT_FAULT, cia402.State.FAULT, "free"),
+    (cia402.ABORT_DISABLE_VOLTAGE, cia402.State.SWITCH_ON_DISABLED, "free"),
+    (cia402.ABORT_QUICK_STOP, cia402.State.QUICK_STOP_ACTIVE, "ramp")])
+def test_an_emulated_drive_that_loses_the_bridge_does_what_its_abort_option_says(rig, option, state, torque):
+    """The emulator models 0x6007, so the test above means something: with 0 (no action) a drive
+    whose bridge died keeps its last torque target on the motor."""
+    for _ in range(5):
+        rig.step(drive=np.full(4, 3.0))
+    d = rig.emulator.drive("drive_1R")
+    d.node.sdo[cia402.OBJ_ABORT_CONNECTION_OPTION].raw = option
+    target = d.motor_torque(stop_torque=0.5)
+    assert target != 0.0
+    d.abort_connection()
+    assert d.state == state
+    assert d.motor_torque(stop_torque=0.5) == {"target": target, "free": 0.0, "ramp": 0.5}[torque]
 
 
 def test_a_vehicle_that_hears_no_sync_rolls_on_and_its_drives_brake_it_to_rest():
