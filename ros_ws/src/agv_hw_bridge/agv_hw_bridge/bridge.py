@@ -302,7 +302,7 @@ class HardwareBridge:
         except canopen.SdoAbortedError as exc:
             raise BringUpError(f"{self.where(link)} refused {what}: {exc}") from exc
 
-    def _set_option(self, link: DriveLink, index: int, what: str, value: int, why: str) -> None:
+    def _set_object(self, link: DriveLink, index: int, what: str, value: int, why: str) -> None:
         """Write ``value`` to the drive's ``index`` by SDO. A drive that refuses the write (some
         keep these objects read-only) is accepted when it already holds ``value``; otherwise
         BringUpError names the drive, the object, what it holds and ``why`` it matters."""
@@ -364,10 +364,14 @@ class HardwareBridge:
         # What the drive does by itself when the bridge falls silent or its bus goes off: the
         # drives' own quick stop is the stack's last line (a dead or hung bridge), so it is set
         # here, not left to the drive's factory value (often 0, no action: the last torque stays).
-        self._set_option(link, cia402.OBJ_ABORT_CONNECTION_OPTION, "abort connection option code",
+        self._set_object(link, cia402.OBJ_ABORT_CONNECTION_OPTION, "abort connection option code",
                          cia402.ABORT_QUICK_STOP, "a drive that loses the bridge must quick-stop by itself")
-        self._set_option(link, cia402.OBJ_QUICK_STOP_OPTION, "quick stop option code", cia402.QUICK_STOP_STAY,
+        self._set_object(link, cia402.OBJ_QUICK_STOP_OPTION, "quick stop option code", cia402.QUICK_STOP_STAY,
                          "a quick stop must ramp down and stay in QUICK STOP ACTIVE, which the bridge resets from")
+        # The motor's torque limit of the vehicle parameters in the drive too: the bridge refuses a
+        # command beyond it, and the drive would cap one that got through.
+        self._set_object(link, cia402.OBJ_MAX_TORQUE, "max torque", cfg.scaling.max_torque_permille(),
+                         f"the drive must limit its motor to the vehicle parameters' {cfg.scaling.torque_limit} N m")
         self._sdo(link, "heartbeat time 0x1017",
                   lambda: setattr(sdo[0x1017], "raw", int(round(self.cfg.heartbeat_period * 1000))))
         master = self.cfg.master_heartbeat

@@ -26,6 +26,7 @@ DRIVE_NAMES = tuple(f"{cls}_{w}" for cls in DRIVE_CLASSES for w in WHEEL_ORDER) 
 SENSORS = ("imu", "magnet_grid")
 PERMILLE = 1000.0
 INT16_MAX = 32767
+UINT16_MAX = 65535
 
 
 class CanConfigError(ValueError):
@@ -79,6 +80,11 @@ class DriveScaling:
     def motor_torque(self, permille: int) -> float:
         """Motor torque in the joint's sense [N m] of a torque object (0x6071, 0x6077)."""
         return self.direction * permille * self.rated_torque / PERMILLE
+
+    def max_torque_permille(self) -> int:
+        """The drive's max torque (0x6072) of the motor's torque limit: per mille of the rated torque,
+        rounded up so that the limit itself is reachable."""
+        return min(UINT16_MAX, int(math.ceil(self.torque_limit / self.rated_torque * PERMILLE - 1e-9)))
 
 
 @dataclass(frozen=True)

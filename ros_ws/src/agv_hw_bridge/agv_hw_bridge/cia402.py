@@ -14,6 +14,7 @@ MODE_CYCLIC_SYNC_TORQUE = 10     # 0x6060 modes of operation: cyclic synchronous
 OBJ_ABORT_CONNECTION_OPTION = 0x6007
 ABORT_NO_ACTION, ABORT_FAULT, ABORT_DISABLE_VOLTAGE, ABORT_QUICK_STOP = 0, 1, 2, 3
 OBJ_QUICK_STOP_OPTION = 0x605A
+OBJ_MAX_TORQUE = 0x6072          # [1/1000 of the rated torque] UNSIGNED16: the drive's own torque limit
 QUICK_STOP_STAY = 6              # 0x605A: slow down on the quick-stop ramp, stay in QUICK STOP ACTIVE
 
 # The objects of the cyclic exchange (CiA 402 part 2), by index

@@ -51,7 +51,7 @@ from . import cia402
 from .bridge import NOTIFIER_CYCLE_S
 from .buses import BusReader
 from .can_errors import CAN_ERR_BUSERROR, CAN_ERR_BUSOFF, CAN_ERR_PROT
-from .can_config import SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig, tpdo_due
+from .can_config import PERMILLE, SYNC_COUNTER_OVERFLOW, CanVehicleConfig, DriveConfig, tpdo_due
 from .fault_schedule import bus_off_seconds, check_fault, probability
 from .pdo_codec import PdoCodec, PdoCodecError
 
@@ -113,6 +113,7 @@ class EmulatedDrive:
         self.state = cia402.State.SWITCH_ON_DISABLED
         self.controlword = 0
         self.target_permille = 0
+        self.max_torque_permille = int(self.node.object_dictionary[cia402.OBJ_MAX_TORQUE].default)  # 0x6072 until written
         self.mode = 0
         self.fault_active = False          # the cause of an injected fault is present
         self.enable_input_open = False     # its enable input (safe torque off) is open: no power stage
@@ -151,6 +152,8 @@ class EmulatedDrive:
             self.mode = od.decode_raw(data)
         elif index == 0x6071:
             self.target_permille = od.decode_raw(data)
+        elif index == cia402.OBJ_MAX_TORQUE:
+            self.max_torque_permille = od.decode_raw(data)
 
     @property
     def statusword(self) -> int:
@@ -286,7 +289,8 @@ class EmulatedDrive:
         """The motor torque the drive applies this sample (joint sense) [N m]."""
         if self.state == cia402.State.OPERATION_ENABLED and self.mode == cia402.MODE_CYCLIC_SYNC_TORQUE:
             torque = self.scaling.motor_torque(self.target_permille)
-            limit = self.scaling.torque_limit
+            # the motor's own limit, and the drive's max torque (0x6072) as the bridge wrote it
+            limit = min(self.scaling.torque_limit, self.max_torque_permille * self.scaling.rated_torque / PERMILLE)
             return float(min(max(torque, -limit), limit))
         if self.state == cia402.State.QUICK_STOP_ACTIVE:
             return stop_torque

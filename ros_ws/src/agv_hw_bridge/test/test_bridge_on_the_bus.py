@@ -450,17 +450,34 @@ def _od_value(drive, index: int) -> int:
 def test_bring_up_sets_what_a_drive_does_when_it_loses_the_bridge():
     """Drives whose factory values are "no action" on a lost connection (0x6007 = 0) and "quick
     stop, then switch on disabled" (0x605A = 2) come up with 3 (quick stop) and 6 (stay in QUICK
-    STOP ACTIVE): the stop a dead bridge relies on is the bridge's setting, not the drive's."""
+    STOP ACTIVE): the stop a dead bridge relies on is the bridge's setting, not the drive's. Their
+    max torque (0x6072) is the vehicle parameters' motor limit, whatever it was."""
     rig = Rig(EmulatorSettings())
     try:
         for d in rig.emulator.drives:
             d.node.sdo[cia402.OBJ_ABORT_CONNECTION_OPTION].raw = cia402.ABORT_NO_ACTION
             d.node.sdo[cia402.OBJ_QUICK_STOP_OPTION].raw = 2
+            d.node.sdo[cia402.OBJ_MAX_TORQUE].raw = 3000                  # 300 % of the rated torque
         rig.bridge.bring_up()
         assert {_od_value(d, cia402.OBJ_ABORT_CONNECTION_OPTION) for d in rig.emulator.drives} == {cia402.ABORT_QUICK_STOP}
         assert {_od_value(d, cia402.OBJ_QUICK_STOP_OPTION) for d in rig.emulator.drives} == {cia402.QUICK_STOP_STAY}
+        # the motor limits of the vehicle parameters: 45 N m of 30 N m rated, 5 N m of 3 N m (rounded up)
+        assert {d.cfg.name: _od_value(d, cia402.OBJ_MAX_TORQUE) for d in rig.emulator.drives} == {
+            d.cfg.name: 1500 if d.cfg.kind == "drive" else 1667 for d in rig.emulator.drives}
+        assert VEHICLE.drive.motor_torque_limit == 45.0 and VEHICLE.steer.motor_torque_limit == 5.0
     finally:
         rig.close()
+
+
+def test_an_emulated_drive_caps_its_torque_at_its_max_torque(rig):
+    """The emulator models 0x6072: a drive limited to 500 per mille applies 15 N m of a 1500 per
+    mille target (30 N m rated), the others their 45 N m."""
+    d = rig.emulator.drive("drive_2L")
+    d.node.sdo[cia402.OBJ_MAX_TORQUE].raw = 500
+    for drive in rig.emulator.drives:
+        drive.target_permille = 1500 * drive.scaling.direction
+    torques = {x.cfg.name: abs(x.motor_torque(0.0)) for x in rig.emulator.drives if x.cfg.kind == "drive"}
+    assert torques == {"drive_1L": 45.0, "drive_1R": 45.0, "drive_2L": 15.0, "drive_2R": 45.0}
 
 
 @pytest.mark.parametrize("holds,accepted", [(cia402.ABORT_QUICK_STOP, True), (cia402.ABORT_NO_ACTION, False)])
