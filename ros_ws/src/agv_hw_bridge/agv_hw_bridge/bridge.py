@@ -208,6 +208,7 @@ class HardwareBridge:
                            bus_disturbances=0)    # error frames of errors the bus recovered from
         self.last_imu = None
         self.imu_missing_run = 0
+        self.withheld_because: tuple = ()           # collect(): the drives whose answers the joint state lacks
         self.last_command_stamp_ns: int | None = None
         self.latency = LatencyRecorder()           # SYNC to the command of its sample written [s]
         self.timeline: SampleTimeline | None = None    # realtime, when asked for: per sample, for a plot
@@ -613,7 +614,7 @@ class HardwareBridge:
         """(JointSample or None when withheld, SensorFrames) of the current sample, after the fault
         checks (a new latch writes the quick stop at once)."""
         with self.cond:
-            papered, withheld = [], False
+            papered, withheld, reasons = [], False, []
             for link in self.links:
                 if link.answered_all:
                     link.missing_run = 0
@@ -622,8 +623,12 @@ class HardwareBridge:
                 link.missing_total += 1
                 link.last_missing_k = self.k
                 self.counts["missing_answers"] += 1
-                if link.missing_run > PAPER_SAMPLES or link.position_counts is None or link.statusword is None:
+                if link.position_counts is None or link.statusword is None:
                     withheld = True
+                    reasons.append(f"{link.cfg.name}: no answer from it yet")
+                elif link.missing_run > PAPER_SAMPLES:
+                    withheld = True
+                    reasons.append(f"{link.cfg.name}: {link.missing_run} samples in a row without its answer")
                 else:
                     papered.append(link.cfg.name)
             if self.imu is not None:
@@ -636,6 +641,7 @@ class HardwareBridge:
             sensors = SensorFrames(self.imu, self.magnet)
             self.magnet = None                        # published with this sample, once
             joints = None if withheld else self.joint_sample(tuple(papered))
+        self.withheld_because = tuple(reasons)    # why the joint state is withheld (empty: it is not)
         if withheld:
             self.counts["withheld"] += 1
         self.check_faults()                       # a new latch writes the quick stop at once

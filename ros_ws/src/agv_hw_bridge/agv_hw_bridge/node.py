@@ -28,7 +28,7 @@ from agv_msgs.msg import ActuatorCommand
 from agv_plant_sim.realtime import RealtimeGrid
 from agv_vehicle import load_vehicle_params
 
-from .bridge import BringUpError, HardwareBridge
+from .bridge import PAPER_SAMPLES, BringUpError, HardwareBridge
 from .bus_budget import bus_cycles, check_budget
 from .buses import INTERFACES, channels_from, open_buses
 from .can_config import load_can_config
@@ -171,8 +171,8 @@ class HwBridgeNode(QuickLoggingNode):
                           f"value ({b.counts['missing_answers']} missing so far)")
         self.say_disturbances()
         if joints is None and self.throttle.due("withheld"):
-            self.log.error(f"joint state of t = {b.stamp_ns * 1e-9:.4f} s withheld: a drive missed more than 2 "
-                           "samples in a row")
+            self.log.error(f"joint state of t = {b.stamp_ns * 1e-9:.4f} s withheld: " + "; ".join(b.withheld_because)
+                           + f" (a missing answer stands in with the previous value for at most {PAPER_SAMPLES} samples)")
         self.offered = self.encode(joints, sensors)
         self.publish_offered()
         if self.lockstep or newly_latched:     # realtime: the 1 Hz status waits for the RPDOs (on_command)

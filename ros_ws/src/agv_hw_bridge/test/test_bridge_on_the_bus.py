@@ -15,6 +15,7 @@ import canopen
 import numpy as np
 import pytest
 
+from agv_common.wheels import WHEEL_ORDER
 from agv_hw_bridge import cia402
 from agv_hw_bridge.bridge import LEVEL_ERROR, LEVEL_OK, LEVEL_WARN, MODE_HOLD, MODE_RUN, BringUpError, HardwareBridge
 from agv_hw_bridge.buses import bind_multicast_interface, free_bus_ports, parse_multicast_channel
@@ -633,6 +634,32 @@ def test_a_lost_heartbeat_latches_after_three_periods(rig):
     assert all(cw == cia402.QUICK_STOP and tq == 0 for *_, cw, tq in rig.drain_rpdos())
     ok, message = rig.bridge.reset()
     assert not ok and "steer_1R" in message             # the heartbeat is still missing
+
+
+def test_a_missing_answer_stands_in_for_two_samples_then_the_joint_state_is_withheld(rig):
+    """A drive whose TPDOs stop (a loose connector on its stub): its previous reading stands in for
+    2 samples, named in ``papered``, then the joint state is withheld, saying which drive and for
+    how long, until it answers again; every missing answer is counted. No latch: its heartbeat
+    still comes (a lost heartbeat latches, the test above)."""
+    for _ in range(3):
+        joints, _, _ = rig.step(drive=np.full(4, 1.0))
+    before = joints.omega[WHEEL_ORDER.index("2L")]
+    d = rig.emulator.drive("drive_2L")
+    transmit = d.transmit
+    d.transmit = lambda send, stepped_for: None                      # its TPDOs no longer come
+    seen = []
+    for _ in range(4):
+        joints, _, _ = rig.step(drive=np.full(4, 1.0))
+        seen.append((None if joints is None else joints.papered, rig.bridge.withheld_because))
+    assert seen[:2] == [(("drive_2L",), ()), (("drive_2L",), ())], seen
+    assert seen[2:] == [(None, ("drive_2L: 3 samples in a row without its answer",)),
+                        (None, ("drive_2L: 4 samples in a row without its answer",))], seen
+    d.transmit = transmit
+    joints, _, _ = rig.step(drive=np.full(4, 1.0))
+    assert joints is not None and not joints.papered and rig.bridge.withheld_because == ()
+    assert joints.omega[WHEEL_ORDER.index("2L")] != before             # a fresh reading, not the old one
+    assert rig.bridge.counts["missing_answers"] == 4 and rig.bridge.counts["withheld"] == 2
+    assert rig.bridge.latched is None
 
 
 def test_bus_off_latches_and_frame_loss_is_counted_without_a_stop(rig):
