@@ -57,9 +57,13 @@ def bridge_beside_emulator(tmp_path, inject, chain=True):
             Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
             Parameter("bridge_params_file", value=can_yaml), Parameter("initial_velocity", value=[2.0, 0.0, 0.0]),
             Parameter("inject", value=inject)])
+        # Patient on the answers too (lockstep's wait is wall time): with both nodes and the probe in
+        # one interpreter on a loaded host (load 3), the first sample's answers once took longer than
+        # 0.2 s + 25 ms, its joint state was withheld and the sample sequence began at 2.5 ms.
         return HwBridgeNode(context=ctx, parameter_overrides=[
             Parameter("can_interface", value="virtual"), Parameter("can_channels", value=channels),
-            Parameter("bridge_params_file", value=can_yaml)])
+            Parameter("bridge_params_file", value=can_yaml), Parameter("answer_timeout", value=1.0),
+            Parameter("answer_burst_timeout", value=0.2)])
     h = NodeHarness(make, outputs={"js": (JointState, topics.JOINT_STATES, qos.CONTROL),
                                    "imu": (Imu, topics.IMU, qos.CONTROL),
                                    "clock": (Clock, topics.CLOCK, qos.CONTROL),
@@ -233,7 +237,8 @@ def test_realtime_starts_with_a_lead_in_paced_by_the_commands():
         assert stamps() == [0]                                # waits for the command of sample 0
         assert h.node.lead_in_left == 8
         answer_until(h, 8, torque=0.0)
-        spin(0.2)                                             # no more commands: the wall clock goes on
+        spin(0.5)                                             # no more commands: the wall clock goes on (200 slots;
+        # 20 asked for: with two busy processes beside on two cores, 0.2 s once gave 13)
         got = stamps()
         assert got[:8] == [k * 2_500_000 for k in range(8)], got[:10]
         assert h.node.lead_in_left == 0 and len(got) >= 8 + 20, len(got)
