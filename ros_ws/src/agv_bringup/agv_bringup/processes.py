@@ -170,6 +170,8 @@ class NodeProcesses:
                      "(agv_bringup.shm)")
 
     def _stop(self, names: list, grace: float) -> None:
+        if not names:                      # nothing was started (refused before the first node)
+            return
         for name in names:
             if self.procs[name].poll() is None:
                 demote_to_default(self.procs[name].pid)

@@ -181,7 +181,7 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         sim = params["hw_bridge_node"]
         if opts.bridge_params:
             sim["bridge_params_file"] = str(Path(opts.bridge_params).resolve())
-        _, cfg = _can_config_of("hw_bridge_node", sim)
+        _, cfg = can_config_of("hw_bridge_node", sim)
         channels = run_bus_channels(opts.can_interface, opts.can_channels, "vehicle_emulator" in params,
                                     "239.74.163.2", tuple(cfg.buses))
         if "vehicle_emulator" in params:
@@ -251,7 +251,7 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
     return params
 
 
-def _can_config_of(node: str, values: dict):
+def can_config_of(node: str, values: dict):
     """(vehicle parameters, CAN configuration) that the node with these parameters will load;
     RunError naming the node when either is wrong."""
     from agv_hw_bridge.can_config import CanConfigError, load_can_config
@@ -267,7 +267,7 @@ def check_bus_budget(bridge: dict) -> None:
     """The bridge's CAN configuration at the run's rate fits its buses, checked before any node
     starts (the bridge refuses it too, but only once the graph is up)."""
     from agv_hw_bridge.bus_budget import BusBudgetError, check_budget
-    vehicle, cfg = _can_config_of("hw_bridge_node", bridge)
+    vehicle, cfg = can_config_of("hw_bridge_node", bridge)
     try:
         check_budget(cfg, vehicle.control.sample_rate, float(bridge.get("magnet_rate", 100.0)))
     except BusBudgetError as exc:
@@ -278,7 +278,7 @@ def check_bus_channels(bridge: dict) -> None:
     """The bridge's channels can be opened on this machine: on socketcan, a kernel with SocketCAN
     and each bus's interface there (a real vehicle's first error, said before any node starts)."""
     from agv_hw_bridge.buses import bus_channels_problem
-    _, cfg = _can_config_of("hw_bridge_node", bridge)
+    _, cfg = can_config_of("hw_bridge_node", bridge)
     problem = bus_channels_problem(bridge.get("can_interface", ""), cfg, bridge.get("can_channels", []))
     if problem:
         raise RunError(problem)
@@ -288,7 +288,7 @@ def check_fault_schedule(emulator: dict) -> None:
     """Every fault the emulator is to inject names a drive, a bus, a sensor or a value its vehicle
     has, checked before any node starts: the emulator would refuse it only once it is up."""
     from agv_hw_bridge.fault_schedule import parse_faults
-    _, cfg = _can_config_of("vehicle_emulator", emulator)
+    _, cfg = can_config_of("vehicle_emulator", emulator)
     try:
         parse_faults(emulator.get("inject", []), (d.name for d in cfg.drives), cfg.buses)
     except ValueError as exc:

@@ -21,7 +21,7 @@ import yaml
 from agv_common.paths import node_executable
 
 from .processes import NodeProcesses, run_environment
-from .run_params import RunError
+from .run_params import RunError, can_config_of
 from .scheduling import CHAIN_PRIORITY
 from .spec import BRIDGE_PLANT, NodeSpec, ProcessGroup
 
@@ -67,12 +67,17 @@ class SignCheckRun:
         self.scheduled = False             # the scheduling was settled (SCHED_FIFO or not)
         self.traces = self.run_dir / "sign_check_traces.npz"   # the check writes them at its end
         self.traces.unlink(missing_ok=True)                      # not an earlier check's (--run-dir again)
+        self.can_config = None             # the bridge's CAN configuration, once parameters() loaded it
 
     def parameters(self) -> dict:
+        """Each node's parameters; RunError when the CAN configuration (or the vehicle parameters
+        it is checked against) is wrong."""
         o = self.opts
         from agv_hw_bridge.buses import run_bus_channels
-        # On udp_multicast with the emulator, a bus pair of the run's own: runs beside do not cross-talk.
-        channels = run_bus_channels(o.can_interface, o.can_channels, o.emulator, "239.74.163.3")
+        _, cfg = can_config_of(BRIDGE, {"bridge_params_file": o.bridge_params})
+        # On udp_multicast with the emulator, a bus pair of the run's own (one multicast port per bus
+        # the configuration names): runs beside do not cross-talk.
+        channels = run_bus_channels(o.can_interface, o.can_channels, o.emulator, "239.74.163.3", tuple(cfg.buses))
         bus = dict(can_interface=o.can_interface, can_channels=channels)
         params = {BRIDGE: dict(bus, bridge_params_file=o.bridge_params, time_mode=self.mode, autostart=True),
                   CHECK: dict(joints=list(o.joints) or [""], torque_share=float(o.torque_share), ground=o.ground,
@@ -80,19 +85,13 @@ class SignCheckRun:
         if o.emulator:
             vehicle = o.bridge_params if o.emulator_params is None else o.emulator_params
             params[EMULATOR] = dict(bus, bridge_params_file=vehicle, wheels_off_ground=not o.ground)
+        self.can_config = cfg
         return params
 
-    @staticmethod
-    def buses_problem(bridge: dict) -> str | None:
+    def buses_problem(self, bridge: dict) -> str | None:
         """Why the bridge's buses cannot be opened here (agv_hw_bridge.buses.bus_channels_problem)."""
         from agv_hw_bridge.buses import bus_channels_problem
-        from agv_hw_bridge.can_config import CanConfigError, load_can_config
-        from agv_vehicle import ParameterError, load_vehicle_params
-        try:
-            cfg = load_can_config(bridge["bridge_params_file"] or None, load_vehicle_params())
-        except (CanConfigError, ParameterError) as exc:
-            return str(exc)
-        return bus_channels_problem(bridge["can_interface"], cfg, bridge["can_channels"])
+        return bus_channels_problem(bridge["can_interface"], self.can_config, bridge["can_channels"])
 
     def run(self) -> int:
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -110,8 +109,11 @@ class SignCheckRun:
         self.interrupted = signum
 
     def _run(self) -> int:
-        params = self.parameters()
-        problem = self.buses_problem(params[BRIDGE])
+        try:
+            params = self.parameters()
+            problem = self.buses_problem(params[BRIDGE])
+        except RunError as exc:
+            problem = str(exc)
         if problem:
             self.say(f"[agv sign-check] FAILED before any node started: {problem}")
             return 1

@@ -54,7 +54,9 @@ CHAIN = ("plant_sim_node", "estimator_node", "trajectory_node", "dia_node", "ser
 # bridge's. On the bridge's CPU the two took 73-78 % of it and every frame waited for the other's
 # work: SYNC to command p50 1.63-1.81 ms and 0.85-10.8 % late in 4 realtime J-turns, against
 # 1.22-1.29 ms and 0.04-0.20 % on the chain's CPU (4 runs, alternating; the bridge decodes a drive's
-# answer while the emulator sends the next).
+# answer while the emulator sends the next). Above the chain's priority, so that it would preempt a
+# chain late with the sample before, it was worse: 31-62 % late against 18-58 % in 4 alternating
+# pairs (2026-12-25, a slow host), the chain's part p50 0.98-2.50 ms against 0.79-1.05 ms.
 BRIDGE_PLANT = (
     NodeSpec("vehicle_emulator", "agv_hw_bridge", "vehicle_emulator", "agv_hw_bridge.emulator_node",
              "agv_vehicle_emulator", CHAIN_PRIORITY, 1),

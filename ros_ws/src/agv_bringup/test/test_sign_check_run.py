@@ -75,6 +75,24 @@ def test_a_wrong_can_configuration_fails_by_name(tmp_path):
     assert "steer_2R: scale off" in out.stdout and "[sign check] sign check FAILED: steer_2R" in out.stdout
 
 
+def test_a_configuration_with_buses_of_other_names_gets_a_bus_of_its_own_each(tmp_path):
+    """A vehicle whose CAN configuration names its buses by axle (front, rear) rather than traction
+    and steer: the emulator and the bridge meet on a multicast bus of the check's own for each of
+    those buses, and the check passes."""
+    def by_axle(cfg):
+        cfg["buses"] = {"front": cfg["buses"]["traction"], "rear": cfg["buses"]["steer"]}
+        for name, drive in cfg["drives"].items():
+            drive["bus"] = "front" if name.endswith(("1L", "1R")) else "rear"
+        cfg["sensors"] = {"imu": "front", "magnet_grid": "rear"}
+    axles = write_changed_config(tmp_path / "axles.yaml", by_axle)
+    out = sign_check(tmp_path, "--joints", "drive_2R,steer_1L", "--bridge-params", axles)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-2000:]
+    assert "[sign check] sign check passed: 2 of 2 joints move the way they are pushed" in out.stdout
+    bridge = yaml.safe_load((tmp_path / "run" / "params" / "hw_bridge_node.yaml").read_text())
+    channels = bridge["hw_bridge_node"]["ros__parameters"]["can_channels"]
+    assert sorted(c.split("=")[0] for c in channels) == ["front", "rear"], channels
+
+
 def test_bad_options_are_refused_before_anything_starts(tmp_path):
     out = sign_check(tmp_path, "--joints", "wheel_9X")
     assert out.returncode == 2 and "unknown joints wheel_9X" in out.stderr
@@ -97,6 +115,7 @@ def test_no_vehicle_on_the_buses_fails_naming_the_bus(tmp_path):
     assert out.returncode == 1, out.stdout[-3000:]
     expected = socketcan_problem(["agvnone0", "agvnone1"])
     assert f"FAILED before any node started: --can-interface socketcan: {expected}" in out.stdout, out.stdout
+    assert "exit status:" not in out.stdout               # no node's exit status to report
     assert not list((tmp_path / "run").glob("*.log")), "a node was started"
 
 
