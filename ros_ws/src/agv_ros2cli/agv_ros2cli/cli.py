@@ -283,13 +283,12 @@ def cmd_topic(args) -> int:
                 while got:
                     msg = got.pop(0)
                     value = messages.field(msg, args.field) if args.field else msg
-                    if args.csv:
+                    if not hasattr(value, "get_fields_and_field_types"):
+                        print(value, end="\n---\n")      # a field that is no message: as it is, as ros2cli does
+                    elif args.csv:
                         print(",".join(str(v) for _, v in messages.flatten(messages.to_data(value))))
-                    elif hasattr(value, "get_fields_and_field_types"):
-                        print(messages.to_yaml(value), end="")
-                        print("---")
                     else:
-                        print(messages.to_data(value))
+                        print(messages.to_yaml(value), end="")
                         print("---")
                     sys.stdout.flush()
                     printed += 1

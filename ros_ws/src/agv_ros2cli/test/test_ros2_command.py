@@ -69,6 +69,10 @@ def test_param_get_set_refuses_out_of_range_and_applies_a_valid_value(dia):
 def test_echo_hz_and_service_call_on_live_topics(dia):
     echo = ros2("topic", "echo", "/diagnostics", "--once", timeout=20)
     assert echo.returncode == 0 and "status:" in echo.stdout and "agv_dia" in echo.stdout and "---" in echo.stdout
+    # A field that is no message prints as it is, as ros2cli prints it (here a list of statuses).
+    field = ros2("topic", "echo", "/diagnostics", "--once", "--field", "status", timeout=20)
+    assert field.returncode == 0 and field.stdout.startswith("[diagnostic_msgs.msg.DiagnosticStatus(level=")
+    assert "name='agv_dia'" in field.stdout and field.stdout.endswith("]\n---\n")
     hz = ros2("topic", "hz", "/diagnostics", "--times", "1", "-w", "3.0", timeout=20)
     assert hz.returncode == 0 and "average rate:" in hz.stdout
     call = ros2("service", "call", "/dia_node/get_parameters", "rcl_interfaces/srv/GetParameters",
