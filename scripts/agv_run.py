@@ -51,12 +51,14 @@ def parser(prog="scripts/agv run"):
                     help="--plant bridge: the vehicle's CAN configuration (node ids, buses, scaling, steer "
                          "zeros; default: agv_hw_bridge's config/ats_agv_can.yaml), for the bridge and the "
                          "emulated vehicle alike")
-    ap.add_argument("--layout", choices=("separate", "chain", "composed"), default=None,
+    ap.add_argument("--layout", choices=("separate", "chain", "composed", "bridge_chain"), default=None,
                     help="the processes: chain (the default) = the control chain (estimator, DIA, servos) in "
                          "one process, the topics between them handed over by a direct call, the simulator, "
                          "the trajectory and the recorder in their own; separate = one per node (the default "
-                         "with --split and --measure-hops); composed = every node in one process. Lockstep "
-                         "results are the same to the bit in every layout")
+                         "with --split and --measure-hops); composed = every node in one process; "
+                         "bridge_chain (the default with --plant bridge --mode realtime) = the hardware bridge "
+                         "in the chain's process too, the joint states and the command handed over by a direct "
+                         "call. Lockstep results are the same to the bit in every layout")
     ap.add_argument("--composed", action="store_true", help="the same as --layout composed")
     ap.add_argument("--split", action="store_true",
                     help="two hosts: the vehicle computer (plant, estimator, servos) and the desk computer "
@@ -121,16 +123,19 @@ def options_from_args(args):
 
 def layout_of(args) -> str:
     """The processes of a run: --composed, --layout, or the control chain in one process unless the
-    run measures the DDS hops between the nodes (--split, --measure-hops: one process per node)."""
+    run measures the DDS hops between the nodes (--split, --measure-hops: one process per node);
+    a realtime run of the hardware bridge has the bridge in the chain's process too."""
     if args.composed:
         return "composed"
     if args.layout:
         return args.layout
-    return "separate" if args.split or args.measure_hops else "chain"
+    if args.split or args.measure_hops:
+        return "separate"
+    return "bridge_chain" if args.plant == "bridge" and args.mode == "realtime" else "chain"
 
 
 LAYOUT_TEXT = {"separate": ", one process per node", "chain": ", control chain in one process",
-               "composed": ", composed (one process)"}
+               "composed": ", composed (one process)", "bridge_chain": ", the bridge and the control chain in one process"}
 REALTIME_TOLERANCE = 0.001   # a realtime run with more samples late, missing or skipped completed with faults
 
 

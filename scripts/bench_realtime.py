@@ -23,7 +23,8 @@ For each run it prints what the simulator counted and measured:
 Configurations: 400 Hz in separate processes (the default), with the control chain in one process,
 all composed in one process, 800 Hz, 400 Hz beside a CPU hog (one busy process of our own at the
 default priority, stopped by its PID at the end, also on an interrupt), and the hardware bridge
-with the vehicle emulator in the simulator's place (udp_multicast; its counts are the bridge's:
+with the vehicle emulator in the simulator's place, its control chain in one process, and the
+bridge in that process too (udp_multicast; its counts are the bridge's:
 commands late, missing, slots without a SYNC, and SYNC to command). Run: scripts/agv bench realtime
 (about 9 minutes; AGV_BENCH_REPEATS=N runs per configuration instead of 5; AGV_BENCH_CONFIGS=bridge
 or any comma-separated words: only the configurations whose name has one of them).
@@ -58,6 +59,8 @@ CONFIGS = (
     ("400 Hz, separate processes, one CPU hog beside", dict(), True),
     ("400 Hz, control chain in one process, one CPU hog beside", dict(layout="chain"), True),
     ("400 Hz, hardware bridge + emulator, control chain in one process", dict(plant="bridge", layout="chain"), False),
+    ("400 Hz, hardware bridge + emulator, the bridge and the chain in one process",
+     dict(plant="bridge", layout="bridge_chain"), False),
 )
 ONLY = [w.strip() for w in os.environ.get("AGV_BENCH_CONFIGS", "").split(",") if w.strip()]
 

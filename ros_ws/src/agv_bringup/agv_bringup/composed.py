@@ -31,12 +31,15 @@ def node_classes():
     from agv_plant_sim.node import PlantSimNode
     from agv_servos.node import ServoNode
     from agv_trajectory.node import TrajectoryNode
+    from agv_hw_bridge.node import HwBridgeNode
     return {"recorder_node": RecorderNode, "plant_sim_node": PlantSimNode, "estimator_node": EstimatorNode,
-            "trajectory_node": TrajectoryNode, "dia_node": DiaNode, "servo_node": ServoNode}
+            "trajectory_node": TrajectoryNode, "dia_node": DiaNode, "servo_node": ServoNode,
+            "hw_bridge_node": HwBridgeNode}
 
 
 # Downstream first (see the module's text).
-CREATION_ORDER = ("recorder_node", "servo_node", "dia_node", "estimator_node", "trajectory_node", "plant_sim_node")
+CREATION_ORDER = ("recorder_node", "servo_node", "dia_node", "estimator_node", "trajectory_node", "plant_sim_node",
+                  "hw_bridge_node")
 
 
 def main(argv=None):

@@ -91,7 +91,7 @@ class NodeProcesses:
             self.procs[name] = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
                                                 start_new_session=True)
 
-    def schedule(self, groups, scheduling: str, lockstep: bool = True) -> bool:
+    def schedule(self, groups, scheduling: str, lockstep: bool = True, off_path_apart: bool = False) -> bool:
         """Once every node is up (imports, compilation and discovery ran at normal priority), put
         the processes under SCHED_FIFO at their priorities and pin the critical path to the CPUs in
         turn, as a real-time deployment would (agv_bringup.scheduling). True when it did. A graph
@@ -105,11 +105,21 @@ class NodeProcesses:
         if realtime:
             self.say("SCHED_FIFO priorities: " + ", ".join(f"{g.name} {priority[g.name]}" for g in chain))
             cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-            pinned = []
+            pinned, chain_cpu = [], None
             for g in chain:
                 cpu = None if g.path_position is None else chain_cpus(g.path_position, cpus)
                 if cpu is not None and pin_to_cpu(self.procs[g.name].pid, cpu):
                     pinned.append(f"{g.name} CPU {cpu}")
+                    if any(n.name == "dia_node" for n in g.nodes):
+                        chain_cpu = cpu
+            if off_path_apart and chain_cpu is not None and len(cpus) == 2:
+                # The nodes off the critical path (trajectory, recorder) on the other CPU than the
+                # chain's: below it in priority they never run first, but a kernel built without
+                # preemption finishes their system call before the chain's wake-up is taken.
+                other = cpus[1 - cpus.index(chain_cpu)]
+                for g in chain:
+                    if g.path_position is None and pin_to_cpu(self.procs[g.name].pid, other):
+                        pinned.append(f"{g.name} CPU {other}")
             if pinned:
                 self.say("critical path pinned: " + ", ".join(pinned))
         elif scheduling == "realtime":

@@ -216,8 +216,12 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         # A sample that reached the DIA a period late is skipped (never two in a row), so that
         # the next one is answered in time instead of every later one being late too
         # (agv_common.deadline; a params file may set 0 to compute every sample).
+        # With the bridge in the chain's process (--layout bridge_chain) a sample runs from the
+        # SYNC to its RPDOs in one call: no queue builds up to be shed, and one shed would only be
+        # a command missing.
         if "dia_node" in params:
-            params["dia_node"]["shed_late_samples"] = REALTIME_SHED_LATE_SAMPLES
+            params["dia_node"]["shed_late_samples"] = 0.0 if opts.layout == "bridge_chain" \
+                else REALTIME_SHED_LATE_SAMPLES
         # The emulated vehicle does not wait for a bridge that stopped sending SYNC: it rolls on and
         # its drives brake it once they miss the bridge's heartbeat, as a real one would.
         if "vehicle_emulator" in params:

@@ -91,7 +91,14 @@ CHAIN_SHARED = ("/agv/joint_states",)
 COMPOSED_LINKS = ("/clock", "/agv/reference", "/agv/joint_states", "/agv/imu", "/agv/magnet_grid",
                   "/agv/sim/ground_truth", "/agv/sim/plant_state", "/agv/dia/status", "/agv/servos/status",
                   *CHAIN_LINKS)
-LAYOUTS = ("separate", "chain", "composed")
+# --layout bridge_chain (--plant bridge, realtime): the hardware bridge in the control chain's
+# process, the vehicle's topics handed over by a direct call both ways: the joint states, the IMU
+# and the magnet-grid fix to the estimator (and the servos), the actuator command back to the
+# bridge, which writes the RPDOs in the same call. A sample then wakes no process between the
+# drives' answers and the RPDOs. Realtime only: there the next SYNC waits for the wall clock, in
+# lockstep it would follow the command inside that call and nest the whole run in it.
+BRIDGE_CHAIN_LINKS = (*CHAIN_LINKS, "/agv/joint_states", "/agv/imu", "/agv/magnet_grid", "/agv/actuator_command")
+LAYOUTS = ("separate", "chain", "composed", "bridge_chain")
 
 
 @dataclass(frozen=True)
@@ -119,6 +126,10 @@ def process_groups(specs, layout: str) -> list:
     in one (chain), or all in one (composed)."""
     if layout == "composed":
         return [ProcessGroup("composed_graph", tuple(specs), True, COMPOSED_LINKS)]
+    if layout == "bridge_chain":
+        chain = tuple(n for n in specs if n.name in ("hw_bridge_node", *CONTROL_CHAIN))
+        return [ProcessGroup(n.name, (n,)) for n in specs if n not in chain] + [
+            ProcessGroup("control_chain", chain, True, BRIDGE_CHAIN_LINKS)]
     chain = tuple(n for n in specs if layout == "chain" and n.name in CONTROL_CHAIN)
     groups = [ProcessGroup(n.name, (n,)) for n in specs if n not in chain]
     if chain:
@@ -133,6 +144,8 @@ def in_process_subscribers(layout: str, required: dict) -> dict:
     two readers share one subscription; composed, all linked topics' readers are there."""
     if layout == "chain":
         return {topic: 1 for topic in CHAIN_LINKS + CHAIN_SHARED}
+    if layout == "bridge_chain":      # the joint states' two readers (estimator, servos) are both there
+        return {topic: 2 if topic == "/agv/joint_states" else 1 for topic in BRIDGE_CHAIN_LINKS}
     if layout == "composed":
         return {topic: subs for topic, (_, subs) in required.items() if topic in COMPOSED_LINKS}
     return {}
@@ -212,6 +225,9 @@ class RunOptions:
             (self.plant == "bridge" or not self.inject, "faults are injected by the vehicle emulator: --plant bridge"),
             (self.layout in LAYOUTS, f"layout '{self.layout}' is not one of {', '.join(LAYOUTS)}"),
             (self.plant == "sim" or self.layout != "composed", "--composed runs the simulator, not the bridge"),
+            (self.layout != "bridge_chain" or (self.plant == "bridge" and self.mode == "realtime"),
+             "--layout bridge_chain puts the hardware bridge in the control chain's process: --plant bridge "
+             "--mode realtime (in lockstep the next SYNC would follow each command inside its call)"),
             (not (self.split and self.layout != "separate"),
              "--split puts the nodes on two hosts, each in its own process (--layout separate)"),
             (self.emulator or not self.inject, "faults are injected by the vehicle emulator (not with --no-emulator)"),

@@ -212,17 +212,25 @@ def test_a_stopped_bridge_process_leaves_the_drives_stopping_by_themselves(tmp_p
     heartbeat times out and it quick-stops by itself (EMCY 0x8130) instead of holding its last
     torque; the runner then names the bridge as not responding. In realtime the vehicle does not
     wait for the bridge: it moves on by the wall clock, braked by those drives (the physics of it
-    is test_bridge_on_the_bus's); in lockstep it waits where it is."""
+    is test_bridge_on_the_bus's); in lockstep it waits where it is.
+
+    In realtime the drives' own heartbeats come every 50 ms here (not every 10 ms): what is tested
+    is the drives' watch of the bridge, and on a slow host an emulator held off its CPU for 13
+    samples latched "heartbeat lost" at t = 0.235 s, before the bridge was stopped (this test,
+    2026-12-25)."""
     import os
     import random
     import signal as sig
 
     from agv_bringup.faults import Injector, send_signal
     from agv_bringup.graph import RunError
+    from agv_hw_bridge.can_config import write_changed_config
     domain = str(random.randint(100, 200))
     os.environ["AGV_ROS_DOMAIN_ID"] = domain
+    slower_drive_heartbeats = "" if mode == "lockstep" else write_changed_config(
+        tmp_path / "drive_heartbeats_50ms.yaml", lambda cfg: cfg.update(heartbeat_period=0.05))
     opts = RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path / "run"), quiet=True, force=True,
-                      duration=3.0, plant="bridge", mode=mode)
+                      duration=3.0, plant="bridge", mode=mode, bridge_params=slower_drive_heartbeats)
     run = GraphRun(opts, ROOT)
     inj = Injector(domain, 1.0, send_signal("hw_bridge_node", sig.SIGSTOP), procs=lambda: run.procs)
     inj.start()
@@ -242,3 +250,25 @@ def test_a_stopped_bridge_process_leaves_the_drives_stopping_by_themselves(tmp_p
     assert len(named) == 8, stopped
     moved_on = [line for line in log.splitlines() if "moves on by the wall clock" in line]
     assert bool(moved_on) == (mode == "realtime"), log[-2000:]
+
+
+def test_the_bridge_in_the_chains_process_drives_a_realtime_run(tmp_path):
+    """--layout bridge_chain (the default of a realtime bridge run): the hardware bridge, the
+    estimator, the DIA and the servos in one process, the joint states handed to the chain and its
+    command back to the bridge by a direct call. The command comes back inside the publication of
+    the joint states, so the bridge says a sample is waiting before it publishes (the timeline
+    never has a command before its sample went out). No process of the bridge's own."""
+    from agv_common.latency import load_timeline
+    result = run(tmp_path, "bridge_chain", duration=2.0, plant="bridge", mode="realtime", layout="bridge_chain")
+    assert "control_chain" in result["exit_codes"] and "hw_bridge_node" not in result["exit_codes"]
+    log = (Path(result["run_dir"]) / "control_chain.log").read_text()
+    assert "cycling started (realtime)" in log and "realtime SYNC on the wall clock from now: the lead-in of 8" in log
+    params = (Path(result["run_dir"]) / "params" / "dia_node.yaml").read_text()
+    assert "shed_late_samples: 0.0" in params                  # one call from SYNC to RPDO: no queue to shed
+    timing = load_timeline(Path(result["run_dir"]) / "realtime_timing.npz")
+    answered = ~np.isnan(timing["answered_s"]) & ~np.isnan(timing["published_s"])
+    assert answered.sum() > 0.5 * len(answered), answered.sum()
+    assert np.all(timing["answered_s"][answered] >= timing["published_s"][answered])
+    assert np.all(timing["published_s"][answered] >= timing["sent_s"][answered])
+    path = truth(result["bag"])
+    assert len(path) > 400 and max(x for x, _, _ in path.values()) > 1.0    # the vehicle drove the lane change

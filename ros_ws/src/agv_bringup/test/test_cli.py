@@ -127,9 +127,26 @@ def test_samples_a_late_realtime_tick_stepped_unpublished_are_not_recording_loss
     (["j_turn", "--composed"], "composed"),
     (["j_turn", "--split"], "separate"),                        # the hops between nodes are measured
     (["j_turn", "--measure-hops"], "separate"),
+    (["j_turn", "--plant", "bridge"], "chain"),                 # lockstep: the bridge in its own process
+    (["j_turn", "--plant", "bridge", "--mode", "realtime"], "bridge_chain"),   # realtime: in the chain's
+    (["j_turn", "--plant", "bridge", "--mode", "realtime", "--layout", "chain"], "chain"),
 ])
 def test_run_layout_defaults_to_the_chain_in_one_process(argv, layout):
     assert agv_run.options_from_args(agv_run.parser().parse_args(argv)).layout == layout
+
+
+def test_the_bridge_chain_layout_puts_the_bridge_in_the_chains_process():
+    from agv_bringup.spec import graph_of, in_process_subscribers, process_groups
+    groups = {g.name: g for g in process_groups(graph_of("bridge"), "bridge_chain")}
+    assert set(groups) == {"recorder_node", "trajectory_node", "vehicle_emulator", "control_chain"}
+    chain = groups["control_chain"]
+    assert {n.name for n in chain.nodes} == {"hw_bridge_node", "estimator_node", "dia_node", "servo_node"}
+    assert chain.composed and chain.path_position == 0 and groups["vehicle_emulator"].path_position == 1
+    # the vehicle's topics both ways in the process, the clock (rclpy's time source) over DDS
+    assert {"/agv/joint_states", "/agv/imu", "/agv/magnet_grid", "/agv/actuator_command"} <= set(chain.links)
+    assert "/clock" not in chain.links and not chain.shared
+    local = in_process_subscribers("bridge_chain", {})
+    assert local["/agv/joint_states"] == 2 and local["/agv/actuator_command"] == 1   # estimator + servos; bridge
 
 
 def test_unknown_layout_and_split_with_a_composed_layout_are_refused():
@@ -138,3 +155,7 @@ def test_unknown_layout_and_split_with_a_composed_layout_are_refused():
         RunOptions(layout="merged")
     with pytest.raises(RunError, match="--split"):
         RunOptions(layout="chain", split=True)
+    for plant, mode in (("bridge", "lockstep"), ("sim", "realtime")):
+        with pytest.raises(RunError, match="bridge_chain .* --plant bridge --mode realtime"):
+            RunOptions(layout="bridge_chain", plant=plant, mode=mode)
+    RunOptions(layout="bridge_chain", plant="bridge", mode="realtime")

@@ -143,6 +143,8 @@ class HwBridgeNode(QuickLoggingNode):
         self.lead_in_left = 0 if self.lockstep else p["realtime_lead_in_samples"]
         self.lead_in_offered = None                 # realtime: wall time the lead-in's sample went out
         self.lead_in_began = None
+        self.in_lead_in = False                     # within lead_in_sample (its loop takes the next sample on)
+        self.lead_in_next = False                   # ... and the current one was answered within it
         if not self.lockstep:
             self.create_timer(self.dt, self.on_tick)
 
@@ -209,13 +211,17 @@ class HwBridgeNode(QuickLoggingNode):
         return out
 
     def publish_offered(self) -> None:
-        for pub, data in self.offered:
-            pub.publish_bytes(data)
+        """The sample's messages out, the command awaited from now on (the timeline's "published"
+        is when they begin to go out). Said before they go: with the control chain in this process
+        (agv_bringup --layout bridge_chain) its command comes back inside the joint state's
+        publication, by a direct call, before that returns."""
         self.waiting_since = time.monotonic()
         # every sample (not only with the 1 Hz status): the runner dates a lockstep stall by it
         self.diag.progress_ns = self.bridge.stamp_ns
         if self.bridge.timeline is not None:
             self.bridge.timeline.published(self.bridge.k, self.waiting_since)
+        for pub, data in self.offered:
+            pub.publish_bytes(data)
 
     def say_waiting(self, readers: int, writers: int) -> None:
         """Before the first SYNC: what the bridge waits for, in its status (1 Hz) and its log (every
@@ -318,23 +324,36 @@ class HwBridgeNode(QuickLoggingNode):
     def lead_in_sample(self) -> None:
         """Realtime lead-in: the next sample's SYNC now (its answers waited for as in lockstep). A
         sample the chain cannot answer (a joint state withheld) passes at once and uses up one of
-        the lead-in's samples; the wall clock takes over when they are used up."""
-        while True:
-            self.lead_in_offered = time.monotonic()
-            self.lead_in_began = self.lead_in_began or self.lead_in_offered
-            if self.sample() or self.finished():
-                return
-            self.lead_in_left -= 1
-            if self.lead_in_left <= 0:
-                self.lead_in_left = 0
-                return
+        the lead-in's samples; the wall clock takes over when they are used up. A command that
+        comes back inside the sample (the chain in this process) moves the loop on here rather
+        than nesting the next sample in its own call."""
+        self.in_lead_in = True
+        try:
+            while True:
+                self.lead_in_offered = time.monotonic()
+                self.lead_in_began = self.lead_in_began or self.lead_in_offered
+                self.lead_in_next = False
+                answerable = self.sample()
+                if self.lead_in_next and self.lead_in_left > 0 and not self.finished():
+                    continue                       # answered within the sample: the next one now
+                if answerable or self.finished() or self.lead_in_next:
+                    return
+                self.lead_in_left -= 1
+                if self.lead_in_left <= 0:
+                    self.lead_in_left = 0
+                    return
+        finally:
+            self.in_lead_in = False
 
     def lead_in_answered(self) -> None:
         """The lead-in's current sample has its command: the next one at once, or, after the last,
         the SYNC goes on the wall clock from the next tick."""
         self.lead_in_left -= 1
         if self.lead_in_left > 0 and not self.finished():
-            self.lead_in_sample()
+            if self.in_lead_in:
+                self.lead_in_next = True           # lead_in_sample's loop takes it on
+            else:
+                self.lead_in_sample()
             return
         self.lead_in_left = 0
         self.bridge.master_stall_s = self.p["master_stall_timeout"]     # a hung cycle stops the drives
@@ -344,7 +363,8 @@ class HwBridgeNode(QuickLoggingNode):
     # --- timers and services --------------------------------------------------------------------
     def on_watchdog(self) -> None:
         if not self.started:
-            readers, writers = self.count_subscribers(topics.JOINT_STATES), self.count_publishers(topics.ACTUATOR_COMMAND)
+            # (the joint states' readers in this process too: the control chain composed with the bridge)
+            readers, writers = self.pub_joint.get_subscription_count(), self.count_publishers(topics.ACTUATOR_COMMAND)
             if not (self.start_requested and readers >= 1 and writers >= 1):
                 self.say_waiting(readers, writers)
             else:

@@ -276,3 +276,34 @@ def test_realtime_starts_with_a_lead_in_paced_by_the_commands():
     finally:
         h.close()
         holder["emulator"].destroy_node()
+
+
+def test_a_lead_in_answered_within_its_own_sample_loops_rather_than_nests():
+    """With the control chain in the bridge's process (agv_bringup --layout bridge_chain) the
+    command of a lead-in sample can come back inside that sample's publication, by a direct call.
+    The next lead-in sample is then taken by lead_in_sample's loop, at the same depth of the call
+    stack, not inside the call of the one before (1000 nested samples would pass Python's recursion
+    limit). The node's sample is the chain answering at once; nothing else of the node runs."""
+    import sys
+    from types import SimpleNamespace
+    node = object.__new__(HwBridgeNode)        # only the lead-in's own state (no ROS, no bus)
+    node.lead_in_left, node.lead_in_began, node.lead_in_offered = 1000, None, None
+    node.in_lead_in, node.lead_in_next = False, False
+    node.p = {"realtime_lead_in_samples": 1000, "master_stall_timeout": 0.1}
+    node.bridge = SimpleNamespace(master_stall_s=None)
+    node.log = SimpleNamespace(info=lambda *args, **kwargs: None)
+    node.finished = lambda: False
+    depths = []
+
+    def answered_at_once() -> bool:
+        frame, depth = sys._getframe(), 0
+        while frame is not None:
+            frame, depth = frame.f_back, depth + 1
+        depths.append(depth)
+        node.lead_in_answered()               # the chain's command, within the joint states' call
+        return True
+
+    node.sample = answered_at_once
+    node.lead_in_sample()
+    assert len(depths) == 1000 and max(depths) == min(depths)
+    assert node.lead_in_left == 0 and node.bridge.master_stall_s == 0.1 and not node.in_lead_in
