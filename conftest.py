@@ -69,5 +69,10 @@ def pytest_sessionfinish(session, exitstatus):
         return
     lines = [line.strip() for line in out.stdout.splitlines() if line.strip()]
     removed = _sweep.sweep()
+    own = _sweep.held_only_here()       # a participant of this process's own, still alive
+    if own:
+        _sweep.remove_at_exit(own)
     say("shared memory after the tests (fastdds shm clean): " + "; ".join(lines[-3:])
-        + f"; {removed} port files this session's processes left removed")
+        + f"; {removed} port files this session's processes left removed"
+        + (f"; {len(own)} still held by this test process ({', '.join(own)}: a test left a ROS context "
+           "alive), removed at its exit" if own else ""))

@@ -118,6 +118,24 @@ class PortFileSweep:
     def _held_here(self) -> bool:
         return bool((dds_files(self.shm) - self.before) & mapped_shm_files(self.shm, [os.getpid()]))
 
+    def held_only_here(self) -> list:
+        """The files that came since and that this process maps and no other does (with a data
+        segment, its lock file): the port and segment of a DDS participant of this process's own
+        that is still alive. A test session's is a test's that never shut its context down; at
+        interpreter exit Fast DDS does not remove them, so the session removes them then
+        (``remove_at_exit``)."""
+        new = dds_files(self.shm) - self.before
+        here = mapped_shm_files(self.shm, [os.getpid()]) & new
+        others = mapped_shm_files(self.shm, [p for p in _live_pids() if p != os.getpid()])
+        own = here - others
+        return sorted(own | {name + LOCK_SUFFIX for name in own if name + LOCK_SUFFIX in new})
+
+    def remove_at_exit(self, names) -> None:
+        """Unlink ``names`` when this process exits (atexit): its own mappings stay valid until
+        then, and no other process maps them."""
+        import atexit
+        atexit.register(self._remove, list(names))
+
     def _remove(self, names) -> int:
         removed = 0
         for name in names:
@@ -127,3 +145,7 @@ class PortFileSweep:
             except OSError:
                 pass
         return removed
+
+
+def _live_pids() -> list:
+    return [int(p) for p in os.listdir("/proc") if p.isdigit()]

@@ -132,3 +132,39 @@ def test_a_killed_participants_data_segment_and_its_lock_file_go_with_it(tmp_pat
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_files_only_this_process_holds_are_found_and_removed_at_its_exit(tmp_path):
+    """A DDS participant of the test process's own still alive at the end of the session (a test
+    that never shut its context down) holds its port: found, and removed when the process exits;
+    one another process maps too stays."""
+    code = textwrap.dedent("""
+        import mmap, subprocess, sys, time
+        from pathlib import Path
+        from agv_bringup.shm import PortFileSweep
+        shm = Path(sys.argv[1])
+        sweep = PortFileSweep(str(shm), min_age_s=0.0)
+        own, shared = shm / "fastrtps_port81", shm / "fastrtps_port82"
+        maps = []
+        for path in (own, shared):
+            path.write_bytes(bytes(4096))
+            f = open(path, "r+b")
+            maps.append(mmap.mmap(f.fileno(), 4096))
+        other = subprocess.Popen([sys.executable, "-c", "import mmap, sys, time; f = open(sys.argv[1], 'r+b'); "
+                                  "m = mmap.mmap(f.fileno(), 4096); print('mapped', flush=True); time.sleep(60)",
+                                  str(shared)], stdout=subprocess.PIPE, stdin=subprocess.DEVNULL,
+                                 stderr=subprocess.DEVNULL, text=True)
+        assert other.stdout.readline().strip() == "mapped"
+        found = sweep.held_only_here()
+        sweep.remove_at_exit(found)
+        print(",".join(found), other.pid, flush=True)
+    """)
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    found, other_pid = out.stdout.split()
+    try:
+        assert found == "fastrtps_port81"
+        assert not (tmp_path / "fastrtps_port81").exists()           # gone with the process that held it
+        assert (tmp_path / "fastrtps_port82").exists()               # another process maps it
+    finally:
+        os.kill(int(other_pid), signal.SIGKILL)
