@@ -19,6 +19,10 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import agv_run  # noqa: E402
 
 LIMIT_DEG = 0.1
+# How long the deviation must last: in realtime on a slow host (a fresh clone's suite, 2026-12-25)
+# late and shed samples made the yaw error 0.113 deg for the 0.01 s once asked for, at t = 0.41 s,
+# before the vehicle was at speed; the J-turn's own deviation lasts well beyond 0.05 s.
+PERSISTENCE_S = 0.05
 STOP_DECELERATION = 3.0          # [m/s^2] the simulator's stop_deceleration
 
 
@@ -26,7 +30,7 @@ def params_file(tmp_path: Path) -> Path:
     path = tmp_path / "tight_deviation.yaml"
     path.write_text("dia_node:\n  ros__parameters:\n"
                     f"    deviation_stop_position: 0.0\n    deviation_stop_yaw: {np.radians(LIMIT_DEG)}\n"
-                    "    deviation_stop_persistence: 0.01\n")
+                    f"    deviation_stop_persistence: {PERSISTENCE_S}\n")
     return path
 
 
