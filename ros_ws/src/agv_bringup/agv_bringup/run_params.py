@@ -248,8 +248,7 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
     for node, values in params.items():        # the installed files and the run's own values too
         check_node_parameters(node, values, specs[node], f"parameters of {node}")
     if "hw_bridge_node" in params:
-        check_bus_budget(params["hw_bridge_node"])
-        check_bus_channels(params["hw_bridge_node"])
+        check_bridge_buses(params["hw_bridge_node"])
     if "vehicle_emulator" in params:
         check_fault_schedule(params["vehicle_emulator"])
     return params
@@ -267,22 +266,18 @@ def can_config_of(node: str, values: dict):
         raise RunError(f"{node}: {exc}") from None
 
 
-def check_bus_budget(bridge: dict) -> None:
-    """The bridge's CAN configuration at the run's rate fits its buses, checked before any node
-    starts (the bridge refuses it too, but only once the graph is up)."""
+def check_bridge_buses(bridge: dict) -> None:
+    """Before any node starts (the bridge refuses these too, but only once the graph is up): its
+    CAN configuration at the run's rate fits its buses, and its channels can be opened on this
+    machine (on socketcan, a kernel with SocketCAN and each bus's interface there: a real
+    vehicle's first error). The configuration is loaded once for both."""
     from agv_hw_bridge.bus_budget import BusBudgetError, check_budget
+    from agv_hw_bridge.buses import bus_channels_problem
     vehicle, cfg = can_config_of("hw_bridge_node", bridge)
     try:
         check_budget(cfg, vehicle.control.sample_rate, float(bridge.get("magnet_rate", 100.0)))
     except BusBudgetError as exc:
         raise RunError(f"hw_bridge_node: {exc}") from None
-
-
-def check_bus_channels(bridge: dict) -> None:
-    """The bridge's channels can be opened on this machine: on socketcan, a kernel with SocketCAN
-    and each bus's interface there (a real vehicle's first error, said before any node starts)."""
-    from agv_hw_bridge.buses import bus_channels_problem
-    _, cfg = can_config_of("hw_bridge_node", bridge)
     problem = bus_channels_problem(bridge.get("can_interface", ""), cfg, bridge.get("can_channels", []))
     if problem:
         raise RunError(problem)
