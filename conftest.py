@@ -45,6 +45,22 @@ def pytest_sessionstart(session):
 import pytest  # noqa: E402  (after the environment above)
 
 
+@pytest.hookimpl(trylast=True)
+def pytest_runtest_teardown(item, nextitem):
+    """A SIGINT or SIGTERM that came while a test's graph run held those signals (the runner's
+    handlers replace the session's for the length of a run: agv_bringup.interrupts) stopped that
+    run, its nodes and the test; the session stops after the test's teardown too, as it does when
+    the signal comes between runs, rather than going on with the next test."""
+    try:
+        from agv_bringup.interrupts import taken
+    except ImportError:      # the workspace is not built: no runner of ours ran
+        return
+    import signal
+    signals = taken()
+    if signals and not item.session.shouldstop:
+        item.session.shouldstop = f"{signal.Signals(signals[-1]).name} during a run of {item.nodeid}"
+
+
 # Last: after pytest's own sessionfinish has torn down the session's and modules' fixtures, whose
 # DDS participants otherwise still hold their port files when they are swept.
 @pytest.hookimpl(trylast=True)

@@ -21,6 +21,7 @@ from agv_common import hops
 
 from . import monitor, split_run
 from .hop_report import format_rows, hop_rows
+from .interrupts import held_by_the_run
 from .liveness import LivenessMonitor, parse_links
 from .processes import NodeProcesses, run_environment
 from .procstat import machine_cpu_times, steal_share
@@ -88,7 +89,7 @@ class GraphRun:
             raise RunInterrupted(self.interrupted)
         self.processes.check_alive()
 
-    def _on_signal(self, signum, frame) -> None:
+    def _on_signal(self, signum: int) -> None:
         self.interrupted = signum
 
     def scheduling(self) -> str:
@@ -106,12 +107,8 @@ class GraphRun:
 
     # --- the run ---------------------------------------------------------------------------------
     def run(self) -> dict:
-        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
+        with held_by_the_run(self._on_signal):
             return self._run()
-        finally:
-            for s, handler in previous.items():
-                signal.signal(s, handler)
 
     def _run(self) -> dict:
         """On one host, or (--split) on two (agv_bringup.split_run: in a process of its own, the

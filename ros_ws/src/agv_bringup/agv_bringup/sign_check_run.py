@@ -11,7 +11,6 @@ pushed again, three times at most). Before that they import and configure at nor
 
 from __future__ import annotations
 
-import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ import yaml
 
 from agv_common.paths import node_executable
 
+from .interrupts import held_by_the_run
 from .processes import NodeProcesses, run_environment
 from .run_params import RunError, can_config_of
 from .scheduling import CHAIN_PRIORITY
@@ -94,18 +94,16 @@ class SignCheckRun:
         return bus_channels_problem(bridge["can_interface"], self.can_config, bridge["can_channels"])
 
     def run(self) -> int:
-        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            code = self._run()
-        finally:
-            self.processes.shutdown(at_once=True)
-            for s, handler in previous.items():
-                signal.signal(s, handler)
+        with held_by_the_run(self._on_signal):
+            try:
+                code = self._run()
+            finally:
+                self.processes.shutdown(at_once=True)
         if self.interrupted is None:
             self.plot()                    # after the nodes: the bridge does not hold the drives meanwhile
         return code
 
-    def _on_signal(self, signum, frame) -> None:
+    def _on_signal(self, signum: int) -> None:
         self.interrupted = signum
 
     def _run(self) -> int:

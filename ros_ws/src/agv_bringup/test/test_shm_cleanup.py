@@ -168,3 +168,53 @@ def test_files_only_this_process_holds_are_found_and_removed_at_its_exit(tmp_pat
         assert (tmp_path / "fastrtps_port82").exists()               # another process maps it
     finally:
         os.kill(int(other_pid), signal.SIGKILL)
+
+
+def test_a_sigterm_during_a_tests_graph_run_stops_the_run_and_the_session(tmp_path):
+    """pytest under the repository's conftest.py runs a test whose GraphRun (lane change, lockstep,
+    in the test's process) holds SIGINT and SIGTERM: a SIGTERM while its nodes run stops the run
+    (RunInterrupted, every node it started gone), and then the session, as a SIGTERM between runs
+    does: the next test does not run, the session's end runs, the exit status is non-zero."""
+    marker, pids, run_dir = tmp_path / "marker", tmp_path / "pids", tmp_path / "run"
+    test_file = tmp_path / "test_runs_a_graph.py"
+    test_file.write_text(textwrap.dedent(f"""
+        from pathlib import Path
+
+        from agv_bringup.graph import GraphRun, RunOptions
+
+        def test_runs_a_graph():
+            run = GraphRun(RunOptions(manoeuvre="lane_change", record=False, quiet=True, duration=60.0,
+                                      run_dir={str(run_dir)!r}), Path({str(ROOT)!r}))
+            try:
+                run.run()
+            finally:
+                Path({str(pids)!r}).write_text(" ".join(str(p.pid) for p in run.procs.values()))
+
+        def test_after():
+            Path({str(marker)!r}).write_text("the next test ran")
+        """))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
+                             "--rootdir", str(tmp_path), str(test_file)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
+    try:
+        dia_log = run_dir / "dia_node.log"
+        deadline = time.monotonic() + 120
+        while not (dia_log.exists() and "DIA ready" in dia_log.read_text()):   # the run holds the signals
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read() if proc.poll() else ""
+            time.sleep(0.1)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert "interrupted by SIGTERM: every node stopped" in out, out
+    assert not marker.exists(), out                                  # the session stopped
+    assert "SIGTERM during a run of" in out and "shared memory" in out, out
+    assert proc.returncode != 0, out
+    started = [int(p) for p in pids.read_text().split()]
+    assert len(started) >= 5, started
+    alive = [pid for pid in started if Path(f"/proc/{pid}").exists()]
+    assert not alive, alive
