@@ -21,6 +21,7 @@ from agv_common.paths import find_installed
 REALTIME_READER_DEPTH = 4     # samples a loop subscription keeps in a realtime run
 EMULATOR_FREE_RUN_AFTER_S = 0.02   # realtime: the emulated vehicle moves on by itself after 8 samples without SYNC
 REALTIME_SHED_LATE_SAMPLES = 1.0   # the DIA skips a realtime sample that came this many periods late
+MULTICAST_GROUP = "239.74.163.2"   # a run's emulated CAN buses (udp_multicast; sign-check: .3)
 TIMING_LOG = "realtime_timing.npz"   # the simulator's or bridge's per-sample timing of a realtime run, in the run folder
 
 
@@ -174,26 +175,16 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
                    mu_scale=opts.wheel_mu, floor_patches=list(opts.floor_patches) or [""],
                    end_time=end_time)
     else:
-        # The emulated vehicle on a CAN bus of the run's own (udp_multicast between the two
-        # processes, a multicast port per bus and run, so runs on one host do not hear each other);
-        # a real one (or socketcan) on the channels named, over its CAN configuration's.
-        from agv_hw_bridge.buses import run_bus_channels
         sim = params["hw_bridge_node"]
         if opts.bridge_params:
             sim["bridge_params_file"] = str(Path(opts.bridge_params).resolve())
-        _, cfg = can_config_of("hw_bridge_node", sim)
-        channels = run_bus_channels(opts.can_interface, opts.can_channels, "vehicle_emulator" in params,
-                                    "239.74.163.2", tuple(cfg.buses))
         if "vehicle_emulator" in params:
             params["vehicle_emulator"].update(initial_pose=pose0, initial_velocity=vel0,
-                                              can_interface=opts.can_interface, can_channels=channels,
+                                              can_interface=opts.can_interface,
                                               mu_scale=opts.wheel_mu, publish_ground_truth=True,
                                               floor_patches=list(opts.floor_patches) or [""],
                                               inject=list(opts.inject) or [""])
-            if opts.bridge_params:          # the emulated vehicle is the one the configuration describes
-                params["vehicle_emulator"]["bridge_params_file"] = sim["bridge_params_file"]
-        sim.update(time_mode=opts.mode, can_interface=opts.can_interface, can_channels=channels, autostart=False,
-                   end_time=end_time)
+        sim.update(time_mode=opts.mode, can_interface=opts.can_interface, autostart=False, end_time=end_time)
     params["estimator_node"].update(initial_pose=pose0, initial_velocity=vel0)
     params["dia_node"].update(closed_loop=opts.closed_loop, slip_compensation=opts.slip_compensation)
     if opts.mode == "lockstep":
@@ -230,13 +221,21 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
             sim["timing_log"] = str(Path(run_dir) / TIMING_LOG)
     if bag_path is not None and "recorder_node" in params:
         params["recorder_node"].update(bag_path=str(bag_path), force=opts.force)
+    chosen = {node: set() for node in params}      # parameters the user's file or an override set
     if opts.params_file:
         user = load_user_params(opts.params_file, params)
         apply_user_params(params, user, specs, f"params file {opts.params_file}")
+        for node, values in user.items():
+            for target in (params if node == "/**" else (node,)):
+                chosen[target] |= set(values) & set(specs[target])
     for node, values in opts.overrides.items():
         if node not in params:
             raise RunError(f"override for unknown node '{node}'{closest(node, params)}")
         params[node].update(check_node_parameters(node, values, specs[node], "override"))
+        chosen[node] |= set(values)
+    configs: dict = {}                              # the CAN configurations loaded, by their files
+    if "hw_bridge_node" in params:
+        wire_bridge_buses(params, opts, chosen, configs)
     vehicle_side = params.get("plant_sim_node", params.get("hw_bridge_node", {}))
     lead_in = vehicle_side.get("realtime_lead_in_samples")
     if opts.mode == "realtime" and "dia_node" in params and lead_in is not None:
@@ -248,32 +247,58 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
     for node, values in params.items():        # the installed files and the run's own values too
         check_node_parameters(node, values, specs[node], f"parameters of {node}")
     if "hw_bridge_node" in params:
-        check_bridge_buses(params["hw_bridge_node"])
+        check_bridge_buses(params["hw_bridge_node"], configs)
     if "vehicle_emulator" in params:
-        check_fault_schedule(params["vehicle_emulator"])
+        check_fault_schedule(params["vehicle_emulator"], configs)
     return params
 
 
-def can_config_of(node: str, values: dict):
+def wire_bridge_buses(params: dict, opts, chosen: dict, configs: dict) -> None:
+    """The bridge's and the emulator's buses, once the user's files have had their say (a params
+    file may name another CAN configuration, whose buses are named otherwise): the emulated
+    vehicle on a CAN bus pair of the run's own (udp_multicast between the two processes, a
+    multicast port per bus and run, so runs on one host do not hear each other); a real one (or
+    socketcan) on the channels named, over its CAN configuration's. The emulator is the vehicle
+    the bridge's configuration describes, on the bridge's channels, unless the user set its own."""
+    from agv_hw_bridge.buses import run_bus_channels
+    bridge, emulator = params["hw_bridge_node"], params.get("vehicle_emulator")
+    if emulator is not None and "bridge_params_file" not in chosen["vehicle_emulator"]:
+        emulator["bridge_params_file"] = bridge.get("bridge_params_file", "")
+    if "can_channels" not in chosen["hw_bridge_node"]:
+        _, cfg = can_config_of("hw_bridge_node", bridge, configs)
+        bridge["can_channels"] = run_bus_channels(opts.can_interface, opts.can_channels, emulator is not None,
+                                                  MULTICAST_GROUP, tuple(cfg.buses))
+    if emulator is not None and "can_channels" not in chosen["vehicle_emulator"]:
+        emulator["can_channels"] = list(bridge["can_channels"])
+
+
+def can_config_of(node: str, values: dict, loaded: dict | None = None):
     """(vehicle parameters, CAN configuration) that the node with these parameters will load;
-    RunError naming the node when either is wrong."""
+    RunError naming the node when either is wrong. ``loaded`` keeps what was loaded by the two
+    files' names, so the nodes of one run that read the same files load them once."""
     from agv_hw_bridge.can_config import CanConfigError, load_can_config
     from agv_vehicle import ParameterError, load_vehicle_params
+    files = (values.get("vehicle_params_file") or None, values.get("bridge_params_file") or None)
+    if loaded is not None and files in loaded:
+        return loaded[files]
     try:
-        vehicle = load_vehicle_params(values.get("vehicle_params_file") or None)
-        return vehicle, load_can_config(values.get("bridge_params_file") or None, vehicle)
+        vehicle = load_vehicle_params(files[0])
+        out = vehicle, load_can_config(files[1], vehicle)
     except (CanConfigError, ParameterError) as exc:
         raise RunError(f"{node}: {exc}") from None
+    if loaded is not None:
+        loaded[files] = out
+    return out
 
 
-def check_bridge_buses(bridge: dict) -> None:
+def check_bridge_buses(bridge: dict, loaded: dict | None = None) -> None:
     """Before any node starts (the bridge refuses these too, but only once the graph is up): its
     CAN configuration at the run's rate fits its buses, and its channels can be opened on this
     machine (on socketcan, a kernel with SocketCAN and each bus's interface there: a real
-    vehicle's first error). The configuration is loaded once for both."""
+    vehicle's first error)."""
     from agv_hw_bridge.bus_budget import BusBudgetError, check_budget
     from agv_hw_bridge.buses import bus_channels_problem
-    vehicle, cfg = can_config_of("hw_bridge_node", bridge)
+    vehicle, cfg = can_config_of("hw_bridge_node", bridge, loaded)
     try:
         check_budget(cfg, vehicle.control.sample_rate, float(bridge.get("magnet_rate", 100.0)))
     except BusBudgetError as exc:
@@ -283,11 +308,11 @@ def check_bridge_buses(bridge: dict) -> None:
         raise RunError(problem)
 
 
-def check_fault_schedule(emulator: dict) -> None:
+def check_fault_schedule(emulator: dict, loaded: dict | None = None) -> None:
     """Every fault the emulator is to inject names a drive, a bus, a sensor or a value its vehicle
     has, checked before any node starts: the emulator would refuse it only once it is up."""
     from agv_hw_bridge.fault_schedule import parse_faults
-    _, cfg = can_config_of("vehicle_emulator", emulator)
+    _, cfg = can_config_of("vehicle_emulator", emulator, loaded)
     try:
         parse_faults(emulator.get("inject", []), (d.name for d in cfg.drives), cfg.buses)
     except ValueError as exc:

@@ -189,6 +189,36 @@ def test_the_vehicles_can_configuration_reaches_the_bridge_and_the_emulated_vehi
     assert opts.bridge_params == mine
 
 
+def test_a_params_file_naming_another_can_configuration_gets_that_vehicles_buses(tmp_path):
+    """--params with hw_bridge_node.bridge_params_file of a vehicle whose buses are named by axle
+    (front, rear): the run's bus pair is wired after the file was read, so the bridge and the
+    emulator get front= and rear= channels of the run's own and the emulator emulates that vehicle;
+    a can_channels the file sets itself is kept as it is, and goes to the emulator too."""
+    import yaml
+    from agv_hw_bridge.can_config import write_changed_config
+
+    def by_axle(cfg):
+        cfg["buses"] = {"front": cfg["buses"]["traction"], "rear": cfg["buses"]["steer"]}
+        for drive in cfg["drives"].values():
+            drive["bus"] = {"traction": "front", "steer": "rear"}[drive["bus"]]
+        cfg["sensors"] = {"imu": "front", "magnet_grid": "rear"}
+    axles = write_changed_config(tmp_path / "axles.yaml", by_axle)
+
+    def run_with(bridge_values: dict):
+        file = tmp_path / "params.yaml"
+        file.write_text(yaml.safe_dump({"hw_bridge_node": {"ros__parameters": bridge_values}}))
+        return GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path / "run"),
+                                   plant="bridge", params_file=str(file)), ROOT).params
+    params = run_with({"bridge_params_file": axles})
+    bridge, emulator = params["hw_bridge_node"], params["vehicle_emulator"]
+    assert {entry.partition("=")[0] for entry in bridge["can_channels"]} == {"front", "rear"}, bridge["can_channels"]
+    assert emulator["can_channels"] == bridge["can_channels"]
+    assert emulator["bridge_params_file"] == axles
+    mine = ["front=239.74.163.9:47000", "rear=239.74.163.9:47001"]
+    params = run_with({"bridge_params_file": axles, "can_channels": mine})
+    assert params["hw_bridge_node"]["can_channels"] == mine and params["vehicle_emulator"]["can_channels"] == mine
+
+
 def test_a_bus_channel_the_bridge_could_not_open_is_refused_before_any_node_starts(tmp_path):
     with pytest.raises(RunError, match=r"^bus traction: udp_multicast channel '239.1.1.1:70000' must be"):
         GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path), plant="bridge",
