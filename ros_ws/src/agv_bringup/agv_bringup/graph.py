@@ -168,8 +168,7 @@ class GraphRun:
                                              else topics.START_BRIDGE)
             monitor.wait_for_graph(self, ex, mon, start_client, links)
             scheduling = self.scheduling()
-            self.realtime = self.processes.schedule(groups, scheduling, self.opts.mode == "lockstep",
-                                                    off_path_apart=self.opts.layout == "bridge_chain")
+            self.realtime = self.processes.schedule(groups, scheduling, self.opts.mode == "lockstep")
             if self.realtime:
                 # The monitor where it hears every heartbeat in time (scheduling.watch_at). In
                 # lockstep above the chain it watches: at normal priority, RT throttling leaves it

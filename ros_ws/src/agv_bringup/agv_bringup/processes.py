@@ -21,7 +21,7 @@ from .run_params import RunError
 from .scheduling import (chain_cpus, demote_to_default, hold_cpu_wake_latency, on_virtual_machine, pin_to_cpu,
                          promote_to_realtime, run_priority)
 from .shm import PortFileSweep
-from .spec import STOP_GRACE_S
+from .spec import STOP_GRACE_S, VEHICLE_SIDE
 
 
 # The exit status of a node that left by itself after its SIGINT: cleanly, by its own watchdog
@@ -40,6 +40,29 @@ def run_environment() -> dict:
     env["ROS_DOMAIN_ID"] = os.environ.get("AGV_ROS_DOMAIN_ID", str(random.randint(1, 99)))
     env[SUPERVISOR_ENV] = str(os.getpid())
     return env
+
+
+def cpu_plan(groups, cpus: list) -> dict:
+    """{process name: CPU} for the processes ``groups`` under SCHED_FIFO: those on the sample's
+    critical path on the CPUs in turn, by their place on it (scheduling.chain_cpus). When one
+    process carries the sample from the vehicle's side through the DIA (the bridge in the control
+    chain's process) on a 2-CPU machine, the processes off the path (trajectory, recorder) go on
+    the other CPU: below the chain in priority they never run first, but a kernel built without
+    preemption finishes their system call before the chain's wake-up is taken. Otherwise they
+    float."""
+    plan, path_cpu = {}, None
+    for g in groups:
+        cpu = None if g.path_position is None else chain_cpus(g.path_position, cpus)
+        if cpu is None:
+            continue
+        plan[g.name] = cpu
+        names = {n.name for n in g.nodes}
+        if "dia_node" in names and names & set(VEHICLE_SIDE):
+            path_cpu = cpu
+    if path_cpu is not None and len(cpus) == 2:
+        other = cpus[1 - cpus.index(path_cpu)]
+        plan.update({g.name: other for g in groups if g.path_position is None})
+    return plan
 
 
 class NodeProcesses:
@@ -91,10 +114,10 @@ class NodeProcesses:
             self.procs[name] = subprocess.Popen(args, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
                                                 start_new_session=True)
 
-    def schedule(self, groups, scheduling: str, lockstep: bool = True, off_path_apart: bool = False) -> bool:
+    def schedule(self, groups, scheduling: str, lockstep: bool = True) -> bool:
         """Once every node is up (imports, compilation and discovery ran at normal priority), put
-        the processes under SCHED_FIFO at their priorities and pin the critical path to the CPUs in
-        turn, as a real-time deployment would (agv_bringup.scheduling). True when it did. A graph
+        the processes under SCHED_FIFO at their priorities and pin them as :func:`cpu_plan` says,
+        as a real-time deployment would (agv_bringup.scheduling). True when it did. A graph
         composed whole into one process stays at normal priority: under SCHED_FIFO it would hold a
         CPU against everything else (the runner's monitor included)."""
         if scheduling == "default" or (len(groups) == 1 and groups[0].composed):
@@ -105,21 +128,8 @@ class NodeProcesses:
         if realtime:
             self.say("SCHED_FIFO priorities: " + ", ".join(f"{g.name} {priority[g.name]}" for g in chain))
             cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
-            pinned, chain_cpu = [], None
-            for g in chain:
-                cpu = None if g.path_position is None else chain_cpus(g.path_position, cpus)
-                if cpu is not None and pin_to_cpu(self.procs[g.name].pid, cpu):
-                    pinned.append(f"{g.name} CPU {cpu}")
-                    if any(n.name == "dia_node" for n in g.nodes):
-                        chain_cpu = cpu
-            if off_path_apart and chain_cpu is not None and len(cpus) == 2:
-                # The nodes off the critical path (trajectory, recorder) on the other CPU than the
-                # chain's: below it in priority they never run first, but a kernel built without
-                # preemption finishes their system call before the chain's wake-up is taken.
-                other = cpus[1 - cpus.index(chain_cpu)]
-                for g in chain:
-                    if g.path_position is None and pin_to_cpu(self.procs[g.name].pid, other):
-                        pinned.append(f"{g.name} CPU {other}")
+            pinned = [f"{name} CPU {cpu}" for name, cpu in cpu_plan(chain, cpus).items()
+                      if pin_to_cpu(self.procs[name].pid, cpu)]
             if pinned:
                 self.say("critical path pinned: " + ", ".join(pinned))
         elif scheduling == "realtime":

@@ -65,6 +65,10 @@ BRIDGE_PLANT = (
 )
 
 
+# The nodes a sample starts from: the vehicle's side of the topic contract.
+VEHICLE_SIDE = ("plant_sim_node", "hw_bridge_node")
+
+
 def graph_of(plant: str, emulator: bool = True) -> tuple:
     """The run's nodes: GRAPH, or with the bridge (and the emulator, unless a real vehicle is on the
     bus) in the simulator's place."""

@@ -251,3 +251,21 @@ def test_the_machine_speed_is_the_loops_own_time_or_nan_when_it_cannot_run(monke
     assert math.isfinite(seconds) and seconds > 0.0
     monkeypatch.setattr(sys, "executable", "/nonexistent/python")
     assert math.isnan(procstat.machine_speed())
+
+
+def test_the_processes_off_the_path_leave_the_cpu_of_a_process_that_carries_the_whole_sample():
+    """The CPU plan of each layout on two CPUs: the critical path's processes in turn; the
+    trajectory and the recorder on the other CPU only when one process takes the sample from the
+    vehicle's side through the DIA (the bridge in the chain's process), floating otherwise; on
+    one CPU nothing is pinned."""
+    from agv_bringup.processes import cpu_plan
+    from agv_bringup.spec import graph_of, process_groups
+    bridge, sim = graph_of("bridge"), graph_of("sim")
+    plan = cpu_plan(process_groups(bridge, "bridge_chain"), [0, 1])
+    assert plan == {"vehicle_emulator": 1, "control_chain": 0, "trajectory_node": 1, "recorder_node": 1}, plan
+    plan = cpu_plan(process_groups(sim, "chain"), [0, 1])
+    assert plan == {"plant_sim_node": 0, "control_chain": 1}, plan
+    plan = cpu_plan(process_groups(bridge, "separate"), [2, 3])
+    assert plan == {"hw_bridge_node": 2, "vehicle_emulator": 3, "estimator_node": 3, "dia_node": 2,
+                    "servo_node": 3}, plan
+    assert cpu_plan(process_groups(bridge, "bridge_chain"), [0]) == {}
