@@ -303,23 +303,26 @@ class HardwareBridge:
         except canopen.SdoAbortedError as exc:
             raise BringUpError(f"{self.where(link)} refused {what}: {exc}") from exc
 
-    def _set_object(self, link: DriveLink, index: int, what: str, value: int, why: str) -> None:
-        """Write ``value`` to the drive's ``index`` by SDO. A drive that refuses the write (some
-        keep these objects read-only) is accepted when it already holds ``value``; otherwise
-        BringUpError names the drive, the object, what it holds and ``why`` it matters."""
+    def _set_object(self, link: DriveLink, index: int, what: str, value: int, why: str,
+                    will_do=lambda held, value: held == value) -> int | None:
+        """Write ``value`` to the drive's ``index`` by SDO; None when written. A drive that refuses
+        the write (some keep these objects read-only) is accepted when what it holds ``will_do``
+        (by default: it holds ``value``), and what it holds is returned; otherwise BringUpError
+        names the drive, the object, what it holds and ``why`` it matters."""
         sdo = link.node.sdo
         try:
             with talking_to(self.where(link)):
                 sdo[index].raw = value
-            return
+            return None
         except canopen.SdoCommunicationError as exc:
             raise BringUpError(f"{self.where(link)} does not answer SDO ({what} 0x{index:04X}): {exc}") from exc
         except canopen.SdoAbortedError as exc:
             refused = exc
         held = self._sdo(link, f"{what} 0x{index:04X}", lambda: sdo[index].raw)
-        if held != value:
+        if not will_do(held, value):
             raise BringUpError(f"{self.where(link)} refused {what} 0x{index:04X} = {value} ({refused}) and holds "
                                f"{held}: {why}; set it with the drive's own tool")
+        return held
 
     def where(self, link: DriveLink) -> str:
         return f"{link.cfg.name} (node {link.cfg.node_id} on bus {link.cfg.bus})"
@@ -370,9 +373,13 @@ class HardwareBridge:
         self._set_object(link, cia402.OBJ_QUICK_STOP_OPTION, "quick stop option code", cia402.QUICK_STOP_STAY,
                          "a quick stop must ramp down and stay in QUICK STOP ACTIVE, which the bridge resets from")
         # The motor's torque limit of the vehicle parameters in the drive too: the bridge refuses a
-        # command beyond it, and the drive would cap one that got through.
-        self._set_object(link, cia402.OBJ_MAX_TORQUE, "max torque", cfg.scaling.max_torque_permille(),
-                         f"the drive must limit its motor to the vehicle parameters' {cfg.scaling.torque_limit} N m")
+        # command beyond it, and the drive would cap one that got through. A drive whose own limit
+        # is fixed is taken when that limit is no lower (the bridge's check is then the only cap,
+        # which is said); a lower one would cut torque the DIA counts on.
+        own_limit = self._set_object(
+            link, cia402.OBJ_MAX_TORQUE, "max torque", cfg.scaling.max_torque_permille(),
+            f"its motor would be capped below the vehicle parameters' {cfg.scaling.torque_limit} N m, which the "
+            "DIA counts on", will_do=lambda held, value: held >= value)
         self._sdo(link, "heartbeat time 0x1017",
                   lambda: setattr(sdo[0x1017], "raw", int(round(self.cfg.heartbeat_period * 1000))))
         master = self.cfg.master_heartbeat
@@ -383,6 +390,10 @@ class HardwareBridge:
                       lambda: setattr(sdo[0x1016][1], "raw", entry))
         said = f"{self.where(link)}: CiA 402, rated torque {rated} N m, PDOs " + \
             ("pre-mapped" if self.cfg.pre_mapped else "mapped by SDO")
+        if own_limit is not None and own_limit != cfg.scaling.max_torque_permille():
+            log.warning("%s: its own max torque 0x6072 is fixed at %d per mille (%.4g N m), above the vehicle "
+                        "parameters' %.4g N m: only the bridge's command check caps its motor there",
+                        self.where(link), own_limit, own_limit * rated / 1000.0, cfg.scaling.torque_limit)
         return said + self.check_travel(link)
 
     def check_travel(self, link: DriveLink) -> str:

@@ -504,6 +504,38 @@ def test_a_drive_that_keeps_its_abort_option_read_only_is_taken_only_when_it_hol
         rig.close()
 
 
+@pytest.mark.parametrize("holds,accepted", [(1667, True), (2000, True), (1666, False)])
+def test_a_steer_drive_with_a_fixed_max_torque_is_taken_only_when_it_caps_no_lower(holds, accepted, caplog):
+    """0x6072 read-only on steer_1R (3 N m rated, the vehicle's 5 N m = 1667 per mille): holding
+    that or more, it is taken (above it, with a warning that only the bridge's own check caps the
+    motor); holding less, it would cut torque the DIA counts on, and bring-up is refused."""
+    rig = Rig(EmulatorSettings())
+    try:
+        d = rig.emulator.drive("steer_1R")
+        d.node.sdo[cia402.OBJ_MAX_TORQUE].raw = holds
+
+        def read_only(index, subindex, od, data):
+            if index == cia402.OBJ_MAX_TORQUE:
+                raise canopen.SdoAbortedError(0x06010002)        # attempt to write a read only object
+        d.node.add_write_callback(read_only)
+        if accepted:
+            with caplog.at_level("WARNING", logger="agv_hw_bridge"):
+                rig.bridge.bring_up()
+            warned = [r.getMessage() for r in caplog.records if "0x6072" in r.getMessage()]
+            assert warned == ([] if holds == 1667 else [
+                "steer_1R (node 6 on bus steer): its own max torque 0x6072 is fixed at 2000 per mille (6 N m), above "
+                "the vehicle parameters' 5 N m: only the bridge's command check caps its motor there"]), warned
+            return
+        with pytest.raises(BringUpError) as refused:
+            rig.bridge.bring_up()
+        assert str(refused.value) == (
+            "steer_1R (node 6 on bus steer) refused max torque 0x6072 = 1667 (Code 0x06010002, Attempt to write a "
+            "read only object) and holds 1666: its motor would be capped below the vehicle parameters' 5.0 N m, "
+            "which the DIA counts on; set it with the drive's own tool"), refused.value
+    finally:
+        rig.close()
+
+
 @pytest.mark.parametrize("option,state,torque", [
     (cia402.ABORT_NO_ACTION, cia402.State.OPERATION_ENABLED, "target"),
     (cia402.ABORT_FAULT, cia402.State.FAULT, "free"),
