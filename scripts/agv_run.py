@@ -195,7 +195,7 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
     figures, log = {}, None
     if result["bag"]:
         log = metrics.aligned(metrics.series_from_bag(result["bag"]))
-        figures = metrics.summary(log)
+        figures = metrics.summary(log, stopped_at_s=result.get("latched_stop_at_s"))
         rep = metrics.recorder_report(result["bag"])
         received = sum(r["received"] for r in rep.values())
         plant_counts = result.get("plant_counts", {})
@@ -209,9 +209,15 @@ def run_and_report(opts, title="run", plot_failed_timing=False):
         if figures["max_cross_track_error_m"] > off_path_m:
             problems.append(f"the vehicle went {figures['max_cross_track_error_m']:.2f} m off its path "
                             f"(more than {off_path_m} m)")
-        rows += [("max / RMS position error", f"{figures['max_position_error_m']:.3f} / "
-                                              f"{figures['rms_position_error_m']:.3f} m"),
-                 ("max / RMS yaw error", f"{figures['max_yaw_error_deg']:.2f} / {figures['rms_yaw_error_deg']:.2f} deg"),
+        until = (f" (until the latched stop at t = {figures['tracked_until_s']:.4f} s)"
+                 if "tracked_until_s" in figures else "")
+        rows += [(f"max / RMS position error{until}", f"{figures['max_position_error_m']:.3f} / "
+                                                      f"{figures['rms_position_error_m']:.3f} m"),
+                 (f"max / RMS yaw error{until}", f"{figures['max_yaw_error_deg']:.2f} / "
+                                                 f"{figures['rms_yaw_error_deg']:.2f} deg"),
+                 *([("  ... after the stop (stopping, the reference on)",
+                     f"{figures['max_position_error_after_stop_m']:.3f} m behind its reference at most")]
+                   if until else []),
                  ("max |side slip beta|", f"{figures['max_side_slip_deg']:.2f} deg"),
                  ("max cross-track error (to the path)", f"{figures['max_cross_track_error_m']:.3f} m"),
                  ("time lost to the governor", f"{figures.get('reference_lag_s', 0.0):.2f} s"),

@@ -93,7 +93,7 @@ def one_run(tmp: Path, k: int, **options) -> dict:
     after = machine_speed()
     c = result["plant_counts"]
     log = metrics.aligned(metrics.series_from_bag(result["bag"]))
-    figures = metrics.summary(log)
+    figures = metrics.summary(log, stopped_at_s=result.get("latched_stop_at_s"))
     timing = Path(result["run_dir"]) / TIMING_LOG
     tl = load_timeline(timing) if timing.exists() else None
     work = timeline.work_rate_of_run(tl, log) if tl is not None else None

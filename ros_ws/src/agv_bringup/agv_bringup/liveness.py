@@ -204,6 +204,14 @@ class LivenessMonitor:
                 found.append(f"{who}latched stop: {cause} (detected at t = {at:.4f} s)")
         return "; ".join(found) or None
 
+    def latched_stop_at(self) -> float | None:
+        """The sample time [s] of the first latched stop reported (None: none): from there on the
+        vehicle stops while its reference goes on, and the gap is no tracking error."""
+        times = [float(self.nodes[name].values.get("latched_at", -1.0)) for name in self.chain
+                 if self.nodes[name].values.get("latched", "")]
+        times = [t for t in times if t >= 0.0]
+        return min(times) if times else None
+
     def holds(self) -> dict:
         """{node: safe holds} of the nodes that made any."""
         return {n: h.holds for n, h in self.nodes.items() if h.holds}

@@ -169,10 +169,19 @@ def model_error_text(worst, pct) -> str:
     return " / ".join(parts) + " of the reference"
 
 
-def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict:
-    """Tracking, side slip, slips, DIA model error and solve time of a run."""
-    pos = np.hypot(*(log["ref_pose"][:, :2] - log["truth_pose"][:, :2]).T)
-    yaw = np.degrees(np.abs(wrap(log["ref_pose"][:, 2] - log["truth_pose"][:, 2])))
+def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0))), stopped_at_s: float | None = None) -> dict:
+    """Tracking, side slip, slips, DIA model error and solve time of a run. A run with a latched
+    stop at ``stopped_at_s`` has its tracking figures over the samples before it (the vehicle then
+    stops while its reference goes on: that gap is the stop's, not a tracking error), and the
+    largest gap after it as ``max_position_error_after_stop_m``; the cross-track error (to the
+    path) is over the whole run."""
+    pos_all = np.hypot(*(log["ref_pose"][:, :2] - log["truth_pose"][:, :2]).T)
+    tracked = np.ones(len(pos_all), bool)
+    if stopped_at_s is not None:
+        tracked = log["t"] < stopped_at_s - 1e-9
+        tracked[0] = True                   # a stop in the first sample: that sample still counts
+    pos = pos_all[tracked]
+    yaw = np.degrees(np.abs(wrap(log["ref_pose"][tracked, 2] - log["truth_pose"][tracked, 2])))
     vx, vy = log["truth_twist"][:, 0], log["truth_twist"][:, 1]
     moving = np.hypot(vx, vy) > 1.0
     beta = np.degrees(np.arctan2(vy[moving], vx[moving])) if moving.any() else np.zeros(1)
@@ -180,8 +189,12 @@ def summary(log: dict, mu_peak_slip=(0.06, math.tan(math.radians(7.0)))) -> dict
         "max_position_error_m": float(pos.max()), "rms_position_error_m": float(np.sqrt(np.mean(pos ** 2))),
         "max_yaw_error_deg": float(yaw.max()), "rms_yaw_error_deg": float(np.sqrt(np.mean(yaw ** 2))),
         "max_side_slip_deg": float(np.abs(beta).max()),
+        # to the whole path and over the whole run: a vehicle that stops stays on its path
         "max_cross_track_error_m": float(cross_track_errors(log["ref_pose"][:, :2], log["truth_pose"][:, :2]).max()),
     }
+    if stopped_at_s is not None:
+        out["tracked_until_s"] = float(stopped_at_s)
+        out["max_position_error_after_stop_m"] = float(pos_all[~tracked].max()) if (~tracked).any() else 0.0
     if "reference_lag" in log and len(log["reference_lag"]):
         out["reference_lag_s"] = float(np.max(log["reference_lag"]))
     if "friction_estimate" in log and np.isfinite(log["friction_estimate"]).any():

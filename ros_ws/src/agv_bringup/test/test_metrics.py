@@ -36,3 +36,31 @@ def test_an_axis_without_a_reference_gives_its_absolute_error_not_a_share_of_zer
     # just above the floor it is a share again
     _, pct = metrics.model_error_of([[0.0, 0.001, 0.0]], [1.0, metrics.REFERENCE_PEAK_FLOOR, 1.0])
     assert math.isclose(pct[1], 10.0)
+
+
+def test_a_run_with_a_latched_stop_has_its_tracking_error_until_the_stop():
+    """The reference goes on at 6 m/s along x; the vehicle, 2 cm behind it, is stopped at t = 1 s
+    with a constant deceleration of 5 m/s^2 (at rest after 1.2 s, 3.6 m on): the tracking figures
+    are those before the stop (2 cm), the gap after it (8.405 m at the end) is the stop's, and the
+    cross-track error is the 2 cm the vehicle starts behind the path's first point, over the
+    whole run (it stops on its path)."""
+    dt, v, decel, t_stop = 0.0025, 6.0, 5.0, 1.0
+    t = np.arange(0, 3.0, dt)
+    ref = np.zeros((len(t), 3))
+    ref[:, 0] = v * t
+    after = np.clip(t - t_stop, 0.0, v / decel)
+    x = np.where(t < t_stop, v * t - 0.02, v * t_stop - 0.02 + v * after - 0.5 * decel * after ** 2)
+    truth = np.zeros_like(ref)
+    truth[:, 0] = x
+    log = {"t": t, "ref_pose": ref, "truth_pose": truth, "truth_twist": np.zeros((len(t), 3))}
+    whole = metrics.summary(log)
+    stopped = metrics.summary(log, stopped_at_s=t_stop)
+    end_gap = v * t[-1] - (v * t_stop - 0.02 + v * v / decel - 0.5 * v * v / decel)
+    assert math.isclose(whole["max_position_error_m"], end_gap, rel_tol=1e-9)          # 8.405 m: not tracking
+    assert math.isclose(stopped["max_position_error_m"], 0.02, rel_tol=1e-9)
+    assert math.isclose(stopped["rms_position_error_m"], 0.02, rel_tol=1e-9)
+    assert math.isclose(stopped["max_position_error_after_stop_m"], end_gap, rel_tol=1e-9)
+    assert stopped["tracked_until_s"] == t_stop
+    assert math.isclose(stopped["max_cross_track_error_m"], 0.02, rel_tol=1e-9)
+    assert whole["max_cross_track_error_m"] == stopped["max_cross_track_error_m"]
+    assert metrics.summary(log, stopped_at_s=0.0)["max_position_error_m"] == 0.02     # a stop at the start
