@@ -59,6 +59,21 @@ def pytest_runtest_teardown(item, nextitem):
     signals = taken()
     if signals and not item.session.shouldstop:
         item.session.shouldstop = f"{signal.Signals(signals[-1]).name} during a run of {item.nodeid}"
+    note_dds_files_mapped_by(item.nodeid)
+
+
+_first_mapped_by: dict = {}   # {a DDS file this process maps: the test after which it first did}
+
+
+def note_dds_files_mapped_by(nodeid: str) -> None:
+    """Which test's teardown first found each DDS file mapped in this process (a participant of
+    the test process's own): at the session's end, a file still held names the test that left its
+    ROS context alive."""
+    if _sweep is None:
+        return
+    from agv_bringup.shm import dds_files, mapped_shm_files
+    for name in mapped_shm_files(_sweep.shm, [os.getpid()]) & dds_files(_sweep.shm):
+        _first_mapped_by.setdefault(name, nodeid)
 
 
 # Last: after pytest's own sessionfinish has torn down the session's and modules' fixtures, whose
@@ -88,7 +103,8 @@ def pytest_sessionfinish(session, exitstatus):
     own = _sweep.held_only_here()       # a participant of this process's own, still alive
     if own:
         _sweep.remove_at_exit(own)
+    leavers = sorted({_first_mapped_by.get(name.removesuffix("_el"), "?") for name in own})  # a lock file: its segment's
     say("shared memory after the tests (fastdds shm clean): " + "; ".join(lines[-3:])
         + f"; {removed} port files this session's processes left removed"
         + (f"; {len(own)} still held by this test process ({', '.join(own)}: a test left a ROS context "
-           "alive), removed at its exit" if own else ""))
+           f"alive: {', '.join(leavers)}), removed at its exit" if own else ""))

@@ -218,3 +218,42 @@ def test_a_sigterm_during_a_tests_graph_run_stops_the_run_and_the_session(tmp_pa
     assert len(started) >= 5, started
     alive = [pid for pid in started if Path(f"/proc/{pid}").exists()]
     assert not alive, alive
+
+
+def test_the_session_names_the_test_that_left_its_ros_context_open():
+    """pytest under the repository's conftest.py: one test creates an rclpy context and a node and
+    never shuts them down, the one after cleans up after itself. The session's end says its port
+    files are still held by the test process, names the first test and not the second, and
+    removes them when the process exits."""
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_path = Path(tmp)
+        test_file = tmp_path / "test_contexts.py"
+        test_file.write_text(textwrap.dedent("""
+            import rclpy
+            from rclpy.context import Context
+
+            LEFT = []
+
+            def test_leaves_its_context_open():
+                ctx = Context()
+                rclpy.init(context=ctx)
+                LEFT.append(rclpy.create_node("left_open", context=ctx))
+
+            def test_shuts_its_context_down():
+                ctx = Context()
+                rclpy.init(context=ctx)
+                node = rclpy.create_node("shut_down", context=ctx)
+                node.destroy_node()
+                rclpy.shutdown(context=ctx)
+            """))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+        out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
+                              "--rootdir", str(tmp_path), str(test_file)],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env,
+                             timeout=120)
+    assert out.returncode == 0, out.stdout
+    line = next(ln for ln in out.stdout.splitlines() if "shared memory after the tests" in ln)
+    assert "still held by this test process" in line, line
+    assert "a test left a ROS context alive: test_contexts.py::test_leaves_its_context_open)" in line, line
+    assert "test_shuts_its_context_down" not in line, line
