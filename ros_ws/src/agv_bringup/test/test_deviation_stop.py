@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from agv_bringup.bag import read_bag
+from agv_vehicle import load_vehicle_params
 
 ROOT = Path(__file__).resolve().parents[4]
 sys.path.insert(0, str(ROOT / "scripts"))
@@ -75,11 +76,20 @@ def test_a_deviation_beyond_the_limit_stops_the_vehicle_and_fails_the_run(tmp_pa
     after = truth[truth[:, 0] >= at_rest]
     assert len(after) > 400 and after[:, 1].max() < 0.02 and np.abs(after[:, 2]).max() < 0.02, \
         (latched_at, speed_at, after[:, 1].max())
-    # decelerating, never faster than the stop allows (plus the first samples' lag)
+    # Decelerating at the stop's rate on average, down to 0.5 m/s; at its peak, far from what the
+    # tyres can give (no wheel near its adhesion limit: a controlled stop, not a skid). The peak
+    # comes some 27 ms after the latch, in the J-turn's turn-in, where the steered wheels' cornering
+    # drag adds to the stop torque: 5.46 m/s^2 in lockstep, 5.42-6.02 in realtime (the later the
+    # latch in the turn-in, the more), 2026-12-25.
     braking = truth[(truth[:, 0] >= latched_at) & (truth[:, 0] < at_rest)]
     assert braking[-1, 1] < braking[0, 1]
+    slow = braking[np.argmax(braking[:, 1] < 0.5)]
+    mean = (braking[0, 1] - slow[1]) / (slow[0] - braking[0, 0])
+    assert 0.8 * STOP_DECELERATION < mean < 1.6 * STOP_DECELERATION, mean
     rate = -np.diff(braking[:, 1]) / np.diff(braking[:, 0])
-    assert rate.max() < 2.0 * STOP_DECELERATION, rate.max()
+    vehicle = load_vehicle_params()
+    tyre_limit = vehicle.tyre.longitudinal.mu_peak * vehicle.chassis.gravity
+    assert rate.max() < 0.6 * tyre_limit, (rate.max(), tyre_limit)
 
 
 ICE_PATCH = "1.0;11,17,-2,5=0.2"     # a 0.2 floor over the J-turn's turn-in, which nobody told the controller

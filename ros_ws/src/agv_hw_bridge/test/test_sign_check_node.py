@@ -6,6 +6,7 @@ and leaves every drive in quick stop with no torque target on the bus."""
 from __future__ import annotations
 
 import itertools
+import tempfile
 import time
 from pathlib import Path
 
@@ -29,10 +30,28 @@ def test_config_keys_match_declared_parameters():
     check_config(CONFIG / "sign_check.yaml", PARAMS)
 
 
+# The drives' watch of the bridge's heartbeat, 0.5 s here instead of the configuration's 0.1 s:
+# every node of the check is in this one test process, and in a fresh clone's suite on a slow host
+# (2026-12-25) the bridge's heartbeat thread went unheard for more than 0.1 s at t = 1.25 s, every
+# drive quick-stopped by itself and the check failed a vehicle configured right. What the drives
+# do when the bridge is gone is test_bridge_on_the_bus's and test_bridge_graph's.
+CONSUMER_TIME_S = 0.5
+
+
+def watched_loosely(bridge_params_file: str, folder: str) -> str:
+    """``bridge_params_file`` (or the package's) with the drives' consumer time CONSUMER_TIME_S,
+    written into ``folder``."""
+    return write_changed_config(Path(folder) / "can.yaml",
+                                lambda cfg: cfg["master_heartbeat"].update(consumer_time=CONSUMER_TIME_S),
+                                bridge_params_file or None)
+
+
 def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0, ground: bool = False):
     """The check on the stands (or ``ground``: the ground check, the vehicle on the ground); returns
     its node, each drive's (name, controlword, torque target) and CiA 402 state after it finished."""
     n = next(_runs)
+    folder = tempfile.TemporaryDirectory(prefix="agv_sign_check_")
+    bridge_params_file = watched_loosely(bridge_params_file, folder.name)
     channels = [f"traction=agv_sign_{n}_t", f"steer=agv_sign_{n}_s"]
     held = {}
 
@@ -60,6 +79,7 @@ def run_check(bridge_params_file: str = "", joints=("",), timeout: float = 120.0
         check.destroy_node()
         h.close()
         held["emulator"].destroy_node()
+        folder.cleanup()
 
 
 def wrong_config(tmp_path, change) -> str:
