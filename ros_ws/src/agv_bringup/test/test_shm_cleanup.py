@@ -16,6 +16,33 @@ from agv_bringup.shm import PortFileSweep, mapped_shm_files, port_files
 ROOT = Path(__file__).resolve().parents[4]
 
 
+def pytest_session(tmp_path: Path, test_file: Path) -> tuple:
+    """(command, environment) of a pytest session on ``test_file`` with the repository's conftest.py
+    as a plugin, rooted in ``tmp_path``."""
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
+    return ([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
+             "--rootdir", str(tmp_path), str(test_file)], env)
+
+
+def sigterm_the_session_once(tmp_path: Path, test_file: Path, ready, timeout: float) -> tuple:
+    """Start a pytest_session on ``test_file``, SIGTERM it once ``ready()`` holds (within
+    ``timeout``), and return (its output, its exit status); it is killed if it does not end."""
+    command, env = pytest_session(tmp_path, test_file)
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
+    try:
+        deadline = time.monotonic() + timeout
+        while not ready():
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read() if proc.poll() else ""
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return out, proc.returncode
+
+
 def test_orphaned_port_files_go_and_held_young_and_older_ones_stay(tmp_path):
     shm = str(tmp_path)
     before, orphan, mutex, held, young = ("fastrtps_port70", "fastrtps_port71", "sem.fastrtps_port71_mutex",
@@ -68,24 +95,11 @@ def test_a_sigterm_to_the_test_session_runs_the_clean_ups(tmp_path):
         def test_after():
             Path({str(marker)!r}).write_text("the next test ran")
         """))
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
-                             "--rootdir", str(tmp_path), str(test_file)],     # the repository's conftest as a plugin
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
-    try:
-        deadline = time.monotonic() + 60
-        while not (marker.exists() and marker.read_text() == "started"):
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read() if proc.poll() else ""
-            time.sleep(0.05)
-        proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    out, returncode = sigterm_the_session_once(
+        tmp_path, test_file, lambda: marker.exists() and marker.read_text() == "started", timeout=60)
     assert marker.read_text() == "cleaned up", out
     assert "shared memory" in out, out
-    assert proc.returncode != 0, out
+    assert returncode != 0, out
 
 
 def test_at_a_runs_end_a_young_orphan_is_waited_for_and_a_young_held_one_stays(tmp_path):
@@ -193,27 +207,18 @@ def test_a_sigterm_during_a_tests_graph_run_stops_the_run_and_the_session(tmp_pa
         def test_after():
             Path({str(marker)!r}).write_text("the next test ran")
         """))
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
-                             "--rootdir", str(tmp_path), str(test_file)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env)
-    try:
-        dia_log = run_dir / "dia_node.log"
-        deadline = time.monotonic() + 120
-        while not (dia_log.exists() and "DIA ready" in dia_log.read_text()):   # the run holds the signals
-            assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read() if proc.poll() else ""
-            time.sleep(0.1)
-        time.sleep(1.0)
-        proc.send_signal(signal.SIGTERM)
-        out, _ = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    dia_log = run_dir / "dia_node.log"
+    ready_since = []
+
+    def graph_running() -> bool:               # the DIA up a second: the run holds the signals
+        if not ready_since and dia_log.exists() and "DIA ready" in dia_log.read_text():
+            ready_since.append(time.monotonic())
+        return bool(ready_since) and time.monotonic() - ready_since[0] > 1.0
+    out, returncode = sigterm_the_session_once(tmp_path, test_file, graph_running, timeout=120)
     assert "interrupted by SIGTERM: every node stopped" in out, out
     assert not marker.exists(), out                                  # the session stopped
     assert "SIGTERM during a run of" in out and "shared memory" in out, out
-    assert proc.returncode != 0, out
+    assert returncode != 0, out
     started = [int(p) for p in pids.read_text().split()]
     assert len(started) >= 5, started
     alive = [pid for pid in started if Path(f"/proc/{pid}").exists()]
@@ -247,11 +252,9 @@ def test_the_session_names_the_test_that_left_its_ros_context_open():
                 node.destroy_node()
                 rclpy.shutdown(context=ctx)
             """))
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]))
-        out = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "conftest",
-                              "--rootdir", str(tmp_path), str(test_file)],
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path, env=env,
-                             timeout=120)
+        command, env = pytest_session(tmp_path, test_file)
+        out = subprocess.run(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+                             env=env, timeout=120)
     assert out.returncode == 0, out.stdout
     line = next(ln for ln in out.stdout.splitlines() if "shared memory after the tests" in ln)
     assert "still held by this test process" in line, line

@@ -481,17 +481,22 @@ def test_an_emulated_drive_caps_its_torque_at_its_max_torque(rig):
     assert torques == {"drive_1L": 45.0, "drive_1R": 45.0, "drive_2L": 15.0, "drive_2R": 45.0}
 
 
+def hold_read_only(drive, obj: int, value: int) -> None:
+    """The emulated ``drive`` holds ``value`` in object ``obj`` and refuses any SDO write to it, as
+    a drive that keeps the object read-only does."""
+    drive.node.sdo[obj].raw = value
+
+    def read_only(index, subindex, od, data):          # canopen passes these by name
+        if index == obj:
+            raise canopen.SdoAbortedError(0x06010002)        # attempt to write a read only object
+    drive.node.add_write_callback(read_only)
+
+
 @pytest.mark.parametrize("holds,accepted", [(cia402.ABORT_QUICK_STOP, True), (cia402.ABORT_NO_ACTION, False)])
 def test_a_drive_that_keeps_its_abort_option_read_only_is_taken_only_when_it_holds_quick_stop(holds, accepted):
     rig = Rig(EmulatorSettings())
     try:
-        d = rig.emulator.drive("steer_2L")
-        d.node.sdo[cia402.OBJ_ABORT_CONNECTION_OPTION].raw = holds
-
-        def read_only(index, subindex, od, data):
-            if index == cia402.OBJ_ABORT_CONNECTION_OPTION:
-                raise canopen.SdoAbortedError(0x06010002)        # attempt to write a read only object
-        d.node.add_write_callback(read_only)
+        hold_read_only(rig.emulator.drive("steer_2L"), cia402.OBJ_ABORT_CONNECTION_OPTION, holds)
         if accepted:
             rig.bridge.bring_up()
             return
@@ -511,13 +516,7 @@ def test_a_steer_drive_with_a_fixed_max_torque_is_taken_only_when_it_caps_no_low
     motor); holding less, it would cut torque the DIA counts on, and bring-up is refused."""
     rig = Rig(EmulatorSettings())
     try:
-        d = rig.emulator.drive("steer_1R")
-        d.node.sdo[cia402.OBJ_MAX_TORQUE].raw = holds
-
-        def read_only(index, subindex, od, data):
-            if index == cia402.OBJ_MAX_TORQUE:
-                raise canopen.SdoAbortedError(0x06010002)        # attempt to write a read only object
-        d.node.add_write_callback(read_only)
+        hold_read_only(rig.emulator.drive("steer_1R"), cia402.OBJ_MAX_TORQUE, holds)
         if accepted:
             with caplog.at_level("WARNING", logger="agv_hw_bridge"):
                 rig.bridge.bring_up()
