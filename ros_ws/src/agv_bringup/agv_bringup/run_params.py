@@ -19,6 +19,9 @@ from agv_common.paths import find_installed
 
 
 REALTIME_READER_DEPTH = 4     # samples a loop subscription keeps in a realtime run
+REALTIME_LOOKAHEAD_SAMPLES = 3   # samples the trajectory publishes its reference ahead in a realtime run:
+# 2+2 alternating realtime bridge J-turns, 2026-12-25: 1 gave the chain p90 1.07-1.30 ms and 5.28 / 6.28 %
+# late or skipped, 3 gave 0.70-0.73 ms and 0.81 / 0.63 % (0 commands late: skipped slots only)
 EMULATOR_FREE_RUN_AFTER_S = 0.02   # realtime: the emulated vehicle moves on by itself after 8 samples without SYNC
 REALTIME_SHED_LATE_SAMPLES = 1.0   # the DIA skips a realtime sample that came this many periods late
 MULTICAST_GROUP = "239.74.163.2"   # a run's emulated CAN buses (udp_multicast; sign-check: .3)
@@ -204,6 +207,16 @@ def node_parameters(opts, graph, trajectory, bag_path: Path | None, run_dir: Pat
         for node, values in params.items():
             if "reader_depth" in specs[node]:
                 values["reader_depth"] = REALTIME_READER_DEPTH
+        # The trajectory publishes its reference several samples ahead, not one: its process is
+        # below the chain's priority, on the CPU of the vehicle's side (the emulator, in a bridge
+        # run), and with one sample of slack its reference came after the state estimate whenever
+        # that CPU was busy, so the chain waited for it. The friction estimate it governs by is the
+        # one that has arrived by then, and the DIA's reader keeps the references ahead on top.
+        if "trajectory_node" in params:
+            params["trajectory_node"].update(lookahead_samples=REALTIME_LOOKAHEAD_SAMPLES,
+                                             friction_delay_samples=REALTIME_LOOKAHEAD_SAMPLES + 1)
+            if "dia_node" in params:
+                params["dia_node"]["reader_depth"] = REALTIME_READER_DEPTH + REALTIME_LOOKAHEAD_SAMPLES
         # A sample that reached the DIA a period late is skipped (never two in a row), so that
         # the next one is answered in time instead of every later one being late too
         # (agv_common.deadline; a params file may set 0 to compute every sample).

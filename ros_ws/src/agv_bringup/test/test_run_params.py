@@ -112,6 +112,27 @@ def test_realtime_runs_shed_late_samples_but_never_the_lead_in_and_lockstep_none
     assert run.params["dia_node"]["shed_after_samples"] == 20
 
 
+def test_a_realtime_run_has_the_trajectory_publish_ahead_and_the_dia_keep_what_it_sent(tmp_path):
+    """Realtime: the trajectory publishes REALTIME_LOOKAHEAD_SAMPLES ahead and governs by the
+    friction estimate one sample older than that (it has arrived by then), the DIA's readers keep
+    those references on top of the realtime depth, every other loop node the realtime depth;
+    lockstep keeps the packages' values (one sample ahead, the friction of two before)."""
+    from agv_bringup.run_params import REALTIME_LOOKAHEAD_SAMPLES, REALTIME_READER_DEPTH
+    for plant in ("sim", "bridge"):
+        run = GraphRun(RunOptions(manoeuvre="lane_change", mode="realtime", plant=plant, record=False,
+                                  run_dir=str(tmp_path)), ROOT)
+        traj = run.params["trajectory_node"]
+        assert REALTIME_LOOKAHEAD_SAMPLES > 1
+        assert traj["lookahead_samples"] == REALTIME_LOOKAHEAD_SAMPLES
+        assert traj["friction_delay_samples"] == traj["lookahead_samples"] + 1
+        assert run.params["dia_node"]["reader_depth"] == REALTIME_READER_DEPTH + REALTIME_LOOKAHEAD_SAMPLES
+        assert run.params["estimator_node"]["reader_depth"] == REALTIME_READER_DEPTH
+    run = GraphRun(RunOptions(manoeuvre="lane_change", record=False, run_dir=str(tmp_path)), ROOT)
+    traj = run.params["trajectory_node"]
+    assert (traj["lookahead_samples"], traj["friction_delay_samples"], run.params["dia_node"]["reader_depth"]) == \
+        (1, 2, 0)
+
+
 def test_only_a_realtime_emulated_vehicle_moves_on_without_sync(tmp_path):
     """Realtime: the emulated vehicle does not wait for a bridge that stopped sending SYNC (it
     rolls on, and its drives brake it); lockstep: it steps on SYNC only."""

@@ -245,17 +245,21 @@ class DiaNode(QuickLoggingNode):
     def on_timer(self) -> None:
         """References whose estimate did not come in time, while newer references keep coming (the
         reference stream is alive, so the estimate is what is missing): answered with the safe
-        hold. The newest reference waits for its estimate or for the next reference: at the end of
-        a run the trajectory has published one sample ahead of the last estimate, and that sample
-        is no fault."""
+        hold. A reference counts as timed out once ``input_timeout`` passed since it came and a
+        newer one came more than half that after it: at the end of a run the trajectory has
+        published its lookahead (one sample, three in realtime) beyond the last estimate, within a
+        few samples of each other, and those are no fault; a stream that goes on brings newer
+        ones all the time."""
         now = time.monotonic()
+        timeout = self.p["input_timeout"]
         answered = self.sync.last_matched_ns if self.sync.last_matched_ns is not None else -1
         stamps = sorted(self.waiting)
+        newest_arrival = max(self.waiting.values(), default=0.0)
         for stamp in stamps:
             arrived = self.waiting[stamp]
             if stamp <= answered:
                 del self.waiting[stamp]
-            elif stamp != stamps[-1] and now - arrived > self.p["input_timeout"]:
+            elif now - arrived > timeout and newest_arrival - arrived > 0.5 * timeout:
                 del self.waiting[stamp]
                 self.stale += 1
                 # A late estimate for this stamp must not produce a second answer.

@@ -91,6 +91,11 @@ def test_nan_reference_gives_safe_hold_and_diagnostic(graph):
 
 
 def test_missing_estimate_gives_safe_hold_within_the_timeout(graph):
+    """The estimator falls silent while the trajectory goes on (a reference every 10 ms for 0.4 s):
+    the first reference without its estimate is answered with the safe hold within the 0.25 s
+    input timeout (and 0.1 s of spin: the DIA's timer looks every 10 ms), the later ones in turn. The references of the stream's
+    last 0.125 s, when nothing newer comes any more (the end of a run: the trajectory published
+    its lookahead beyond the last estimate), are no fault and get no hold."""
     node, pubs, got, ex = graph
     for k in range(3):
         send(ex, pubs, got, k, 5.0 * k * 0.0025)
@@ -102,19 +107,28 @@ def test_missing_estimate_gives_safe_hold_within_the_timeout(graph):
         return ref
 
     t0 = time.monotonic()
-    pubs[0].publish(reference(3))              # its estimate never comes ...
-    pubs[0].publish(reference(4))              # ... while the references keep coming
-    while time.monotonic() - t0 < 1.0 and len(got["wheel"]) < 4:
-        ex.spin_once(timeout_sec=0.005)
-    assert len(got["wheel"]) == 4 and time.monotonic() - t0 < 0.25 + 0.1
-    hold = got["wheel"][-1]
-    assert hold.header.stamp == reference(3).header.stamp and not hold.slip_compensation
-    assert np.all(np.isfinite(hold.omega)) and node.stale == 1
-    # The newest reference alone (the end of a run: the trajectory is one sample ahead) is no fault.
+    sent, first_hold_after = {}, None
+    k = 3
+    while time.monotonic() - t0 < 0.4:           # no estimate comes any more ...
+        pubs[0].publish(reference(k))           # ... while the references keep coming
+        sent[k] = time.monotonic()
+        k += 1
+        end = time.monotonic() + 0.01
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.001)
+        if first_hold_after is None and node.stale:       # the DIA answered one with the hold
+            first_hold_after = time.monotonic() - t0
     t1 = time.monotonic()
-    while time.monotonic() - t1 < 0.5:
+    while time.monotonic() - t1 < 0.6:
         ex.spin_once(timeout_sec=0.005)
-    assert len(got["wheel"]) == 4 and node.stale == 1
+    assert first_hold_after is not None and 0.25 <= first_hold_after < 0.25 + 0.1, first_hold_after
+    holds = got["wheel"][3:]
+    assert holds[0].header.stamp == reference(3).header.stamp and not holds[0].slip_compensation
+    assert all(np.all(np.isfinite(h.omega)) for h in holds) and node.stale == len(holds)
+    held = {h.header.stamp.nanosec // 2_500_000 + h.header.stamp.sec * 400 for h in holds}
+    last = max(sent.values())
+    assert held == {k for k, at in sent.items() if last - at > 0.125}, (sorted(held), len(sent))
+
 
 def test_a_bad_second_reference_does_not_replace_the_valid_one(graph):
     """A hostile or broken second sender on /agv/reference: its absurd message with the stamp of a
@@ -313,13 +327,16 @@ def test_a_deviation_beyond_the_limit_latches_the_stop_until_a_reset_at_rest():
         assert "position 0.300 m" in values["latched"] and float(values["latched_at"]) == pytest.approx(0.0125)
         wheel, status = sample(6, 0.0)                       # on the reference again: still stopped
         assert wheel.stop and status.stop_latched and h.node.holds == 0
-        # A reference whose estimate never comes (while the next one does): answered with the stop,
-        # not with a safe hold that the servos would send as MODE_RUN.
+        # A reference whose estimate never comes (while the next one does, 0.15 s later: the
+        # stream goes on): answered with the stop, not with a safe hold that the servos would send
+        # as MODE_RUN.
         for k in (7, 8):
             ref = ReferenceState()
             ref.header.stamp = ns_to_stamp(k * 2_500_000)
             ref.pose, ref.velocity = [5.0 * k * 0.0025, 0.0, 0.0], [5.0, 0.0, 0.0]
             pubs[0].publish(ref)
+            if k == 7:
+                testing.spin_until(ex, lambda: False, 0.15)
         assert testing.spin_until(ex, lambda: any(w.header.stamp.nanosec == 7 * 2_500_000 for w in got["wheel"]), 3.0)
         stale = [w for w in got["wheel"] if w.header.stamp.nanosec == 7 * 2_500_000][-1]
         assert stale.stop and h.node.holds == 0 and h.node.stale == 1
