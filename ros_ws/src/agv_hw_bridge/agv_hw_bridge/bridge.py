@@ -34,6 +34,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 import canopen
@@ -60,6 +61,19 @@ EMCY_MEANING = {0x8130: "it lost the bridge's heartbeat and stopped by itself", 
 REENABLE_S = 0.025                # QUICK STOP ACTIVE to OPERATION ENABLED takes a drive at most this
 MODE_RUN, MODE_HOLD = 0, 1        # agv_msgs/ActuatorCommand modes
 NOTIFIER_CYCLE_S = 0.1            # a bus's receive thread looks up this often: it stops within it
+
+
+def where_thread_is(ident: int | None, frames: int = 4) -> str:
+    """The innermost ``frames`` Python frames of thread ``ident`` as "file:line in function",
+    innermost first, each called from the next (what a stalled cycle is doing when its stall is
+    found)."""
+    import sys
+    frame = sys._current_frames().get(ident) if ident is not None else None
+    if frame is None:
+        return "not known (no such thread)"
+    import traceback
+    stack = traceback.extract_stack(frame)[-frames:]
+    return " <- ".join(f"{Path(f.filename).name}:{f.lineno} in {f.name}" for f in reversed(stack))
 
 
 class BringUpError(RuntimeError):
@@ -219,6 +233,7 @@ class HardwareBridge:
         # the drives too, not only a dead process.
         self.master_stall_s: float | None = None
         self.last_sync_wall: float | None = None
+        self.cycle_thread: int | None = None       # the thread that sends the SYNC (where a stall is)
         self.master_heartbeats = 0
         self.master_heartbeats_withheld = 0
         self._master_stop = threading.Event()
@@ -256,7 +271,8 @@ class HardwareBridge:
                 if stalled:
                     if not withholding:
                         log.error("the cycle sent no SYNC for %.3f s: the bridge's heartbeat is withheld and "
-                                  "the drives stop by themselves", now - self.last_sync_wall)
+                                  "the drives stop by themselves; the cycle is at: %s", now - self.last_sync_wall,
+                                  where_thread_is(self.cycle_thread))
                     withholding = True
                     self.master_heartbeats_withheld += 1
                     continue
@@ -580,6 +596,7 @@ class HardwareBridge:
             self.magnet = self.magnet_position = None
         now = time.monotonic()
         self.last_sync_wall = now
+        self.cycle_thread = threading.get_ident()
         self.latency.sent(self.k * self.dt_ns, now)
         if self.timeline is not None:
             self.timeline.sent(self.k, now)

@@ -621,11 +621,12 @@ def test_in_lockstep_a_vehicle_without_sync_waits_where_it_is():
         r.close()
 
 
-def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(strict_rig):
+def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(strict_rig, caplog):
     """Lockstep waits for the chain (here 0.3 s between two samples): the bridge's heartbeat goes on
     and no drive stops. With the realtime stall limit set (the node sets it in realtime), a cycle that
     sends no SYNC for longer withholds the heartbeat, and the drives stop by themselves although the
-    process is alive."""
+    process is alive; the error names where the cycle's thread is (here: this test, waiting)."""
+    caplog.set_level("ERROR", logger="agv_hw_bridge")
     rig = strict_rig
     rig.step(drive=np.full(4, 1.0))
     time.sleep(0.3)
@@ -640,6 +641,11 @@ def test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not(
     assert all(d.master_lost for d in rig.emulator.drives)
     assert 0.1 < time.monotonic() - t0 < 0.35                    # 20 ms stall + 100 ms consumer time
     assert rig.bridge.master_heartbeats_withheld > 0
+    said = [r.getMessage() for r in caplog.records if "the cycle sent no SYNC" in r.getMessage()]
+    assert len(said) == 1, said
+    where = said[0].split("the cycle is at: ")[1]
+    assert where.startswith("test_bridge_on_the_bus.py:") and \
+        "in test_a_hung_cycle_stops_the_drives_in_realtime_but_a_lockstep_wait_does_not" in where, where
 
 
 def test_a_lost_heartbeat_latches_after_three_periods(rig):
