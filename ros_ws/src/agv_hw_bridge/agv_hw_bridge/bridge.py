@@ -31,8 +31,10 @@ from __future__ import annotations
 
 import logging
 import math
+import sys
 import threading
 import time
+import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -67,11 +69,9 @@ def where_thread_is(ident: int | None, frames: int = 4) -> str:
     """The innermost ``frames`` Python frames of thread ``ident`` as "file:line in function",
     innermost first, each called from the next (what a stalled cycle is doing when its stall is
     found)."""
-    import sys
     frame = sys._current_frames().get(ident) if ident is not None else None
     if frame is None:
         return "not known (no such thread)"
-    import traceback
     stack = traceback.extract_stack(frame)[-frames:]
     return " <- ".join(f"{Path(f.filename).name}:{f.lineno} in {f.name}" for f in reversed(stack))
 
