@@ -24,7 +24,8 @@ REALTIME_LOOKAHEAD_SAMPLES = 3   # samples the trajectory publishes its referenc
 # late or skipped, 3 gave 0.70-0.73 ms and 0.81 / 0.63 % (0 commands late: skipped slots only)
 EMULATOR_FREE_RUN_AFTER_S = 0.02   # realtime: the emulated vehicle moves on by itself after 8 samples without SYNC
 REALTIME_SHED_LATE_SAMPLES = 1.0   # the DIA skips a realtime sample that came this many periods late
-MULTICAST_GROUP = "239.74.163.2"   # a run's emulated CAN buses (udp_multicast; sign-check: .3)
+MULTICAST_GROUP = "239.74.163.2"   # a run's emulated CAN buses (udp_multicast)
+SIGN_CHECK_MULTICAST_GROUP = "239.74.163.3"   # a sign check's, apart from any run's
 TIMING_LOG = "realtime_timing.npz"   # the simulator's or bridge's per-sample timing of a realtime run, in the run folder
 
 

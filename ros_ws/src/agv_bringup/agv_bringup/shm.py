@@ -50,7 +50,7 @@ def mapped_shm_files(shm: str = SHM, pids=None) -> set:
     """The names of the files in ``shm`` some live process (of ``pids``; None: any) has mapped."""
     held = set()
     prefix = shm.rstrip("/") + "/"
-    for pid in (filter(str.isdigit, os.listdir("/proc")) if pids is None else map(str, pids)):
+    for pid in (_live_pids() if pids is None else pids):
         try:
             with open(f"/proc/{pid}/maps") as f:
                 for line in f:
@@ -116,7 +116,13 @@ class PortFileSweep:
         return removed
 
     def _held_here(self) -> bool:
-        return bool((dds_files(self.shm) - self.before) & mapped_shm_files(self.shm, [os.getpid()]))
+        return bool(self._mapped_here())
+
+    def _mapped_here(self, new: set | None = None) -> set:
+        """Of the files that came since (``new``, when the caller has listed them), those this
+        process maps."""
+        new = dds_files(self.shm) - self.before if new is None else new
+        return new & mapped_shm_files(self.shm, [os.getpid()])
 
     def held_only_here(self) -> list:
         """The files that came since and that this process maps and no other does (with a data
@@ -125,9 +131,8 @@ class PortFileSweep:
         interpreter exit Fast DDS does not remove them, so the session removes them then
         (``remove_at_exit``)."""
         new = dds_files(self.shm) - self.before
-        here = mapped_shm_files(self.shm, [os.getpid()]) & new
         others = mapped_shm_files(self.shm, [p for p in _live_pids() if p != os.getpid()])
-        own = here - others
+        own = self._mapped_here(new) - others
         return sorted(own | {name + LOCK_SUFFIX for name in own if name + LOCK_SUFFIX in new})
 
     def remove_at_exit(self, names) -> None:
@@ -148,4 +153,5 @@ class PortFileSweep:
 
 
 def _live_pids() -> list:
+    """The process ids /proc lists now."""
     return [int(p) for p in os.listdir("/proc") if p.isdigit()]

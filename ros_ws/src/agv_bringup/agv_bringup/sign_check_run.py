@@ -21,7 +21,7 @@ from agv_common.paths import node_executable
 
 from .interrupts import held_by_the_run
 from .processes import NodeProcesses, run_environment
-from .run_params import RunError, can_config_of
+from .run_params import SIGN_CHECK_MULTICAST_GROUP, RunError, can_config_of
 from .scheduling import CHAIN_PRIORITY
 from .spec import BRIDGE_PLANT, NodeSpec, ProcessGroup
 
@@ -77,7 +77,8 @@ class SignCheckRun:
         _, cfg = can_config_of(BRIDGE, {"bridge_params_file": o.bridge_params})
         # On udp_multicast with the emulator, a bus pair of the run's own (one multicast port per bus
         # the configuration names): runs beside do not cross-talk.
-        channels = run_bus_channels(o.can_interface, o.can_channels, o.emulator, "239.74.163.3", tuple(cfg.buses))
+        channels = run_bus_channels(o.can_interface, o.can_channels, o.emulator, SIGN_CHECK_MULTICAST_GROUP,
+                                    tuple(cfg.buses))
         bus = dict(can_interface=o.can_interface, can_channels=channels)
         params = {BRIDGE: dict(bus, bridge_params_file=o.bridge_params, time_mode=self.mode, autostart=True),
                   CHECK: dict(joints=list(o.joints) or [""], torque_share=float(o.torque_share), ground=o.ground,
