@@ -1,6 +1,7 @@
 """QuickLogger: the stack's nodes say their lines through rcutils with the caller taken from the
 calling frame (rclpy's own lookup cost 330-440 us a line here), the same name, severity, function,
-file and line as rclpy's logger would give; rclpy's filters still key by the real call site."""
+file and line as rclpy's logger would give; rclpy's filters (kept by QuickLogger itself) key by the
+real call site."""
 
 import inspect
 
@@ -73,6 +74,62 @@ def test_rclpys_filters_key_by_the_real_call_site(said):
         log.warn("skip the first here", skip_first=True)  # other filters at another place: no clash
     assert [m for _, _, m, *_ in lines] == ["once here"] + ["skip the first here"] * 4
     assert {f for _, _, _, f, *_ in lines} == {"test_rclpys_filters_key_by_the_real_call_site"}
+
+
+def test_a_throttled_line_is_said_once_a_period_per_call_site_without_rclpys_lookup(said, monkeypatch):
+    """A throttled line in a per-sample path (a safe hold, a gated magnet fix): the first call is
+    said, then one per period on the steady clock, each call site on its own; rclpy's caller
+    lookup (0.3-0.4 ms a call) is never run, also not for the calls the throttle drops."""
+    from rclpy.impl import rcutils_logger
+
+    from agv_common import quick_log
+    node, lines = said
+    log = node.get_logger()
+
+    def no_lookup(*_):
+        raise AssertionError("rclpy's caller lookup ran")
+    monkeypatch.setattr(rcutils_logger, "_find_caller", no_lookup)
+    clock = [10**12]
+    monkeypatch.setattr(quick_log, "now_ns", lambda: clock[0])
+    said_at = []
+    for sample in range(1200):                        # 3 s of samples at 400 Hz
+        clock[0] = 10**12 + sample * 2_500_000
+        if log.error(f"safe hold at sample {sample}", throttle_duration_sec=1.0):
+            said_at.append(sample)
+        log.warn("gated", throttle_duration_sec=0.5)   # another call site: a throttle of its own
+    assert said_at == [0, 400, 800]
+    assert [m for _, _, m, *_ in lines if m.startswith("safe hold")] == [
+        "safe hold at sample 0", "safe hold at sample 400", "safe hold at sample 800"]
+    assert sum(m == "gated" for _, _, m, *_ in lines) == 6
+    function = "test_a_throttled_line_is_said_once_a_period_per_call_site_without_rclpys_lookup"
+    assert {(f, path) for _, _, _, f, path, _ in lines} == {(function, __file__)}
+
+
+def test_filters_combine_as_rclpys_do(said, monkeypatch):
+    """Throttle then skip_first, as rclpy orders them: the first call opens the throttle's period
+    and is skipped; once cannot be combined (TypeError, as in rclpy); a filter below the logger's
+    level is not evaluated."""
+    from rclpy.logging import LoggingSeverity
+
+    from agv_common import quick_log
+    node, lines = said
+    log = node.get_logger()
+    clock = [0]
+    monkeypatch.setattr(quick_log, "now_ns", lambda: clock[0])
+    said_at = []
+    for t in range(6):                                # 0.4 s apart, a 1 s throttle
+        clock[0] = t * 400_000_000
+        if log.info("both", throttle_duration_sec=1.0, skip_first=True):
+            said_at.append(t)
+    assert said_at == [3]                             # t = 0 opened the period and was skipped
+    with pytest.raises(TypeError):
+        log.info("bad", once=True, skip_first=True)
+    log.set_level(LoggingSeverity.WARN)
+    assert log.info("below the level", once=True) is False
+    log.set_level(LoggingSeverity.INFO)
+    for _ in range(3):
+        log.info("now once", once=True)
+    assert [m for _, _, m, *_ in lines] == ["both", "now once"]
 
 
 def test_a_child_logger_is_quick_too(said):
