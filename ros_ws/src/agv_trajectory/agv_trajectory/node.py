@@ -61,6 +61,20 @@ PARAMS = (
 )
 
 
+def check_friction_delay(p: dict) -> None:
+    """Raise ValueError when the governor would take a friction estimate that may not have come
+    yet: the reference of t + lookahead_samples, published on the tick of t, is governed by the
+    estimate stamped friction_delay_samples before it, and only the estimates stamped before t are
+    sure to have come by that tick (in lockstep: a run that depends on the order of two messages
+    is not deterministic; in realtime: the governor takes an older one, or none, at random)."""
+    if p["governor"] and p["friction_delay_samples"] <= p["lookahead_samples"]:
+        raise ValueError(
+            f"friction_delay_samples {p['friction_delay_samples']} must exceed lookahead_samples "
+            f"{p['lookahead_samples']} (the governor of the reference published ahead would take a friction "
+            f"estimate that may not have come yet): set friction_delay_samples to "
+            f"{p['lookahead_samples'] + 1} or more, or governor to false")
+
+
 def build_trajectory(p: dict, dt: float, manoeuvre: str | None = None, csv_path: str | None = None,
                      warnings: list | None = None):
     """The Trajectory selected by parameters ``p`` at sample time ``dt`` [s] (the vehicle parameters'
@@ -88,6 +102,7 @@ class TrajectoryNode(QuickLoggingNode):
     def __init__(self, **kwargs):
         super().__init__("trajectory_node", **kwargs)
         self.p = declare_params(self, PARAMS)
+        check_friction_delay(self.p)
         self.diag = Diagnostics(self, "agv_trajectory")
         vehicle = load_vehicle_params(self.p["vehicle_params_file"] or None)
         self.sample_time = vehicle.control.sample_time       # the rate of the whole loop: one parameter

@@ -36,7 +36,8 @@ def ros():
 def test_publishes_one_reference_per_clock_tick_then_holds(ros, lookahead):
     """Each tick of t publishes up to t + lookahead samples; every stamp exactly once, in order."""
     node = TrajectoryNode(context=ros, parameter_overrides=[
-        Parameter("manoeuvre", value="spin"), Parameter("lookahead_samples", value=lookahead)])
+        Parameter("manoeuvre", value="spin"), Parameter("lookahead_samples", value=lookahead),
+        Parameter("friction_delay_samples", value=max(2, lookahead + 1))])
     probe = rclpy.create_node("probe", context=ros)
     got = []
     probe.create_subscription(ReferenceState, topics.REFERENCE, got.append, qos.CONTROL)
@@ -106,6 +107,22 @@ def test_unknown_manoeuvre_fails_start(ros):
     from agv_trajectory.manoeuvres import UnknownManoeuvreError
     with pytest.raises(UnknownManoeuvreError, match="known manoeuvres"):
         TrajectoryNode(context=ros, parameter_overrides=[Parameter("manoeuvre", value="nope")])
+
+
+@pytest.mark.parametrize("lookahead, delay, governor, refused", [
+    (1, 2, True, False), (3, 4, True, False), (3, 3, True, True), (3, 2, True, True), (3, 2, False, False)])
+def test_a_friction_delay_within_the_lookahead_fails_start(ros, lookahead, delay, governor, refused):
+    """The governor of the reference published lookahead_samples ahead must take an estimate that
+    has come by the tick (lockstep: deterministic): a friction delay at or within the lookahead is
+    refused at start, naming both and what to set; without the governor the pair does not matter."""
+    overrides = [Parameter("manoeuvre", value="spin"), Parameter("lookahead_samples", value=lookahead),
+                 Parameter("friction_delay_samples", value=delay), Parameter("governor", value=governor)]
+    if refused:
+        with pytest.raises(ValueError, match=rf"friction_delay_samples {delay} must exceed lookahead_samples "
+                                             rf"{lookahead}.*set friction_delay_samples to {lookahead + 1} or more"):
+            TrajectoryNode(context=ros, parameter_overrides=overrides)
+    else:
+        TrajectoryNode(context=ros, parameter_overrides=overrides).destroy_node()
 
 
 def test_start_service_switches_manoeuvre_at_the_next_tick(ros):
