@@ -7,7 +7,10 @@
    and raw subscriptions; round-trip time and the pinger's CPU per round trip (one delivery and
    one publication).
 3. A log line of a node: rclpy's logger against agv_common.quick_log (the console output goes to
-   /dev/null meanwhile; /rosout is published in both).
+   /dev/null meanwhile; /rosout is published in both), and a throttled one that the throttle
+   drops (rclpy's filter against QuickLogger's own).
+4. A node's status (a DiagnosticArray of 25 values): rclpy's message objects and their
+   serialization against agv_common.cdr_diagnostics.
 Run: scripts/agv bench wire
 """
 
@@ -136,12 +139,37 @@ def log_lines(n: int = 2000) -> None:
         try:
             rclpy_us = per_call_us(lambda: plain.warn(text), n)
             quick_us = per_call_us(lambda: quick.warn(text), n)
+            plain.warn(text, throttle_duration_sec=3600.0)          # the first one of each is said
+            quick.warn(text, throttle_duration_sec=3600.0)
+            rclpy_dropped_us = per_call_us(lambda: plain.warn(text, throttle_duration_sec=3600.0), n)
+            quick_dropped_us = per_call_us(lambda: quick.warn(text, throttle_duration_sec=3600.0), n)
         finally:
             os.dup2(saved, 2)
             os.close(saved)
     node.destroy_node()
     rclpy.try_shutdown(context=ctx)
     print(f"a log line (WARN): rclpy's logger {rclpy_us:.0f} us, agv_common.quick_log {quick_us:.1f} us")
+    print(f"a throttled log line the throttle drops: rclpy's logger {rclpy_dropped_us:.0f} us, "
+          f"agv_common.quick_log {quick_dropped_us:.1f} us")
+
+
+def diagnostics(values: int = 25) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from rclpy.serialization import serialize_message
+
+    from agv_common.cdr_diagnostics import encode_diagnostic_array
+    status = {f"value_{i}": f"{1.2345 * i:.4f}" for i in range(values)}
+
+    def typed():
+        s = DiagnosticStatus(level=DiagnosticStatus.OK, name="agv_dia", message="tracking", hardware_id="ats_agv")
+        s.values = [KeyValue(key=str(k), value=str(v)) for k, v in status.items()]
+        msg = DiagnosticArray()
+        msg.status = [s]
+        return serialize_message(msg)
+    statuses = [(DiagnosticStatus.OK, "agv_dia", "tracking", "ats_agv", status)]
+    typed_us, direct_us = per_call_us(typed), per_call_us(lambda: encode_diagnostic_array(0, statuses))
+    print(f"a node's status ({values} values): rclpy's message objects serialized {typed_us:.1f} us, "
+          f"agv_common.cdr_diagnostics {direct_us:.1f} us")
 
 
 def wire_to_typed(codec, msg):
@@ -154,3 +182,4 @@ if __name__ == "__main__":
     ping_pong("typed")
     ping_pong("raw")
     log_lines()
+    diagnostics()

@@ -16,12 +16,13 @@ from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException
 from rclpy.signals import SignalHandlerOptions
 
 from . import hops, qos, topics
+from .cdr_diagnostics import encode_diagnostic_array
 from .stamps import StampWindow
 from .supervision import StopFlag, dump_stacks_on_request, follow_supervisor
 
@@ -159,6 +160,9 @@ def diagnostics_phase_s(name: str, period_s: float) -> float:
     return (zlib.crc32(name.encode()) % 1000) / 1000.0 * period_s
 
 
+LINKS_EVERY_NS = 1_000_000_000       # the heartbeat counts the links at least this often [ns]
+
+
 class Diagnostics:
     """Publishes a DiagnosticArray for one node once a period ``period_s``, in a phase of the
     monotonic clock's period of its own (``diagnostics_phase_s``; and on demand), and a heartbeat
@@ -175,6 +179,7 @@ class Diagnostics:
         self._phase_ns = int(round(diagnostics_phase_s(name, period_s) * 1e9)) % self._period_ns
         self._next_ns = None                    # when the next rate-limited status is due (None: at once)
         self._last_any_ns = None
+        self._links_at_ns = None                # when the links were last counted (monotonic)
         self.level = DiagnosticStatus.OK
         self.message = "ok"
         self._unsent = False                    # a status was set since the last publication
@@ -229,12 +234,20 @@ class Diagnostics:
 
     def _beat(self) -> None:
         """The heartbeat: publish unless something was published within the last period (it does
-        not move the node's own 1 Hz schedule, so values built when ``due()`` stay fresh)."""
-        self.values["links"] = self.links()
-        meter = getattr(self._node, "_agv_hop_meter", None)       # agv_common.hops, when measured
-        if meter is not None:
-            self.values["hops"] = meter.summary()
-        if self._last_any_ns is None or not 0 <= time.monotonic_ns() - self._last_any_ns < self._heartbeat_ns:
+        not move the node's own 1 Hz schedule, so values built when ``due()`` stay fresh). The
+        links (the endpoints' matched counts: 50-90 us of rmw calls in a realtime run's chain
+        process) are counted by the heartbeats that send, off the samples' path, and at least once
+        a second (a node whose statuses come faster than its heartbeats); every heartbeat used to
+        count them."""
+        now = time.monotonic_ns()
+        sending = self._last_any_ns is None or not 0 <= now - self._last_any_ns < self._heartbeat_ns
+        if sending or self._links_at_ns is None or now - self._links_at_ns >= LINKS_EVERY_NS:
+            self._links_at_ns = now
+            self.values["links"] = self.links()
+            meter = getattr(self._node, "_agv_hop_meter", None)       # agv_common.hops, when measured
+            if meter is not None:
+                self.values["hops"] = meter.summary()
+        if sending:
             self._send()
 
     def links(self) -> str:
@@ -261,26 +274,20 @@ class Diagnostics:
         its own: a node with several sends them one a sample, each a fraction of its own status's
         cost, rather than all in one (measured: 95 us for the bridge's status, 264 us with its eight
         drives'). ROS diagnostics keeps the newest status of each name, whichever array brought it."""
-        msg = DiagnosticArray()
-        msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = [DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id,
-                                       values=[KeyValue(key=str(k), value=str(v)) for k, v in values.items()])]
-        self._pub.publish(msg)
+        self._pub.publish(encode_diagnostic_array(self._node.get_clock().now().nanoseconds,
+                                                  [(level, name, message, hardware_id, values)]))
 
     def _send(self) -> None:
+        """The node's status as CDR bytes (agv_common.cdr_diagnostics: 24 us against 64 us through
+        rclpy's message objects for 25 values, ``scripts/agv bench wire``)."""
         self._last_any_ns = time.monotonic_ns()
         self._unsent = False
-        status = DiagnosticStatus(level=self.level, name=self._name, message=self.message,
-                                  hardware_id="ats_agv")
         values = dict(self.values)
         if self._progress_ns is not None:
             values["progress_s"] = f"{self._progress_ns * 1e-9:.4f}"
             values["progress_age_s"] = f"{(self._last_any_ns - self._progress_wall_ns) * 1e-9:.3f}"
-        status.values = [KeyValue(key=str(k), value=str(v)) for k, v in values.items()]
-        msg = DiagnosticArray()
-        msg.header.stamp = self._node.get_clock().now().to_msg()
-        msg.status = [status]
-        self._pub.publish(msg)
+        self._pub.publish(encode_diagnostic_array(self._node.get_clock().now().nanoseconds,
+                                                  [(self.level, self._name, self.message, "ats_agv", values)]))
 
 
 class InputGuard:

@@ -181,8 +181,11 @@ def test_a_process_blocked_holding_the_interpreter_lock_is_ended_by_the_kernel_a
 
 @pytest.fixture
 def diag_probe():
-    """(Diagnostics of a node of its own, the statuses it sent): its publisher replaced by a list."""
+    """(Diagnostics of a node of its own, the statuses it sent): its publisher replaced by a list
+    (each publication's CDR bytes read back as rclpy's DiagnosticArray)."""
     import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
 
     from agv_common.node import Diagnostics
     ctx = rclpy.Context()
@@ -191,7 +194,7 @@ def diag_probe():
         node = rclpy.create_node("diag_probe", context=ctx)
         sent = []
         diag = Diagnostics(node, "probe", heartbeat_s=None)
-        diag._pub.publish = lambda msg: sent.append(msg.status[0])
+        diag._pub.publish = lambda data: sent.append(deserialize_message(data, DiagnosticArray).status[0])
         yield diag, sent
         node.destroy_node()
     finally:
@@ -229,6 +232,31 @@ def test_each_status_says_how_long_ago_the_progress_last_advanced(diag_probe):
     diag.progress_ns = 5_000_000
     diag.publish(force=True)
     assert values()["progress_s"] == "0.0050" and float(values()["progress_age_s"]) < 0.2
+
+
+def test_the_heartbeat_counts_the_links_when_it_sends_and_once_a_second_otherwise(diag_probe, monkeypatch):
+    """The links (rmw calls, 50-90 us) are counted by a heartbeat that sends; one that does not
+    (a status went out within its period) counts them only when the last count is a second old,
+    so the runner's wait for the graph still sees them from a node whose statuses come often."""
+    import agv_common.node as node_module
+    diag, sent = diag_probe
+    clock = {"ns": 10_000_000_000}
+    monkeypatch.setattr(node_module.time, "monotonic_ns", lambda: clock["ns"])
+    counted = []
+    diag.links = lambda: counted.append(clock["ns"]) or "/agv/x>1"
+    diag._heartbeat_ns = 250_000_000
+    diag._beat()                                     # nothing sent yet: it sends, and counts
+    assert len(sent) == 1 and counted == [10_000_000_000]
+    assert {kv.key: kv.value for kv in sent[-1].values}["links"] == "/agv/x>1"
+    for _ in range(12):                              # a status every 0.1 s: no heartbeat sends
+        clock["ns"] += 100_000_000
+        diag.publish(force=True)
+        diag._beat()
+    assert len(sent) == 13                           # the 12 forced statuses only
+    assert counted == [10_000_000_000, 11_000_000_000]
+    clock["ns"] += 300_000_000                       # quiet for longer than the period: it sends
+    diag._beat()
+    assert len(sent) == 14 and counted[-1] == clock["ns"]
 
 
 def test_the_rate_limited_statuses_come_once_a_period_on_the_nodes_own_phase(diag_probe, monkeypatch):
