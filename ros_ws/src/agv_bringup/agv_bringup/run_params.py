@@ -19,9 +19,13 @@ from agv_common.paths import find_installed
 
 
 REALTIME_READER_DEPTH = 4     # samples a loop subscription keeps in a realtime run
-REALTIME_LOOKAHEAD_SAMPLES = 3   # samples the trajectory publishes its reference ahead in a realtime run:
+REALTIME_LOOKAHEAD_SAMPLES = 6   # samples the trajectory publishes its reference ahead in a realtime run:
 # 2+2 alternating realtime bridge J-turns, 2026-12-25: 1 gave the chain p90 1.07-1.30 ms and 5.28 / 6.28 %
-# late or skipped, 3 gave 0.70-0.73 ms and 0.81 / 0.63 % (0 commands late: skipped slots only)
+# late or skipped, 3 gave 0.70-0.73 ms and 0.81 / 0.63 % (0 commands late: skipped slots only). 4+4
+# alternating the next session, a slower host: with 3, 22-40 % of the DIA's pairs were completed by a
+# reference that came after its estimate (the chain waited for the trajectory) and 9.24-32.65 % of the
+# samples were late or skipped, SYNC to command p99 4.45-4.62 ms; with 6, only the lead-in's 8 samples
+# waited, 1.50-10.31 %, no command late, p99 2.49-2.72 ms
 EMULATOR_FREE_RUN_AFTER_S = 0.02   # realtime: the emulated vehicle moves on by itself after 8 samples without SYNC
 REALTIME_SHED_LATE_SAMPLES = 1.0   # the DIA skips a realtime sample that came this many periods late
 MULTICAST_GROUP = "239.74.163.2"   # a run's emulated CAN buses (udp_multicast)

@@ -1,7 +1,7 @@
 """OS scheduling of the graph's processes (Linux): SCHED_FIFO priorities and CPU pinning.
 
 The nodes on the sample's critical path (sensors -> estimate -> wheel references -> torques ->
-next sample) run above the trajectory, which publishes a sample ahead (lookahead_samples; three in
+next sample) run above the trajectory, which publishes a sample ahead (lookahead_samples; six in
 realtime, run_params) and so has that much slack: it never delays the critical path. The recorder runs below both (it
 takes what the chain leaves; the publishers keep a second of samples for it, qos.PUBLISH). The
 critical-path nodes are also pinned to the CPUs in turn along the path (plant 0, estimator 1, DIA

@@ -247,7 +247,7 @@ class DiaNode(QuickLoggingNode):
         reference stream is alive, so the estimate is what is missing): answered with the safe
         hold. A reference counts as timed out once ``input_timeout`` passed since it came and a
         newer one came more than half that after it: at the end of a run the trajectory has
-        published its lookahead (one sample, three in realtime) beyond the last estimate, within a
+        published its lookahead (one sample, six in realtime) beyond the last estimate, within a
         few samples of each other, and those are no fault; a stream that goes on brings newer
         ones all the time."""
         now = time.monotonic()

@@ -1,7 +1,7 @@
 """The node prepares a sample's reference kinematics when the reference arrives, which with the
 trajectory's look-ahead is before the previous sample is solved. That order must not change a
 single output: prepare() and solve() keep separate state (test: the same manoeuvre allocated in
-order and with every reference prepared 1 and 3 samples ahead, bit for bit)."""
+order and with every reference prepared 1, 3 and 6 samples ahead (6: a realtime run's), bit for bit)."""
 
 import numpy as np
 import pytest
@@ -26,7 +26,7 @@ def allocate_all(dia, traj, ahead: int) -> np.ndarray:
     return np.array(outputs)
 
 
-@pytest.mark.parametrize("ahead", [1, 3])
+@pytest.mark.parametrize("ahead", [1, 3, 6])
 def test_preparing_ahead_gives_identical_outputs(make_dia, ahead):
     traj = generate("lane_change")
     in_order = allocate_all(make_dia(), traj, ahead=0)
