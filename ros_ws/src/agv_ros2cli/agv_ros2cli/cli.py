@@ -586,11 +586,23 @@ def main(argv=None) -> int:
         raise
 
 
-def shut_down_by_signal(exc: BaseException) -> bool:
+def shut_down_by_signal(exc: BaseException, context=None) -> bool:
     """rclpy's signal handler shut the context down under a verb that was spinning (SIGTERM, as
-    `timeout` and supervisors send it): the verb ends quietly, as on Ctrl-C, not with a traceback."""
+    `timeout` and supervisors send it): the verb ends quietly, as on Ctrl-C, not with a traceback.
+    The executor says so with ExternalShutdownException; a signal that came while it set up its
+    next wait leaves rcl saying that the context is not valid (an RCLError: 1 of 2 full test runs
+    here ended that verb with its traceback), which counts too once the context (``context``,
+    default rclpy's) is shut down."""
     executors = sys.modules.get("rclpy.executors")
-    return executors is not None and isinstance(exc, executors.ExternalShutdownException)
+    if executors is not None and isinstance(exc, executors.ExternalShutdownException):
+        return True
+    rclpy = sys.modules.get("rclpy")
+    if rclpy is None or type(exc).__name__ != "RCLError" or "context is not valid" not in str(exc):
+        return False
+    try:
+        return not rclpy.ok(context=context)
+    except Exception:                  # rclpy itself unusable: not the case this is for
+        return False
 
 
 if __name__ == "__main__":

@@ -118,6 +118,44 @@ def test_a_verb_stopped_by_sigterm_ends_quietly():
             echo.wait()
 
 
+def test_a_context_shut_down_under_a_wait_counts_as_the_signals_stop():
+    """The signal can come while the executor sets up its next wait: rcl then raises RCLError
+    ("the given context is not valid") rather than rclpy's ExternalShutdownException. Once the
+    context is shut down, that is the signal's stop too; the same error on a live context, or any
+    other error, is not."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from agv_ros2cli.cli import shut_down_by_signal
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("agv_cli_shutdown_probe", context=ctx)
+    node.create_subscription(String, "/agv_cli_silent", lambda _: None, 10)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    invalid = None
+    try:
+        rclpy.shutdown(context=ctx)
+        try:
+            ex.spin_once(timeout_sec=0.01)
+        except Exception as exc:             # rcl's error on a context shut down under the executor
+            invalid = exc
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    assert type(invalid).__name__ == "RCLError" and "context is not valid" in str(invalid), repr(invalid)
+    assert shut_down_by_signal(invalid, context=ctx)
+    assert shut_down_by_signal(ExternalShutdownException())
+    live = rclpy.Context()
+    rclpy.init(context=live)
+    try:
+        assert not shut_down_by_signal(invalid, context=live)     # a live context: a real failure
+    finally:
+        rclpy.try_shutdown(context=live)
+    assert not shut_down_by_signal(RuntimeError("context is not valid"), context=ctx)
+
+
 def test_packages_interfaces_bags_and_unknown_commands(tmp_path):
     assert "agv_dia dia_node" in ros2("pkg", "executables", "agv_dia").stdout
     assert "agv_hw_bridge" in ros2("pkg", "list").stdout.split()
