@@ -10,7 +10,7 @@
    /dev/null meanwhile; /rosout is published in both), and a throttled one that the throttle
    drops (rclpy's filter against QuickLogger's own).
 4. A node's status (a DiagnosticArray of 25 values): rclpy's message objects and their
-   serialization against agv_common.cdr_diagnostics.
+   serialization, the type store's dataclasses and serializer, and agv_common.cdr_diagnostics.
 Run: scripts/agv bench wire
 """
 
@@ -166,10 +166,21 @@ def diagnostics(values: int = 25) -> None:
         msg = DiagnosticArray()
         msg.status = [s]
         return serialize_message(msg)
+    store = wire.typestore()
+    T = store.types
+
+    def type_store():
+        msg = T["diagnostic_msgs/msg/DiagnosticArray"](
+            header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id=""),
+            status=[T["diagnostic_msgs/msg/DiagnosticStatus"](
+                level=0, name="agv_dia", message="tracking", hardware_id="ats_agv",
+                values=[T["diagnostic_msgs/msg/KeyValue"](key=str(k), value=str(v)) for k, v in status.items()])])
+        return store.serialize_cdr(msg, "diagnostic_msgs/msg/DiagnosticArray")
     statuses = [(DiagnosticStatus.OK, "agv_dia", "tracking", "ats_agv", status)]
-    typed_us, direct_us = per_call_us(typed), per_call_us(lambda: encode_diagnostic_array(0, statuses))
+    typed_us, store_us = per_call_us(typed), per_call_us(type_store)
+    direct_us = per_call_us(lambda: encode_diagnostic_array(0, statuses))
     print(f"a node's status ({values} values): rclpy's message objects serialized {typed_us:.1f} us, "
-          f"agv_common.cdr_diagnostics {direct_us:.1f} us")
+          f"the type store's {store_us:.1f} us, agv_common.cdr_diagnostics {direct_us:.1f} us")
 
 
 def wire_to_typed(codec, msg):

@@ -3,11 +3,12 @@
 Every node sends its status at 1 Hz and a heartbeat every 0.25 s (agv_common.node.Diagnostics),
 and the bridge one status per drive: in the control chain's process of a realtime bridge run
 that is some 20 arrays a second, each built from rclpy message objects (a KeyValue per value)
-and serialized by rclpy for the publication: 64 us for a status of 25 values against 24 us for
-these bytes (``scripts/agv bench wire``, 2026-12-25), in the same 2.5 ms samples as the control
-chain. The bytes are the
-standard CDR (XCDR1, little endian) that rclpy's serializer writes for the same message; a test
-holds them equal to it, byte for byte."""
+and serialized by rclpy for the publication: 64 us for a status of 25 values, in the same 2.5 ms
+samples as the control chain. The type store's serializer (rosbags, agv_common.wire) takes 55 us
+for it, these bytes 24 us (``scripts/agv bench wire``, 2026-12-25). They are the standard CDR
+(XCDR1, little endian): a test holds them equal to the type store's, byte for byte, and has rclpy
+read them back as the same message (rclpy's own bytes differ only in the padding, which Fast CDR
+leaves unwritten)."""
 
 from __future__ import annotations
 
@@ -49,8 +50,7 @@ def encode_diagnostic_array(stamp_ns: int, statuses, frame_id: str = "") -> byte
         _put_string(buf, name)
         _put_string(buf, message)
         _put_string(buf, hardware_id)
-        items = values.items() if hasattr(values, "items") else values
-        items = list(items)
+        items = list(values.items() if hasattr(values, "items") else values)
         _align4(buf)
         buf += _UINT32.pack(len(items))
         for key, value in items:

@@ -62,7 +62,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_the_bytes_are_rclpys_serialization(case):
+def test_the_bytes_are_the_standard_cdr_of_the_message(case):
     stamp_ns, statuses = CASES[case]
     ours = encode_diagnostic_array(stamp_ns, statuses)
     assert_same_message(ours, rclpy_message(stamp_ns, statuses))

@@ -596,8 +596,9 @@ def shut_down_by_signal(exc: BaseException, context=None) -> bool:
     executors = sys.modules.get("rclpy.executors")
     if executors is not None and isinstance(exc, executors.ExternalShutdownException):
         return True
-    rclpy = sys.modules.get("rclpy")
-    if rclpy is None or type(exc).__name__ != "RCLError" or "context is not valid" not in str(exc):
+    rclpy, binding = sys.modules.get("rclpy"), sys.modules.get("rclpy._rclpy_pybind11")
+    if rclpy is None or binding is None or not isinstance(exc, binding.RCLError) or \
+            "context is not valid" not in str(exc):
         return False
     try:
         return not rclpy.ok(context=context)
